@@ -1,0 +1,1 @@
+"""Companion-computer application: vision, estimation, MPC guidance, mission modes, MAVLink link."""

@@ -1,0 +1,167 @@
+"""Scenario files (config/scenarios/*.toml): schema, typed value objects, loader.
+
+The scenario frame is x, y horizontal, z up (ENU: x east, y north), metres. Conversions to the
+autopilot's NED frame live in ``companion.frames``. Unknown keys and out-of-range values raise
+``ConfigError`` naming the file, the key and what was expected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from companion.configio import ConfigError, Field, load_toml, validate
+from companion.frames import Vec3
+
+PATHS = ("straight", "figure_eight", "circle", "stationary")
+
+SCHEMA: dict[str, Any] = {
+    "name": Field("str", doc="scenario name"),
+    "duration_s": Field("float", 60.0, lo=0.1, hi=3600.0, unit="s", doc="the run gives up after this"),
+    "vehicle": {
+        "mass_kg": Field("float", 0.96, lo=0.05, hi=50.0, unit="kg"),
+        "inertia_kg_m2": Field("vec3", (0.039, 0.034, 0.071), lo=1e-6, hi=100.0, unit="kg m^2",
+                               doc="principal inertias about body x, y, z"),
+        "arm_length_m": Field("float", 0.16, lo=0.02, hi=2.0, unit="m",
+                              doc="centre of mass to each rotor ('+' layout)"),
+        "initial_position_m": Field("vec3", (0.0, 0.0, 0.0), lo=-10000.0, hi=10000.0, unit="m",
+                                    doc="scenario frame; z is height above ground"),
+        "initial_velocity_m_s": Field("vec3", (0.0, 0.0, 0.0), lo=-50.0, hi=50.0, unit="m/s",
+                                      doc="an airborne start is armed and holds this velocity"),
+        "initial_yaw_deg": Field("float", 0.0, lo=-360.0, hi=360.0, unit="deg",
+                                 doc="heading, from +x towards +y (scenario frame)"),
+    },
+    "platform": {
+        "path": Field("str", "stationary", choices=PATHS),
+        "initial_position_m": Field("vec3", (10.0, 0.0, 0.0), lo=-10000.0, hi=10000.0, unit="m",
+                                    doc="z is the roof height h_p"),
+        "speed_m_s": Field("float", 0.0, lo=0.0, hi=40.0, unit="m/s"),
+        "heading_deg": Field("float", 0.0, lo=-360.0, hi=360.0, unit="deg",
+                             doc="direction of travel, from +x towards +y"),
+        "size_m": Field("float", 20.0, lo=1.0, hi=10000.0, unit="m",
+                        doc="figure_eight: half-extent along heading; circle: radius"),
+        "roof_size_m": Field("vec2", (2.0, 1.5), lo=0.2, hi=50.0, unit="m", doc="length x width"),
+        "dgps_rate_hz": Field("float", 10.0, lo=0.5, hi=100.0, unit="Hz"),
+        "dgps_latency_s": Field("float", 0.05, lo=0.0, hi=2.0, unit="s"),
+        "dgps_noise_m": Field("float", 0.02, lo=0.0, hi=10.0, unit="m", doc="1-sigma position noise"),
+        "dgps_velocity_noise_m_s": Field("float", 0.02, lo=0.0, hi=10.0, unit="m/s"),
+    },
+    "disturbance": {
+        "moments": Field("str", "none", choices=("none", "paper_eq19")),
+        "wind_m_s": Field("vec3", (0.0, 0.0, 0.0), lo=-40.0, hi=40.0, unit="m/s", doc="scenario frame"),
+        "gust_m_s": Field("float", 0.0, lo=0.0, hi=30.0, unit="m/s", doc="1-sigma gust speed"),
+    },
+    "sensors": {
+        "noise": Field("bool", True),
+    },
+    "autopilot": {
+        "controller": Field("str", "indi", choices=("indi", "pid")),
+    },
+    "mission": {
+        "vision": Field("bool", True, doc="false: the platform is known from its DGPS only"),
+    },
+}
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleSpec:
+    mass_kg: float
+    inertia_kg_m2: Vec3
+    arm_length_m: float
+    initial_position_m: Vec3
+    initial_velocity_m_s: Vec3
+    initial_yaw_deg: float
+
+    @property
+    def airborne_start(self) -> bool:
+        return self.initial_position_m[2] > 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class PlatformSpec:
+    path: str
+    initial_position_m: Vec3
+    speed_m_s: float
+    heading_deg: float
+    size_m: float
+    roof_size_m: tuple[float, float]
+    dgps_rate_hz: float
+    dgps_latency_s: float
+    dgps_noise_m: float
+    dgps_velocity_noise_m_s: float
+
+    @property
+    def roof_height_m(self) -> float:
+        return self.initial_position_m[2]
+
+
+@dataclass(frozen=True, slots=True)
+class DisturbanceSpec:
+    moments: str
+    wind_m_s: Vec3
+    gust_m_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class SensorSpec:
+    noise: bool
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotSpec:
+    controller: str
+
+
+@dataclass(frozen=True, slots=True)
+class MissionSpec:
+    vision: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    name: str
+    duration_s: float
+    vehicle: VehicleSpec
+    platform: PlatformSpec
+    disturbance: DisturbanceSpec
+    sensors: SensorSpec
+    autopilot: AutopilotSpec
+    mission: MissionSpec
+    source: str = "<memory>"
+
+
+def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario:
+    """Validate a parsed scenario and build the typed object."""
+    v = validate(data, SCHEMA, file)
+    return Scenario(
+        name=v["name"],
+        duration_s=v["duration_s"],
+        vehicle=VehicleSpec(**v["vehicle"]),
+        platform=PlatformSpec(**v["platform"]),
+        disturbance=DisturbanceSpec(**v["disturbance"]),
+        sensors=SensorSpec(**v["sensors"]),
+        autopilot=AutopilotSpec(**v["autopilot"]),
+        mission=MissionSpec(**v["mission"]),
+        source=file,
+    )
+
+
+def scenario_dir() -> Path:
+    return Path(__file__).resolve().parent.parent / "config" / "scenarios"
+
+
+def resolve_scenario_path(name_or_path: str) -> Path:
+    """A path, or a bare name looked up in config/scenarios (``sim_a_straight``)."""
+    p = Path(name_or_path)
+    if p.exists():
+        return p
+    cand = scenario_dir() / (name_or_path if name_or_path.endswith(".toml") else name_or_path + ".toml")
+    if cand.exists():
+        return cand
+    raise ConfigError(name_or_path, "(file)", "a scenario file or a name in config/scenarios", "not found")
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    p = resolve_scenario_path(str(name_or_path))
+    return scenario_from_dict(load_toml(p), str(p))
