@@ -1,0 +1,268 @@
+"""The companion's MAVLink adapter (pymavlink): heartbeat as an onboard computer, telemetry in,
+commands and SET_POSITION_TARGET_LOCAL_NED out.
+
+Non-blocking: ``poll(now_s)`` drains the transport, updates the typed snapshot and sends the 1 Hz
+heartbeat. Everything in and out of here is in the autopilot's local NED frame; conversions to the
+scenario/ENU frame are ``companion.frames``'. Garbage input is counted, never raised.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import deque
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from companion.frames import Vec3, geodetic_to_ned  # noqa: E402
+from companion.link import px4  # noqa: E402
+from companion.link.transport import DatagramTransport  # noqa: E402
+
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+
+MAX_SETPOINT_ABS_M = 10_000.0
+MAX_SETPOINT_ABS_M_S = 100.0
+MAX_SETPOINT_ABS_M_S2 = 100.0
+
+
+class LinkError(RuntimeError):
+    pass
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleSnapshot:
+    """What the autopilot told us last (NED, SI). ``*_rx_s`` are local receive times (NaN: never)."""
+
+    heartbeat_rx_s: float = math.nan
+    armed: bool = False
+    flight_mode: str = "UNKNOWN"
+    system_status: int = 0
+    landed_state: int = 0
+    position_ned_m: Vec3 = (math.nan, math.nan, math.nan)
+    velocity_ned_m_s: Vec3 = (math.nan, math.nan, math.nan)
+    position_rx_s: float = math.nan
+    roll_rad: float = math.nan
+    pitch_rad: float = math.nan
+    yaw_rad: float = math.nan
+    attitude_rx_s: float = math.nan
+    distance_bottom_m: float = math.nan
+    home: tuple[float, float, float] | None = None
+    time_boot_ms: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class PlatformFix:
+    """A platform DGPS fix from FOLLOW_TARGET, in the autopilot's local NED.
+
+    measured_at_s: when it was measured, on the local clock (remote timestamp mapped with the
+    estimated offset); received_s: when it arrived.
+    """
+
+    measured_at_s: float
+    received_s: float
+    position_ned_m: Vec3
+    velocity_ned_m_s: Vec3
+
+
+@dataclass
+class LinkStats:
+    rx_datagrams: int = 0
+    rx_messages: int = 0
+    rx_bad: int = 0
+    tx_messages: int = 0
+    setpoints_sent: int = 0
+    setpoints_refused: int = 0
+    acks: dict[int, int] = field(default_factory=dict)
+
+
+class MavlinkLink:
+    """One MAVLink connection from the companion to the autopilot (and the platform's radio).
+
+    target: (sysid, compid) of the autopilot; platform_sysid: the ground vehicle's radio.
+    """
+
+    def __init__(self, transport: DatagramTransport, *, sysid: int = 1,
+                 compid: int = MAV_COMP_ID_ONBOARD_COMPUTER, target: tuple[int, int] = (1, 1),
+                 platform_sysid: int = 200) -> None:
+        self.transport = transport
+        self._out = _Sink()
+        self.mav = mavlink.MAVLink(self._out, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.target_sysid, self.target_compid = target
+        self.platform_sysid = platform_sysid
+        self.snapshot = VehicleSnapshot()
+        self.platform_fixes: deque[PlatformFix] = deque(maxlen=256)
+        self.acks: deque[tuple[float, int, int]] = deque(maxlen=64)   # (rx time, command, result)
+        self.statustexts: deque[tuple[float, str]] = deque(maxlen=64)
+        self.stats = LinkStats()
+        self._last_hb_s = -math.inf
+        self._remote_offset_s: float | None = None   # local_now - remote boot time, minimum seen
+        self._boot_t0_s: float | None = None
+
+    # ------------------------------------------------------------------ io
+    def _flush(self) -> None:
+        for pkt in self._out.take():
+            self.transport.send(pkt)
+            self.stats.tx_messages += 1
+
+    def poll(self, now_s: float) -> None:
+        """Drain incoming datagrams, update the snapshot, send the heartbeat when due."""
+        for data in self.transport.recv():
+            self.stats.rx_datagrams += 1
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:   # pymavlink raises on many kinds of garbage
+                self.stats.rx_bad += 1
+                continue
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.stats.rx_bad += 1
+                    continue
+                self.stats.rx_messages += 1
+                try:
+                    self._handle(now_s, m)
+                except (ValueError, TypeError, OverflowError):
+                    self.stats.rx_bad += 1
+        if now_s - self._last_hb_s >= 1.0:
+            self._last_hb_s = now_s
+            self.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                    0, 0, mavlink.MAV_STATE_ACTIVE)
+        self._flush()
+
+    def _remote_time_to_local(self, now_s: float, remote_s: float) -> float:
+        off = now_s - remote_s
+        if self._remote_offset_s is None or off < self._remote_offset_s:
+            self._remote_offset_s = off
+        return remote_s + self._remote_offset_s
+
+    def _handle(self, now_s: float, m: object) -> None:
+        src = m.get_srcSystem()  # type: ignore[attr-defined]
+        comp = m.get_srcComponent()  # type: ignore[attr-defined]
+        t = m.get_type()  # type: ignore[attr-defined]
+        s = self.snapshot
+        if src == self.platform_sysid:
+            if t == "FOLLOW_TARGET" and s.home is not None:
+                self._platform_fix(now_s, m)
+            return
+        if src != self.target_sysid or comp != self.target_compid:
+            return
+        if t == "HEARTBEAT":
+            self.snapshot = _replace(s, heartbeat_rx_s=now_s, armed=bool(m.base_mode & 128),
+                                     flight_mode=px4.decode(m.custom_mode), system_status=m.system_status)
+        elif t == "LOCAL_POSITION_NED":
+            p, v = (m.x, m.y, m.z), (m.vx, m.vy, m.vz)
+            if all(math.isfinite(c) for c in p + v):
+                self._remote_time_to_local(now_s, m.time_boot_ms / 1000.0)
+                self.snapshot = _replace(s, position_ned_m=p, velocity_ned_m_s=v, position_rx_s=now_s,
+                                         time_boot_ms=m.time_boot_ms)
+        elif t == "ATTITUDE":
+            if all(math.isfinite(c) for c in (m.roll, m.pitch, m.yaw)):
+                self.snapshot = _replace(s, roll_rad=m.roll, pitch_rad=m.pitch, yaw_rad=m.yaw,
+                                         attitude_rx_s=now_s)
+        elif t == "EXTENDED_SYS_STATE":
+            self.snapshot = _replace(s, landed_state=m.landed_state)
+        elif t == "DISTANCE_SENSOR":
+            self.snapshot = _replace(s, distance_bottom_m=m.current_distance / 100.0)
+        elif t == "HOME_POSITION":
+            self.snapshot = _replace(s, home=(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0))
+        elif t == "COMMAND_ACK":
+            self.acks.append((now_s, m.command, m.result))
+            self.stats.acks[m.result] = self.stats.acks.get(m.result, 0) + 1
+        elif t == "STATUSTEXT":
+            self.statustexts.append((now_s, str(m.text).rstrip("\x00")))
+
+    def _platform_fix(self, now_s: float, m: object) -> None:
+        home = self.snapshot.home
+        assert home is not None
+        lat, lon, alt = m.lat / 1e7, m.lon / 1e7, float(m.alt)  # type: ignore[attr-defined]
+        vel = tuple(float(c) for c in m.vel)  # type: ignore[attr-defined]
+        if not all(math.isfinite(c) for c in (lat, lon, alt, *vel)):
+            self.stats.rx_bad += 1
+            return
+        pos = geodetic_to_ned(lat, lon, alt, *home)
+        measured = self._remote_time_to_local(now_s, m.timestamp / 1000.0)  # type: ignore[attr-defined]
+        self.platform_fixes.append(PlatformFix(min(measured, now_s), now_s, pos, (vel[0], vel[1], vel[2])))
+
+    # ------------------------------------------------------------------ commands
+    def command_long(self, command: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(self.target_sysid, self.target_compid, command, 0, *p[:7])
+        self._flush()
+
+    def request_message_interval(self, msg_id: int, rate_hz: float) -> None:
+        self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / rate_hz)
+
+    def request_message(self, msg_id: int) -> None:
+        self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id))
+
+    def arm(self, force: bool = False) -> None:
+        self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0 if force else 0.0)
+
+    def disarm(self, force: bool = False) -> None:
+        self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0 if force else 0.0)
+
+    def set_mode(self, name: str) -> None:
+        """PX4 mode by name ('OFFBOARD', 'AUTO.LOITER', ...) via DO_SET_MODE (main, sub as integers)."""
+        main, sub = px4.encode(name)
+        self.command_long(mavlink.MAV_CMD_DO_SET_MODE, float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                          float(main), float(sub))
+
+    def takeoff(self, altitude_m: float = math.nan) -> None:
+        self.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, math.nan, math.nan, math.nan, math.nan, math.nan,
+                          math.nan, altitude_m)
+
+    def land(self) -> None:
+        self.command_long(mavlink.MAV_CMD_NAV_LAND, math.nan, math.nan, math.nan, math.nan, math.nan,
+                          math.nan, math.nan)
+
+    def send_setpoint(self, time_boot_ms: int, position_ned_m: Vec3, velocity_ned_m_s: Vec3,
+                      acceleration_ned_m_s2: Vec3, yaw_rad: float = math.nan) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED with position, velocity and acceleration (type_mask 2048 or
+        3072 without yaw). A non-finite or absurd value is never sent: returns False and counts it."""
+        vals = (*position_ned_m, *velocity_ned_m_s, *acceleration_ned_m_s2)
+        if not all(math.isfinite(v) for v in vals) or \
+                max(abs(v) for v in position_ned_m) > MAX_SETPOINT_ABS_M or \
+                max(abs(v) for v in velocity_ned_m_s) > MAX_SETPOINT_ABS_M_S or \
+                max(abs(v) for v in acceleration_ned_m_s2) > MAX_SETPOINT_ABS_M_S2:
+            self.stats.setpoints_refused += 1
+            return False
+        mask = 2048 if math.isfinite(yaw_rad) else 2048 | 1024
+        self.mav.set_position_target_local_ned_send(
+            time_boot_ms & 0xFFFFFFFF, self.target_sysid, self.target_compid, mavlink.MAV_FRAME_LOCAL_NED,
+            mask, *position_ned_m, *velocity_ned_m_s, *acceleration_ned_m_s2,
+            yaw_rad if math.isfinite(yaw_rad) else 0.0, 0.0)
+        self.stats.setpoints_sent += 1
+        self._flush()
+        return True
+
+    def take_platform_fixes(self) -> list[PlatformFix]:
+        out = list(self.platform_fixes)
+        self.platform_fixes.clear()
+        return out
+
+    def last_ack(self, command: int) -> int | None:
+        for _, c, r in reversed(self.acks):
+            if c == command:
+                return r
+        return None
+
+
+class _Sink:
+    """File-like object pymavlink writes encoded packets to."""
+
+    def __init__(self) -> None:
+        self._pkts: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        self._pkts.append(bytes(data))
+
+    def take(self) -> list[bytes]:
+        out, self._pkts = self._pkts, []
+        return out
+
+
+def _replace(s: VehicleSnapshot, **kw: object) -> VehicleSnapshot:
+    from dataclasses import replace
+    return replace(s, **kw)  # type: ignore[arg-type]

@@ -1,0 +1,916 @@
+"""Landing MPC with variable sampling time (paper §4.3, eq. 6-15), solved with OSQP.
+
+Frame and state
+---------------
+The planner works in whatever right-handed frame the caller uses (the companion uses scenario/ENU,
+z up; ``MpcConfig.up_axis`` names the up index). It plans the vehicle's **absolute** triple
+integrator (per axis ``[p, v, a]``, jerk input, exact ZOH, eq. 9-10), but the QP variables are the
+vehicle's position and velocity **relative to the platform's predicted trajectory** sampled at the
+knots (plus the vehicle's own acceleration and jerk). The prediction comes from
+``PlatformPrediction.predict(t_s)``: a caller-supplied callback (e.g. a turning platform's
+estimator) or, by default, the constant-acceleration model. Any mismatch between the predicted
+trajectory and a triple integrator enters only as known "defects" on the right-hand side of the
+dynamics rows, so the dynamics stay exact for any prediction and the objectives of eq. 11/13 become
+diagonal with zero linear term. Terminal condition: relative position 0 and relative velocity
+``(0, 0, -touchdown_vertical_speed_m_s)`` (up axis) at T_A; the terminal acceleration is free
+(penalised horizontally by W_L in LANDING) unless ``terminal_acceleration_free=False``, in which
+case it equals the platform's current acceleration estimate.
+
+Constraints (eq. 14): ``|a(k)| <= a_max`` for k = 1..N, ``|j(k)| <= j_max`` for k = 0..N-1 per axis;
+altitude floor at k = 1..N-1: SEARCHING ``z(k) >= roof_height_m`` (the paper's ``z(k+1) > h_p``; the
+terminal knot sits on the roof by the terminal equality), LANDING relative altitude
+``z(k) - z_platform(t_k) >= 0``. The initial acceleration is clipped to ``a_max`` (a noisy
+estimate above the limit would otherwise make every QP infeasible). Acceleration is piecewise
+linear under ZOH jerk, so node limits hold between nodes; position is cubic, so the altitude floor
+may be dipped between nodes by at most ``j_max h^3 / 72``-order amounts.
+
+Numerics
+--------
+Step-normalised, length-scaled units (notes §2): ``tau = t/h`` and a length scale
+``L = sqrt(a_max h^2 * j_max h^3)``, so ``e~_p = e_p/L``, ``e~_v = e_v h/L``, ``a~ = a h^2/L``,
+``j~ = j h^3/L``. ``A_d, B_d`` are then h-free constants and the constraint matrix never changes;
+the acceleration and jerk bounds become ``sqrt(a_max/(j_max h))`` and ``sqrt(j_max h/a_max)``,
+both O(1) over the whole approach. Per replan only ``l``/``u`` change, plus the diagonal of ``P``
+in LANDING mode (its physical weights pick up powers of h in these units: ``update(Px=...)`` on the
+fixed pattern, never a rebuild). Limits are tightened by ``bound_margin`` inside the QP; the
+returned plan is the exact ZOH integration of the (clipped) QP jerk from the true initial state,
+validated (finite, limits, floor, terminal error) before it replaces the last valid plan.
+
+Choice of T_A (the interpretation of W_A T_A^2)
+-----------------------------------------------
+With N fixed the QP cost ``J(T)`` of eq. 11 (a sum over the N+1 knots) *decreases* as the time-to-go
+T grows (a longer horizon lets the relative position shrink within fewer knots), while
+``W_A T^2`` grows: T_A is chosen by a **golden-section search** of ``J(T) + W_A T^2`` over
+``T in [T_lo, T_hi]``, one QP solve (3 axes) per candidate, infeasible T costing +inf.
+``T_lo = max(ruckig T*, N h_min)`` (the physical jerk/acceleration-limited bound) and
+``T_hi = min(N h_max, search_upper_factor * max(T_12, T_lo))`` where ``T_12`` is the paper's
+eq. 12 estimate ``|P_r| / (V_r . e_r)`` made robust: ``|P_r| < min_distance_m`` gives ``N h_min``,
+a closing speed below ``min_closing_speed_m_s`` (platform receding, zero relative velocity) uses
+that speed instead. The same criterion is used in LANDING mode with eq. 13's J (eq. 13 itself has
+no time term and would otherwise push T to N h_max).
+
+Budget: a search costs ``search_evaluations + 1`` solves, so it runs only on the first plan, on a
+mode change, every ``search_every_n_replans`` replans, and whenever the committed time became
+infeasible. In between, the committed touchdown time is tracked: ``T_A = t_end_prev - t``. A
+re-search may shorten, but not lengthen, a still-feasible committed touchdown time (its bracket
+ends at the tracked T, which is itself a candidate; a new T must beat it by
+``search_hysteresis``): re-optimising a free final time with this time-inconsistent knot-sum cost
+otherwise tends to procrastinate. Hence h decreases monotonically during an approach. When the
+tracked T falls below ``N h_min`` the planner stops replanning (status ``FINAL_APPROACH``) and
+the caller flies out the last plan (the paper's "no new trajectory below a threshold").
+
+Interpolation (eq. 15)
+----------------------
+``Plan.sample`` defaults to the **exact** ZOH polynomial (cubic position, quadratic velocity,
+linear acceleration inside an interval), which is smooth and keeps pos/vel/acc mutually
+consistent; ``InterpolationMethod.LINEAR`` is the paper's eq. 15 (knot-to-knot linear
+interpolation of each of p, v, a). After the end of the plan ``sample`` extrapolates at the
+terminal velocity with zero acceleration; before ``t0_s`` it returns the first knot.
+
+Fixed sampling time (baseline)
+------------------------------
+:class:`FixedStepPlanner` shares the QP core with a constant h and ``n_knots`` knots, shrinking
+horizon: the terminal conditions sit at knot ``k_f = ceil(T_go/h)`` (touchdown quantised up to
+the grid), knots after ``k_f`` carry no cost and zero jerk. If ``T_go > n_knots h`` the terminal
+equality is dropped and replaced by a terminal cost on relative position and velocity
+(``fixed_terminal_weight``), i.e. an honest receding-horizon approach that cannot see touchdown.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.mpc.discretize import discretize, zoh_state
+from companion.mpc.qp import LandingQp, OsqpSettings, QpBounds, QpSolution, QpStatus
+from companion.mpc.time_optimal import TimeOptimalError, time_optimal_bound
+
+FloatArray = NDArray[np.float64]
+_INF = math.inf
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+class MpcError(Exception):
+    """Base of the planner's exceptions."""
+
+
+class MpcConfigError(MpcError, ValueError):
+    """An ``MpcConfig`` field is out of range."""
+
+
+class PlanValidationError(MpcError, ValueError):
+    """A ``Plan`` was constructed with wrong shapes or non-finite values."""
+
+
+class PlannerMode(enum.Enum):
+    """SEARCHING: eq. 11 objective (approach). LANDING: eq. 13 objective (smooth rendezvous)."""
+
+    SEARCHING = "searching"
+    LANDING = "landing"
+
+
+class PlanStatus(enum.Enum):
+    """Outcome of one replan. Anything but ``SOLVED`` means ``PlanResult.plan`` is the last valid plan."""
+
+    SOLVED = "solved"
+    FINAL_APPROACH = "final_approach"   # T_go < N h_min: not replanning, fly the last plan out
+    INFEASIBLE = "infeasible"           # no T in [T_lo, N h_max] is feasible (or T* > N h_max)
+    INACCURATE = "inaccurate"           # OSQP "solved inaccurate" or the plan failed validation
+    MAX_ITER = "max_iter"
+    SOLVER_ERROR = "solver_error"
+    INVALID_INPUT = "invalid_input"     # NaN/inf in the inputs
+
+
+class InterpolationMethod(enum.Enum):
+    """How ``Plan.sample`` evaluates between knots."""
+
+    EXACT = "exact"     # ZOH-jerk polynomial (default)
+    LINEAR = "linear"   # paper eq. 15
+
+
+def _vec3(name: str, v: Sequence[float]) -> tuple[float, float, float]:
+    t = tuple(float(x) for x in v)
+    if len(t) != 3:
+        raise MpcConfigError(f"{name}: expected 3 values, got {len(t)}")
+    return (t[0], t[1], t[2])
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Landing-MPC parameters (SI units; frames are the caller's).
+
+    Attributes
+    ----------
+    horizon_steps : int
+        N, number of sampling intervals, 4..200 (paper: 20).
+    up_axis : int
+        Index (0..2) of the up axis in the caller's frame (ENU/scenario: 2).
+    a_max_m_s2 : float
+        Per-axis acceleration limit, m/s^2, (0, 50] (paper: 5).
+    j_max_m_s3 : float
+        Per-axis jerk limit, m/s^3, (0, 500] (paper: 10).
+    q_a_1_m2 : 3-tuple of float
+        Diagonal of Q_A (eq. 11) on the relative position, 1/m^2, >= 0, not all 0.
+    w_a_1_s2 : float
+        W_A (eq. 11), weight of T_A^2, 1/s^2, >= 0.
+    q_l_pos_1_m2, q_l_vel_s2_m2 : 3-tuple of float
+        Diagonal of Q_L (eq. 13) on relative position (1/m^2) and velocity (s^2/m^2), >= 0.
+    r_l_s6_m2 : 3-tuple of float
+        Diagonal of R_L (eq. 13) on jerk, s^6/m^2, > 0.
+    w_l_s4_m2 : 2-tuple of float
+        Diagonal of W_L (eq. 13) on the terminal horizontal acceleration, s^4/m^2, >= 0.
+    touchdown_vertical_speed_m_s : float
+        Terminal relative vertical speed, downward, m/s, [0, 2].
+    h_min_s, h_max_s : float
+        Sampling-time range, s, 0 < h_min < h_max <= 2; the time-to-go range is N h.
+    terminal_acceleration_free : bool
+        Leave the terminal acceleration free (True, default) or pin it to the platform's.
+    min_closing_speed_m_s : float
+        Eq. 12 robustness: closing speed used when the actual one is lower, m/s, > 0.
+    min_distance_m : float
+        Eq. 12 robustness: below this relative distance T_12 = N h_min, m, > 0.
+    search_evaluations : int
+        Golden-section evaluations per T_A search, 2..40.
+    search_every_n_replans : int
+        Re-search period in replans, >= 1 (1: every replan).
+    search_upper_factor : float
+        Upper end of the search bracket relative to max(T_12, T_lo), > 1.
+    search_hysteresis : float
+        Relative improvement a re-searched T must bring over the tracked T, [0, 1).
+    bound_margin : float
+        Relative tightening of a_max/j_max inside the QP, [0, 0.01].
+    terminal_tolerance_m : float
+        Max terminal position error of a valid plan, m (velocity: the same number in m/s).
+    fixed_terminal_weight : float
+        FixedStepPlanner: terminal cost weight (1/m^2, s^2/m^2) when touchdown is beyond the horizon.
+    stack_axes : bool
+        Solve the 3 axes as one stacked QP (True) or 3 separate QPs (False).
+    osqp : OsqpSettings
+    """
+
+    horizon_steps: int = 20
+    up_axis: int = 2
+    a_max_m_s2: float = 5.0
+    j_max_m_s3: float = 10.0
+    q_a_1_m2: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    w_a_1_s2: float = 20.0
+    q_l_pos_1_m2: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    q_l_vel_s2_m2: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    r_l_s6_m2: tuple[float, float, float] = (0.01, 0.01, 0.01)
+    w_l_s4_m2: tuple[float, float] = (1.0, 1.0)
+    touchdown_vertical_speed_m_s: float = 0.4
+    h_min_s: float = 0.005
+    h_max_s: float = 0.5
+    terminal_acceleration_free: bool = True
+    min_closing_speed_m_s: float = 1.0
+    min_distance_m: float = 0.01
+    search_evaluations: int = 8
+    search_every_n_replans: int = 10
+    search_upper_factor: float = 2.0
+    search_hysteresis: float = 0.01
+    bound_margin: float = 1e-4
+    terminal_tolerance_m: float = 1e-3
+    fixed_terminal_weight: float = 100.0
+    stack_axes: bool = True
+    osqp: OsqpSettings = field(default_factory=OsqpSettings)
+
+    def __post_init__(self) -> None:
+        for name in ("q_a_1_m2", "q_l_pos_1_m2", "q_l_vel_s2_m2", "r_l_s6_m2"):
+            object.__setattr__(self, name, _vec3(name, getattr(self, name)))
+        wl = tuple(float(x) for x in self.w_l_s4_m2)
+        if len(wl) != 2:
+            raise MpcConfigError("w_l_s4_m2: expected 2 values")
+        object.__setattr__(self, "w_l_s4_m2", wl)
+        checks = [
+            (4 <= self.horizon_steps <= 200, "horizon_steps in [4, 200]"),
+            (self.up_axis in (0, 1, 2), "up_axis in {0, 1, 2}"),
+            (0 < self.a_max_m_s2 <= 50, "a_max_m_s2 in (0, 50]"),
+            (0 < self.j_max_m_s3 <= 500, "j_max_m_s3 in (0, 500]"),
+            (all(q >= 0 for q in self.q_a_1_m2) and sum(self.q_a_1_m2) > 0, "q_a_1_m2 >= 0, not all 0"),
+            (self.w_a_1_s2 >= 0, "w_a_1_s2 >= 0"),
+            (all(q >= 0 for q in self.q_l_pos_1_m2 + self.q_l_vel_s2_m2), "q_l_* >= 0"),
+            (all(r > 0 for r in self.r_l_s6_m2), "r_l_s6_m2 > 0"),
+            (all(w >= 0 for w in self.w_l_s4_m2), "w_l_s4_m2 >= 0"),
+            (0 <= self.touchdown_vertical_speed_m_s <= 2, "touchdown_vertical_speed_m_s in [0, 2]"),
+            (0 < self.h_min_s < self.h_max_s <= 2, "0 < h_min_s < h_max_s <= 2"),
+            (self.min_closing_speed_m_s > 0, "min_closing_speed_m_s > 0"),
+            (self.min_distance_m > 0, "min_distance_m > 0"),
+            (2 <= self.search_evaluations <= 40, "search_evaluations in [2, 40]"),
+            (self.search_every_n_replans >= 1, "search_every_n_replans >= 1"),
+            (self.search_upper_factor > 1, "search_upper_factor > 1"),
+            (0 <= self.search_hysteresis < 1, "search_hysteresis in [0, 1)"),
+            (0 <= self.bound_margin <= 0.01, "bound_margin in [0, 0.01]"),
+            (self.terminal_tolerance_m > 0, "terminal_tolerance_m > 0"),
+            (self.fixed_terminal_weight > 0, "fixed_terminal_weight > 0"),
+        ]
+        for ok, what in checks:
+            if not ok:
+                raise MpcConfigError(f"MpcConfig: expected {what}")
+        vals = [float(getattr(self, k)) for k in ("a_max_m_s2", "j_max_m_s3", "w_a_1_s2", "h_min_s",
+                                                    "h_max_s", "touchdown_vertical_speed_m_s")]
+        if not all(math.isfinite(v) for v in vals):
+            raise MpcConfigError("MpcConfig: non-finite value")
+
+    @property
+    def t_go_min_s(self) -> float:
+        """Shortest time-to-go the planner replans at, ``N h_min``, s."""
+        return self.horizon_steps * self.h_min_s
+
+    @property
+    def t_go_max_s(self) -> float:
+        """Longest time-to-go, ``N h_max``, s."""
+        return self.horizon_steps * self.h_max_s
+
+
+def _as3(name: str, v: ArrayLike) -> FloatArray:
+    a = np.array(v, dtype=float).reshape(-1)
+    if a.shape != (3,):
+        raise ValueError(f"{name}: expected a 3-vector, got shape {a.shape}")
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleKinematics:
+    """Current vehicle state in the caller's frame: position m, velocity m/s, acceleration m/s^2."""
+
+    position_m: FloatArray
+    velocity_m_s: FloatArray
+    acceleration_m_s2: FloatArray
+
+    def __post_init__(self) -> None:
+        for name in ("position_m", "velocity_m_s", "acceleration_m_s2"):
+            object.__setattr__(self, name, _as3(name, getattr(self, name)))
+
+
+Predictor = Callable[[float], tuple[ArrayLike, ArrayLike]]
+
+
+@dataclass(frozen=True, eq=False)
+class PlatformPrediction:
+    """Platform (roof centre) estimate at ``t_s`` and its prediction.
+
+    Attributes
+    ----------
+    t_s : float
+        Absolute time of the estimate, s.
+    position_m, velocity_m_s, acceleration_m_s2 : ndarray, shape (3,)
+        Roof-centre state at ``t_s`` (touchdown point), caller's frame.
+    roof_height_m : float
+        h_p: up-coordinate of the roof, m (the SEARCHING altitude floor).
+    predictor : callable, optional
+        ``predictor(t_s) -> (position_m, velocity_m_s)`` at absolute time ``t_s``; default:
+        constant acceleration from the estimate.
+    """
+
+    t_s: float
+    position_m: FloatArray
+    velocity_m_s: FloatArray
+    acceleration_m_s2: FloatArray
+    roof_height_m: float
+    predictor: Predictor | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("position_m", "velocity_m_s", "acceleration_m_s2"):
+            object.__setattr__(self, name, _as3(name, getattr(self, name)))
+        object.__setattr__(self, "t_s", float(self.t_s))
+        object.__setattr__(self, "roof_height_m", float(self.roof_height_m))
+
+    def predict(self, t_s: float) -> tuple[FloatArray, FloatArray]:
+        """Predicted (position m, velocity m/s) at absolute time ``t_s``."""
+        p, v = self.predict_many(np.array([float(t_s)]))
+        return p[0], v[0]
+
+    def predict_many(self, times_s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Predicted positions and velocities, shape (K, 3) each, at absolute times (K,)."""
+        if self.predictor is None:
+            dt = (np.asarray(times_s, dtype=float) - self.t_s)[:, None]
+            return (self.position_m + self.velocity_m_s * dt + 0.5 * self.acceleration_m_s2 * dt * dt,
+                    self.velocity_m_s + self.acceleration_m_s2 * dt)
+        ps, vs = [], []
+        for t in np.asarray(times_s, dtype=float):
+            p, v = self.predictor(float(t))
+            ps.append(np.asarray(p, dtype=float).reshape(3))
+            vs.append(np.asarray(v, dtype=float).reshape(3))
+        return np.array(ps), np.array(vs)
+
+    def is_finite(self) -> bool:
+        """True if every numeric field is finite."""
+        return bool(np.all(np.isfinite(self.position_m)) and np.all(np.isfinite(self.velocity_m_s))
+                    and np.all(np.isfinite(self.acceleration_m_s2)) and math.isfinite(self.t_s)
+                    and math.isfinite(self.roof_height_m))
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """A planned trajectory: knots every ``h_s`` from ``t0_s``, ZOH jerk between knots.
+
+    Attributes
+    ----------
+    t0_s : float
+        Absolute time of knot 0, s.
+    h_s : float
+        Sampling time, s.
+    position_m, velocity_m_s, acceleration_m_s2 : ndarray, shape (K+1, 3)
+        Knots (K = N for the variable-h planner).
+    jerk_m_s3 : ndarray, shape (K, 3)
+        Jerk held over each interval.
+    mode : PlannerMode
+    """
+
+    t0_s: float
+    h_s: float
+    position_m: FloatArray
+    velocity_m_s: FloatArray
+    acceleration_m_s2: FloatArray
+    jerk_m_s3: FloatArray
+    mode: PlannerMode = PlannerMode.SEARCHING
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.t0_s) and math.isfinite(self.h_s) and self.h_s > 0):
+            raise PlanValidationError("t0_s must be finite and h_s finite and > 0")
+        arrays = {}
+        for name in ("position_m", "velocity_m_s", "acceleration_m_s2", "jerk_m_s3"):
+            a = np.array(getattr(self, name), dtype=float)
+            if a.ndim != 2 or a.shape[1] != 3 or not np.all(np.isfinite(a)):
+                raise PlanValidationError(f"{name}: expected finite (K, 3) array")
+            a.setflags(write=False)
+            arrays[name] = a
+            object.__setattr__(self, name, a)
+        k = arrays["jerk_m_s3"].shape[0]
+        if k < 1 or any(arrays[n].shape[0] != k + 1 for n in ("position_m", "velocity_m_s",
+                                                             "acceleration_m_s2")):
+            raise PlanValidationError("knots must have K+1 rows and jerk K rows, K >= 1")
+
+    @property
+    def n_intervals(self) -> int:
+        """Number of intervals K."""
+        return int(self.jerk_m_s3.shape[0])
+
+    @property
+    def t_end_s(self) -> float:
+        """Absolute time of the last knot (planned touchdown), s."""
+        return self.t0_s + self.n_intervals * self.h_s
+
+    @property
+    def knot_times_s(self) -> FloatArray:
+        """Absolute knot times, shape (K+1,)."""
+        return self.t0_s + self.h_s * np.arange(self.n_intervals + 1)
+
+    def sample(self, t_s: float, method: InterpolationMethod = InterpolationMethod.EXACT
+               ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Position m, velocity m/s, acceleration m/s^2 (each shape (3,)) at absolute ``t_s``.
+
+        Parameters
+        ----------
+        t_s : float
+            Absolute time, s.
+        method : InterpolationMethod
+            ``EXACT`` (default): the ZOH-jerk polynomial. ``LINEAR``: paper eq. 15.
+        """
+        dt = float(t_s) - self.t0_s
+        if dt <= 0.0:
+            return self.position_m[0].copy(), self.velocity_m_s[0].copy(), self.acceleration_m_s2[0].copy()
+        k_n = self.n_intervals
+        if dt >= k_n * self.h_s:
+            extra = dt - k_n * self.h_s
+            return (self.position_m[k_n] + self.velocity_m_s[k_n] * extra, self.velocity_m_s[k_n].copy(),
+                    np.zeros(3))
+        k = min(int(dt / self.h_s), k_n - 1)
+        tau = dt - k * self.h_s
+        if method is InterpolationMethod.LINEAR:
+            s = tau / self.h_s
+            return tuple(arr[k] + s * (arr[k + 1] - arr[k])  # type: ignore[return-value]
+                         for arr in (self.position_m, self.velocity_m_s, self.acceleration_m_s2))
+        return zoh_state(self.position_m[k], self.velocity_m_s[k], self.acceleration_m_s2[k],
+                         self.jerk_m_s3[k], tau)
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Outcome of one replan.
+
+    Attributes
+    ----------
+    status : PlanStatus
+    plan : Plan or None
+        The new plan if ``status`` is SOLVED, else the last valid plan (None if there is none).
+    solve_time_s : float
+        CPU wall time of the whole replan (all QP solves and the T_A choice), s.
+    iterations : int
+        OSQP iterations of the final solve (summed over separately solved axes).
+    t_go_s : float
+        Time-to-go T_A used (NaN if none could be chosen), s.
+    h_s : float
+        Sampling time T_A / N (NaN if none), s.
+    searched : bool
+        Whether this replan ran the T_A search.
+    n_solves : int
+        QP solves in this replan (one per candidate T; 3 separate axes count as one).
+    """
+
+    status: PlanStatus
+    plan: Plan | None
+    solve_time_s: float
+    iterations: int
+    t_go_s: float
+    h_s: float
+    searched: bool = False
+    n_solves: int = 0
+
+
+_QP_TO_PLAN = {
+    QpStatus.SOLVED: PlanStatus.SOLVED,
+    QpStatus.SOLVED_INACCURATE: PlanStatus.INACCURATE,
+    QpStatus.MAX_ITER: PlanStatus.MAX_ITER,
+    QpStatus.PRIMAL_INFEASIBLE: PlanStatus.INFEASIBLE,
+    QpStatus.DUAL_INFEASIBLE: PlanStatus.SOLVER_ERROR,
+    QpStatus.TIME_LIMIT: PlanStatus.MAX_ITER,
+    QpStatus.NON_CONVEX: PlanStatus.SOLVER_ERROR,
+    QpStatus.UNSOLVED: PlanStatus.SOLVER_ERROR,
+    QpStatus.ERROR: PlanStatus.SOLVER_ERROR,
+}
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    """One evaluated time-to-go."""
+
+    t_go_s: float
+    status: PlanStatus
+    plan: Plan | None
+    objective: float      # J(T) + W_A T^2 in physical units, inf if infeasible
+    iterations: int
+
+
+class _PlannerCore:
+    """QP instances (per mode) and the scaled problem assembly shared by both planners."""
+
+    def __init__(self, config: MpcConfig, n_knots: int, velocity_rows_every_knot: bool) -> None:
+        self.config = config
+        self.n = int(n_knots)
+        self._stack = config.stack_axes
+        self._qps: dict[PlannerMode, list[LandingQp]] = {}
+        for mode in PlannerMode:
+            if self._stack:
+                self._qps[mode] = [LandingQp(self.n, 3, velocity_rows_every_knot, config.osqp)]
+            else:
+                self._qps[mode] = [LandingQp(self.n, 1, velocity_rows_every_knot, config.osqp)
+                                   for _ in range(3)]
+        self.n_vel = self._qps[PlannerMode.SEARCHING][0].n_vel
+        self.last_valid_plan: Plan | None = None
+
+    # ------------------------------------------------------------------ problem assembly
+    def solve(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
+              platform: PlatformPrediction, mode: PlannerMode) -> _Candidate:
+        """Solve the QP with sampling time ``h_s``, terminal conditions at knot ``k_term``.
+
+        ``k_term`` in 1..n; ``k_term > n`` means "beyond the horizon": terminal cost instead.
+        """
+        cfg, n = self.config, self.n
+        up = cfg.up_axis
+        h = float(h_s)
+        length = math.sqrt(cfg.a_max_m_s2 * cfg.j_max_m_s3 * h ** 5)
+        times = t_s + h * np.arange(n + 1)
+        pp, vp = platform.predict_many(times)
+        if not (np.all(np.isfinite(pp)) and np.all(np.isfinite(vp))):
+            return _Candidate(k_term * h, PlanStatus.INVALID_INPUT, None, _INF, 0)
+        a0 = np.clip(vehicle.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2)
+        ep0 = vehicle.position_m - pp[0]
+        ev0 = vehicle.velocity_m_s - vp[0]
+        x0 = np.stack([ep0 / length, ev0 * (h / length), a0 * (h * h / length)], axis=1)  # (3 axes, 3)
+        defects = np.zeros((3, n, 3))
+        defects[:, :, 0] = ((pp[:-1] + h * vp[:-1] - pp[1:]) / length).T
+        defects[:, :, 1] = ((vp[:-1] - vp[1:]) * (h / length)).T
+        beyond = k_term > n
+        kf = min(k_term, n)
+        pos_lo = np.full((3, n), -_INF)
+        pos_hi = np.full((3, n), _INF)
+        if mode is PlannerMode.SEARCHING:
+            pos_lo[up, : kf - 1] = (platform.roof_height_m - pp[1:kf, up]) / length
+        else:
+            pos_lo[up, : kf - 1] = 0.0
+        vel_lo = np.full((3, self.n_vel), -_INF)
+        vel_hi = np.full((3, self.n_vel), _INF)
+        v_target = np.zeros(3)
+        v_target[up] = -cfg.touchdown_vertical_speed_m_s
+        if not beyond:
+            pos_lo[:, kf - 1] = 0.0
+            pos_hi[:, kf - 1] = 0.0
+            vi = kf - 1 if self.n_vel == n else 0
+            vel_lo[:, vi] = v_target * (h / length)
+            vel_hi[:, vi] = vel_lo[:, vi]
+        a_lim = cfg.a_max_m_s2 * (1.0 - cfg.bound_margin) * h * h / length
+        j_lim = cfg.j_max_m_s3 * (1.0 - cfg.bound_margin) * h ** 3 / length
+        acc_lo = np.full((3, n), -a_lim)
+        acc_hi = np.full((3, n), a_lim)
+        if not cfg.terminal_acceleration_free and not beyond:
+            acc_lo[:, kf - 1] = np.clip(platform.acceleration_m_s2, -a_lim, a_lim) * (h * h / length) \
+                if False else np.clip(platform.acceleration_m_s2 * (h * h / length), -a_lim, a_lim)
+            acc_hi[:, kf - 1] = acc_lo[:, kf - 1]
+        jerk_lo = np.full((3, n), -j_lim)
+        jerk_hi = np.full((3, n), j_lim)
+        if kf < n:
+            jerk_lo[:, kf:] = 0.0
+            jerk_hi[:, kf:] = 0.0
+        cost, to_phys = self._cost_diag(h, kf, beyond, mode)
+        bounds_all = QpBounds(x0, defects, pos_lo, pos_hi, vel_lo, vel_hi, acc_lo, acc_hi,
+                              jerk_lo, jerk_hi, cost)
+        qps = self._qps[mode]
+        if self._stack:
+            sol = qps[0].solve(bounds_all)
+            status, iters = sol.status, sol.iterations
+            states, jerk, qcost = sol.states, sol.jerk, sol.cost
+        else:
+            sols: list[QpSolution] = []
+            for ax in range(3):
+                sl = slice(ax, ax + 1)
+                sols.append(qps[ax].solve(QpBounds(
+                    x0[sl], defects[sl], pos_lo[sl], pos_hi[sl], vel_lo[sl], vel_hi[sl], acc_lo[sl],
+                    acc_hi[sl], jerk_lo[sl], jerk_hi[sl], cost[sl])))
+            iters = sum(s.iterations for s in sols)
+            bad = [s.status for s in sols if s.status is not QpStatus.SOLVED]
+            status = bad[0] if bad else QpStatus.SOLVED
+            if any(s.states is None for s in sols):
+                states = jerk = None
+            else:
+                states = np.concatenate([s.states for s in sols])  # type: ignore[misc]
+                jerk = np.concatenate([s.jerk for s in sols])  # type: ignore[misc]
+            qcost = sum(s.cost for s in sols)
+        t_go = kf * h if not beyond else k_term * h
+        pstatus = _QP_TO_PLAN[status]
+        if pstatus is not PlanStatus.SOLVED or states is None or jerk is None:
+            return _Candidate(t_go, pstatus, None, _INF, iters)
+        plan = self._build_plan(t_s, h, kf, vehicle, a0, jerk * (length / h ** 3), mode)
+        if plan is None or not self._validate(plan, pp, kf, beyond, mode, platform, v_target):
+            return _Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
+        objective = qcost * to_phys + cfg.w_a_1_s2 * t_go * t_go
+        return _Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
+
+    def _cost_diag(self, h: float, kf: int, beyond: bool, mode: PlannerMode) -> tuple[FloatArray, float]:
+        """Scaled diagonal weights (3, n_var) and the factor back to physical cost units."""
+        cfg, n = self.config, self.n
+        nv = 3 * (n + 1) + n
+        w = np.zeros((3, nv))
+        length2 = cfg.a_max_m_s2 * cfg.j_max_m_s3 * h ** 5
+        pos_idx = np.arange(0, 3 * (kf + 1), 3)
+        vel_idx = pos_idx + 1
+        jerk_idx = 3 * (n + 1) + np.arange(kf)
+        if mode is PlannerMode.SEARCHING:
+            w[:, pos_idx] = np.array(cfg.q_a_1_m2)[:, None]
+            if beyond:
+                w[:, 3 * kf] += cfg.fixed_terminal_weight
+                w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / (h * h)
+            return w, length2            # physical = scaled * L^2
+        w[:, pos_idx] = np.array(cfg.q_l_pos_1_m2)[:, None]
+        w[:, vel_idx] = np.array(cfg.q_l_vel_s2_m2)[:, None] / (h * h)
+        w[:, jerk_idx] = np.array(cfg.r_l_s6_m2)[:, None] / h ** 6
+        horiz = [ax for ax in range(3) if ax != cfg.up_axis]
+        for i, ax in enumerate(horiz):
+            w[ax, 3 * kf + 2] += cfg.w_l_s4_m2[i] / h ** 4
+        if beyond:
+            w[:, 3 * kf] += cfg.fixed_terminal_weight
+            w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / (h * h)
+        scale = float(np.max(w))
+        return w / scale, length2 * scale
+
+    def _build_plan(self, t_s: float, h: float, kf: int, vehicle: VehicleKinematics, a0: FloatArray,
+                    jerk_phys: FloatArray, mode: PlannerMode) -> Plan | None:
+        """Integrate the clipped QP jerk exactly from the true initial state (knots 0..kf)."""
+        cfg = self.config
+        j = np.clip(jerk_phys[:, :kf].T, -cfg.j_max_m_s3, cfg.j_max_m_s3)   # (kf, 3)
+        if not np.all(np.isfinite(j)):
+            return None
+        ad, bd = discretize(h)
+        x = np.empty((kf + 1, 3, 3))      # knot, component (p, v, a), axis
+        x[0] = np.stack([vehicle.position_m, vehicle.velocity_m_s, a0])
+        for k in range(kf):
+            x[k + 1] = ad @ x[k] + bd @ j[k][None, :]
+        try:
+            return Plan(t_s, h, x[:, 0, :], x[:, 1, :], x[:, 2, :], j, mode)
+        except PlanValidationError:
+            return None
+
+    def _validate(self, plan: Plan, pp: FloatArray, kf: int, beyond: bool, mode: PlannerMode,
+                  platform: PlatformPrediction, v_target: FloatArray) -> bool:
+        cfg = self.config
+        a_tol = cfg.a_max_m_s2 * (1.0 + 1e-6)
+        if np.any(np.abs(plan.acceleration_m_s2[1:]) > a_tol):
+            return False
+        if beyond:
+            return True
+        tol = cfg.terminal_tolerance_m
+        _, vp_end = platform.predict(plan.t_end_s)
+        if np.any(np.abs(plan.position_m[kf] - pp[kf]) > tol):
+            return False
+        if np.any(np.abs(plan.velocity_m_s[kf] - (vp_end + v_target)) > tol):
+            return False
+        up = cfg.up_axis
+        floor = np.full(kf - 1, platform.roof_height_m) if mode is PlannerMode.SEARCHING else pp[1:kf, up]
+        return bool(np.all(plan.position_m[1:kf, up] >= floor - tol))
+
+
+def _relative_state(vehicle: VehicleKinematics, platform: PlatformPrediction, t_s: float,
+                    a_max: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    pp, vp = platform.predict(t_s)
+    acc = np.clip(vehicle.acceleration_m_s2, -a_max, a_max) - platform.acceleration_m_s2
+    return vehicle.position_m - pp, vehicle.velocity_m_s - vp, acc
+
+
+def eq12_time_to_go(rel_pos_m: FloatArray, rel_vel_m_s: FloatArray, config: MpcConfig) -> float:
+    """Robust eq. 12: ``T = |P_r| / (V_r . e_r)``, s (``P_r``, ``V_r`` = vehicle minus platform).
+
+    A closing speed below ``min_closing_speed_m_s`` (receding platform, zero relative velocity) is
+    replaced by that speed; a distance below ``min_distance_m`` gives ``N h_min``. The result is
+    clamped to ``[N h_min, N h_max]``. Non-finite input gives NaN.
+    """
+    if not (np.all(np.isfinite(rel_pos_m)) and np.all(np.isfinite(rel_vel_m_s))):
+        return math.nan
+    dist = float(np.linalg.norm(rel_pos_m))
+    if dist < config.min_distance_m:
+        return config.t_go_min_s
+    closing = -float(np.dot(rel_vel_m_s, rel_pos_m)) / dist
+    t = dist / max(closing, config.min_closing_speed_m_s)
+    return min(max(t, config.t_go_min_s), config.t_go_max_s)
+
+
+class LandingPlanner:
+    """Variable-sampling-time landing MPC (h = T_A / N), see the module docstring.
+
+    Parameters
+    ----------
+    config : MpcConfig
+    """
+
+    def __init__(self, config: MpcConfig) -> None:
+        self.config = config
+        self._core = _PlannerCore(config, config.horizon_steps, velocity_rows_every_knot=False)
+        self._last_mode: PlannerMode | None = None
+        self._replans_since_search = 0
+
+    @property
+    def last_valid_plan(self) -> Plan | None:
+        """The most recent plan that passed validation (None before the first)."""
+        return self._core.last_valid_plan
+
+    def reset(self) -> None:
+        """Forget the last plan and the committed touchdown time."""
+        self._core.last_valid_plan = None
+        self._last_mode = None
+
+    def solve_at(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
+                 mode: PlannerMode, t_go_s: float) -> PlanResult:
+        """One QP at a given time-to-go (no T_A choice); updates ``last_valid_plan`` if solved.
+
+        Parameters
+        ----------
+        t_s : float
+            Absolute time of the current state, s.
+        vehicle, platform, mode
+            As in :meth:`plan`.
+        t_go_s : float
+            Time-to-go, s; h = t_go_s / N (no clamping to [h_min, h_max]).
+        """
+        t_start = time.perf_counter()
+        if not self._inputs_ok(t_s, vehicle, platform) or not (math.isfinite(t_go_s) and t_go_s > 0):
+            return self._fail(PlanStatus.INVALID_INPUT, t_start, 0, math.nan)
+        cand = self._core.solve(t_s, t_go_s / self.config.horizon_steps, self.config.horizon_steps,
+                                vehicle, platform, mode)
+        return self._finish(cand, t_start, searched=False, n_solves=1)
+
+    def plan(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
+             mode: PlannerMode) -> PlanResult:
+        """Replan from the current state (never raises on bad numbers: see ``PlanStatus``).
+
+        Parameters
+        ----------
+        t_s : float
+            Absolute time of ``vehicle``'s state, s.
+        vehicle : VehicleKinematics
+            Current vehicle position/velocity/acceleration, caller's frame.
+        platform : PlatformPrediction
+            Platform estimate and prediction.
+        mode : PlannerMode
+
+        Returns
+        -------
+        PlanResult
+        """
+        t_start = time.perf_counter()
+        cfg = self.config
+        if not self._inputs_ok(t_s, vehicle, platform):
+            return self._fail(PlanStatus.INVALID_INPUT, t_start, 0, math.nan)
+        last = self._core.last_valid_plan
+        tracked: float | None = None
+        if last is not None and self._last_mode is mode:
+            tracked = last.t_end_s - t_s
+            if tracked < cfg.t_go_min_s:
+                return PlanResult(PlanStatus.FINAL_APPROACH, last, time.perf_counter() - t_start, 0,
+                                  tracked, tracked / cfg.horizon_steps)
+        n_solves = 0
+        cand: _Candidate | None = None
+        due = tracked is None or self._replans_since_search + 1 >= cfg.search_every_n_replans
+        if tracked is not None and not due:
+            cand = self._core.solve(t_s, tracked / cfg.horizon_steps, cfg.horizon_steps, vehicle,
+                                    platform, mode)
+            n_solves = 1
+            if cand.status is PlanStatus.SOLVED:
+                self._replans_since_search += 1
+                return self._finish(cand, t_start, searched=False, n_solves=n_solves)
+        rel_p, rel_v, rel_a = _relative_state(vehicle, platform, t_s, cfg.a_max_m_s2)
+        v_target = np.zeros(3)
+        v_target[cfg.up_axis] = -cfg.touchdown_vertical_speed_m_s
+        try:
+            t_star = time_optimal_bound(rel_p, rel_v, rel_a, cfg.a_max_m_s2, cfg.j_max_m_s3, v_target)
+        except TimeOptimalError:
+            return self._fail(PlanStatus.SOLVER_ERROR, t_start, 0, math.nan)
+        t_lo = max(t_star, cfg.t_go_min_s)
+        if t_lo > cfg.t_go_max_s:
+            return self._fail(PlanStatus.INFEASIBLE, t_start, 0, t_star)
+        t12 = eq12_time_to_go(rel_p, rel_v, cfg)
+        t_hi = min(cfg.t_go_max_s, cfg.search_upper_factor * max(t12, t_lo))
+        keep: _Candidate | None = None
+        if tracked is not None and cand is None and t_lo <= tracked <= cfg.t_go_max_s:
+            keep = self._core.solve(t_s, tracked / cfg.horizon_steps, cfg.horizon_steps, vehicle,
+                                    platform, mode)
+            n_solves += 1
+            if keep.status is PlanStatus.SOLVED:
+                t_hi = min(t_hi, tracked)       # never lengthen a feasible committed touchdown
+            else:
+                keep = None
+        best, n_eval = self._golden(t_s, vehicle, platform, mode, t_lo, max(t_hi, t_lo))
+        n_solves += n_eval
+        if keep is not None and (best is None
+                                 or best.objective > keep.objective * (1.0 - cfg.search_hysteresis)):
+            best = keep
+        self._replans_since_search = 0
+        if best is None:
+            status = cand.status if cand is not None else PlanStatus.INFEASIBLE
+            return self._fail(status, t_start, 0, t_lo, searched=True, n_solves=n_solves)
+        return self._finish(best, t_start, searched=True, n_solves=n_solves)
+
+    # ------------------------------------------------------------------ helpers
+    def _golden(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
+                mode: PlannerMode, lo: float, hi: float) -> tuple[_Candidate | None, int]:
+        """Golden-section search of J(T) + W_A T^2 on [lo, hi]; infeasible T cost +inf."""
+        n_knots = self.config.horizon_steps
+        best: _Candidate | None = None
+        n_eval = 0
+
+        def f(t: float) -> float:
+            nonlocal best, n_eval
+            c = self._core.solve(t_s, t / n_knots, n_knots, vehicle, platform, mode)
+            n_eval += 1
+            if c.status is PlanStatus.SOLVED and (best is None or c.objective < best.objective):
+                best = c
+            return c.objective
+
+        a, b = lo, hi
+        if b - a < 1e-6:
+            f(a)
+            return best, n_eval
+        c, d = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
+        fc, fd = f(c), f(d)
+        while n_eval < self.config.search_evaluations:
+            # ties (both infeasible) move up: infeasibility lives at short T.
+            if fc < fd:
+                b, d, fd = d, c, fc
+                c = b - _GOLDEN * (b - a)
+                fc = f(c)
+            else:
+                a, c, fc = c, d, fd
+                d = a + _GOLDEN * (b - a)
+                fd = f(d)
+        if best is None:
+            f(hi)          # last resort: the longest admissible time-to-go
+        return best, n_eval
+
+    def _inputs_ok(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction) -> bool:
+        return bool(math.isfinite(t_s) and np.all(np.isfinite(vehicle.position_m))
+                    and np.all(np.isfinite(vehicle.velocity_m_s))
+                    and np.all(np.isfinite(vehicle.acceleration_m_s2)) and platform.is_finite())
+
+    def _finish(self, cand: _Candidate, t_start: float, searched: bool, n_solves: int) -> PlanResult:
+        n_knots = self.config.horizon_steps
+        if cand.status is PlanStatus.SOLVED and cand.plan is not None:
+            self._core.last_valid_plan = cand.plan
+            self._last_mode = cand.plan.mode
+            return PlanResult(PlanStatus.SOLVED, cand.plan, time.perf_counter() - t_start, cand.iterations,
+                              cand.t_go_s, cand.t_go_s / n_knots, searched, n_solves)
+        return self._fail(cand.status, t_start, cand.iterations, cand.t_go_s, searched, n_solves)
+
+    def _fail(self, status: PlanStatus, t_start: float, iterations: int, t_go: float,
+              searched: bool = False, n_solves: int = 0) -> PlanResult:
+        h = t_go / self.config.horizon_steps if math.isfinite(t_go) else math.nan
+        return PlanResult(status, self._core.last_valid_plan, time.perf_counter() - t_start, iterations,
+                          t_go, h, searched, n_solves)
+
+
+class FixedStepPlanner:
+    """Baseline: the same core with a constant sampling time (see the module docstring).
+
+    Parameters
+    ----------
+    config : MpcConfig
+        Limits, weights, OSQP settings (``horizon_steps`` is ignored).
+    h_s : float
+        Fixed sampling time, s, > 0.
+    n_knots : int
+        Number of intervals; the horizon covers ``n_knots * h_s``.
+    """
+
+    def __init__(self, config: MpcConfig, h_s: float, n_knots: int) -> None:
+        if not (math.isfinite(h_s) and h_s > 0 and n_knots >= 2):
+            raise MpcConfigError("FixedStepPlanner: h_s > 0 and n_knots >= 2 required")
+        self.config = config
+        self.h_s = float(h_s)
+        self.n_knots = int(n_knots)
+        self._core = _PlannerCore(config, self.n_knots, velocity_rows_every_knot=True)
+        self._t_end: float | None = None
+
+    @property
+    def last_valid_plan(self) -> Plan | None:
+        """The most recent validated plan."""
+        return self._core.last_valid_plan
+
+    def plan(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
+             mode: PlannerMode, t_go_s: float | None = None) -> PlanResult:
+        """Replan with fixed h. ``t_go_s`` overrides the committed touchdown time.
+
+        Without ``t_go_s`` the first call commits to ``t_end = t + max(T_12, ruckig T*)`` and later
+        calls use ``t_end - t``.
+        """
+        t_start = time.perf_counter()
+        cfg = self.config
+        ok = (math.isfinite(t_s) and np.all(np.isfinite(vehicle.position_m))
+              and np.all(np.isfinite(vehicle.velocity_m_s))
+              and np.all(np.isfinite(vehicle.acceleration_m_s2)) and platform.is_finite())
+        last = self._core.last_valid_plan
+        if not ok:
+            return PlanResult(PlanStatus.INVALID_INPUT, last, time.perf_counter() - t_start, 0, math.nan, self.h_s)
+        if t_go_s is None:
+            if self._t_end is None:
+                rel_p, rel_v, rel_a = _relative_state(vehicle, platform, t_s, cfg.a_max_m_s2)
+                try:
+                    t_star = time_optimal_bound(rel_p, rel_v, rel_a, cfg.a_max_m_s2, cfg.j_max_m_s3)
+                except TimeOptimalError:
+                    return PlanResult(PlanStatus.SOLVER_ERROR, last, time.perf_counter() - t_start, 0,
+                                      math.nan, self.h_s)
+                self._t_end = t_s + max(eq12_time_to_go(rel_p, rel_v, cfg), t_star)
+            t_go_s = self._t_end - t_s
+        k_term = int(math.ceil(t_go_s / self.h_s - 1e-9))
+        if k_term < 1:
+            return PlanResult(PlanStatus.FINAL_APPROACH, last, time.perf_counter() - t_start, 0, t_go_s, self.h_s)
+        cand = self._core.solve(t_s, self.h_s, k_term, vehicle, platform, mode)
+        if cand.status is PlanStatus.SOLVED and cand.plan is not None:
+            self._core.last_valid_plan = cand.plan
+            return PlanResult(PlanStatus.SOLVED, cand.plan, time.perf_counter() - t_start, cand.iterations,
+                              t_go_s, self.h_s, False, 1)
+        return PlanResult(cand.status, last, time.perf_counter() - t_start, cand.iterations, t_go_s,
+                          self.h_s, False, 1)

@@ -1,0 +1,312 @@
+"""Sparse OSQP core of the landing MPC, built once, updated per replan (paper eq. 14).
+
+Variables (per axis, step-normalised and length-scaled, see :mod:`companion.mpc.planner`)::
+
+    z = [x~_0, ..., x~_N, u~_0, ..., u~_{N-1}],   x~_k = [e~_p, e~_v, a~]_k,   n = 3 (N+1) + N
+
+where ``e`` is the vehicle state relative to a reference trajectory (the platform prediction) and
+``a~``/``u~`` are the vehicle's own acceleration and jerk. Rows (per axis, in this order)::
+
+    init   3      x~_0                           = x~_init          (equality)
+    dyn    3N     x~_{k+1} - Ad x~_k - Bd u~_k   = d~_k             (equality, defects d~)
+    pos    N      e~_p(k),      k = 1..N         in [pos_lo, pos_hi] (floor / terminal equality)
+    vel    Nv     e~_v(k)                        in [vel_lo, vel_hi] (Nv = 1: k = N only; Nv = N: k = 1..N)
+    acc    N      a~(k),        k = 1..N         in [acc_lo, acc_hi]
+    jerk   N      u~(k),        k = 0..N-1       in [jerk_lo, jerk_hi]
+
+``Ad, Bd`` are the h-free step-normalised ZOH matrices, so the matrix ``A`` is constant; every
+replan only changes ``l``/``u`` and (if the cost weights depend on h) the diagonal of ``P`` through
+``update(Px=...)`` on the fixed sparsity pattern. ``n_axes`` identical blocks may be stacked into
+one QP (block diagonal); the planner measures and picks the faster layout.
+
+The cost is ``sum_i w_i z_i^2`` (``P = 2 diag(w)``, ``q = 0``): every objective of the paper
+(eq. 11, 13) is diagonal once the references are folded into the relative variables.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+from numpy.typing import NDArray
+from scipy import sparse
+
+from companion.mpc.discretize import step_normalised_matrices
+
+FloatArray = NDArray[np.float64]
+
+
+class QpStatus(enum.Enum):
+    """OSQP's outcome, mapped from ``info.status_val``."""
+
+    SOLVED = "solved"
+    SOLVED_INACCURATE = "solved_inaccurate"
+    MAX_ITER = "max_iter_reached"
+    PRIMAL_INFEASIBLE = "primal_infeasible"
+    DUAL_INFEASIBLE = "dual_infeasible"
+    TIME_LIMIT = "time_limit_reached"
+    NON_CONVEX = "non_convex"
+    UNSOLVED = "unsolved"
+    ERROR = "error"
+
+
+# osqp 0.6.x status_val codes (osqp/include/constants.h).
+_OSQP_STATUS: dict[int, QpStatus] = {
+    1: QpStatus.SOLVED,
+    2: QpStatus.SOLVED_INACCURATE,
+    -2: QpStatus.MAX_ITER,
+    -3: QpStatus.PRIMAL_INFEASIBLE,
+    3: QpStatus.PRIMAL_INFEASIBLE,     # primal infeasible, inaccurate
+    -4: QpStatus.DUAL_INFEASIBLE,
+    4: QpStatus.DUAL_INFEASIBLE,       # dual infeasible, inaccurate
+    -5: QpStatus.ERROR,                # interrupted
+    -6: QpStatus.TIME_LIMIT,
+    -7: QpStatus.NON_CONVEX,
+    -10: QpStatus.UNSOLVED,
+}
+
+
+def map_osqp_status(status_val: int) -> QpStatus:
+    """Map OSQP's integer ``status_val`` to :class:`QpStatus` (unknown codes -> ``ERROR``)."""
+    return _OSQP_STATUS.get(int(status_val), QpStatus.ERROR)
+
+
+@dataclass(frozen=True)
+class OsqpSettings:
+    """OSQP settings used by every planner instance.
+
+    Attributes
+    ----------
+    eps_abs, eps_rel : float
+        Absolute / relative termination tolerances (scaled QP units), in (0, 1e-2].
+    max_iter : int
+        ADMM iteration cap, >= 10.
+    polish : bool
+        Solution polishing (active-set refinement; makes active bounds and equalities exact).
+    rho, sigma, alpha : float
+        ADMM step, regularisation and relaxation parameters.
+    adaptive_rho : bool
+        Let OSQP adapt rho.
+    scaling : int
+        Ruiz equilibration iterations, 0..100.
+    check_termination : int
+        Check the termination criteria every this many iterations.
+    warm_start : bool
+        Start each solve from the previous solution.
+    polish_refine_iter : int
+        Iterative-refinement steps of the polish.
+    """
+
+    eps_abs: float = 1e-6
+    eps_rel: float = 1e-6
+    max_iter: int = 4000
+    polish: bool = True
+    rho: float = 0.1
+    sigma: float = 1e-6
+    alpha: float = 1.6
+    adaptive_rho: bool = True
+    scaling: int = 10
+    check_termination: int = 10
+    warm_start: bool = True
+    polish_refine_iter: int = 3
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.eps_abs <= 1e-2 and 0.0 < self.eps_rel <= 1e-2):
+            raise ValueError("OSQP eps_abs/eps_rel must be in (0, 1e-2]")
+        if self.max_iter < 10 or not (0 <= self.scaling <= 100) or self.check_termination < 1:
+            raise ValueError("OSQP max_iter >= 10, 0 <= scaling <= 100, check_termination >= 1")
+        if not (self.rho > 0 and self.sigma > 0 and 0 < self.alpha < 2):
+            raise ValueError("OSQP rho, sigma > 0 and 0 < alpha < 2")
+
+
+@dataclass(frozen=True)
+class QpBounds:
+    """Per-solve data of a :class:`LandingQp` (scaled units), leading axis = stacked axis.
+
+    Attributes
+    ----------
+    x0 : ndarray, shape (n_axes, 3)
+        Initial scaled state.
+    defects : ndarray, shape (n_axes, N, 3)
+        Right-hand side ``d~_k`` of the dynamics rows.
+    pos_lo, pos_hi : ndarray, shape (n_axes, N)
+        Bounds of ``e~_p(k)``, k = 1..N.
+    vel_lo, vel_hi : ndarray, shape (n_axes, Nv)
+        Bounds of the velocity rows.
+    acc_lo, acc_hi : ndarray, shape (n_axes, N)
+        Bounds of ``a~(k)``, k = 1..N.
+    jerk_lo, jerk_hi : ndarray, shape (n_axes, N)
+        Bounds of ``u~(k)``, k = 0..N-1.
+    cost_diag : ndarray, shape (n_axes, n)
+        Diagonal cost weights ``w`` (cost = sum w z^2).
+    """
+
+    x0: FloatArray
+    defects: FloatArray
+    pos_lo: FloatArray
+    pos_hi: FloatArray
+    vel_lo: FloatArray
+    vel_hi: FloatArray
+    acc_lo: FloatArray
+    acc_hi: FloatArray
+    jerk_lo: FloatArray
+    jerk_hi: FloatArray
+    cost_diag: FloatArray
+
+
+@dataclass(frozen=True)
+class QpSolution:
+    """Result of one :meth:`LandingQp.solve`.
+
+    Attributes
+    ----------
+    status : QpStatus
+    states : ndarray, shape (n_axes, N+1, 3) or None
+        Scaled ``[e~_p, e~_v, a~]`` knots (None unless a primal solution exists).
+    jerk : ndarray, shape (n_axes, N) or None
+        Scaled jerk ``u~``.
+    cost : float
+        ``sum w z^2`` at the solution (scaled units), ``inf`` without a solution.
+    iterations : int
+        ADMM iterations.
+    solve_time_s : float
+        Wall time of update + solve, s.
+    """
+
+    status: QpStatus
+    states: FloatArray | None
+    jerk: FloatArray | None
+    cost: float
+    iterations: int
+    solve_time_s: float
+
+
+class LandingQp:
+    """One OSQP instance for ``n_axes`` stacked identical axis blocks, built once.
+
+    Parameters
+    ----------
+    n_knots : int
+        Horizon N (intervals), >= 2.
+    n_axes : int
+        Number of stacked axis blocks (1 or 3 in practice).
+    velocity_rows_every_knot : bool
+        ``False``: one terminal velocity row (k = N); ``True``: a velocity row at every knot
+        k = 1..N (the fixed-step planner moves its terminal knot).
+    settings : OsqpSettings
+    """
+
+    def __init__(self, n_knots: int, n_axes: int, velocity_rows_every_knot: bool,
+                 settings: OsqpSettings) -> None:
+        if n_knots < 2 or n_axes < 1:
+            raise ValueError("n_knots >= 2 and n_axes >= 1 required")
+        self.n_knots = n = int(n_knots)
+        self.n_axes = int(n_axes)
+        self.n_vel = n if velocity_rows_every_knot else 1
+        self.n_var = 3 * (n + 1) + n
+        self.n_con = 3 + 3 * n + n + self.n_vel + n + n
+        self.settings = settings
+        self._last_px: FloatArray | None = None
+        a_axis = self._axis_constraint_matrix()
+        a_mat = sparse.block_diag([a_axis] * self.n_axes, format="csc")
+        nv_tot = self.n_var * self.n_axes
+        diag = np.ones(nv_tot)
+        p_mat = sparse.csc_matrix((diag, np.arange(nv_tot), np.arange(nv_tot + 1)), shape=(nv_tot, nv_tot))
+        m_tot = self.n_con * self.n_axes
+        self._solver = osqp.OSQP()
+        self._solver.setup(P=p_mat, q=np.zeros(nv_tot), A=a_mat, l=np.zeros(m_tot), u=np.zeros(m_tot),
+                           verbose=False, eps_abs=settings.eps_abs, eps_rel=settings.eps_rel,
+                           max_iter=settings.max_iter, polish=settings.polish, rho=settings.rho,
+                           sigma=settings.sigma, alpha=settings.alpha, adaptive_rho=settings.adaptive_rho,
+                           scaling=settings.scaling, check_termination=settings.check_termination,
+                           warm_start=settings.warm_start, polish_refine_iter=settings.polish_refine_iter)
+        self._last_px = 2.0 * diag
+
+    # --- index helpers (per axis block) -------------------------------------------------------
+    def state_index(self, k: int, c: int) -> int:
+        """Variable index of component ``c`` (0 pos, 1 vel, 2 acc) of knot ``k`` in one block."""
+        return 3 * k + c
+
+    def jerk_index(self, k: int) -> int:
+        """Variable index of the jerk of interval ``k`` in one block."""
+        return 3 * (self.n_knots + 1) + k
+
+    def _axis_constraint_matrix(self) -> sparse.csc_matrix:
+        n = self.n_knots
+        ad, bd = step_normalised_matrices()
+        rows: list[int] = []
+        cols: list[int] = []
+        vals: list[float] = []
+
+        def put(r: int, c: int, v: float) -> None:
+            rows.append(r)
+            cols.append(c)
+            vals.append(v)
+
+        r = 0
+        for c in range(3):
+            put(r + c, self.state_index(0, c), 1.0)
+        r += 3
+        for k in range(n):
+            for i in range(3):
+                put(r + i, self.state_index(k + 1, i), 1.0)
+                for c in range(3):
+                    if ad[i, c] != 0.0:
+                        put(r + i, self.state_index(k, c), -ad[i, c])
+                put(r + i, self.jerk_index(k), -bd[i, 0])
+            r += 3
+        for k in range(1, n + 1):
+            put(r, self.state_index(k, 0), 1.0)
+            r += 1
+        vel_knots = range(1, n + 1) if self.n_vel == n else [n]
+        for k in vel_knots:
+            put(r, self.state_index(k, 1), 1.0)
+            r += 1
+        for k in range(1, n + 1):
+            put(r, self.state_index(k, 2), 1.0)
+            r += 1
+        for k in range(n):
+            put(r, self.jerk_index(k), 1.0)
+            r += 1
+        assert r == self.n_con
+        return sparse.csc_matrix((vals, (rows, cols)), shape=(self.n_con, self.n_var))
+
+    def solve(self, b: QpBounds) -> QpSolution:
+        """Update ``l``/``u`` (and ``Px`` if the weights changed), warm-solve, unpack.
+
+        Parameters
+        ----------
+        b : QpBounds
+            Per-solve data; shapes as documented there.
+
+        Returns
+        -------
+        QpSolution
+        """
+        t_start = time.perf_counter()
+        na, n = self.n_axes, self.n_knots
+        eq = np.concatenate([b.x0.reshape(na, 3), b.defects.reshape(na, 3 * n)], axis=1)
+        lo = np.concatenate([eq, b.pos_lo, b.vel_lo, b.acc_lo, b.jerk_lo], axis=1).ravel()
+        hi = np.concatenate([eq, b.pos_hi, b.vel_hi, b.acc_hi, b.jerk_hi], axis=1).ravel()
+        px = 2.0 * b.cost_diag.ravel()
+        if self._last_px is None or not np.array_equal(px, self._last_px):
+            self._solver.update(Px=px, l=lo, u=hi)
+            self._last_px = px.copy()
+        else:
+            self._solver.update(l=lo, u=hi)
+        res = self._solver.solve()
+        elapsed = time.perf_counter() - t_start
+        status = map_osqp_status(res.info.status_val)
+        iters = int(res.info.iter)
+        x = res.x
+        if status not in (QpStatus.SOLVED, QpStatus.SOLVED_INACCURATE, QpStatus.MAX_ITER) \
+                or x is None or not np.all(np.isfinite(x)):
+            return QpSolution(status, None, None, float("inf"), iters, elapsed)
+        z = np.asarray(x, dtype=float).reshape(na, self.n_var)
+        states = z[:, : 3 * (n + 1)].reshape(na, n + 1, 3).copy()
+        jerk = z[:, 3 * (n + 1):].copy()
+        cost = float(np.sum(b.cost_diag * z * z))
+        return QpSolution(status, states, jerk, cost, iters, elapsed)

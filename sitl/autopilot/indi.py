@@ -1,0 +1,368 @@
+"""Cascaded INDI (paper §4.4, eq. 16-18; Smeur et al. 2018), plain floats for the 1 kHz loop.
+
+Outer loop (eq. 16-17), at ``outer_rate_hz`` (200 Hz by default)::
+
+    vel_sp = V_d + INDI_POS_KP (P_d - P)            (PX4-style P on position, V_d feed-forward)
+    v_t    = a_ff + INDI_VEL_KP (vel_sp - V)         (= a_ff + K_p (P_d - P) + K_d (V_d - V))
+    u_t    = u_f + G1^-1(Theta_f, T_f) clip(v_t - Pdd_f)
+
+with ``u = [phi, theta, T]`` (ZYX roll and pitch, collective thrust in N), ``Pdd_f`` the NED
+accelerometer (+ gravity) and ``u_f`` passed through the *same* 2nd-order Butterworth at the IMU
+rate (delay matching). By default ``u_f`` is the filtered *measured* attitude and the thrust of the
+actuator model (Smeur's choice; ``uf_source="command"`` filters the previous command instead).
+G1 = d a / d[phi, theta, T] of ``a = g e_z - (T/m) R(phi, theta, psi) e_z`` (includes 1/m).
+
+Inner loop (eq. 18), at the IMU rate::
+
+    rate_sp = INDI_ATT_KP * 2 vec(q^-1 q_d)    (yaw: INDI_YAW_KP)
+    v_r     = INDI_RATE_KP (rate_sp - Omega)   (yaw: INDI_YAW_RATE_KP)
+    u_r     = w_f + G2^-1(w_f) [I (v_r - dOmega_f) ; T_d - T_f]
+
+where ``w_f`` is the rotor command through the first-order actuator model and the same Butterworth
+as the gyro, ``dOmega_f`` the finite difference of the filtered gyro, and
+``G2 = A diag(2 w_f)`` the linearisation of ``[T, M] = A w^2`` (``A = mixer_matrix``; the inertia is
+applied on the left). Yaw is desaturated first when a rotor would saturate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from companion.frames import Quat, Vec3, euler_to_quat, quat_to_euler
+from sitl.autopilot.filters import Butterworth2, FirstOrderLag
+from sitl.types import (
+    GRAVITY_M_S2,
+    AttitudeThrustSetpoint,
+    EstimatedState,
+    QuadrotorParams,
+    TrajectorySetpoint,
+)
+
+
+@dataclass(frozen=True, slots=True)
+class IndiGains:
+    """INDI tuning; each field is one PX4-style parameter (name, unit, allowed range).
+
+    pos_kp        INDI_POS_KP    1/s    [0, 10]    position error -> velocity setpoint.
+    vel_kp        INDI_VEL_KP    1/s    [0, 20]    velocity error -> virtual acceleration v_t.
+    att_kp        INDI_ATT_KP    1/s    [0, 30]    roll/pitch attitude error (rad) -> rate setpoint.
+    rate_kp       INDI_RATE_KP   1/s    [0, 100]   roll/pitch rate error -> virtual angular accel v_r.
+    filt_hz       INDI_FILT_HZ   Hz     [0.5, 100] Butterworth cutoff, gyro and actuator model.
+    tilt_max_deg  INDI_TILT_MAX  deg    [5, 60]    maximum tilt of the attitude setpoint.
+    yaw_kp        INDI_YAW_KP    1/s    [0, 20]    yaw attitude error -> yaw rate setpoint.
+    yaw_rate_kp   INDI_YAWR_KP   1/s    [0, 50]    yaw rate error -> virtual yaw accel.
+    acc_filt_hz   INDI_AFILT_HZ  Hz     [0.5, 100] Butterworth cutoff, NED accel and u_f (outer loop).
+    acc_err_xy    INDI_AERR_XY   m/s^2  [0.5, 20]  clip of the horizontal acceleration error.
+    acc_err_z     INDI_AERR_Z    m/s^2  [0.5, 20]  clip of the vertical acceleration error.
+    rate_max_dps  INDI_RATE_MAX  deg/s  [10, 720]  limit of the roll/pitch/yaw rate setpoint.
+    """
+
+    pos_kp: float = 1.2
+    vel_kp: float = 3.0
+    att_kp: float = 6.0
+    rate_kp: float = 25.0
+    filt_hz: float = 10.0
+    tilt_max_deg: float = 35.0
+    yaw_kp: float = 3.0
+    yaw_rate_kp: float = 12.0
+    acc_filt_hz: float = 10.0
+    acc_err_xy: float = 6.0
+    acc_err_z: float = 9.0
+    rate_max_dps: float = 220.0
+
+
+#: PX4 parameter name -> IndiGains field, for the MAVLink parameter protocol.
+INDI_PARAM_FIELDS: dict[str, str] = {
+    "INDI_POS_KP": "pos_kp", "INDI_VEL_KP": "vel_kp", "INDI_ATT_KP": "att_kp",
+    "INDI_RATE_KP": "rate_kp", "INDI_FILT_HZ": "filt_hz", "INDI_TILT_MAX": "tilt_max_deg",
+    "INDI_YAW_KP": "yaw_kp", "INDI_YAWR_KP": "yaw_rate_kp", "INDI_AFILT_HZ": "acc_filt_hz",
+    "INDI_AERR_XY": "acc_err_xy", "INDI_AERR_Z": "acc_err_z", "INDI_RATE_MAX": "rate_max_dps",
+}
+#: PX4 parameter name -> (min, max) allowed.
+INDI_PARAM_RANGES: dict[str, tuple[float, float]] = {
+    "INDI_POS_KP": (0.0, 10.0), "INDI_VEL_KP": (0.0, 20.0), "INDI_ATT_KP": (0.0, 30.0),
+    "INDI_RATE_KP": (0.0, 100.0), "INDI_FILT_HZ": (0.5, 100.0), "INDI_TILT_MAX": (5.0, 60.0),
+    "INDI_YAW_KP": (0.0, 20.0), "INDI_YAWR_KP": (0.0, 50.0), "INDI_AFILT_HZ": (0.5, 100.0),
+    "INDI_AERR_XY": (0.5, 20.0), "INDI_AERR_Z": (0.5, 20.0), "INDI_RATE_MAX": (10.0, 720.0),
+}
+assert set(INDI_PARAM_FIELDS.values()) == {f.name for f in fields(IndiGains)}
+
+
+def validate_gains(gains: IndiGains) -> None:
+    """Raise ValueError naming the PX4 parameter when a gain is outside its range."""
+    for name, attr in INDI_PARAM_FIELDS.items():
+        lo, hi = INDI_PARAM_RANGES[name]
+        v = getattr(gains, attr)
+        if not (lo <= v <= hi) or not math.isfinite(v):
+            raise ValueError(f"{name} = {v} outside [{lo}, {hi}]")
+
+
+# ---------------------------------------------------------------------------- shared helpers
+def _axis_velocity_sp(p_d: float, v_d: float, p: float, kp: float) -> float:
+    """Velocity setpoint of one axis; NaN when neither position nor velocity is set."""
+    if p_d == p_d:            # finite (not NaN)
+        return (v_d if v_d == v_d else 0.0) + kp * (p_d - p)
+    return v_d
+
+
+def desired_acceleration_ned(sp: TrajectorySetpoint, est: EstimatedState, pos_kp: float,
+                             vel_kp: float) -> Vec3:
+    """Virtual acceleration v_t (NED, m/s^2) of eq. 17 from a PX4 trajectory setpoint.
+
+    Per axis: position set -> position + velocity feed-forward control; velocity only -> velocity
+    control; neither -> acceleration feed-forward only, or braking (velocity 0) if that is NaN too.
+    """
+    out = [0.0, 0.0, 0.0]
+    pd_, vd_, ad_ = sp.position_ned_m, sp.velocity_ned_m_s, sp.acceleration_ned_m_s2
+    p, v = est.position_ned_m, est.velocity_ned_m_s
+    for i in range(3):
+        a_ff = ad_[i]
+        vs = _axis_velocity_sp(pd_[i], vd_[i], p[i], pos_kp)
+        if vs == vs:
+            out[i] = (a_ff if a_ff == a_ff else 0.0) + vel_kp * (vs - v[i])
+        elif a_ff == a_ff:
+            out[i] = a_ff
+        else:
+            out[i] = -vel_kp * v[i]
+    return out[0], out[1], out[2]
+
+
+def attitude_error_frd(q: Quat, q_d: Quat) -> Vec3:
+    """Rotation vector (rad, body FRD, small-angle 2 vec(q^-1 q_d)) from q to q_d."""
+    w, x, y, z = q
+    dw, dx, dy, dz = q_d
+    # q^-1 (x) q_d
+    ew = w * dw + x * dx + y * dy + z * dz
+    ex = w * dx - x * dw - y * dz + z * dy
+    ey = w * dy + x * dz - y * dw - z * dx
+    ez = w * dz - x * dy + y * dx - z * dw
+    s = 2.0 if ew >= 0.0 else -2.0
+    return ex * s, ey * s, ez * s
+
+
+def solve3(m: list[list[float]], b: Vec3) -> Vec3:
+    """Solve the 3x3 system m x = b by Cramer's rule (raises ZeroDivisionError if singular)."""
+    (a, b_, c), (d, e, f), (g, h, i) = m
+    co0 = e * i - f * h
+    co1 = f * g - d * i
+    co2 = d * h - e * g
+    det = a * co0 + b_ * co1 + c * co2
+    inv = 1.0 / det
+    r0, r1, r2 = b
+    x0 = (r0 * co0 + r1 * (c * h - b_ * i) + r2 * (b_ * f - c * e)) * inv
+    x1 = (r0 * co1 + r1 * (a * i - c * g) + r2 * (c * d - a * f)) * inv
+    x2 = (r0 * co2 + r1 * (b_ * g - a * h) + r2 * (a * e - b_ * d)) * inv
+    return x0, x1, x2
+
+
+def limit_tilt(roll: float, pitch: float, tilt_max_rad: float) -> tuple[float, float]:
+    """Scale roll and pitch so that the tilt angle acos(cos r cos p) stays <= tilt_max_rad."""
+    c = math.cos(roll) * math.cos(pitch)
+    if c >= math.cos(tilt_max_rad):
+        return roll, pitch
+    tilt = math.acos(max(-1.0, min(1.0, c)))
+    k = tilt_max_rad / tilt
+    return roll * k, pitch * k
+
+
+def inverse_mixer(params: QuadrotorParams) -> list[list[float]]:
+    """A^-1 for the '+' layout: [w0^2..w3^2] = A^-1 [T, Mx, My, Mz] (closed form of mixer_matrix)."""
+    kf, km, lk = params.thrust_coeff_n_s2, params.drag_torque_coeff_nm_s2, \
+        params.arm_length_m * params.thrust_coeff_n_s2
+    t, r, y = 1.0 / (4.0 * kf), 1.0 / (2.0 * lk), 1.0 / (4.0 * km)
+    return [[t, 0.0, r, y],
+            [t, -r, 0.0, -y],
+            [t, 0.0, -r, y],
+            [t, r, 0.0, -y]]
+
+
+def allocate_increment(base: tuple[float, ...], d_w: list[float], d_w_yaw: list[float], w_min: float,
+                       w_max: float) -> tuple[float, float, float, float]:
+    """base + d_w + s d_w_yaw, with the largest s in [0, 1] keeping all rotors in range, clamped."""
+    s = 1.0
+    for i in range(4):
+        u = base[i] + d_w[i]
+        y = d_w_yaw[i]
+        if y > 0.0 and u + y > w_max:
+            s = min(s, max(0.0, (w_max - u) / y))
+        elif y < 0.0 and u + y < w_min:
+            s = min(s, max(0.0, (w_min - u) / y))
+    out = [0.0, 0.0, 0.0, 0.0]
+    for i in range(4):
+        u = base[i] + d_w[i] + s * d_w_yaw[i]
+        out[i] = w_min if u < w_min else (w_max if u > w_max else u)
+    return out[0], out[1], out[2], out[3]
+
+
+# ---------------------------------------------------------------------------- outer loop
+class IndiOuterLoop:
+    """Eq. 16-17: virtual acceleration -> [roll, pitch, thrust] increment around the filtered state.
+
+    ``sample`` runs at the IMU rate (``imu_rate_hz``) and feeds the delay-matched filters;
+    ``update`` runs at the outer-loop rate and returns the attitude/thrust setpoint.
+    """
+
+    def __init__(self, params: QuadrotorParams, gains: IndiGains, imu_rate_hz: float = 1000.0,
+                 uf_source: str = "measured") -> None:
+        if uf_source not in ("measured", "command"):
+            raise ValueError(f"uf_source must be 'measured' or 'command', got {uf_source!r}")
+        self.params = params
+        self.imu_rate_hz = float(imu_rate_hz)
+        self.uf_source = uf_source
+        self.gains = gains
+        self._acc_f = Butterworth2(gains.acc_filt_hz, imu_rate_hz, 3)
+        self._u_f = Butterworth2(gains.acc_filt_hz, imu_rate_hz, 3)
+        self.reset()
+
+    def set_gains(self, gains: IndiGains) -> None:
+        validate_gains(gains)
+        if gains.acc_filt_hz != self.gains.acc_filt_hz:
+            acc, uf = self._acc_f.output, self._u_f.output
+            self._acc_f = Butterworth2(gains.acc_filt_hz, self.imu_rate_hz, 3, acc)
+            self._u_f = Butterworth2(gains.acc_filt_hz, self.imu_rate_hz, 3, uf)
+        self.gains = gains
+
+    def reset(self, roll_rad: float = 0.0, pitch_rad: float = 0.0, thrust_n: float | None = None,
+              acceleration_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)) -> None:
+        t = self.params.mass_kg * GRAVITY_M_S2 if thrust_n is None else float(thrust_n)
+        self._acc_f.reset(acceleration_ned_m_s2)
+        self._u_f.reset((roll_rad, pitch_rad, t))
+        self._cmd = (roll_rad, pitch_rad, t)
+        self._yaw_hold: float | None = None
+        self.last_setpoint: AttitudeThrustSetpoint | None = None
+
+    def sample(self, acceleration_ned_m_s2: Vec3, roll_rad: float, pitch_rad: float,
+               actuator_thrust_n: float) -> None:
+        """Feed one IMU-rate sample of the measured NED acceleration (a, not a - g) and of u."""
+        a = acceleration_ned_m_s2
+        self._acc_f.update3(a[0], a[1], a[2])
+        if self.uf_source == "measured":
+            self._u_f.update3(roll_rad, pitch_rad, actuator_thrust_n)
+        else:
+            c = self._cmd
+            self._u_f.update3(c[0], c[1], c[2])
+
+    def update(self, est: EstimatedState, sp: TrajectorySetpoint) -> AttitudeThrustSetpoint:
+        """One outer-loop step: returns the attitude (quaternion) and thrust (N) setpoint."""
+        g = self.gains
+        p = self.params
+        roll, pitch, yaw = quat_to_euler(est.attitude_q)
+        vx, vy, vz = desired_acceleration_ned(sp, est, g.pos_kp, g.vel_kp)
+        afx, afy, afz = self._acc_f.output
+        ex, ey, ez = vx - afx, vy - afy, vz - afz
+        lxy, lz = g.acc_err_xy, g.acc_err_z
+        ex = lxy if ex > lxy else (-lxy if ex < -lxy else ex)
+        ey = lxy if ey > lxy else (-lxy if ey < -lxy else ey)
+        ez = lz if ez > lz else (-lz if ez < -lz else ez)
+        uf_r, uf_p, uf_t = self._u_f.output
+        # G1 around the filtered attitude (measured yaw) and thrust
+        t0 = max(uf_t, 0.1 * p.mass_kg * GRAVITY_M_S2)
+        k = -t0 / p.mass_kg
+        sr, cr = math.sin(uf_r), math.cos(uf_r)
+        sp_, cp = math.sin(uf_p), math.cos(uf_p)
+        sy, cy = math.sin(yaw), math.cos(yaw)
+        re3 = (cr * sp_ * cy + sr * sy, cr * sp_ * sy - sr * cy, cr * cp)
+        dphi = (-sr * sp_ * cy + cr * sy, -sr * sp_ * sy - cr * cy, -sr * cp)
+        dth = (cr * cp * cy, cr * cp * sy, -cr * sp_)
+        im = -1.0 / p.mass_kg
+        g1 = [[k * dphi[0], k * dth[0], im * re3[0]],
+              [k * dphi[1], k * dth[1], im * re3[1]],
+              [k * dphi[2], k * dth[2], im * re3[2]]]
+        du_r, du_p, du_t = solve3(g1, (ex, ey, ez))
+        tilt_max = math.radians(g.tilt_max_deg)
+        r_d, p_d = limit_tilt(uf_r + du_r, uf_p + du_p, tilt_max)
+        kf = p.thrust_coeff_n_s2
+        t_min = 4.0 * kf * p.rotor_speed_min_rad_s ** 2
+        t_max = 0.9 * 4.0 * kf * p.rotor_speed_max_rad_s ** 2
+        t_d = uf_t + du_t
+        t_d = t_min if t_d < t_min else (t_max if t_d > t_max else t_d)
+        self._cmd = (r_d, p_d, t_d)
+        yaw_d = sp.yaw_rad
+        if yaw_d != yaw_d:
+            if self._yaw_hold is None:
+                self._yaw_hold = yaw
+            yaw_d = self._yaw_hold
+        else:
+            self._yaw_hold = None
+        out = AttitudeThrustSetpoint(euler_to_quat(r_d, p_d, yaw_d), t_d)
+        self.last_setpoint = out
+        return out
+
+
+# ---------------------------------------------------------------------------- inner loop
+class IndiInnerLoop:
+    """Eq. 18: attitude PD -> virtual angular acceleration -> rotor-speed increment, at ``rate_hz``."""
+
+    def __init__(self, params: QuadrotorParams, gains: IndiGains, rate_hz: float = 1000.0) -> None:
+        self.params = params
+        self.rate_hz = float(rate_hz)
+        self.gains = gains
+        self._ainv = inverse_mixer(params)
+        self._act = FirstOrderLag(params.motor_time_constant_s, 1.0 / rate_hz, 4)
+        self._w_f = Butterworth2(gains.filt_hz, rate_hz, 4)
+        self._gyro_f = Butterworth2(gains.filt_hz, rate_hz, 3)
+        self.reset()
+
+    def set_gains(self, gains: IndiGains) -> None:
+        validate_gains(gains)
+        if gains.filt_hz != self.gains.filt_hz:
+            self._w_f = Butterworth2(gains.filt_hz, self.rate_hz, 4, self._w_f.output)
+            self._gyro_f = Butterworth2(gains.filt_hz, self.rate_hz, 3, self._gyro_f.output)
+        self.gains = gains
+
+    def reset(self, rotor_speed_rad_s: float | None = None,
+              angular_velocity_frd_rad_s: Vec3 = (0.0, 0.0, 0.0)) -> None:
+        """Initialise the actuator model at ``rotor_speed_rad_s`` (None: hover) and the gyro filter."""
+        w = self.params.hover_rotor_speed_rad_s if rotor_speed_rad_s is None else float(rotor_speed_rad_s)
+        self._cmd: tuple[float, float, float, float] = (w, w, w, w)
+        self._act.reset(w)
+        self._w_f.reset(w)
+        self._gyro_f.reset(angular_velocity_frd_rad_s)
+        self._prev_gf = tuple(float(v) for v in angular_velocity_frd_rad_s)
+        self.actuator_thrust_n = 4.0 * self.params.thrust_coeff_n_s2 * w * w
+
+    def update(self, attitude_q: Quat, angular_velocity_frd_rad_s: Vec3,
+               sp: AttitudeThrustSetpoint) -> tuple[float, float, float, float]:
+        """One inner-loop step: rotor speed commands, rad/s (already clamped to the rotor limits)."""
+        g = self.gains
+        p = self.params
+        # actuator model: rotor speeds now, given the previous command; then the delay-matched filter
+        act = self._act.update(self._cmd)
+        a0, a1, a2, a3 = act
+        kf = p.thrust_coeff_n_s2
+        self.actuator_thrust_n = kf * (a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)
+        wf = self._w_f.update(act)
+        ox, oy, oz = angular_velocity_frd_rad_s
+        gfx, gfy, gfz = self._gyro_f.update3(ox, oy, oz)
+        px_, py_, pz_ = self._prev_gf
+        fs = self.rate_hz
+        dox, doy, doz = (gfx - px_) * fs, (gfy - py_) * fs, (gfz - pz_) * fs
+        self._prev_gf = (gfx, gfy, gfz)
+        # attitude P -> rate setpoint -> virtual angular acceleration
+        e0, e1, e2 = attitude_error_frd(attitude_q, sp.attitude_q)
+        rmax = math.radians(g.rate_max_dps)
+        rs0, rs1, rs2 = g.att_kp * e0, g.att_kp * e1, g.yaw_kp * e2 + sp.yaw_rate_ff_rad_s
+        rs0 = rmax if rs0 > rmax else (-rmax if rs0 < -rmax else rs0)
+        rs1 = rmax if rs1 > rmax else (-rmax if rs1 < -rmax else rs1)
+        rs2 = rmax if rs2 > rmax else (-rmax if rs2 < -rmax else rs2)
+        nu0 = g.rate_kp * (rs0 - ox)
+        nu1 = g.rate_kp * (rs1 - oy)
+        nu2 = g.yaw_rate_kp * (rs2 - oz)
+        ix, iy, iz = p.inertia_kg_m2
+        dmx, dmy, dmz = ix * (nu0 - dox), iy * (nu1 - doy), iz * (nu2 - doz)
+        w0, w1, w2, w3 = wf
+        dt_ = sp.thrust_n - kf * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3)
+        # G2^-1 = diag(1 / (2 w_f)) A^-1 ; yaw column kept apart for desaturation
+        ai = self._ainv
+        wmin = p.rotor_speed_min_rad_s
+        d_w = [0.0, 0.0, 0.0, 0.0]
+        d_y = [0.0, 0.0, 0.0, 0.0]
+        for i in range(4):
+            row = ai[i]
+            inv2w = 0.5 / max(wf[i], wmin)
+            d_w[i] = (row[0] * dt_ + row[1] * dmx + row[2] * dmy) * inv2w
+            d_y[i] = row[3] * dmz * inv2w
+        cmd = allocate_increment(wf, d_w, d_y, wmin, p.rotor_speed_max_rad_s)
+        self._cmd = cmd
+        return cmd

@@ -1,0 +1,229 @@
+"""PX4-style parameters: typed, range-checked, with change callbacks and MAVLink bytewise encoding.
+
+Integers travel *bytewise* on the wire (the int32 bits sit in PARAM_VALUE's float field), which is what
+PX4 advertises (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE) and what MAVSDK expects from a
+non-ArduPilot autopilot. The store itself is pure: no sockets, no clocks.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from enum import IntEnum
+
+
+class ParamType(IntEnum):
+    """The MAV_PARAM_TYPE values this store uses."""
+
+    INT32 = 6
+    REAL32 = 9
+
+
+class ParamError(Exception):
+    """Base class of parameter errors."""
+
+
+class UnknownParamError(ParamError, KeyError):
+    """No parameter with that name or index."""
+
+
+class ParamValueError(ParamError, ValueError):
+    """Value of the wrong type, not finite, or out of range."""
+
+
+@dataclass(frozen=True, slots=True)
+class ParamDef:
+    name: str
+    type: ParamType
+    default: float
+    min_value: float
+    max_value: float
+    unit: str = ""
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        if not 0 < len(self.name) <= 16:
+            raise ValueError(f"param name must be 1..16 chars: {self.name!r}")
+        if not self.min_value <= self.default <= self.max_value:
+            raise ValueError(f"{self.name}: default {self.default} outside "
+                             f"[{self.min_value}, {self.max_value}]")
+
+
+def _i(name: str, default: int, lo: int, hi: int, unit: str, doc: str) -> ParamDef:
+    return ParamDef(name, ParamType.INT32, float(default), float(lo), float(hi), unit, doc)
+
+
+def _f(name: str, default: float, lo: float, hi: float, unit: str, doc: str) -> ParamDef:
+    return ParamDef(name, ParamType.REAL32, float(default), float(lo), float(hi), unit, doc)
+
+
+INT32_MIN = -(2**31)
+INT32_MAX = 2**31 - 1
+
+DEFAULT_PARAMS: tuple[ParamDef, ...] = (
+    _i("MAV_SYS_ID", 1, 1, 250, "", "MAVLink system id of this autopilot"),
+    _i("SYS_AUTOSTART", 4001, 0, 9_999_999, "", "airframe id (4001: generic quadrotor x, SITL)"),
+    _i("_HASH_CHECK", 0, INT32_MIN, INT32_MAX, "", "parameter cache hash (QGC); informational"),
+    _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s",
+       "offboard loss timeout: no setpoint for this long triggers COM_OBL_RC_ACT"),
+    _i("COM_OBL_RC_ACT", 5, 0, 7, "",
+       "offboard loss action: 0 Position, 1 Altitude (as Position), 2 Stabilized (as Position), 3 Return, "
+       "4 Land, 5 Hold, 6 Terminate (as Land), 7 Disarm (as Land)"),
+    _f("COM_OBL_LAND_T", 10.0, 0.0, 600.0, "s",
+       "(this SITL) seconds in the offboard-loss failsafe Hold without a new mode command before switching "
+       "to Land"),
+    _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "auto-disarm this long after landing; <= 0 disables"),
+    _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 1000.0, "m", "takeoff altitude above the takeoff point"),
+    _f("MPC_TKO_SPEED", 1.5, 0.2, 10.0, "m/s", "takeoff climb speed"),
+    _f("MPC_LAND_SPEED", 0.7, 0.1, 5.0, "m/s", "landing descent speed"),
+    _f("MPC_XY_VEL_MAX", 12.0, 0.0, 40.0, "m/s", "maximum horizontal velocity"),
+    _f("MPC_XY_CRUISE", 5.0, 0.5, 20.0, "m/s", "horizontal speed in auto modes (RTL)"),
+    _f("MPC_ACC_HOR", 3.0, 0.5, 15.0, "m/s^2", "horizontal deceleration used when braking into a hold"),
+    _f("RTL_RETURN_ALT", 10.0, 0.0, 1000.0, "m", "return altitude above home"),
+    _f("INDI_POS_KP", 1.0, 0.0, 100.0, "1/s^2", "INDI outer loop position gain"),
+    _f("INDI_VEL_KP", 2.0, 0.0, 100.0, "1/s", "INDI outer loop velocity gain"),
+    _f("INDI_ATT_KP", 100.0, 0.0, 10000.0, "1/s^2", "INDI inner loop attitude gain"),
+    _f("INDI_RATE_KP", 20.0, 0.0, 1000.0, "1/s", "INDI inner loop rate gain"),
+    _f("INDI_FILT_HZ", 20.0, 0.5, 500.0, "Hz", "INDI synchronous low-pass cut-off"),
+    _f("INDI_TILT_MAX", 35.0, 5.0, 89.0, "deg", "maximum tilt commanded by the outer loop"),
+)
+
+ChangeCallback = Callable[[str, float], None]
+
+
+def int_to_wire(value: int) -> float:
+    """int32 -> the float32 whose bits are the int (bytewise encoding)."""
+    return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
+
+
+def wire_to_int(value: float) -> int:
+    """float32 field of PARAM_VALUE/PARAM_SET -> the int32 its bits hold (bytewise encoding)."""
+    return int(struct.unpack("<i", struct.pack("<f", float(value)))[0])
+
+
+class ParamStore:
+    """Named, typed parameters with validation and on_change callbacks.
+
+    Values are stored as Python floats for REAL32 and ints for INT32. ``index`` order is the order of
+    the definitions (stable; PARAM_VALUE.param_index uses it).
+    """
+
+    def __init__(self, defs: Iterable[ParamDef] = DEFAULT_PARAMS,
+                 overrides: Mapping[str, float] | None = None) -> None:
+        self._defs: list[ParamDef] = list(defs)
+        self._by_name: dict[str, int] = {}
+        for i, d in enumerate(self._defs):
+            if d.name in self._by_name:
+                raise ValueError(f"duplicate param {d.name}")
+            self._by_name[d.name] = i
+        self._values: dict[str, float | int] = {
+            d.name: (int(d.default) if d.type is ParamType.INT32 else float(d.default)) for d in self._defs}
+        self._callbacks: list[tuple[str | None, ChangeCallback]] = []
+        for name, value in (overrides or {}).items():
+            self.set(name, value)
+
+    # -- lookup -------------------------------------------------------------------------------
+    def __contains__(self, name: object) -> bool:
+        return name in self._by_name
+
+    def __len__(self) -> int:
+        return len(self._defs)
+
+    @property
+    def count(self) -> int:
+        return len(self._defs)
+
+    def names(self) -> list[str]:
+        return [d.name for d in self._defs]
+
+    def definition(self, name: str) -> ParamDef:
+        try:
+            return self._defs[self._by_name[name]]
+        except KeyError:
+            raise UnknownParamError(name) from None
+
+    def index_of(self, name: str) -> int:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise UnknownParamError(name) from None
+
+    def name_at(self, index: int) -> str:
+        if not 0 <= index < len(self._defs):
+            raise UnknownParamError(f"index {index}")
+        return self._defs[index].name
+
+    def get(self, name: str) -> float | int:
+        try:
+            return self._values[name]
+        except KeyError:
+            raise UnknownParamError(name) from None
+
+    def get_float(self, name: str) -> float:
+        return float(self.get(name))
+
+    def get_int(self, name: str) -> int:
+        return int(self.get(name))
+
+    # -- mutation -----------------------------------------------------------------------------
+    def validate(self, name: str, value: float) -> float | int:
+        """The value ``set`` would store, or raise ParamValueError."""
+        d = self.definition(name)
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ParamValueError(f"{name}: not a number: {value!r}") from None
+        if not math.isfinite(v):
+            raise ParamValueError(f"{name}: not finite: {value!r}")
+        if d.type is ParamType.INT32 and v != math.floor(v):
+            raise ParamValueError(f"{name}: INT32 needs an integer, got {value!r}")
+        if not d.min_value <= v <= d.max_value:
+            raise ParamValueError(
+                f"{name}: {v:g} outside [{d.min_value:g}, {d.max_value:g}] {d.unit}".rstrip())
+        if d.type is ParamType.INT32:
+            return int(v)
+        return float(struct.unpack("<f", struct.pack("<f", v))[0])  # what a float32 can hold
+
+    def set(self, name: str, value: float) -> float | int:
+        """Validate and store; fires callbacks when the value changed. Returns the stored value."""
+        v = self.validate(name, value)
+        old = self._values[name]
+        self._values[name] = v
+        if v != old:
+            for wanted, cb in list(self._callbacks):
+                if wanted is None or wanted == name:
+                    cb(name, float(v))
+        return v
+
+    def on_change(self, callback: ChangeCallback, name: str | None = None) -> None:
+        """Call ``callback(name, value)`` after a change (of ``name`` only, if given)."""
+        if name is not None:
+            self.definition(name)
+        self._callbacks.append((name, callback))
+
+    def reset(self, name: str) -> None:
+        self.set(name, self.definition(name).default)
+
+    # -- wire encoding (bytewise) -------------------------------------------------------------
+    def to_wire(self, name: str) -> tuple[float, int]:
+        """(param_value, param_type) for PARAM_VALUE."""
+        d = self.definition(name)
+        v = self._values[name]
+        if d.type is ParamType.INT32:
+            return int_to_wire(int(v)), int(ParamType.INT32)
+        return float(v), int(ParamType.REAL32)
+
+    def from_wire(self, name: str, wire_value: float, wire_type: int) -> float:
+        """Decode a PARAM_SET value sent with ``wire_type`` for param ``name`` (bytewise ints).
+
+        A REAL32 sent for an INT32 param (some GCSs do) is taken as the numeric value.
+        """
+        d = self.definition(name)
+        int_types = {1, 2, 3, 4, 5, 6}   # UINT8 .. INT32: bytewise int32 bits
+        if wire_type in int_types:
+            return float(wire_to_int(wire_value))
+        if d.type is ParamType.INT32 and wire_type != int(ParamType.REAL32):
+            raise ParamValueError(f"{name}: unsupported param_type {wire_type}")
+        return float(wire_value)

@@ -1,0 +1,86 @@
+"""Real-time runner: steps the simulation against the wall clock and serves MAVLink over UDP.
+
+The same ``Simulation`` and ``SitlNode`` run in lockstep (``sitl.lockstep``); only the clock and the
+transports differ.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from companion.clock import Clock, WallClock
+from sitl.mavlink.transport import UdpTransport
+from sitl.node import SitlNode
+from sitl.scenario import Scenario
+from sitl.simulation import Simulation
+
+
+@dataclass(frozen=True, slots=True)
+class UdpPorts:
+    """PX4 SITL instance 0 defaults: API link binds 14580 and sends to 14540, GCS link binds 18570
+    and sends to 14550. The platform radio sends its FOLLOW_TARGET to the API port (the companion)
+    from its own socket (``platform_bind_port`` 0: ephemeral)."""
+
+    host: str = "127.0.0.1"
+    api_bind_port: int = 14580
+    api_port: int = 14540
+    gcs_bind_port: int = 18570
+    gcs_port: int = 14550
+    platform_bind_port: int = 0
+    remote_host: str = "127.0.0.1"
+
+
+def make_udp_node(sim: Simulation, ports: UdpPorts) -> SitlNode:
+    api = UdpTransport(ports.host, ports.api_bind_port, ports.remote_host, ports.api_port)
+    gcs = UdpTransport(ports.host, ports.gcs_bind_port, ports.remote_host, ports.gcs_port)
+    radio = UdpTransport(ports.host, ports.platform_bind_port, ports.remote_host, ports.api_port)
+    return SitlNode(sim, api=api, gcs=gcs, radio=radio)
+
+
+def run_realtime(node: SitlNode, clock: Clock, stop: threading.Event, until_s: float | None = None,
+                 on_tick: Callable[[SitlNode], None] | None = None, chunk_s: float = 0.002) -> None:
+    """Step ``node`` so that sim time follows ``clock``; returns when ``stop`` is set or at ``until_s``."""
+    sim = node.sim
+    t_offset = clock.now() - sim.t_s
+    while not stop.is_set():
+        target = clock.now() - t_offset
+        if until_s is not None:
+            target = min(target, until_s)
+        while sim.t_s < target:
+            node.step()
+        if on_tick is not None:
+            on_tick(node)
+        if until_s is not None and sim.t_s >= until_s - 1e-9:
+            return
+        clock.sleep_until(sim.t_s + t_offset + chunk_s)
+
+
+def serve(scenario: Scenario, seed: int, ports: UdpPorts, controller: str | None = None,
+          duration_s: float | None = None) -> int:
+    """``sitl run``: serve until SIGINT/SIGTERM (or ``duration_s`` of sim time)."""
+    sim = Simulation(scenario, seed=seed, controller=controller)
+    node = make_udp_node(sim, ports)
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    api = node.api.local_address if node.api is not None else ("-", 0)
+    gcs = node.gcs.local_address if node.gcs is not None else ("-", 0)
+    print(f"SITL ready: scenario {scenario.name} seed {seed} controller {sim.controller_kind}; "
+          f"API link udp {api[0]}:{api[1]} -> {ports.remote_host}:{ports.api_port} (MAVSDK: udpin://0.0.0.0:"
+          f"{ports.api_port}); GCS link udp {gcs[0]}:{gcs[1]} -> {ports.remote_host}:{ports.gcs_port} "
+          f"(QGroundControl / MAVProxy); platform radio sysid {node.radio_sysid} -> {ports.api_port}",
+          flush=True)
+    try:
+        run_realtime(node, WallClock(), stop, until_s=duration_s)
+    finally:
+        node.close()
+    print(f"SITL stopped at t={sim.t_s:.1f} s", file=sys.stderr, flush=True)
+    return 0

@@ -1,0 +1,232 @@
+"""Simulated sensors from the true state: IMU, GPS, barometer, magnetometer, downward radar.
+
+Seeded and deterministic: each sensor draws from its own ``random.Random`` (seeded from the suite
+seed and the sensor's name), so the samples depend only on the seed and that sensor's call sequence.
+With ``noise=False`` every sensor returns the exact value (no noise, zero biases, zero drift); GPS
+latency is physical and kept in both modes.
+
+The caller decides when to call each sensor (rates below). Nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+
+from companion.frames import Vec3, quat_rotate_inverse
+from sitl.types import (
+    BaroSample,
+    GpsSample,
+    ImuSample,
+    MagSample,
+    QuadrotorParams,
+    RangeSample,
+    RigidBodyState,
+)
+
+IMU_RATE_HZ = 1000.0
+GPS_RATE_HZ = 10.0
+BARO_RATE_HZ = 50.0
+MAG_RATE_HZ = 50.0
+RADAR_RATE_HZ = 50.0
+
+# IMU (1-sigma)
+ACCEL_NOISE_M_S2 = 0.02
+ACCEL_BIAS_INITIAL_M_S2 = 0.02
+ACCEL_BIAS_RANDOM_WALK_M_S2_SQRT_S = 0.002
+GYRO_NOISE_RAD_S = 0.003
+GYRO_BIAS_INITIAL_RAD_S = 0.002
+GYRO_BIAS_RANDOM_WALK_RAD_S_SQRT_S = 5.0e-5
+IMU_BIAS_UPDATE_PERIOD_S = 0.1      # biases random-walk at 10 Hz: cheap at a 1 kHz call rate
+
+# GPS
+GPS_LATENCY_S = 0.1
+GPS_NOISE_HORIZONTAL_M = 0.1
+GPS_NOISE_VERTICAL_M = 0.15
+GPS_DRIFT_HORIZONTAL_M = 0.05       # stationary 1-sigma of the slow Gauss-Markov drift
+GPS_DRIFT_VERTICAL_M = 0.08
+GPS_DRIFT_TIME_CONSTANT_S = 30.0
+GPS_VELOCITY_NOISE_M_S = 0.05
+STATE_HISTORY_PERIOD_S = 0.005      # true-state history for the GPS latency, sampled at 200 Hz
+STATE_HISTORY_LENGTH = 64           # 0.32 s of history
+
+# barometer
+BARO_NOISE_M = 0.1
+BARO_DRIFT_M = 0.2
+BARO_DRIFT_TIME_CONSTANT_S = 60.0
+
+# magnetometer: earth field at the default home (Zurich), NED, gauss (WMM: ~0.48 G, dip ~63 deg)
+EARTH_FIELD_NED_GAUSS: Vec3 = (0.216, 0.0125, 0.423)
+MAG_NOISE_GAUSS = 0.005
+
+# radar
+RADAR_NOISE_M = 0.01
+RADAR_MIN_M = 0.05
+RADAR_MAX_M = 50.0
+RADAR_MAX_TILT_RAD = math.radians(60.0)   # beyond this the beam misses the surface below
+
+# ISA troposphere
+ISA_P0_HPA = 1013.25
+ISA_T0_K = 288.15
+ISA_LAPSE_K_M = 0.0065
+ISA_EXPONENT = 5.25588
+
+
+def isa_pressure_hpa(altitude_msl_m: float) -> float:
+    """ISA static pressure (hPa) at a geometric altitude (m MSL), troposphere."""
+    return ISA_P0_HPA * (1.0 - ISA_LAPSE_K_M * altitude_msl_m / ISA_T0_K) ** ISA_EXPONENT
+
+
+def isa_temperature_c(altitude_msl_m: float) -> float:
+    """ISA temperature (deg C) at a geometric altitude (m MSL), troposphere."""
+    return ISA_T0_K - ISA_LAPSE_K_M * altitude_msl_m - 273.15
+
+
+class _GaussMarkov:
+    """Scalar first-order Gauss-Markov process, exact discretisation for any time step."""
+
+    __slots__ = ("sigma", "tau", "value", "_t", "_rng")
+
+    def __init__(self, sigma: float, tau_s: float, rng: random.Random) -> None:
+        self.sigma, self.tau, self._rng = sigma, tau_s, rng
+        self.value = rng.gauss(0.0, sigma) if sigma > 0.0 else 0.0
+        self._t: float | None = None
+
+    def at(self, t_s: float) -> float:
+        if self.sigma <= 0.0:
+            return 0.0
+        if self._t is not None and t_s > self._t:
+            a = math.exp(-(t_s - self._t) / self.tau)
+            self.value = a * self.value + self.sigma * math.sqrt(1.0 - a * a) * self._rng.gauss(0.0, 1.0)
+        if self._t is None or t_s > self._t:
+            self._t = t_s
+        return self.value
+
+
+class SensorSuite:
+    """All on-board sensors of the vehicle.
+
+    params: the vehicle (kept for future use by sensors that depend on it, e.g. vibration).
+    seed: determinism; noise: False gives exact values; home_alt_m: home altitude MSL for the baro.
+    """
+
+    def __init__(self, params: QuadrotorParams, seed: int, noise: bool, home_alt_m: float = 488.0) -> None:
+        self.params = params
+        self.noise = bool(noise)
+        self.home_alt_m = float(home_alt_m)
+        self._imu_rng = random.Random(f"{seed}:imu")
+        self._gps_rng = random.Random(f"{seed}:gps")
+        self._baro_rng = random.Random(f"{seed}:baro")
+        self._mag_rng = random.Random(f"{seed}:mag")
+        self._radar_rng = random.Random(f"{seed}:radar")
+        n = 1.0 if self.noise else 0.0
+        g = self._imu_rng.gauss
+        self.accel_bias_frd_m_s2 = [n * g(0.0, ACCEL_BIAS_INITIAL_M_S2) for _ in range(3)]
+        self.gyro_bias_frd_rad_s = [n * g(0.0, GYRO_BIAS_INITIAL_RAD_S) for _ in range(3)]
+        self._bias_t: float | None = None
+        drift_rng = random.Random(f"{seed}:gps_drift")
+        self._gps_drift = (_GaussMarkov(n * GPS_DRIFT_HORIZONTAL_M, GPS_DRIFT_TIME_CONSTANT_S, drift_rng),
+                           _GaussMarkov(n * GPS_DRIFT_HORIZONTAL_M, GPS_DRIFT_TIME_CONSTANT_S, drift_rng),
+                           _GaussMarkov(n * GPS_DRIFT_VERTICAL_M, GPS_DRIFT_TIME_CONSTANT_S, drift_rng))
+        self._baro_drift = _GaussMarkov(n * BARO_DRIFT_M, BARO_DRIFT_TIME_CONSTANT_S,
+                                        random.Random(f"{seed}:baro_drift"))
+        # (time, position, velocity) of the true state, for the GPS latency
+        self._history: deque[tuple[float, Vec3, Vec3]] = deque(maxlen=STATE_HISTORY_LENGTH)
+
+    # -- history -----------------------------------------------------------------------------
+    def observe(self, t_s: float, state: RigidBodyState) -> None:
+        """Record the true state for delayed sensors (called by ``imu``/``gps``; cheap, decimated)."""
+        h = self._history
+        if not h or t_s >= h[-1][0] + STATE_HISTORY_PERIOD_S - 1e-9:
+            h.append((t_s, state.position_ned_m, state.velocity_ned_m_s))
+
+    def _delayed(self, t_s: float) -> tuple[Vec3, Vec3]:
+        """True position and velocity at t_s (linear interpolation in the history; oldest if earlier)."""
+        h = self._history
+        if t_s <= h[0][0]:
+            return h[0][1], h[0][2]
+        for i in range(len(h) - 1, 0, -1):
+            t0 = h[i - 1][0]
+            if t0 <= t_s:
+                t1, p1, v1 = h[i]
+                _, p0, v0 = h[i - 1]
+                a = (t_s - t0) / (t1 - t0) if t1 > t0 else 1.0
+                a = 1.0 if a > 1.0 else a
+                return (tuple(p0[k] + a * (p1[k] - p0[k]) for k in range(3)),    # type: ignore[return-value]
+                        tuple(v0[k] + a * (v1[k] - v0[k]) for k in range(3)))
+        return h[-1][1], h[-1][2]
+
+    # -- sensors -----------------------------------------------------------------------------
+    def imu(self, t_s: float, state: RigidBodyState, specific_force_frd_m_s2: Vec3) -> ImuSample:
+        """Accelerometer (specific force, FRD, m/s^2) and gyro (FRD, rad/s) at ``t_s``."""
+        self.observe(t_s, state)
+        p, q, r = state.angular_velocity_frd_rad_s
+        fx, fy, fz = specific_force_frd_m_s2
+        if not self.noise:
+            return ImuSample(t_s, (fx, fy, fz), (p, q, r))
+        ab, gb, g = self.accel_bias_frd_m_s2, self.gyro_bias_frd_rad_s, self._imu_rng.gauss
+        if self._bias_t is None:
+            self._bias_t = t_s
+        elif t_s - self._bias_t >= IMU_BIAS_UPDATE_PERIOD_S:
+            sq = math.sqrt(t_s - self._bias_t)
+            sa, sg = ACCEL_BIAS_RANDOM_WALK_M_S2_SQRT_S * sq, GYRO_BIAS_RANDOM_WALK_RAD_S_SQRT_S * sq
+            for k in range(3):
+                ab[k] += g(0.0, sa)
+                gb[k] += g(0.0, sg)
+            self._bias_t = t_s
+        na, ng = ACCEL_NOISE_M_S2, GYRO_NOISE_RAD_S
+        return ImuSample(t_s,
+                         (fx + ab[0] + g(0.0, na), fy + ab[1] + g(0.0, na), fz + ab[2] + g(0.0, na)),
+                         (p + gb[0] + g(0.0, ng), q + gb[1] + g(0.0, ng), r + gb[2] + g(0.0, ng)))
+
+    def gps(self, t_s: float, state: RigidBodyState) -> GpsSample:
+        """GPS fix delivered at ``t_s`` describing the vehicle at ``t_s - GPS_LATENCY_S`` (NED, m, m/s)."""
+        self.observe(t_s, state)
+        pos, vel = self._delayed(t_s - GPS_LATENCY_S)
+        if not self.noise:
+            return GpsSample(t_s, pos, vel, eph_m=0.01, epv_m=0.01)
+        g, d = self._gps_rng.gauss, self._gps_drift
+        sh, sv, svel = GPS_NOISE_HORIZONTAL_M, GPS_NOISE_VERTICAL_M, GPS_VELOCITY_NOISE_M_S
+        p = (pos[0] + d[0].at(t_s) + g(0.0, sh), pos[1] + d[1].at(t_s) + g(0.0, sh),
+             pos[2] + d[2].at(t_s) + g(0.0, sv))
+        v = (vel[0] + g(0.0, svel), vel[1] + g(0.0, svel), vel[2] + g(0.0, svel))
+        eph = math.hypot(sh, GPS_DRIFT_HORIZONTAL_M)
+        epv = math.hypot(sv, GPS_DRIFT_VERTICAL_M)
+        return GpsSample(t_s, p, v, eph_m=eph, epv_m=epv)
+
+    def baro(self, t_s: float, state: RigidBodyState) -> BaroSample:
+        """Barometric altitude above home (m, up), ISA pressure (hPa) and temperature (deg C)."""
+        alt = -state.position_ned_m[2]
+        if self.noise:
+            alt += self._baro_drift.at(t_s) + self._baro_rng.gauss(0.0, BARO_NOISE_M)
+        msl = self.home_alt_m + alt
+        return BaroSample(t_s, alt, isa_pressure_hpa(msl), isa_temperature_c(msl))
+
+    def mag(self, t_s: float, state: RigidBodyState) -> MagSample:
+        """Earth magnetic field in body FRD (gauss)."""
+        bx, by, bz = quat_rotate_inverse(state.attitude_q, EARTH_FIELD_NED_GAUSS)
+        if self.noise:
+            g, sm = self._mag_rng.gauss, MAG_NOISE_GAUSS
+            bx, by, bz = bx + g(0.0, sm), by + g(0.0, sm), bz + g(0.0, sm)
+        return MagSample(t_s, (bx, by, bz))
+
+    def radar(self, t_s: float, state: RigidBodyState, surface_height_m: float) -> RangeSample:
+        """Distance (m) along body +z (down) from the vehicle reference point to the surface below.
+
+        ``surface_height_m``: height above ground of the surface below (roof height when over the
+        roof, else 0). The beam length is height / cos(tilt). Out of range (closer than
+        RADAR_MIN_M, farther than RADAR_MAX_M, tilt beyond RADAR_MAX_TILT_RAD, or below the surface)
+        gives ``distance_m = NaN``; consumers check ``min_distance_m <= d <= max_distance_m``.
+        """
+        _, qx, qy, _ = state.attitude_q
+        cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)    # body z . world z
+        height = -state.position_ned_m[2] - surface_height_m
+        if cos_tilt < math.cos(RADAR_MAX_TILT_RAD) or height <= 0.0:
+            return RangeSample(t_s, math.nan, RADAR_MIN_M, RADAR_MAX_M)
+        d = height / cos_tilt
+        if self.noise:
+            d += self._radar_rng.gauss(0.0, RADAR_NOISE_M)
+        if not RADAR_MIN_M <= d <= RADAR_MAX_M:
+            d = math.nan
+        return RangeSample(t_s, d, RADAR_MIN_M, RADAR_MAX_M)

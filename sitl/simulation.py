@@ -1,0 +1,225 @@
+"""The SITL world stepped on a fixed 1 kHz grid: physics, contact, sensors, estimator, commander,
+flight controller, moving platform and its DGPS.
+
+``Simulation.step()`` advances exactly one physics step. It knows nothing about clocks or sockets:
+the real-time runner (``sitl.runtime``) and the lockstep harness call it as fast as they like and
+talk MAVLink through ``sitl.node.SitlNode``. Everything random is seeded from the one ``seed``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from companion.frames import enu_to_ned, quat_to_euler
+from sitl.autopilot.commander import Commander, Health
+from sitl.autopilot.estimator import StateEstimator
+from sitl.autopilot.flight_controller import FlightController
+from sitl.autopilot.params import ParamStore
+from sitl.dynamics.contact import GEAR_HEIGHT_M, ContactModel, ContactStatus
+from sitl.dynamics.disturbance import WindModel, moment_model
+from sitl.dynamics.quadrotor import Environment, initial_state, step
+from sitl.platform import DgpsModel, DgpsSample, PlatformPath
+from sitl.scenario import Scenario
+from sitl.sensors import EARTH_FIELD_NED_GAUSS, SensorSuite
+from sitl.types import (
+    BaroSample,
+    GpsSample,
+    ImuSample,
+    PlatformState,
+    QuadrotorParams,
+    RangeSample,
+    RigidBodyState,
+    RotorCommand,
+)
+
+PHYSICS_RATE_HZ = 1000
+DT_S = 1.0 / PHYSICS_RATE_HZ
+GPS_EVERY = 100          # 10 Hz
+SLOW_EVERY = 20          # baro, mag, radar at 50 Hz
+COMMANDER_EVERY = 10     # commander / mode logic at 100 Hz
+BATTERY_CAPACITY_WH = 60.0
+BATTERY_FULL_V = 16.8
+BATTERY_EMPTY_V = 13.2
+
+
+def vehicle_params(scenario: Scenario) -> QuadrotorParams:
+    """QuadrotorParams for the scenario's vehicle; rotor coefficients scaled with the mass so that the
+    hover rotor speed and thrust-to-weight stay those of the reference 0.96 kg vehicle."""
+    v = scenario.vehicle
+    base = QuadrotorParams()
+    scale = v.mass_kg / base.mass_kg
+    return QuadrotorParams(mass_kg=v.mass_kg, inertia_kg_m2=v.inertia_kg_m2, arm_length_m=v.arm_length_m,
+                           thrust_coeff_n_s2=base.thrust_coeff_n_s2 * scale,
+                           drag_torque_coeff_nm_s2=base.drag_torque_coeff_nm_s2 * scale)
+
+
+@dataclass(frozen=True, slots=True)
+class TruthSample:
+    """Ground truth at one instant, for reports and tests (never fed to the autopilot)."""
+
+    time_s: float
+    vehicle: RigidBodyState
+    platform: PlatformState
+    contact: ContactStatus
+
+
+class Simulation:
+    """One vehicle, one platform, one scenario, one seed."""
+
+    def __init__(self, scenario: Scenario, seed: int = 0, controller: str | None = None) -> None:
+        self.scenario = scenario
+        self.seed = int(seed)
+        self.params = vehicle_params(scenario)
+        noise = scenario.sensors.noise
+        self.param_store = ParamStore()
+        self.commander = Commander(self.param_store)
+        self.commander.set_health(Health(estimator_ok=True, gps_ok=False, detail="waiting for GPS"))
+        self.controller_kind = controller or scenario.autopilot.controller
+        self.fc = FlightController(self.params, kind=self.controller_kind)
+        self.sensors = SensorSuite(self.params, self.seed, noise)
+        self.estimator = StateEstimator()
+        self.platform_path = PlatformPath(scenario.platform)
+        self.dgps = DgpsModel(scenario.platform, self.seed, noise, path=self.platform_path)
+        self.contact = ContactModel(self.params, scenario.platform.roof_size_m)
+        self.wind = WindModel.from_spec(scenario.disturbance, self.seed)
+        self._moment = moment_model(scenario.disturbance.moments)
+        self.roof_height_m = scenario.platform.roof_height_m
+
+        v = scenario.vehicle
+        pos = enu_to_ned(v.initial_position_m)
+        vel = enu_to_ned(v.initial_velocity_m_s)
+        yaw = math.radians(90.0 - v.initial_yaw_deg)   # scenario heading from +x(east) to NED yaw from north
+        airborne = v.airborne_start
+        if not airborne:
+            pos = (pos[0], pos[1], -GEAR_HEIGHT_M)
+            vel = (0.0, 0.0, 0.0)
+        self.state: RigidBodyState = initial_state(pos, vel, yaw, self.params, airborne)
+        self.estimator.reset(0.0, pos, vel, self.state.attitude_q,
+                             mag_reference_ned_gauss=EARTH_FIELD_NED_GAUSS)
+        self.tick = 0
+        self.t_s = 0.0
+        self.rotor_cmd = RotorCommand((0.0, 0.0, 0.0, 0.0))
+        self.setpoint = None
+        self.imu: ImuSample | None = None
+        self.gps: GpsSample | None = None
+        self.baro: BaroSample | None = None
+        self.range: RangeSample | None = None
+        self.platform_state: PlatformState = self.platform_path.state(0.0)
+        self.contact_status = ContactStatus.ON_GROUND if not airborne else ContactStatus.AIRBORNE
+        self._specific_force = (0.0, 0.0, -9.80665)
+        self.energy_used_wh = 0.0
+        self._pending_dgps: list[DgpsSample] = []
+        if airborne:
+            self.commander.start_airborne(0.0, self.estimator.estimate(), vel)
+
+    # ------------------------------------------------------------------ stepping
+    @property
+    def sensors_healthy(self) -> bool:
+        return self.gps is not None
+
+    def step(self) -> None:
+        """Advance one physics step (1 ms)."""
+        t = self.t_s
+        k = self.tick
+        est = self.estimator.estimate()
+        if k % COMMANDER_EVERY == 0:
+            self.setpoint = self.commander.update(t, est)
+        imu = self.imu
+        if imu is not None:
+            self.rotor_cmd = self.fc.update(t, est, imu, self.setpoint, self.commander.armed)
+
+        airborne = self.contact_status is ContactStatus.AIRBORNE
+        env = Environment(
+            disturbance_moment_frd_nm=(self._moment(t, self.params.inertia_kg_m2) if airborne
+                                       else (0.0, 0.0, 0.0)),
+            wind_ned_m_s=self.wind.wind_ned_m_s(t),
+        )
+        state, sf = step(self.state, self.rotor_cmd, DT_S, self.params, env)
+        t_next = t + DT_S
+        self.platform_state = plat = self.platform_path.state(t_next)
+        res = self.contact.update(t_next, state, plat)
+        self.contact_status = res.status
+        if res.forced_state is not None:
+            state = res.forced_state
+            if res.status is not ContactStatus.AIRBORNE:
+                # resting or latched: the accelerometer feels the support, not free fall
+                sf = self._support_specific_force(state, plat)
+        self.state = state
+        self._specific_force = sf
+
+        # sensors -> estimator
+        imu = self.sensors.imu(t_next, state, sf)
+        self.imu = imu
+        self.estimator.update_imu(imu)
+        if k % GPS_EVERY == 0:
+            if self.gps is None:
+                self.commander.set_health(Health(estimator_ok=True, gps_ok=True))
+            self.gps = self.sensors.gps(t_next, state)
+            self.estimator.update_gps(self.gps)
+        if k % SLOW_EVERY == 0:
+            self.baro = self.sensors.baro(t_next, state)
+            self.estimator.update_baro(self.baro)
+            self.estimator.update_mag(self.sensors.mag(t_next, state))
+            self.range = self.sensors.radar(t_next, state, self._surface_height_below(state, plat))
+            self.estimator.update_range(self.range)
+        d = self.dgps.sample(t_next)
+        if d is not None:
+            self._pending_dgps.append(d)
+        self._battery(state)
+        self.tick = k + 1
+        self.t_s = self.tick * DT_S
+
+    def run_until(self, t_end_s: float) -> None:
+        while self.t_s < t_end_s - 1e-9:
+            self.step()
+
+    # ------------------------------------------------------------------ outputs
+    def take_dgps(self) -> list[DgpsSample]:
+        """DGPS samples produced since the last call (the platform radio sends them)."""
+        out, self._pending_dgps = self._pending_dgps, []
+        return out
+
+    def truth(self) -> TruthSample:
+        return TruthSample(self.t_s, self.state, self.platform_state, self.contact_status)
+
+    @property
+    def battery_remaining(self) -> float:
+        return max(0.0, 1.0 - self.energy_used_wh / BATTERY_CAPACITY_WH)
+
+    @property
+    def battery_voltage_v(self) -> float:
+        return BATTERY_EMPTY_V + (BATTERY_FULL_V - BATTERY_EMPTY_V) * self.battery_remaining
+
+    # ------------------------------------------------------------------ helpers
+    def _surface_height_below(self, state: RigidBodyState, plat: PlatformState) -> float:
+        """Height (m, up) of what the downward radar sees: the roof when over its footprint, else 0."""
+        dn = state.position_ned_m[0] - plat.position_ned_m[0]
+        de = state.position_ned_m[1] - plat.position_ned_m[1]
+        h = plat.heading_rad
+        along = dn * math.cos(h) + de * math.sin(h)
+        across = -dn * math.sin(h) + de * math.cos(h)
+        l, w = self.scenario.platform.roof_size_m
+        if abs(along) <= 0.5 * l and abs(across) <= 0.5 * w:
+            return self.roof_height_m
+        return 0.0
+
+    def _support_specific_force(self, state: RigidBodyState, plat: PlatformState):
+        from companion.frames import quat_rotate_inverse
+        g = 9.80665
+        on_roof = self.contact_status is ContactStatus.ON_ROOF
+        a = plat.acceleration_ned_m_s2 if on_roof else (0.0, 0.0, 0.0)
+        return quat_rotate_inverse(state.attitude_q, (a[0], a[1], a[2] - g))
+
+    def _battery(self, state: RigidBodyState) -> None:
+        # induced power of an ideal rotor ~ T^1.5; coarse, only for BATTERY_STATUS realism
+        kf = self.params.thrust_coeff_n_s2
+        p_w = 0.0
+        for w in state.rotor_speed_rad_s:
+            thrust = kf * w * w
+            p_w += 12.0 * thrust ** 1.5 / 1.0 if thrust > 0 else 0.0
+        self.energy_used_wh += p_w * DT_S / 3600.0
+
+    def euler_deg(self) -> tuple[float, float, float]:
+        r, p, y = quat_to_euler(self.state.attitude_q)
+        return math.degrees(r), math.degrees(p), math.degrees(y)
