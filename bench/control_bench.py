@@ -33,6 +33,7 @@ class SimResult:
     seconds: float
     position_rms_m: float            # over the whole run, 3D
     position_rms_after_m: float      # after ``settle_s`` (steady-state part)
+    control_rms_m: float             # estimate vs reference (what the controller acts on)
     final_position_error_m: float
     max_tilt_deg: float
     attitude_est_rms_deg: float      # estimator attitude error (tilt + heading)
@@ -95,7 +96,7 @@ def simulate(kind: str, seconds: float, reference: Reference, *, disturbance: bo
     se = se_after = 0.0
     n_after = 0
     max_tilt = 0.0
-    att_e2 = pos_e2 = 0.0
+    att_e2 = pos_e2 = ctl_e2 = 0.0
     finite = True
     t0 = time.perf_counter()
     for k in range(n):
@@ -127,6 +128,7 @@ def simulate(kind: str, seconds: float, reference: Reference, *, disturbance: bo
             se_after += e2
             n_after += 1
         pe = e.position_ned_m
+        ctl_e2 += (pe[0] - r[0]) ** 2 + (pe[1] - r[1]) ** 2 + (pe[2] - r[2]) ** 2
         pos_e2 += (p[0] - pe[0]) ** 2 + (p[1] - pe[1]) ** 2 + (p[2] - pe[2]) ** 2
         if k % 10 == 0:
             att_e2 += _quat_angle_deg(state.attitude_q, e.attitude_q) ** 2
@@ -146,6 +148,7 @@ def simulate(kind: str, seconds: float, reference: Reference, *, disturbance: bo
         kind=kind, seconds=seconds,
         position_rms_m=math.sqrt(se / kk),
         position_rms_after_m=math.sqrt(se_after / max(1, n_after)),
+        control_rms_m=math.sqrt(ctl_e2 / kk),
         final_position_error_m=math.dist(p, r),
         max_tilt_deg=max_tilt,
         attitude_est_rms_deg=math.sqrt(att_e2 / max(1, kk // 10)),
@@ -176,6 +179,13 @@ def run(seconds: float) -> dict:
         out[f"{name}_max_tilt_deg"] = r.max_tilt_deg
     out["hover_rms_ratio_indi_over_pid"] = r_hover_i.position_rms_m / r_hover_p.position_rms_m
     out["track_rms_ratio_indi_over_pid"] = r_track_i.position_rms_m / r_track_p.position_rms_m
+    # controller-only comparison: same runs with exact sensors (eq. 19 moments still on)
+    for case, ref in (("hover", hover_reference()), ("track", straight_reference(3.0))):
+        ri = simulate("indi", seconds, ref, noise=False)
+        rp = simulate("pid", seconds, ref, noise=False)
+        out[f"{case}_noise_free_indi_position_rms_m"] = ri.position_rms_m
+        out[f"{case}_noise_free_pid_position_rms_m"] = rp.position_rms_m
+        out[f"{case}_noise_free_ratio_indi_over_pid"] = ri.position_rms_m / rp.position_rms_m
     out["estimator_attitude_rms_deg"] = r_hover_i.attitude_est_rms_deg
     out["estimator_position_rms_m"] = r_hover_i.position_est_rms_m
     out["wall_s"] = time.perf_counter() - t0

@@ -98,6 +98,23 @@ class Pilot:
                 next_sp += 1.0 / SETPOINT_RATE_HZ
             time.sleep(0.002)
 
+    def command(self, what: str, send: Callable[[], None], command_id: int, retries: int = 3) -> None:
+        """Send a command until COMMAND_ACK ACCEPTED (0.5 s timeout, ``retries`` tries, like MAVSDK)."""
+        for _ in range(retries):
+            n_before = len(self.link.acks)
+            send()
+            try:
+                self.wait(f"ack of {what}", lambda: any(c == command_id for _, c, _ in
+                                                       list(self.link.acks)[n_before:]), 0.5)
+            except DemoError:
+                continue
+            result = self.link.last_ack(command_id)
+            if result == 0:
+                return
+            texts = "; ".join(t for _, t in list(self.link.statustexts)[-3:])
+            raise DemoError(f"{what} refused (MAV_RESULT {result}): {texts}")
+        raise DemoError(f"no COMMAND_ACK for {what}")
+
     def wait(self, what: str, cond: Callable[[], bool], timeout_s: float,
              each: Callable[[float], None] | None = None) -> float:
         t0 = self.clock.now()
@@ -123,9 +140,9 @@ def fly_square(link: MavlinkLink, side_m: float = 10.0, altitude_m: float = 5.0,
                math.isfinite(s().position_ned_m[0]) and s().heartbeat_rx_s == s().heartbeat_rx_s, 20.0)
     link.request_message_interval(32, 50.0)   # LOCAL_POSITION_NED at 50 Hz
     log(f"connected: mode {s().flight_mode}, home {s().home}")
-    link.arm()
-    pilot.wait("armed", lambda: s().armed, 10.0)
-    link.takeoff(altitude_m)
+    pilot.command("arm", link.arm, 400)
+    pilot.wait("armed", lambda: s().armed, 5.0)
+    pilot.command("takeoff", lambda: link.takeoff(altitude_m), 22)
     t = pilot.wait("AUTO.TAKEOFF", lambda: s().flight_mode == "AUTO.TAKEOFF", 5.0)
     t += pilot.wait("takeoff altitude", lambda: -s().position_ned_m[2] > altitude_m - 0.3, 30.0)
     pilot.wait("AUTO.LOITER", lambda: s().flight_mode == "AUTO.LOITER", 15.0)
@@ -151,7 +168,7 @@ def fly_square(link: MavlinkLink, side_m: float = 10.0, altitude_m: float = 5.0,
         link.send_setpoint(s().time_boot_ms, p, v, a)  # type: ignore[arg-type]
 
     pilot.spin(1.5, send)                       # PX4: setpoints for > 1 s before OFFBOARD
-    link.set_mode("OFFBOARD")
+    pilot.command("OFFBOARD", lambda: link.set_mode("OFFBOARD"), 176)
     pilot.wait("OFFBOARD", lambda: s().flight_mode == "OFFBOARD", 5.0, send)
     for leg in range(4):
         state["leg"], state["t0"] = leg, pilot.clock.now()
@@ -163,7 +180,7 @@ def fly_square(link: MavlinkLink, side_m: float = 10.0, altitude_m: float = 5.0,
     res["tracking_error_rms_m"] = round(math.sqrt(sum(e * e for e in errors) / max(len(errors), 1)), 3)
     res["tracking_error_max_m"] = round(max(errors), 3)
     res["corner_error_max_m"] = round(max(corner_err), 3)
-    link.land()
+    pilot.command("land", link.land, 21)
     pilot.wait("AUTO.LAND", lambda: s().flight_mode == "AUTO.LAND", 5.0)
     t_land = pilot.wait("landed and disarmed", lambda: not s().armed, 60.0)
     res["land_time_s"] = round(t_land, 2)

@@ -232,7 +232,7 @@ WATCHDOGS = [
 @pytest.mark.parametrize("mode,field,timeout_s,reason", WATCHDOGS)
 def test_watchdog_fires_just_after_its_timeout(mode: MissionMode, field: str, timeout_s: float,
                                                reason: Reason) -> None:
-    now = 200.0
+    now = ENTERED_S + 10.0          # inside the BEGINNING and mission windows
     base = healthy(mode, now_s=now)
     just_before = dataclasses.replace(base, **{field: now - timeout_s + 1e-3})  # type: ignore[arg-type]
     just_after = dataclasses.replace(base, **{field: now - timeout_s - 1e-3})   # type: ignore[arg-type]
@@ -247,12 +247,12 @@ def test_watchdog_fires_just_after_its_timeout(mode: MissionMode, field: str, ti
 ])
 def test_never_received_input_times_out_from_mode_entry(mode: MissionMode, field: str, timeout_s: float,
                                                         reason: Reason) -> None:
-    base = dataclasses.replace(healthy(mode), **{field: None})  # type: ignore[arg-type]
-    early = dataclasses.replace(base, now_s=ENTERED_S + timeout_s - 1e-3)
-    late = dataclasses.replace(base, now_s=ENTERED_S + timeout_s + 1e-3)
-    for i in (early, late):   # keep the other stream fresh
-        object.__setattr__(i, "last_telemetry_s" if field != "last_telemetry_s" else "last_platform_update_s",
-                           i.now_s)
+    other = "last_platform_update_s" if field == "last_telemetry_s" else "last_telemetry_s"
+
+    def at(now_s: float) -> MissionInputs:   # the watched input never received, the other one fresh
+        return dataclasses.replace(healthy(mode), now_s=now_s, **{field: None, other: now_s})  # type: ignore[arg-type]
+
+    early, late = at(ENTERED_S + timeout_s - 1e-3), at(ENTERED_S + timeout_s + 1e-3)
     assert next_mode(mode, early, CFG, ENTERED_S, STARTED_S) is None
     tr = next_mode(mode, late, CFG, ENTERED_S, STARTED_S)
     assert tr is not None and tr.reason is reason

@@ -42,7 +42,7 @@ With N fixed the QP cost ``J(T)`` of eq. 11 (a sum over the N+1 knots) *decrease
 T grows (a longer horizon lets the relative position shrink within fewer knots), while
 ``W_A T^2`` grows: T_A is chosen by a **golden-section search** of ``J(T) + W_A T^2`` over
 ``T in [T_lo, T_hi]``, one QP solve (3 axes) per candidate, infeasible T costing +inf.
-``T_lo = max(ruckig T*, N h_min)`` (the physical jerk/acceleration-limited bound) and
+``T_lo = max((1 + t_go_margin) ruckig T*, N h_min)`` (the physical jerk/acceleration-limited bound) and
 ``T_hi = min(N h_max, search_upper_factor * max(T_12, T_lo))`` where ``T_12`` is the paper's
 eq. 12 estimate ``|P_r| / (V_r . e_r)`` made robust: ``|P_r| < min_distance_m`` gives ``N h_min``,
 a closing speed below ``min_closing_speed_m_s`` (platform receding, zero relative velocity) uses
@@ -87,7 +87,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from companion.mpc.discretize import discretize, zoh_state
+from companion.mpc.discretize import zoh_state
 from companion.mpc.qp import LandingQp, OsqpSettings, QpBounds, QpSolution, QpStatus
 from companion.mpc.time_optimal import TimeOptimalError, time_optimal_bound
 
@@ -159,6 +159,10 @@ class MpcConfig:
         Diagonal of Q_A (eq. 11) on the relative position, 1/m^2, >= 0, not all 0.
     w_a_1_s2 : float
         W_A (eq. 11), weight of T_A^2, 1/s^2, >= 0.
+    r_a_normalised : float
+        SEARCHING only: regularisation weight on the step-normalised jerk ``(j h^3 / L)^2``
+        (dimensionless, relative to Q_A; [0, 10]). Not in eq. 11: it makes the otherwise bang-bang,
+        non-strictly-convex eq. 11 QP well-posed for OSQP while keeping P constant.
     q_l_pos_1_m2, q_l_vel_s2_m2 : 3-tuple of float
         Diagonal of Q_L (eq. 13) on relative position (1/m^2) and velocity (s^2/m^2), >= 0.
     r_l_s6_m2 : 3-tuple of float
@@ -175,6 +179,9 @@ class MpcConfig:
         Eq. 12 robustness: closing speed used when the actual one is lower, m/s, > 0.
     min_distance_m : float
         Eq. 12 robustness: below this relative distance T_12 = N h_min, m, > 0.
+    t_go_margin : float
+        Search lower bound ``T_lo = (1 + t_go_margin) T*``, [0, 2]: keeps the committed time away
+        from the feasibility edge, where re-gridded replans turn infeasible.
     search_evaluations : int
         Golden-section evaluations per T_A search, 2..40.
     search_every_n_replans : int
@@ -200,6 +207,7 @@ class MpcConfig:
     j_max_m_s3: float = 10.0
     q_a_1_m2: tuple[float, float, float] = (1.0, 1.0, 1.0)
     w_a_1_s2: float = 20.0
+    r_a_normalised: float = 1e-2
     q_l_pos_1_m2: tuple[float, float, float] = (1.0, 1.0, 1.0)
     q_l_vel_s2_m2: tuple[float, float, float] = (0.1, 0.1, 0.1)
     r_l_s6_m2: tuple[float, float, float] = (0.01, 0.01, 0.01)
@@ -210,6 +218,7 @@ class MpcConfig:
     terminal_acceleration_free: bool = True
     min_closing_speed_m_s: float = 1.0
     min_distance_m: float = 0.01
+    t_go_margin: float = 0.15
     search_evaluations: int = 8
     search_every_n_replans: int = 10
     search_upper_factor: float = 2.0
@@ -217,7 +226,7 @@ class MpcConfig:
     bound_margin: float = 1e-4
     terminal_tolerance_m: float = 1e-3
     fixed_terminal_weight: float = 100.0
-    stack_axes: bool = True
+    stack_axes: bool = False
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
     def __post_init__(self) -> None:
@@ -234,6 +243,7 @@ class MpcConfig:
             (0 < self.j_max_m_s3 <= 500, "j_max_m_s3 in (0, 500]"),
             (all(q >= 0 for q in self.q_a_1_m2) and sum(self.q_a_1_m2) > 0, "q_a_1_m2 >= 0, not all 0"),
             (self.w_a_1_s2 >= 0, "w_a_1_s2 >= 0"),
+            (0 <= self.r_a_normalised <= 10, "r_a_normalised in [0, 10]"),
             (all(q >= 0 for q in self.q_l_pos_1_m2 + self.q_l_vel_s2_m2), "q_l_* >= 0"),
             (all(r > 0 for r in self.r_l_s6_m2), "r_l_s6_m2 > 0"),
             (all(w >= 0 for w in self.w_l_s4_m2), "w_l_s4_m2 >= 0"),
@@ -241,6 +251,7 @@ class MpcConfig:
             (0 < self.h_min_s < self.h_max_s <= 2, "0 < h_min_s < h_max_s <= 2"),
             (self.min_closing_speed_m_s > 0, "min_closing_speed_m_s > 0"),
             (self.min_distance_m > 0, "min_distance_m > 0"),
+            (0 <= self.t_go_margin <= 2, "t_go_margin in [0, 2]"),
             (2 <= self.search_evaluations <= 40, "search_evaluations in [2, 40]"),
             (self.search_every_n_replans >= 1, "search_every_n_replans >= 1"),
             (self.search_upper_factor > 1, "search_upper_factor > 1"),
@@ -401,7 +412,7 @@ class Plan:
     @property
     def knot_times_s(self) -> FloatArray:
         """Absolute knot times, shape (K+1,)."""
-        return self.t0_s + self.h_s * np.arange(self.n_intervals + 1)
+        return np.asarray(self.t0_s + self.h_s * np.arange(self.n_intervals + 1), dtype=np.float64)
 
     def sample(self, t_s: float, method: InterpolationMethod = InterpolationMethod.EXACT
                ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -418,7 +429,7 @@ class Plan:
         if dt <= 0.0:
             return self.position_m[0].copy(), self.velocity_m_s[0].copy(), self.acceleration_m_s2[0].copy()
         k_n = self.n_intervals
-        if dt >= k_n * self.h_s:
+        if dt > k_n * self.h_s:
             extra = dt - k_n * self.h_s
             return (self.position_m[k_n] + self.velocity_m_s[k_n] * extra, self.velocity_m_s[k_n].copy(),
                     np.zeros(3))
@@ -426,8 +437,9 @@ class Plan:
         tau = dt - k * self.h_s
         if method is InterpolationMethod.LINEAR:
             s = tau / self.h_s
-            return tuple(arr[k] + s * (arr[k + 1] - arr[k])  # type: ignore[return-value]
-                         for arr in (self.position_m, self.velocity_m_s, self.acceleration_m_s2))
+            pos, vel, acc = (arr[k] + s * (arr[k + 1] - arr[k])
+                             for arr in (self.position_m, self.velocity_m_s, self.acceleration_m_s2))
+            return pos, vel, acc
         return zoh_state(self.position_m[k], self.velocity_m_s[k], self.acceleration_m_s2[k],
                          self.jerk_m_s3[k], tau)
 
@@ -489,6 +501,11 @@ class _Candidate:
     iterations: int
 
 
+def _length_scale(cfg: MpcConfig, h_s: float) -> float:
+    """QP length unit L(h) = sqrt(a_max h^2 * j_max h^3), m."""
+    return math.sqrt(cfg.a_max_m_s2 * cfg.j_max_m_s3 * h_s ** 5)
+
+
 class _PlannerCore:
     """QP instances (per mode) and the scaled problem assembly shared by both planners."""
 
@@ -509,6 +526,16 @@ class _PlannerCore:
     # ------------------------------------------------------------------ problem assembly
     def solve(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
               platform: PlatformPrediction, mode: PlannerMode) -> _Candidate:
+        """Solve; on an inaccurate result retry once with ``eps = osqp.eps_retry`` (warm)."""
+        cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False)
+        if cand.status in (PlanStatus.INACCURATE, PlanStatus.MAX_ITER):
+            retry = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=True)
+            return _Candidate(retry.t_go_s, retry.status, retry.plan, retry.objective,
+                              cand.iterations + retry.iterations)
+        return cand
+
+    def _solve_once(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
+                    platform: PlatformPrediction, mode: PlannerMode, tight: bool) -> _Candidate:
         """Solve the QP with sampling time ``h_s``, terminal conditions at knot ``k_term``.
 
         ``k_term`` in 1..n; ``k_term > n`` means "beyond the horizon": terminal cost instead.
@@ -516,8 +543,8 @@ class _PlannerCore:
         cfg, n = self.config, self.n
         up = cfg.up_axis
         h = float(h_s)
-        length = math.sqrt(cfg.a_max_m_s2 * cfg.j_max_m_s3 * h ** 5)
-        times = t_s + h * np.arange(n + 1)
+        length = _length_scale(cfg, h)
+        times = np.asarray(t_s + h * np.arange(n + 1), dtype=np.float64)
         pp, vp = platform.predict_many(times)
         if not (np.all(np.isfinite(pp)) and np.all(np.isfinite(vp))):
             return _Candidate(k_term * h, PlanStatus.INVALID_INPUT, None, _INF, 0)
@@ -551,8 +578,7 @@ class _PlannerCore:
         acc_lo = np.full((3, n), -a_lim)
         acc_hi = np.full((3, n), a_lim)
         if not cfg.terminal_acceleration_free and not beyond:
-            acc_lo[:, kf - 1] = np.clip(platform.acceleration_m_s2, -a_lim, a_lim) * (h * h / length) \
-                if False else np.clip(platform.acceleration_m_s2 * (h * h / length), -a_lim, a_lim)
+            acc_lo[:, kf - 1] = np.clip(platform.acceleration_m_s2 * (h * h / length), -a_lim, a_lim)
             acc_hi[:, kf - 1] = acc_lo[:, kf - 1]
         jerk_lo = np.full((3, n), -j_lim)
         jerk_hi = np.full((3, n), j_lim)
@@ -564,7 +590,7 @@ class _PlannerCore:
                               jerk_lo, jerk_hi, cost)
         qps = self._qps[mode]
         if self._stack:
-            sol = qps[0].solve(bounds_all)
+            sol = qps[0].solve(bounds_all, tight)
             status, iters = sol.status, sol.iterations
             states, jerk, qcost = sol.states, sol.jerk, sol.cost
         else:
@@ -573,15 +599,15 @@ class _PlannerCore:
                 sl = slice(ax, ax + 1)
                 sols.append(qps[ax].solve(QpBounds(
                     x0[sl], defects[sl], pos_lo[sl], pos_hi[sl], vel_lo[sl], vel_hi[sl], acc_lo[sl],
-                    acc_hi[sl], jerk_lo[sl], jerk_hi[sl], cost[sl])))
+                    acc_hi[sl], jerk_lo[sl], jerk_hi[sl], cost[sl]), tight))
             iters = sum(s.iterations for s in sols)
             bad = [s.status for s in sols if s.status is not QpStatus.SOLVED]
             status = bad[0] if bad else QpStatus.SOLVED
             if any(s.states is None for s in sols):
                 states = jerk = None
             else:
-                states = np.concatenate([s.states for s in sols])  # type: ignore[misc]
-                jerk = np.concatenate([s.jerk for s in sols])  # type: ignore[misc]
+                states = np.concatenate([s.states for s in sols if s.states is not None])
+                jerk = np.concatenate([s.jerk for s in sols if s.jerk is not None])
             qcost = sum(s.cost for s in sols)
         t_go = kf * h if not beyond else k_term * h
         pstatus = _QP_TO_PLAN[status]
@@ -598,12 +624,13 @@ class _PlannerCore:
         cfg, n = self.config, self.n
         nv = 3 * (n + 1) + n
         w = np.zeros((3, nv))
-        length2 = cfg.a_max_m_s2 * cfg.j_max_m_s3 * h ** 5
+        length2 = _length_scale(cfg, h) ** 2
         pos_idx = np.arange(0, 3 * (kf + 1), 3)
         vel_idx = pos_idx + 1
         jerk_idx = 3 * (n + 1) + np.arange(kf)
         if mode is PlannerMode.SEARCHING:
             w[:, pos_idx] = np.array(cfg.q_a_1_m2)[:, None]
+            w[:, jerk_idx] = cfg.r_a_normalised
             if beyond:
                 w[:, 3 * kf] += cfg.fixed_terminal_weight
                 w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / (h * h)
@@ -627,13 +654,15 @@ class _PlannerCore:
         j = np.clip(jerk_phys[:, :kf].T, -cfg.j_max_m_s3, cfg.j_max_m_s3)   # (kf, 3)
         if not np.all(np.isfinite(j)):
             return None
-        ad, bd = discretize(h)
-        x = np.empty((kf + 1, 3, 3))      # knot, component (p, v, a), axis
-        x[0] = np.stack([vehicle.position_m, vehicle.velocity_m_s, a0])
-        for k in range(kf):
-            x[k + 1] = ad @ x[k] + bd @ j[k][None, :]
+        acc = np.empty((kf + 1, 3))
+        vel = np.empty((kf + 1, 3))
+        pos = np.empty((kf + 1, 3))
+        acc[0], vel[0], pos[0] = a0, vehicle.velocity_m_s, vehicle.position_m
+        acc[1:] = a0 + h * np.cumsum(j, axis=0)
+        vel[1:] = vel[0] + np.cumsum(h * acc[:-1] + (0.5 * h * h) * j, axis=0)
+        pos[1:] = pos[0] + np.cumsum(h * vel[:-1] + (0.5 * h * h) * acc[:-1] + (h ** 3 / 6.0) * j, axis=0)
         try:
-            return Plan(t_s, h, x[:, 0, :], x[:, 1, :], x[:, 2, :], j, mode)
+            return Plan(t_s, h, pos, vel, acc, j, mode)
         except PlanValidationError:
             return None
 
@@ -770,13 +799,13 @@ class LandingPlanner:
             t_star = time_optimal_bound(rel_p, rel_v, rel_a, cfg.a_max_m_s2, cfg.j_max_m_s3, v_target)
         except TimeOptimalError:
             return self._fail(PlanStatus.SOLVER_ERROR, t_start, 0, math.nan)
-        t_lo = max(t_star, cfg.t_go_min_s)
+        t_lo = max(t_star * (1.0 + cfg.t_go_margin), cfg.t_go_min_s)
         if t_lo > cfg.t_go_max_s:
             return self._fail(PlanStatus.INFEASIBLE, t_start, 0, t_star)
         t12 = eq12_time_to_go(rel_p, rel_v, cfg)
         t_hi = min(cfg.t_go_max_s, cfg.search_upper_factor * max(t12, t_lo))
         keep: _Candidate | None = None
-        if tracked is not None and cand is None and t_lo <= tracked <= cfg.t_go_max_s:
+        if tracked is not None and cand is None and tracked <= cfg.t_go_max_s:
             keep = self._core.solve(t_s, tracked / cfg.horizon_steps, cfg.horizon_steps, vehicle,
                                     platform, mode)
             n_solves += 1
@@ -784,8 +813,10 @@ class LandingPlanner:
                 t_hi = min(t_hi, tracked)       # never lengthen a feasible committed touchdown
             else:
                 keep = None
-        best, n_eval = self._golden(t_s, vehicle, platform, mode, t_lo, max(t_hi, t_lo))
-        n_solves += n_eval
+        best: _Candidate | None = None
+        if keep is None or t_hi > t_lo:
+            best, n_eval = self._golden(t_s, vehicle, platform, mode, t_lo, max(t_hi, t_lo))
+            n_solves += n_eval
         if keep is not None and (best is None
                                  or best.objective > keep.objective * (1.0 - cfg.search_hysteresis)):
             best = keep
@@ -827,8 +858,11 @@ class LandingPlanner:
                 a, c, fc = c, d, fd
                 d = a + _GOLDEN * (b - a)
                 fd = f(d)
-        if best is None:
-            f(hi)          # last resort: the longest admissible time-to-go
+        t_max = self.config.t_go_max_s
+        t_try = hi
+        while best is None and t_try < t_max:   # last resort: geometric ladder up to N h_max
+            t_try = min(2.0 * t_try, t_max)
+            f(t_try)
         return best, n_eval
 
     def _inputs_ok(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction) -> bool:
@@ -893,7 +927,8 @@ class FixedStepPlanner:
               and np.all(np.isfinite(vehicle.acceleration_m_s2)) and platform.is_finite())
         last = self._core.last_valid_plan
         if not ok:
-            return PlanResult(PlanStatus.INVALID_INPUT, last, time.perf_counter() - t_start, 0, math.nan, self.h_s)
+            return PlanResult(PlanStatus.INVALID_INPUT, last, time.perf_counter() - t_start, 0, math.nan,
+                              self.h_s)
         if t_go_s is None:
             if self._t_end is None:
                 rel_p, rel_v, rel_a = _relative_state(vehicle, platform, t_s, cfg.a_max_m_s2)
@@ -906,7 +941,8 @@ class FixedStepPlanner:
             t_go_s = self._t_end - t_s
         k_term = int(math.ceil(t_go_s / self.h_s - 1e-9))
         if k_term < 1:
-            return PlanResult(PlanStatus.FINAL_APPROACH, last, time.perf_counter() - t_start, 0, t_go_s, self.h_s)
+            return PlanResult(PlanStatus.FINAL_APPROACH, last, time.perf_counter() - t_start, 0, t_go_s,
+                              self.h_s)
         cand = self._core.solve(t_s, self.h_s, k_term, vehicle, platform, mode)
         if cand.status is PlanStatus.SOLVED and cand.plan is not None:
             self._core.last_valid_plan = cand.plan

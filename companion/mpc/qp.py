@@ -82,6 +82,8 @@ class OsqpSettings:
     ----------
     eps_abs, eps_rel : float
         Absolute / relative termination tolerances (scaled QP units), in (0, 1e-2].
+    eps_retry : float
+        Tolerance of the single retry after an inaccurate / unvalidated solve, (0, 1e-2].
     max_iter : int
         ADMM iteration cap, >= 10.
     polish : bool
@@ -100,8 +102,9 @@ class OsqpSettings:
         Iterative-refinement steps of the polish.
     """
 
-    eps_abs: float = 1e-6
-    eps_rel: float = 1e-6
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    eps_retry: float = 1e-7
     max_iter: int = 4000
     polish: bool = True
     rho: float = 0.1
@@ -114,7 +117,7 @@ class OsqpSettings:
     polish_refine_iter: int = 3
 
     def __post_init__(self) -> None:
-        if not (0.0 < self.eps_abs <= 1e-2 and 0.0 < self.eps_rel <= 1e-2):
+        if not (0.0 < self.eps_abs <= 1e-2 and 0.0 < self.eps_rel <= 1e-2 and 0.0 < self.eps_retry <= 1e-2):
             raise ValueError("OSQP eps_abs/eps_rel must be in (0, 1e-2]")
         if self.max_iter < 10 or not (0 <= self.scaling <= 100) or self.check_termination < 1:
             raise ValueError("OSQP max_iter >= 10, 0 <= scaling <= 100, check_termination >= 1")
@@ -274,13 +277,15 @@ class LandingQp:
         assert r == self.n_con
         return sparse.csc_matrix((vals, (rows, cols)), shape=(self.n_con, self.n_var))
 
-    def solve(self, b: QpBounds) -> QpSolution:
+    def solve(self, b: QpBounds, tight: bool = False) -> QpSolution:
         """Update ``l``/``u`` (and ``Px`` if the weights changed), warm-solve, unpack.
 
         Parameters
         ----------
         b : QpBounds
             Per-solve data; shapes as documented there.
+        tight : bool
+            Solve with ``eps_abs = eps_rel = settings.eps_retry`` (then restore).
 
         Returns
         -------
@@ -297,7 +302,12 @@ class LandingQp:
             self._last_px = px.copy()
         else:
             self._solver.update(l=lo, u=hi)
-        res = self._solver.solve()
+        if tight:
+            self._solver.update_settings(eps_abs=self.settings.eps_retry, eps_rel=self.settings.eps_retry)
+            res = self._solver.solve()
+            self._solver.update_settings(eps_abs=self.settings.eps_abs, eps_rel=self.settings.eps_rel)
+        else:
+            res = self._solver.solve()
         elapsed = time.perf_counter() - t_start
         status = map_osqp_status(res.info.status_val)
         iters = int(res.info.iter)

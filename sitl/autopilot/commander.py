@@ -478,8 +478,7 @@ class Commander:
                           3: FlightMode.AUTO_RTL, 4: FlightMode.AUTO_LAND}.get(action, FlightMode.AUTO_LAND)
                 if action == 5:
                     target = FlightMode.AUTO_LOITER
-                self._enter(now_s, target, f"failsafe: offboard setpoints lost for {loss_t:g} s -> "
-                                           f"{target.px4_name}", failsafe=True)
+                self._enter(now_s, target, f"failsafe: offboard lost for {loss_t:g} s", failsafe=True)
                 return
         if (self.failsafe and self.mode is FlightMode.AUTO_LOITER and self._failsafe_since is not None
                 and now_s - self._failsafe_since > self.params.get_float("COM_OBL_LAND_T")):

@@ -161,8 +161,10 @@ def limit_tilt(roll: float, pitch: float, tilt_max_rad: float) -> tuple[float, f
     c = math.cos(roll) * math.cos(pitch)
     if c >= math.cos(tilt_max_rad):
         return roll, pitch
-    tilt = math.acos(max(-1.0, min(1.0, c)))
-    k = tilt_max_rad / tilt
+    k = 1.0
+    for _ in range(4):                  # fixed-point iterations on the common scale factor
+        tilt = math.acos(max(-1.0, min(1.0, math.cos(roll * k) * math.cos(pitch * k))))
+        k *= tilt_max_rad / tilt
     return roll * k, pitch * k
 
 

@@ -12,6 +12,7 @@ When the radar is out of range (NaN height) the detector falls back on the estim
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from sitl.types import EstimatedState
@@ -21,9 +22,10 @@ from sitl.types import EstimatedState
 class LandDetectorConfig:
     max_height_m: float = 0.12          # height above surface below which we may be landed
     takeoff_height_m: float = 0.20      # hysteresis: above this we are airborne at once
-    max_height_rate_m_s: float = 0.15   # |d height / dt| must stay below this
-    hold_s: float = 0.4                 # all conditions true this long -> landed
-    rate_filter_tau_s: float = 0.05     # low-pass of the height rate
+    max_height_rate_m_s: float = 0.25   # |d height / dt| must stay below this
+    hold_s: float = 0.3                 # all conditions true this long -> landed
+    rate_window_s: float = 0.25         # height rate: least-squares slope over this window (radar noise
+    #                                     0.01 m at 50 Hz gives a slope noise of ~0.03 m/s)
 
 
 class LandDetector:
@@ -33,8 +35,7 @@ class LandDetector:
         self.config = config or LandDetectorConfig()
         self._landed = landed
         self._since_s: float | None = None
-        self._last_t: float | None = None
-        self._last_h: float | None = None
+        self._window: deque[tuple[float, float]] = deque()
         self._rate_m_s = 0.0
 
     @property
@@ -48,8 +49,7 @@ class LandDetector:
     def reset(self, landed: bool) -> None:
         self._landed = landed
         self._since_s = None
-        self._last_t = None
-        self._last_h = None
+        self._window.clear()
         self._rate_m_s = 0.0
 
     @staticmethod
@@ -64,12 +64,14 @@ class LandDetector:
         h = self.height_m(est)
         if not math.isfinite(h):
             return self._landed
-        if self._last_t is not None and self._last_h is not None and now_s > self._last_t:
-            dt = now_s - self._last_t
-            raw = (h - self._last_h) / dt
-            alpha = dt / (c.rate_filter_tau_s + dt)
-            self._rate_m_s += alpha * (raw - self._rate_m_s)
-        self._last_t, self._last_h = now_s, h
+        w = self._window
+        if w and now_s < w[-1][0]:
+            w.clear()
+        w.append((now_s, h))
+        while w and now_s - w[0][0] > c.rate_window_s:
+            w.popleft()
+        self._rate_m_s = self._slope()
+        window_full = now_s - w[0][0] >= 0.8 * c.rate_window_s
 
         if self._landed:
             if h > c.takeoff_height_m:
@@ -77,7 +79,8 @@ class LandDetector:
                 self._since_s = None
             return self._landed
 
-        ok = (h < c.max_height_m and abs(self._rate_m_s) < c.max_height_rate_m_s and not climb_intended)
+        ok = (window_full and h < c.max_height_m and abs(self._rate_m_s) < c.max_height_rate_m_s
+              and not climb_intended)
         if not ok:
             self._since_s = None
         elif self._since_s is None:
@@ -86,3 +89,15 @@ class LandDetector:
             self._landed = True
             self._since_s = None
         return self._landed
+
+    def _slope(self) -> float:
+        w = self._window
+        n = len(w)
+        if n < 2:
+            return 0.0
+        mt = sum(t for t, _ in w) / n
+        mh = sum(h for _, h in w) / n
+        stt = sum((t - mt) ** 2 for t, _ in w)
+        if stt <= 0.0:
+            return 0.0
+        return sum((t - mt) * (h - mh) for t, h in w) / stt

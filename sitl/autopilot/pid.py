@@ -25,7 +25,13 @@ from sitl.autopilot.indi import (
     desired_acceleration_ned,
     inverse_mixer,
 )
-from sitl.types import GRAVITY_M_S2, AttitudeThrustSetpoint, EstimatedState, QuadrotorParams, TrajectorySetpoint
+from sitl.types import (
+    GRAVITY_M_S2,
+    AttitudeThrustSetpoint,
+    EstimatedState,
+    QuadrotorParams,
+    TrajectorySetpoint,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,12 +44,15 @@ class PidGains:
     rate_i_max: clamp of the rate integral term, rad/s^2.
     rate_d: rate derivative gain, dimensionless (angular accel per angular accel), on -Omega_f.
     d_filt_hz: low-pass on the gyro for the D term, Hz.
+
+    Defaults are the best of a sweep (rate_i 20..150, vel_i_xy 0.5..3, rate_d 0/0.02) on the
+    noise-free eq. 19 hover + 3 m/s track: the baseline is tuned, not detuned.
     """
 
-    vel_i_xy: float = 1.5
+    vel_i_xy: float = 3.0
     vel_i_z: float = 2.0
     vel_i_max: float = 4.0
-    rate_i: float = 40.0
+    rate_i: float = 150.0
     yaw_rate_i: float = 10.0
     rate_i_max: float = 10.0
     rate_d: float = 0.0

@@ -1,0 +1,66 @@
+"""The SITL as a MAVLink node: a ``Simulation`` plus its PX4-style endpoints and the platform radio.
+
+``step()`` advances the simulation one physics tick and services MAVLink every ``POLL_EVERY`` ticks.
+Transports are injected: UDP in real time (``sitl.runtime``), in-memory in lockstep
+(``sitl.lockstep``). Nothing here knows which.
+"""
+
+from __future__ import annotations
+
+from companion.frames import DEFAULT_HOME_ALT_M, DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG
+from sitl.mavlink.endpoint import Px4Endpoint, VehicleTelemetry
+from sitl.mavlink.platform_radio import PlatformRadio
+from sitl.mavlink.transport import Transport
+from sitl.simulation import Simulation
+
+POLL_EVERY = 4          # MAVLink serviced at 250 Hz (setpoints reach the commander within 4 ms)
+HOME = (DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG, DEFAULT_HOME_ALT_M)
+PLATFORM_SYSID = 200
+
+
+class SitlNode:
+    def __init__(self, sim: Simulation, *, api: Transport | None = None, gcs: Transport | None = None,
+                 radio: Transport | None = None) -> None:
+        self.sim = sim
+        self.api = api
+        self.gcs = gcs
+        sysid = int(sim.param_store.get("MAV_SYS_ID"))
+        self.endpoints: list[Px4Endpoint] = []
+        if api is not None:
+            self.endpoints.append(Px4Endpoint(api, sim.commander, sim.param_store, sysid=sysid, link="onboard"))
+        if gcs is not None:
+            self.endpoints.append(Px4Endpoint(gcs, sim.commander, sim.param_store, sysid=sysid, link="gcs"))
+        self.radio_sysid = PLATFORM_SYSID
+        self.radio = PlatformRadio(radio, sysid=PLATFORM_SYSID) if radio is not None else None
+        self._radio_transport = radio
+
+    def telemetry(self) -> VehicleTelemetry:
+        s = self.sim
+        return VehicleTelemetry(
+            est=s.estimator.estimate(), imu=s.imu, gps=s.gps, baro=s.baro, range=s.range,
+            home_lat_deg=HOME[0], home_lon_deg=HOME[1], home_alt_m=HOME[2],
+            battery_voltage_v=s.battery_voltage_v, battery_remaining_frac=s.battery_remaining,
+            attitude_setpoint=s.fc.last_attitude_setpoint, position_target=s.setpoint,
+            sensors_healthy=s.sensors_healthy)
+
+    def poll(self) -> None:
+        now = self.sim.t_s
+        tel = self.telemetry()
+        for ep in self.endpoints:
+            ep.poll(now, tel)
+        if self.radio is not None:
+            for d in self.sim.take_dgps():
+                self.radio.send_dgps(now, d.measured_at_s, d.position_ned_m, d.velocity_ned_m_s, HOME)
+            self.radio.poll(now)
+        else:
+            self.sim.take_dgps()
+
+    def step(self) -> None:
+        self.sim.step()
+        if self.sim.tick % POLL_EVERY == 0:
+            self.poll()
+
+    def close(self) -> None:
+        for t in (self.api, self.gcs, self._radio_transport):
+            if t is not None:
+                t.close()

@@ -1,0 +1,333 @@
+"""Landing MPC: discretisation, QP vs an independent solver, constraints, T_A choice, interpolation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+from scipy.optimize import minimize
+
+from companion.mpc import (
+    FixedStepPlanner,
+    InterpolationMethod,
+    LandingPlanner,
+    LandingQp,
+    MpcConfig,
+    MpcConfigError,
+    OsqpSettings,
+    Plan,
+    PlannerMode,
+    PlanStatus,
+    PlanValidationError,
+    PlatformPrediction,
+    QpStatus,
+    VehicleKinematics,
+    discretize,
+    eq12_time_to_go,
+    map_osqp_status,
+    time_optimal_bound,
+)
+from companion.mpc.qp import QpBounds
+
+
+def _platform(pos=(0.0, 0.0, 2.0), vel=(3.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), t=0.0, roof=2.0, predictor=None):
+    return PlatformPrediction(t, pos, vel, acc, roof, predictor)
+
+
+def _check_plan(plan: Plan, platform: PlatformPrediction, cfg: MpcConfig, mode: PlannerMode) -> None:
+    tol = 1e-6
+    assert np.all(np.abs(plan.acceleration_m_s2[1:]) <= cfg.a_max_m_s2 * (1 + tol))
+    assert np.all(np.abs(plan.jerk_m_s3) <= cfg.j_max_m_s3 * (1 + tol))
+    p_end, v_end = platform.predict(plan.t_end_s)
+    assert np.allclose(plan.position_m[-1], p_end, atol=1e-3)
+    v_target = v_end.copy()
+    v_target[cfg.up_axis] -= cfg.touchdown_vertical_speed_m_s
+    assert np.allclose(plan.velocity_m_s[-1], v_target, atol=1e-3)
+    pp, _ = platform.predict_many(plan.knot_times_s)
+    floor = platform.roof_height_m if mode is PlannerMode.SEARCHING else pp[1:-1, 2]
+    assert np.all(plan.position_m[1:-1, 2] >= floor - 1e-3)
+    for arr in (plan.position_m, plan.velocity_m_s, plan.acceleration_m_s2, plan.jerk_m_s3):
+        assert np.all(np.isfinite(arr))
+
+
+@pytest.mark.parametrize("h", [1e-3, 0.01, 0.1, 0.4, 2.0])
+def test_discretize_matches_expm(h: float) -> None:
+    a = np.array([[0, 1, 0], [0, 0, 1], [0, 0, 0]], dtype=float)
+    b = np.array([[0], [0], [1]], dtype=float)
+    aug = np.zeros((4, 4))
+    aug[:3, :3], aug[:3, 3:] = a, b
+    e = expm(aug * h)
+    ad, bd = discretize(h)
+    assert ad.shape == (3, 3) and bd.shape == (3, 1)
+    np.testing.assert_allclose(ad, e[:3, :3], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(bd, e[:3, 3:], rtol=1e-12, atol=1e-16)
+    with pytest.raises(ValueError):
+        discretize(0.0)
+
+
+def test_osqp_status_map() -> None:
+    assert map_osqp_status(1) is QpStatus.SOLVED
+    assert map_osqp_status(-3) is QpStatus.PRIMAL_INFEASIBLE
+    assert map_osqp_status(-2) is QpStatus.MAX_ITER
+    assert map_osqp_status(12345) is QpStatus.ERROR
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_qp_matches_slsqp(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 6
+    qp = LandingQp(n, 1, False, OsqpSettings(eps_abs=1e-8, eps_rel=1e-8, max_iter=20000))
+    nv = qp.n_var
+    x0 = rng.normal(size=(1, 3)) * np.array([20.0, 3.0, 0.3])
+    defects = rng.normal(size=(1, n, 3)) * 0.1
+    defects[:, :, 2] = 0.0
+    pos_lo = np.full((1, n), -np.inf)
+    pos_hi = np.full((1, n), np.inf)
+    pos_lo[0, :-1] = -5.0
+    pos_lo[0, -1] = pos_hi[0, -1] = 0.0
+    vel_lo = vel_hi = np.zeros((1, 1))
+    acc_lo, acc_hi = np.full((1, n), -2.0), np.full((1, n), 2.0)
+    jerk_lo, jerk_hi = np.full((1, n), -1.5), np.full((1, n), 1.5)
+    w = np.zeros((1, nv))
+    w[0, 0:3 * (n + 1):3] = rng.uniform(0.5, 2.0, n + 1)
+    w[0, 1:3 * (n + 1):3] = rng.uniform(0.0, 1.0, n + 1)
+    w[0, 3 * (n + 1):] = rng.uniform(0.1, 1.0, n)
+    b = QpBounds(x0, defects, pos_lo, pos_hi, vel_lo, vel_hi, acc_lo, acc_hi, jerk_lo, jerk_hi, w)
+    sol = qp.solve(b)
+    if sol.status is not QpStatus.SOLVED:
+        pytest.skip("random instance infeasible")
+    ad, bd = discretize(1.0)
+
+    def unpack(z):
+        return z[: 3 * (n + 1)].reshape(n + 1, 3), z[3 * (n + 1):]
+
+    def eqs(z):
+        x, u = unpack(z)
+        r = [x[0] - x0[0]]
+        r += [x[k + 1] - ad @ x[k] - bd[:, 0] * u[k] - defects[0, k] for k in range(n)]
+        r += [np.array([x[n, 0], x[n, 1]])]
+        return np.concatenate(r)
+
+    def ineqs(z):
+        x, u = unpack(z)
+        return np.concatenate([x[1:n, 0] + 5.0, 2.0 - x[1:, 2], x[1:, 2] + 2.0, 1.5 - u, u + 1.5])
+
+    z_init = np.zeros(nv)
+    res = minimize(lambda z: float(np.sum(w[0] * z * z)), z_init, jac=lambda z: 2 * w[0] * z,
+                   constraints=[{"type": "eq", "fun": eqs}, {"type": "ineq", "fun": ineqs}],
+                   method="SLSQP", options={"maxiter": 500, "ftol": 1e-12})
+    assert res.success
+    assert sol.cost == pytest.approx(res.fun, rel=1e-4, abs=1e-6)
+    z_osqp = np.concatenate([sol.states[0].ravel(), sol.jerk[0]])
+    np.testing.assert_allclose(z_osqp, res.x, atol=2e-3 * max(1.0, np.max(np.abs(res.x))))
+
+
+def test_time_optimal_bound_reference_case() -> None:
+    t = time_optimal_bound([6, -3, 5], [-1, 0.5, 0], [0, 0, 0], 5.0, 10.0)
+    assert t == pytest.approx(2.562, abs=1e-3)
+
+
+def _bisect_feasibility(cfg: MpcConfig, rel_p, rel_v, lo: float, hi: float) -> float:
+    plat = _platform(pos=(0.0, 0.0, 2.0), vel=(0.0, 0.0, 0.0))
+    veh = VehicleKinematics(np.array(rel_p) + plat.position_m, rel_v, (0, 0, 0))
+    for _ in range(22):
+        mid = 0.5 * (lo + hi)
+        r = LandingPlanner(cfg).solve_at(0.0, veh, plat, PlannerMode.LANDING, mid)
+        if r.status is PlanStatus.SOLVED:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def test_feasibility_limit_matches_ruckig() -> None:
+    cfg = MpcConfig(terminal_acceleration_free=False, touchdown_vertical_speed_m_s=0.0, bound_margin=0.0)
+    t_star = time_optimal_bound([6, -3, 5], [-1, 0.5, 0], [0, 0, 0], 5.0, 10.0)
+    t_qp = _bisect_feasibility(cfg, (6, -3, 5), (-1, 0.5, 0), 0.5 * t_star, 2 * t_star)
+    assert t_star * 0.999 <= t_qp <= t_star * 1.005
+    # free terminal acceleration can only make it easier
+    t_free = _bisect_feasibility(MpcConfig(touchdown_vertical_speed_m_s=0.0, bound_margin=0.0),
+                                 (6, -3, 5), (-1, 0.5, 0), 0.5 * t_star, 2 * t_star)
+    assert t_free <= t_qp * 1.001
+
+
+@pytest.mark.parametrize("mode", list(PlannerMode))
+def test_plan_respects_constraints(mode: PlannerMode) -> None:
+    cfg = MpcConfig()
+    plat = _platform()
+    veh = VehicleKinematics((-20.0, 8.0, 12.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    r = LandingPlanner(cfg).plan(0.0, veh, plat, mode)
+    assert r.status is PlanStatus.SOLVED and r.plan is not None
+    assert r.searched and r.t_go_s == pytest.approx(r.h_s * cfg.horizon_steps)
+    assert r.plan.position_m.shape == (21, 3) and r.plan.jerk_m_s3.shape == (20, 3)
+    _check_plan(r.plan, plat, cfg, mode)
+
+
+def test_turning_platform_callback() -> None:
+    cfg = MpcConfig()
+    omega, radius = 0.2, 20.0
+
+    def predictor(t):
+        return ((radius * math.cos(omega * t), radius * math.sin(omega * t), 2.0),
+                (-radius * omega * math.sin(omega * t), radius * omega * math.cos(omega * t), 0.0))
+
+    p0, v0 = predictor(0.0)
+    plat = PlatformPrediction(0.0, p0, v0, (0, 0, 0), 2.0, predictor)
+    veh = VehicleKinematics((0.0, -10.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    r = LandingPlanner(cfg).plan(0.0, veh, plat, PlannerMode.LANDING)
+    assert r.status is PlanStatus.SOLVED
+    _check_plan(r.plan, plat, cfg, PlannerMode.LANDING)
+
+
+def test_receding_approach_loop_all_solved_h_decreasing() -> None:
+    cfg = MpcConfig()
+    planner = LandingPlanner(cfg)
+    plat = _platform()
+    veh = VehicleKinematics((-10.0, 5.0, 8.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    t, t_end, hs = 0.0, 8.0, []
+    while t_end - t >= 0.2 - 1e-9:
+        r = planner.solve_at(t, veh, plat, PlannerMode.LANDING, t_end - t)
+        assert r.status is PlanStatus.SOLVED, (t, r.status)
+        hs.append(r.h_s)
+        t += 0.02
+        veh = VehicleKinematics(*r.plan.sample(t))
+    assert np.all(np.diff(hs) < 0)
+    _check_plan(planner.last_valid_plan, plat, cfg, PlannerMode.LANDING)
+
+
+def test_plan_loop_with_search_and_tracking() -> None:
+    cfg = MpcConfig()
+    planner = LandingPlanner(cfg)
+    plat = _platform()
+    veh = VehicleKinematics((-15.0, 5.0, 8.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    t, hs, statuses = 0.0, [], []
+    for _ in range(2000):
+        r = planner.plan(t, veh, plat, PlannerMode.LANDING)
+        statuses.append(r.status)
+        if r.status is PlanStatus.FINAL_APPROACH:
+            break
+        assert r.status is PlanStatus.SOLVED, (t, r.status)
+        hs.append(r.h_s)
+        t += 0.02
+        veh = VehicleKinematics(*r.plan.sample(t))
+    assert statuses[-1] is PlanStatus.FINAL_APPROACH
+    assert np.all(np.diff(hs) <= 1e-12)
+
+
+def test_eq12_robust_cases() -> None:
+    cfg = MpcConfig()
+    # receding platform: uses the minimum closing speed
+    t = eq12_time_to_go(np.array([-10.0, 0, 0]), np.array([-2.0, 0, 0]), cfg)
+    assert t == pytest.approx(10.0 / cfg.min_closing_speed_m_s)
+    assert eq12_time_to_go(np.array([3.0, 4, 0]), np.zeros(3), cfg) == pytest.approx(5.0)
+    assert eq12_time_to_go(np.array([1e-4, 0, 0]), np.zeros(3), cfg) == cfg.t_go_min_s
+    assert eq12_time_to_go(np.array([10.0, 0, 0]), np.array([-5.0, 0, 0]), cfg) == pytest.approx(2.0)
+    assert math.isnan(eq12_time_to_go(np.array([np.nan, 0, 0]), np.zeros(3), cfg))
+
+
+@pytest.mark.parametrize("case", ["receding", "zero_rel_vel", "tiny_distance"])
+def test_plan_robust_t_a(case: str) -> None:
+    cfg = MpcConfig()
+    if case == "receding":
+        plat = _platform(vel=(3.0, 0.0, 0.0))
+        veh = VehicleKinematics((-10.0, 0.0, 6.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    elif case == "zero_rel_vel":
+        plat = _platform(vel=(3.0, 0.0, 0.0))
+        veh = VehicleKinematics((-10.0, 0.0, 6.0), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    else:
+        plat = _platform(vel=(3.0, 0.0, 0.0))
+        veh = VehicleKinematics((0.0, 0.0, 2.001), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    r = LandingPlanner(cfg).plan(0.0, veh, plat, PlannerMode.LANDING)
+    assert r.status is PlanStatus.SOLVED
+    assert math.isfinite(r.t_go_s) and cfg.t_go_min_s <= r.t_go_s <= cfg.t_go_max_s
+    _check_plan(r.plan, plat, cfg, PlannerMode.LANDING)
+
+
+def test_nan_inputs_give_error_status_not_nan() -> None:
+    planner = LandingPlanner(MpcConfig())
+    plat = _platform()
+    good = VehicleKinematics((-10.0, 0.0, 6.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    first = planner.plan(0.0, good, plat, PlannerMode.SEARCHING)
+    assert first.status is PlanStatus.SOLVED
+    bad = VehicleKinematics((np.nan, 0.0, 6.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    r = planner.plan(0.02, bad, plat, PlannerMode.SEARCHING)
+    assert r.status is PlanStatus.INVALID_INPUT and r.plan is first.plan
+    r = planner.plan(0.02, good, _platform(vel=(np.inf, 0, 0)), PlannerMode.SEARCHING)
+    assert r.status is PlanStatus.INVALID_INPUT and r.plan is first.plan
+    r = planner.plan(math.nan, good, plat, PlannerMode.SEARCHING)
+    assert r.status is PlanStatus.INVALID_INPUT
+    r = LandingPlanner(MpcConfig()).plan(0.0, bad, plat, PlannerMode.LANDING)
+    assert r.status is PlanStatus.INVALID_INPUT and r.plan is None
+
+
+def test_w_a_shortens_t_a() -> None:
+    plat = _platform()
+    veh = VehicleKinematics((-25.0, 8.0, 12.0), (5.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    t_go = []
+    for w_a in (5.0, 50.0, 500.0):
+        r = LandingPlanner(MpcConfig(w_a_1_s2=w_a)).plan(0.0, veh, plat, PlannerMode.SEARCHING)
+        assert r.status is PlanStatus.SOLVED
+        t_go.append(r.t_go_s)
+    assert t_go[0] > t_go[1] > t_go[2]
+
+
+def test_infeasible_keeps_last_plan() -> None:
+    planner = LandingPlanner(MpcConfig())
+    veh = VehicleKinematics((-10.0, 0.0, 6.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    first = planner.plan(0.0, veh, _platform(), PlannerMode.LANDING)
+    assert first.status is PlanStatus.SOLVED
+    fast = _platform(pos=(10.0, 0.0, 2.0), vel=(40.0, 0.0, 0.0), t=0.02)
+    r = planner.plan(0.02, veh, fast, PlannerMode.LANDING)
+    assert r.status is PlanStatus.INFEASIBLE
+    assert r.plan is first.plan and planner.last_valid_plan is first.plan
+
+
+def test_sample_interpolation_both_ways() -> None:
+    cfg = MpcConfig()
+    plat = _platform()
+    veh = VehicleKinematics((-12.0, 4.0, 9.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    plan = LandingPlanner(cfg).plan(0.0, veh, plat, PlannerMode.LANDING).plan
+    assert plan is not None
+    for k in (0, 5, 20):
+        for m in InterpolationMethod:
+            p, v, a = plan.sample(plan.t0_s + k * plan.h_s, m)
+            np.testing.assert_allclose(p, plan.position_m[k], atol=1e-9)
+            np.testing.assert_allclose(v, plan.velocity_m_s[k], atol=1e-9)
+            np.testing.assert_allclose(a, plan.acceleration_m_s2[k], atol=1e-9)
+    # exact: velocity is the derivative of position
+    t, dt = plan.t0_s + 3.37 * plan.h_s, 1e-6
+    p1, v1, a1 = plan.sample(t - dt)
+    p2, v2, a2 = plan.sample(t + dt)
+    _, v, a = plan.sample(t)
+    np.testing.assert_allclose((p2 - p1) / (2 * dt), v, atol=1e-5)
+    np.testing.assert_allclose((v2 - v1) / (2 * dt), a, atol=1e-5)
+    # linear: eq. 15 midpoint is the knot average
+    pl, vl, al = plan.sample(plan.t0_s + 3.5 * plan.h_s, InterpolationMethod.LINEAR)
+    np.testing.assert_allclose(pl, 0.5 * (plan.position_m[3] + plan.position_m[4]), atol=1e-12)
+    np.testing.assert_allclose(al, 0.5 * (plan.acceleration_m_s2[3] + plan.acceleration_m_s2[4]), atol=1e-12)
+    # after the end: constant velocity
+    pe, ve, ae = plan.sample(plan.t_end_s + 1.0)
+    np.testing.assert_allclose(pe, plan.position_m[-1] + plan.velocity_m_s[-1], atol=1e-9)
+    assert np.all(ae == 0.0)
+
+
+def test_plan_validation_rejects_nan() -> None:
+    z = np.zeros((3, 3))
+    with pytest.raises(PlanValidationError):
+        Plan(0.0, 0.1, z, z, z, np.full((2, 3), np.nan))
+    with pytest.raises(MpcConfigError):
+        MpcConfig(h_min_s=0.5, h_max_s=0.1)
+
+
+def test_fixed_step_planner() -> None:
+    cfg = MpcConfig()
+    plat = _platform()
+    veh = VehicleKinematics((-10.0, 5.0, 8.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    fixed = FixedStepPlanner(cfg, h_s=0.1, n_knots=60)
+    r = fixed.plan(0.0, veh, plat, PlannerMode.LANDING, t_go_s=5.0)     # terminal inside the horizon
+    assert r.status is PlanStatus.SOLVED and r.plan.n_intervals == 50
+    _check_plan(r.plan, plat, cfg, PlannerMode.LANDING)
+    r = fixed.plan(0.0, veh, plat, PlannerMode.LANDING, t_go_s=8.0)     # beyond: terminal cost
+    assert r.status is PlanStatus.SOLVED and r.plan.n_intervals == 60
