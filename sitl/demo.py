@@ -104,8 +104,8 @@ class Pilot:
             n_before = len(self.link.acks)
             send()
             try:
-                self.wait(f"ack of {what}", lambda: any(c == command_id for _, c, _ in
-                                                       list(self.link.acks)[n_before:]), 0.5)
+                self.wait(f"ack of {what}", lambda n=n_before: any(  # type: ignore[misc]
+                    c == command_id for _, c, _ in list(self.link.acks)[n:]), 0.5)
             except DemoError:
                 continue
             result = self.link.last_ack(command_id)

@@ -27,7 +27,8 @@ class SitlNode:
         sysid = int(sim.param_store.get("MAV_SYS_ID"))
         self.endpoints: list[Px4Endpoint] = []
         if api is not None:
-            self.endpoints.append(Px4Endpoint(api, sim.commander, sim.param_store, sysid=sysid, link="onboard"))
+            self.endpoints.append(Px4Endpoint(api, sim.commander, sim.param_store, sysid=sysid,
+                                              link="onboard"))
         if gcs is not None:
             self.endpoints.append(Px4Endpoint(gcs, sim.commander, sim.param_store, sysid=sysid, link="gcs"))
         self.radio_sysid = PLATFORM_SYSID

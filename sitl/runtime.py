@@ -6,6 +6,8 @@ transports differ.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import signal
 import sys
 import threading
@@ -13,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from companion.clock import Clock, WallClock
+from sitl.harness.lockstep import TraceRow, trace_row
 from sitl.mavlink.transport import UdpTransport
 from sitl.node import SitlNode
 from sitl.scenario import Scenario
@@ -59,11 +62,29 @@ def run_realtime(node: SitlNode, clock: Clock, stop: threading.Event, until_s: f
         clock.sleep_until(sim.t_s + t_offset + chunk_s)
 
 
+def truth_record(sim: Simulation, trace: list[TraceRow]) -> dict[str, object]:
+    """Ground truth of a real-time run, for ``sitl fly --realtime`` to build the report from."""
+    return {
+        "controller": sim.controller_kind,
+        "end_t_s": sim.t_s,
+        "contact_status": sim.contact_status.value,
+        "contact_events": [dataclasses.asdict(e) for e in sim.contact.events],
+        "trace": [dataclasses.asdict(r) for r in trace],
+        "mode_changes": [{"t_s": m.t_s, "mode": m.mode.px4_name, "reason": m.reason}
+                         for m in sim.commander.mode_changes],
+    }
+
+
 def serve(scenario: Scenario, seed: int, ports: UdpPorts, controller: str | None = None,
-          duration_s: float | None = None) -> int:
+          duration_s: float | None = None, truth_out: str | None = None) -> int:
     """``sitl run``: serve until SIGINT/SIGTERM (or ``duration_s`` of sim time)."""
     sim = Simulation(scenario, seed=seed, controller=controller)
     node = make_udp_node(sim, ports)
+    trace: list[TraceRow] = []
+
+    def record(n: SitlNode) -> None:
+        if truth_out is not None and (not trace or n.sim.t_s - trace[-1].t_s >= 0.02 - 1e-9):
+            trace.append(trace_row(n.sim, ""))
     stop = threading.Event()
 
     def _stop(signum: int, frame: object) -> None:
@@ -79,8 +100,11 @@ def serve(scenario: Scenario, seed: int, ports: UdpPorts, controller: str | None
           f"(QGroundControl / MAVProxy); platform radio sysid {node.radio_sysid} -> {ports.api_port}",
           flush=True)
     try:
-        run_realtime(node, WallClock(), stop, until_s=duration_s)
+        run_realtime(node, WallClock(), stop, until_s=duration_s, on_tick=record)
     finally:
         node.close()
+        if truth_out is not None:
+            with open(truth_out, "w") as fh:
+                json.dump(truth_record(sim, trace), fh)
     print(f"SITL stopped at t={sim.t_s:.1f} s", file=sys.stderr, flush=True)
     return 0

@@ -54,12 +54,23 @@ SCHEMA: dict[str, Any] = {
     },
     "sensors": {
         "noise": Field("bool", True),
+        "gps": Field("str", "rtk", choices=("rtk", "standard"),
+                     doc="vehicle GPS receiver class: rtk (differential, cm-level) or standard"),
     },
     "autopilot": {
         "controller": Field("str", "indi", choices=("indi", "pid")),
     },
     "mission": {
         "vision": Field("bool", True, doc="false: the platform is known from its DGPS only"),
+    },
+    "limits": {
+        "horizontal_error_m": Field("float", 0.15, lo=0.0, hi=10.0, unit="m",
+                                    doc="touchdown: vehicle to roof-centre horizontal distance"),
+        "horizontal_speed_m_s": Field("float", 0.3, lo=0.0, hi=10.0, unit="m/s",
+                                      doc="touchdown: horizontal speed relative to the platform"),
+        "attitude_deg": Field("float", 6.0, lo=0.0, hi=90.0, unit="deg", doc="touchdown: |roll| and |pitch|"),
+        "vertical_speed_m_s": Field("float", 1.0, lo=0.0, hi=10.0, unit="m/s",
+                                    doc="touchdown: vertical speed relative to the roof"),
     },
 }
 
@@ -106,6 +117,7 @@ class DisturbanceSpec:
 @dataclass(frozen=True, slots=True)
 class SensorSpec:
     noise: bool
+    gps: str
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,6 +131,14 @@ class MissionSpec:
 
 
 @dataclass(frozen=True, slots=True)
+class TouchdownLimits:
+    horizontal_error_m: float = 0.15
+    horizontal_speed_m_s: float = 0.3
+    attitude_deg: float = 6.0
+    vertical_speed_m_s: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
 class Scenario:
     name: str
     duration_s: float
@@ -128,6 +148,7 @@ class Scenario:
     sensors: SensorSpec
     autopilot: AutopilotSpec
     mission: MissionSpec
+    limits: TouchdownLimits = TouchdownLimits()
     source: str = "<memory>"
 
 
@@ -143,6 +164,7 @@ def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario
         sensors=SensorSpec(**v["sensors"]),
         autopilot=AutopilotSpec(**v["autopilot"]),
         mission=MissionSpec(**v["mission"]),
+        limits=TouchdownLimits(**v["limits"]),
         source=file,
     )
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
+from dataclasses import dataclass
 
 from companion.frames import Vec3, quat_rotate_inverse
 from sitl.types import (
@@ -48,6 +49,26 @@ GPS_DRIFT_HORIZONTAL_M = 0.05       # stationary 1-sigma of the slow Gauss-Marko
 GPS_DRIFT_VERTICAL_M = 0.08
 GPS_DRIFT_TIME_CONSTANT_S = 30.0
 GPS_VELOCITY_NOISE_M_S = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class GpsProfile:
+    """Receiver error model: white noise and a slow Gauss-Markov drift (1-sigma, m and m/s)."""
+
+    noise_horizontal_m: float
+    noise_vertical_m: float
+    drift_horizontal_m: float
+    drift_vertical_m: float
+    velocity_noise_m_s: float
+
+
+# A standard single-frequency receiver, and an RTK/differential one: the paper's vehicle flies with a
+# differential GPS base on the platform, so RTK-class errors are the default (scenario [sensors] gps).
+GPS_PROFILES = {
+    "standard": GpsProfile(GPS_NOISE_HORIZONTAL_M, GPS_NOISE_VERTICAL_M, GPS_DRIFT_HORIZONTAL_M,
+                           GPS_DRIFT_VERTICAL_M, GPS_VELOCITY_NOISE_M_S),
+    "rtk": GpsProfile(0.02, 0.03, 0.01, 0.015, 0.02),
+}
 STATE_HISTORY_PERIOD_S = 0.005      # true-state history for the GPS latency, sampled at 200 Hz
 STATE_HISTORY_LENGTH = 64           # 0.32 s of history
 
@@ -111,8 +132,12 @@ class SensorSuite:
     seed: determinism; noise: False gives exact values; home_alt_m: home altitude MSL for the baro.
     """
 
-    def __init__(self, params: QuadrotorParams, seed: int, noise: bool, home_alt_m: float = 488.0) -> None:
+    def __init__(self, params: QuadrotorParams, seed: int, noise: bool, home_alt_m: float = 488.0,
+                 gps_profile: str = "standard") -> None:
         self.params = params
+        if gps_profile not in GPS_PROFILES:
+            raise ValueError(f"gps_profile must be one of {sorted(GPS_PROFILES)}, got {gps_profile!r}")
+        self.gps_profile = gp = GPS_PROFILES[gps_profile]
         self.noise = bool(noise)
         self.home_alt_m = float(home_alt_m)
         self._imu_rng = random.Random(f"{seed}:imu")
@@ -126,9 +151,9 @@ class SensorSuite:
         self.gyro_bias_frd_rad_s = [n * g(0.0, GYRO_BIAS_INITIAL_RAD_S) for _ in range(3)]
         self._bias_t: float | None = None
         drift_rng = random.Random(f"{seed}:gps_drift")
-        self._gps_drift = (_GaussMarkov(n * GPS_DRIFT_HORIZONTAL_M, GPS_DRIFT_TIME_CONSTANT_S, drift_rng),
-                           _GaussMarkov(n * GPS_DRIFT_HORIZONTAL_M, GPS_DRIFT_TIME_CONSTANT_S, drift_rng),
-                           _GaussMarkov(n * GPS_DRIFT_VERTICAL_M, GPS_DRIFT_TIME_CONSTANT_S, drift_rng))
+        self._gps_drift = (_GaussMarkov(n * gp.drift_horizontal_m, GPS_DRIFT_TIME_CONSTANT_S, drift_rng),
+                           _GaussMarkov(n * gp.drift_horizontal_m, GPS_DRIFT_TIME_CONSTANT_S, drift_rng),
+                           _GaussMarkov(n * gp.drift_vertical_m, GPS_DRIFT_TIME_CONSTANT_S, drift_rng))
         self._baro_drift = _GaussMarkov(n * BARO_DRIFT_M, BARO_DRIFT_TIME_CONSTANT_S,
                                         random.Random(f"{seed}:baro_drift"))
         # (time, position, velocity) of the true state, for the GPS latency
@@ -187,12 +212,13 @@ class SensorSuite:
         if not self.noise:
             return GpsSample(t_s, pos, vel, eph_m=0.01, epv_m=0.01)
         g, d = self._gps_rng.gauss, self._gps_drift
-        sh, sv, svel = GPS_NOISE_HORIZONTAL_M, GPS_NOISE_VERTICAL_M, GPS_VELOCITY_NOISE_M_S
+        gp = self.gps_profile
+        sh, sv, svel = gp.noise_horizontal_m, gp.noise_vertical_m, gp.velocity_noise_m_s
         p = (pos[0] + d[0].at(t_s) + g(0.0, sh), pos[1] + d[1].at(t_s) + g(0.0, sh),
              pos[2] + d[2].at(t_s) + g(0.0, sv))
         v = (vel[0] + g(0.0, svel), vel[1] + g(0.0, svel), vel[2] + g(0.0, svel))
-        eph = math.hypot(sh, GPS_DRIFT_HORIZONTAL_M)
-        epv = math.hypot(sv, GPS_DRIFT_VERTICAL_M)
+        eph = math.hypot(sh, gp.drift_horizontal_m)
+        epv = math.hypot(sv, gp.drift_vertical_m)
         return GpsSample(t_s, p, v, eph_m=eph, epv_m=epv)
 
     def baro(self, t_s: float, state: RigidBodyState) -> BaroSample:

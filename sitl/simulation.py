@@ -77,7 +77,7 @@ class Simulation:
         self.commander.set_health(Health(estimator_ok=True, gps_ok=False, detail="waiting for GPS"))
         self.controller_kind = controller or scenario.autopilot.controller
         self.fc = FlightController(self.params, kind=self.controller_kind)
-        self.sensors = SensorSuite(self.params, self.seed, noise)
+        self.sensors = SensorSuite(self.params, self.seed, noise, gps_profile=scenario.sensors.gps)
         self.estimator = StateEstimator()
         self.platform_path = PlatformPath(scenario.platform)
         self.dgps = DgpsModel(scenario.platform, self.seed, noise, path=self.platform_path)

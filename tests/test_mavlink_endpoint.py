@@ -591,3 +591,101 @@ def test_platform_radio_follow_target() -> None:
     assert f.lat == round(lat * 1e7) and f.lon == round(lon * 1e7) and f.alt == pytest.approx(alt)
     assert list(f.vel) == pytest.approx([4.0, 0.5, 0.0])
     assert all(math.isnan(x) for x in f.acc) and all(math.isnan(x) for x in f.attitude_q)
+
+
+def test_long_statustext_is_chunked() -> None:
+    r = Rig()
+    r.step(0.01)
+    r.client.inbox.clear()
+    text = "x" * 60 + "END"
+    r.ep.send_statustext(text)
+    r.step(0.01)
+    chunks = r.client.of("STATUSTEXT")
+    assert [c.chunk_seq for c in chunks] == [0, 1] and chunks[0].id == chunks[1].id != 0
+    assert "".join(c.text for c in chunks) == text
+
+
+# -- UDP transport (in-process, ephemeral ports) -------------------------------------------------------
+
+def _udp_pair():
+    import socket
+
+    from companion.clock import SimClock
+    from sitl.mavlink.transport import UdpTransport
+
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.settimeout(2.0)
+    clock = SimClock()
+    t = UdpTransport("127.0.0.1", 0, "127.0.0.1", peer.getsockname()[1], clock=clock)
+    return t, peer, clock
+
+
+def test_udp_transport_sends_first_and_latches_partner() -> None:
+    import socket
+    import time
+
+    t, peer, _ = _udp_pair()
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    other.settimeout(2.0)
+    try:
+        t.send(b"hello")                                      # PX4 sends first, to the configured remote
+        assert peer.recvfrom(100)[0] == b"hello"
+        other.sendto(b"from-other", t.local_address)          # first datagram latches its source
+        deadline = time.monotonic() + 2.0
+        got: list[bytes] = []
+        while not got and time.monotonic() < deadline:
+            got = t.recv()
+        assert got == [b"from-other"] and t.latched and t.partner == other.getsockname()
+        t.send(b"reply")
+        assert other.recvfrom(100)[0] == b"reply"
+    finally:
+        t.close()
+        peer.close()
+        other.close()
+
+
+def test_udp_transport_survives_connection_refused() -> None:
+    t, peer, _ = _udp_pair()
+    port = peer.getsockname()[1]
+    peer.close()                                              # nobody listens there any more
+    try:
+        for _ in range(50):
+            t.send(b"x" * 100)
+            assert t.recv() == []
+        assert t.stats.tx_datagrams + t.stats.tx_errors == 50
+        assert t.partner == ("127.0.0.1", port)
+    finally:
+        t.close()
+
+
+def _send_and_poll(t, s, data: bytes) -> list[bytes]:
+    import time
+
+    n0 = t.stats.rx_datagrams
+    s.sendto(data, t.local_address)
+    deadline = time.monotonic() + 1.0
+    got: list[bytes] = []
+    while t.stats.rx_datagrams == n0 and time.monotonic() < deadline:
+        got = t.recv()
+    return got
+
+
+def test_udp_transport_non_localhost_partner_latches_after_3_s() -> None:
+    import socket
+
+    from companion.clock import SimClock
+    from sitl.mavlink.transport import UdpTransport
+
+    clock = SimClock()
+    t = UdpTransport("127.0.0.1", 0, "192.0.2.1", 9, clock=clock)    # TEST-NET remote: never reached
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert _send_and_poll(t, s, b"early") == [] and not t.latched
+        assert t.stats.rx_ignored_unlatched == 1
+        clock.advance(3.5)
+        assert _send_and_poll(t, s, b"late") == [b"late"] and t.latched
+    finally:
+        t.close()
+        s.close()

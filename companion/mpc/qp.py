@@ -38,6 +38,8 @@ from companion.mpc.discretize import step_normalised_matrices
 
 FloatArray = NDArray[np.float64]
 
+OSQP_INFTY = 1e30   # osqp's infinity: bounds are clipped to +-OSQP_INFTY before update_bounds
+
 
 class QpStatus(enum.Enum):
     """OSQP's outcome, mapped from ``info.status_val``."""
@@ -123,6 +125,19 @@ class OsqpSettings:
             raise ValueError("OSQP max_iter >= 10, 0 <= scaling <= 100, check_termination >= 1")
         if not (self.rho > 0 and self.sigma > 0 and 0 < self.alpha < 2):
             raise ValueError("OSQP rho, sigma > 0 and 0 < alpha < 2")
+
+
+class _WrapperModel:
+    """Fallback with the compiled model's ``update_bounds``/``solve`` signature."""
+
+    def __init__(self, solver: osqp.OSQP) -> None:
+        self._solver = solver
+
+    def update_bounds(self, lo: FloatArray, hi: FloatArray) -> None:
+        self._solver.update(l=lo, u=hi)
+
+    def solve(self) -> object:
+        return self._solver.solve()
 
 
 @dataclass(frozen=True)
@@ -227,6 +242,16 @@ class LandingQp:
                            scaling=settings.scaling, check_termination=settings.check_termination,
                            warm_start=settings.warm_start, polish_refine_iter=settings.polish_refine_iter)
         self._last_px = 2.0 * diag
+        # the compiled model: update_bounds/solve without the Python wrapper's per-call checks and
+        # copies (osqp 0.6.x; the wrapper's own update/solve are used if it ever moves).
+        self._model = getattr(self._solver, "_model", None) or _WrapperModel(self._solver)
+        # row offsets of the constraint blocks inside one axis block
+        self.off_init = 0
+        self.off_dyn = 3
+        self.off_pos = 3 + 3 * n
+        self.off_vel = self.off_pos + n
+        self.off_acc = self.off_vel + self.n_vel
+        self.off_jerk = self.off_acc + n
 
     # --- index helpers (per axis block) -------------------------------------------------------
     def state_index(self, k: int, c: int) -> int:
@@ -277,6 +302,47 @@ class LandingQp:
         assert r == self.n_con
         return sparse.csc_matrix((vals, (rows, cols)), shape=(self.n_con, self.n_var))
 
+    # --- fast path used by the planner ----------------------------------------------------------
+    def set_cost_diag(self, cost_diag: FloatArray) -> None:
+        """Set the diagonal weights ``w`` (flat, length ``n_axes * n_var``); ``update(Px)`` only on change.
+
+        The planner keeps ``w`` constant (h-free weights), so this refactorises once per mode/terminal
+        knot, never per replan.
+        """
+        px = 2.0 * np.asarray(cost_diag, dtype=float).ravel()
+        if self._last_px is None or not np.array_equal(px, self._last_px):
+            self._solver.update(Px=px)
+            self._last_px = px.copy()
+
+    def solve_lu(self, lo: FloatArray, hi: FloatArray, tight: bool = False
+                 ) -> tuple[QpStatus, FloatArray | None, int]:
+        """Update ``l``/``u`` in place in the solver and warm-solve (no allocation, no polish unless set).
+
+        Parameters
+        ----------
+        lo, hi : ndarray, shape (n_axes * n_con,)
+            Bounds, float64, C-contiguous; infinities must already be clipped to +-1e30.
+        tight : bool
+            Solve with ``eps_abs = eps_rel = settings.eps_retry`` (then restore).
+
+        Returns
+        -------
+        (status, x, iterations)
+            ``x`` is OSQP's primal solution (a view, valid until the next solve), None without one.
+        """
+        self._model.update_bounds(lo, hi)
+        if tight:
+            self._solver.update_settings(eps_abs=self.settings.eps_retry, eps_rel=self.settings.eps_retry)
+            res = self._model.solve()
+            self._solver.update_settings(eps_abs=self.settings.eps_abs, eps_rel=self.settings.eps_rel)
+        else:
+            res = self._model.solve()
+        status = _OSQP_STATUS.get(int(res.info.status_val), QpStatus.ERROR)
+        x = res.x
+        if status not in (QpStatus.SOLVED, QpStatus.SOLVED_INACCURATE, QpStatus.MAX_ITER) or x is None:
+            return status, None, int(res.info.iter)
+        return status, x, int(res.info.iter)
+
     def solve(self, b: QpBounds, tight: bool = False) -> QpSolution:
         """Update ``l``/``u`` (and ``Px`` if the weights changed), warm-solve, unpack.
 
@@ -296,24 +362,10 @@ class LandingQp:
         eq = np.concatenate([b.x0.reshape(na, 3), b.defects.reshape(na, 3 * n)], axis=1)
         lo = np.concatenate([eq, b.pos_lo, b.vel_lo, b.acc_lo, b.jerk_lo], axis=1).ravel()
         hi = np.concatenate([eq, b.pos_hi, b.vel_hi, b.acc_hi, b.jerk_hi], axis=1).ravel()
-        px = 2.0 * b.cost_diag.ravel()
-        if self._last_px is None or not np.array_equal(px, self._last_px):
-            self._solver.update(Px=px, l=lo, u=hi)
-            self._last_px = px.copy()
-        else:
-            self._solver.update(l=lo, u=hi)
-        if tight:
-            self._solver.update_settings(eps_abs=self.settings.eps_retry, eps_rel=self.settings.eps_retry)
-            res = self._solver.solve()
-            self._solver.update_settings(eps_abs=self.settings.eps_abs, eps_rel=self.settings.eps_rel)
-        else:
-            res = self._solver.solve()
+        self.set_cost_diag(b.cost_diag)
+        status, x, iters = self.solve_lu(np.maximum(lo, -OSQP_INFTY), np.minimum(hi, OSQP_INFTY), tight)
         elapsed = time.perf_counter() - t_start
-        status = map_osqp_status(res.info.status_val)
-        iters = int(res.info.iter)
-        x = res.x
-        if status not in (QpStatus.SOLVED, QpStatus.SOLVED_INACCURATE, QpStatus.MAX_ITER) \
-                or x is None or not np.all(np.isfinite(x)):
+        if x is None or not np.all(np.isfinite(x)):
             return QpSolution(status, None, None, float("inf"), iters, elapsed)
         z = np.asarray(x, dtype=float).reshape(na, self.n_var)
         states = z[:, : 3 * (n + 1)].reshape(na, n + 1, 3).copy()

@@ -39,6 +39,8 @@ from sitl.types import (
     TrajectorySetpoint,
 )
 
+EXP = {'align': False, 'sq': False, 'tcmd': False}
+
 
 @dataclass(frozen=True, slots=True)
 class IndiGains:
@@ -231,6 +233,8 @@ class IndiOuterLoop:
         self._acc_f.reset(acceleration_ned_m_s2)
         self._u_f.reset((roll_rad, pitch_rad, t))
         self._cmd = (roll_rad, pitch_rad, t)
+        self._tlag = t
+        self._talpha = 1.0 - math.exp(-1.0 / (self.imu_rate_hz * self.params.motor_time_constant_s))
         self._yaw_hold: float | None = None
         self.last_setpoint: AttitudeThrustSetpoint | None = None
 
@@ -240,6 +244,9 @@ class IndiOuterLoop:
         a = acceleration_ned_m_s2
         self._acc_f.update3(a[0], a[1], a[2])
         if self.uf_source == "measured":
+            if EXP["tcmd"]:
+                self._tlag += self._talpha * (self._cmd[2] - self._tlag)
+                actuator_thrust_n = self._tlag
             self._u_f.update3(roll_rad, pitch_rad, actuator_thrust_n)
         else:
             c = self._cmd
@@ -322,6 +329,7 @@ class IndiInnerLoop:
         self._w_f.reset(w)
         self._gyro_f.reset(angular_velocity_frd_rad_s)
         self._prev_gf = tuple(float(v) for v in angular_velocity_frd_rad_s)
+        self._wf_prev = (w, w, w, w)
         self.actuator_thrust_n = 4.0 * self.params.thrust_coeff_n_s2 * w * w
 
     def update(self, attitude_q: Quat, angular_velocity_frd_rad_s: Vec3,
@@ -334,7 +342,9 @@ class IndiInnerLoop:
         a0, a1, a2, a3 = act
         kf = p.thrust_coeff_n_s2
         self.actuator_thrust_n = kf * (a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)
-        wf = self._w_f.update(act)
+        wf_now = self._w_f.update(act)
+        wf = self._wf_prev if EXP["align"] else wf_now
+        self._wf_prev = wf_now
         ox, oy, oz = angular_velocity_frd_rad_s
         gfx, gfy, gfz = self._gyro_f.update3(ox, oy, oz)
         px_, py_, pz_ = self._prev_gf
@@ -355,16 +365,39 @@ class IndiInnerLoop:
         dmx, dmy, dmz = ix * (nu0 - dox), iy * (nu1 - doy), iz * (nu2 - doz)
         w0, w1, w2, w3 = wf
         dt_ = sp.thrust_n - kf * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3)
-        # G2^-1 = diag(1 / (2 w_f)) A^-1 ; yaw column kept apart for desaturation
         ai = self._ainv
         wmin = p.rotor_speed_min_rad_s
-        d_w = [0.0, 0.0, 0.0, 0.0]
-        d_y = [0.0, 0.0, 0.0, 0.0]
-        for i in range(4):
-            row = ai[i]
-            inv2w = 0.5 / max(wf[i], wmin)
-            d_w[i] = (row[0] * dt_ + row[1] * dmx + row[2] * dmy) * inv2w
-            d_y[i] = row[3] * dmz * inv2w
-        cmd = allocate_increment(wf, d_w, d_y, wmin, p.rotor_speed_max_rad_s)
+        wmax = p.rotor_speed_max_rad_s
+        if EXP["sq"]:
+            # increment in w^2 (exact for [T, M] = A w^2), yaw desaturated first
+            base = [0.0] * 4
+            yw = [0.0] * 4
+            for i in range(4):
+                row = ai[i]
+                base[i] = wf[i] * wf[i] + row[0] * dt_ + row[1] * dmx + row[2] * dmy
+                yw[i] = row[3] * dmz
+            wmin2, wmax2 = wmin * wmin, wmax * wmax
+            s = 1.0
+            for i in range(4):
+                u, y = base[i], yw[i]
+                if y > 0.0 and u + y > wmax2:
+                    s = min(s, max(0.0, (wmax2 - u) / y))
+                elif y < 0.0 and u + y < wmin2:
+                    s = min(s, max(0.0, (wmin2 - u) / y))
+            out = [0.0] * 4
+            for i in range(4):
+                w2_ = base[i] + s * yw[i]
+                w2_ = wmin2 if w2_ < wmin2 else (wmax2 if w2_ > wmax2 else w2_)
+                out[i] = math.sqrt(w2_)
+            cmd = (out[0], out[1], out[2], out[3])
+        else:
+            d_w = [0.0, 0.0, 0.0, 0.0]
+            d_y = [0.0, 0.0, 0.0, 0.0]
+            for i in range(4):
+                row = ai[i]
+                inv2w = 0.5 / max(wf[i], wmin)
+                d_w[i] = (row[0] * dt_ + row[1] * dmx + row[2] * dmy) * inv2w
+                d_y[i] = row[3] * dmz * inv2w
+            cmd = allocate_increment(wf, d_w, d_y, wmin, wmax)
         self._cmd = cmd
         return cmd

@@ -317,7 +317,7 @@ class Px4Endpoint:
             if len(data) <= 50:
                 self._send(M.MAVLink_statustext_message(severity, data, 0, 0))
                 continue
-            self._text_id = self._text_id % 65535 + 1      # multi-chunk text: same id, chunk_seq 0, 1, ...
+            self._text_id = self._text_id % 65535 + 1  # multi-chunk text: same id, chunk_seq 0, 1, ...
             for k in range(0, len(data), 50):
                 self._send(M.MAVLink_statustext_message(severity, data[k : k + 50], self._text_id, k // 50))
 
@@ -827,13 +827,11 @@ class Px4Endpoint:
         try:
             idx = int(m.param_index)
             name = self.params.name_at(idx) if idx >= 0 else _name(m.param_id)
-            self._send(self._param_value(name) if name in self.params else self._raise_unknown(name))
+            msg = self._param_value(name)
         except UnknownParamError:
-            self.stats.params_rejected += 1
-
-    @staticmethod
-    def _raise_unknown(name: str) -> MAVLinkMessage:
-        raise UnknownParamError(name)
+            self.stats.params_rejected += 1  # PX4 stays silent on unknown names
+            return
+        self._send(msg)
 
     def _on_param_set(self, m: MAVLinkMessage) -> None:
         if not self._for_us(int(m.target_system), int(m.target_component)):

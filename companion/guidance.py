@@ -1,0 +1,358 @@
+"""Decision layer wiring: platform estimate -> mission mode -> plan -> interpolated setpoint.
+
+``Guidance.step(now_s)`` is called by the app loop (lockstep harness or real-time service) at
+``GuidanceConfig.loop_rate_hz``; time is always an argument. It drains the MAVLink link, fuses the
+platform's DGPS, steps the mission state machine, replans whenever new platform information arrived
+(until the planner reports its final approach), and streams SET_POSITION_TARGET_LOCAL_NED at
+``setpoint_rate_hz`` with position, velocity and acceleration sampled from the current plan.
+
+Frames: planning, estimation and the mission logic work in the scenario/ENU frame (z up); the link
+speaks the autopilot's local NED. The only conversions are ``companion.frames.enu_to_ned`` /
+``ned_to_enu`` calls at this boundary.
+
+Safety: every setpoint is finite and within the configured limits or it is not sent (the last good
+one is repeated); a failed solve keeps the last valid plan; ABORT climbs and holds.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.baseline import PrecisionLandingBaseline, PrecisionLandingConfig
+from companion.estimation.platform_kf import (
+    FusionStatus,
+    PlatformKalmanFilter,
+    PlatformKfConfig,
+    PlatformMeasurement,
+    PredictionModel,
+)
+from companion.frames import Vec3, enu_to_ned, ned_to_enu
+from companion.link.mavlink_link import MavlinkLink
+from companion.mission.modes import MissionConfig, MissionInputs, MissionMode, MissionStateMachine, Transition
+from companion.mpc import (
+    FixedStepPlanner,
+    LandingPlanner,
+    MpcConfig,
+    Plan,
+    PlannerMode,
+    PlanResult,
+    PlanStatus,
+    PlatformPrediction,
+    VehicleKinematics,
+)
+
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_DO_SET_MODE = 176
+
+
+class GuidanceKind(enum.Enum):
+    MPC = "mpc"                    # variable sampling time (the paper)
+    MPC_FIXED_H = "mpc_fixed_h"    # same planner, fixed sampling time (benchmark baseline)
+    BASELINE = "baseline"          # PX4/ArduPilot-style precision landing (the peer)
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """Guidance loop settings (SI units).
+
+    kind: which planner flies the approach. loop_rate_hz: ``step`` call rate, Hz, [20, 1000].
+    setpoint_rate_hz: SET_POSITION_TARGET_LOCAL_NED rate, Hz, [20, 200] (PX4 needs > 2 Hz).
+    offboard_warmup_s: setpoints streamed before requesting OFFBOARD, s (PX4: > 1 s).
+    takeoff_altitude_m: ground start: AUTO.TAKEOFF to this height above home, m.
+    abort_climb_m: ABORT climbs this much above the current altitude and holds, m.
+    max_setpoint_speed_m_s, max_setpoint_accel_m_s2: a setpoint beyond these is not sent.
+    fixed_h_s: sampling time of the fixed-h baseline, s.
+    """
+
+    kind: GuidanceKind = GuidanceKind.MPC
+    loop_rate_hz: float = 100.0
+    setpoint_rate_hz: float = 50.0
+    offboard_warmup_s: float = 1.2
+    takeoff_altitude_m: float = 5.0
+    abort_climb_m: float = 5.0
+    max_setpoint_speed_m_s: float = 20.0
+    max_setpoint_accel_m_s2: float = 8.0
+    fixed_h_s: float = 0.1
+    prediction_model: PredictionModel = PredictionModel.CONSTANT_TURN
+    mpc: MpcConfig = field(default_factory=MpcConfig)
+    mission: MissionConfig = field(default_factory=MissionConfig)
+    platform_kf: PlatformKfConfig = field(default_factory=PlatformKfConfig)
+    baseline: PrecisionLandingConfig = field(default_factory=PrecisionLandingConfig)
+
+
+@dataclass(frozen=True, slots=True)
+class PlanRecord:
+    """One replan, for reports and plots (scenario frame)."""
+
+    t_s: float
+    status: str
+    solve_time_s: float
+    h_s: float
+    t_go_s: float
+    mode: str
+    plan: Plan | None
+
+
+@dataclass(frozen=True, slots=True)
+class SetpointRecord:
+    t_s: float
+    position_m: Vec3
+    velocity_m_s: Vec3
+    acceleration_m_s2: Vec3
+
+
+@dataclass
+class GuidanceLog:
+    plans: list[PlanRecord] = field(default_factory=list)
+    setpoints: list[SetpointRecord] = field(default_factory=list)
+    platform_updates_s: list[float] = field(default_factory=list)
+    platform_estimates: list[tuple[float, Vec3, Vec3]] = field(default_factory=list)
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+
+class Guidance:
+    """The companion's landing guidance over one MAVLink link."""
+
+    def __init__(self, config: GuidanceConfig, link: MavlinkLink, t0_s: float = 0.0) -> None:
+        self.config = config
+        self.link = link
+        self.fsm = MissionStateMachine(config.mission, t0_s)
+        self.kf = PlatformKalmanFilter(config.platform_kf)
+        if config.kind is GuidanceKind.MPC_FIXED_H:
+            self.planner: LandingPlanner | FixedStepPlanner = FixedStepPlanner(
+                config.mpc, config.fixed_h_s, config.mpc.horizon_steps)
+        else:
+            self.planner = LandingPlanner(config.mpc)
+        self.baseline = PrecisionLandingBaseline(config.baseline)
+        self.log = GuidanceLog()
+        self.plan: Plan | None = None
+        self.final_approach = False
+        self.planner_failures = 0
+        self.platform_reachable = True
+        self._land_requested = False
+        self._abort_requested = False
+        self._reset_requested = False
+        self._stream_since_s: float | None = None
+        self._last_sp_s = -math.inf
+        self._last_mode_request_s = -math.inf
+        self._last_arm_request_s = -math.inf
+        self._last_platform_s: float | None = None
+        self._new_platform_info = False
+        self._hold: tuple[Vec3, float] | None = None        # (position ENU, since) for ABORT/hold
+        self._last_sp: tuple[Vec3, Vec3, Vec3] | None = None
+        self._disarm_sent_s = -math.inf
+        self._takeoff_sent_s = -math.inf
+
+    # ------------------------------------------------------------------ operator commands
+    def request_land(self) -> None:
+        self._land_requested = True
+
+    def request_abort(self) -> None:
+        self._abort_requested = True
+
+    def request_reset(self) -> None:
+        self._reset_requested = True
+
+    @property
+    def mode(self) -> MissionMode:
+        return self.fsm.mode
+
+    @property
+    def history(self) -> list[Transition]:
+        return list(self.fsm.history)
+
+    # ------------------------------------------------------------------ vehicle state helpers
+    def vehicle_enu(self) -> tuple[Vec3, Vec3] | None:
+        s = self.link.snapshot
+        if not all(math.isfinite(c) for c in s.position_ned_m + s.velocity_ned_m_s):
+            return None
+        return ned_to_enu(s.position_ned_m), ned_to_enu(s.velocity_ned_m_s)
+
+    # ------------------------------------------------------------------ main step
+    def step(self, now_s: float) -> None:
+        link = self.link
+        link.poll(now_s)
+        self._fuse_platform(now_s)
+        snap = link.snapshot
+        veh = self.vehicle_enu()
+        est = self.kf.predict(now_s) if self.kf.initialised else None
+        dist = height = None
+        if veh is not None and est is not None and est.valid:
+            dist = math.hypot(veh[0][0] - est.position_m[0], veh[0][1] - est.position_m[1])
+            height = veh[0][2] - est.position_m[2]
+            self.log.platform_estimates.append((now_s, est.position_m, est.velocity_m_s))
+        mode = self.fsm.mode
+        offboard = snap.flight_mode == "OFFBOARD"
+        ready = snap.armed and offboard
+        inputs = MissionInputs(
+            now_s=now_s, land_requested=self._land_requested, abort_requested=self._abort_requested,
+            reset_requested=self._reset_requested, modules_ready=ready,
+            last_platform_update_s=self._last_platform_s,
+            last_telemetry_s=snap.position_rx_s if math.isfinite(snap.position_rx_s) else None,
+            distance_to_platform_m=dist, height_above_roof_m=height,
+            touchdown_detected=(snap.landed_state == MAV_LANDED_STATE_ON_GROUND
+                                and mode is MissionMode.LANDING),
+            consecutive_planner_failures=self.planner_failures, platform_reachable=self.platform_reachable,
+            offboard_active=offboard)
+        self._land_requested = self._abort_requested = self._reset_requested = False
+        tr = self.fsm.step(inputs)
+        if tr is not None:
+            self.log.events.append((now_s, f"{tr.mode.name}: {tr.reason.name}"))
+            self._on_transition(now_s, tr)
+        self._act(now_s, veh)
+
+    # ------------------------------------------------------------------ platform
+    def _fuse_platform(self, now_s: float) -> None:
+        for fix in self.link.take_platform_fixes():
+            m = PlatformMeasurement(fix.measured_at_s, ned_to_enu(fix.position_ned_m),
+                                    ned_to_enu(fix.velocity_ned_m_s))
+            st = self.kf.update(m)
+            if st in (FusionStatus.FUSED, FusionStatus.INITIALISED, FusionStatus.REINITIALISED):
+                self._last_platform_s = now_s
+                self._new_platform_info = True
+                self.log.platform_updates_s.append(now_s)
+
+    def _prediction(self, now_s: float) -> PlatformPrediction | None:
+        est = self.kf.predict(now_s)
+        if not est.valid:
+            return None
+        model = self.config.prediction_model
+        kf = self.kf
+
+        def predictor(t_s: float) -> tuple[Vec3, Vec3]:
+            ps = kf.predict_state(now_s, max(0.0, t_s - now_s), model)
+            return ps.position_m, ps.velocity_m_s
+
+        return PlatformPrediction(now_s, est.position_m, est.velocity_m_s, est.acceleration_m_s2,
+                                  roof_height_m=est.position_m[2], predictor=predictor)
+
+    # ------------------------------------------------------------------ modes
+    def _on_transition(self, now_s: float, tr: Transition) -> None:
+        if tr.mode is MissionMode.BEGINNING:
+            self.plan = None
+            self.final_approach = False
+            self.planner_failures = 0
+            self._stream_since_s = None
+            self.baseline.reset()
+            if hasattr(self.planner, "reset"):
+                self.planner.reset()
+        elif tr.mode is MissionMode.ABORT:
+            veh = self.vehicle_enu()
+            if veh is not None:
+                p = veh[0]
+                self._hold = ((p[0], p[1], p[2] + self.config.abort_climb_m), now_s)
+        elif tr.mode is MissionMode.LANDING:
+            self._new_platform_info = True      # replan at once with the landing objective
+
+    def _act(self, now_s: float, veh: tuple[Vec3, Vec3] | None) -> None:
+        mode = self.fsm.mode
+        snap = self.link.snapshot
+        if mode is MissionMode.IDLE or veh is None:
+            return
+        if mode is MissionMode.ENDING:
+            if snap.armed and now_s - self._disarm_sent_s > 1.0:
+                self._disarm_sent_s = now_s
+                self.link.disarm()
+            return
+        if mode is MissionMode.BEGINNING:
+            self._begin(now_s, veh)
+            return
+        if mode is MissionMode.ABORT:
+            if self._hold is None:
+                self._hold = ((veh[0][0], veh[0][1], veh[0][2] + self.config.abort_climb_m), now_s)
+            self._stream(now_s, (self._hold[0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+            if snap.flight_mode == "OFFBOARD" and now_s - self._hold[1] > 5.0 and \
+                    now_s - self._last_mode_request_s > 1.0:
+                self._last_mode_request_s = now_s
+                self.link.set_mode("AUTO.LOITER")
+            return
+        # SEARCHING / LANDING
+        if self.config.kind is GuidanceKind.BASELINE:
+            self._baseline_step(now_s, veh)
+            return
+        if self._new_platform_info and not self.final_approach:
+            self._replan(now_s, veh)
+        self._new_platform_info = False
+        if self.plan is None:
+            self._stream(now_s, (veh[0], veh[1], (0.0, 0.0, 0.0)))
+        else:
+            p, v, a = self.plan.sample(now_s)
+            self._stream(now_s, (tuple(map(float, p)), tuple(map(float, v)), tuple(map(float, a))))
+
+    def _begin(self, now_s: float, veh: tuple[Vec3, Vec3]) -> None:
+        snap = self.link.snapshot
+        if not snap.armed:
+            if snap.landed_state == MAV_LANDED_STATE_ON_GROUND and now_s - self._last_arm_request_s > 1.0:
+                self._last_arm_request_s = now_s
+                self.link.arm()
+            return
+        if snap.landed_state == MAV_LANDED_STATE_ON_GROUND or snap.flight_mode == "AUTO.TAKEOFF":
+            if snap.flight_mode != "AUTO.TAKEOFF" and now_s - self._takeoff_sent_s > 2.0:
+                self._takeoff_sent_s = now_s
+                self.link.takeoff(self.config.takeoff_altitude_m)
+            return
+        # airborne: stream "keep doing what you are doing", then ask for OFFBOARD
+        if self._stream_since_s is None:
+            self._stream_since_s = now_s
+        self._stream(now_s, (veh[0], veh[1], (0.0, 0.0, 0.0)))
+        if snap.flight_mode != "OFFBOARD" and now_s - self._stream_since_s >= self.config.offboard_warmup_s \
+                and now_s - self._last_mode_request_s > 0.5:
+            self._last_mode_request_s = now_s
+            self.link.set_mode("OFFBOARD")
+
+    def _replan(self, now_s: float, veh: tuple[Vec3, Vec3]) -> None:
+        pred = self._prediction(now_s)
+        if pred is None:
+            return
+        acc = (0.0, 0.0, 0.0)
+        if self.plan is not None:
+            acc = tuple(float(x) for x in self.plan.sample(now_s)[2])  # continuity of the jerk-limited plan
+        vk = VehicleKinematics(np.array(veh[0]), np.array(veh[1]), np.array(acc))
+        pmode = PlannerMode.LANDING if self.fsm.mode is MissionMode.LANDING else PlannerMode.SEARCHING
+        t0 = time.perf_counter()
+        res: PlanResult = self.planner.plan(now_s, vk, pred, pmode)
+        dt = time.perf_counter() - t0
+        status = res.status
+        if status is PlanStatus.SOLVED and res.plan is not None:
+            self.plan = res.plan
+            self.planner_failures = 0
+            self.platform_reachable = True
+        elif status is PlanStatus.FINAL_APPROACH:
+            self.final_approach = True
+        else:
+            self.planner_failures += 1
+            if status is PlanStatus.INFEASIBLE:
+                self.platform_reachable = self.plan is not None
+        self.log.plans.append(PlanRecord(now_s, status.value, res.solve_time_s or dt, res.h_s, res.t_go_s,
+                                         pmode.value, res.plan if status is PlanStatus.SOLVED else None))
+
+    def _baseline_step(self, now_s: float, veh: tuple[Vec3, Vec3]) -> None:
+        est = self.kf.predict(now_s)
+        cmd = self.baseline.update(now_s, veh[0], veh[1], est)
+        self._stream(now_s, (cmd.position_m, cmd.velocity_m_s, cmd.acceleration_m_s2))
+
+    # ------------------------------------------------------------------ output
+    def _stream(self, now_s: float, sp: tuple[Vec3, Vec3, Vec3]) -> None:
+        if now_s - self._last_sp_s < 1.0 / self.config.setpoint_rate_hz - 1e-9:
+            return
+        p, v, a = sp
+        c = self.config
+        ok = (all(math.isfinite(x) for x in (*p, *v, *a))
+              and math.sqrt(sum(x * x for x in v)) <= c.max_setpoint_speed_m_s
+              and max(abs(x) for x in a) <= c.max_setpoint_accel_m_s2)
+        if not ok:
+            if self._last_sp is None:
+                return
+            p, v, a = self._last_sp[0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+            self.log.events.append((now_s, "setpoint refused: non-finite or out of limits"))
+        self._last_sp_s = now_s
+        self._last_sp = (p, v, a)
+        snap = self.link.snapshot
+        if self.link.send_setpoint(snap.time_boot_ms, enu_to_ned(p), enu_to_ned(v), enu_to_ned(a)):
+            self.log.setpoints.append(SetpointRecord(now_s, p, v, a))

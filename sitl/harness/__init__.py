@@ -1,0 +1,1 @@
+"""Lockstep runner, ``sitl fly``, landing reports and plots."""

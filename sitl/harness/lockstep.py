@@ -1,0 +1,149 @@
+"""Lockstep: the SITL and the companion's guidance on one simulated clock, in one process.
+
+Real MAVLink bytes pass through in-memory datagram transports; the same ``SitlNode`` and
+``Guidance`` code runs over UDP in real time. Deterministic for a given scenario and seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from companion.clock import SimClock
+from companion.frames import ned_to_enu, quat_to_euler
+from companion.guidance import Guidance, GuidanceConfig
+from companion.link.mavlink_link import MavlinkLink
+from companion.mission.modes import MissionMode
+from sitl.dynamics.contact import ContactStatus
+from sitl.mavlink.transport import MemoryTransport
+from sitl.node import SitlNode
+from sitl.scenario import Scenario
+from sitl.simulation import Simulation
+from sitl.types import ContactEvent
+
+TRACE_EVERY = 20            # truth trace at 50 Hz
+SETTLE_AFTER_TOUCHDOWN_S = 1.5
+
+
+class MergedTransport:
+    """The companion's one socket sees both the autopilot and the platform radio (as on UDP 14540)."""
+
+    def __init__(self, api: MemoryTransport, radio: MemoryTransport) -> None:
+        self.api, self.radio = api, radio
+
+    def send(self, data: bytes) -> None:
+        self.api.send(data)
+
+    def recv(self) -> list[bytes]:
+        return self.api.recv() + self.radio.recv()
+
+    def close(self) -> None:
+        self.api.close()
+        self.radio.close()
+
+
+@dataclass(frozen=True, slots=True)
+class TraceRow:
+    """Truth at one instant, scenario frame."""
+
+    t_s: float
+    vehicle_position_m: tuple[float, float, float]
+    vehicle_velocity_m_s: tuple[float, float, float]
+    roll_deg: float
+    pitch_deg: float
+    yaw_deg: float
+    platform_position_m: tuple[float, float, float]
+    platform_velocity_m_s: tuple[float, float, float]
+    mode: str
+
+
+@dataclass
+class LandingRun:
+    """Everything a report needs from one landing (lockstep or real time)."""
+
+    scenario: Scenario
+    seed: int
+    guidance: Guidance
+    controller_kind: str
+    contact_events: list[ContactEvent] = field(default_factory=list)
+    trace: list[TraceRow] = field(default_factory=list)
+    end_reason: str = ""
+    end_t_s: float = math.nan
+    wall_time_s: float = math.nan
+    sim: Simulation | None = None
+
+    @property
+    def first_roof_event(self) -> ContactEvent | None:
+        return next((e for e in self.contact_events if e.kind == "roof"), None)
+
+
+def trace_row(sim: Simulation, mode: str) -> TraceRow:
+    st, pl = sim.state, sim.platform_state
+    r, p, y = quat_to_euler(st.attitude_q)
+    return TraceRow(sim.t_s, ned_to_enu(st.position_ned_m), ned_to_enu(st.velocity_ned_m_s), math.degrees(r),
+                    math.degrees(p), math.degrees(y), ned_to_enu(pl.position_ned_m),
+                    ned_to_enu(pl.velocity_ned_m_s), mode)
+
+
+class LockstepLanding:
+    """Builds and steps one landing; ``run()`` returns the finished ``LandingRun``."""
+
+    def __init__(self, scenario: Scenario, seed: int = 0, config: GuidanceConfig | None = None,
+                 controller: str | None = None) -> None:
+        self.clock = SimClock()
+        self.sim = Simulation(scenario, seed=seed, controller=controller)
+        api_sitl, api_comp = MemoryTransport.pair()
+        radio_sitl, radio_comp = MemoryTransport.pair()
+        self.node = SitlNode(self.sim, api=api_sitl, radio=radio_sitl)
+        self.link = MavlinkLink(MergedTransport(api_comp, radio_comp), platform_sysid=self.node.radio_sysid)
+        self.config = config or GuidanceConfig()
+        self.guidance = Guidance(self.config, self.link, t0_s=0.0)
+        self.run_data = LandingRun(scenario, seed, self.guidance, self.sim.controller_kind, sim=self.sim)
+        self._guidance_every = max(1, int(round(1000.0 / self.config.loop_rate_hz)))
+
+    def _trace(self) -> None:
+        self.run_data.trace.append(trace_row(self.sim, self.guidance.mode.name))
+
+    def run(self) -> LandingRun:
+        import time as _time
+        wall0 = _time.perf_counter()
+        sim, g = self.sim, self.guidance
+        duration = self.run_data.scenario.duration_s
+        g.request_land()
+        touchdown_t: float | None = None
+        was_airborne = sim.contact_status is ContactStatus.AIRBORNE
+        end = ""
+        while True:
+            self.node.step()
+            self.clock.set(sim.t_s)
+            if sim.tick % self._guidance_every == 0:
+                g.step(self.clock.now())
+            if sim.tick % TRACE_EVERY == 0:
+                self._trace()
+            cs = sim.contact_status
+            if cs is ContactStatus.AIRBORNE:
+                was_airborne = True
+            if cs is ContactStatus.CRASHED:
+                end = "crashed"
+                break
+            if cs is ContactStatus.ON_ROOF and touchdown_t is None:
+                touchdown_t = sim.t_s
+            if cs is ContactStatus.ON_GROUND and was_airborne:
+                end = "landed_on_ground"
+                break
+            if touchdown_t is not None and (sim.t_s - touchdown_t >= SETTLE_AFTER_TOUCHDOWN_S
+                                            or (g.mode is MissionMode.ENDING and not sim.commander.armed)):
+                end = "touchdown"
+                break
+            if g.mode is MissionMode.ABORT and sim.t_s - g.fsm.entered_at_s > 5.0:
+                end = "aborted"
+                break
+            if sim.t_s >= duration:
+                end = "timeout"
+                break
+        self._trace()
+        self.run_data.contact_events = list(sim.contact.events)
+        self.run_data.end_reason = end
+        self.run_data.end_t_s = sim.t_s
+        self.run_data.wall_time_s = _time.perf_counter() - wall0
+        return self.run_data
