@@ -78,6 +78,7 @@ equality is dropped and replaced by a terminal cost on relative position and vel
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import time
@@ -88,7 +89,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.mpc.discretize import zoh_state
-from companion.mpc.qp import LandingQp, OsqpSettings, QpBounds, QpSolution, QpStatus
+from companion.mpc.qp import LandingQp, OsqpSettings, QpStatus
 from companion.mpc.time_optimal import TimeOptimalError, time_optimal_bound
 
 FloatArray = NDArray[np.float64]
@@ -196,6 +197,10 @@ class MpcConfig:
         Max terminal position error of a valid plan, m (velocity: the same number in m/s).
     fixed_terminal_weight : float
         FixedStepPlanner: terminal cost weight (1/m^2, s^2/m^2) when touchdown is beyond the horizon.
+    weight_reference_h_s : float
+        LANDING: sampling time at which Q_L, R_L, W_L are the physical eq. 13 weights, s, (0, 2]. At
+        other h the QP uses the time-scaled weights ``Q_L,vel (h/h_ref)^2``, ``R_L (h/h_ref)^6``,
+        ``W_L (h/h_ref)^4`` (h-free in step-normalised units, so P never changes; module docstring).
     stack_axes : bool
         Solve the 3 axes as one stacked QP (True) or 3 separate QPs (False).
     osqp : OsqpSettings
@@ -226,6 +231,7 @@ class MpcConfig:
     bound_margin: float = 1e-4
     terminal_tolerance_m: float = 1e-3
     fixed_terminal_weight: float = 100.0
+    weight_reference_h_s: float = 0.1
     stack_axes: bool = False
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
@@ -259,6 +265,7 @@ class MpcConfig:
             (0 <= self.bound_margin <= 0.01, "bound_margin in [0, 0.01]"),
             (self.terminal_tolerance_m > 0, "terminal_tolerance_m > 0"),
             (self.fixed_terminal_weight > 0, "fixed_terminal_weight > 0"),
+            (0 < self.weight_reference_h_s <= 2, "weight_reference_h_s in (0, 2]"),
         ]
         for ok, what in checks:
             if not ok:
@@ -506,183 +513,281 @@ def _length_scale(cfg: MpcConfig, h_s: float) -> float:
     return math.sqrt(cfg.a_max_m_s2 * cfg.j_max_m_s3 * h_s ** 5)
 
 
-class _PlannerCore:
-    """QP instances (per mode) and the scaled problem assembly shared by both planners."""
+_QP_INF = 1e30      # OSQP's infinity
 
-    def __init__(self, config: MpcConfig, n_knots: int, velocity_rows_every_knot: bool) -> None:
+
+class _PlannerCore:
+    """QP instances (per mode), preallocated bound templates and the plan reconstruction.
+
+    Per solve only the bound arrays ``l``/``u`` are rewritten in place (no allocation of the big
+    arrays), ``P`` is constant per (mode, terminal knot) (h-free weights, see the module docstring),
+    and the returned plan is rebuilt exactly from the QP jerk after a minimum-norm terminal
+    correction, so no OSQP polish is needed for exact terminal conditions.
+    """
+
+    def __init__(self, config: MpcConfig, n_knots: int, velocity_rows_every_knot: bool,
+                 weight_h_ref_s: float) -> None:
         self.config = config
-        self.n = int(n_knots)
+        self.n = n = int(n_knots)
+        self._h_ref = float(weight_h_ref_s)
         self._stack = config.stack_axes
-        self._qps: dict[PlannerMode, list[LandingQp]] = {}
-        for mode in PlannerMode:
-            if self._stack:
-                self._qps[mode] = [LandingQp(self.n, 3, velocity_rows_every_knot, config.osqp)]
-            else:
-                self._qps[mode] = [LandingQp(self.n, 1, velocity_rows_every_knot, config.osqp)
-                                   for _ in range(3)]
-        self.n_vel = self._qps[PlannerMode.SEARCHING][0].n_vel
+        self._vel_every = velocity_rows_every_knot
+        self._qps: dict[tuple[PlannerMode, bool], list[LandingQp]] = {}
+        self._cost_key: dict[tuple[PlannerMode, bool], tuple[int, bool]] = {}
+        q0 = self._qp_set(PlannerMode.SEARCHING, False)[0]
+        self.n_vel = q0.n_vel
+        self.n_var = q0.n_var
+        self.n_con = q0.n_con
+        self._off = (q0.off_init, q0.off_dyn, q0.off_pos, q0.off_vel, q0.off_acc, q0.off_jerk)
+        self._lo = np.zeros((3, self.n_con))
+        self._hi = np.zeros((3, self.n_con))
+        self._steps = np.arange(n + 1, dtype=float)
+        self._w_cache: dict[tuple[PlannerMode, int, bool], FloatArray] = {}
+        self._proj_cache: dict[tuple[int, bool], tuple[FloatArray, FloatArray]] = {}
+        self._v_target = np.zeros(3)
+        self._v_target[config.up_axis] = -config.touchdown_vertical_speed_m_s
+        self._up = config.up_axis
         self.last_valid_plan: Plan | None = None
+
+    def _qp_set(self, mode: PlannerMode, search: bool) -> list[LandingQp]:
+        """The OSQP instances of a mode; ``search`` instances use the loose ``eps_search``."""
+        key = (mode, search)
+        qps = self._qps.get(key)
+        if qps is None:
+            s = self.config.osqp
+            if search:
+                s = dataclasses.replace(s, eps_abs=s.eps_search, eps_rel=s.eps_search)
+            if self._stack:
+                qps = [LandingQp(self.n, 3, self._vel_every, s)]
+            else:
+                qps = [LandingQp(self.n, 1, self._vel_every, s) for _ in range(3)]
+            self._qps[key] = qps
+        return qps
 
     # ------------------------------------------------------------------ problem assembly
     def solve(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
-              platform: PlatformPrediction, mode: PlannerMode) -> _Candidate:
-        """Solve; on an inaccurate result retry once with ``eps = osqp.eps_retry`` (warm)."""
-        cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False)
+              platform: PlatformPrediction, mode: PlannerMode, search: bool = False) -> _Candidate:
+        """Solve; on an inaccurate/unvalidated result retry once with ``eps = osqp.eps_retry`` (warm)."""
+        cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False, search=search)
         if cand.status in (PlanStatus.INACCURATE, PlanStatus.MAX_ITER):
-            retry = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=True)
+            retry = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=True, search=search)
             return _Candidate(retry.t_go_s, retry.status, retry.plan, retry.objective,
                               cand.iterations + retry.iterations)
         return cand
 
     def _solve_once(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
-                    platform: PlatformPrediction, mode: PlannerMode, tight: bool) -> _Candidate:
+                    platform: PlatformPrediction, mode: PlannerMode, tight: bool, search: bool) -> _Candidate:
         """Solve the QP with sampling time ``h_s``, terminal conditions at knot ``k_term``.
 
         ``k_term`` in 1..n; ``k_term > n`` means "beyond the horizon": terminal cost instead.
         """
-        cfg, n = self.config, self.n
-        up = cfg.up_axis
+        cfg, n, up = self.config, self.n, self._up
         h = float(h_s)
         length = _length_scale(cfg, h)
-        times = np.asarray(t_s + h * np.arange(n + 1), dtype=np.float64)
-        pp, vp = platform.predict_many(times)
-        if not (np.all(np.isfinite(pp)) and np.all(np.isfinite(vp))):
-            return _Candidate(k_term * h, PlanStatus.INVALID_INPUT, None, _INF, 0)
-        a0 = np.clip(vehicle.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2)
-        ep0 = vehicle.position_m - pp[0]
-        ev0 = vehicle.velocity_m_s - vp[0]
-        x0 = np.stack([ep0 / length, ev0 * (h / length), a0 * (h * h / length)], axis=1)  # (3 axes, 3)
-        defects = np.zeros((3, n, 3))
-        defects[:, :, 0] = ((pp[:-1] + h * vp[:-1] - pp[1:]) / length).T
-        defects[:, :, 1] = ((vp[:-1] - vp[1:]) * (h / length)).T
+        inv_l = 1.0 / length
         beyond = k_term > n
         kf = min(k_term, n)
-        pos_lo = np.full((3, n), -_INF)
-        pos_hi = np.full((3, n), _INF)
+        t_go = k_term * h
+        pp, vp = platform.predict_many(t_s + h * self._steps)
+        if not (np.all(np.isfinite(pp)) and np.all(np.isfinite(vp))):
+            return _Candidate(t_go, PlanStatus.INVALID_INPUT, None, _INF, 0)
+        a0 = np.clip(vehicle.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2)
+        lo, hi = self._lo, self._hi
+        o_init, o_dyn, o_pos, o_vel, o_acc, o_jerk = self._off
+        # init + dynamics rows (equalities)
+        lo[:, o_init] = (vehicle.position_m - pp[0]) * inv_l
+        lo[:, o_init + 1] = (vehicle.velocity_m_s - vp[0]) * (h * inv_l)
+        lo[:, o_init + 2] = a0 * (h * h * inv_l)
+        lo[:, o_dyn:o_pos:3] = ((pp[:-1] + h * vp[:-1] - pp[1:]) * inv_l).T
+        lo[:, o_dyn + 1:o_pos:3] = ((vp[:-1] - vp[1:]) * (h * inv_l)).T
+        lo[:, o_dyn + 2:o_pos:3] = 0.0
+        hi[:, :o_pos] = lo[:, :o_pos]
+        # position rows: altitude floor at k = 1..kf-1, terminal equality at kf
+        lo[:, o_pos:o_vel] = -_QP_INF
+        hi[:, o_pos:o_vel] = _QP_INF
         if mode is PlannerMode.SEARCHING:
-            pos_lo[up, : kf - 1] = (platform.roof_height_m - pp[1:kf, up]) / length
+            lo[up, o_pos:o_pos + kf - 1] = (platform.roof_height_m - pp[1:kf, up]) * inv_l
         else:
-            pos_lo[up, : kf - 1] = 0.0
-        vel_lo = np.full((3, self.n_vel), -_INF)
-        vel_hi = np.full((3, self.n_vel), _INF)
-        v_target = np.zeros(3)
-        v_target[up] = -cfg.touchdown_vertical_speed_m_s
+            lo[up, o_pos:o_pos + kf - 1] = 0.0
+        lo[:, o_vel:o_acc] = -_QP_INF
+        hi[:, o_vel:o_acc] = _QP_INF
         if not beyond:
-            pos_lo[:, kf - 1] = 0.0
-            pos_hi[:, kf - 1] = 0.0
-            vi = kf - 1 if self.n_vel == n else 0
-            vel_lo[:, vi] = v_target * (h / length)
-            vel_hi[:, vi] = vel_lo[:, vi]
-        a_lim = cfg.a_max_m_s2 * (1.0 - cfg.bound_margin) * h * h / length
-        j_lim = cfg.j_max_m_s3 * (1.0 - cfg.bound_margin) * h ** 3 / length
-        acc_lo = np.full((3, n), -a_lim)
-        acc_hi = np.full((3, n), a_lim)
-        if not cfg.terminal_acceleration_free and not beyond:
-            acc_lo[:, kf - 1] = np.clip(platform.acceleration_m_s2 * (h * h / length), -a_lim, a_lim)
-            acc_hi[:, kf - 1] = acc_lo[:, kf - 1]
-        jerk_lo = np.full((3, n), -j_lim)
-        jerk_hi = np.full((3, n), j_lim)
+            lo[:, o_pos + kf - 1] = 0.0
+            hi[:, o_pos + kf - 1] = 0.0
+            vi = o_vel + (kf - 1 if self.n_vel == n else 0)
+            lo[:, vi] = self._v_target * (h * inv_l)
+            hi[:, vi] = lo[:, vi]
+        a_lim = cfg.a_max_m_s2 * (1.0 - cfg.bound_margin) * h * h * inv_l
+        j_lim = cfg.j_max_m_s3 * (1.0 - cfg.bound_margin) * h ** 3 * inv_l
+        lo[:, o_acc:o_jerk] = -a_lim
+        hi[:, o_acc:o_jerk] = a_lim
+        a_pin = not cfg.terminal_acceleration_free and not beyond
+        if a_pin:
+            lo[:, o_acc + kf - 1] = np.clip(platform.acceleration_m_s2 * (h * h * inv_l), -a_lim, a_lim)
+            hi[:, o_acc + kf - 1] = lo[:, o_acc + kf - 1]
+        lo[:, o_jerk:] = -j_lim
+        hi[:, o_jerk:] = j_lim
         if kf < n:
-            jerk_lo[:, kf:] = 0.0
-            jerk_hi[:, kf:] = 0.0
-        cost, to_phys = self._cost_diag(h, kf, beyond, mode)
-        bounds_all = QpBounds(x0, defects, pos_lo, pos_hi, vel_lo, vel_hi, acc_lo, acc_hi,
-                              jerk_lo, jerk_hi, cost)
-        qps = self._qps[mode]
+            lo[:, o_jerk + kf:] = 0.0
+            hi[:, o_jerk + kf:] = 0.0
+        # solve (P constant per (mode, kf, beyond): update(Px) only when that changes)
+        qps = self._qp_set(mode, search)
+        key = (mode, search)
+        ckey = (kf, beyond)
+        if self._cost_key.get(key) != ckey:
+            w = self._weights(mode, kf, beyond)
+            for i, qp in enumerate(qps):
+                qp.set_cost_diag(w if self._stack else w[i])
+            self._cost_key[key] = ckey
+        j0 = 3 * (n + 1)
         if self._stack:
-            sol = qps[0].solve(bounds_all, tight)
-            status, iters = sol.status, sol.iterations
-            states, jerk, qcost = sol.states, sol.jerk, sol.cost
+            status, x, iters = qps[0].solve_lu(lo.reshape(-1), hi.reshape(-1), tight)
+            jerk_s = None if x is None else x.reshape(3, self.n_var)[:, j0:j0 + kf]
         else:
-            sols: list[QpSolution] = []
+            status, iters = QpStatus.SOLVED, 0
+            jerk_s = np.empty((3, kf))
             for ax in range(3):
-                sl = slice(ax, ax + 1)
-                sols.append(qps[ax].solve(QpBounds(
-                    x0[sl], defects[sl], pos_lo[sl], pos_hi[sl], vel_lo[sl], vel_hi[sl], acc_lo[sl],
-                    acc_hi[sl], jerk_lo[sl], jerk_hi[sl], cost[sl]), tight))
-            iters = sum(s.iterations for s in sols)
-            bad = [s.status for s in sols if s.status is not QpStatus.SOLVED]
-            status = bad[0] if bad else QpStatus.SOLVED
-            if any(s.states is None for s in sols):
-                states = jerk = None
-            else:
-                states = np.concatenate([s.states for s in sols if s.states is not None])
-                jerk = np.concatenate([s.jerk for s in sols if s.jerk is not None])
-            qcost = sum(s.cost for s in sols)
-        t_go = kf * h if not beyond else k_term * h
+                st, x, it = qps[ax].solve_lu(lo[ax], hi[ax], tight)
+                iters += it
+                if st is not QpStatus.SOLVED and status is QpStatus.SOLVED:
+                    status = st
+                if x is None:
+                    jerk_s = None
+                    break
+                jerk_s[ax] = x[j0:j0 + kf]
         pstatus = _QP_TO_PLAN[status]
-        if pstatus is not PlanStatus.SOLVED or states is None or jerk is None:
+        if pstatus is not PlanStatus.SOLVED or jerk_s is None:
             return _Candidate(t_go, pstatus, None, _INF, iters)
-        plan = self._build_plan(t_s, h, kf, vehicle, a0, jerk * (length / h ** 3), mode)
-        if plan is None or not self._validate(plan, pp, kf, beyond, mode, platform, v_target):
+        plan = self._build_plan(t_s, h, kf, beyond, a_pin, vehicle, platform, a0, pp, vp,
+                                jerk_s.T * (length / h ** 3), mode)
+        if plan is None:
             return _Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
-        objective = qcost * to_phys + cfg.w_a_1_s2 * t_go * t_go
+        objective = self._objective(plan, pp, vp, h, kf, beyond, mode) + cfg.w_a_1_s2 * t_go * t_go
         return _Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
 
-    def _cost_diag(self, h: float, kf: int, beyond: bool, mode: PlannerMode) -> tuple[FloatArray, float]:
-        """Scaled diagonal weights (3, n_var) and the factor back to physical cost units."""
+    def _weights(self, mode: PlannerMode, kf: int, beyond: bool) -> FloatArray:
+        """h-free diagonal weights (3, n_var) of the scaled QP, normalised to max 1 (cached)."""
+        key = (mode, kf, beyond)
+        w = self._w_cache.get(key)
+        if w is not None:
+            return w
         cfg, n = self.config, self.n
-        nv = 3 * (n + 1) + n
-        w = np.zeros((3, nv))
-        length2 = _length_scale(cfg, h) ** 2
+        w = np.zeros((3, self.n_var))
         pos_idx = np.arange(0, 3 * (kf + 1), 3)
         vel_idx = pos_idx + 1
         jerk_idx = 3 * (n + 1) + np.arange(kf)
         if mode is PlannerMode.SEARCHING:
             w[:, pos_idx] = np.array(cfg.q_a_1_m2)[:, None]
             w[:, jerk_idx] = cfg.r_a_normalised
-            if beyond:
-                w[:, 3 * kf] += cfg.fixed_terminal_weight
-                w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / (h * h)
-            return w, length2            # physical = scaled * L^2
-        w[:, pos_idx] = np.array(cfg.q_l_pos_1_m2)[:, None]
-        w[:, vel_idx] = np.array(cfg.q_l_vel_s2_m2)[:, None] / (h * h)
-        w[:, jerk_idx] = np.array(cfg.r_l_s6_m2)[:, None] / h ** 6
-        horiz = [ax for ax in range(3) if ax != cfg.up_axis]
-        for i, ax in enumerate(horiz):
-            w[ax, 3 * kf + 2] += cfg.w_l_s4_m2[i] / h ** 4
+        else:
+            # eq. 13 weights, physical at h = h_ref; in step-normalised units (x L^-2) they are
+            # q_p, q_v / h_ref^2, r / h_ref^6, W_L / h_ref^4 for every h (see the module docstring).
+            hr = self._h_ref
+            w[:, pos_idx] = np.array(cfg.q_l_pos_1_m2)[:, None]
+            w[:, vel_idx] = np.array(cfg.q_l_vel_s2_m2)[:, None] / hr ** 2
+            w[:, jerk_idx] = np.array(cfg.r_l_s6_m2)[:, None] / hr ** 6
+            horiz = [ax for ax in range(3) if ax != cfg.up_axis]
+            for i, ax in enumerate(horiz):
+                w[ax, 3 * kf + 2] += cfg.w_l_s4_m2[i] / hr ** 4
         if beyond:
+            # FixedStepPlanner terminal cost; its h is constant, so these stay constant too.
             w[:, 3 * kf] += cfg.fixed_terminal_weight
-            w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / (h * h)
-        scale = float(np.max(w))
-        return w / scale, length2 * scale
+            w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / self._h_ref ** 2
+        w /= float(np.max(w))
+        w.setflags(write=False)
+        self._w_cache[key] = w
+        return w
 
-    def _build_plan(self, t_s: float, h: float, kf: int, vehicle: VehicleKinematics, a0: FloatArray,
-                    jerk_phys: FloatArray, mode: PlannerMode) -> Plan | None:
-        """Integrate the clipped QP jerk exactly from the true initial state (knots 0..kf)."""
+    def _projector(self, kf: int, a_pin: bool) -> tuple[FloatArray, FloatArray]:
+        """Terminal sensitivities G (r, kf) of [p, v(, a)]_kf to the step-normalised jerk, and
+        the minimum-norm right inverse ``G^T (G G^T)^-1`` (kf, r)."""
+        key = (kf, a_pin)
+        hit = self._proj_cache.get(key)
+        if hit is not None:
+            return hit
+        m = (kf - 1 - np.arange(kf)).astype(float)       # steps from interval k to knot kf
+        rows = [1.0 / 6.0 + m / 2.0 + m * m / 2.0, 0.5 + m]
+        if a_pin:
+            rows.append(np.ones(kf))
+        g = np.array(rows)
+        gram = g @ g.T
+        if np.linalg.cond(gram) > 1e12:      # kf = 1 with 2-3 conditions: least-squares inverse
+            pinv = np.linalg.pinv(g)
+        else:
+            pinv = g.T @ np.linalg.inv(gram)
+        self._proj_cache[key] = (g, pinv)
+        return g, pinv
+
+    def _build_plan(self, t_s: float, h: float, kf: int, beyond: bool, a_pin: bool,
+                    vehicle: VehicleKinematics, platform: PlatformPrediction, a0: FloatArray,
+                    pp: FloatArray, vp: FloatArray, jerk: FloatArray, mode: PlannerMode) -> Plan | None:
+        """Exact ZOH plan (knots 0..kf) from the true initial state and the QP jerk (kf, 3).
+
+        The terminal residual of the (tolerance-limited) QP solution is removed by the minimum-norm
+        jerk correction, then the jerk is clipped to j_max and the result validated cheaply.
+        """
         cfg = self.config
-        j = np.clip(jerk_phys[:, :kf].T, -cfg.j_max_m_s3, cfg.j_max_m_s3)   # (kf, 3)
-        if not np.all(np.isfinite(j)):
+        if not np.all(np.isfinite(jerk)):
             return None
+        p0, v0 = vehicle.position_m, vehicle.velocity_m_s
+        if not beyond:
+            g, pinv = self._projector(kf, a_pin)
+            tt = kf * h
+            r_p = p0 + tt * v0 + (0.5 * tt * tt) * a0 + (h ** 3) * (g[0] @ jerk) - pp[kf]
+            r_v = v0 + tt * a0 + (h * h) * (g[1] @ jerk) - vp[kf] - self._v_target
+            res = [r_p / h ** 3, r_v / (h * h)]
+            if a_pin:
+                a_t = np.clip(platform.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2)
+                res.append((a0 + h * (g[2] @ jerk) - a_t) / h)
+            jerk = jerk - pinv @ np.array(res)
+        j = np.clip(jerk, -cfg.j_max_m_s3, cfg.j_max_m_s3)
         acc = np.empty((kf + 1, 3))
         vel = np.empty((kf + 1, 3))
         pos = np.empty((kf + 1, 3))
-        acc[0], vel[0], pos[0] = a0, vehicle.velocity_m_s, vehicle.position_m
-        acc[1:] = a0 + h * np.cumsum(j, axis=0)
-        vel[1:] = vel[0] + np.cumsum(h * acc[:-1] + (0.5 * h * h) * j, axis=0)
-        pos[1:] = pos[0] + np.cumsum(h * vel[:-1] + (0.5 * h * h) * acc[:-1] + (h ** 3 / 6.0) * j, axis=0)
+        acc[0], vel[0], pos[0] = a0, v0, p0
+        np.cumsum(h * j, axis=0, out=acc[1:])
+        acc[1:] += a0
+        np.cumsum(h * acc[:-1] + (0.5 * h * h) * j, axis=0, out=vel[1:])
+        vel[1:] += v0
+        np.cumsum(h * vel[:-1] + (0.5 * h * h) * acc[:-1] + (h ** 3 / 6.0) * j, axis=0, out=pos[1:])
+        pos[1:] += p0
+        # cheap validation (finite, limits, floor, terminal)
+        if not (np.isfinite(pos[kf]).all() and np.isfinite(vel[kf]).all()):
+            return None
+        if np.max(np.abs(acc[1:])) > cfg.a_max_m_s2 * (1.0 + 1e-6):
+            return None
+        up, tol = self._up, cfg.terminal_tolerance_m
+        floor = platform.roof_height_m if mode is PlannerMode.SEARCHING else pp[1:kf, up]
+        if kf > 1 and np.min(pos[1:kf, up] - floor) < -tol:
+            return None
+        if not beyond and (np.max(np.abs(pos[kf] - pp[kf])) > tol
+                           or np.max(np.abs(vel[kf] - vp[kf] - self._v_target)) > tol):
+            return None
         try:
             return Plan(t_s, h, pos, vel, acc, j, mode)
         except PlanValidationError:
             return None
 
-    def _validate(self, plan: Plan, pp: FloatArray, kf: int, beyond: bool, mode: PlannerMode,
-                  platform: PlatformPrediction, v_target: FloatArray) -> bool:
+    def _objective(self, plan: Plan, pp: FloatArray, vp: FloatArray, h: float, kf: int, beyond: bool,
+                   mode: PlannerMode) -> float:
+        """J(T) of the plan in physical units: eq. 11 (SEARCHING) or eq. 13 at the configured weights."""
         cfg = self.config
-        a_tol = cfg.a_max_m_s2 * (1.0 + 1e-6)
-        if np.any(np.abs(plan.acceleration_m_s2[1:]) > a_tol):
-            return False
+        ep = plan.position_m - pp[:kf + 1]
+        j = plan.jerk_m_s3
+        if mode is PlannerMode.SEARCHING:
+            val = float(np.sum(ep * ep @ np.array(cfg.q_a_1_m2)))
+            val += cfg.r_a_normalised * h ** 6 * float(np.sum(j * j))
+        else:
+            ev = plan.velocity_m_s - vp[:kf + 1]
+            val = float(np.sum(ep * ep @ np.array(cfg.q_l_pos_1_m2)) + np.sum(ev * ev @ np.array(cfg.q_l_vel_s2_m2))
+                        + np.sum(j * j @ np.array(cfg.r_l_s6_m2)))
+            a_end = plan.acceleration_m_s2[kf]
+            horiz = [ax for ax in range(3) if ax != cfg.up_axis]
+            val += sum(cfg.w_l_s4_m2[i] * float(a_end[ax]) ** 2 for i, ax in enumerate(horiz))
         if beyond:
-            return True
-        tol = cfg.terminal_tolerance_m
-        _, vp_end = platform.predict(plan.t_end_s)
-        if np.any(np.abs(plan.position_m[kf] - pp[kf]) > tol):
-            return False
-        if np.any(np.abs(plan.velocity_m_s[kf] - (vp_end + v_target)) > tol):
-            return False
-        up = cfg.up_axis
-        floor = np.full(kf - 1, platform.roof_height_m) if mode is PlannerMode.SEARCHING else pp[1:kf, up]
-        return bool(np.all(plan.position_m[1:kf, up] >= floor - tol))
+            e_p, e_v = ep[kf], plan.velocity_m_s[kf] - vp[kf]
+            val += cfg.fixed_terminal_weight * float(e_p @ e_p + e_v @ e_v)
+        return val
 
 
 def _relative_state(vehicle: VehicleKinematics, platform: PlatformPrediction, t_s: float,
@@ -719,7 +824,8 @@ class LandingPlanner:
 
     def __init__(self, config: MpcConfig) -> None:
         self.config = config
-        self._core = _PlannerCore(config, config.horizon_steps, velocity_rows_every_knot=False)
+        self._core = _PlannerCore(config, config.horizon_steps, velocity_rows_every_knot=False,
+                                  weight_h_ref_s=config.weight_reference_h_s)
         self._last_mode: PlannerMode | None = None
         self._replans_since_search = 0
 
@@ -905,7 +1011,7 @@ class FixedStepPlanner:
         self.config = config
         self.h_s = float(h_s)
         self.n_knots = int(n_knots)
-        self._core = _PlannerCore(config, self.n_knots, velocity_rows_every_knot=True)
+        self._core = _PlannerCore(config, self.n_knots, velocity_rows_every_knot=True, weight_h_ref_s=self.h_s)
         self._t_end: float | None = None
 
     @property

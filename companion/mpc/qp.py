@@ -86,6 +86,8 @@ class OsqpSettings:
         Absolute / relative termination tolerances (scaled QP units), in (0, 1e-2].
     eps_retry : float
         Tolerance of the single retry after an inaccurate / unvalidated solve, (0, 1e-2].
+    eps_search : float
+        Tolerance (abs and rel) of the T_A-search solves (own OSQP instances), (0, 1e-1].
     max_iter : int
         ADMM iteration cap, >= 10.
     polish : bool
@@ -107,6 +109,7 @@ class OsqpSettings:
     eps_abs: float = 1e-4
     eps_rel: float = 1e-4
     eps_retry: float = 1e-7
+    eps_search: float = 1e-3
     max_iter: int = 4000
     polish: bool = True
     rho: float = 0.1
@@ -119,7 +122,8 @@ class OsqpSettings:
     polish_refine_iter: int = 3
 
     def __post_init__(self) -> None:
-        if not (0.0 < self.eps_abs <= 1e-2 and 0.0 < self.eps_rel <= 1e-2 and 0.0 < self.eps_retry <= 1e-2):
+        if not (0.0 < self.eps_abs <= 1e-2 and 0.0 < self.eps_rel <= 1e-2 and 0.0 < self.eps_retry <= 1e-2
+                and 0.0 < self.eps_search <= 1e-1):
             raise ValueError("OSQP eps_abs/eps_rel must be in (0, 1e-2]")
         if self.max_iter < 10 or not (0 <= self.scaling <= 100) or self.check_termination < 1:
             raise ValueError("OSQP max_iter >= 10, 0 <= scaling <= 100, check_termination >= 1")

@@ -1,0 +1,71 @@
+"""``make bench``: every benchmark, printed. Ratios are against a baseline measured in the same run
+(these machines are noisy); absolute wall-clock figures are printed, never asserted in tests."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from typing import Any
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def section(title: str, fn: Callable[[], dict[str, Any]], results: dict[str, Any]) -> bool:
+    print(f"\n== {title}", flush=True)
+    t0 = time.perf_counter()
+    try:
+        res = fn()
+    except Exception:
+        traceback.print_exc()
+        results[title] = {"error": traceback.format_exc(limit=3)}
+        return False
+    for k, v in res.items():
+        if isinstance(v, (dict, list)):
+            v = json.dumps(v)
+        print(f"  {k:48s} {_fmt(v)}")
+    print(f"  ({time.perf_counter() - t0:.1f} s)")
+    results[title] = res
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.run")
+    ap.add_argument("--quick", action="store_true", help="shorter runs")
+    ap.add_argument("--json", metavar="FILE", help="also write all figures as JSON")
+    args = ap.parse_args(argv)
+    sec = 5.0 if args.quick else 20.0
+    results: dict[str, Any] = {}
+    ok = True
+
+    from bench import control_bench, physics_bench
+    ok &= section("physics 1 kHz: real-time factor (target >= 20x with the controller)",
+                  lambda: physics_bench.run(sec), results)
+    ok &= section("physics 1 kHz + estimator + INDI 1 kHz: real-time factor (target >= 20x); "
+                  "INDI vs PID position RMS under eq. 19", lambda: control_bench.run(sec), results)
+    try:
+        from bench import mpc_bench
+        ok &= section("MPC replan time (3 axes, N = 20; target p99 <= 1 ms); variable vs fixed h",
+                      mpc_bench.run, results)
+    except ImportError as e:
+        print(f"mpc bench unavailable: {e}")
+    try:
+        from bench import landing_bench
+        ok &= section("whole landings (lockstep, DGPS only)", lambda: landing_bench.run(args.quick), results)
+    except ImportError as e:
+        print(f"landing bench unavailable: {e}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(results, fh, indent=2, default=str)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
