@@ -148,6 +148,8 @@ class Guidance:
         self._last_sp: tuple[Vec3, Vec3, Vec3] | None = None
         self._disarm_sent_s = -math.inf
         self._takeoff_sent_s = -math.inf
+        self._streams_configured = 0
+        self._streams_configured_s = -math.inf
 
     # ------------------------------------------------------------------ operator commands
     def request_land(self) -> None:
@@ -287,6 +289,11 @@ class Guidance:
 
     def _begin(self, now_s: float, veh: tuple[Vec3, Vec3]) -> None:
         snap = self.link.snapshot
+        if self._streams_configured < 3 and now_s - self._streams_configured_s > 0.5:
+            # three times: SET_MESSAGE_INTERVAL is fire-and-forget here, datagrams can be lost
+            self._streams_configured += 1
+            self._streams_configured_s = now_s
+            self.link.configure_streams()
         if not snap.armed:
             if snap.landed_state == MAV_LANDED_STATE_ON_GROUND and now_s - self._last_arm_request_s > 1.0:
                 self._last_arm_request_s = now_s

@@ -27,6 +27,19 @@ MAX_SETPOINT_ABS_M_S = 100.0
 MAX_SETPOINT_ABS_M_S2 = 100.0
 
 
+# message id -> rate (Hz) the guidance asks for; 0 switches the stream off
+STREAMS_HZ = {
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 10.0,
+    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 10.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 0.0,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 0.0,
+}
+
+
 class LinkError(RuntimeError):
     pass
 
@@ -193,6 +206,19 @@ class MavlinkLink:
 
     def request_message_interval(self, msg_id: int, rate_hz: float) -> None:
         self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / rate_hz)
+
+    def disable_message(self, msg_id: int) -> None:
+        self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), -1.0)
+
+    def configure_streams(self) -> None:
+        """Ask for what guidance uses at the rate it needs; switch off what it never reads (saves the
+        autopilot's link bandwidth and our parsing time on a Jetson-class CPU)."""
+        for msg_id, hz in STREAMS_HZ.items():
+            if hz > 0:
+                self.request_message_interval(msg_id, hz)
+            else:
+                self.disable_message(msg_id)
+        self.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
 
     def request_message(self, msg_id: int) -> None:
         self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id))

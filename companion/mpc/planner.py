@@ -543,7 +543,7 @@ class _PlannerCore:
         self._hi = np.zeros((3, self.n_con))
         self._steps = np.arange(n + 1, dtype=float)
         self._w_cache: dict[tuple[PlannerMode, int, bool], FloatArray] = {}
-        self._proj_cache: dict[tuple[int, bool], tuple[FloatArray, FloatArray]] = {}
+        self._proj_cache: dict[tuple[int, bool], FloatArray] = {}
         self._v_target = np.zeros(3)
         self._v_target[config.up_axis] = -config.touchdown_vertical_speed_m_s
         self._up = config.up_axis
@@ -557,10 +557,11 @@ class _PlannerCore:
             s = self.config.osqp
             if search:
                 s = dataclasses.replace(s, eps_abs=s.eps_search, eps_rel=s.eps_search)
+            step = 1.0 / self.n       # horizon-normalised units: tau = t / (n h)
             if self._stack:
-                qps = [LandingQp(self.n, 3, self._vel_every, s)]
+                qps = [LandingQp(self.n, 3, self._vel_every, s, step)]
             else:
-                qps = [LandingQp(self.n, 1, self._vel_every, s) for _ in range(3)]
+                qps = [LandingQp(self.n, 1, self._vel_every, s, step) for _ in range(3)]
             self._qps[key] = qps
         return qps
 
@@ -583,8 +584,6 @@ class _PlannerCore:
         """
         cfg, n, up = self.config, self.n, self._up
         h = float(h_s)
-        length = _length_scale(cfg, h)
-        inv_l = 1.0 / length
         beyond = k_term > n
         kf = min(k_term, n)
         t_go = k_term * h
@@ -592,21 +591,30 @@ class _PlannerCore:
         if not (np.all(np.isfinite(pp)) and np.all(np.isfinite(vp))):
             return _Candidate(t_go, PlanStatus.INVALID_INPUT, None, _INF, 0)
         a0 = np.clip(vehicle.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2)
+        ep0 = vehicle.position_m - pp[0]
+        ev0 = vehicle.velocity_m_s - vp[0]
+        big_t = n * h        # horizon length: time unit of the QP
+        t2, t3 = big_t * big_t, big_t ** 3
+        # per-axis length unit: the size of this axis' manoeuvre (P is homogeneous in it)
+        length = np.maximum.reduce([np.abs(ep0), big_t * np.abs(ev0),
+                                    0.5 * t2 * (np.abs(a0) + np.abs(platform.acceleration_m_s2)),
+                                    big_t * np.abs(self._v_target), np.full(3, 1e-4 * cfg.a_max_m_s2 * t2)])
+        inv_l = 1.0 / length
         lo, hi = self._lo, self._hi
         o_init, o_dyn, o_pos, o_vel, o_acc, o_jerk = self._off
         # init + dynamics rows (equalities)
-        lo[:, o_init] = (vehicle.position_m - pp[0]) * inv_l
-        lo[:, o_init + 1] = (vehicle.velocity_m_s - vp[0]) * (h * inv_l)
-        lo[:, o_init + 2] = a0 * (h * h * inv_l)
+        lo[:, o_init] = ep0 * inv_l
+        lo[:, o_init + 1] = ev0 * (big_t * inv_l)
+        lo[:, o_init + 2] = a0 * (t2 * inv_l)
         lo[:, o_dyn:o_pos:3] = ((pp[:-1] + h * vp[:-1] - pp[1:]) * inv_l).T
-        lo[:, o_dyn + 1:o_pos:3] = ((vp[:-1] - vp[1:]) * (h * inv_l)).T
+        lo[:, o_dyn + 1:o_pos:3] = ((vp[:-1] - vp[1:]) * big_t).T * inv_l[:, None]
         lo[:, o_dyn + 2:o_pos:3] = 0.0
         hi[:, :o_pos] = lo[:, :o_pos]
         # position rows: altitude floor at k = 1..kf-1, terminal equality at kf
         lo[:, o_pos:o_vel] = -_QP_INF
         hi[:, o_pos:o_vel] = _QP_INF
         if mode is PlannerMode.SEARCHING:
-            lo[up, o_pos:o_pos + kf - 1] = (platform.roof_height_m - pp[1:kf, up]) * inv_l
+            lo[up, o_pos:o_pos + kf - 1] = (platform.roof_height_m - pp[1:kf, up]) * inv_l[up]
         else:
             lo[up, o_pos:o_pos + kf - 1] = 0.0
         lo[:, o_vel:o_acc] = -_QP_INF
@@ -615,18 +623,18 @@ class _PlannerCore:
             lo[:, o_pos + kf - 1] = 0.0
             hi[:, o_pos + kf - 1] = 0.0
             vi = o_vel + (kf - 1 if self.n_vel == n else 0)
-            lo[:, vi] = self._v_target * (h * inv_l)
+            lo[:, vi] = self._v_target * (big_t * inv_l)
             hi[:, vi] = lo[:, vi]
-        a_lim = cfg.a_max_m_s2 * (1.0 - cfg.bound_margin) * h * h * inv_l
-        j_lim = cfg.j_max_m_s3 * (1.0 - cfg.bound_margin) * h ** 3 * inv_l
-        lo[:, o_acc:o_jerk] = -a_lim
-        hi[:, o_acc:o_jerk] = a_lim
+        a_lim = (cfg.a_max_m_s2 * (1.0 - cfg.bound_margin) * t2) * inv_l
+        j_lim = (cfg.j_max_m_s3 * (1.0 - cfg.bound_margin) * t3) * inv_l
+        lo[:, o_acc:o_jerk] = -a_lim[:, None]
+        hi[:, o_acc:o_jerk] = a_lim[:, None]
         a_pin = not cfg.terminal_acceleration_free and not beyond
         if a_pin:
-            lo[:, o_acc + kf - 1] = np.clip(platform.acceleration_m_s2 * (h * h * inv_l), -a_lim, a_lim)
+            lo[:, o_acc + kf - 1] = np.clip(platform.acceleration_m_s2 * (t2 * inv_l), -a_lim, a_lim)
             hi[:, o_acc + kf - 1] = lo[:, o_acc + kf - 1]
-        lo[:, o_jerk:] = -j_lim
-        hi[:, o_jerk:] = j_lim
+        lo[:, o_jerk:] = -j_lim[:, None]
+        hi[:, o_jerk:] = j_lim[:, None]
         if kf < n:
             lo[:, o_jerk + kf:] = 0.0
             hi[:, o_jerk + kf:] = 0.0
@@ -659,7 +667,7 @@ class _PlannerCore:
         if pstatus is not PlanStatus.SOLVED or jerk_s is None:
             return _Candidate(t_go, pstatus, None, _INF, iters)
         plan = self._build_plan(t_s, h, kf, beyond, a_pin, vehicle, platform, a0, pp, vp,
-                                jerk_s.T * (length / h ** 3), mode)
+                                jerk_s.T * (length / t3), mode)
         if plan is None:
             return _Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
         objective = self._objective(plan, pp, vp, h, kf, beyond, mode) + cfg.w_a_1_s2 * t_go * t_go
@@ -676,31 +684,31 @@ class _PlannerCore:
         pos_idx = np.arange(0, 3 * (kf + 1), 3)
         vel_idx = pos_idx + 1
         jerk_idx = 3 * (n + 1) + np.arange(kf)
+        # horizon-normalised units (x L^-2): e_p = L p^, e_v = L v^/T, a = L a^/T^2, j = L j^/T^3
         if mode is PlannerMode.SEARCHING:
             w[:, pos_idx] = np.array(cfg.q_a_1_m2)[:, None]
-            w[:, jerk_idx] = cfg.r_a_normalised
+            w[:, jerk_idx] = cfg.r_a_normalised       # r_a (j T^3)^2 = r_a L^2 j^^2
         else:
-            # eq. 13 weights, physical at h = h_ref; in step-normalised units (x L^-2) they are
-            # q_p, q_v / h_ref^2, r / h_ref^6, W_L / h_ref^4 for every h (see the module docstring).
-            hr = self._h_ref
+            # eq. 13 weights, physical at h = h_ref (T_ref = n h_ref); time-scaled with h otherwise,
+            # which makes them T-free in these units (see the module docstring).
+            t_ref = n * self._h_ref
             w[:, pos_idx] = np.array(cfg.q_l_pos_1_m2)[:, None]
-            w[:, vel_idx] = np.array(cfg.q_l_vel_s2_m2)[:, None] / hr ** 2
-            w[:, jerk_idx] = np.array(cfg.r_l_s6_m2)[:, None] / hr ** 6
+            w[:, vel_idx] = np.array(cfg.q_l_vel_s2_m2)[:, None] / t_ref ** 2
+            w[:, jerk_idx] = np.array(cfg.r_l_s6_m2)[:, None] / t_ref ** 6
             horiz = [ax for ax in range(3) if ax != cfg.up_axis]
             for i, ax in enumerate(horiz):
-                w[ax, 3 * kf + 2] += cfg.w_l_s4_m2[i] / hr ** 4
+                w[ax, 3 * kf + 2] += cfg.w_l_s4_m2[i] / t_ref ** 4
         if beyond:
-            # FixedStepPlanner terminal cost; its h is constant, so these stay constant too.
+            # FixedStepPlanner terminal cost F (|e_p|^2 + 1 s^2 |e_v|^2); its T = n h is constant.
             w[:, 3 * kf] += cfg.fixed_terminal_weight
-            w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / self._h_ref ** 2
+            w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / (n * self._h_ref) ** 2
         w /= float(np.max(w))
         w.setflags(write=False)
         self._w_cache[key] = w
         return w
 
-    def _projector(self, kf: int, a_pin: bool) -> tuple[FloatArray, FloatArray]:
-        """Terminal sensitivities G (r, kf) of [p, v(, a)]_kf to the step-normalised jerk, and
-        the minimum-norm right inverse ``G^T (G G^T)^-1`` (kf, r)."""
+    def _projector(self, kf: int, a_pin: bool) -> FloatArray:
+        """Terminal sensitivities G (r, kf) of ``[p/h^3, v/h^2(, a/h)]`` at knot kf to the jerk (cached)."""
         key = (kf, a_pin)
         hit = self._proj_cache.get(key)
         if hit is not None:
@@ -710,13 +718,9 @@ class _PlannerCore:
         if a_pin:
             rows.append(np.ones(kf))
         g = np.array(rows)
-        gram = g @ g.T
-        if np.linalg.cond(gram) > 1e12:      # kf = 1 with 2-3 conditions: least-squares inverse
-            pinv = np.linalg.pinv(g)
-        else:
-            pinv = g.T @ np.linalg.inv(gram)
-        self._proj_cache[key] = (g, pinv)
-        return g, pinv
+        g.setflags(write=False)
+        self._proj_cache[key] = g
+        return g
 
     def _build_plan(self, t_s: float, h: float, kf: int, beyond: bool, a_pin: bool,
                     vehicle: VehicleKinematics, platform: PlatformPrediction, a0: FloatArray,
@@ -730,17 +734,30 @@ class _PlannerCore:
         if not np.all(np.isfinite(jerk)):
             return None
         p0, v0 = vehicle.position_m, vehicle.velocity_m_s
+        j_max = cfg.j_max_m_s3
         if not beyond:
-            g, pinv = self._projector(kf, a_pin)
+            g = self._projector(kf, a_pin)
             tt = kf * h
-            r_p = p0 + tt * v0 + (0.5 * tt * tt) * a0 + (h ** 3) * (g[0] @ jerk) - pp[kf]
-            r_v = v0 + tt * a0 + (h * h) * (g[1] @ jerk) - vp[kf] - self._v_target
-            res = [r_p / h ** 3, r_v / (h * h)]
+            # terminal targets minus the jerk-free part, in units of the sensitivities g
+            tgt = [(pp[kf] - p0 - tt * v0 - (0.5 * tt * tt) * a0) / h ** 3,
+                   (vp[kf] + self._v_target - v0 - tt * a0) / (h * h)]
             if a_pin:
-                a_t = np.clip(platform.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2)
-                res.append((a0 + h * (g[2] @ jerk) - a_t) / h)
-            jerk = jerk - pinv @ np.array(res)
-        j = np.clip(jerk, -cfg.j_max_m_s3, cfg.j_max_m_s3)
+                tgt.append((np.clip(platform.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2) - a0) / h)
+            target = np.array(tgt)                      # (r, 3)
+            jerk = np.clip(jerk, -j_max, j_max)
+            for _ in range(3):
+                res = target - g @ jerk                 # (r, 3)
+                if np.max(np.abs(res)) < 1e-9 * j_max * kf:
+                    break
+                # minimum slack-weighted norm correction: saturated intervals do not move
+                s_w = np.maximum(j_max - np.abs(jerk), 0.0) + 1e-12 * j_max   # (kf, 3)
+                gram = np.einsum("ik,jk,ka->aij", g, g, s_w)                   # (3, r, r)
+                try:
+                    lam = np.linalg.solve(gram, res.T[:, :, None])[:, :, 0]    # (3, r)
+                except np.linalg.LinAlgError:
+                    return None
+                jerk = np.clip(jerk + s_w * (g.T @ lam.T), -j_max, j_max)
+        j = np.clip(jerk, -j_max, j_max)
         acc = np.empty((kf + 1, 3))
         vel = np.empty((kf + 1, 3))
         pos = np.empty((kf + 1, 3))
@@ -776,7 +793,7 @@ class _PlannerCore:
         j = plan.jerk_m_s3
         if mode is PlannerMode.SEARCHING:
             val = float(np.sum(ep * ep @ np.array(cfg.q_a_1_m2)))
-            val += cfg.r_a_normalised * h ** 6 * float(np.sum(j * j))
+            val += cfg.r_a_normalised * (self.n * h) ** 6 * float(np.sum(j * j))
         else:
             ev = plan.velocity_m_s - vp[:kf + 1]
             val = float(np.sum(ep * ep @ np.array(cfg.q_l_pos_1_m2)) + np.sum(ev * ev @ np.array(cfg.q_l_vel_s2_m2))

@@ -34,7 +34,7 @@ import osqp
 from numpy.typing import NDArray
 from scipy import sparse
 
-from companion.mpc.discretize import step_normalised_matrices
+from companion.mpc.discretize import discretize, step_normalised_matrices
 
 FloatArray = NDArray[np.float64]
 
@@ -219,10 +219,14 @@ class LandingQp:
         ``False``: one terminal velocity row (k = N); ``True``: a velocity row at every knot
         k = 1..N (the fixed-step planner moves its terminal knot).
     settings : OsqpSettings
+    step : float
+        Normalised sampling time of the dynamics rows (``Ad, Bd = discretize(step)``): 1.0 for
+        step-normalised units (tau = t/h), ``1/N`` for horizon-normalised units (tau = t/T, used by
+        the planner).
     """
 
     def __init__(self, n_knots: int, n_axes: int, velocity_rows_every_knot: bool,
-                 settings: OsqpSettings) -> None:
+                 settings: OsqpSettings, step: float = 1.0) -> None:
         if n_knots < 2 or n_axes < 1:
             raise ValueError("n_knots >= 2 and n_axes >= 1 required")
         self.n_knots = n = int(n_knots)
@@ -231,6 +235,7 @@ class LandingQp:
         self.n_var = 3 * (n + 1) + n
         self.n_con = 3 + 3 * n + n + self.n_vel + n + n
         self.settings = settings
+        self.step = float(step)
         self._last_px: FloatArray | None = None
         a_axis = self._axis_constraint_matrix()
         a_mat = sparse.block_diag([a_axis] * self.n_axes, format="csc")
@@ -268,7 +273,7 @@ class LandingQp:
 
     def _axis_constraint_matrix(self) -> sparse.csc_matrix:
         n = self.n_knots
-        ad, bd = step_normalised_matrices()
+        ad, bd = discretize(self.step) if self.step != 1.0 else step_normalised_matrices()
         rows: list[int] = []
         cols: list[int] = []
         vals: list[float] = []

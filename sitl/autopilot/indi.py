@@ -8,20 +8,29 @@ Outer loop (eq. 16-17), at ``outer_rate_hz`` (200 Hz by default)::
 
 with ``u = [phi, theta, T]`` (ZYX roll and pitch, collective thrust in N), ``Pdd_f`` the NED
 accelerometer (+ gravity) and ``u_f`` passed through the *same* 2nd-order Butterworth at the IMU
-rate (delay matching). By default ``u_f`` is the filtered *measured* attitude and the thrust of the
-actuator model (Smeur's choice; ``uf_source="command"`` filters the previous command instead).
+rate (delay matching). By default ``u_f`` is the filtered *measured* attitude and, for T, the
+first-order motor-lag model of the *commanded* thrust (Paparazzi ``guidance_indi_filter_thrust``):
+the thrust channel then integrates out any bias between the commanded and the delivered thrust (the
+inner loop's linearisation delivers a few mN more than asked while it rejects eq. 19, which gave a
+steady 0.8 mm altitude offset with the inner actuator model's thrust). ``uf_source="command"``
+filters the previous roll/pitch command too (an integrator at the IMU rate: diverges on this vehicle,
+kept for experiments only).
 G1 = d a / d[phi, theta, T] of ``a = g e_z - (T/m) R(phi, theta, psi) e_z`` (includes 1/m).
 
 Inner loop (eq. 18), at the IMU rate::
 
     rate_sp = INDI_ATT_KP * 2 vec(q^-1 q_d)    (yaw: INDI_YAW_KP)
     v_r     = INDI_RATE_KP (rate_sp - Omega)   (yaw: INDI_YAW_RATE_KP)
-    u_r     = w_f + G2^-1(w_f) [I (v_r - dOmega_f) ; T_d - T_f]
+    u_r^2   = (w^2)_f + A^-1 [T_d - T_f ; I (v_r - dOmega_f)]
 
-where ``w_f`` is the rotor command through the first-order actuator model and the same Butterworth
-as the gyro, ``dOmega_f`` the finite difference of the filtered gyro, and
-``G2 = A diag(2 w_f)`` the linearisation of ``[T, M] = A w^2`` (``A = mixer_matrix``; the inertia is
-applied on the left). Yaw is desaturated first when a rotor would saturate.
+where ``(w^2)_f`` is the square of the rotor command through the first-order actuator model (tau =
+the motor's 20 ms), then the same Butterworth as the gyro, ``T_f = k_f sum (w^2)_f``, ``dOmega_f``
+the finite difference of the filtered gyro and ``A = mixer_matrix`` (``[T, M] = A w^2``; the inertia
+is applied on the left). The increment is taken in w^2, where the mixer is linear, so filtering w^2
+keeps the gyro and actuator paths exactly delay-matched and the increment has no linearisation
+error (the w-domain form ``G2 = A diag(2 w_f)`` had both). Yaw is desaturated first when a rotor
+would saturate. No G2 rotor spin-up term: the physics (sitl/dynamics/quadrotor.py) models rotor
+gyroscopics but no spin-up reaction torque, so it would be model error here.
 """
 
 from __future__ import annotations
@@ -38,8 +47,6 @@ from sitl.types import (
     QuadrotorParams,
     TrajectorySetpoint,
 )
-
-EXP = {'align': False, 'sq': False, 'tcmd': False}
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,11 +71,11 @@ class IndiGains:
     vel_kp: float = 3.0
     att_kp: float = 6.0
     rate_kp: float = 25.0
-    filt_hz: float = 10.0
+    filt_hz: float = 20.0
     tilt_max_deg: float = 35.0
     yaw_kp: float = 3.0
     yaw_rate_kp: float = 12.0
-    acc_filt_hz: float = 10.0
+    acc_filt_hz: float = 20.0
     acc_err_xy: float = 6.0
     acc_err_z: float = 9.0
     rate_max_dps: float = 220.0
@@ -233,21 +240,26 @@ class IndiOuterLoop:
         self._acc_f.reset(acceleration_ned_m_s2)
         self._u_f.reset((roll_rad, pitch_rad, t))
         self._cmd = (roll_rad, pitch_rad, t)
-        self._tlag = t
-        self._talpha = 1.0 - math.exp(-1.0 / (self.imu_rate_hz * self.params.motor_time_constant_s))
+        # first-order motor-lag model of the commanded thrust (the motors' tau, at the IMU rate)
+        self._thrust_act = t
+        tau = self.params.motor_time_constant_s
+        self._thrust_alpha = 1.0 if tau <= 0.0 else 1.0 - math.exp(-1.0 / (self.imu_rate_hz * tau))
         self._yaw_hold: float | None = None
         self.last_setpoint: AttitudeThrustSetpoint | None = None
 
     def sample(self, acceleration_ned_m_s2: Vec3, roll_rad: float, pitch_rad: float,
-               actuator_thrust_n: float) -> None:
-        """Feed one IMU-rate sample of the measured NED acceleration (a, not a - g) and of u."""
+               actuator_thrust_n: float | None = None) -> None:
+        """Feed one IMU-rate sample of the measured NED acceleration (a, not a - g) and of u.
+
+        ``actuator_thrust_n`` is accepted for compatibility and ignored: the thrust channel uses this
+        loop's own motor-lag model of its thrust command (see the module docstring).
+        """
         a = acceleration_ned_m_s2
         self._acc_f.update3(a[0], a[1], a[2])
+        th = self._thrust_act + self._thrust_alpha * (self._cmd[2] - self._thrust_act)
+        self._thrust_act = th
         if self.uf_source == "measured":
-            if EXP["tcmd"]:
-                self._tlag += self._talpha * (self._cmd[2] - self._tlag)
-                actuator_thrust_n = self._tlag
-            self._u_f.update3(roll_rad, pitch_rad, actuator_thrust_n)
+            self._u_f.update3(roll_rad, pitch_rad, th)
         else:
             c = self._cmd
             self._u_f.update3(c[0], c[1], c[2])
@@ -315,7 +327,7 @@ class IndiInnerLoop:
 
     def set_gains(self, gains: IndiGains) -> None:
         validate_gains(gains)
-        if gains.filt_hz != self.gains.filt_hz:
+        if gains.filt_hz != self.gains.filt_hz:     # _w_f filters w^2 (rad^2/s^2)
             self._w_f = Butterworth2(gains.filt_hz, self.rate_hz, 4, self._w_f.output)
             self._gyro_f = Butterworth2(gains.filt_hz, self.rate_hz, 3, self._gyro_f.output)
         self.gains = gains
@@ -326,10 +338,9 @@ class IndiInnerLoop:
         w = self.params.hover_rotor_speed_rad_s if rotor_speed_rad_s is None else float(rotor_speed_rad_s)
         self._cmd: tuple[float, float, float, float] = (w, w, w, w)
         self._act.reset(w)
-        self._w_f.reset(w)
+        self._w_f.reset(w * w)
         self._gyro_f.reset(angular_velocity_frd_rad_s)
         self._prev_gf = tuple(float(v) for v in angular_velocity_frd_rad_s)
-        self._wf_prev = (w, w, w, w)
         self.actuator_thrust_n = 4.0 * self.params.thrust_coeff_n_s2 * w * w
 
     def update(self, attitude_q: Quat, angular_velocity_frd_rad_s: Vec3,
@@ -341,10 +352,9 @@ class IndiInnerLoop:
         act = self._act.update(self._cmd)
         a0, a1, a2, a3 = act
         kf = p.thrust_coeff_n_s2
-        self.actuator_thrust_n = kf * (a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)
-        wf_now = self._w_f.update(act)
-        wf = self._wf_prev if EXP["align"] else wf_now
-        self._wf_prev = wf_now
+        s0, s1, s2, s3 = a0 * a0, a1 * a1, a2 * a2, a3 * a3
+        self.actuator_thrust_n = kf * (s0 + s1 + s2 + s3)
+        wf2 = self._w_f.update((s0, s1, s2, s3))         # (w^2)_f, delay-matched with the gyro
         ox, oy, oz = angular_velocity_frd_rad_s
         gfx, gfy, gfz = self._gyro_f.update3(ox, oy, oz)
         px_, py_, pz_ = self._prev_gf
@@ -363,41 +373,31 @@ class IndiInnerLoop:
         nu2 = g.yaw_rate_kp * (rs2 - oz)
         ix, iy, iz = p.inertia_kg_m2
         dmx, dmy, dmz = ix * (nu0 - dox), iy * (nu1 - doy), iz * (nu2 - doz)
-        w0, w1, w2, w3 = wf
-        dt_ = sp.thrust_n - kf * (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3)
+        f0, f1, f2, f3 = wf2
+        dt_ = sp.thrust_n - kf * (f0 + f1 + f2 + f3)
+        # increment in w^2 (A^-1 exact), yaw column kept apart for desaturation, then sqrt
         ai = self._ainv
-        wmin = p.rotor_speed_min_rad_s
-        wmax = p.rotor_speed_max_rad_s
-        if EXP["sq"]:
-            # increment in w^2 (exact for [T, M] = A w^2), yaw desaturated first
-            base = [0.0] * 4
-            yw = [0.0] * 4
-            for i in range(4):
-                row = ai[i]
-                base[i] = wf[i] * wf[i] + row[0] * dt_ + row[1] * dmx + row[2] * dmy
-                yw[i] = row[3] * dmz
-            wmin2, wmax2 = wmin * wmin, wmax * wmax
-            s = 1.0
-            for i in range(4):
-                u, y = base[i], yw[i]
-                if y > 0.0 and u + y > wmax2:
-                    s = min(s, max(0.0, (wmax2 - u) / y))
-                elif y < 0.0 and u + y < wmin2:
-                    s = min(s, max(0.0, (wmin2 - u) / y))
-            out = [0.0] * 4
-            for i in range(4):
-                w2_ = base[i] + s * yw[i]
-                w2_ = wmin2 if w2_ < wmin2 else (wmax2 if w2_ > wmax2 else w2_)
-                out[i] = math.sqrt(w2_)
-            cmd = (out[0], out[1], out[2], out[3])
-        else:
-            d_w = [0.0, 0.0, 0.0, 0.0]
-            d_y = [0.0, 0.0, 0.0, 0.0]
-            for i in range(4):
-                row = ai[i]
-                inv2w = 0.5 / max(wf[i], wmin)
-                d_w[i] = (row[0] * dt_ + row[1] * dmx + row[2] * dmy) * inv2w
-                d_y[i] = row[3] * dmz * inv2w
-            cmd = allocate_increment(wf, d_w, d_y, wmin, wmax)
+        wmin, wmax = p.rotor_speed_min_rad_s, p.rotor_speed_max_rad_s
+        wmin2, wmax2 = wmin * wmin, wmax * wmax
+        r0, r1, r2, r3 = ai
+        b0 = f0 + r0[0] * dt_ + r0[2] * dmy
+        b1 = f1 + r1[0] * dt_ + r1[1] * dmx
+        b2 = f2 + r2[0] * dt_ + r2[2] * dmy
+        b3 = f3 + r3[0] * dt_ + r3[1] * dmx
+        y0 = r0[3] * dmz                                  # '+' layout: yaw +, -, +, -
+        y1 = -y0
+        s = 1.0
+        for u, y in ((b0, y0), (b1, y1), (b2, y0), (b3, y1)):
+            if y > 0.0 and u + y > wmax2:
+                s = min(s, max(0.0, (wmax2 - u) / y))
+            elif y < 0.0 and u + y < wmin2:
+                s = min(s, max(0.0, (wmin2 - u) / y))
+        y0 *= s
+        y1 *= s
+        q0, q1, q2, q3 = b0 + y0, b1 + y1, b2 + y0, b3 + y1
+        cmd = (wmin if q0 < wmin2 else (wmax if q0 > wmax2 else math.sqrt(q0)),
+               wmin if q1 < wmin2 else (wmax if q1 > wmax2 else math.sqrt(q1)),
+               wmin if q2 < wmin2 else (wmax if q2 > wmax2 else math.sqrt(q2)),
+               wmin if q3 < wmin2 else (wmax if q3 > wmax2 else math.sqrt(q3)))
         self._cmd = cmd
         return cmd

@@ -111,7 +111,7 @@ class LockstepLanding:
         duration = self.run_data.scenario.duration_s
         g.request_land()
         touchdown_t: float | None = None
-        was_airborne = sim.contact_status is ContactStatus.AIRBORNE
+        was_airborne = sim.scenario.vehicle.airborne_start
         end = ""
         while True:
             self.node.step()
@@ -121,8 +121,8 @@ class LockstepLanding:
             if sim.tick % TRACE_EVERY == 0:
                 self._trace()
             cs = sim.contact_status
-            if cs is ContactStatus.AIRBORNE:
-                was_airborne = True
+            if cs is ContactStatus.AIRBORNE and not was_airborne and sim.state.position_ned_m[2] < -0.5:
+                was_airborne = True          # a ground start counts as flying once 0.5 m up
             if cs is ContactStatus.CRASHED:
                 end = "crashed"
                 break

@@ -338,7 +338,7 @@ def _xyz(fig: Any, d: _Data, veh: np.ndarray, plat: np.ndarray, sp: np.ndarray, 
             ax.plot(d.t, plat[:, j], color=PLATFORM, lw=1.4, ls="--", label="platform")
             drawn = True
         if sp.shape[0]:
-            ax.step(d.sp_t, sp[:, j], where="post", color=SETPOINT, lw=0.9, alpha=0.85, label="setpoint")
+            ax.plot(d.sp_t, sp[:, j], color=SETPOINT, lw=1.0, alpha=0.85, label="setpoint")
             drawn = True
         if limit is not None:
             for s in (1, -1):
@@ -396,19 +396,20 @@ def _fig10(fig: Any, d: _Data) -> None:
     if d.h_bounds is not None:
         for hb, lab in zip(d.h_bounds, ("h_min", "h_max"), strict=True):
             ah.axhline(hb, color="0.3", lw=0.8, ls=":")
-            ah.text(0.995, hb, f"{lab} ", transform=ah.get_yaxis_transform(), ha="right", va="bottom",
-                    fontsize=7, color="0.3")
+            ah.text(0.005, hb, f"{lab} = {hb:g} s", transform=ah.get_yaxis_transform(), ha="left",
+                    va="bottom", fontsize=7, color="0.3")
     if ok.any():
         search, land = ok & ~d.plan_landing, ok & d.plan_landing
         ah.plot(d.plan_t[ok], d.plan_h[ok], color="k", lw=0.8, alpha=0.6)
         if search.any():
-            ah.plot(d.plan_t[search], d.plan_h[search], "o", ms=3, color="tab:blue", label="solved (searching)")
+            ah.plot(d.plan_t[search], d.plan_h[search], "o", ms=3, color="tab:blue",
+                    label="solved (searching)")
         if land.any():
             ah.plot(d.plan_t[land], d.plan_h[land], "o", ms=3, color="tab:orange", label="solved (landing)")
     if bad.any():
         ah.plot(d.plan_t[bad], d.plan_h[bad], "x", ms=4, color="tab:red", alpha=0.7, label="not solved")
     if ok.any() or bad.any():
-        ah.legend(loc="upper right", fontsize=8)
+        ah.legend(loc="best", fontsize=8)
     else:
         _no_data(ah, "no plans")
     ah.set_ylabel("sampling time h [s]")

@@ -1,0 +1,51 @@
+"""Whole-landing benchmarks (lockstep, DGPS only): variable vs fixed sampling time, the MPC against the
+precision-landing baseline, landing time against the time-optimal bound, and the lockstep real-time
+factor of a whole landing."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from companion.guidance import GuidanceConfig, GuidanceKind
+from sitl.harness.lockstep import LockstepLanding
+from sitl.harness.report import build_report
+from sitl.scenario import load_scenario
+
+SCENARIOS = ("sim_a_straight", "sim_b_figure_eight")
+
+
+def fly(name: str, kind: GuidanceKind, seed: int = 1) -> dict[str, Any]:
+    run = LockstepLanding(load_scenario(name), seed=seed, config=GuidanceConfig(kind=kind)).run()
+    rep = build_report(run)
+    plans = run.guidance.log.plans
+    rep["planning_cpu_s"] = sum(p.solve_time_s for p in plans)
+    return rep
+
+
+def _row(rep: dict[str, Any]) -> dict[str, Any]:
+    td = rep.get("touchdown") or {}
+    return {
+        "outcome": rep["outcome"], "success": rep["success"],
+        "time_to_touchdown_s": rep["time_to_touchdown_s"], "time_optimal_bound_s": rep["time_optimal_bound_s"],
+        "horizontal_error_m": td.get("horizontal_error_m"),
+        "horizontal_relative_speed_m_s": td.get("horizontal_relative_speed_m_s"),
+        "vertical_speed_m_s": td.get("vertical_speed_m_s"),
+        "roll_deg": td.get("roll_deg"), "pitch_deg": td.get("pitch_deg"),
+        "planning_cpu_s": round(rep["planning_cpu_s"], 4), "solves": rep["mpc"]["solves"],
+        "realtime_factor": rep["realtime_factor"],
+    }
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    kinds = (GuidanceKind.MPC, GuidanceKind.MPC_FIXED_H, GuidanceKind.BASELINE)
+    for name in SCENARIOS:
+        for kind in kinds:
+            rep = fly(name, kind)
+            out[f"{name}/{kind.value}"] = _row(rep)
+            if kind is GuidanceKind.MPC and rep["time_to_touchdown_s"] and rep["time_optimal_bound_s"]:
+                out[f"{name}/mpc_time_over_bound"] = round(rep["time_to_touchdown_s"]
+                                                           / rep["time_optimal_bound_s"], 3)
+    rtf = [v["realtime_factor"] for k, v in out.items() if k.endswith("/mpc") and isinstance(v, dict)]
+    out["lockstep_realtime_factor_min (target >= 20x)"] = min(r for r in rtf if r) if rtf else None
+    return out
