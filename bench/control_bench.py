@@ -1,8 +1,10 @@
 """Closed-loop control benchmark: physics 1 kHz + sensors + estimator + INDI/PID cascade.
 
 ``run(seconds)`` reports the real-time factor of the INDI loop on one core and the position RMS
-errors of INDI vs the PID baseline (hover and a 3 m/s straight track, sensors noisy, paper eq. 19
-moment disturbance on). ``simulate`` is the reusable closed loop (also used by the tests).
+errors of INDI vs the PID baseline (hover and a 3 m/s straight track, paper eq. 19 moment
+disturbance on), with noisy sensors (truth and own-estimate errors) and with exact sensors (the
+controller comparison: INDI <= 1/3 PID), plus the true tilt of a 0 -> 3 m/s velocity step.
+``simulate`` is the reusable closed loop (also used by the tests).
 """
 
 from __future__ import annotations
@@ -177,8 +179,13 @@ def run(seconds: float) -> dict:
         out[f"{name}_position_rms_m"] = r.position_rms_m
         out[f"{name}_position_rms_after_settle_m"] = r.position_rms_after_m
         out[f"{name}_max_tilt_deg"] = r.max_tilt_deg
+        out[f"{name}_control_rms_m"] = r.control_rms_m       # estimate vs reference
     out["hover_rms_ratio_indi_over_pid"] = r_hover_i.position_rms_m / r_hover_p.position_rms_m
     out["track_rms_ratio_indi_over_pid"] = r_track_i.position_rms_m / r_track_p.position_rms_m
+    # noisy sensors: what each controller can control (its own estimate vs the reference); both are
+    # limited by the estimate's GPS corrections, so these ratios stay ~0.95-1.0 for any INDI_FILT_HZ
+    out["hover_control_ratio_indi_over_pid"] = r_hover_i.control_rms_m / r_hover_p.control_rms_m
+    out["track_control_ratio_indi_over_pid"] = r_track_i.control_rms_m / r_track_p.control_rms_m
     # controller-only comparison: same runs with exact sensors (eq. 19 moments still on)
     for case, ref in (("hover", hover_reference()), ("track", straight_reference(3.0))):
         ri = simulate("indi", seconds, ref, noise=False)
@@ -186,6 +193,13 @@ def run(seconds: float) -> dict:
         out[f"{case}_noise_free_indi_position_rms_m"] = ri.position_rms_m
         out[f"{case}_noise_free_pid_position_rms_m"] = rp.position_rms_m
         out[f"{case}_noise_free_ratio_indi_over_pid"] = ri.position_rms_m / rp.position_rms_m
+    # velocity step from rest to 3 m/s (acceleration saturated): true max tilt vs the 35 deg limit
+    # (the commanded tilt holds; the true tilt overshoots by the estimator's tilt error under
+    # sustained acceleration, ~38-40 deg with the default estimator, ~34.6 deg with a perfect one)
+    for kind in ("indi", "pid"):
+        rs = simulate(kind, min(seconds, 6.0), straight_reference(3.0), noise=False,
+                      initial_velocity_ned_m_s=(0.0, 0.0, 0.0))
+        out[f"step_3m_s_{kind}_max_true_tilt_deg"] = rs.max_tilt_deg
     out["estimator_attitude_rms_deg"] = r_hover_i.attitude_est_rms_deg
     out["estimator_position_rms_m"] = r_hover_i.position_est_rms_m
     out["wall_s"] = time.perf_counter() - t0

@@ -2,7 +2,8 @@
 
 ``run()`` returns a dict (times in ms): the final-solve time per replan for 3 axes, N = 20
 (``solve_at`` along a closed-loop approach, T_go 8 s -> 0.2 s every 20 ms, LANDING and SEARCHING),
-separate vs stacked axes, the full ``plan()`` loop including the T_A search, and the total planning
+separate vs stacked axes, the full ``plan()`` loop including the T_A search (both modes, with the
+amortised per-replan cost), and the total planning
 CPU of the variable-h planner vs a fixed-h baseline (h = 0.05 s, 160 knots, shrinking horizon) over
 the same T_go schedule.
 """
@@ -67,23 +68,27 @@ def run() -> dict:
             p = LandingPlanner(cfg)
             result[f"final_solve_{mode.value}_{'stacked' if stack else 'separate'}"] = _receding(
                 lambda t, v, tg, p=p, mode=mode: p.solve_at(t, v, plat, mode, tg))
-    # full plan() loop (search every k replans + tracking)
+    # full plan() loop (search every k replans + tracking), both modes
     cfg = MpcConfig()
-    p = LandingPlanner(cfg)
-    veh, t = VehicleKinematics((-15.0, 5.0, 8.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0)), 0.0
-    tr, ts, solved = [], [], 0
-    for _ in range(3000):
-        r = p.plan(t, veh, plat, PlannerMode.LANDING)
-        if r.status is PlanStatus.FINAL_APPROACH:
-            break
-        (ts if r.searched else tr).append(r.solve_time_s)
-        solved += r.status is PlanStatus.SOLVED
-        t += 0.02
-        veh = VehicleKinematics(*p.last_valid_plan.sample(t))
-    result["plan_loop_landing"] = {"tracking": _stats(tr), "search": _stats(ts), "n_solved": solved,
-                                   "n": len(tr) + len(ts), "all_replans": _stats(tr + ts),
-                                   "approach_duration_s": t}
-    # variable vs fixed h, same T_go schedule
+    for mode in PlannerMode:
+        p = LandingPlanner(cfg)
+        veh, t = VehicleKinematics((-15.0, 5.0, 8.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0)), 0.0
+        tr, ts, solved, n_solves = [], [], 0, 0
+        for _ in range(3000):
+            r = p.plan(t, veh, plat, mode)
+            if r.status is PlanStatus.FINAL_APPROACH:
+                break
+            (ts if r.searched else tr).append(r.solve_time_s)
+            solved += r.status is PlanStatus.SOLVED
+            n_solves += r.n_solves
+            t += 0.02
+            veh = VehicleKinematics(*p.last_valid_plan.sample(t))
+        every = tr + ts
+        result[f"plan_loop_{mode.value}"] = {
+            "tracking": _stats(tr), "search": _stats(ts), "n_solved": solved, "n": len(every),
+            "all_replans": _stats(every), "amortised_ms_per_replan": 1e3 * sum(every) / len(every),
+            "qp_solves": n_solves, "approach_duration_s": t}
+    # variable vs fixed h, same T_go schedule (8 s -> 0.2 s, LANDING)
     fixed = FixedStepPlanner(dataclasses.replace(cfg), h_s=0.05, n_knots=160)
     result["fixed_h_0.05_n160_landing"] = _receding(
         lambda t, v, tg: fixed.plan(t, v, plat, PlannerMode.LANDING, t_go_s=tg))
@@ -91,3 +96,16 @@ def run() -> dict:
     fixed_total = result["fixed_h_0.05_n160_landing"]["total_ms"]
     result["cpu_ratio_fixed_over_variable"] = fixed_total / var["total_ms"]
     return result
+
+
+def _print(result: dict, indent: str = "") -> None:
+    for k, v in result.items():
+        if isinstance(v, dict):
+            print(f"{indent}{k}:")
+            _print(v, indent + "  ")
+        else:
+            print(f"{indent}{k}: {v:.3f}" if isinstance(v, float) else f"{indent}{k}: {v}")
+
+
+if __name__ == "__main__":
+    _print(run())

@@ -119,19 +119,62 @@ def test_noisy_closed_loop_with_eq19_disturbance_is_stable(kind, case):
     assert r.final_position_error_m < 0.5
 
 
-def test_indi_rejects_eq19_disturbance_better_than_tuned_pid():
-    """Noise-free sensors isolate the controller: eq. 19 moments on.
+@pytest.mark.parametrize("case", ["hover", "track"])
+def test_indi_rejects_eq19_disturbance_three_times_better_than_tuned_pid(case):
+    """Noise-free sensors isolate the controller: eq. 19 moments on, INDI RMS < 0.30 x PID RMS.
 
-    Measured (tuned PID): 3 m/s track 0.0033 m vs 0.0103 m (ratio 0.32); hover 0.0014 vs 0.0028 (0.5).
-    With noisy sensors both are estimator-limited (~0.16 m truth error, ratio ~1.0).
+    Measured (PID rate_i 200, the 30 deg phase-margin bound; INDI filters 20 Hz, w^2 increment,
+    commanded-thrust actuator model): hover 10 s 0.00058 m vs 0.00220 m (ratio 0.26); 3 m/s track
+    15 s 0.00265 m vs 0.01010 m (ratio 0.26, mostly the start-up drag transient of both).
+    Before (w-domain increment, inner-model thrust, 10 Hz filters): 0.0015 vs 0.0028 (0.54; a steady
+    0.8 mm altitude offset of INDI) and 0.0034 vs 0.0103 (0.33).
     """
-    ri = simulate("indi", 15.0, straight_reference(3.0), noise=False)
-    rp = simulate("pid", 15.0, straight_reference(3.0), noise=False)
+    if case == "hover":
+        ri = simulate("indi", 10.0, hover_reference(), noise=False)
+        rp = simulate("pid", 10.0, hover_reference(), noise=False)
+    else:
+        ri = simulate("indi", 15.0, straight_reference(3.0), noise=False)
+        rp = simulate("pid", 15.0, straight_reference(3.0), noise=False)
     assert ri.finite and rp.finite
-    assert ri.position_rms_m < 0.45 * rp.position_rms_m
-    hi = simulate("indi", 10.0, hover_reference(), noise=False)
-    hp = simulate("pid", 10.0, hover_reference(), noise=False)
-    assert hi.position_rms_m < 0.7 * hp.position_rms_m
+    assert ri.position_rms_m < 0.30 * rp.position_rms_m
+    assert ri.control_rms_m < 0.30 * rp.control_rms_m
+
+
+def test_indi_hover_has_no_altitude_offset_under_eq19():
+    """The thrust channel integrates out the inner loop's thrust bias: mean altitude error ~ 0."""
+    log = []
+    simulate("indi", 8.0, hover_reference(), noise=False, log=log)
+    late = [p[2] - q[2] for t, p, q in log if t >= 3.0]
+    assert abs(sum(late) / len(late)) < 1e-4          # was -0.77 mm before
+
+
+def test_noisy_indi_not_worse_than_pid_against_own_estimate():
+    """Sensors ON: both are estimator-limited (GPS jumps dominate), so only a sanity comparison.
+
+    Measured (hover 10 s / track 15 s): estimate vs reference 0.058 vs 0.061 m / 0.054 vs 0.054 m;
+    truth vs reference 0.155 vs 0.156 m / 0.157 vs 0.158 m; INDI_FILT_HZ 5..30 changes nothing.
+    """
+    ri = simulate("indi", 10.0, hover_reference())
+    rp = simulate("pid", 10.0, hover_reference())
+    assert ri.control_rms_m < 1.02 * rp.control_rms_m
+    assert ri.position_rms_m < 1.02 * rp.position_rms_m
+
+
+@pytest.mark.parametrize("kind", ["indi", "pid"])
+def test_commanded_tilt_holds_limit_on_velocity_step(kind):
+    """A velocity error of 3 m/s from rest saturates the acceleration: the command stays <= 35 deg."""
+    fc = FlightController(P, kind)
+    imu = ImuSample(0.0, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0))
+    sp = TrajectorySetpoint(velocity_ned_m_s=(3.0, 3.0, 0.0), yaw_rad=0.3)
+    worst = 0.0
+    for k in range(300):
+        tilt = math.radians(0.15 * k)                 # vehicle tilting up to 45 deg meanwhile
+        est = EstimatedState(k * 1e-3, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), euler_to_quat(tilt, -tilt, 0.3),
+                             (0.0, 0.0, 0.0))
+        fc.update(k * 1e-3, est, imu, sp, armed=True)
+        q = fc.last_attitude_setpoint.attitude_q
+        worst = max(worst, math.degrees(math.acos(min(1.0, 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2)))))
+    assert worst <= 35.0 + 1e-6
 
 
 def test_position_step_settles():

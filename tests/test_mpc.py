@@ -74,15 +74,31 @@ def test_osqp_status_map() -> None:
     assert map_osqp_status(12345) is QpStatus.ERROR
 
 
+def _feasible_instance(rng: np.random.Generator, n: int):
+    """Random x0/defects with a known feasible trajectory (terminal p = v = 0 reached, |a| < 2,
+    |j| < 1.5, floor -5): a random small jerk sequence is run backwards from the terminal state."""
+    ad, bd = discretize(1.0)
+    for _ in range(1000):
+        defects = rng.normal(size=(1, n, 3)) * 0.1
+        defects[:, :, 2] = 0.0
+        u = rng.uniform(-0.25, 0.25, n)
+        x = np.zeros((n + 1, 3))
+        x[n] = (0.0, 0.0, rng.uniform(-0.2, 0.2))
+        ad_inv = np.linalg.inv(ad)
+        for k in range(n - 1, -1, -1):
+            x[k] = ad_inv @ (x[k + 1] - bd[:, 0] * u[k] - defects[0, k])
+        if np.all(np.abs(x[1:, 2]) < 1.9) and np.all(x[1:n, 0] > -4.9):
+            return x[0][None, :], defects
+    raise AssertionError("no feasible instance")
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_qp_matches_slsqp(seed: int) -> None:
     rng = np.random.default_rng(seed)
     n = 6
-    qp = LandingQp(n, 1, False, OsqpSettings(eps_abs=1e-8, eps_rel=1e-8, max_iter=20000))
+    qp = LandingQp(n, 1, False, OsqpSettings(eps_abs=1e-8, eps_rel=1e-8, max_iter=20000, polish=True))
     nv = qp.n_var
-    x0 = rng.normal(size=(1, 3)) * np.array([20.0, 3.0, 0.3])
-    defects = rng.normal(size=(1, n, 3)) * 0.1
-    defects[:, :, 2] = 0.0
+    x0, defects = _feasible_instance(rng, n)
     pos_lo = np.full((1, n), -np.inf)
     pos_hi = np.full((1, n), np.inf)
     pos_lo[0, :-1] = -5.0
@@ -96,8 +112,7 @@ def test_qp_matches_slsqp(seed: int) -> None:
     w[0, 3 * (n + 1):] = rng.uniform(0.1, 1.0, n)
     b = QpBounds(x0, defects, pos_lo, pos_hi, vel_lo, vel_hi, acc_lo, acc_hi, jerk_lo, jerk_hi, w)
     sol = qp.solve(b)
-    if sol.status is not QpStatus.SOLVED:
-        pytest.skip("random instance infeasible")
+    assert sol.status is QpStatus.SOLVED        # feasible by construction: never skipped
     ad, bd = discretize(1.0)
 
     def unpack(z):
@@ -216,6 +231,34 @@ def test_plan_loop_with_search_and_tracking() -> None:
     assert np.all(np.diff(hs) <= 1e-12)
 
 
+@pytest.mark.parametrize("start", [(-15.0, 5.0, 8.0), (-8.0, -4.0, 5.0)])
+def test_searching_receding_loops_all_solved(start) -> None:
+    """SEARCHING: forced-T receding approach down to T = 0.2 s and the full plan() loop: every solve ends
+    solved (no INFEASIBLE near the floor, no MAX_ITER), h never grows in plan()."""
+    cfg = MpcConfig()
+    plat = _platform()
+    planner = LandingPlanner(cfg)
+    veh, t, t_end = VehicleKinematics(start, (2.0, 0.0, 0.0), (0.0, 0.0, 0.0)), 0.0, 8.0
+    while t_end - t >= 0.2 - 1e-9:
+        r = planner.solve_at(t, veh, plat, PlannerMode.SEARCHING, t_end - t)
+        assert r.status is PlanStatus.SOLVED, (t, r.status)
+        t += 0.02
+        veh = VehicleKinematics(*r.plan.sample(t))
+    _check_plan(planner.last_valid_plan, plat, cfg, PlannerMode.SEARCHING)
+    planner = LandingPlanner(cfg)
+    veh, t, hs = VehicleKinematics(start, (2.0, 0.0, 0.0), (0.0, 0.0, 0.0)), 0.0, []
+    for _ in range(2000):
+        r = planner.plan(t, veh, plat, PlannerMode.SEARCHING)
+        if r.status is PlanStatus.FINAL_APPROACH:
+            break
+        assert r.status is PlanStatus.SOLVED, (t, r.status)
+        hs.append(r.h_s)
+        t += 0.02
+        veh = VehicleKinematics(*r.plan.sample(t))
+    assert r.status is PlanStatus.FINAL_APPROACH
+    assert np.all(np.diff(hs) <= 1e-12)
+
+
 def test_eq12_robust_cases() -> None:
     cfg = MpcConfig()
     # receding platform: uses the minimum closing speed
@@ -266,7 +309,7 @@ def test_w_a_shortens_t_a() -> None:
     plat = _platform()
     veh = VehicleKinematics((-25.0, 8.0, 12.0), (5.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     t_go = []
-    for w_a in (5.0, 50.0, 500.0):
+    for w_a in (20.0, 200.0, 2000.0):     # J(T) of eq. 11 is ~3e4 m^2 here
         r = LandingPlanner(MpcConfig(w_a_1_s2=w_a)).plan(0.0, veh, plat, PlannerMode.SEARCHING)
         assert r.status is PlanStatus.SOLVED
         t_go.append(r.t_go_s)
@@ -331,3 +374,7 @@ def test_fixed_step_planner() -> None:
     _check_plan(r.plan, plat, cfg, PlannerMode.LANDING)
     r = fixed.plan(0.0, veh, plat, PlannerMode.LANDING, t_go_s=8.0)     # beyond: terminal cost
     assert r.status is PlanStatus.SOLVED and r.plan.n_intervals == 60
+    # the benchmark baseline (h = 0.05 s, 160 knots) solves its first, longest problem
+    r = FixedStepPlanner(cfg, h_s=0.05, n_knots=160).plan(0.0, veh, plat, PlannerMode.LANDING, t_go_s=8.0)
+    assert r.status is PlanStatus.SOLVED and r.plan.n_intervals == 160
+    _check_plan(r.plan, plat, cfg, PlannerMode.LANDING)

@@ -26,15 +26,35 @@ may be dipped between nodes by at most ``j_max h^3 / 72``-order amounts.
 
 Numerics
 --------
-Step-normalised, length-scaled units (notes §2): ``tau = t/h`` and a length scale
-``L = sqrt(a_max h^2 * j_max h^3)``, so ``e~_p = e_p/L``, ``e~_v = e_v h/L``, ``a~ = a h^2/L``,
-``j~ = j h^3/L``. ``A_d, B_d`` are then h-free constants and the constraint matrix never changes;
-the acceleration and jerk bounds become ``sqrt(a_max/(j_max h))`` and ``sqrt(j_max h/a_max)``,
-both O(1) over the whole approach. Per replan only ``l``/``u`` change, plus the diagonal of ``P``
-in LANDING mode (its physical weights pick up powers of h in these units: ``update(Px=...)`` on the
-fixed pattern, never a rebuild). Limits are tightened by ``bound_margin`` inside the QP; the
-returned plan is the exact ZOH integration of the (clipped) QP jerk from the true initial state,
-validated (finite, limits, floor, terminal error) before it replaces the last valid plan.
+Horizon-normalised, per-axis length-scaled units: time unit ``theta = N h`` (= T_A; the
+fixed-step baseline uses ``theta = 10 h``), so ``tau = t/theta`` and the QP's ``Ad, Bd =
+discretize(1/N)`` are constants: the constraint matrix never changes. Per axis a length unit
+``L_ax`` = the size of that axis' manoeuvre (``max(|e_p0|, T|e_v0|, T^2(|a0|+|a_p|)/2, T|v_td|)``,
+floored) gives ``p^ = e_p/L``, ``v^ = e_v T/L``, ``a^ = a T^2/L``, ``j^ = j T^3/L``: every row of
+the QP is O(1) over the whole approach, so one absolute/relative OSQP tolerance (1e-3) means the
+same thing at T = 8 s and at T = 0.2 s, and the warm start of the previous replan stays good.
+The objectives are homogeneous of degree 2 in L and the axes are decoupled, so the per-axis L does
+not change the minimiser.
+
+**Constant P.** In these units the eq. 11 weights are h-free (Q_A on ``p^``, the jerk
+regularisation ``r_a`` on ``j^``). For eq. 13 the QP uses *time-scaled* weights: Q_L,pos,
+``Q_L,vel (h/h_ref)^2``, ``R_L (h/h_ref)^6``, ``W_L (h/h_ref)^4`` with ``h_ref =
+weight_reference_h_s``; in horizon units they are the constants ``Q_L,vel/T_ref^2``,
+``R_L/T_ref^6``, ``W_L/T_ref^4`` (``T_ref = N h_ref``), so ``P`` is set once per mode and never
+refactorised. Equivalence: at ``h = h_ref`` the QP is exactly eq. 13 with the configured weights; at
+other h it is eq. 13 of the trajectory *shape* (the cost of a time-scaled trajectory is
+scale-invariant), so a replan with a shorter T_A keeps the character of the previous plan. The T_A
+criterion (below) still evaluates eq. 13 with the configured physical weights on each candidate.
+
+**No polish.** OSQP runs without polishing (tolerance 1e-3). The returned plan is the exact ZOH
+integration of the QP jerk from the true initial state after (i) a minimum slack-weighted-norm jerk
+correction that puts the terminal position/velocity (and pinned acceleration) exactly on target
+without moving saturated intervals, alternated with (ii) an acceleration repair (knot accelerations
+clipped, jerk re-derived), then clipped to j_max and checked cheaply (finite, |a| <= a_max, floor,
+terminal error). Limits are tightened by ``bound_margin`` (0.3 %) inside the QP to absorb the ADMM
+tolerance. Only if this check fails is the QP re-solved once at ``eps_retry`` with polish.
+Per replan only the preallocated ``l``/``u`` arrays are rewritten in place and handed to the
+compiled OSQP model (no per-replan allocation of the big arrays, no wrapper checks).
 
 Choice of T_A (the interpretation of W_A T_A^2)
 -----------------------------------------------
@@ -49,15 +69,17 @@ a closing speed below ``min_closing_speed_m_s`` (platform receding, zero relativ
 that speed instead. The same criterion is used in LANDING mode with eq. 13's J (eq. 13 itself has
 no time term and would otherwise push T to N h_max).
 
-Budget: a search costs ``search_evaluations + 1`` solves, so it runs only on the first plan, on a
-mode change, every ``search_every_n_replans`` replans, and whenever the committed time became
-infeasible. In between, the committed touchdown time is tracked: ``T_A = t_end_prev - t``. A
-re-search may shorten, but not lengthen, a still-feasible committed touchdown time (its bracket
-ends at the tracked T, which is itself a candidate; a new T must beat it by
-``search_hysteresis``): re-optimising a free final time with this time-inconsistent knot-sum cost
-otherwise tends to procrastinate. Hence h decreases monotonically during an approach. When the
-tracked T falls below ``N h_min`` the planner stops replanning (status ``FINAL_APPROACH``) and
-the caller flies out the last plan (the paper's "no new trajectory below a threshold").
+Budget: the search solves run on their own OSQP instances (so the tracking solve keeps its warm
+start). A fresh search (first plan, mode change, or the committed time became infeasible) is a
+golden-section search of at most ``search_evaluations`` solves on ``[T_lo, T_hi]``. A periodic
+re-search (every ``search_every_n_replans`` replans) starts at the committed, tracked time
+``T_A = t_end_prev - t`` and only looks *shorter*: one downhill probe at ``T (1 - search_step)``;
+if it does not beat the tracked T by ``search_hysteresis`` the committed time stays (2 solves, the
+common case), otherwise the step grows by the golden ratio until the criterion rises, then one
+parabolic step. Re-optimising a free final time with this time-inconsistent knot-sum cost would
+otherwise tend to procrastinate; hence h decreases monotonically during an approach. When the
+tracked T falls below ``N h_min`` the planner stops replanning (status ``FINAL_APPROACH``) and the
+caller flies out the last plan (the paper's "no new trajectory below a threshold").
 
 Interpolation (eq. 15)
 ----------------------
@@ -74,6 +96,8 @@ horizon: the terminal conditions sit at knot ``k_f = ceil(T_go/h)`` (touchdown q
 the grid), knots after ``k_f`` carry no cost and zero jerk. If ``T_go > n_knots h`` the terminal
 equality is dropped and replaced by a terminal cost on relative position and velocity
 (``fixed_terminal_weight``), i.e. an honest receding-horizon approach that cannot see touchdown.
+Its weights are physical at its own h (``h_ref = h``) and its QP time unit is ``10 h`` (horizon
+units with 160 knots would make ``Bd ~ 1/(6 n^3)`` and the ADMM stiff).
 """
 
 from __future__ import annotations
@@ -161,9 +185,10 @@ class MpcConfig:
     w_a_1_s2 : float
         W_A (eq. 11), weight of T_A^2, 1/s^2, >= 0.
     r_a_normalised : float
-        SEARCHING only: regularisation weight on the step-normalised jerk ``(j h^3 / L)^2``
-        (dimensionless, relative to Q_A; [0, 10]). Not in eq. 11: it makes the otherwise bang-bang,
-        non-strictly-convex eq. 11 QP well-posed for OSQP while keeping P constant.
+        SEARCHING only: regularisation weight on the horizon-normalised jerk ``(j T^3 / L)^2``
+        (dimensionless, relative to Q_A on ``(e_p / L)^2``; [0, 10]). Not in eq. 11: it makes the
+        otherwise bang-bang eq. 11 QP well-posed for OSQP and keeps SEARCHING plans off the limits
+        (1e-4 was fast too but the plans then hug a_max/j_max and re-gridded replans turn infeasible).
     q_l_pos_1_m2, q_l_vel_s2_m2 : 3-tuple of float
         Diagonal of Q_L (eq. 13) on relative position (1/m^2) and velocity (s^2/m^2), >= 0.
     r_l_s6_m2 : 3-tuple of float
@@ -184,13 +209,16 @@ class MpcConfig:
         Search lower bound ``T_lo = (1 + t_go_margin) T*``, [0, 2]: keeps the committed time away
         from the feasibility edge, where re-gridded replans turn infeasible.
     search_evaluations : int
-        Golden-section evaluations per T_A search, 2..40.
+        Max solves per T_A search (golden section on a fresh search; downhill + parabolic step
+        from the committed T on a re-search), 2..40.
     search_every_n_replans : int
         Re-search period in replans, >= 1 (1: every replan).
     search_upper_factor : float
         Upper end of the search bracket relative to max(T_12, T_lo), > 1.
     search_hysteresis : float
         Relative improvement a re-searched T must bring over the tracked T, [0, 1).
+    search_step : float
+        Re-search: first downhill probe at ``T_tracked (1 - search_step)``, (0, 0.5).
     bound_margin : float
         Relative tightening of a_max/j_max inside the QP, [0, 0.01].
     terminal_tolerance_m : float
@@ -224,14 +252,15 @@ class MpcConfig:
     min_closing_speed_m_s: float = 1.0
     min_distance_m: float = 0.01
     t_go_margin: float = 0.15
-    search_evaluations: int = 8
+    search_evaluations: int = 6
     search_every_n_replans: int = 10
     search_upper_factor: float = 2.0
     search_hysteresis: float = 0.01
-    bound_margin: float = 1e-4
+    search_step: float = 0.03
+    bound_margin: float = 3e-3
     terminal_tolerance_m: float = 1e-3
     fixed_terminal_weight: float = 100.0
-    weight_reference_h_s: float = 0.1
+    weight_reference_h_s: float = 0.05
     stack_axes: bool = False
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
@@ -262,6 +291,7 @@ class MpcConfig:
             (self.search_every_n_replans >= 1, "search_every_n_replans >= 1"),
             (self.search_upper_factor > 1, "search_upper_factor > 1"),
             (0 <= self.search_hysteresis < 1, "search_hysteresis in [0, 1)"),
+            (0 < self.search_step < 0.5, "search_step in (0, 0.5)"),
             (0 <= self.bound_margin <= 0.01, "bound_margin in [0, 0.01]"),
             (self.terminal_tolerance_m > 0, "terminal_tolerance_m > 0"),
             (self.fixed_terminal_weight > 0, "fixed_terminal_weight > 0"),
@@ -526,9 +556,11 @@ class _PlannerCore:
     """
 
     def __init__(self, config: MpcConfig, n_knots: int, velocity_rows_every_knot: bool,
-                 weight_h_ref_s: float) -> None:
+                 weight_h_ref_s: float, time_unit_steps: float | None = None) -> None:
         self.config = config
         self.n = n = int(n_knots)
+        # QP time unit theta = m h (m = n: horizon-normalised, tau = t / T)
+        self._m = float(n if time_unit_steps is None else time_unit_steps)
         self._h_ref = float(weight_h_ref_s)
         self._stack = config.stack_axes
         self._vel_every = velocity_rows_every_knot
@@ -557,7 +589,7 @@ class _PlannerCore:
             s = self.config.osqp
             if search:
                 s = dataclasses.replace(s, eps_abs=s.eps_search, eps_rel=s.eps_search)
-            step = 1.0 / self.n       # horizon-normalised units: tau = t / (n h)
+            step = 1.0 / self._m      # tau = t / theta, theta = m h
             if self._stack:
                 qps = [LandingQp(self.n, 3, self._vel_every, s, step)]
             else:
@@ -593,7 +625,7 @@ class _PlannerCore:
         a0 = np.clip(vehicle.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2)
         ep0 = vehicle.position_m - pp[0]
         ev0 = vehicle.velocity_m_s - vp[0]
-        big_t = n * h        # horizon length: time unit of the QP
+        big_t = self._m * h      # time unit theta of the QP (the horizon length for m = n)
         t2, t3 = big_t * big_t, big_t ** 3
         # per-axis length unit: the size of this axis' manoeuvre (P is homogeneous in it)
         length = np.maximum.reduce([np.abs(ep0), big_t * np.abs(ev0),
@@ -691,7 +723,7 @@ class _PlannerCore:
         else:
             # eq. 13 weights, physical at h = h_ref (T_ref = n h_ref); time-scaled with h otherwise,
             # which makes them T-free in these units (see the module docstring).
-            t_ref = n * self._h_ref
+            t_ref = self._m * self._h_ref
             w[:, pos_idx] = np.array(cfg.q_l_pos_1_m2)[:, None]
             w[:, vel_idx] = np.array(cfg.q_l_vel_s2_m2)[:, None] / t_ref ** 2
             w[:, jerk_idx] = np.array(cfg.r_l_s6_m2)[:, None] / t_ref ** 6
@@ -701,7 +733,7 @@ class _PlannerCore:
         if beyond:
             # FixedStepPlanner terminal cost F (|e_p|^2 + 1 s^2 |e_v|^2); its T = n h is constant.
             w[:, 3 * kf] += cfg.fixed_terminal_weight
-            w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / (n * self._h_ref) ** 2
+            w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / (self._m * self._h_ref) ** 2
         w /= float(np.max(w))
         w.setflags(write=False)
         self._w_cache[key] = w
@@ -735,6 +767,7 @@ class _PlannerCore:
             return None
         p0, v0 = vehicle.position_m, vehicle.velocity_m_s
         j_max = cfg.j_max_m_s3
+        g = target = np.zeros((0, 0))
         if not beyond:
             g = self._projector(kf, a_pin)
             tt = kf * h
@@ -744,19 +777,20 @@ class _PlannerCore:
             if a_pin:
                 tgt.append((np.clip(platform.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2) - a0) / h)
             target = np.array(tgt)                      # (r, 3)
-            jerk = np.clip(jerk, -j_max, j_max)
-            for _ in range(3):
-                res = target - g @ jerk                 # (r, 3)
-                if np.max(np.abs(res)) < 1e-9 * j_max * kf:
-                    break
-                # minimum slack-weighted norm correction: saturated intervals do not move
-                s_w = np.maximum(j_max - np.abs(jerk), 0.0) + 1e-12 * j_max   # (kf, 3)
-                gram = np.einsum("ik,jk,ka->aij", g, g, s_w)                   # (3, r, r)
-                try:
-                    lam = np.linalg.solve(gram, res.T[:, :, None])[:, :, 0]    # (3, r)
-                except np.linalg.LinAlgError:
+        a_cap = cfg.a_max_m_s2 * (1.0 - 0.5 * cfg.bound_margin)
+        jerk = np.clip(jerk, -j_max, j_max)
+        for _ in range(8):      # alternating projections: terminal set (jerk box) / acceleration box
+            if not beyond:
+                corrected = self._terminal_correction(jerk, g, target, j_max, kf)
+                if corrected is None:
                     return None
-                jerk = np.clip(jerk + s_w * (g.T @ lam.T), -j_max, j_max)
+                jerk = corrected
+            # acceleration repair (ADMM tolerance): clip the knot accelerations, re-derive the jerk
+            acc_k = a0 + h * np.cumsum(jerk, axis=0)
+            if np.max(np.abs(acc_k)) <= cfg.a_max_m_s2 * (1.0 + 1e-9):
+                break
+            acc_k = np.clip(acc_k, -a_cap, a_cap)
+            jerk = np.clip(np.diff(np.vstack([a0, acc_k]), axis=0) / h, -j_max, j_max)
         j = np.clip(jerk, -j_max, j_max)
         acc = np.empty((kf + 1, 3))
         vel = np.empty((kf + 1, 3))
@@ -785,6 +819,24 @@ class _PlannerCore:
         except PlanValidationError:
             return None
 
+    @staticmethod
+    def _terminal_correction(jerk: FloatArray, g: FloatArray, target: FloatArray, j_max: float,
+                             kf: int) -> FloatArray | None:
+        """Minimum slack-weighted-norm jerk change reaching ``g @ jerk = target`` (saturated
+        intervals do not move), iterated with clipping to ``j_max``."""
+        for _ in range(3):
+            res = target - g @ jerk                 # (r, 3)
+            if np.max(np.abs(res)) < 1e-9 * j_max * kf:
+                break
+            s_w = np.maximum(j_max - np.abs(jerk), 0.0) + 1e-12 * j_max   # (kf, 3)
+            gram = np.einsum("ik,jk,ka->aij", g, g, s_w)                   # (3, r, r)
+            try:
+                lam = np.linalg.solve(gram, res.T[:, :, None])[:, :, 0]    # (3, r)
+            except np.linalg.LinAlgError:
+                return None
+            jerk = np.clip(jerk + s_w * (g.T @ lam.T), -j_max, j_max)
+        return jerk
+
     def _objective(self, plan: Plan, pp: FloatArray, vp: FloatArray, h: float, kf: int, beyond: bool,
                    mode: PlannerMode) -> float:
         """J(T) of the plan in physical units: eq. 11 (SEARCHING) or eq. 13 at the configured weights."""
@@ -793,10 +845,11 @@ class _PlannerCore:
         j = plan.jerk_m_s3
         if mode is PlannerMode.SEARCHING:
             val = float(np.sum(ep * ep @ np.array(cfg.q_a_1_m2)))
-            val += cfg.r_a_normalised * (self.n * h) ** 6 * float(np.sum(j * j))
+            val += cfg.r_a_normalised * (self._m * h) ** 6 * float(np.sum(j * j))
         else:
             ev = plan.velocity_m_s - vp[:kf + 1]
-            val = float(np.sum(ep * ep @ np.array(cfg.q_l_pos_1_m2)) + np.sum(ev * ev @ np.array(cfg.q_l_vel_s2_m2))
+            val = float(np.sum(ep * ep @ np.array(cfg.q_l_pos_1_m2))
+                        + np.sum(ev * ev @ np.array(cfg.q_l_vel_s2_m2))
                         + np.sum(j * j @ np.array(cfg.r_l_s6_m2)))
             a_end = plan.acceleration_m_s2[kf]
             horiz = [ax for ax in range(3) if ax != cfg.up_axis]
@@ -831,6 +884,25 @@ def eq12_time_to_go(rel_pos_m: FloatArray, rel_vel_m_s: FloatArray, config: MpcC
     return min(max(t, config.t_go_min_s), config.t_go_max_s)
 
 
+class _Evaluator:
+    """Search objective ``T -> J(T) + W_A T^2`` (loose-tolerance search QPs), remembering the best."""
+
+    def __init__(self, core: _PlannerCore, t_s: float, vehicle: VehicleKinematics,
+                 platform: PlatformPrediction, mode: PlannerMode, n_knots: int) -> None:
+        self.core, self.t_s, self.vehicle, self.platform = core, t_s, vehicle, platform
+        self.mode, self.n_knots = mode, n_knots
+        self.best: _Candidate | None = None
+        self.n_eval = 0
+
+    def __call__(self, t_go: float) -> float:
+        c = self.core.solve(self.t_s, t_go / self.n_knots, self.n_knots, self.vehicle, self.platform,
+                            self.mode, search=True)
+        self.n_eval += 1
+        if c.status is PlanStatus.SOLVED and (self.best is None or c.objective < self.best.objective):
+            self.best = c
+        return c.objective
+
+
 class LandingPlanner:
     """Variable-sampling-time landing MPC (h = T_A / N), see the module docstring.
 
@@ -843,6 +915,8 @@ class LandingPlanner:
         self.config = config
         self._core = _PlannerCore(config, config.horizon_steps, velocity_rows_every_knot=False,
                                   weight_h_ref_s=config.weight_reference_h_s)
+        for mode in PlannerMode:        # build every OSQP instance now, not inside the first search
+            self._core._qp_set(mode, True)
         self._last_mode: PlannerMode | None = None
         self._replans_since_search = 0
 
@@ -907,10 +981,10 @@ class LandingPlanner:
                                   tracked, tracked / cfg.horizon_steps)
         n_solves = 0
         cand: _Candidate | None = None
+        n_knots = cfg.horizon_steps
         due = tracked is None or self._replans_since_search + 1 >= cfg.search_every_n_replans
         if tracked is not None and not due:
-            cand = self._core.solve(t_s, tracked / cfg.horizon_steps, cfg.horizon_steps, vehicle,
-                                    platform, mode)
+            cand = self._core.solve(t_s, tracked / n_knots, n_knots, vehicle, platform, mode)
             n_solves = 1
             if cand.status is PlanStatus.SOLVED:
                 self._replans_since_search += 1
@@ -929,20 +1003,23 @@ class LandingPlanner:
         t_hi = min(cfg.t_go_max_s, cfg.search_upper_factor * max(t12, t_lo))
         keep: _Candidate | None = None
         if tracked is not None and cand is None and tracked <= cfg.t_go_max_s:
-            keep = self._core.solve(t_s, tracked / cfg.horizon_steps, cfg.horizon_steps, vehicle,
-                                    platform, mode)
+            keep = self._core.solve(t_s, tracked / n_knots, n_knots, vehicle, platform, mode)
             n_solves += 1
-            if keep.status is PlanStatus.SOLVED:
-                t_hi = min(t_hi, tracked)       # never lengthen a feasible committed touchdown
-            else:
+            if keep.status is not PlanStatus.SOLVED:
                 keep = None
-        best: _Candidate | None = None
-        if keep is None or t_hi > t_lo:
-            best, n_eval = self._golden(t_s, vehicle, platform, mode, t_lo, max(t_hi, t_lo))
-            n_solves += n_eval
-        if keep is not None and (best is None
-                                 or best.objective > keep.objective * (1.0 - cfg.search_hysteresis)):
-            best = keep
+        ev = _Evaluator(self._core, t_s, vehicle, platform, mode, n_knots)
+        best: _Candidate | None
+        if keep is not None:
+            # the committed touchdown is feasible: only a shorter one may replace it
+            best = self._shorten(ev, keep, t_lo)
+        else:
+            best = self._golden(ev, t_lo, max(t_hi, t_lo))
+            t_try = max(t_hi, t_lo)
+            while best is None and t_try < cfg.t_go_max_s:     # last resort: ladder up to N h_max
+                t_try = min(2.0 * t_try, cfg.t_go_max_s)
+                ev(t_try)
+                best = ev.best
+        n_solves += ev.n_eval
         self._replans_since_search = 0
         if best is None:
             status = cand.status if cand is not None else PlanStatus.INFEASIBLE
@@ -950,43 +1027,66 @@ class LandingPlanner:
         return self._finish(best, t_start, searched=True, n_solves=n_solves)
 
     # ------------------------------------------------------------------ helpers
-    def _golden(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
-                mode: PlannerMode, lo: float, hi: float) -> tuple[_Candidate | None, int]:
+    def _shorten(self, ev: _Evaluator, keep: _Candidate, lo: float) -> _Candidate:
+        """Downhill search from the committed T towards ``lo`` (loose-tolerance solves).
+
+        One probe ``T_keep (1 - search_step)``; if it does not beat ``T_keep`` by the hysteresis
+        the committed time stays (2 solves in all, the common case). Otherwise the step grows by the
+        golden ratio until the criterion rises (or ``lo``), then one parabolic step refines the
+        bracket; at most ``search_evaluations`` solves.
+        """
+        cfg = self.config
+        f_keep = keep.objective
+        t_keep = keep.t_go_s
+        if t_keep - lo < 1e-6:
+            return keep
+        step = max(cfg.search_step * t_keep, 1e-4)
+        pts = [(t_keep, f_keep)]
+        t1 = max(lo, t_keep - step)
+        f1 = ev(t1)
+        if not f1 < f_keep * (1.0 - cfg.search_hysteresis):
+            return keep
+        pts.append((t1, f1))
+        while ev.n_eval < cfg.search_evaluations and pts[-1][0] > lo + 1e-9:
+            (ta, _), (tb, fb) = pts[-2], pts[-1]
+            tn = max(lo, tb - (1.0 + 1.0 / _GOLDEN) * (ta - tb))
+            fn = ev(tn)
+            pts.append((tn, fn))
+            if not fn < fb:
+                break
+        if ev.n_eval < cfg.search_evaluations and len(pts) >= 3:
+            (t0, f0), (t1_, f1_), (t2, f2) = pts[-3], pts[-2], pts[-1]
+            if math.isfinite(f0) and math.isfinite(f1_) and math.isfinite(f2) and f1_ <= min(f0, f2):
+                num = (t1_ - t0) ** 2 * (f1_ - f2) - (t1_ - t2) ** 2 * (f1_ - f0)
+                den = (t1_ - t0) * (f1_ - f2) - (t1_ - t2) * (f1_ - f0)
+                if abs(den) > 1e-300:
+                    tp = t1_ - 0.5 * num / den
+                    if min(t0, t2) < tp < max(t0, t2) and abs(tp - t1_) > 1e-6:
+                        ev(tp)
+        best = ev.best
+        if best is None or not best.objective < f_keep * (1.0 - cfg.search_hysteresis):
+            return keep
+        return best
+
+    def _golden(self, ev: _Evaluator, lo: float, hi: float) -> _Candidate | None:
         """Golden-section search of J(T) + W_A T^2 on [lo, hi]; infeasible T cost +inf."""
-        n_knots = self.config.horizon_steps
-        best: _Candidate | None = None
-        n_eval = 0
-
-        def f(t: float) -> float:
-            nonlocal best, n_eval
-            c = self._core.solve(t_s, t / n_knots, n_knots, vehicle, platform, mode)
-            n_eval += 1
-            if c.status is PlanStatus.SOLVED and (best is None or c.objective < best.objective):
-                best = c
-            return c.objective
-
         a, b = lo, hi
         if b - a < 1e-6:
-            f(a)
-            return best, n_eval
+            ev(a)
+            return ev.best
         c, d = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
-        fc, fd = f(c), f(d)
-        while n_eval < self.config.search_evaluations:
+        fc, fd = ev(c), ev(d)
+        while ev.n_eval < self.config.search_evaluations:
             # ties (both infeasible) move up: infeasibility lives at short T.
             if fc < fd:
                 b, d, fd = d, c, fc
                 c = b - _GOLDEN * (b - a)
-                fc = f(c)
+                fc = ev(c)
             else:
                 a, c, fc = c, d, fd
                 d = a + _GOLDEN * (b - a)
-                fd = f(d)
-        t_max = self.config.t_go_max_s
-        t_try = hi
-        while best is None and t_try < t_max:   # last resort: geometric ladder up to N h_max
-            t_try = min(2.0 * t_try, t_max)
-            f(t_try)
-        return best, n_eval
+                fd = ev(d)
+        return ev.best
 
     def _inputs_ok(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction) -> bool:
         return bool(math.isfinite(t_s) and np.all(np.isfinite(vehicle.position_m))
@@ -1028,7 +1128,9 @@ class FixedStepPlanner:
         self.config = config
         self.h_s = float(h_s)
         self.n_knots = int(n_knots)
-        self._core = _PlannerCore(config, self.n_knots, velocity_rows_every_knot=True, weight_h_ref_s=self.h_s)
+        # time unit 10 h: horizon-normalised units with 160 knots make Bd ~ 1/(6 n^3) and the QP stiff
+        self._core = _PlannerCore(config, self.n_knots, velocity_rows_every_knot=True,
+                                  weight_h_ref_s=self.h_s, time_unit_steps=min(self.n_knots, 10))
         self._t_end: float | None = None
 
     @property

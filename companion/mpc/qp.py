@@ -1,6 +1,7 @@
 """Sparse OSQP core of the landing MPC, built once, updated per replan (paper eq. 14).
 
-Variables (per axis, step-normalised and length-scaled, see :mod:`companion.mpc.planner`)::
+Variables (per axis, time-normalised (``step`` = h / time unit) and length-scaled, see
+:mod:`companion.mpc.planner`)::
 
     z = [x~_0, ..., x~_N, u~_0, ..., u~_{N-1}],   x~_k = [e~_p, e~_v, a~]_k,   n = 3 (N+1) + N
 
@@ -14,9 +15,10 @@ where ``e`` is the vehicle state relative to a reference trajectory (the platfor
     acc    N      a~(k),        k = 1..N         in [acc_lo, acc_hi]
     jerk   N      u~(k),        k = 0..N-1       in [jerk_lo, jerk_hi]
 
-``Ad, Bd`` are the h-free step-normalised ZOH matrices, so the matrix ``A`` is constant; every
-replan only changes ``l``/``u`` and (if the cost weights depend on h) the diagonal of ``P`` through
-``update(Px=...)`` on the fixed sparsity pattern. ``n_axes`` identical blocks may be stacked into
+``Ad, Bd = discretize(step)`` are h-free constants, so the matrix ``A`` is constant; every replan
+only changes ``l``/``u`` (:meth:`LandingQp.solve_lu`, in place); the planner's weights are h-free
+too, so ``update(Px=...)`` (:meth:`LandingQp.set_cost_diag`) runs only when the terminal knot or
+mode changes. ``n_axes`` identical blocks may be stacked into
 one QP (block diagonal); the planner measures and picks the faster layout.
 
 The cost is ``sum_i w_i z_i^2`` (``P = 2 diag(w)``, ``q = 0``): every objective of the paper
@@ -28,6 +30,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import osqp
@@ -96,6 +99,9 @@ class OsqpSettings:
         ADMM step, regularisation and relaxation parameters.
     adaptive_rho : bool
         Let OSQP adapt rho.
+    adaptive_rho_interval : int
+        Iterations between rho adaptations (0: OSQP's timing-based default, which makes the
+        iteration counts, and hence the plans, depend on the machine load; > 0 is deterministic).
     scaling : int
         Ruiz equilibration iterations, 0..100.
     check_termination : int
@@ -106,16 +112,17 @@ class OsqpSettings:
         Iterative-refinement steps of the polish.
     """
 
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
-    eps_retry: float = 1e-7
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
+    eps_retry: float = 1e-4
     eps_search: float = 1e-3
     max_iter: int = 4000
-    polish: bool = True
+    polish: bool = False
     rho: float = 0.1
     sigma: float = 1e-6
     alpha: float = 1.6
     adaptive_rho: bool = True
+    adaptive_rho_interval: int = 25
     scaling: int = 10
     check_termination: int = 10
     warm_start: bool = True
@@ -140,7 +147,7 @@ class _WrapperModel:
     def update_bounds(self, lo: FloatArray, hi: FloatArray) -> None:
         self._solver.update(l=lo, u=hi)
 
-    def solve(self) -> object:
+    def solve(self) -> Any:
         return self._solver.solve()
 
 
@@ -248,12 +255,13 @@ class LandingQp:
                            verbose=False, eps_abs=settings.eps_abs, eps_rel=settings.eps_rel,
                            max_iter=settings.max_iter, polish=settings.polish, rho=settings.rho,
                            sigma=settings.sigma, alpha=settings.alpha, adaptive_rho=settings.adaptive_rho,
+                           adaptive_rho_interval=settings.adaptive_rho_interval,
                            scaling=settings.scaling, check_termination=settings.check_termination,
                            warm_start=settings.warm_start, polish_refine_iter=settings.polish_refine_iter)
         self._last_px = 2.0 * diag
         # the compiled model: update_bounds/solve without the Python wrapper's per-call checks and
         # copies (osqp 0.6.x; the wrapper's own update/solve are used if it ever moves).
-        self._model = getattr(self._solver, "_model", None) or _WrapperModel(self._solver)
+        self._model: Any = getattr(self._solver, "_model", None) or _WrapperModel(self._solver)
         # row offsets of the constraint blocks inside one axis block
         self.off_init = 0
         self.off_dyn = 3
@@ -332,7 +340,7 @@ class LandingQp:
         lo, hi : ndarray, shape (n_axes * n_con,)
             Bounds, float64, C-contiguous; infinities must already be clipped to +-1e30.
         tight : bool
-            Solve with ``eps_abs = eps_rel = settings.eps_retry`` (then restore).
+            Solve with ``eps_abs = eps_rel = settings.eps_retry`` and polish (then restore).
 
         Returns
         -------
@@ -341,9 +349,11 @@ class LandingQp:
         """
         self._model.update_bounds(lo, hi)
         if tight:
-            self._solver.update_settings(eps_abs=self.settings.eps_retry, eps_rel=self.settings.eps_retry)
+            self._solver.update_settings(eps_abs=self.settings.eps_retry, eps_rel=self.settings.eps_retry,
+                                         polish=True)
             res = self._model.solve()
-            self._solver.update_settings(eps_abs=self.settings.eps_abs, eps_rel=self.settings.eps_rel)
+            self._solver.update_settings(eps_abs=self.settings.eps_abs, eps_rel=self.settings.eps_rel,
+                                         polish=self.settings.polish)
         else:
             res = self._model.solve()
         status = _OSQP_STATUS.get(int(res.info.status_val), QpStatus.ERROR)

@@ -171,9 +171,14 @@ def limit_tilt(roll: float, pitch: float, tilt_max_rad: float) -> tuple[float, f
     if c >= math.cos(tilt_max_rad):
         return roll, pitch
     k = 1.0
-    for _ in range(4):                  # fixed-point iterations on the common scale factor
+    for _ in range(12):                 # fixed-point iterations on the common scale factor
         tilt = math.acos(max(-1.0, min(1.0, math.cos(roll * k) * math.cos(pitch * k))))
+        if tilt <= tilt_max_rad:
+            break
         k *= tilt_max_rad / tilt
+        if tilt - tilt_max_rad < 1e-9:
+            break
+    k *= 1.0 - 1e-9                     # land on the inside of the limit, never just outside
     return roll * k, pitch * k
 
 

@@ -1,0 +1,133 @@
+"""The companion's MAVLink adapter: URLs, garbage in never crashes, nothing non-finite goes out."""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from companion.guidance import Guidance, GuidanceConfig  # noqa: E402
+from companion.link import px4  # noqa: E402
+from companion.link.mavlink_link import MavlinkLink  # noqa: E402
+from companion.link.transport import LinkUrlError, parse_url  # noqa: E402
+
+
+class Loop:
+    """In-memory transport: what we send is recorded, what is queued is received."""
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+        self.inbox: list[bytes] = []
+
+    def send(self, data: bytes) -> None:
+        self.sent.append(data)
+
+    def recv(self) -> list[bytes]:
+        out, self.inbox = self.inbox, []
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+class _Buf:
+    def __init__(self) -> None:
+        self.data: list[bytes] = []
+
+    def write(self, b: bytes) -> None:
+        self.data.append(bytes(b))
+
+
+def autopilot() -> tuple[mavlink.MAVLink, _Buf]:
+    buf = _Buf()
+    return mavlink.MAVLink(buf, srcSystem=1, srcComponent=1), buf
+
+
+def decode_all(datagrams: list[bytes]) -> list[object]:
+    m = mavlink.MAVLink(None)
+    out = []
+    for d in datagrams:
+        out.extend(m.parse_buffer(d) or [])
+    return out
+
+
+@pytest.mark.parametrize("url, expected", [
+    ("udpin:0.0.0.0:14540", ("udpin", "0.0.0.0", 14540)),
+    ("udpin://127.0.0.1:14540", ("udpin", "127.0.0.1", 14540)),
+    ("udpout:10.0.0.2:14550", ("udpout", "10.0.0.2", 14550)),
+])
+def test_parse_url(url: str, expected: tuple[str, str, int]) -> None:
+    assert parse_url(url) == expected
+
+
+@pytest.mark.parametrize("url", ["tcp:1.2.3.4:5", "udpin:host:notaport", "udpin::14540", "udpout:1.2.3.4:0"])
+def test_bad_urls_are_clear_errors(url: str) -> None:
+    with pytest.raises(LinkUrlError, match="URL"):
+        parse_url(url)
+
+
+def test_px4_mode_names_round_trip() -> None:
+    for name in ("POSCTL", "OFFBOARD", "AUTO.LOITER", "AUTO.LAND", "AUTO.TAKEOFF"):
+        assert px4.decode(px4.custom_mode(name)) == name
+    assert px4.custom_mode("AUTO.LOITER") == 50593792 and px4.custom_mode("OFFBOARD") == 393216
+
+
+def test_garbage_in_never_raises_and_is_counted() -> None:
+    t = Loop()
+    link = MavlinkLink(t)
+    ap, buf = autopilot()
+    rng = random.Random(5)
+    ap.heartbeat_send(2, 12, 1 | 128, px4.custom_mode("OFFBOARD"), 4)
+    good = buf.data[-1]
+    for i in range(3000):
+        kind = i % 4
+        if kind == 0:
+            t.inbox.append(bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 300))))
+        elif kind == 1:
+            t.inbox.append(good[: rng.randint(1, len(good) - 1)])
+        elif kind == 2:
+            b = bytearray(good)
+            b[rng.randrange(len(b))] ^= 0xFF
+            t.inbox.append(bytes(b))
+        else:
+            t.inbox.append(good)
+        link.poll(i * 0.001)
+    assert link.stats.rx_bad > 0
+    assert link.snapshot.armed and link.snapshot.flight_mode == "OFFBOARD"
+
+
+def test_non_finite_or_absurd_setpoints_are_never_sent() -> None:
+    t = Loop()
+    link = MavlinkLink(t)
+    assert not link.send_setpoint(0, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert not link.send_setpoint(0, (0.0, 0.0, 0.0), (math.inf, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert not link.send_setpoint(0, (1e6, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert not link.send_setpoint(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 500.0, 0.0))
+    assert t.sent == [] and link.stats.setpoints_refused == 4
+    assert link.send_setpoint(10, (1.0, 2.0, -3.0), (0.5, 0.0, 0.0), (0.1, 0.0, 0.0))
+    (msg,) = decode_all(t.sent)
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+    assert msg.type_mask == 2048 | 1024              # pos + vel + acc, yaw and yaw rate ignored
+    assert (msg.x, msg.y, msg.z, msg.vx, msg.afx) == pytest.approx((1.0, 2.0, -3.0, 0.5, 0.1))
+
+
+def test_guidance_never_streams_a_bad_plan_sample() -> None:
+    t = Loop()
+    link = MavlinkLink(t)
+    g = Guidance(GuidanceConfig(), link)
+    g._stream(0.0, ((1.0, 2.0, 3.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    g._stream(1.0, ((math.nan, 2.0, 3.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    g._stream(2.0, ((1.0, 2.0, 3.0), (99.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    msgs = decode_all(t.sent)
+    assert len(msgs) == 3
+    for m in msgs:
+        vals = (m.x, m.y, m.z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz)
+        assert all(math.isfinite(v) for v in vals)
+        assert (m.x, m.y, m.z) == pytest.approx((2.0, 1.0, -3.0))   # ENU (1, 2, 3) -> NED
+        assert abs(m.vx) < 20.0
