@@ -178,7 +178,9 @@ class StateEstimator:
                 ex = (fy * pz - fz * py) * k
                 ey = (fz * px - fx * pz) * k
                 ez = (fx * py - fy * px) * k
-        ka = g.acc_tilt_gain_rad_s
+        # trust the accelerometer's direction less the further its norm is from g: under sustained
+        # manoeuvring acceleration the (delayed, GPS-derived) compensation lags and would tilt us wrong
+        ka = g.acc_tilt_gain_rad_s * max(0.0, 1.0 - abs(fn - GRAVITY_M_S2) / (0.2 * GRAVITY_M_S2))
         ex *= ka
         ey *= ka
         ez *= ka
