@@ -30,6 +30,7 @@ from companion.estimation.platform_kf import (
     PlatformKfConfig,
     PlatformMeasurement,
     PredictionModel,
+    predict_constant_turn,
 )
 from companion.frames import Vec3, enu_to_ned, ned_to_enu
 from companion.link.mavlink_link import MavlinkLink
@@ -68,6 +69,9 @@ class GuidanceConfig:
     abort_climb_m: ABORT climbs this much above the current altitude and holds, m.
     max_setpoint_speed_m_s, max_setpoint_accel_m_s2: a setpoint beyond these is not sent.
     fixed_h_s: sampling time of the fixed-h baseline, s.
+    gear_height_m: height of the vehicle's reference point above the bottom of its landing gear, m.
+    touchdown_max_offset_m: the autopilot's landed state counts as touchdown only within this horizontal
+        distance of the platform estimate, m (about the roof's half-size).
     """
 
     kind: GuidanceKind = GuidanceKind.MPC
@@ -79,6 +83,8 @@ class GuidanceConfig:
     max_setpoint_speed_m_s: float = 20.0
     max_setpoint_accel_m_s2: float = 8.0
     fixed_h_s: float = 0.1
+    gear_height_m: float = 0.08
+    touchdown_max_offset_m: float = 0.75
     prediction_model: PredictionModel = PredictionModel.CONSTANT_TURN
     mpc: MpcConfig = field(default_factory=MpcConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
@@ -149,6 +155,7 @@ class Guidance:
         self._disarm_sent_s = -math.inf
         self._takeoff_sent_s = -math.inf
         self._streams_configured = 0
+        self._infeasible_in_a_row = 0
         self._streams_configured_s = -math.inf
 
     # ------------------------------------------------------------------ operator commands
@@ -198,8 +205,11 @@ class Guidance:
             last_platform_update_s=self._last_platform_s,
             last_telemetry_s=snap.position_rx_s if math.isfinite(snap.position_rx_s) else None,
             distance_to_platform_m=dist, height_above_roof_m=height,
+            # the autopilot's land detector cannot tell a roof at ground level from the ground: accept
+            # its "landed" only when our own relative estimate puts us over the roof
             touchdown_detected=(snap.landed_state == MAV_LANDED_STATE_ON_GROUND
-                                and mode is MissionMode.LANDING),
+                                and mode is MissionMode.LANDING and dist is not None
+                                and dist <= self.config.touchdown_max_offset_m),
             consecutive_planner_failures=self.planner_failures, platform_reachable=self.platform_reachable,
             offboard_active=offboard)
         self._land_requested = self._abort_requested = self._reset_requested = False
@@ -221,18 +231,26 @@ class Guidance:
                 self.log.platform_updates_s.append(now_s)
 
     def _prediction(self, now_s: float) -> PlatformPrediction | None:
+        """The platform's state now and a predictor frozen at this instant (later fixes don't change a
+        plan's prediction). Vertically a road vehicle's roof height changes slowly: the filter's vertical
+        acceleration is noise that would bend the predicted roof over a 10 s horizon, so it is dropped."""
         est = self.kf.predict(now_s)
         if not est.valid:
             return None
-        model = self.config.prediction_model
-        kf = self.kf
+        # the touchdown point is the roof centre raised by the gear height: that is where the vehicle's
+        # reference point (what LOCAL_POSITION_NED reports) is when the gear touches the roof
+        p = (est.position_m[0], est.position_m[1], est.position_m[2] + self.config.gear_height_m)
+        v = est.velocity_m_s
+        a = (est.acceleration_m_s2[0], est.acceleration_m_s2[1], 0.0)
+        if self.config.prediction_model is PredictionModel.CONSTANT_TURN:
+            kc = self.config.platform_kf
 
-        def predictor(t_s: float) -> tuple[Vec3, Vec3]:
-            ps = kf.predict_state(now_s, max(0.0, t_s - now_s), model)
-            return ps.position_m, ps.velocity_m_s
-
-        return PlatformPrediction(now_s, est.position_m, est.velocity_m_s, est.acceleration_m_s2,
-                                  roof_height_m=est.position_m[2], predictor=predictor)
+            def predictor(t_s: float) -> tuple[Vec3, Vec3]:
+                return predict_constant_turn(p, v, a, max(0.0, t_s - now_s),
+                                             min_speed_m_s=kc.min_turn_speed_m_s,
+                                             max_turn_rate_rad_s=kc.max_turn_rate_rad_s)
+            return PlatformPrediction(now_s, p, v, a, roof_height_m=p[2], predictor=predictor)
+        return PlatformPrediction(now_s, p, v, a, roof_height_m=p[2])
 
     # ------------------------------------------------------------------ modes
     def _on_transition(self, now_s: float, tr: Transition) -> None:
@@ -335,7 +353,11 @@ class Guidance:
         else:
             self.planner_failures += 1
             if status is PlanStatus.INFEASIBLE:
-                self.platform_reachable = self.plan is not None
+                self._infeasible_in_a_row += 1
+            # unreachable: the planner finds no feasible rendezvous for a while (not one bad replan)
+            self.platform_reachable = self._infeasible_in_a_row < self.config.mission.max_planner_failures
+        if status is not PlanStatus.INFEASIBLE:
+            self._infeasible_in_a_row = 0
         self.log.plans.append(PlanRecord(now_s, status.value, res.solve_time_s or dt, res.h_s, res.t_go_s,
                                          pmode.value, res.plan if status is PlanStatus.SOLVED else None))
 
