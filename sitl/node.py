@@ -13,7 +13,7 @@ from sitl.mavlink.platform_radio import PlatformRadio
 from sitl.mavlink.transport import Transport
 from sitl.simulation import Simulation
 
-POLL_EVERY = 4          # MAVLink serviced at 250 Hz (setpoints reach the commander within 4 ms)
+POLL_EVERY = 5          # MAVLink serviced at 200 Hz (setpoints reach the commander within 5 ms)
 HOME = (DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG, DEFAULT_HOME_ALT_M)
 PLATFORM_SYSID = 200
 

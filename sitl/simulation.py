@@ -38,6 +38,7 @@ DT_S = 1.0 / PHYSICS_RATE_HZ
 GPS_EVERY = 100          # 10 Hz
 SLOW_EVERY = 20          # baro, mag, radar at 50 Hz
 COMMANDER_EVERY = 10     # commander / mode logic at 100 Hz
+CONTACT_CHECK_HEIGHT_M = 3.0   # above ground and roof by more than this, contact is checked at 50 Hz
 BATTERY_CAPACITY_WH = 60.0
 BATTERY_FULL_V = 16.8
 BATTERY_EMPTY_V = 13.2
@@ -137,14 +138,21 @@ class Simulation:
         )
         state, sf = step(self.state, self.rotor_cmd, DT_S, self.params, env)
         t_next = t + DT_S
-        self.platform_state = plat = self.platform_path.state(t_next)
-        res = self.contact.update(t_next, state, plat)
-        self.contact_status = res.status
-        if res.forced_state is not None:
-            state = res.forced_state
-            if res.status is not ContactStatus.AIRBORNE:
-                # resting or latched: the accelerometer feels the support, not free fall
-                sf = self._support_specific_force(state, plat)
+        # contact needs the platform every step only near a surface; far above it 50 Hz is plenty
+        height = -state.position_ned_m[2]
+        near = (height < CONTACT_CHECK_HEIGHT_M or height - self.roof_height_m < CONTACT_CHECK_HEIGHT_M
+                or self.contact_status is not ContactStatus.AIRBORNE)
+        if near or k % SLOW_EVERY == 0:
+            self.platform_state = self.platform_path.state(t_next)
+        plat = self.platform_state
+        if near:
+            res = self.contact.update(t_next, state, plat)
+            self.contact_status = res.status
+            if res.forced_state is not None:
+                state = res.forced_state
+                if res.status is not ContactStatus.AIRBORNE:
+                    # resting or latched: the accelerometer feels the support, not free fall
+                    sf = self._support_specific_force(state, plat)
         self.state = state
         self._specific_force = sf
 
@@ -166,7 +174,8 @@ class Simulation:
         d = self.dgps.sample(t_next)
         if d is not None:
             self._pending_dgps.append(d)
-        self._battery(state)
+        if k % SLOW_EVERY == 0:
+            self._battery(state, SLOW_EVERY * DT_S)
         self.tick = k + 1
         self.t_s = self.tick * DT_S
 
@@ -211,14 +220,14 @@ class Simulation:
         a = plat.acceleration_ned_m_s2 if on_roof else (0.0, 0.0, 0.0)
         return quat_rotate_inverse(state.attitude_q, (a[0], a[1], a[2] - g))
 
-    def _battery(self, state: RigidBodyState) -> None:
+    def _battery(self, state: RigidBodyState, dt_s: float) -> None:
         # induced power of an ideal rotor ~ T^1.5; coarse, only for BATTERY_STATUS realism
         kf = self.params.thrust_coeff_n_s2
         p_w = 0.0
         for w in state.rotor_speed_rad_s:
             thrust = kf * w * w
             p_w += 12.0 * thrust ** 1.5 / 1.0 if thrust > 0 else 0.0
-        self.energy_used_wh += p_w * DT_S / 3600.0
+        self.energy_used_wh += p_w * dt_s / 3600.0
 
     def euler_deg(self) -> tuple[float, float, float]:
         r, p, y = quat_to_euler(self.state.attitude_q)
