@@ -26,7 +26,8 @@ def _row(rep: dict[str, Any]) -> dict[str, Any]:
     td = rep.get("touchdown") or {}
     return {
         "outcome": rep["outcome"], "success": rep["success"],
-        "time_to_touchdown_s": rep["time_to_touchdown_s"], "time_optimal_bound_s": rep["time_optimal_bound_s"],
+        "time_to_touchdown_s": rep["time_to_touchdown_s"],
+        "time_optimal_bound_s": rep["time_optimal_bound_s"],
         "horizontal_error_m": td.get("horizontal_error_m"),
         "horizontal_relative_speed_m_s": td.get("horizontal_relative_speed_m_s"),
         "vertical_speed_m_s": td.get("vertical_speed_m_s"),

@@ -1,4 +1,4 @@
-"""Pure cores stay pure: sockets and pymavlink only in the adapters; the autopilot never uses companion logic."""
+"""Pure cores stay pure: sockets and pymavlink only in adapters; the autopilot never uses companion logic."""
 
 from __future__ import annotations
 

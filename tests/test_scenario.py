@@ -72,7 +72,8 @@ def test_missing_file() -> None:
         load_scenario("no_such_scenario")
 
 
-def test_cli_reports_config_errors_with_exit_code_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_reports_config_errors_with_exit_code_2(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
     from sitl.cli import main
     p = _write(tmp_path, 'name = "x"\n[vehicle]\nmass_kg = "heavy"\n')
     assert main(["fly", str(p)]) == 2

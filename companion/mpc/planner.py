@@ -229,6 +229,16 @@ class MpcConfig:
         LANDING: sampling time at which Q_L, R_L, W_L are the physical eq. 13 weights, s, (0, 2]. At
         other h the QP uses the time-scaled weights ``Q_L,vel (h/h_ref)^2``, ``R_L (h/h_ref)^6``,
         ``W_L (h/h_ref)^4`` (h-free in step-normalised units, so P never changes; module docstring).
+    final_approach_t_go_s : float
+        Once the committed (tracked) time-to-go falls below ``max(N h_min, final_approach_t_go_s)`` the
+        planner stops replanning (``FINAL_APPROACH``) and the caller flies out the last plan, s, [0, 5].
+    descent_corridor_speed_m_s, descent_corridor_height_m : float
+        Descent corridor: at knot k the height above the *predicted* touchdown point must be at least
+        ``min(descent_corridor_height_m, v_d * tau_k)``, ``v_d = min(descent_corridor_speed_m_s,
+        touchdown_vertical_speed_m_s)`` (a steeper corridor would be infeasible at the end), ``tau_k`` =
+        time-to-go at the knot (both modes), so the vehicle comes down onto the roof from above in the last
+        second(s), never from the side. If the vehicle is already lower, the floor is its current
+        height (it may not descend further before the corridor allows). 0 disables (floor 0).
     stack_axes : bool
         Solve the 3 axes as one stacked QP (True) or 3 separate QPs (False).
     osqp : OsqpSettings
@@ -261,6 +271,9 @@ class MpcConfig:
     terminal_tolerance_m: float = 1e-3
     fixed_terminal_weight: float = 100.0
     weight_reference_h_s: float = 0.05
+    final_approach_t_go_s: float = 1.0
+    descent_corridor_speed_m_s: float = 0.4
+    descent_corridor_height_m: float = 1.0
     stack_axes: bool = False
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
@@ -296,6 +309,9 @@ class MpcConfig:
             (self.terminal_tolerance_m > 0, "terminal_tolerance_m > 0"),
             (self.fixed_terminal_weight > 0, "fixed_terminal_weight > 0"),
             (0 < self.weight_reference_h_s <= 2, "weight_reference_h_s in (0, 2]"),
+            (0 <= self.final_approach_t_go_s <= 5, "final_approach_t_go_s in [0, 5]"),
+            (0 <= self.descent_corridor_speed_m_s <= 10, "descent_corridor_speed_m_s in [0, 10]"),
+            (0 <= self.descent_corridor_height_m <= 20, "descent_corridor_height_m in [0, 20]"),
         ]
         for ok, what in checks:
             if not ok:
@@ -309,6 +325,11 @@ class MpcConfig:
     def t_go_min_s(self) -> float:
         """Shortest time-to-go the planner replans at, ``N h_min``, s."""
         return self.horizon_steps * self.h_min_s
+
+    @property
+    def t_go_final_s(self) -> float:
+        """Committed time-to-go below which the planner stops replanning (FINAL_APPROACH), s."""
+        return max(self.t_go_min_s, self.final_approach_t_go_s)
 
     @property
     def t_go_max_s(self) -> float:
@@ -645,10 +666,8 @@ class _PlannerCore:
         # position rows: altitude floor at k = 1..kf-1, terminal equality at kf
         lo[:, o_pos:o_vel] = -_QP_INF
         hi[:, o_pos:o_vel] = _QP_INF
-        if mode is PlannerMode.SEARCHING:
-            lo[up, o_pos:o_pos + kf - 1] = (platform.roof_height_m - pp[1:kf, up]) * inv_l[up]
-        else:
-            lo[up, o_pos:o_pos + kf - 1] = 0.0
+        floor_rel = self._floor(h, kf, k_term, float(ep0[up]))
+        lo[up, o_pos:o_pos + kf - 1] = floor_rel * inv_l[up]
         lo[:, o_vel:o_acc] = -_QP_INF
         hi[:, o_vel:o_acc] = _QP_INF
         if not beyond:
@@ -699,11 +718,25 @@ class _PlannerCore:
         if pstatus is not PlanStatus.SOLVED or jerk_s is None:
             return _Candidate(t_go, pstatus, None, _INF, iters)
         plan = self._build_plan(t_s, h, kf, beyond, a_pin, vehicle, platform, a0, pp, vp,
-                                jerk_s.T * (length / t3), mode)
+                                jerk_s.T * (length / t3), mode, floor_rel)
         if plan is None:
             return _Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
         objective = self._objective(plan, pp, vp, h, kf, beyond, mode) + cfg.w_a_1_s2 * t_go * t_go
         return _Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
+
+    def _floor(self, h: float, kf: int, k_term: int, height0: float) -> FloatArray:
+        """Altitude floor (height above the predicted touchdown point) at knots 1..kf-1, m.
+
+        Descent corridor ``min(c_max, v_d tau_k)`` with ``tau_k = (k_term - k) h``; where the vehicle
+        is already below it, its current height (never below 0: the roof level).
+        """
+        cfg = self.config
+        if k_term > self.n:     # FixedStepPlanner beyond the horizon: touchdown not in view, floor 0
+            return np.zeros(max(kf - 1, 0))
+        tau = (k_term - self._steps[1:kf]) * h
+        slope = min(cfg.descent_corridor_speed_m_s, cfg.touchdown_vertical_speed_m_s)
+        corridor = np.minimum(cfg.descent_corridor_height_m, slope * tau)
+        return np.minimum(corridor, max(height0, 0.0))
 
     def _weights(self, mode: PlannerMode, kf: int, beyond: bool) -> FloatArray:
         """h-free diagonal weights (3, n_var) of the scaled QP, normalised to max 1 (cached)."""
@@ -756,7 +789,8 @@ class _PlannerCore:
 
     def _build_plan(self, t_s: float, h: float, kf: int, beyond: bool, a_pin: bool,
                     vehicle: VehicleKinematics, platform: PlatformPrediction, a0: FloatArray,
-                    pp: FloatArray, vp: FloatArray, jerk: FloatArray, mode: PlannerMode) -> Plan | None:
+                    pp: FloatArray, vp: FloatArray, jerk: FloatArray, mode: PlannerMode,
+                    floor_rel: FloatArray) -> Plan | None:
         """Exact ZOH plan (knots 0..kf) from the true initial state and the QP jerk (kf, 3).
 
         The terminal residual of the (tolerance-limited) QP solution is removed by the minimum-norm
@@ -808,8 +842,7 @@ class _PlannerCore:
         if np.max(np.abs(acc[1:])) > cfg.a_max_m_s2 * (1.0 + 1e-6):
             return None
         up, tol = self._up, cfg.terminal_tolerance_m
-        floor = platform.roof_height_m if mode is PlannerMode.SEARCHING else pp[1:kf, up]
-        if kf > 1 and np.min(pos[1:kf, up] - floor) < -tol:
+        if kf > 1 and np.min(pos[1:kf, up] - pp[1:kf, up] - floor_rel) < -tol:
             return None
         if not beyond and (np.max(np.abs(pos[kf] - pp[kf])) > tol
                            or np.max(np.abs(vel[kf] - vp[kf] - self._v_target)) > tol):
@@ -974,15 +1007,17 @@ class LandingPlanner:
             return self._fail(PlanStatus.INVALID_INPUT, t_start, 0, math.nan)
         last = self._core.last_valid_plan
         tracked: float | None = None
-        if last is not None and self._last_mode is mode:
+        if last is not None:
+            # the committed touchdown time survives a mode switch (SEARCHING -> LANDING)
             tracked = last.t_end_s - t_s
-            if tracked < cfg.t_go_min_s:
+            if tracked < cfg.t_go_final_s:
                 return PlanResult(PlanStatus.FINAL_APPROACH, last, time.perf_counter() - t_start, 0,
                                   tracked, tracked / cfg.horizon_steps)
         n_solves = 0
         cand: _Candidate | None = None
         n_knots = cfg.horizon_steps
-        due = tracked is None or self._replans_since_search + 1 >= cfg.search_every_n_replans
+        due = (tracked is None or self._last_mode is not mode
+               or self._replans_since_search + 1 >= cfg.search_every_n_replans)
         if tracked is not None and not due:
             cand = self._core.solve(t_s, tracked / n_knots, n_knots, vehicle, platform, mode)
             n_solves = 1
