@@ -70,6 +70,8 @@ class GuidanceConfig:
     max_setpoint_speed_m_s, max_setpoint_accel_m_s2: a setpoint beyond these is not sent.
     fixed_h_s: sampling time of the fixed-h baseline, s.
     gear_height_m: height of the vehicle's reference point above the bottom of its landing gear, m.
+    replan_from_plan_m: replan from the current plan's position/velocity (instead of the measured ones)
+        while the vehicle is within this distance (and twice this in m/s) of it; 0: always measured.
     touchdown_max_offset_m: the autopilot's landed state counts as touchdown only within this horizontal
         distance of the platform estimate, m (about the roof's half-size).
     """
@@ -84,6 +86,7 @@ class GuidanceConfig:
     max_setpoint_accel_m_s2: float = 8.0
     fixed_h_s: float = 0.1
     gear_height_m: float = 0.08
+    replan_from_plan_m: float = 0.0
     touchdown_max_offset_m: float = 0.75
     prediction_model: PredictionModel = PredictionModel.CONSTANT_TURN
     mpc: MpcConfig = field(default_factory=MpcConfig)
@@ -335,10 +338,15 @@ class Guidance:
         pred = self._prediction(now_s)
         if pred is None:
             return
-        acc = (0.0, 0.0, 0.0)
+        pos, vel, acc = np.array(veh[0]), np.array(veh[1]), np.zeros(3)
         if self.plan is not None:
-            acc = tuple(float(x) for x in self.plan.sample(now_s)[2])  # continuity of the jerk-limited plan
-        vk = VehicleKinematics(np.array(veh[0]), np.array(veh[1]), np.array(acc))
+            p_pl, v_pl, a_pl = self.plan.sample(now_s)
+            acc = np.asarray(a_pl, dtype=float)        # continuity of the jerk-limited plan
+            tol = self.config.replan_from_plan_m
+            if tol > 0 and np.linalg.norm(pos - p_pl) <= tol and np.linalg.norm(vel - v_pl) <= 2.0 * tol:
+                # tracking error is small: replan from the flown plan's state (no noise-driven jumps)
+                pos, vel = np.asarray(p_pl, dtype=float), np.asarray(v_pl, dtype=float)
+        vk = VehicleKinematics(pos, vel, acc)
         pmode = PlannerMode.LANDING if self.fsm.mode is MissionMode.LANDING else PlannerMode.SEARCHING
         t0 = time.perf_counter()
         res: PlanResult = self.planner.plan(now_s, vk, pred, pmode)

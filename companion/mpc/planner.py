@@ -1016,8 +1016,11 @@ class LandingPlanner:
         n_solves = 0
         cand: _Candidate | None = None
         n_knots = cfg.horizon_steps
-        due = (tracked is None or self._last_mode is not mode
-               or self._replans_since_search + 1 >= cfg.search_every_n_replans)
+        if self._last_mode is not mode:
+            # mode switch: keep flying the committed touchdown time with the new objective (a re-search
+            # here would re-choose T_A under a different J and jump the plan)
+            self._replans_since_search = 0
+        due = tracked is None or self._replans_since_search + 1 >= cfg.search_every_n_replans
         if tracked is not None and not due:
             cand = self._core.solve(t_s, tracked / n_knots, n_knots, vehicle, platform, mode)
             n_solves = 1
