@@ -17,12 +17,14 @@ diagonal with zero linear term. Terminal condition: relative position 0 and rela
 case it equals the platform's current acceleration estimate.
 
 Constraints (eq. 14): ``|a(k)| <= a_max`` for k = 1..N, ``|j(k)| <= j_max`` for k = 0..N-1 per axis;
-altitude floor at k = 1..N-1: SEARCHING ``z(k) >= roof_height_m`` (the paper's ``z(k+1) > h_p``; the
-terminal knot sits on the roof by the terminal equality), LANDING relative altitude
-``z(k) - z_platform(t_k) >= 0``. The initial acceleration is clipped to ``a_max`` (a noisy
-estimate above the limit would otherwise make every QP infeasible). Acceleration is piecewise
-linear under ZOH jerk, so node limits hold between nodes; position is cubic, so the altitude floor
-may be dipped between nodes by at most ``j_max h^3 / 72``-order amounts.
+altitude floor at k = 1..N-1 in both modes, relative to the *predicted* touchdown point:
+``z(k) - z_platform(t_k) >= min(c_max, v_d tau_k)`` with ``tau_k`` the time-to-go at knot k (descent
+corridor, ``MpcConfig.descent_corridor_*``; the paper's ``z(k+1) > h_p`` is the special case
+``c_max = 0``), lowered to the vehicle's current height where it is already below the corridor. The
+terminal knot sits on the roof by the terminal equality. The initial acceleration is clipped to
+``a_max`` (a noisy estimate above the limit would otherwise make every QP infeasible).
+Acceleration is piecewise linear under ZOH jerk, so node limits hold between nodes; position is
+cubic, so the altitude floor may be dipped between nodes by at most ``j_max h^3 / 72``-order amounts.
 
 Numerics
 --------
@@ -77,9 +79,13 @@ re-search (every ``search_every_n_replans`` replans) starts at the committed, tr
 if it does not beat the tracked T by ``search_hysteresis`` the committed time stays (2 solves, the
 common case), otherwise the step grows by the golden ratio until the criterion rises, then one
 parabolic step. Re-optimising a free final time with this time-inconsistent knot-sum cost would
-otherwise tend to procrastinate; hence h decreases monotonically during an approach. When the
-tracked T falls below ``N h_min`` the planner stops replanning (status ``FINAL_APPROACH``) and the
-caller flies out the last plan (the paper's "no new trajectory below a threshold").
+otherwise tend to procrastinate; hence h decreases monotonically during an approach. The
+committed touchdown time survives a SEARCHING -> LANDING switch (the first LANDING replan tracks it;
+no re-search at the switch). When the tracked T falls below ``max(N h_min, final_approach_t_go_s)``
+the planner stops replanning (status ``FINAL_APPROACH``) and the caller flies out the last plan (the
+paper's "no new trajectory below a threshold"): replanning a fraction of a second before touchdown
+from a noisy/lagged state mostly finds the committed time infeasible and restarts the search with a
+longer T (the vehicle then hovers above the roof, T_go stuck near 1 s).
 
 Interpolation (eq. 15)
 ----------------------

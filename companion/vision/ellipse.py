@@ -1,0 +1,243 @@
+"""Fast ellipse detection for the concentric-ring marker (the near stage's geometric part).
+
+Pipeline, all on one uint8 grayscale image (or a region of interest):
+
+1. ``binarize``: dark-against-local-mean adaptive threshold (a box filter, O(1) per pixel), so lighting
+   gradients and exposure do not matter; every ring boundary becomes a region boundary.
+2. ``contour_ellipses``: ``cv2.findContours`` (all contours, holes included) -> ``cv2.fitEllipse`` on
+   every contour with enough points and a plausible size -> keep fits whose points lie on the ellipse
+   (normalised radial residual). A contour that is two concentric boundaries joined together (the outer
+   black ring is a "C" because of the orientation notch) is split by normalised radius and refitted.
+3. ``group_concentric``: ellipses with (nearly) the same centre, axis ratio and orientation are one
+   group; duplicates (the same boundary found twice) are merged.
+4. ``match_rings``: a group's semi-major axes are matched to the marker's ring ratios under one unknown
+   scale; the best scale explains the most boundaries. The result is a ``RingCandidate`` carrying the
+   predicted OUTER ellipse (even when the outer boundary itself was not found) and a geometric score.
+
+Pure functions of arrays; no state. Angles in degrees, image coordinates (u right, v down), axes are
+SEMI-axes in pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class Ellipse:
+    cx: float
+    cy: float
+    a: float            # semi-major axis, px
+    b: float            # semi-minor axis, px
+    angle_deg: float    # direction of the major axis, degrees in [0, 180)
+    residual: float     # rms of (normalised radius - 1) over the contour points
+    n_points: int
+
+    @property
+    def ratio(self) -> float:
+        return self.b / self.a if self.a > 0 else 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class RingCandidate:
+    outer: Ellipse              # the predicted outer-ring ellipse
+    members: tuple[Ellipse, ...]
+    rings_matched: int          # how many marker boundaries were found
+    ratio_error: float          # mean relative error of the matched boundaries
+    score: float                # geometric score in [0, 1]
+
+
+def binarize(gray: np.ndarray, block: int, c: float) -> np.ndarray:
+    """255 where the pixel is darker than its local mean by more than ``c`` grey levels."""
+    block = max(3, int(block) | 1)
+    return cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV, block, c)
+
+
+def _fit(pts: np.ndarray) -> Ellipse | None:
+    """Fit an ellipse to Nx2 float points; None when degenerate."""
+    if len(pts) < 6:
+        return None
+    try:
+        (cx, cy), (w, h), ang = cv2.fitEllipse(pts.astype(np.float32))
+    except cv2.error:
+        return None
+    if not (np.isfinite(cx) and np.isfinite(cy) and np.isfinite(w) and np.isfinite(h)):
+        return None
+    if w < 1e-3 or h < 1e-3:
+        return None
+    a, b = w / 2.0, h / 2.0
+    if b > a:                       # OpenCV: width along `ang`; make `a` the major axis
+        a, b = b, a
+        ang += 90.0
+    ang = ang % 180.0
+    rho = _norm_radius(pts, cx, cy, a, b, ang)
+    res = float(np.sqrt(np.mean((rho - 1.0) ** 2)))
+    return Ellipse(float(cx), float(cy), float(a), float(b), float(ang), res, len(pts))
+
+
+def _norm_radius(pts: np.ndarray, cx: float, cy: float, a: float, b: float, ang: float) -> np.ndarray:
+    t = math.radians(ang)
+    ct, st = math.cos(t), math.sin(t)
+    dx = pts[:, 0] - cx
+    dy = pts[:, 1] - cy
+    x = (dx * ct + dy * st) / a
+    y = (-dx * st + dy * ct) / b
+    return np.sqrt(x * x + y * y)
+
+
+def _ok(e: Ellipse, max_res: float, min_ratio: float) -> bool:
+    # pixel quantisation alone gives ~0.5 px / a of residual: allow for it on small ellipses
+    return e.residual <= max_res + 0.6 / max(e.b, 1.0) and e.ratio >= min_ratio
+
+
+def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float = 2.0,
+                     max_axis: float = 1e9, max_residual: float = 0.06, min_ratio: float = 0.25,
+                     offset: tuple[float, float] = (0.0, 0.0), max_contours: int = 4000) -> list[Ellipse]:
+    """Well-fitting ellipses of every contour (outer boundaries and holes) of a binary image."""
+    contours, _ = cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    out: list[Ellipse] = []
+    ox, oy = offset
+    min_extent = 2.0 * min_axis
+    max_extent = 2.0 * max_axis * 1.05
+    count = 0
+    for cnt in contours:
+        n = len(cnt)
+        if n < min_points:
+            continue
+        _, _, w, h = cv2.boundingRect(cnt)
+        if max(w, h) < min_extent or min(w, h) > max_extent:
+            continue
+        # a closed ring boundary has about pi * (w + h) / 2 points; much fewer: not closed-convex-ish
+        if n < 1.2 * (w + h) or n > 4.0 * (w + h) + 20:
+            continue
+        count += 1
+        if count > max_contours:
+            break
+        pts = cnt.reshape(-1, 2).astype(np.float64)
+        pts[:, 0] += ox
+        pts[:, 1] += oy
+        e = _fit(pts)
+        if e is None:
+            continue
+        if _ok(e, max_residual, min_ratio):
+            if min_axis <= e.b and e.a <= max_axis:
+                out.append(e)
+            continue
+        # two concentric boundaries joined by a gap (the notched outer ring): split by radius, refit
+        if n >= 24 and e.residual < 0.3:
+            rho = _norm_radius(pts, e.cx, e.cy, e.a, e.b, e.angle_deg)
+            for sel in (rho >= 1.0, rho < 1.0):
+                if sel.sum() < 12:
+                    continue
+                e2 = _fit(pts[sel])
+                if e2 is not None and _ok(e2, max_residual, min_ratio) and min_axis <= e2.b \
+                        and e2.a <= max_axis:
+                    out.append(e2)
+    return out
+
+
+def group_concentric(ellipses: Sequence[Ellipse], *, center_tol_frac: float = 0.08,
+                     center_tol_px: float = 1.5, ratio_tol: float = 0.12,
+                     angle_tol_deg: float = 15.0, dup_tol: float = 0.035) -> list[list[Ellipse]]:
+    """Groups of concentric, similar-shaped ellipses, each sorted by decreasing size, duplicates merged.
+
+    Perspective shifts the image centres of concentric circles slightly apart (towards the vanishing
+    line), hence a tolerance proportional to the size. Orientation is compared only on clearly
+    eccentric ellipses (a near-circle's angle is noise)."""
+    order = sorted(ellipses, key=lambda e: -e.a)
+    groups: list[list[Ellipse]] = []
+    for e in order:
+        placed = False
+        for g in groups:
+            anchor = g[0]
+            tol = center_tol_px + center_tol_frac * anchor.a
+            if (e.cx - anchor.cx) ** 2 + (e.cy - anchor.cy) ** 2 > tol * tol:
+                continue
+            if abs(e.ratio - anchor.ratio) > ratio_tol + 1.0 / max(e.b, 1.0):
+                continue
+            if anchor.ratio < 0.85 and e.ratio < 0.9:
+                d = abs(e.angle_deg - anchor.angle_deg) % 180.0
+                if min(d, 180.0 - d) > angle_tol_deg:
+                    continue
+            if any(abs(e.a - m.a) <= dup_tol * m.a + 0.5 for m in g):
+                placed = True               # the same boundary seen twice: keep the first (larger-set)
+                break
+            g.append(e)
+            placed = True
+            break
+        if not placed:
+            groups.append([e])
+    return groups
+
+
+def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float], *, tol: float = 0.09,
+                min_matched: int = 2) -> RingCandidate | None:
+    """Explain a concentric group as the marker's rings under one scale (the outer semi-major axis).
+
+    Every (member, ring) pair proposes a scale; the scale explaining the most members (each ring used
+    once) with the smallest error wins. Members that fit no ring count against the score."""
+    if len(group) < min_matched:
+        return None
+    ratios = np.asarray(ring_ratios, np.float64)
+    axes = np.array([e.a for e in group], np.float64)
+    best: tuple[int, float, float, list[tuple[int, int]]] | None = None
+    for i in range(len(group)):
+        for k in range(len(ratios)):
+            s = axes[i] / ratios[k]
+            pred = s * ratios
+            used: set[int] = set()
+            pairs: list[tuple[int, int]] = []
+            err = 0.0
+            for j in range(len(group)):
+                rel = np.abs(axes[j] / pred - 1.0)
+                kk = int(np.argmin(rel))
+                # tolerance: relative, plus pixel blur on small rings
+                if rel[kk] <= tol + 0.7 / max(pred[kk], 1.0) and kk not in used:
+                    used.add(kk)
+                    pairs.append((j, kk))
+                    err += float(rel[kk])
+            if len(pairs) < min_matched:
+                continue
+            cand = (len(pairs), -err / len(pairs), s, pairs)
+            if best is None or (cand[0], cand[1]) > (best[0], best[1]):
+                best = cand
+    if best is None:
+        return None
+    nm, neg_err, _, pairs = best
+    # refine the scale by least squares over the matched pairs
+    num = sum(axes[j] * ratios[k] for j, k in pairs)
+    den = sum(ratios[k] ** 2 for _, k in pairs)
+    s = float(num / den)
+    members = tuple(group[j] for j, _ in pairs)
+    w = np.array([m.a for m in members])
+    cx = float(np.average([m.cx for m in members], weights=w))
+    cy = float(np.average([m.cy for m in members], weights=w))
+    ratio = float(np.average([m.ratio for m in members], weights=w))
+    big = max(members, key=lambda m: m.a)
+    outer = Ellipse(cx, cy, s, s * ratio, big.angle_deg,
+                    float(np.mean([m.residual for m in members])), sum(m.n_points for m in members))
+    unmatched = len(group) - nm
+    err = -neg_err
+    score = (nm / len(ratios)) * max(0.0, 1.0 - err / tol * 0.5) * (0.85 ** unmatched)
+    return RingCandidate(outer, members, nm, err, float(min(1.0, max(0.0, score))))
+
+
+def find_ring_candidates(gray: np.ndarray, ring_ratios: Sequence[float], *, block: int = 25,
+                         c: float = 6.0, min_axis: float = 2.0, max_axis: float = 1e9,
+                         min_matched: int = 2, offset: tuple[float, float] = (0.0, 0.0)
+                         ) -> list[RingCandidate]:
+    """All marker-like concentric groups in ``gray`` (uint8), best geometric score first."""
+    binary = binarize(gray, block, c)
+    ells = contour_ellipses(binary, min_axis=min_axis, max_axis=max_axis, offset=offset)
+    out = []
+    for g in group_concentric(ells):
+        cand = match_rings(g, ring_ratios, min_matched=min_matched)
+        if cand is not None:
+            out.append(cand)
+    out.sort(key=lambda c_: -c_.score)
+    return out
