@@ -128,7 +128,8 @@ class Simulation:
             self.setpoint = self.commander.update(t, est)
         imu = self.imu
         if imu is not None:
-            self.rotor_cmd = self.fc.update(t, est, imu, self.setpoint, self.commander.armed)
+            self.rotor_cmd = self.fc.update(t, est, imu, self.setpoint, self.commander.armed,
+                                            self.commander.ground_idle)
 
         airborne = self.contact_status is ContactStatus.AIRBORNE
         env = Environment(

@@ -55,6 +55,9 @@ FloatArray = NDArray[np.float64]
 # chi^2 quantiles, 6 degrees of freedom (3 positions + 3 velocities)
 CHI2_6DOF_P999 = 22.458
 CHI2_6DOF_P9999 = 27.856
+# chi^2 quantiles, 3 degrees of freedom (position-only fixes, ``update_position``)
+CHI2_3DOF_P999 = 16.266
+CHI2_3DOF_P9999 = 21.108
 
 
 class PlatformKfError(ValueError):
@@ -308,6 +311,68 @@ class PlatformKalmanFilter:
         self._fused += 1
         self._consecutive = 0
         return FusionStatus.FUSED
+
+    def update_position(self, measured_at_s: float, position_m: Sequence[float], std_m: Sequence[float], *,
+                        gate_chi2: float = CHI2_3DOF_P9999, initial_velocity_std_m_s: float = 3.0,
+                        count_towards_reinitialisation: bool = False) -> FusionStatus:
+        """Fuse one position-only fix (e.g. vision) with its own per-axis 1-sigma ``std_m`` (m, > 0).
+
+        Same conventions as ``update``: fused at ``measured_at_s`` (s); a fix older than the state is
+        REJECTED_OUT_OF_ORDER, but one at exactly ``state_time_s`` is fused (another sensor at the same
+        instant, dt = 0). Gated on the 3-dof squared Mahalanobis distance against ``gate_chi2``. The first
+        fix of an uninitialised filter initialises it with zero velocity of 1-sigma
+        ``initial_velocity_std_m_s`` (m/s). Gate rejections count in ``stats.rejected_outlier``; they only
+        count towards re-initialisation when ``count_towards_reinitialisation`` (default False: a decoy
+        seen for many frames must not reset a DGPS-backed state). Never raises on data.
+        """
+        if not (math.isfinite(measured_at_s) and len(position_m) == 3 and len(std_m) == 3
+                and _finite(position_m) and _finite(std_m) and all(float(s) > 0.0 for s in std_m)
+                and math.isfinite(gate_chi2) and gate_chi2 > 0.0):
+            self._rej_nonfinite += 1
+            return FusionStatus.REJECTED_NONFINITE
+        z = np.asarray(position_m, dtype=float)                                             # (3,)
+        r = np.asarray(std_m, dtype=float) ** 2                                             # (3,)
+        if self._t_s is None:
+            self._initialise_position(measured_at_s, z, r, initial_velocity_std_m_s)
+            return FusionStatus.INITIALISED
+        if measured_at_s < self._t_s:
+            self._rej_order += 1
+            return FusionStatus.REJECTED_OUT_OF_ORDER
+        x_pred, p_pred = self._propagate(measured_at_s - self._t_s)
+        innov = z - x_pred[:, 0]                                                            # (3,)
+        s = p_pred[:, 0, 0] + r                                                             # (3,)
+        d2 = float(np.sum(innov * innov / s))
+        if not math.isfinite(d2) or d2 > gate_chi2:
+            if count_towards_reinitialisation:
+                if self._consecutive + 1 >= self.config.max_consecutive_rejections:
+                    self._initialise_position(measured_at_s, z, r, initial_velocity_std_m_s)
+                    self._reinit += 1
+                    return FusionStatus.REINITIALISED
+                self._consecutive += 1
+            self._rej_outlier += 1
+            return FusionStatus.REJECTED_OUTLIER
+        k = p_pred[:, :, 0] / s[:, None]                                                    # (3, 3)
+        x_new = x_pred + k * innov[:, None]
+        ikh = np.eye(3)[None, :, :] - k[:, :, None] * np.array([1.0, 0.0, 0.0])[None, None, :]
+        p_new = ikh @ p_pred @ np.swapaxes(ikh, 1, 2) + r[:, None, None] * (k[:, :, None] * k[:, None, :])
+        p_new = 0.5 * (p_new + np.swapaxes(p_new, 1, 2))
+        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(p_new))):   # pragma: no cover - guard
+            self._rej_nonfinite += 1
+            return FusionStatus.REJECTED_NONFINITE
+        self._x, self._p, self._t_s = x_new, p_new, float(measured_at_s)
+        self._fused += 1
+        self._consecutive = 0
+        return FusionStatus.FUSED
+
+    def _initialise_position(self, t_s: float, z: FloatArray, r: FloatArray, velocity_std_m_s: float) -> None:
+        """State from a position-only fix ``z`` (3,) of variance ``r`` (3,): zero velocity/acceleration."""
+        c = self.config
+        self._x = np.column_stack([z, np.zeros(3), np.zeros(3)])
+        self._p = np.stack([np.diag([float(r[a]), velocity_std_m_s ** 2, c.initial_acceleration_std_m_s2 ** 2])
+                            for a in range(3)])
+        self._t_s = float(t_s)
+        self._consecutive = 0
+        self._fused += 1
 
     def _initialise(self, t_s: float, z: FloatArray) -> None:
         c = self.config

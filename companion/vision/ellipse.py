@@ -37,6 +37,7 @@ class Ellipse:
     angle_deg: float    # direction of the major axis, degrees in [0, 180)
     residual: float     # rms of (normalised radius - 1) over the contour points
     n_points: int
+    dark_inside: bool = True   # an outer boundary of a dark region (False: a hole, light inside)
 
     @property
     def ratio(self) -> float:
@@ -58,7 +59,7 @@ def binarize(gray: np.ndarray, block: int, c: float) -> np.ndarray:
     return cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV, block, c)
 
 
-def _fit(pts: np.ndarray) -> Ellipse | None:
+def _fit(pts: np.ndarray, dark_inside: bool = True) -> Ellipse | None:
     """Fit an ellipse to Nx2 float points; None when degenerate."""
     if len(pts) < 6:
         return None
@@ -77,7 +78,7 @@ def _fit(pts: np.ndarray) -> Ellipse | None:
     ang = ang % 180.0
     rho = _norm_radius(pts, cx, cy, a, b, ang)
     res = float(np.sqrt(np.mean((rho - 1.0) ** 2)))
-    return Ellipse(float(cx), float(cy), float(a), float(b), float(ang), res, len(pts))
+    return Ellipse(float(cx), float(cy), float(a), float(b), float(ang), res, len(pts), dark_inside)
 
 
 def _norm_radius(pts: np.ndarray, cx: float, cy: float, a: float, b: float, ang: float) -> np.ndarray:
@@ -99,13 +100,17 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
                      max_axis: float = 1e9, max_residual: float = 0.06, min_ratio: float = 0.25,
                      offset: tuple[float, float] = (0.0, 0.0), max_contours: int = 4000) -> list[Ellipse]:
     """Well-fitting ellipses of every contour (outer boundaries and holes) of a binary image."""
-    contours, _ = cv2.findContours(binary, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    # two-level hierarchy: top level = outer boundaries of dark regions, second level = their holes
+    contours, hier = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    if hier is None:
+        return []
+    parents = hier[0, :, 3]
     out: list[Ellipse] = []
     ox, oy = offset
     min_extent = 2.0 * min_axis
     max_extent = 2.0 * max_axis * 1.05
     count = 0
-    for cnt in contours:
+    for idx, cnt in enumerate(contours):
         n = len(cnt)
         if n < min_points:
             continue
@@ -121,7 +126,8 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
         pts = cnt.reshape(-1, 2).astype(np.float64)
         pts[:, 0] += ox
         pts[:, 1] += oy
-        e = _fit(pts)
+        dark = bool(parents[idx] < 0)
+        e = _fit(pts, dark)
         if e is None:
             continue
         if _ok(e, max_residual, min_ratio):
@@ -131,10 +137,11 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
         # two concentric boundaries joined by a gap (the notched outer ring): split by radius, refit
         if n >= 24 and e.residual < 0.3:
             rho = _norm_radius(pts, e.cx, e.cy, e.a, e.b, e.angle_deg)
-            for sel in (rho >= 1.0, rho < 1.0):
+            # the outer part of a "C" region boundary has the region inside, the inner part the outside
+            for sel, pol in ((rho >= 1.0, dark), (rho < 1.0, not dark)):
                 if sel.sum() < 12:
                     continue
-                e2 = _fit(pts[sel])
+                e2 = _fit(pts[sel], pol)
                 if e2 is not None and _ok(e2, max_residual, min_ratio) and min_axis <= e2.b \
                         and e2.a <= max_axis:
                     out.append(e2)
@@ -164,7 +171,7 @@ def group_concentric(ellipses: Sequence[Ellipse], *, center_tol_frac: float = 0.
                 d = abs(e.angle_deg - anchor.angle_deg) % 180.0
                 if min(d, 180.0 - d) > angle_tol_deg:
                     continue
-            if any(abs(e.a - m.a) <= dup_tol * m.a + 0.5 for m in g):
+            if any(e.dark_inside == m.dark_inside and abs(e.a - m.a) <= dup_tol * m.a + 0.5 for m in g):
                 placed = True               # the same boundary seen twice: keep the first (larger-set)
                 break
             g.append(e)
@@ -175,40 +182,55 @@ def group_concentric(ellipses: Sequence[Ellipse], *, center_tol_frac: float = 0.
     return groups
 
 
-def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float], *, tol: float = 0.09,
+def ring_polarities(n_rings: int, outer_color: str = "black") -> tuple[bool, ...]:
+    """Whether each ring boundary (outermost first) has dark inside: rings alternate from the outer colour."""
+    first_dark = outer_color == "black"
+    return tuple((k % 2 == 0) == first_dark for k in range(n_rings))
+
+
+def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float],
+                polarities: Sequence[bool] | None = None, *, tol: float = 0.05, tol_px: float = 1.2,
                 min_matched: int = 2) -> RingCandidate | None:
     """Explain a concentric group as the marker's rings under one scale (the outer semi-major axis).
 
-    Every (member, ring) pair proposes a scale; the scale explaining the most members (each ring used
-    once) with the smallest error wins. Members that fit no ring count against the score."""
+    Every (member, ring) pair of equal polarity proposes a scale; the scale explaining the most members
+    (each ring used once, polarity respected) with the smallest error wins. Unexplained members INSIDE
+    the predicted outer ring contradict the model and lower the score; those outside (the board edge,
+    the threshold's halo, the roof) do not."""
     if len(group) < min_matched:
         return None
     ratios = np.asarray(ring_ratios, np.float64)
+    pol = tuple(polarities) if polarities is not None else ring_polarities(len(ratios))
     axes = np.array([e.a for e in group], np.float64)
     best: tuple[int, float, float, list[tuple[int, int]]] | None = None
     for i in range(len(group)):
         for k in range(len(ratios)):
+            if group[i].dark_inside != pol[k]:
+                continue
             s = axes[i] / ratios[k]
             pred = s * ratios
             used: set[int] = set()
             pairs: list[tuple[int, int]] = []
             err = 0.0
             for j in range(len(group)):
-                rel = np.abs(axes[j] / pred - 1.0)
-                kk = int(np.argmin(rel))
-                # tolerance: relative, plus pixel blur on small rings
-                if rel[kk] <= tol + 0.7 / max(pred[kk], 1.0) and kk not in used:
+                dev = np.abs(axes[j] - pred)
+                kk = int(np.argmin(dev))
+                if (dev[kk] <= tol * pred[kk] + tol_px and kk not in used
+                        and group[j].dark_inside == pol[kk]):
                     used.add(kk)
                     pairs.append((j, kk))
-                    err += float(rel[kk])
+                    err += float(dev[kk] / (tol * pred[kk] + tol_px))
             if len(pairs) < min_matched:
                 continue
-            cand = (len(pairs), -err / len(pairs), s, pairs)
+            inside_bad = sum(1 for j in range(len(group))
+                             if all(j != jj for jj, _ in pairs) and axes[j] < 0.97 * s)
+            cand = (len(pairs) - inside_bad, -err / len(pairs), s, pairs)
             if best is None or (cand[0], cand[1]) > (best[0], best[1]):
                 best = cand
     if best is None:
         return None
-    nm, neg_err, _, pairs = best
+    net, neg_err, _, pairs = best
+    nm = len(pairs)
     # refine the scale by least squares over the matched pairs
     num = sum(axes[j] * ratios[k] for j, k in pairs)
     den = sum(ratios[k] ** 2 for _, k in pairs)
@@ -221,13 +243,14 @@ def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float], *, tol: 
     big = max(members, key=lambda m: m.a)
     outer = Ellipse(cx, cy, s, s * ratio, big.angle_deg,
                     float(np.mean([m.residual for m in members])), sum(m.n_points for m in members))
-    unmatched = len(group) - nm
+    inside_bad = nm - net
     err = -neg_err
-    score = (nm / len(ratios)) * max(0.0, 1.0 - err / tol * 0.5) * (0.85 ** unmatched)
+    score = (nm / len(ratios)) * (1.0 - 0.5 * err) * (0.7 ** inside_bad)
     return RingCandidate(outer, members, nm, err, float(min(1.0, max(0.0, score))))
 
 
-def find_ring_candidates(gray: np.ndarray, ring_ratios: Sequence[float], *, block: int = 25,
+def find_ring_candidates(gray: np.ndarray, ring_ratios: Sequence[float],
+                         polarities: Sequence[bool] | None = None, *, block: int = 25,
                          c: float = 6.0, min_axis: float = 2.0, max_axis: float = 1e9,
                          min_matched: int = 2, offset: tuple[float, float] = (0.0, 0.0)
                          ) -> list[RingCandidate]:
@@ -236,7 +259,7 @@ def find_ring_candidates(gray: np.ndarray, ring_ratios: Sequence[float], *, bloc
     ells = contour_ellipses(binary, min_axis=min_axis, max_axis=max_axis, offset=offset)
     out = []
     for g in group_concentric(ells):
-        cand = match_rings(g, ring_ratios, min_matched=min_matched)
+        cand = match_rings(g, ring_ratios, polarities, min_matched=min_matched)
         if cand is not None:
             out.append(cand)
     out.sort(key=lambda c_: -c_.score)

@@ -264,6 +264,7 @@ class Commander:
         self.mode_changes: list[ModeChange] = []
         self.arming_changes: list[ArmingChange] = []
         self.current_setpoint: TrajectorySetpoint | None = None
+        self.ground_idle = False      # armed, landed, no climb intended: rotors at idle
         self._mode_listeners: list[ModeListener] = []
         self._arming_listeners: list[ArmingListener] = []
         self._last_est: EstimatedState | None = None
@@ -433,6 +434,9 @@ class Commander:
                 self._update_landed_state()
         else:
             self._landed_since = None
+        # PX4's "ground contact"/landed behaviour: spool down to idle instead of fighting the surface
+        # (the integrators of any controller would otherwise wind up against the ground reaction)
+        self.ground_idle = bool(self.armed and landed and not self._climb_intended(est))
         self.current_setpoint = sp
         return sp
 

@@ -43,6 +43,8 @@ class EstimatorGains:
       mag_yaw_gain_rad_s: heading correction from the magnetometer, 1/s.
       gyro_bias_gain: bias integrator gain, 1/s^2.
       kin_acc_cutoff_s: time constant of the low-pass on the GPS velocity derivative, s.
+      acc_gate_m_s2: the tilt correction fades to zero as | |f| - g | or the GPS-derived acceleration
+        approach this, m/s^2 (manoeuvring: trust the gyro).
     Position observer (per-sample gains, dimensionless or as noted):
       gps_pos_gain / gps_vel_from_pos_gain_1_s: position innovation -> position / velocity (1/s).
       gps_vel_gain: velocity innovation -> velocity.
@@ -54,9 +56,10 @@ class EstimatorGains:
     """
 
     acc_tilt_gain_rad_s: float = 0.5
+    acc_gate_m_s2: float = 1.0
     mag_yaw_gain_rad_s: float = 0.3
     gyro_bias_gain: float = 0.05
-    kin_acc_cutoff_s: float = 0.3
+    kin_acc_cutoff_s: float = 0.1
     gps_pos_gain: float = 0.12
     gps_vel_from_pos_gain_1_s: float = 0.25
     gps_vel_gain: float = 0.25
@@ -180,7 +183,11 @@ class StateEstimator:
                 ez = (fx * py - fy * px) * k
         # trust the accelerometer's direction less the further its norm is from g: under sustained
         # manoeuvring acceleration the (delayed, GPS-derived) compensation lags and would tilt us wrong
-        ka = g.acc_tilt_gain_rad_s * max(0.0, 1.0 - abs(fn - GRAVITY_M_S2) / (0.2 * GRAVITY_M_S2))
+        # (and while the GPS says we are accelerating): the gyro alone holds the attitude through a
+        # manoeuvre of a few seconds (bias 0.002 rad/s -> 0.3 deg over 3 s)
+        kin = math.sqrt(self._kax * self._kax + self._kay * self._kay + self._kaz * self._kaz)
+        ka = (g.acc_tilt_gain_rad_s * max(0.0, 1.0 - abs(fn - GRAVITY_M_S2) / g.acc_gate_m_s2)
+              * max(0.0, 1.0 - kin / g.acc_gate_m_s2))
         ex *= ka
         ey *= ka
         ez *= ka

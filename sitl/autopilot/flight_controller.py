@@ -95,12 +95,20 @@ class FlightController:
         self._armed_prev = True
 
     def update(self, t_s: float, est: EstimatedState, imu: ImuSample, setpoint: TrajectorySetpoint | None,
-               armed: bool) -> RotorCommand:
-        """One control tick (call at ``rate_hz``): rotor speed commands in rad/s."""
+               armed: bool, ground_idle: bool = False) -> RotorCommand:
+        """One control tick (call at ``rate_hz``): rotor speed commands in rad/s.
+
+        ground_idle: landed with no climb intended: rotors at their minimum speed and the loops reset,
+        so nothing winds up against the ground (re-armed on the next tick without it)."""
         if not armed:
             self._armed_prev = False
             self._att_sp = None
             return STOPPED
+        if ground_idle:
+            self._armed_prev = False          # re-initialise the loops when flight resumes
+            self._att_sp = None
+            w = self.params.rotor_speed_min_rad_s
+            return RotorCommand((w, w, w, w))
         if not self._armed_prev:
             self.reset(airborne=False, est=est)
         if setpoint is None:

@@ -67,10 +67,13 @@ class IndiGains:
     rate_max_dps  INDI_RATE_MAX  deg/s  [10, 720]  limit of the roll/pitch/yaw rate setpoint.
     """
 
-    pos_kp: float = 1.2
-    vel_kp: float = 3.0
-    att_kp: float = 6.0
-    rate_kp: float = 25.0
+    # bandwidths: outer wn ~1.7 rad/s (zeta ~1.15), attitude ~14 rad/s, rate ~50 rad/s. Raised from
+    # (1.2, 3, 6, 25) so that 5 m/s^2 / 10 m/s^3 plans are tracked within a few cm (a 15 m minimum-jerk leg in
+    # 4 s: 0.32 m -> 0.055 m max error with the true state); both INDI and PID share them.
+    pos_kp: float = 3.0
+    vel_kp: float = 4.0
+    att_kp: float = 14.0
+    rate_kp: float = 50.0
     filt_hz: float = 20.0
     tilt_max_deg: float = 35.0
     yaw_kp: float = 3.0

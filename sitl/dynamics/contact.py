@@ -205,7 +205,10 @@ class ContactModel:
             self._released = False
 
         # --- platform: roof or side (only if the gear is inside the box's height range)
-        if above_roof <= 0.0 and gear_overlaps and gear_z <= 0.0 + 1e-9 and not self._released:
+        # the box spans ground..roof; a roof at (or near) ground level must still win over the ground for
+        # the step that crosses it, so allow the gear one step's worth of penetration below ground level
+        box_bottom_z = max(0.0, pp[2] + ROOF_ENTRY_TOLERANCE_M) + 1e-9
+        if above_roof <= 0.0 and gear_overlaps and gear_z <= box_bottom_z and not self._released:
             from_above = (prev_above > 0.0) if prev_above is not None else (
                 above_roof >= -ROOF_ENTRY_TOLERANCE_M)
             if centre_inside and from_above:

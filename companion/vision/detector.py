@@ -1,0 +1,378 @@
+"""Two-stage landing-platform detection with CNN verification (the paper's §4.2).
+
+``detect(image, prior)`` on a BGR or grey ``np.ndarray`` returns a list of ``Detection``:
+
+* **near** stage (the marker resolved): fast ellipse detection (``companion.vision.ellipse``: adaptive
+  threshold -> contours -> ``cv2.fitEllipse`` -> concentric groups -> ring-ratio matching against
+  ``MarkerSpec.ring_ratios`` and ring polarities), searched first in the region of interest the tracker's
+  ``TrackPrior`` predicts (fast path) and in the full frame when that finds nothing. Candidates are then
+  verified by the CNN (``companion.vision.verifier``): ``verified = prob >= threshold``; rejected
+  candidates are dropped unless ``DetectorConfig.keep_rejected``. With ``verify=False`` every geometric
+  candidate is returned with ``verified=False`` (to measure what the verifier buys).
+* **far** stage (the marker too small, the vehicle still visible): the vehicle is a dark, compact,
+  roughly rectangular blob against the ground. A local-contrast map (box-filter background minus image,
+  at half resolution) is thresholded, connected components of plausible size are scored by a cost of
+  size, fill ratio (compactness), aspect ratio and contrast; the best few are "far" detections (box
+  centre, half box size as axes). It runs when the near stage found no (verified) marker.
+
+Detections come best first: near before far, then by score. ``axes_px`` are SEMI-axes (for "near", the
+outer ring's ellipse even when only inner rings were found; for "far", half the box size).
+
+Input policy: ``detect`` never raises on bad image content. Empty, 1-D, tiny (< 16 px), non-numeric or
+otherwise unusable arrays give ``[]``; float images are taken as [0, 1] when their maximum is <= 1 and as
+[0, 255] otherwise, NaN/inf become 0; uint16 is shifted to 8 bits; 4-channel BGRA drops alpha.
+A missing/corrupt verifier model raises ``VerifierUnavailable`` only when ``verify=True``.
+
+``detect_files(paths, json)`` is the ``companion detect IMAGE... [--json]`` implementation.
+"""
+
+from __future__ import annotations
+
+import json as _json
+import math
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from typing import Any, Literal, TextIO
+
+import cv2
+import numpy as np
+
+from companion.vision.ellipse import RingCandidate, find_ring_candidates, ring_polarities
+from companion.vision.marker import MarkerSpec, load_marker
+from companion.vision.verifier import Verifier, default_verifier
+
+Stage = Literal["far", "near"]
+
+
+@dataclass(frozen=True, slots=True)
+class TrackPrior:
+    """The tracker's prediction for this frame: where the marker should be and how big.
+
+    ``outer_axes_px``: predicted semi-axes of the outer ring (None: size unknown, search all sizes);
+    ``search_radius_px``: how far from ``center_px`` the marker may be (about 3 sigma)."""
+    center_px: tuple[float, float]
+    outer_axes_px: tuple[float, float] | None = None
+    search_radius_px: float = 40.0
+
+
+@dataclass(frozen=True, slots=True)
+class Detection:
+    stage: Stage
+    center_px: tuple[float, float]
+    axes_px: tuple[float, float]        # semi-axes (a >= b), px
+    angle_deg: float                    # direction of the major axis, degrees, image frame
+    score: float                        # [0, 1]: CNN probability if verified, else the geometric score
+    verified: bool
+    prob: float | None = None           # CNN marker probability (None: not run)
+    rings: int = 0                      # near: marker ring boundaries found
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["center_px"] = [round(float(x), 2) for x in self.center_px]
+        d["axes_px"] = [round(float(x), 2) for x in self.axes_px]
+        d["angle_deg"] = round(float(self.angle_deg), 2)
+        d["score"] = round(float(self.score), 4)
+        d["prob"] = None if self.prob is None else round(float(self.prob), 4)
+        return d
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    verify: bool = True
+    threshold: float | None = None          # CNN threshold; None: the model metadata's
+    keep_rejected: bool = False             # return CNN-rejected near candidates (verified=False)
+    # near stage
+    block: int = 25                         # adaptive-threshold window, px (full frame)
+    c: float = 5.0                          # grey levels below the local mean counted as dark
+    min_outer_axis_px: float = 4.0          # the smallest outer-ring semi-axis searched
+    min_rings: int = 2                      # ring boundaries a candidate must explain
+    max_verify: int = 8                     # CNN-check at most this many candidates per frame
+    pyramid_above_px: float = 60.0          # also search at half resolution (big markers)
+    roi_min_half_px: int = 24
+    # far stage
+    far: bool = True
+    far_scale: float = 0.5                  # work resolution of the far stage
+    far_window_px: int = 121                # background window at full resolution, px
+    far_contrast: float = 18.0              # grey levels darker than the background
+    far_min_side_px: float = 6.0            # plausible vehicle size at full resolution, px
+    far_max_side_px: float = 240.0
+    far_max_aspect: float = 4.0
+    far_min_fill: float = 0.45
+    far_max: int = 3
+    far_min_score: float = 0.25
+    marker: MarkerSpec = field(default_factory=load_marker)
+
+
+# ----------------------------------------------------------------------------------------- input
+
+def to_gray(image: Any) -> np.ndarray | None:
+    """A C-contiguous uint8 grey image, or None when ``image`` is not usable (see module policy)."""
+    if not isinstance(image, np.ndarray) or image.size == 0:
+        return None
+    img = image
+    if img.ndim == 3:
+        if img.shape[2] == 1:
+            img = img[:, :, 0]
+        elif img.shape[2] in (3, 4):
+            pass
+        else:
+            return None
+    elif img.ndim != 2:
+        return None
+    if img.shape[0] < 16 or img.shape[1] < 16:
+        return None
+    kind = img.dtype.kind
+    if kind == "b":
+        img = img.astype(np.uint8) * 255
+    elif kind == "f":
+        f = np.nan_to_num(img.astype(np.float32, copy=False), nan=0.0, posinf=0.0, neginf=0.0)
+        mx = float(f.max()) if f.size else 0.0
+        if mx <= 1.0:
+            f = f * 255.0
+        img = np.clip(f, 0.0, 255.0).astype(np.uint8)
+    elif img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    elif kind in "iu" and img.dtype != np.uint8:
+        img = np.clip(img, 0, 255).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        return None
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img),
+                           cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    return np.ascontiguousarray(img)
+
+
+# ------------------------------------------------------------------------------------- near stage
+
+def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | None,
+                     pol: tuple[bool, ...]) -> tuple[list[RingCandidate], bool]:
+    """Candidates from the prior's ROI when it has any, else from the full frame; (cands, from_roi)."""
+    ratios = cfg.marker.ring_ratios
+    h, w = gray.shape
+    if prior is not None and all(math.isfinite(v) for v in prior.center_px):
+        a_pred = None
+        if prior.outer_axes_px is not None and all(math.isfinite(v) and v > 0 for v in prior.outer_axes_px):
+            a_pred = float(max(prior.outer_axes_px))
+        r = float(prior.search_radius_px) if math.isfinite(prior.search_radius_px) else 40.0
+        half = int(max(cfg.roi_min_half_px, r + 1.4 * (a_pred if a_pred else 40.0) + 4))
+        u, v = prior.center_px
+        x0, y0 = max(0, int(u) - half), max(0, int(v) - half)
+        x1, y1 = min(w, int(u) + half + 1), min(h, int(v) + half + 1)
+        if x1 - x0 >= 16 and y1 - y0 >= 16:
+            roi = gray[y0:y1, x0:x1]
+            if a_pred:
+                block = int(np.clip(0.5 * a_pred, 11, 61)) | 1
+                lo, hi = max(cfg.min_outer_axis_px * 0.3, 0.1 * a_pred), 2.0 * a_pred
+            else:
+                block, lo, hi = cfg.block, cfg.min_outer_axis_px * 0.3, 1e9
+            cands = find_ring_candidates(roi, ratios, pol, block=block, c=cfg.c, min_axis=lo, max_axis=hi,
+                                         min_matched=cfg.min_rings, offset=(float(x0), float(y0)))
+            cands = [cd for cd in cands if cd.outer.a >= cfg.min_outer_axis_px
+                     and (a_pred is None or 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred)]
+            if cands:
+                return cands, True
+    cands = find_ring_candidates(gray, ratios, pol, block=cfg.block, c=cfg.c,
+                                 min_axis=cfg.min_outer_axis_px * 0.3, min_matched=cfg.min_rings)
+    cands = [cd for cd in cands if cd.outer.a >= cfg.min_outer_axis_px]
+    if cfg.pyramid_above_px > 0 and min(h, w) >= 64:
+        # big markers: thick rings defeat a small threshold window; search at half resolution too
+        small = cv2.resize(gray, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+        big = find_ring_candidates(small, ratios, pol, block=cfg.block, c=cfg.c,
+                                   min_axis=cfg.pyramid_above_px * 0.5 * 0.3, min_matched=cfg.min_rings)
+        for cd in big:
+            o = cd.outer
+            if o.a * 2.0 < cfg.pyramid_above_px:
+                continue
+            s = 2.0
+            o2 = type(o)((o.cx + 0.5) * s - 0.5, (o.cy + 0.5) * s - 0.5, o.a * s, o.b * s, o.angle_deg,
+                         o.residual, o.n_points, o.dark_inside)
+            cands.append(RingCandidate(o2, cd.members, cd.rings_matched, cd.ratio_error, cd.score))
+    return _nms(cands), False
+
+
+def _nms(cands: list[RingCandidate]) -> list[RingCandidate]:
+    """Best-first; drop candidates centred inside a better candidate's outer ring at a similar size."""
+    cands = sorted(cands, key=lambda c_: (-c_.rings_matched, -c_.score))
+    keep: list[RingCandidate] = []
+    for cd in cands:
+        o = cd.outer
+        dup = False
+        for k in keep:
+            ko = k.outer
+            if (o.cx - ko.cx) ** 2 + (o.cy - ko.cy) ** 2 < (0.5 * max(ko.b, o.b)) ** 2 \
+                    and 0.6 < o.a / ko.a < 1.66:
+                dup = True
+                break
+        if not dup:
+            keep.append(cd)
+    return keep
+
+
+# -------------------------------------------------------------------------------------- far stage
+
+def far_candidates(gray: np.ndarray, cfg: DetectorConfig) -> list[Detection]:
+    """Dark compact blobs of plausible vehicle size, best (lowest cost) first, as "far" detections."""
+    h, w = gray.shape
+    s = float(cfg.far_scale)
+    sw, sh = max(8, int(w * s)), max(8, int(h * s))
+    small = cv2.resize(gray, (sw, sh), interpolation=cv2.INTER_AREA) if s != 1.0 else gray
+    k = max(3, int(cfg.far_window_px * s) | 1)
+    bg = cv2.blur(small, (k, k), borderType=cv2.BORDER_REFLECT)
+    diff = cv2.subtract(bg, small)                      # saturating: darker than the background
+    mask = (diff > cfg.far_contrast).astype(np.uint8)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    out: list[Detection] = []
+    lo, hi = cfg.far_min_side_px * s, cfg.far_max_side_px * s
+    for i in range(1, n):
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        side = max(bw, bh)
+        if side < lo or side > hi or min(bw, bh) < 0.5 * lo:
+            continue
+        if x == 0 or y == 0 or x + bw >= sw or y + bh >= sh:
+            continue                                    # cut by the frame: not a whole vehicle
+        aspect = side / max(1, min(bw, bh))
+        if aspect > cfg.far_max_aspect:
+            continue
+        # fill of the rotated bounding rectangle (a vehicle seen at any heading is a rectangle)
+        pts = np.column_stack(np.nonzero(labels[y:y + bh, x:x + bw] == i))[:, ::-1].astype(np.float32)
+        (rcx, rcy), (rw, rh), rang = cv2.minAreaRect(pts)
+        rarea = max(1.0, (rw + 1.0) * (rh + 1.0))
+        fill = min(1.0, area / rarea)
+        if fill < cfg.far_min_fill:
+            continue
+        contrast = float(diff[labels == i].mean()) if area < 4000 else float(cfg.far_contrast * 2)
+        # cost terms in [0, 1]: 0 is best
+        c_fill = 1.0 - fill
+        c_aspect = min(1.0, max(0.0, (max(rw, rh) / max(1.0, min(rw, rh)) - 1.0) / (cfg.far_max_aspect - 1.0)))
+        c_contrast = math.exp(-(contrast - cfg.far_contrast) / 30.0)
+        c_size = 0.0 if side >= 2 * lo else 0.5
+        cost = 0.45 * c_fill + 0.15 * c_aspect + 0.3 * c_contrast + 0.1 * c_size
+        score = float(max(0.0, 1.0 - cost))
+        if score < cfg.far_min_score:
+            continue
+        a_, b_ = (max(rw, rh) + 1.0) / 2.0 / s, (min(rw, rh) + 1.0) / 2.0 / s
+        ang = rang if rw >= rh else rang + 90.0
+        out.append(Detection("far", ((x + rcx + 0.5) / s - 0.5, (y + rcy + 0.5) / s - 0.5), (a_, b_),
+                             float(ang % 180.0), score, False))
+    out.sort(key=lambda d: -d.score)
+    return out[: cfg.far_max]
+
+
+# --------------------------------------------------------------------------------------- detector
+
+class MarkerDetector:
+    """Holds the configuration and the CNN; ``detect`` is a pure function of (image, prior)."""
+
+    def __init__(self, config: DetectorConfig | None = None, verifier: Verifier | None = None) -> None:
+        self.config = config or DetectorConfig()
+        self._verifier = verifier
+        self._pol = ring_polarities(len(self.config.marker.ring_diameters_m), self.config.marker.outer_color)
+
+    @property
+    def verifier(self) -> Verifier:
+        if self._verifier is None:
+            self._verifier = default_verifier()
+        return self._verifier
+
+    def detect(self, image: Any, prior: TrackPrior | None = None, *, verify: bool | None = None
+               ) -> list[Detection]:
+        cfg = self.config
+        do_verify = cfg.verify if verify is None else verify
+        gray = to_gray(image)
+        if gray is None:
+            return []
+        cands, _ = _near_candidates(gray, cfg, prior, self._pol)
+        near: list[Detection] = []
+        if cands:
+            if do_verify:
+                ver = self.verifier
+                thr = ver.threshold if cfg.threshold is None else cfg.threshold
+                top = cands[: cfg.max_verify]
+                patches = [ver.crop(gray, (c.outer.cx, c.outer.cy), (c.outer.a, c.outer.b), c.outer.angle_deg)
+                           for c in top]
+                probs = ver.probs(np.stack(patches))
+                for cd, p in zip(top, probs):
+                    ok = bool(p >= thr)
+                    if ok or cfg.keep_rejected:
+                        near.append(_near_det(cd, float(p) if ok else cd.score, ok, float(p)))
+            else:
+                near = [_near_det(cd, cd.score, False, None) for cd in cands]
+        near.sort(key=lambda d: (not d.verified, -d.score))
+        found = any(d.verified for d in near) if do_verify else bool(near)
+        far = far_candidates(gray, cfg) if cfg.far and not found else []
+        return near + far
+
+
+def _near_det(cd: RingCandidate, score: float, verified: bool, prob: float | None) -> Detection:
+    o = cd.outer
+    return Detection("near", (o.cx, o.cy), (o.a, o.b), o.angle_deg, score, verified, prob, cd.rings_matched)
+
+
+@lru_cache(maxsize=1)
+def _default_detector() -> MarkerDetector:
+    return MarkerDetector()
+
+
+def detect(image: Any, prior: TrackPrior | None = None, *, verify: bool = True,
+           config: DetectorConfig | None = None) -> list[Detection]:
+    """Detect the landing platform in one image (see the module docstring)."""
+    det = _default_detector() if config is None else MarkerDetector(config)
+    return det.detect(image, prior, verify=verify)
+
+
+# --------------------------------------------------------------------------------------------- CLI
+
+def format_detection(d: Detection) -> str:
+    prob = "-" if d.prob is None else f"{d.prob:.3f}"
+    return (f"{d.stage:4s} centre=({d.center_px[0]:.1f}, {d.center_px[1]:.1f}) px "
+            f"axes=({d.axes_px[0]:.1f}, {d.axes_px[1]:.1f}) px angle={d.angle_deg:.1f} deg "
+            f"score={d.score:.3f} verified={'yes' if d.verified else 'no'} prob={prob}")
+
+
+def detect_files(paths: Iterable[str], json: bool = False, *, verify: bool = True,
+                 out: TextIO | None = None, err: TextIO | None = None) -> int:
+    """``companion detect IMAGE... [--json]``: detect in each file, print the detections.
+
+    Text: one ``<path>: N detection(s)`` line per file, then one line per detection. JSON: one object
+    ``{"path", "detections": [...]}`` or ``{"path", "error"}`` per file, as a list. A missing or
+    unreadable file is reported (stderr in text mode) and skipped; the exit code is 1 if any file
+    failed, 2 if the verifier model is unavailable, else 0."""
+    from companion.vision.verifier import VerifierUnavailable
+
+    out = out or sys.stdout
+    err = err or sys.stderr
+    rc = 0
+    results: list[dict[str, Any]] = []
+    det = _default_detector()
+    for p in paths:
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            msg = "cannot read image (missing, unreadable or not an image)"
+            rc = max(rc, 1)
+            if json:
+                results.append({"path": str(p), "error": msg})
+            else:
+                print(f"{p}: error: {msg}", file=err)
+            continue
+        try:
+            dets = det.detect(img, None, verify=verify)
+        except VerifierUnavailable as e:
+            print(f"error: {e}", file=err)
+            return 2
+        if json:
+            results.append({"path": str(p), "width": int(img.shape[1]), "height": int(img.shape[0]),
+                            "detections": [d.to_dict() for d in dets]})
+        else:
+            print(f"{p}: {len(dets)} detection(s)", file=out)
+            for d in dets:
+                print("  " + format_detection(d), file=out)
+    if json:
+        print(_json.dumps(results, indent=2), file=out)
+    return rc
+
+
+def _seq(x: Sequence[float]) -> tuple[float, float]:
+    return float(x[0]), float(x[1])
