@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -132,8 +131,11 @@ def _rot_jitter(rng: np.random.Generator, gray: np.ndarray, gt_e: tuple[Any, Any
     return np.ascontiguousarray(p)
 
 
-def build_dataset(n_views: int, seed: int, log: bool = True) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
-    from sitl.camera import renderer
+def build_dataset(n_views: int, seed: int, log: bool = True, renderer_module: str = "sitl.camera.renderer"
+                  ) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    import importlib
+
+    renderer = importlib.import_module(renderer_module)
 
     spec = load_marker()
     rng = np.random.default_rng(seed)
@@ -299,11 +301,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--views", type=int, default=1200, help="marker views (and as many decoy views)")
     ap.add_argument("--epochs", type=int, default=12)
+    ap.add_argument("--renderer", default="sitl.camera.renderer",
+                    help="module providing random_view / random_decoy_view")
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
     print(f"building the dataset from sitl.camera.renderer ({args.views} + {args.views} views)", flush=True)
-    X, y, counts = build_dataset(args.views, args.seed)
+    X, y, counts = build_dataset(args.views, args.seed, renderer_module=args.renderer)
     print(f"  {len(y)} patches ({int(y.sum())} positive), {time.perf_counter() - t0:.0f} s: {counts}", flush=True)
     model, stats = train(X, y, args.seed, args.epochs)
     import torch
@@ -319,6 +323,7 @@ def main(argv: list[str] | None = None) -> int:
         "output": "marker probability (sigmoid)",
         "threshold": stats["threshold"],
         "seed": args.seed,
+        "renderer": args.renderer,
         "train_seed_base": TRAIN_SEED_BASE + args.seed * 1_000_000,
         "views": args.views,
         "epochs": args.epochs,
@@ -338,5 +343,3 @@ def main(argv: list[str] | None = None) -> int:
 if __name__ == "__main__":
     raise SystemExit(main())
 
-
-_ = math  # (kept for small helpers' use)

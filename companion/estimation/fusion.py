@@ -95,7 +95,8 @@ class SourceStats:
 
     @property
     def rejected(self) -> int:
-        return self.rejected_outlier + self.rejected_nonfinite + self.rejected_out_of_order + self.rejected_too_old
+        return (self.rejected_outlier + self.rejected_nonfinite + self.rejected_out_of_order
+                + self.rejected_too_old)
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,19 +172,22 @@ class PlatformFusion:
         """A platform DGPS fix (position m, velocity m/s, caller's frame) measured at ``measured_at_s``."""
         return self._add(Source.DGPS, measured_at_s, position_m, velocity_m_s)
 
-    def add_vision(self, measured_at_s: float, position_m: Sequence[float], std_m: Sequence[float]) -> FusionStatus:
+    def add_vision(self, measured_at_s: float, position_m: Sequence[float],
+                   std_m: Sequence[float]) -> FusionStatus:
         """A vision fix of the platform (marker) position (m) with per-axis 1-sigma (m), at the exposure."""
         floor = self.config.vision_min_std_m
         std = tuple(max(floor, float(s)) if math.isfinite(float(s)) else math.nan for s in std_m)
         return self._add(Source.VISION, measured_at_s, position_m, std)
 
-    def _add(self, source: Source, t_s: float, pos: Sequence[float], payload: Sequence[float]) -> FusionStatus:
+    def _add(self, source: Source, t_s: float, pos: Sequence[float],
+             payload: Sequence[float]) -> FusionStatus:
         cnt = self._committed[source]
         cnt.received += 1
         p3 = _t3(pos)
         q3 = _t3(payload)
         if not (math.isfinite(t_s) and p3 is not None and q3 is not None):
-            cnt.by_status[FusionStatus.REJECTED_NONFINITE] = cnt.by_status.get(FusionStatus.REJECTED_NONFINITE, 0) + 1
+            nf = FusionStatus.REJECTED_NONFINITE
+            cnt.by_status[nf] = cnt.by_status.get(nf, 0) + 1
             return FusionStatus.REJECTED_NONFINITE
         if not math.isfinite(cnt.last_received_s) or t_s > cnt.last_received_s:
             cnt.last_received_s = float(t_s)
@@ -241,7 +245,7 @@ class PlatformFusion:
 
     # ------------------------------------------------------------------ outputs
     def estimate(self, t_s: float) -> PlatformEstimate:
-        """Platform estimate at ``t_s`` (s), the filter is not modified (see ``PlatformKalmanFilter.predict``)."""
+        """Platform estimate at ``t_s`` (s); the filter is not modified (``PlatformKalmanFilter.predict``)."""
         return self.kf.predict(t_s)
 
     def vision_active(self, t_s: float) -> bool:

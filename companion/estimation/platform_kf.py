@@ -368,8 +368,8 @@ class PlatformKalmanFilter:
         """State from a position-only fix ``z`` (3,) of variance ``r`` (3,): zero velocity/acceleration."""
         c = self.config
         self._x = np.column_stack([z, np.zeros(3), np.zeros(3)])
-        self._p = np.stack([np.diag([float(r[a]), velocity_std_m_s ** 2, c.initial_acceleration_std_m_s2 ** 2])
-                            for a in range(3)])
+        acc_var = c.initial_acceleration_std_m_s2 ** 2
+        self._p = np.stack([np.diag([float(r[a]), velocity_std_m_s ** 2, acc_var]) for a in range(3)])
         self._t_s = float(t_s)
         self._consecutive = 0
         self._fused += 1
