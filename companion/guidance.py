@@ -86,11 +86,12 @@ class GuidanceConfig:
     max_setpoint_accel_m_s2: float = 8.0
     fixed_h_s: float = 0.1
     gear_height_m: float = 0.08
-    replan_from_plan_m: float = 0.0
+    replan_from_plan_m: float = 0.5
     touchdown_max_offset_m: float = 0.75
     prediction_model: PredictionModel = PredictionModel.CONSTANT_TURN
     mpc: MpcConfig = field(default_factory=MpcConfig)
-    mission: MissionConfig = field(default_factory=MissionConfig)
+    mission: MissionConfig = field(default_factory=lambda: MissionConfig(landing_start_distance_m=15.0,
+                                                                         landing_exit_distance_m=30.0))
     platform_kf: PlatformKfConfig = field(default_factory=PlatformKfConfig)
     baseline: PrecisionLandingConfig = field(default_factory=PrecisionLandingConfig)
 

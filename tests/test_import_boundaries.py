@@ -6,11 +6,13 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-IO_MODULES = {"socket", "pymavlink", "cv2", "subprocess"}
+IO_MODULES = {"socket", "pymavlink", "subprocess", "http"}
 ALLOWED_IO = {
     "companion/link", "sitl/mavlink", "sitl/runtime.py", "sitl/demo.py", "sitl/harness/realtime.py",
-    "companion/cli.py", "sitl/cli.py",
+    "companion/cli.py", "sitl/cli.py", "companion/camera", "sitl/camera/stream.py",
 }
+# cv2 is the image-processing library of the vision cores; only its capture API is I/O
+CAPTURE_ALLOWED = {"companion/camera", "sitl/camera/stream.py"}
 # what the emulated autopilot may take from the companion package: shared helpers only
 AUTOPILOT_MAY_IMPORT = {"companion.frames", "companion.clock", "companion.configio"}
 
@@ -44,6 +46,18 @@ def test_io_only_in_adapters() -> None:
             for m in _imports(f):
                 if m.split(".")[0] in IO_MODULES:
                     bad.append(f"{rel}: {m}")
+    assert not bad, bad
+
+
+def test_video_capture_only_in_camera_adapters() -> None:
+    bad = []
+    for pkg in ("companion", "sitl"):
+        for f in _files(pkg):
+            rel = f.relative_to(ROOT).as_posix()
+            if any(rel == a or rel.startswith(a + "/") for a in CAPTURE_ALLOWED):
+                continue
+            if "VideoCapture(" in f.read_text():
+                bad.append(rel)
     assert not bad, bad
 
 

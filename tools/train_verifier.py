@@ -51,23 +51,17 @@ TRAIN_SEED_BASE = 100_000
 
 
 def gt_ellipse(gt: Any) -> tuple[tuple[float, float], tuple[float, float], float] | None:
-    """(centre, semi-axes (a >= b), angle) of the marker's outer ring from the renderer's ground truth,
-    or None when the marker is not visible."""
-    g = gt if isinstance(gt, dict) else getattr(gt, "__dict__", {})
-    if hasattr(gt, "__slots__") and not g:
-        g = {k: getattr(gt, k) for k in gt.__slots__}
-    if not g.get("visible", False):
+    """(centre, semi-axes (a >= b), angle) of the marker's outer ring from the renderer's ``ViewTruth``
+    (``marker_visible``, ``outer_ellipse``), or None when the marker is not visible."""
+    if not getattr(gt, "marker_visible", False):
         return None
-    c = g.get("center_px")
-    ax = g.get("axes_px")
-    ang = g.get("angle_deg", 0.0)
-    if c is None or ax is None:
+    e = getattr(gt, "outer_ellipse", None)
+    if e is None:
         return None
-    a, b = float(ax[0]), float(ax[1])
+    a, b, ang = float(e.semi_major_px), float(e.semi_minor_px), float(e.angle_deg)
     if b > a:
-        a, b = b, a
-        ang = float(ang) + 90.0
-    return (float(c[0]), float(c[1])), (a, b), float(ang) % 180.0
+        a, b, ang = b, a, ang + 90.0
+    return (float(e.centre_px[0]), float(e.centre_px[1])), (a, b), ang % 180.0
 
 
 def matches_gt(center: tuple[float, float], a: float, gt_e: tuple[Any, Any, float] | None) -> bool:
@@ -242,7 +236,7 @@ def train(X: np.ndarray, y: np.ndarray, seed: int, epochs: int, log: bool = True
             opt.zero_grad()
             loss.backward()
             opt.step()
-            tot += float(loss) * len(bi)
+            tot += loss.item() * len(bi)
         sched.step()
         if log:
             acc = _accuracy(model, xt[va], y[va], 0.5)

@@ -161,7 +161,7 @@ class PlatformFusion:
             turn_uses_tangential_acceleration=kfc.turn_uses_tangential_acceleration)
         self.kf = PlatformKalmanFilter(self._kf_config)
         self._window: list[_Entry] = []
-        self._keys: list[tuple[float, int]] = []
+        self._keys: list[tuple[float, int, int]] = []
         self._seq = 0
         self._replays = 0
         self._committed = {Source.VISION: _Counter(), Source.DGPS: _Counter()}
@@ -192,13 +192,15 @@ class PlatformFusion:
         if not math.isfinite(cnt.last_received_s) or t_s > cnt.last_received_s:
             cnt.last_received_s = float(t_s)
         self._seq += 1
-        key = (float(t_s), self._seq)
+        # at equal times DGPS goes first: the filter refuses a DGPS fix at the state time, while a
+        # position-only fix at the state time is fused (lockstep clocks make such ties common)
+        key = (float(t_s), 0 if source is Source.DGPS else 1, self._seq)
         state_t = self.kf.state_time_s
-        if not self._window or t_s >= self._window[-1].t_s:
+        if not self._window or key > self._keys[-1]:
             if state_t is not None and t_s < state_t:   # only when the window is empty
                 cnt.too_old += 1
                 return FusionStatus.REJECTED_OUT_OF_ORDER
-            entry = _Entry(key[0], key[1], source, p3, q3, copy.deepcopy(self.kf))
+            entry = _Entry(key[0], key[2], source, p3, q3, copy.deepcopy(self.kf))
             entry.status = self._apply(entry)
             self._window.append(entry)
             self._keys.append(key)
@@ -210,7 +212,7 @@ class PlatformFusion:
         # late fix inside the window: rewind and replay
         i = bisect.bisect_right(self._keys, key)
         self.kf = copy.deepcopy(self._window[i].before)
-        entry = _Entry(key[0], key[1], source, p3, q3, copy.deepcopy(self.kf))
+        entry = _Entry(key[0], key[2], source, p3, q3, copy.deepcopy(self.kf))
         self._window.insert(i, entry)
         self._keys.insert(i, key)
         self._replays += 1

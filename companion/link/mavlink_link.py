@@ -17,7 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from companion.frames import Vec3, geodetic_to_ned  # noqa: E402
-from companion.link import px4  # noqa: E402
+from companion.link import gimbal, px4  # noqa: E402
 from companion.link.transport import DatagramTransport  # noqa: E402
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
@@ -109,6 +109,8 @@ class MavlinkLink:
         self.platform_fixes: deque[PlatformFix] = deque(maxlen=256)
         self.acks: deque[tuple[float, int, int]] = deque(maxlen=64)   # (rx time, command, result)
         self.statustexts: deque[tuple[float, str]] = deque(maxlen=64)
+        # (local time of the sample, decoded status) from GIMBAL_DEVICE_ATTITUDE_STATUS of our system
+        self.gimbal_status: deque[tuple[float, gimbal.GimbalStatus]] = deque(maxlen=64)
         self.stats = LinkStats()
         self._last_hb_s = -math.inf
         self._remote_offset_s: float | None = None   # local_now - remote boot time, minimum seen
@@ -158,6 +160,14 @@ class MavlinkLink:
         if src == self.platform_sysid:
             if t == "FOLLOW_TARGET" and s.home is not None:
                 self._platform_fix(now_s, m)
+            return
+        if t == "GIMBAL_DEVICE_ATTITUDE_STATUS" and src == self.target_sysid:   # any component (154)
+            try:
+                g = gimbal.parse_gimbal_device_attitude_status(m, s.yaw_rad)
+            except gimbal.GimbalMessageError:
+                self.stats.rx_bad += 1
+                return
+            self.gimbal_status.append((self._remote_time_to_local(now_s, g.time_boot_ms / 1000.0), g))
             return
         if src != self.target_sysid or comp != self.target_compid:
             return
@@ -260,6 +270,25 @@ class MavlinkLink:
             mask, *position_ned_m, *velocity_ned_m_s, *acceleration_ned_m_s2,
             yaw_rad if math.isfinite(yaw_rad) else 0.0, 0.0)
         self.stats.setpoints_sent += 1
+        self._flush()
+        return True
+
+    def send_gimbal_pitchyaw(self, pitch_rad: float, yaw_rad: float, pitch_rate_rad_s: float = math.nan,
+                             yaw_rate_rad_s: float = math.nan) -> None:
+        """GIMBAL_MANAGER_SET_PITCHYAW (earth-frame yaw, rad, NaN = ignore) to the autopilot's manager."""
+        self.mav.send(gimbal.gimbal_manager_set_pitchyaw(pitch_rad, yaw_rad, pitch_rate_rad_s, yaw_rate_rad_s,
+                                                         target=(self.target_sysid, self.target_compid)))
+        self._flush()
+
+    def send_landing_target(self, time_usec: int, target_position_ned_m: Vec3, *, angle_x_rad: float = 0.0,
+                            angle_y_rad: float = 0.0, distance_m: float = 0.0) -> bool:
+        """LANDING_TARGET (PX4: LOCAL_NED absolute position, position_valid=1); False if not finite."""
+        try:
+            msg = gimbal.landing_target(time_usec, target_position_ned_m, angle_x_rad=angle_x_rad,
+                                        angle_y_rad=angle_y_rad, distance_m=distance_m)
+        except gimbal.GimbalMessageError:
+            return False
+        self.mav.send(msg)
         self._flush()
         return True
 

@@ -206,7 +206,15 @@ class MpcConfig:
     h_min_s, h_max_s : float
         Sampling-time range, s, 0 < h_min < h_max <= 2; the time-to-go range is N h.
     terminal_acceleration_free : bool
-        Leave the terminal acceleration free (True, default) or pin it to the platform's.
+        Leave the terminal acceleration free (True, default) or pin it to the platform's (both modes).
+    landing_terminal_acceleration_pinned : bool
+        LANDING: pin the terminal acceleration to the platform's (horizontal: its estimate; vertical:
+        the platform's, 0 for a road vehicle) whatever ``terminal_acceleration_free`` says: the vehicle
+        arrives in the platform's (nearly unaccelerated) motion, so its attitude at touchdown is small.
+    late_fallback_t_go_s : float
+        If no feasible plan is found while the committed time-to-go is below this (s, >= 0), the
+        replan reports ``FINAL_APPROACH`` and the last plan is flown out instead of failing (a noisy
+        state a second before touchdown is not an unreachable platform).
     min_closing_speed_m_s : float
         Eq. 12 robustness: closing speed used when the actual one is lower, m/s, > 0.
     min_distance_m : float
@@ -260,14 +268,16 @@ class MpcConfig:
     q_l_pos_1_m2: tuple[float, float, float] = (1.0, 1.0, 1.0)
     q_l_vel_s2_m2: tuple[float, float, float] = (0.1, 0.1, 0.1)
     r_l_s6_m2: tuple[float, float, float] = (0.01, 0.01, 0.01)
-    w_l_s4_m2: tuple[float, float] = (1.0, 1.0)
+    w_l_s4_m2: tuple[float, float] = (100.0, 100.0)
     touchdown_vertical_speed_m_s: float = 0.4
     h_min_s: float = 0.005
-    h_max_s: float = 0.5
+    h_max_s: float = 1.0
     terminal_acceleration_free: bool = True
+    landing_terminal_acceleration_pinned: bool = True
+    late_fallback_t_go_s: float = 2.0
     min_closing_speed_m_s: float = 1.0
     min_distance_m: float = 0.01
-    t_go_margin: float = 0.15
+    t_go_margin: float = 0.8
     search_evaluations: int = 6
     search_every_n_replans: int = 10
     search_upper_factor: float = 2.0
@@ -277,7 +287,7 @@ class MpcConfig:
     terminal_tolerance_m: float = 1e-3
     fixed_terminal_weight: float = 100.0
     weight_reference_h_s: float = 0.05
-    final_approach_t_go_s: float = 1.0
+    final_approach_t_go_s: float = 0.4
     descent_corridor_speed_m_s: float = 0.4
     descent_corridor_height_m: float = 1.0
     stack_axes: bool = False
@@ -316,6 +326,7 @@ class MpcConfig:
             (self.fixed_terminal_weight > 0, "fixed_terminal_weight > 0"),
             (0 < self.weight_reference_h_s <= 2, "weight_reference_h_s in (0, 2]"),
             (0 <= self.final_approach_t_go_s <= 5, "final_approach_t_go_s in [0, 5]"),
+            (0 <= self.late_fallback_t_go_s <= 10, "late_fallback_t_go_s in [0, 10]"),
             (0 <= self.descent_corridor_speed_m_s <= 10, "descent_corridor_speed_m_s in [0, 10]"),
             (0 <= self.descent_corridor_height_m <= 20, "descent_corridor_height_m in [0, 20]"),
         ]
@@ -686,7 +697,8 @@ class _PlannerCore:
         j_lim = (cfg.j_max_m_s3 * (1.0 - cfg.bound_margin) * t3) * inv_l
         lo[:, o_acc:o_jerk] = -a_lim[:, None]
         hi[:, o_acc:o_jerk] = a_lim[:, None]
-        a_pin = not cfg.terminal_acceleration_free and not beyond
+        a_pin = not beyond and (not cfg.terminal_acceleration_free or (
+            mode is PlannerMode.LANDING and cfg.landing_terminal_acceleration_pinned))
         if a_pin:
             lo[:, o_acc + kf - 1] = np.clip(platform.acceleration_m_s2 * (t2 * inv_l), -a_lim, a_lim)
             hi[:, o_acc + kf - 1] = lo[:, o_acc + kf - 1]
@@ -1065,10 +1077,47 @@ class LandingPlanner:
                 best = ev.best
         n_solves += ev.n_eval
         self._replans_since_search = 0
+        if best is None and np.any(vehicle.acceleration_m_s2 != 0.0):
+            # relax the initial acceleration (a lagged/noisy plan acceleration can make every T
+            # infeasible): halve it, then start from zero acceleration
+            for factor in (0.5, 0.0):
+                relaxed = VehicleKinematics(vehicle.position_m, vehicle.velocity_m_s,
+                                            factor * vehicle.acceleration_m_s2)
+                best, n = self._fresh_search(t_s, relaxed, platform, mode, t_hi)
+                n_solves += n
+                if best is not None:
+                    break
         if best is None:
+            if last is not None and tracked is not None and tracked < cfg.late_fallback_t_go_s:
+                # a second or two before touchdown: fly the committed plan out rather than fail
+                return PlanResult(PlanStatus.FINAL_APPROACH, last, time.perf_counter() - t_start, 0,
+                                  tracked, tracked / cfg.horizon_steps, True, n_solves)
             status = cand.status if cand is not None else PlanStatus.INFEASIBLE
             return self._fail(status, t_start, 0, t_lo, searched=True, n_solves=n_solves)
         return self._finish(best, t_start, searched=True, n_solves=n_solves)
+
+    def _fresh_search(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
+                      mode: PlannerMode, t_hi: float) -> tuple[_Candidate | None, int]:
+        """Golden-section search on ``[T_lo(vehicle), t_hi]`` then a ladder up to ``N h_max``."""
+        cfg = self.config
+        rel_p, rel_v, rel_a = _relative_state(vehicle, platform, t_s, cfg.a_max_m_s2)
+        v_target = np.zeros(3)
+        v_target[cfg.up_axis] = -cfg.touchdown_vertical_speed_m_s
+        try:
+            t_star = time_optimal_bound(rel_p, rel_v, rel_a, cfg.a_max_m_s2, cfg.j_max_m_s3, v_target)
+        except TimeOptimalError:
+            return None, 0
+        t_lo = max(t_star * (1.0 + cfg.t_go_margin), cfg.t_go_min_s)
+        if t_lo > cfg.t_go_max_s:
+            return None, 0
+        ev = _Evaluator(self._core, t_s, vehicle, platform, mode, cfg.horizon_steps)
+        best = self._golden(ev, t_lo, max(t_hi, t_lo))
+        t_try = max(t_hi, t_lo)
+        while best is None and t_try < cfg.t_go_max_s:
+            t_try = min(2.0 * t_try, cfg.t_go_max_s)
+            ev(t_try)
+            best = ev.best
+        return best, ev.n_eval
 
     # ------------------------------------------------------------------ helpers
     def _shorten(self, ev: _Evaluator, keep: _Candidate, lo: float) -> _Candidate:

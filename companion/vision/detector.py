@@ -85,7 +85,7 @@ class DetectorConfig:
     keep_rejected: bool = False             # return CNN-rejected near candidates (verified=False)
     # near stage
     block: int = 25                         # adaptive-threshold window, px (full frame)
-    c: float = 5.0                          # grey levels below the local mean counted as dark
+    c: float = 11.0                         # grey levels below the local mean counted as dark
     min_outer_axis_px: float = 4.0          # the smallest outer-ring semi-axis searched
     min_rings: int = 2                      # ring boundaries a candidate must explain
     max_verify: int = 8                     # CNN-check at most this many candidates per frame

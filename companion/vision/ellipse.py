@@ -96,10 +96,73 @@ def _ok(e: Ellipse, max_res: float, min_ratio: float) -> bool:
     return e.residual <= max_res + 0.6 / max(e.b, 1.0) and e.ratio >= min_ratio
 
 
+def _polarity(binary: np.ndarray, pts: np.ndarray, e: Ellipse, ox: float, oy: float) -> bool:
+    """Whether the dark side of the boundary ``pts`` faces the ellipse centre (vote of a few samples
+    1.5 px inwards of the arc)."""
+    h, w = binary.shape
+    idx = np.linspace(0, len(pts) - 1, 7).astype(int)
+    p = pts[idx]
+    d = np.array([e.cx, e.cy]) - p
+    nrm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
+    q = p + 1.5 * d / nrm[:, None]
+    u = np.clip(np.round(q[:, 0] - ox).astype(int), 0, w - 1)
+    v = np.clip(np.round(q[:, 1] - oy).astype(int), 0, h - 1)
+    return bool((binary[v, u] > 0).sum() * 2 > len(idx))
+
+
+def _corners(pts: np.ndarray, k: int = 3, turn_deg: float = 50.0) -> np.ndarray:
+    """Indices of sharp turns of a closed pixel contour (tangents k points before/after)."""
+    fwd = np.roll(pts, -k, axis=0) - pts
+    bwd = pts - np.roll(pts, k, axis=0)
+    a1 = np.arctan2(bwd[:, 1], bwd[:, 0])
+    a2 = np.arctan2(fwd[:, 1], fwd[:, 0])
+    turn = np.abs((a2 - a1 + np.pi) % (2 * np.pi) - np.pi)
+    sharp = turn > math.radians(turn_deg)
+    if not sharp.any():
+        return np.zeros(0, int)
+    # one index per run of sharp points (its middle)
+    d = np.diff(sharp.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
+    starts = np.flatnonzero(d == 1)
+    ends = np.flatnonzero(d == -1)
+    return ((starts + ends - 1) // 2).astype(int)
+
+
+def _corners_batch(contours: Sequence[np.ndarray], k: int = 3, turn_deg: float = 50.0
+                   ) -> list[np.ndarray]:
+    """``_corners`` of many closed contours at once (one vectorised pass)."""
+    lens = np.array([len(c) for c in contours])
+    starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
+    pts = np.concatenate(contours, axis=0)
+    n_rep = np.repeat(lens, lens)
+    s_rep = np.repeat(starts, lens)
+    local = np.arange(len(pts)) - s_rep
+    fwd = pts[s_rep + (local + k) % n_rep] - pts
+    bwd = pts - pts[s_rep + (local - k) % n_rep]
+    a1 = np.arctan2(bwd[:, 1], bwd[:, 0])
+    a2 = np.arctan2(fwd[:, 1], fwd[:, 0])
+    turn = np.abs((a2 - a1 + np.pi) % (2 * np.pi) - np.pi)
+    sharp = turn > math.radians(turn_deg)
+    prev = np.where(local == 0, False, np.roll(sharp, 1))
+    nxt = np.where(local == n_rep - 1, False, np.roll(sharp, -1))
+    b = np.flatnonzero(sharp & ~prev)
+    e = np.flatnonzero(sharp & ~nxt)
+    mids = (b + e) // 2                          # runs never cross contours (prev/next reset there)
+    owner = np.searchsorted(starts, mids, side="right") - 1
+    loc = mids - starts[owner]
+    counts = np.bincount(owner, minlength=len(contours))
+    return np.split(loc, np.cumsum(counts)[:-1])
+
+
 def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float = 2.0,
                      max_axis: float = 1e9, max_residual: float = 0.06, min_ratio: float = 0.25,
-                     offset: tuple[float, float] = (0.0, 0.0), max_contours: int = 4000) -> list[Ellipse]:
-    """Well-fitting ellipses of every contour (outer boundaries and holes) of a binary image."""
+                     offset: tuple[float, float] = (0.0, 0.0), max_contours: int = 4000,
+                     arcs: bool = True, min_arc_points: int = 14, min_arc_coverage: float = 0.3
+                     ) -> list[Ellipse]:
+    """Well-fitting ellipses of the contours (outer boundaries and holes) of a binary image.
+
+    A closed contour that is not an ellipse is cut into smooth arcs at its sharp corners (a ring cut
+    by an occluder, the notched outer ring joined to its inner edge) and each arc long enough is
+    fitted on its own; an arc's polarity is read from the binary image on its inner side."""
     # two-level hierarchy: top level = outer boundaries of dark regions, second level = their holes
     contours, hier = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     if hier is None:
@@ -108,43 +171,71 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
     out: list[Ellipse] = []
     ox, oy = offset
     min_extent = 2.0 * min_axis
-    max_extent = 2.0 * max_axis * 1.05
     count = 0
+    arc_work: list[np.ndarray] = []
+
+    def accept(e: Ellipse | None) -> bool:
+        if e is None or not _ok(e, max_residual, min_ratio) or not (min_axis <= e.b and e.a <= max_axis):
+            return False
+        out.append(e)
+        return True
+
     for idx, cnt in enumerate(contours):
         n = len(cnt)
         if n < min_points:
             continue
         _, _, w, h = cv2.boundingRect(cnt)
-        if max(w, h) < min_extent or min(w, h) > max_extent:
-            continue
-        # a closed ring boundary has about pi * (w + h) / 2 points; much fewer: not closed-convex-ish
-        if n < 1.2 * (w + h) or n > 4.0 * (w + h) + 20:
+        if max(w, h) < min_extent:
             continue
         count += 1
         if count > max_contours:
             break
-        pts = cnt.reshape(-1, 2).astype(np.float64)
-        pts[:, 0] += ox
-        pts[:, 1] += oy
         dark = bool(parents[idx] < 0)
-        e = _fit(pts, dark)
-        if e is None:
-            continue
-        if _ok(e, max_residual, min_ratio):
-            if min_axis <= e.b and e.a <= max_axis:
-                out.append(e)
-            continue
-        # two concentric boundaries joined by a gap (the notched outer ring): split by radius, refit
-        if n >= 24 and e.residual < 0.3:
-            rho = _norm_radius(pts, e.cx, e.cy, e.a, e.b, e.angle_deg)
-            # the outer part of a "C" region boundary has the region inside, the inner part the outside
-            for sel, pol in ((rho >= 1.0, dark), (rho < 1.0, not dark)):
-                if sel.sum() < 12:
+        closed_like = 1.2 * (w + h) <= n <= 4.0 * (w + h) + 20 and min(w, h) <= 2.1 * max_axis
+        pts = cnt.reshape(-1, 2).astype(np.float64)
+        if closed_like and cv2.contourArea(cnt) >= 0.4 * w * h:
+            pts_o = pts + (ox, oy)
+            e = _fit(pts_o, dark)
+            if e is None:
+                continue
+            if accept(e):
+                continue
+            # two concentric boundaries joined by a gap (the notched outer ring): split by radius
+            if n >= 24 and e.residual < 0.3:
+                rho = _norm_radius(pts_o, e.cx, e.cy, e.a, e.b, e.angle_deg)
+                # the outer part of a "C" region boundary has the region inside, the inner part not
+                got = False
+                for sel, pol in ((rho >= 1.0, dark), (rho < 1.0, not dark)):
+                    if sel.sum() >= 12:
+                        got |= accept(_fit(pts_o[sel], pol))
+                if got:
                     continue
-                e2 = _fit(pts[sel], pol)
-                if e2 is not None and _ok(e2, max_residual, min_ratio) and min_axis <= e2.b \
-                        and e2.a <= max_axis:
-                    out.append(e2)
+        if not arcs or n < min_arc_points + 4 or max(w, h) < 8 or n > 3.0 * (w + h) + 20:
+            continue
+        arc_work.append(pts)
+    if not arc_work:
+        return out
+    for pts, cut in zip(arc_work, _corners_batch(arc_work)):
+        n = len(pts)
+        if len(cut) < 1:
+            continue
+        bounds = list(cut) + [cut[0] + n]
+        for i0, i1 in zip(bounds[:-1], bounds[1:]):
+            if i1 - i0 < min_arc_points:
+                continue
+            seg = np.take(pts, np.arange(i0 + 1, i1), axis=0, mode="wrap") + (ox, oy)
+            e = _fit(seg)
+            if e is None or e.a > max_axis or e.b < min_axis:
+                continue
+            if len(seg) < min_arc_coverage * math.pi * (e.a + e.b):
+                continue
+            span = float(np.max(np.ptp(seg, axis=0)))
+            if e.a > 1.2 * span:                # a flat arc extrapolated to a huge ellipse
+                continue
+            if not _ok(e, max_residual, min_ratio):
+                continue
+            out.append(Ellipse(e.cx, e.cy, e.a, e.b, e.angle_deg, e.residual, e.n_points,
+                               _polarity(binary, seg, e, ox, oy)))
     return out
 
 
@@ -158,9 +249,14 @@ def group_concentric(ellipses: Sequence[Ellipse], *, center_tol_frac: float = 0.
     eccentric ellipses (a near-circle's angle is noise)."""
     order = sorted(ellipses, key=lambda e: -e.a)
     groups: list[list[Ellipse]] = []
+    cell = 32.0
+    grid: dict[tuple[int, int], list[int]] = {}
     for e in order:
         placed = False
-        for g in groups:
+        gx, gy = int(e.cx // cell), int(e.cy // cell)
+        near = [gi for dx in (-1, 0, 1) for dy in (-1, 0, 1) for gi in grid.get((gx + dx, gy + dy), ())]
+        for gi in sorted(near):
+            g = groups[gi]
             anchor = g[0]
             tol = center_tol_px + center_tol_frac * anchor.a
             if (e.cx - anchor.cx) ** 2 + (e.cy - anchor.cy) ** 2 > tol * tol:
@@ -178,6 +274,7 @@ def group_concentric(ellipses: Sequence[Ellipse], *, center_tol_frac: float = 0.
             placed = True
             break
         if not placed:
+            grid.setdefault((gx, gy), []).append(len(groups))
             groups.append([e])
     return groups
 

@@ -342,6 +342,11 @@ class _TimedBuffer:
     def __len__(self) -> int:
         return len(self._t)
 
+    @property
+    def last_time_s(self) -> float:
+        """Time of the newest sample (s); NaN when empty."""
+        return self._t[-1] if self._t else math.nan
+
     def _add(self, t_s: float, value: object) -> None:
         if not math.isfinite(t_s):
             return

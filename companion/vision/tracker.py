@@ -57,7 +57,7 @@ class GimbalTrackerConfig:
     los_rate_tau_s: low-pass time constant of the LOS-rate estimate (s)."""
 
     kp: float = 0.7
-    kd: float = 0.02
+    kd: float = 0.005
     ff_lead_s: float = 0.1
     estimate_kp: float = 0.5
     coast_s: float = 0.5
@@ -111,6 +111,8 @@ class GimbalTracker:
             if dt > 1e-6:
                 raw = ((pitch - self._los_prev[1]) / dt, wrap_pi(yaw - self._los_prev[2]) / dt)
                 a = dt / (dt + self.config.los_rate_tau_s) if self.config.los_rate_tau_s > 0 else 1.0
+                lim = self.config.max_rate_rad_s
+                raw = (max(-lim, min(lim, raw[0])), max(-lim, min(lim, raw[1])))
                 self._los_rate = (self._los_rate[0] + a * (raw[0] - self._los_rate[0]),
                                   self._los_rate[1] + a * (raw[1] - self._los_rate[1]))
             elif dt >= 0.0:

@@ -1,0 +1,162 @@
+"""The companion's vision layer as one step: frame -> detections -> marker fix -> gimbal command.
+
+Pure (no clock, no sockets): ``VisionPipeline.process`` takes the frame, its exposure time and the
+state histories, and returns what it found; the guidance loop feeds the fix to the fusion filter,
+sends the gimbal command and a LANDING_TARGET. The marker counts as *verified* once the CNN has
+accepted it in ``confirm_frames`` consecutive processed frames (the paper's SEARCHING -> LANDING
+trigger).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.frames import Vec3
+from companion.vision.detector import Detection, DetectorConfig, MarkerDetector
+from companion.vision.detector import TrackPrior as DetectorPrior
+from companion.vision.geometry import (
+    CameraIntrinsics,
+    GeometryConfig,
+    GeometryError,
+    GimbalAttitude,
+    GimbalHistory,
+    PlatformFixEnu,
+    PoseHistory,
+    fix_from_detection,
+    platform_position_enu,
+)
+from companion.vision.tracker import GimbalCommand, GimbalTracker, GimbalTrackerConfig, predict_track_prior
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    """intrinsics: the camera (must match the real one); confirm_frames: consecutive verified frames
+    before the marker counts as verified; max_height_for_radar_m: above this the radar's distance is not
+    trusted as height above the roof (m); radar_gate_m: the radar must agree with the estimate's roof
+    height within this (m) to be used (it may be seeing the ground beside the platform)."""
+
+    intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics.from_hfov)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    geometry: GeometryConfig = field(default_factory=lambda: GeometryConfig(axes_are_full_lengths=False))
+    tracker: GimbalTrackerConfig = field(default_factory=GimbalTrackerConfig)
+    confirm_frames: int = 3
+    max_height_for_radar_m: float = 30.0
+    radar_gate_m: float = 0.5
+
+
+@dataclass
+class VisionStats:
+    frames: int = 0
+    detections_far: int = 0
+    detections_near: int = 0
+    marker_fixes: int = 0
+    geometry_rejected: int = 0
+    first_marker_detection_range_m: float = math.nan
+    marker_last_seen_s: float = math.nan
+    marker_lost_s: float = 0.0           # time spent in LANDING without the marker (accumulated by guidance)
+
+
+@dataclass(frozen=True, slots=True)
+class VisionResult:
+    detections: tuple[Detection, ...]
+    marker: Detection | None
+    fix: PlatformFixEnu | None
+    range_m: float
+    verified: bool
+
+
+class VisionPipeline:
+    def __init__(self, config: VisionConfig | None = None, detector: MarkerDetector | None = None) -> None:
+        self.config = config or VisionConfig()
+        self.detector = detector or MarkerDetector(self.config.detector)
+        self.tracker = GimbalTracker(self.config.intrinsics, self.config.tracker)
+        self.poses = PoseHistory()
+        self.gimbal = GimbalHistory()
+        self.stats = VisionStats()
+        self._last: tuple[float, Detection, GimbalAttitude] | None = None
+        self._streak = 0
+        self.verified = False
+
+    # ------------------------------------------------------------------ state inputs
+    def add_pose(self, t_s: float, position_ned_m: Vec3,
+                 attitude_q: tuple[float, float, float, float]) -> None:
+        self.poses.add(t_s, position_ned_m, attitude_q)
+
+    def add_gimbal(self, t_s: float, pitch_rad: float, yaw_rad: float) -> None:
+        if math.isfinite(pitch_rad) and math.isfinite(yaw_rad):
+            self.gimbal.add(t_s, GimbalAttitude(pitch_rad, yaw_rad))
+
+    # ------------------------------------------------------------------ per frame
+    def _prior(self, exposure_s: float, g_now: GimbalAttitude) -> DetectorPrior | None:
+        if self._last is None:
+            return None
+        t_det, det, g_det = self._last
+        tp = predict_track_prior(exposure_s, t_det, det, g_det, g_now, self.config.intrinsics,
+                                 config=None)
+        if tp is None or not tp.in_view:
+            return None
+        semi = 0.5 * tp.major_axis_px
+        return DetectorPrior(tp.center_px, (semi, semi), tp.search_radius_px)
+
+    def process(self, image: np.ndarray | None, exposure_s: float, *, height_above_roof_m: float | None,
+                radar_distance_m: float | None = None) -> VisionResult:
+        """One frame exposed at ``exposure_s``. ``height_above_roof_m``: the vehicle reference point's
+        height above the roof from the estimates (None: unknown); the radar distance replaces it when the
+        two agree (the radar is precise but may be looking at the ground beside the platform)."""
+        self.stats.frames += 1
+        try:
+            g = self.gimbal.at(exposure_s)
+            pose = self.poses.at(exposure_s)
+        except GeometryError:
+            return VisionResult((), None, None, math.nan, self.verified)
+        dets = tuple(self.detector.detect(image, self._prior(exposure_s, g)))
+        near = [d for d in dets if d.stage == "near" and d.verified]
+        self.stats.detections_far += sum(1 for d in dets if d.stage == "far")
+        self.stats.detections_near += len(near)
+        marker = near[0] if near else None
+        fix = None
+        rng = math.nan
+        if marker is not None:
+            h = height_above_roof_m
+            c = self.config
+            if (radar_distance_m is not None and math.isfinite(radar_distance_m) and h is not None
+                    and radar_distance_m < c.max_height_for_radar_m
+                    and abs(radar_distance_m - h) < c.radar_gate_m):
+                h = radar_distance_m
+            try:
+                rel = fix_from_detection(exposure_s, marker, g, pose.attitude_q, c.intrinsics,
+                                         height_above_roof_m=h, config=c.geometry)
+                fix = platform_position_enu(rel, pose.position_ned_m)
+                rng = rel.range_m
+                self.stats.marker_fixes += 1
+                if not math.isfinite(self.stats.first_marker_detection_range_m):
+                    self.stats.first_marker_detection_range_m = rel.range_m
+            except GeometryError:
+                self.stats.geometry_rejected += 1
+            self._last = (exposure_s, marker, g)
+            self.stats.marker_last_seen_s = exposure_s
+            self._streak += 1
+            if self._streak >= self.config.confirm_frames:
+                self.verified = True
+        else:
+            self._streak = 0
+        return VisionResult(dets, marker, fix, rng, self.verified)
+
+    def gimbal_command(self, t_s: float, result: VisionResult | None,
+                       target_direction_ned: Vec3 | None) -> GimbalCommand | None:
+        """Where the gimbal should point now (earth frame); None until the gimbal has reported."""
+        if not len(self.gimbal):
+            return None
+        try:
+            g = self.gimbal.at(t_s)
+        except GeometryError:
+            g = self.gimbal.at(self.gimbal.last_time_s)
+        det = result.marker if result is not None else None
+        return self.tracker.update(t_s, det, g.pitch_rad, g.yaw_rad, target_direction_ned)
+
+    def reset_verification(self) -> None:
+        self.verified = False
+        self._streak = 0

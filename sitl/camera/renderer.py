@@ -1,0 +1,836 @@
+"""Pure OpenCV renderer of the gimbaled camera's view, from TRUE poses, plus a synthetic-data generator.
+
+``render(t_s, pose, intrinsics, scene, rng_seed)`` draws, in painter's order:
+
+1. ground plane NED z = 0: a procedural, periodic texture (grass, asphalt roads with lane markings;
+   ``GROUND_RES_M`` per texel, ``GROUND_TILE_PX`` texels per tile, mip-mapped) warped with one
+   homography (``cv2.warpPerspective``, ``BORDER_WRAP`` tiles it); texture rows = north, columns = east;
+   an east-west road runs along north = ``ROAD_EW_NORTH_M``, a north-south one along east = 0;
+2. sky for rays less than ``HORIZON_MARGIN_RAD`` below the horizon;
+3. decoys on the ground (discs, rings with wrong ratios, wheels, manholes) and the platform's shadow;
+4. the ground vehicle: a box ``body_length_m`` x ``body_width_m`` whose top is the roof at the
+   platform's roof height, Lambert-shaded faces (back faces culled; the convex box needs no z-buffer),
+   wheels on the sides;
+5. the landing marker (``draw_marker`` texture, mip-mapped) on the roof by homography, centre = roof
+   centre, marker +x = platform heading, marker +y = the platform's left (the board as drawn is seen
+   from above with its +column edge forward);
+6. image-space occluder polygons; 7. motion blur (linear kernel along the image-plane motion of the
+   image centre during the exposure, from the camera's angular rate and velocity); 8. lighting (global
+   gain, a soft shadow band); 9. sensor noise (gaussian, per channel).
+
+Every polygon is clipped in camera coordinates against the near plane and a widened frustum before
+projection (Sutherland-Hodgman), so geometry crossing the camera plane is cut, never mirrored; plane
+textures are masked by their clipped outline for the same reason. All randomness comes from
+``rng_seed`` (and the seeds stored in the scene); textures and noise banks are memoised.
+
+Ground truth for detector training: ``random_view`` / ``random_decoy_view``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from companion.frames import Vec3
+from companion.vision.marker import MarkerSpec, draw_marker, load_marker
+from sitl.camera.model import CameraIntrinsics, CameraPose, look_at_rotation, project_with_depth
+from sitl.types import PlatformState
+
+GROUND_RES_M = 0.05              # metres per ground texel (mip level 0)
+GROUND_TILE_PX = 1024            # texels per tile side (51.2 m)
+ROAD_EW_NORTH_M = 7.0            # the east-west road's centre line (paper scenario A drives along it)
+ROAD_HALF_WIDTH_M = 3.5
+HORIZON_MARGIN_RAD = math.radians(0.5)
+NEAR_M = 0.03                    # near clipping plane (m)
+FRUSTUM_MARGIN = 2.0             # clip frustum = this many times the half field of view (tan)
+SKY_BGR = (235, 205, 170)
+SUN_DIR_NED = (-0.40, -0.40, -0.82)   # towards the sun (unit-ish): from the north-west, high
+MARKER_PPM_LEVELS = (25.0, 50.0, 100.0, 200.0, 400.0, 800.0, 1600.0)
+
+
+class RenderError(ValueError):
+    """Inconsistent scene or render request."""
+
+
+# -- scene value objects ---------------------------------------------------------------------------
+
+DECOY_KINDS = ("disc", "ring", "rings", "wheel", "manhole")
+
+
+@dataclass(frozen=True, slots=True)
+class Decoy:
+    """An elliptical thing on the ground that is not the marker.
+
+    ``centre_ned_m``: centre (z = 0 for the ground); ``radius_m``: outer radius along its major axis;
+    ``aspect``: minor/major ratio of its ground shape (1 = circle); ``angle_rad``: major axis from north
+    towards east; ``layers``: (radius fraction, gray level 0..255) drawn outermost first; build with
+    ``make_decoy``.
+    """
+
+    kind: str
+    centre_ned_m: Vec3
+    radius_m: float
+    layers: tuple[tuple[float, int], ...]
+    aspect: float = 1.0
+    angle_rad: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class ShadowBand:
+    """Image-space soft shadow: pixels within ``half_width_px`` of the line through the image centre
+    shifted by ``offset_px`` along its normal at ``angle_rad`` (from +u towards +v) are multiplied by
+    ``darkness`` (0..1), with a ``softness_px`` linear ramp at both edges."""
+
+    angle_rad: float
+    offset_px: float
+    half_width_px: float
+    darkness: float = 0.55
+    softness_px: float = 6.0
+
+
+@dataclass(frozen=True, slots=True)
+class Occluder:
+    """Image-space occluding polygon (pixels, (u, v) vertices) of a uniform BGR colour."""
+
+    vertices_px: tuple[tuple[float, float], ...]
+    color_bgr: tuple[int, int, int] = (40, 60, 50)
+
+
+@dataclass(frozen=True, slots=True)
+class SceneState:
+    """Everything the renderer draws besides the camera.
+
+    ``platform``: the roof centre (NED, z = -roof height) and heading, or None for no vehicle;
+    ``marker``: the marker on the roof, or None (vehicle without marker);
+    ``gain``: global brightness multiplier; ``noise_sigma``: gray levels (1-sigma), 0 = none;
+    ``motion_blur``: apply the camera-motion blur.
+    """
+
+    platform: PlatformState | None = None
+    marker: MarkerSpec | None = None
+    body_length_m: float = 4.5
+    body_width_m: float = 2.0
+    body_clearance_m: float = 0.30
+    body_color_bgr: tuple[int, int, int] = (70, 58, 52)
+    decoys: tuple[Decoy, ...] = ()
+    occluders: tuple[Occluder, ...] = ()
+    shadow: ShadowBand | None = None
+    gain: float = 1.0
+    noise_sigma: float = 2.0
+    motion_blur: bool = True
+    ground_seed: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class RenderedFrame:
+    """One camera frame. ``exposure_mid_s``: the time the pose refers to (mid-exposure, s);
+    ``marker_centre_px``: projection of the true roof centre (None if behind the camera or no
+    marker; may lie outside the image); ``blur_px``: motion-blur vector (du, dv) over the exposure."""
+
+    image_bgr: np.ndarray
+    frame_id: int
+    exposure_mid_s: float
+    exposure_s: float
+    pose: CameraPose
+    intrinsics: CameraIntrinsics
+    marker_centre_px: tuple[float, float] | None
+    blur_px: tuple[float, float]
+    ground_mip_level: int
+
+
+@dataclass(frozen=True, slots=True)
+class EllipsePx:
+    """An ellipse in the image: centre (u, v) px, semi-axes (major >= minor) px, major-axis angle in
+    degrees from +u towards +v, in [0, 180)."""
+
+    centre_px: tuple[float, float]
+    semi_major_px: float
+    semi_minor_px: float
+    angle_deg: float
+
+
+@dataclass(frozen=True, slots=True)
+class ViewTruth:
+    """Ground truth of a synthetic view.
+
+    ``marker_present``: a marker is in the scene; ``marker_visible``: its outer ring is at least half
+    visible (inside the image and not occluded) with a semi-minor axis >= 3 px; ``visible_fraction``:
+    visible part of the outer disc area; ``marker_centre_px``: projected true centre (differs from the
+    ellipse centre under perspective); ``outer_ellipse``: the projected outer ring edge; ``marker_x_angle_deg``:
+    direction of marker +x (platform forward) in the image, from +u towards +v; ``decoys``: projected
+    outlines of the decoys whose centres are in front of the camera; ``range_m``: camera to marker
+    centre (or to the looked-at decoy); ``off_nadir_deg``: angle between the line of sight and the vertical.
+    """
+
+    marker_present: bool
+    marker_visible: bool
+    visible_fraction: float
+    marker_centre_px: tuple[float, float] | None
+    outer_ellipse: EllipsePx | None
+    marker_x_angle_deg: float | None
+    decoys: tuple[EllipsePx, ...]
+    range_m: float
+    off_nadir_deg: float
+    blur_px: tuple[float, float]
+    pose: CameraPose
+    intrinsics: CameraIntrinsics
+
+
+def make_decoy(kind: str, centre_ned_m: Vec3, radius_m: float, rng: np.random.Generator | None = None,
+               aspect: float = 1.0, angle_rad: float = 0.0) -> Decoy:
+    """A decoy of ``kind`` (see ``DECOY_KINDS``) with plausible layers; ``rng`` varies colours/ratios."""
+    g = rng if rng is not None else np.random.default_rng(0)
+    if kind == "disc":
+        layers: tuple[tuple[float, int], ...] = ((1.0, int(g.integers(10, 90))),)
+    elif kind == "ring":
+        dark = int(g.integers(5, 60))
+        layers = ((1.0, dark), (float(g.uniform(0.35, 0.9)), int(g.integers(160, 250))))
+    elif kind == "rings":
+        # concentric rings with ratios that are NOT the marker's: evenly spaced or random
+        n = int(g.integers(2, 5))
+        ratios = np.sort(g.uniform(0.15, 0.95, n))[::-1]
+        dark, light = int(g.integers(5, 60)), int(g.integers(170, 250))
+        ls = [(1.0, dark)]
+        for i, r in enumerate(ratios):
+            ls.append((float(r), light if i % 2 == 0 else dark))
+        layers = tuple(ls)
+    elif kind == "wheel":
+        layers = ((1.0, int(g.integers(15, 35))), (float(g.uniform(0.5, 0.65)), int(g.integers(110, 170))),
+                  (float(g.uniform(0.12, 0.25)), int(g.integers(40, 80))))
+    elif kind == "manhole":
+        base = int(g.integers(60, 110))
+        layers = ((1.0, base - 30), (0.93, base), (float(g.uniform(0.3, 0.6)), base - 15))
+    else:
+        raise RenderError(f"unknown decoy kind {kind!r}; expected one of {DECOY_KINDS}")
+    return Decoy(kind, tuple(float(x) for x in centre_ned_m), float(radius_m), layers,  # type: ignore[arg-type]
+                 float(aspect), float(angle_rad))
+
+
+def scatter_decoys(seed: int, centre_ned_m: Vec3, radius_m: float, count: int,
+                   size_range_m: tuple[float, float] = (0.2, 0.9)) -> tuple[Decoy, ...]:
+    """``count`` random decoys on the ground (z = 0) within ``radius_m`` of ``centre_ned_m`` (seeded)."""
+    g = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        r = radius_m * math.sqrt(float(g.uniform()))
+        a = float(g.uniform(0.0, 2.0 * math.pi))
+        c = (centre_ned_m[0] + r * math.cos(a), centre_ned_m[1] + r * math.sin(a), 0.0)
+        kind = DECOY_KINDS[int(g.integers(0, len(DECOY_KINDS)))]
+        aspect = 1.0 if g.uniform() < 0.7 else float(g.uniform(0.5, 0.95))
+        out.append(make_decoy(kind, c, float(g.uniform(*size_range_m)), g, aspect,
+                              float(g.uniform(0.0, math.pi))))
+    return tuple(out)
+
+
+# -- memoised textures -----------------------------------------------------------------------------
+
+def _fbm(rng: np.random.Generator, n: int, beta: float) -> np.ndarray:
+    """Periodic fractal noise (n x n, zero mean, unit std) by spectral synthesis."""
+    f = np.fft.fftfreq(n)
+    k = np.sqrt(f[:, None] ** 2 + f[None, :] ** 2)
+    k[0, 0] = 1.0
+    spec = np.fft.fft2(rng.standard_normal((n, n))) / k ** beta
+    spec[0, 0] = 0.0
+    out = np.real(np.fft.ifft2(spec))
+    return ((out - out.mean()) / (out.std() + 1e-12)).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=4)
+def ground_texture(seed: int) -> tuple[np.ndarray, ...]:
+    """Mip pyramid of the periodic ground tile (level 0: GROUND_TILE_PX square, BGR uint8)."""
+    n = GROUND_TILE_PX
+    g = np.random.default_rng(seed + 7_919)
+    low, mid, fine = _fbm(g, n, 1.6), _fbm(g, n, 1.0), g.standard_normal((n, n)).astype(np.float32)
+    tex = np.empty((n, n, 3), np.float32)
+    for ch, (base, a_low, a_mid, a_fine) in enumerate(((50, 10, 9, 6), (112, 18, 16, 8), (82, 12, 10, 6))):
+        tex[:, :, ch] = base + a_low * low + a_mid * mid + a_fine * fine
+    dirt = np.clip((low - 1.0) * 1.5, 0.0, 1.0)[:, :, None]
+    tex = tex * (1.0 - dirt) + dirt * np.array([70.0, 98.0, 118.0], np.float32) + dirt * 8 * mid[:, :, None]
+    idx = np.arange(n)
+    half = ROAD_HALF_WIDTH_M / GROUND_RES_M
+    ew_row = (ROAD_EW_NORTH_M / GROUND_RES_M) % n
+
+    def wrapped_dist(i: np.ndarray, c: float) -> np.ndarray:
+        return np.abs((i - c + n / 2) % n - n / 2)
+
+    d_ns = wrapped_dist(idx, 0.0)[None, :] * np.ones((n, 1))       # distance from the N-S road (cols)
+    d_ew = wrapped_dist(idx, ew_row)[:, None] * np.ones((1, n))    # from the E-W road (rows)
+    road = (d_ns < half) | (d_ew < half)
+    asphalt = 88.0 + 7.0 * fine + 6.0 * mid
+    for ch, tint in enumerate((4.0, 0.0, -3.0)):
+        tex[:, :, ch] = np.where(road, asphalt + tint, tex[:, :, ch])
+    line_w = 0.15 / GROUND_RES_M
+    edge = half - 0.4 / GROUND_RES_M
+    crossing = (d_ns < half) & (d_ew < half)
+    paint = np.zeros((n, n), bool)
+    for d, along in ((d_ns, idx[:, None] * np.ones((1, n))), (d_ew, idx[None, :] * np.ones((n, 1)))):
+        paint |= (np.abs(d - edge) < line_w / 2 + 0.5) | ((d < line_w / 2 + 0.5) & ((along % 128) < 64))
+    paint &= road & ~crossing
+    tex[paint] = 205.0 + 10.0 * fine[paint, None]
+    lvl0 = np.clip(tex, 0, 255).astype(np.uint8)
+    levels = [lvl0]
+    while levels[-1].shape[0] > 64:
+        levels.append(cv2.pyrDown(levels[-1], borderType=cv2.BORDER_WRAP)
+                      if _pyr_wrap_ok() else cv2.pyrDown(levels[-1]))
+    return tuple(levels)
+
+
+@functools.lru_cache(maxsize=1)
+def _pyr_wrap_ok() -> bool:
+    try:
+        cv2.pyrDown(np.zeros((8, 8), np.uint8), borderType=cv2.BORDER_WRAP)
+        return True
+    except cv2.error:
+        return False
+
+
+@functools.lru_cache(maxsize=32)
+def marker_texture(spec: MarkerSpec, px_per_m: float) -> np.ndarray:
+    """The marker board (BGR uint8) at ``px_per_m``."""
+    return cv2.cvtColor(draw_marker(spec, px_per_m), cv2.COLOR_GRAY2BGR)
+
+
+@functools.lru_cache(maxsize=8)
+def _noise_bank(h: int, w: int, sigma_q: int) -> np.ndarray:
+    """Gaussian noise (h + 64, w + 64, 3) int16 of 1-sigma ``sigma_q`` gray levels, fixed seed."""
+    g = np.random.default_rng(1_000_003 + sigma_q)
+    return np.round(g.standard_normal((h + 64, w + 64, 3)) * sigma_q).astype(np.int16)
+
+
+# -- geometry helpers ------------------------------------------------------------------------------
+
+def _frustum_planes(intr: CameraIntrinsics) -> np.ndarray:
+    tx = FRUSTUM_MARGIN * (intr.width_px / 2.0) / intr.fx_px
+    ty = FRUSTUM_MARGIN * (intr.height_px / 2.0) / intr.fy_px
+    # rows (a, b, c, d): inside when a x + b y + c z + d >= 0 (camera coordinates)
+    return np.array([[0.0, 0.0, 1.0, -NEAR_M], [-1.0, 0.0, tx, 0.0], [1.0, 0.0, tx, 0.0],
+                     [0.0, -1.0, ty, 0.0], [0.0, 1.0, ty, 0.0]])
+
+
+def clip_polygon_camera(pc: np.ndarray, planes: np.ndarray) -> np.ndarray:
+    """Sutherland-Hodgman clip of a convex-or-not planar polygon ((N, 3) camera coordinates) against
+    half-spaces ``planes`` (M, 4); returns the (K, 3) clipped polygon (K may be 0)."""
+    d = pc @ planes[:, :3].T + planes[:, 3]
+    if np.all(d >= 0.0):
+        return pc
+    if np.any(np.all(d < 0.0, axis=0)):
+        return pc[:0]
+    poly = pc
+    for pl in planes:
+        if poly.shape[0] == 0:
+            break
+        dist = poly @ pl[:3] + pl[3]
+        if np.all(dist >= 0.0):
+            continue
+        out = []
+        n = poly.shape[0]
+        for i in range(n):
+            a, b = poly[i], poly[(i + 1) % n]
+            da, db = dist[i], dist[(i + 1) % n]
+            if da >= 0.0:
+                out.append(a)
+            if (da >= 0.0) != (db >= 0.0):
+                out.append(a + (b - a) * (da / (da - db)))
+        poly = np.array(out) if out else poly[:0]
+    return poly
+
+
+class _Projector:
+    """Per-frame camera constants: world -> camera -> pixels, clipping and polygon filling."""
+
+    def __init__(self, pose: CameraPose, intr: CameraIntrinsics) -> None:
+        self.intr = intr
+        self.R = pose.R
+        self.c = np.asarray(pose.position_ned_m, float)
+        self.K = intr.K
+        self.planes = _frustum_planes(intr)
+
+    def to_cam(self, p_ned: np.ndarray) -> np.ndarray:
+        return (np.asarray(p_ned, float).reshape(-1, 3) - self.c) @ self.R
+
+    def to_px(self, pc: np.ndarray) -> np.ndarray:
+        z = pc[:, 2]
+        return np.stack([self.intr.fx_px * pc[:, 0] / z + self.intr.cx_px,
+                         self.intr.fy_px * pc[:, 1] / z + self.intr.cy_px], axis=1)
+
+    def clipped_px(self, p_ned: np.ndarray) -> np.ndarray:
+        """World polygon -> clipped, projected (K, 2) pixel polygon (K = 0: invisible)."""
+        pc = clip_polygon_camera(self.to_cam(p_ned), self.planes)
+        return self.to_px(pc) if pc.shape[0] >= 3 else np.zeros((0, 2))
+
+    def plane_homography(self, a: np.ndarray) -> np.ndarray:
+        """Image-from-texture homography for texture coords (s, t, 1) -> NED point a @ (s, t, 1)."""
+        rt = self.R.T
+        m = rt @ a
+        m[:, 2] -= rt @ self.c
+        return self.K @ m
+
+
+def _fill(img: np.ndarray, px: np.ndarray, color: tuple[int, ...] | int) -> None:
+    if px.shape[0] < 3:
+        return
+    pts = np.round(px * 16.0).astype(np.int32).reshape(-1, 1, 2)
+    cv2.fillPoly(img, [pts], color, cv2.LINE_AA, 4)
+
+
+def _clip_rect_halfplane(w: int, h: int, a: float, b: float, c: float) -> np.ndarray:
+    """Image rectangle (with a 1 px margin) clipped to a u + b v + c >= 0; (K, 2) polygon."""
+    poly = [(-1.0, -1.0), (w, -1.0), (w, h), (-1.0, h)]
+    out = []
+    for i in range(4):
+        p, q = poly[i], poly[(i + 1) % 4]
+        dp, dq = a * p[0] + b * p[1] + c, a * q[0] + b * q[1] + c
+        if dp >= 0:
+            out.append(p)
+        if (dp >= 0) != (dq >= 0):
+            s = dp / (dp - dq)
+            out.append((p[0] + s * (q[0] - p[0]), p[1] + s * (q[1] - p[1])))
+    return np.array(out, float).reshape(-1, 2)
+
+
+def _shade(normal_ned: np.ndarray, color: tuple[int, int, int]) -> tuple[int, int, int]:
+    s = np.asarray(SUN_DIR_NED, float)
+    s /= np.linalg.norm(s)
+    k = 0.45 + 0.55 * max(0.0, float(normal_ned @ s))
+    return (int(color[0] * k), int(color[1] * k), int(color[2] * k))
+
+
+def _platform_axes(heading_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """(forward, right) unit vectors (NED) of the platform."""
+    ch, sh = math.cos(heading_rad), math.sin(heading_rad)
+    return np.array([ch, sh, 0.0]), np.array([-sh, ch, 0.0])
+
+
+# -- rendering passes ------------------------------------------------------------------------------
+
+def _render_ground(img: np.ndarray, pr: _Projector, seed: int) -> int:
+    intr = pr.intr
+    w, h = intr.width_px, intr.height_px
+    r2 = pr.R[2]
+    # ray z-component (NED down) of pixel (u, v): a u + b v + c, with the camera-frame ray (x, y, 1)
+    a, b = r2[0] / intr.fx_px, r2[1] / intr.fy_px
+    c = r2[2] - a * intr.cx_px - b * intr.cy_px
+    eps = math.sin(HORIZON_MARGIN_RAD)
+    if pr.c[2] >= -1e-3:     # at or below the ground plane: nothing but a dark view
+        img[:] = 30
+        return -1
+    ground = _clip_rect_halfplane(w, h, a, b, c - eps)
+    if ground.shape[0] < 3:
+        img[:] = SKY_BGR
+        return -1
+    levels = ground_texture(seed)
+    tile_m = GROUND_TILE_PX * GROUND_RES_M
+    n0 = math.floor(pr.c[0] / tile_m) * tile_m
+    e0 = math.floor(pr.c[1] / tile_m) * tile_m
+    # texel footprint at a representative ground pixel (centroid of the visible ground) -> mip level
+    uc, vc = ground.mean(axis=0)
+    ray = pr.R @ np.array([(uc - intr.cx_px) / intr.fx_px, (vc - intr.cy_px) / intr.fy_px, 1.0])
+    dist = -pr.c[2] / max(ray[2], eps) * np.linalg.norm(ray)
+    cos_inc = max(ray[2] / np.linalg.norm(ray), 0.05)
+    gsd_m = dist / (intr.fx_px * math.sqrt(cos_inc))
+    level = int(min(len(levels) - 1, max(0, math.floor(math.log2(max(gsd_m / GROUND_RES_M, 1.0)) + 0.25))))
+    res = GROUND_RES_M * (1 << level)
+    a_tex = np.array([[0.0, res, n0], [res, 0.0, e0], [0.0, 0.0, 0.0]])  # (col, row, 1) -> NED
+    hom = pr.plane_homography(a_tex)
+    cv2.warpPerspective(levels[level], hom, (w, h), dst=img, flags=cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_WRAP)
+    sky = _clip_rect_halfplane(w, h, -a, -b, -(c - eps))
+    _fill(img, sky, SKY_BGR)
+    return level
+
+
+def _ellipse_ring(centre: np.ndarray, ax1: np.ndarray, ax2: np.ndarray, n: int) -> np.ndarray:
+    th = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    return centre + np.cos(th)[:, None] * ax1 + np.sin(th)[:, None] * ax2
+
+
+def _n_segments(pr: _Projector, centre: np.ndarray, radius: float) -> int:
+    depth = max(float(pr.to_cam(centre)[0, 2]), NEAR_M)
+    r_px = pr.intr.fx_px * radius / depth
+    return int(min(96, max(12, 2.0 * math.sqrt(r_px) * 3.0)))
+
+
+def _render_decoys(img: np.ndarray, pr: _Projector, decoys: tuple[Decoy, ...]) -> None:
+    for d in decoys:
+        c = np.asarray(d.centre_ned_m, float)
+        pc = pr.to_cam(c)[0]
+        if pc[2] < -d.radius_m:      # entirely behind the camera
+            continue
+        ca, sa = math.cos(d.angle_rad), math.sin(d.angle_rad)
+        ax1 = np.array([ca, sa, 0.0]) * d.radius_m
+        ax2 = np.array([-sa, ca, 0.0]) * d.radius_m * d.aspect
+        n = _n_segments(pr, c, d.radius_m)
+        for frac, gray in d.layers:
+            _fill(img, pr.clipped_px(_ellipse_ring(c, ax1 * frac, ax2 * frac, n)), (gray, gray, gray))
+
+
+def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState) -> bool:
+    """Draw the box, its ground shadow and wheels; True when the roof faces the camera."""
+    ps = scene.platform
+    assert ps is not None
+    fwd, right = _platform_axes(ps.heading_rad)
+    down = np.array([0.0, 0.0, 1.0])
+    centre = np.asarray(ps.position_ned_m, float)
+    roof_z = centre[2]
+    hl, hw = scene.body_length_m / 2.0, scene.body_width_m / 2.0
+    base = np.array([centre[0], centre[1], 0.0])
+    # soft ground shadow
+    sh = [base + sx * (hl + 0.3) * fwd + sy * (hw + 0.3) * right for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+    _fill(img, pr.clipped_px(np.array(sh)), (28, 34, 30))
+    z_top, z_bot = roof_z, -scene.body_clearance_m
+    if z_top >= z_bot:
+        raise RenderError(f"roof height {-roof_z} m is below the body clearance {scene.body_clearance_m} m")
+
+    def corner(sx: float, sy: float, z: float) -> np.ndarray:
+        return base + sx * hl * fwd + sy * hw * right + z * down
+
+    faces = {
+        "top": ([corner(1, -1, z_top), corner(1, 1, z_top), corner(-1, 1, z_top), corner(-1, -1, z_top)], -down),
+        "front": ([corner(1, -1, z_top), corner(1, 1, z_top), corner(1, 1, z_bot), corner(1, -1, z_bot)], fwd),
+        "back": ([corner(-1, -1, z_top), corner(-1, 1, z_top), corner(-1, 1, z_bot), corner(-1, -1, z_bot)], -fwd),
+        "right": ([corner(1, 1, z_top), corner(-1, 1, z_top), corner(-1, 1, z_bot), corner(1, 1, z_bot)], right),
+        "left": ([corner(1, -1, z_top), corner(-1, -1, z_top), corner(-1, -1, z_bot), corner(1, -1, z_bot)], -right),
+    }
+    roof_visible = False
+    for name, (pts, normal) in faces.items():
+        pts_a = np.array(pts)
+        if (pts_a.mean(axis=0) - pr.c) @ normal >= 0.0:
+            continue
+        col = scene.body_color_bgr if name != "top" else tuple(min(255, int(x * 1.15)) for x in scene.body_color_bgr)
+        _fill(img, pr.clipped_px(pts_a), _shade(normal, col))  # type: ignore[arg-type]
+        roof_visible |= name == "top"
+    # wheels (vertical discs just outside the body sides) on the sides facing the camera, drawn over
+    # the side face: tyre + hub, elliptical in the image, not the marker
+    wheel_r = min(0.38, scene.body_clearance_m + 0.1)
+    for side in (1.0, -1.0):
+        normal = side * right
+        for ax in (hl - 0.9, -(hl - 0.9)):
+            wc = base + ax * fwd + side * (hw + 0.02) * right + (-wheel_r) * down
+            if (wc - pr.c) @ normal >= 0.0:
+                continue
+            _fill(img, pr.clipped_px(_ellipse_ring(wc, fwd * wheel_r, down * wheel_r, 20)), (22, 22, 24))
+            hub = _ellipse_ring(wc + side * 0.01 * right, fwd * wheel_r * 0.45, down * wheel_r * 0.45, 12)
+            _fill(img, pr.clipped_px(hub), (120, 120, 125))
+    return roof_visible
+
+
+def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: MarkerSpec) -> None:
+    fwd, right = _platform_axes(ps.heading_rad)
+    left = -right
+    centre = np.asarray(ps.position_ned_m, float)
+    hb = spec.board_size_m / 2.0
+    quad = np.array([centre + sx * hb * fwd + sy * hb * left for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
+    poly = pr.clipped_px(quad)
+    if poly.shape[0] < 3:
+        return
+    w, h = pr.intr.width_px, pr.intr.height_px
+    x0, y0 = max(0, int(math.floor(poly[:, 0].min())) - 1), max(0, int(math.floor(poly[:, 1].min())) - 1)
+    x1, y1 = min(w, int(math.ceil(poly[:, 0].max())) + 2), min(h, int(math.ceil(poly[:, 1].max())) + 2)
+    if x1 <= x0 or y1 <= y0:
+        return
+    # texture resolution: about one texel per pixel at the nearest visible part of the board
+    depth = max(NEAR_M, float(clip_polygon_camera(pr.to_cam(quad), pr.planes)[:, 2].min()))
+    img_ppm = pr.intr.fx_px / depth
+    ppm = next((p for p in MARKER_PPM_LEVELS if p >= img_ppm), MARKER_PPM_LEVELS[-1])
+    tex = marker_texture(spec, ppm)
+    n = tex.shape[0]
+    c0 = (n - 1) / 2.0
+    s = spec.board_size_m / n     # metres per texel (draw_marker rounds the size)
+    # texel (col, row): marker x = (col - c0) s (forward), marker y = (c0 - row) s (left)
+    a_tex = np.stack([fwd * s, -left * s, centre - c0 * s * fwd + c0 * s * left], axis=1)
+    hom = pr.plane_homography(a_tex)
+    shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+    roi_w, roi_h = x1 - x0, y1 - y0
+    warped = cv2.warpPerspective(tex, shift @ hom, (roi_w, roi_h), flags=cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_REPLICATE)
+    mask = np.zeros((roi_h, roi_w), np.uint8)
+    _fill(mask, poly - np.array([x0, y0]), 255)
+    roi = img[y0:y1, x0:x1]
+    alpha = mask.astype(np.float32)[:, :, None] * (1.0 / 255.0)
+    roi[:] = (warped * alpha + roi * (1.0 - alpha) + 0.5).astype(np.uint8)
+
+
+def _motion_blur_vector(pose: CameraPose, intr: CameraIntrinsics) -> tuple[float, float]:
+    """Image-plane displacement (du, dv) px of the image centre during the exposure."""
+    wx, wy, _ = pose.angular_velocity_cam_rad_s
+    du, dv = -intr.fx_px * wy, intr.fy_px * wx
+    axis = pose.R[:, 2]
+    if axis[2] > 1e-3 and pose.position_ned_m[2] < 0.0:
+        depth = max(0.5, -pose.position_ned_m[2] / axis[2])
+        vc = pose.R.T @ np.asarray(pose.velocity_ned_m_s, float)
+        du -= intr.fx_px * vc[0] / depth
+        dv -= intr.fy_px * vc[1] / depth
+    return du * intr.exposure_s, dv * intr.exposure_s
+
+
+def _apply_blur(img: np.ndarray, b: tuple[float, float]) -> np.ndarray:
+    length = math.hypot(*b)
+    if length < 0.75:
+        return img
+    k = 2 * int(math.ceil(length / 2.0)) + 1
+    ker = np.zeros((k, k), np.uint8)
+    c = (k - 1) / 2.0
+    p0 = (int(round((c - b[0] / 2) * 16)), int(round((c - b[1] / 2) * 16)))
+    p1 = (int(round((c + b[0] / 2) * 16)), int(round((c + b[1] / 2) * 16)))
+    cv2.line(ker, p0, p1, 255, 1, cv2.LINE_AA, 4)
+    kf = ker.astype(np.float32)
+    kf /= kf.sum()
+    return cv2.filter2D(img, -1, kf, borderType=cv2.BORDER_REFLECT)
+
+
+def _apply_lighting(img: np.ndarray, scene: SceneState) -> np.ndarray:
+    if scene.shadow is None:
+        if scene.gain != 1.0:
+            return cv2.convertScaleAbs(img, alpha=scene.gain)
+        return img
+    sb = scene.shadow
+    h, w = img.shape[:2]
+    ca, sa = math.cos(sb.angle_rad), math.sin(sb.angle_rad)
+    # signed distance along the band normal (-sin, cos) from the band centre line
+    u = (np.arange(w, dtype=np.float32) - (w - 1) / 2.0) * -sa
+    v = (np.arange(h, dtype=np.float32) - (h - 1) / 2.0) * ca
+    d = np.abs(v[:, None] + u[None, :] - sb.offset_px)
+    inside = np.clip((sb.half_width_px + sb.softness_px / 2.0 - d) / max(sb.softness_px, 1e-3), 0.0, 1.0)
+    gain_map = (scene.gain * (1.0 - (1.0 - sb.darkness) * inside)).astype(np.float32)
+    return cv2.multiply(img, cv2.merge([gain_map, gain_map, gain_map]), dtype=cv2.CV_8U)
+
+
+def _apply_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    sq = int(round(sigma))
+    if sq <= 0:
+        return img
+    h, w = img.shape[:2]
+    bank = _noise_bank(h, w, sq)
+    oy, ox = int(rng.integers(0, 64)), int(rng.integers(0, 64))
+    return cv2.add(img, bank[oy:oy + h, ox:ox + w], dtype=cv2.CV_8U)
+
+
+def render(t_s: float, pose: CameraPose, intrinsics: CameraIntrinsics, scene: SceneState, rng_seed: int,
+           frame_id: int = 0) -> RenderedFrame:
+    """Render one BGR frame (H x W x 3 uint8) of ``scene`` seen from ``pose`` at mid-exposure time ``t_s``.
+
+    Deterministic in (pose, intrinsics, scene, rng_seed). Raises ``RenderError`` for inconsistent scenes.
+    """
+    w, h = intrinsics.width_px, intrinsics.height_px
+    pr = _Projector(pose, intrinsics)
+    img = np.empty((h, w, 3), np.uint8)
+    level = _render_ground(img, pr, scene.ground_seed)
+    _render_decoys(img, pr, scene.decoys)
+    marker_px: tuple[float, float] | None = None
+    if scene.platform is not None:
+        roof_visible = _render_vehicle(img, pr, scene)
+        if scene.marker is not None:
+            if roof_visible:
+                _render_marker(img, pr, scene.platform, scene.marker)
+            uv, z = project_with_depth(intrinsics, pose, np.asarray([scene.platform.position_ned_m]))
+            if np.isfinite(uv[0, 0]):
+                marker_px = (float(uv[0, 0]), float(uv[0, 1]))
+    for occ in scene.occluders:
+        _fill(img, np.asarray(occ.vertices_px, float), occ.color_bgr)
+    blur = _motion_blur_vector(pose, intrinsics) if scene.motion_blur else (0.0, 0.0)
+    img = _apply_blur(img, blur)
+    img = _apply_lighting(img, scene)
+    img = _apply_noise(img, scene.noise_sigma, np.random.default_rng(rng_seed))
+    return RenderedFrame(img, int(frame_id), float(t_s), intrinsics.exposure_s, pose, intrinsics, marker_px,
+                         (float(blur[0]), float(blur[1])), level)
+
+
+def scene_for_platform(platform: PlatformState | None, marker: MarkerSpec | None = None,
+                       decoys: tuple[Decoy, ...] = (), **kw: object) -> SceneState:
+    """SceneState for the SITL loop: the platform (true state) with the default marker on its roof."""
+    return SceneState(platform=platform, marker=marker if marker is not None else load_marker(),
+                      decoys=decoys, **kw)  # type: ignore[arg-type]
+
+
+# -- synthetic data ---------------------------------------------------------------------------------
+
+def _ellipse_from_points(px: np.ndarray) -> EllipsePx:
+    (cx, cy), (d1, d2), ang = cv2.fitEllipse(px.astype(np.float32))
+    if d1 >= d2:
+        major, minor, a = d1 / 2.0, d2 / 2.0, ang
+    else:
+        major, minor, a = d2 / 2.0, d1 / 2.0, ang + 90.0
+    return EllipsePx((float(cx), float(cy)), float(major), float(minor), float(a % 180.0))
+
+
+def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation matrix mapping unit vector a onto unit vector b."""
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if np.linalg.norm(v) < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    vx = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + vx + vx @ vx / (1.0 + c)
+
+
+def _place_camera(g: np.random.Generator, target: np.ndarray, range_m: float, off_nadir_rad: float,
+                  intr: CameraIntrinsics, centre_jitter: float, blur: bool) -> CameraPose:
+    az = float(g.uniform(0.0, 2.0 * math.pi))
+    dirn = np.array([math.sin(off_nadir_rad) * math.cos(az), math.sin(off_nadir_rad) * math.sin(az),
+                     -math.cos(off_nadir_rad)])
+    cam = target + range_m * dirn
+    r_look = look_at_rotation(tuple(cam), tuple(target), float(g.uniform(-0.25, 0.25)))
+    u = intr.cx_px + centre_jitter * intr.width_px / 2.0 * float(g.uniform(-1.0, 1.0))
+    v = intr.cy_px + centre_jitter * intr.height_px / 2.0 * float(g.uniform(-1.0, 1.0))
+    dc = np.array([(u - intr.cx_px) / intr.fx_px, (v - intr.cy_px) / intr.fy_px, 1.0])
+    dc /= np.linalg.norm(dc)
+    r = r_look @ _rotation_taking(dc, np.array([0.0, 0.0, 1.0]))
+    omega = (0.0, 0.0, 0.0)
+    if blur and g.uniform() < 0.7:
+        wdir = g.standard_normal(3)
+        wdir /= np.linalg.norm(wdir)
+        omega = tuple(float(x) for x in wdir * g.uniform(0.0, 1.5))
+    return CameraPose.from_matrix(tuple(cam), r, omega)  # type: ignore[arg-type]
+
+
+def _random_scene_extras(g: np.random.Generator, lighting: bool, noise: bool) -> dict[str, object]:
+    out: dict[str, object] = {"ground_seed": int(g.integers(0, 4)), "noise_sigma": 0.0, "gain": 1.0}
+    if noise:
+        out["noise_sigma"] = float(g.uniform(0.5, 6.0))
+    if lighting:
+        out["gain"] = float(g.uniform(0.55, 1.4))
+        if g.uniform() < 0.4:
+            out["shadow"] = ShadowBand(float(g.uniform(0, math.pi)), float(g.uniform(-200, 200)),
+                                       float(g.uniform(20, 150)), float(g.uniform(0.35, 0.75)),
+                                       float(g.uniform(2, 25)))
+    out["body_color_bgr"] = tuple(int(x) for x in g.integers(25, 140, 3))
+    return out
+
+
+def _occluder_over(g: np.random.Generator, ell: EllipsePx) -> Occluder:
+    """A quadrilateral covering part of the ellipse: a straight edge crossing it, extending outwards."""
+    ang = float(g.uniform(0.0, 2.0 * math.pi))
+    nrm = np.array([math.cos(ang), math.sin(ang)])
+    tan = np.array([-nrm[1], nrm[0]])
+    c = np.array(ell.centre_px)
+    r = ell.semi_major_px
+    edge = c + nrm * r * float(g.uniform(-0.3, 0.9))
+    far = edge + nrm * 4.0 * r
+    verts = [edge + tan * 4 * r, edge - tan * 4 * r * float(g.uniform(0.2, 1.0)), far - tan * 4 * r, far + tan * 4 * r]
+    color = tuple(int(x) for x in g.integers(20, 200, 3))
+    return Occluder(tuple((float(p[0]), float(p[1])) for p in verts), color)  # type: ignore[arg-type]
+
+
+def _truth_for(pose: CameraPose, intr: CameraIntrinsics, scene: SceneState, target: np.ndarray,
+               blur: tuple[float, float]) -> ViewTruth:
+    decoys = []
+    for d in scene.decoys:
+        ca, sa = math.cos(d.angle_rad), math.sin(d.angle_rad)
+        ring = _ellipse_ring(np.asarray(d.centre_ned_m), np.array([ca, sa, 0.0]) * d.radius_m,
+                             np.array([-sa, ca, 0.0]) * d.radius_m * d.aspect, 48)
+        uv, z = project_with_depth(intr, pose, ring)
+        if np.all(z > NEAR_M):
+            decoys.append(_ellipse_from_points(uv))
+    cam = np.asarray(pose.position_ned_m)
+    los = target - cam
+    rng_m = float(np.linalg.norm(los))
+    off = math.degrees(math.acos(max(-1.0, min(1.0, los[2] / rng_m))))
+    present = scene.marker is not None and scene.platform is not None
+    centre_px = ell = x_ang = None
+    frac = 0.0
+    if present:
+        assert scene.platform is not None and scene.marker is not None
+        ps = scene.platform
+        fwd, right = _platform_axes(ps.heading_rad)
+        c = np.asarray(ps.position_ned_m, float)
+        r0 = scene.marker.outer_diameter_m / 2.0
+        uv, z = project_with_depth(intr, pose, np.vstack([c, c + 0.5 * fwd, _ellipse_ring(c, fwd * r0, right * r0, 96)]))
+        if np.all(z > NEAR_M) and cam[2] < c[2]:
+            centre_px = (float(uv[0, 0]), float(uv[0, 1]))
+            x_ang = math.degrees(math.atan2(uv[1, 1] - uv[0, 1], uv[1, 0] - uv[0, 0]))
+            ell = _ellipse_from_points(uv[2:])
+            # visible fraction: rasterise the disc, the image bounds and the occluders
+            pts = uv[2:]
+            lo = np.floor(pts.min(axis=0)).astype(int) - 2
+            hi = np.ceil(pts.max(axis=0)).astype(int) + 2
+            size = hi - lo
+            if size[0] * size[1] < 4_000_000:
+                disc = np.zeros((size[1], size[0]), np.uint8)
+                cv2.fillPoly(disc, [np.round((pts - lo) * 16).astype(np.int32).reshape(-1, 1, 2)], 255, cv2.LINE_8, 4)
+                total = max(1, int(np.count_nonzero(disc)))
+                vis = np.zeros_like(disc)
+                ix0, iy0 = max(0, -lo[0]), max(0, -lo[1])
+                ix1, iy1 = min(size[0], intr.width_px - lo[0]), min(size[1], intr.height_px - lo[1])
+                if ix1 > ix0 and iy1 > iy0:
+                    vis[iy0:iy1, ix0:ix1] = 255
+                for occ in scene.occluders:
+                    op = np.asarray(occ.vertices_px, float) - lo
+                    cv2.fillPoly(vis, [np.round(op * 16).astype(np.int32).reshape(-1, 1, 2)], 0, cv2.LINE_8, 4)
+                frac = float(np.count_nonzero(disc & vis)) / total
+    visible = bool(present and ell is not None and frac >= 0.5 and ell.semi_minor_px >= 3.0)
+    return ViewTruth(present, visible, frac, centre_px, ell, x_ang, tuple(decoys), rng_m, off, blur, pose, intr)
+
+
+def random_view(seed: int, range_m: float | None = None, off_nadir_deg: float | None = None,
+                intrinsics: CameraIntrinsics | None = None, marker: MarkerSpec | None = None,
+                blur: bool = True, lighting: bool = True, clutter: bool = True, occlusion_prob: float = 0.3,
+                noise: bool = True, centre_jitter: float = 0.6,
+                ) -> tuple[np.ndarray, ViewTruth]:
+    """A random view of the marker on the vehicle roof, with its ground truth.
+
+    ``range_m``: camera to marker centre (m; default uniform 5..35); ``off_nadir_deg``: line of sight
+    from the vertical (default uniform 0..60); the marker centre lands uniformly within
+    ``centre_jitter`` of the half-image around the centre; random exposure (2..12 ms) and camera
+    rate (motion blur), gain/shadow band, noise, 0..10 decoys around the vehicle, and with
+    ``occlusion_prob`` an occluding polygon over part of the marker. Deterministic in ``seed``.
+    """
+    g = np.random.default_rng(seed)
+    spec = marker if marker is not None else load_marker()
+    intr = intrinsics if intrinsics is not None else CameraIntrinsics()
+    intr = dataclasses.replace(intr, exposure_s=min(float(g.uniform(0.002, 0.012)), 1.0 / intr.fps))
+    rm = float(range_m) if range_m is not None else float(g.uniform(5.0, 35.0))
+    off = math.radians(off_nadir_deg if off_nadir_deg is not None else float(g.uniform(0.0, 60.0)))
+    roof_h = float(g.uniform(1.4, 2.4))
+    pos = (float(g.uniform(-150, 150)), float(g.uniform(-150, 150)), -roof_h)
+    ps = PlatformState(0.0, pos, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), float(g.uniform(-math.pi, math.pi)))
+    target = np.asarray(pos, float)
+    pose = _place_camera(g, target, rm, off, intr, centre_jitter, blur)
+    extras = _random_scene_extras(g, lighting, noise)
+    decoys: tuple[Decoy, ...] = ()
+    if clutter:
+        decoys = scatter_decoys(int(g.integers(0, 2**31)), (pos[0], pos[1], 0.0), max(4.0, 0.6 * rm),
+                                int(g.integers(0, 11)))
+        # keep them off the vehicle footprint so they are visible
+        decoys = tuple(d for d in decoys if math.hypot(d.centre_ned_m[0] - pos[0], d.centre_ned_m[1] - pos[1]) > 3.2)
+    scene = SceneState(platform=ps, marker=spec, decoys=decoys, motion_blur=blur, **extras)  # type: ignore[arg-type]
+    if g.uniform() < occlusion_prob:
+        t0 = _truth_for(pose, intr, scene, target, (0.0, 0.0))
+        if t0.outer_ellipse is not None:
+            scene = dataclasses.replace(scene, occluders=(_occluder_over(g, t0.outer_ellipse),))
+    frame = render(0.0, pose, intr, scene, int(g.integers(0, 2**31)))
+    return frame.image_bgr, _truth_for(pose, intr, scene, target, frame.blur_px)
+
+
+def random_decoy_view(seed: int, range_m: float | None = None, off_nadir_deg: float | None = None,
+                      intrinsics: CameraIntrinsics | None = None, blur: bool = True, lighting: bool = True,
+                      noise: bool = True, vehicle_prob: float = 0.5, centre_jitter: float = 0.6,
+                      ) -> tuple[np.ndarray, ViewTruth]:
+    """A random view with decoys and NO marker: the camera looks at a decoy (range/angle as in
+    ``random_view``); with ``vehicle_prob`` the (marker-less) vehicle stands nearby. Truth lists the
+    decoy outlines; ``marker_present`` is False."""
+    g = np.random.default_rng(seed + 1_000_000_007)
+    intr = intrinsics if intrinsics is not None else CameraIntrinsics()
+    intr = dataclasses.replace(intr, exposure_s=min(float(g.uniform(0.002, 0.012)), 1.0 / intr.fps))
+    rm = float(range_m) if range_m is not None else float(g.uniform(5.0, 35.0))
+    off = math.radians(off_nadir_deg if off_nadir_deg is not None else float(g.uniform(0.0, 60.0)))
+    centre = (float(g.uniform(-150, 150)), float(g.uniform(-150, 150)), 0.0)
+    kind = DECOY_KINDS[int(g.integers(0, len(DECOY_KINDS)))]
+    main = make_decoy(kind, centre, float(g.uniform(0.3, 0.9)), g)
+    others = scatter_decoys(int(g.integers(0, 2**31)), centre, max(4.0, 0.6 * rm), int(g.integers(0, 9)))
+    ps = None
+    if g.uniform() < vehicle_prob:
+        a = float(g.uniform(0, 2 * math.pi))
+        d = float(g.uniform(3.5, 8.0))
+        ps = PlatformState(0.0, (centre[0] + d * math.cos(a), centre[1] + d * math.sin(a), -float(g.uniform(1.4, 2.4))),
+                           (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), float(g.uniform(-math.pi, math.pi)))
+    target = np.asarray(centre, float)
+    pose = _place_camera(g, target, rm, off, intr, centre_jitter, blur)
+    extras = _random_scene_extras(g, lighting, noise)
+    scene = SceneState(platform=ps, marker=None, decoys=(main, *others), motion_blur=blur, **extras)  # type: ignore[arg-type]
+    frame = render(0.0, pose, intr, scene, int(g.integers(0, 2**31)))
+    return frame.image_bgr, _truth_for(pose, intr, scene, target, frame.blur_px)

@@ -1,0 +1,227 @@
+"""Camera model, renderer, synthetic views and the MJPEG stream."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+import pytest
+
+from companion.frames import euler_to_quat
+from companion.vision.marker import load_marker
+from sitl.camera.model import (
+    CameraIntrinsics,
+    CameraModelError,
+    CameraPose,
+    camera_pose,
+    look_at_rotation,
+    pixel_ray,
+    pointing_vector_ned,
+    project,
+    project_with_depth,
+)
+from sitl.camera.renderer import (
+    SKY_BGR,
+    SceneState,
+    clip_polygon_camera,
+    random_decoy_view,
+    random_view,
+    render,
+    scatter_decoys,
+)
+from sitl.types import PlatformState
+
+INTR = CameraIntrinsics()
+
+
+def _platform(n: float = 7.0, e: float = 50.0, roof_h: float = 2.0, heading: float = 0.6) -> PlatformState:
+    return PlatformState(0.0, (n, e, -roof_h), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), heading)
+
+
+def _nadir_pose(above: tuple[float, float, float]) -> CameraPose:
+    return CameraPose.from_matrix(above, look_at_rotation(above, (above[0], above[1], above[2] + 10.0)))
+
+
+# -- model ----------------------------------------------------------------------------------------
+
+def test_intrinsics_k_and_fov() -> None:
+    k = INTR.K
+    assert k[0, 0] == pytest.approx(320.0 / math.tan(math.radians(30.0)))
+    assert k[0, 0] == k[1, 1]
+    assert (k[0, 2], k[1, 2]) == (319.5, 239.5)
+    assert INTR.vfov_deg == pytest.approx(2 * math.degrees(math.atan(240 / k[1, 1])))
+    with pytest.raises(CameraModelError):
+        CameraIntrinsics(hfov_deg=0.0)
+    with pytest.raises(CameraModelError):
+        CameraIntrinsics(exposure_s=0.1)
+
+
+def test_projection_round_trip() -> None:
+    g = np.random.default_rng(3)
+    for _ in range(20):
+        q = euler_to_quat(*g.uniform(-1.0, 1.0, 3))
+        pose = CameraPose.from_quaternion(tuple(g.uniform(-50, 50, 3)), q)
+        u = g.uniform(0, INTR.width_px - 1, 50)
+        v = g.uniform(0, INTR.height_px - 1, 50)
+        rays = pixel_ray(INTR, pose, u, v)
+        assert np.allclose(np.linalg.norm(rays, axis=1), 1.0)
+        d = g.uniform(0.5, 200.0, 50)[:, None]
+        pts = np.asarray(pose.position_ned_m) + rays * d
+        uv = project(INTR, pose, pts)
+        assert np.allclose(uv[:, 0], u, atol=1e-6) and np.allclose(uv[:, 1], v, atol=1e-6)
+    # the centre pixel looks along the optical axis; points behind the camera do not project
+    assert np.allclose(pixel_ray(INTR, pose, INTR.cx_px, INTR.cy_px), pose.optical_axis_ned)
+    uv, z = project_with_depth(INTR, pose, np.asarray(pose.position_ned_m) - 5.0 * pose.optical_axis_ned)
+    assert z[0] < 0 and np.all(np.isnan(uv))
+
+
+def test_camera_pose_points_where_commanded_and_leftover_roll() -> None:
+    pos = (1.0, 2.0, -20.0)
+    # level vehicle: optical axis along the command, no image roll, image x horizontal
+    for pitch, yaw in ((-math.pi / 2 + 1e-3, 0.3), (-0.5, 2.0), (0.2, -2.5)):
+        pose = camera_pose(pos, euler_to_quat(0.0, 0.0, 1.0), pitch, yaw)
+        assert np.allclose(pose.optical_axis_ned, pointing_vector_ned(pitch, yaw), atol=1e-9)
+        assert abs(pose.R[2, 0]) < 1e-9          # camera x (image right) has no vertical component
+    # rolled + pitched vehicle: pointing still exact, the image roll is the 2-axis leftover
+    q = euler_to_quat(0.3, -0.2, 0.5)
+    pose = camera_pose(pos, q, -0.6, 1.2)
+    assert np.allclose(pose.optical_axis_ned, pointing_vector_ned(-0.6, 1.2), atol=1e-9)
+    assert abs(pose.R[2, 0]) > 1e-3
+    # the camera sits at the mount offset (0.10 m forward, 0.05 m below in FRD)
+    pose0 = camera_pose(pos, (1.0, 0.0, 0.0, 0.0), -1.0, 0.0)
+    assert np.allclose(pose0.position_ned_m, (1.10, 2.0, -19.95))
+
+
+# -- renderer ---------------------------------------------------------------------------------------
+
+def _clean_scene(**kw: object) -> SceneState:
+    spec = dataclasses.replace(load_marker(), notch=False)
+    base = {"platform": _platform(), "marker": spec, "noise_sigma": 0.0, "motion_blur": False}
+    base.update(kw)
+    return SceneState(**base)  # type: ignore[arg-type]
+
+
+def _dark_centroid(img: np.ndarray, centre: tuple[float, float], radius_px: float) -> tuple[float, float]:
+    gray = img.astype(float).mean(axis=2)
+    vv, uu = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    win = (uu - centre[0]) ** 2 + (vv - centre[1]) ** 2 < radius_px ** 2
+    w = (255.0 - gray) * win
+    return float((w * uu).sum() / w.sum()), float((w * vv).sum() / w.sum())
+
+
+def test_marker_appears_at_projected_roof_centre_nadir_10m() -> None:
+    ps = _platform(heading=0.6)
+    scene = _clean_scene(platform=ps)
+    cam = (ps.position_ned_m[0] + 1.3, ps.position_ned_m[1] - 2.1, ps.position_ned_m[2] - 10.0)
+    pose = _nadir_pose(cam)
+    f = render(1.0, pose, INTR, scene, rng_seed=0)
+    expect = project(INTR, pose, np.asarray([ps.position_ned_m]))[0]
+    assert f.marker_centre_px == pytest.approx(tuple(expect))
+    r_board_px = INTR.fx_px * scene.marker.board_size_m / 2.0 / 10.0
+    got = _dark_centroid(f.image_bgr, tuple(expect), 0.92 * r_board_px)
+    assert math.hypot(got[0] - expect[0], got[1] - expect[1]) < 1.0, (got, expect)
+
+
+def test_marker_orientation_notch_points_forward() -> None:
+    spec = load_marker()     # with the notch at marker +x
+    for heading in (0.0, 1.0, -2.2):
+        ps = _platform(heading=heading)
+        scene = _clean_scene(platform=ps, marker=spec)
+        pose = _nadir_pose((ps.position_ned_m[0], ps.position_ned_m[1], ps.position_ned_m[2] - 8.0))
+        img = render(0.0, pose, INTR, scene, 0).image_bgr.astype(float).mean(axis=2)
+        c = project(INTR, pose, np.asarray([ps.position_ned_m]))[0]
+        fwd_pt = np.asarray(ps.position_ned_m) + np.array([math.cos(heading), math.sin(heading), 0.0])
+        f_dir = project(INTR, pose, fwd_pt[None])[0] - c
+        f_dir /= np.linalg.norm(f_dir)
+        ppm = INTR.fx_px / 8.0
+        vv, uu = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+        rr = np.hypot(uu - c[0], vv - c[1])
+        ann = (rr > 0.51 * ppm) & (rr < 0.57 * ppm) & (img > 128)       # white pixels of the outer ring
+        d = np.array([(uu[ann] - c[0]).mean(), (vv[ann] - c[1]).mean()])
+        assert d @ f_dir / np.linalg.norm(d) > 0.95
+
+
+def test_clipping_behind_camera_does_not_mirror() -> None:
+    ps = _platform(n=0.0, e=0.0, heading=0.0)
+    # vehicle entirely behind a camera that looks north from 10 m south of... north of it
+    cam = (8.0, 0.0, -1.0)
+    pose = CameraPose.from_matrix(cam, look_at_rotation(cam, (30.0, 0.0, -1.0)))
+    with_vehicle = render(0.0, pose, INTR, _clean_scene(platform=ps), 0).image_bgr
+    without = render(0.0, pose, INTR, _clean_scene(platform=None), 0).image_bgr
+    assert np.array_equal(with_vehicle, without)
+    # camera beside the body, inside its length, looking forward: the box straddles the camera plane
+    cam = (0.0, 1.6, -1.0)
+    pose = CameraPose.from_matrix(cam, look_at_rotation(cam, (20.0, 1.6, -1.0)))
+    img = render(0.0, pose, INTR, _clean_scene(platform=ps), 0).image_bgr
+    assert img.shape == (480, 640, 3)
+    # the body's left... right side is to the image's left: dark body pixels there, none on the right
+    left, right = img[200:280, :200].mean(), img[200:280, 440:].mean()
+    assert left < right
+    # polygon crossing the camera plane: the clipped polygon keeps z >= near, no vertex behind
+    square = np.array([[-1.0, -1.0, -2.0], [1.0, -1.0, -2.0], [1.0, 1.0, 4.0], [-1.0, 1.0, 4.0]])
+    from sitl.camera.renderer import _frustum_planes
+    clipped = clip_polygon_camera(square, _frustum_planes(INTR))
+    assert clipped.shape[0] >= 3 and clipped[:, 2].min() >= 0.03 - 1e-9
+
+
+def test_horizon_sky_above_ground_below() -> None:
+    cam = (0.0, 0.0, -10.0)
+    pose = CameraPose.from_matrix(cam, look_at_rotation(cam, (100.0, 0.0, -10.0)))
+    img = render(0.0, pose, INTR, SceneState(noise_sigma=0.0, motion_blur=False), 0).image_bgr
+    assert np.abs(img[:200].astype(int) - np.array(SKY_BGR)).max() <= 1
+    assert np.abs(img[300:].astype(int) - np.array(SKY_BGR)).max() > 30
+
+
+def test_render_deterministic_by_seed_and_timing() -> None:
+    ps = _platform()
+    scene = SceneState(platform=ps, marker=load_marker(), decoys=scatter_decoys(2, (7.0, 50.0, 0.0), 12.0, 8))
+    cam = (-8.0, 35.0, -18.0)
+    pose = CameraPose.from_matrix(cam, look_at_rotation(cam, ps.position_ned_m), (0.2, 0.6, 0.0))
+    a = render(0.0, pose, INTR, scene, 5).image_bgr
+    b = render(0.0, pose, INTR, scene, 5).image_bgr
+    c = render(0.0, pose, INTR, scene, 6).image_bgr
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    ts = []
+    for i in range(30):
+        t0 = time.perf_counter()
+        render(i / 30.0, pose, INTR, scene, i)
+        ts.append((time.perf_counter() - t0) * 1e3)
+    print(f"\nrender 640x480: median {np.median(ts):.2f} ms, max {max(ts):.2f} ms")
+
+
+def test_random_view_truth_and_determinism() -> None:
+    spec = dataclasses.replace(load_marker(), notch=False)
+    img, truth = random_view(11, range_m=12.0, off_nadir_deg=30.0, marker=spec, blur=False, lighting=False,
+                             clutter=False, occlusion_prob=0.0, noise=False)
+    img2, truth2 = random_view(11, range_m=12.0, off_nadir_deg=30.0, marker=spec, blur=False, lighting=False,
+                               clutter=False, occlusion_prob=0.0, noise=False)
+    assert np.array_equal(img, img2) and truth == truth2
+    assert truth.marker_present and truth.marker_visible and truth.visible_fraction == pytest.approx(1.0)
+    assert truth.range_m == pytest.approx(12.0) and truth.off_nadir_deg == pytest.approx(30.0, abs=1e-6)
+    e = truth.outer_ellipse
+    assert e is not None and e.semi_major_px >= e.semi_minor_px > 0
+    expect_a = INTR.fx_px * spec.outer_diameter_m / 2.0 / 12.0
+    assert 0.8 * expect_a < e.semi_major_px < 1.25 * expect_a
+    # rendered dark rings centred on the projected outer ellipse (perspective shift is sub-pixel here)
+    got = _dark_centroid(img, e.centre_px, 0.98 * e.semi_minor_px)
+    assert math.hypot(got[0] - e.centre_px[0], got[1] - e.centre_px[1]) < 2.0
+    # a batch of fully random views: truths are self-consistent
+    n_vis = 0
+    for s in range(12):
+        im, t = random_view(s)
+        assert im.shape == (480, 640, 3) and im.dtype == np.uint8
+        assert 5.0 <= t.range_m <= 35.0 and 0.0 <= t.visible_fraction <= 1.0
+        n_vis += t.marker_visible
+    assert n_vis >= 6
+
+
+def test_random_decoy_view_has_no_marker() -> None:
+    for s in range(4):
+        img, t = random_decoy_view(s)
+        assert not t.marker_present and not t.marker_visible and t.outer_ellipse is None
+        assert len(t.decoys) >= 1
+    a, _ = random_decoy_view(3)
+    b, _ = random_decoy_view(3)
+    assert np.array_equal(a, b)

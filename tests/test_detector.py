@@ -1,0 +1,213 @@
+"""Two-stage detector with CNN verification (companion/vision/detector.py).
+
+The test set is generated here from the ONE SITL camera renderer (``sitl.camera.renderer``), seeded,
+with seeds disjoint from the verifier's training seeds (tools/train_verifier.py uses >= 100000):
+marker views at 5-30 m (random view angle, motion blur, lighting, clutter and decoys, partial
+occlusion) and decoy-only views (discs, rings with wrong ratios, wheels, manholes, sometimes the
+marker-less vehicle).
+
+A near detection is correct when its centre is within max(3 px, 25 % of the outer axis) of the true
+outer ellipse centre and its size within 30 %. Precision counts every verified near detection over all
+views; recall counts the visible-marker views with a correct verified detection.
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+renderer = pytest.importorskip("sitl.camera.renderer")
+
+from companion.vision.detector import (  # noqa: E402
+    Detection,
+    DetectorConfig,
+    MarkerDetector,
+    TrackPrior,
+    detect,
+    detect_files,
+)
+from companion.vision.verifier import DEFAULT_MODEL, default_verifier, rectify  # noqa: E402
+
+N_MARKER = 150
+N_DECOY = 150
+
+
+def _gt(truth):
+    if not truth.marker_visible or truth.outer_ellipse is None:
+        return None
+    e = truth.outer_ellipse
+    return (e.centre_px, max(e.semi_major_px, e.semi_minor_px))
+
+
+def _correct(d: Detection, gt) -> bool:
+    if gt is None or d.stage != "near":
+        return False
+    (gx, gy), ga = gt
+    tol = max(3.0, 0.25 * ga)
+    return math.hypot(d.center_px[0] - gx, d.center_px[1] - gy) <= tol and 0.7 <= d.axes_px[0] / ga <= 1.3
+
+
+@functools.lru_cache(maxsize=1)
+def _views():
+    marker = []
+    for i in range(N_MARKER):
+        rm = 5.0 + 25.0 * (i % 26) / 25.0
+        img, truth = renderer.random_view(i, range_m=rm)
+        marker.append((img, _gt(truth), rm))
+    decoy = [renderer.random_decoy_view(50_000 + i)[0] for i in range(N_DECOY)]
+    return marker, decoy
+
+
+@functools.lru_cache(maxsize=2)
+def _evaluate(verify: bool):
+    det = MarkerDetector(DetectorConfig(verify=verify))
+    marker, decoy = _views()
+    tp = fp = hits = visible = 0
+    errs = []
+    fp_decoy = 0
+    for img, gt, _ in marker:
+        dets = [d for d in det.detect(img) if d.stage == "near" and (d.verified or not verify)]
+        if gt is not None:
+            visible += 1
+            ok = [d for d in dets if _correct(d, gt)]
+            if ok:
+                hits += 1
+                errs.append(math.hypot(ok[0].center_px[0] - gt[0][0], ok[0].center_px[1] - gt[0][1]))
+        for d in dets:
+            if _correct(d, gt):
+                tp += 1
+            else:
+                fp += 1
+    for img in decoy:
+        dets = [d for d in det.detect(img) if d.stage == "near" and (d.verified or not verify)]
+        fp += len(dets)
+        fp_decoy += len(dets)
+    return {"precision": tp / max(1, tp + fp), "recall": hits / max(1, visible), "visible": visible,
+            "fp_decoy": fp_decoy, "median_err_px": float(np.median(errs)) if errs else float("nan"),
+            "p90_err_px": float(np.percentile(errs, 90)) if errs else float("nan")}
+
+
+def test_precision_recall_with_verifier() -> None:
+    r = _evaluate(True)
+    print("verifier on:", r)
+    assert r["visible"] >= 100
+    assert r["precision"] >= 0.99, r
+    assert r["recall"] >= 0.95, r
+
+
+def test_verifier_is_what_rejects_the_decoys() -> None:
+    on, off = _evaluate(True), _evaluate(False)
+    print("verifier on:", on, "off:", off)
+    assert off["fp_decoy"] >= 20, off                  # the geometric stage alone is fooled by decoys
+    assert on["fp_decoy"] <= max(1, off["fp_decoy"] // 20), (on, off)
+    assert off["precision"] < on["precision"] - 0.1, (on, off)
+
+
+def test_centre_error_small() -> None:
+    r = _evaluate(True)
+    assert r["median_err_px"] <= 1.5, r
+    assert r["p90_err_px"] <= 4.0, r
+
+
+def test_prior_roi_fast_path_finds_the_marker() -> None:
+    marker, _ = _views()
+    det = MarkerDetector()
+    found = n = 0
+    for img, gt, _ in marker[:40]:
+        if gt is None:
+            continue
+        n += 1
+        (gx, gy), ga = gt
+        prior = TrackPrior((gx + 4.0, gy - 3.0), (ga, ga), search_radius_px=20.0)
+        found += any(_correct(d, gt) and d.verified for d in det.detect(img, prior))
+    assert found >= 0.95 * n, (found, n)
+
+
+def test_prior_roi_is_fast() -> None:
+    """Wall-clock is only loosely asserted (shared CI machines); bench/vision_bench.py reports it."""
+    marker, _ = _views()
+    det = MarkerDetector()
+    img, gt, _ = next(v for v in marker if v[1] is not None and v[2] < 15)
+    (gx, gy), ga = gt
+    prior = TrackPrior((gx, gy), (ga, ga), 20.0)
+    det.detect(img, prior)
+    t0 = time.perf_counter()
+    for _ in range(20):
+        det.detect(img, prior)
+    dt = (time.perf_counter() - t0) / 20
+    assert dt < 0.05, dt
+
+
+@pytest.mark.parametrize("bad", [
+    np.zeros((0, 0), np.uint8), np.zeros((0, 5, 3), np.uint8), np.zeros((1, 1), np.uint8),
+    np.zeros((480, 640, 3), np.uint8), np.full((480, 640), np.nan, np.float32),
+    np.zeros((10, 10, 3), np.uint8), np.zeros((100,), np.uint8), np.zeros((4, 4, 4, 4), np.uint8),
+    np.zeros((64, 64, 7), np.uint8), np.zeros((64, 64), np.complex64), np.zeros((64, 64), object),
+    np.full((64, 64), np.inf, np.float64), np.ones((64, 64), bool), None, "image.png", 3.0,
+])
+def test_garbage_input_never_raises(bad) -> None:
+    assert detect(bad) == [] or all(isinstance(d, Detection) for d in detect(bad))
+
+
+def test_other_dtypes_are_accepted() -> None:
+    marker, _ = _views()
+    img, gt, _ = next(v for v in marker if v[1] is not None and v[2] < 10)
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    for variant in (gray, gray.astype(np.float32) / 255.0, gray.astype(np.uint16) * 256, gray[:, :, None],
+                    cv2.cvtColor(img, cv2.COLOR_BGR2BGRA)):
+        assert any(_correct(d, gt) and d.verified for d in detect(variant)), variant.dtype
+
+
+def test_onnx_loads_with_cv2_dnn_and_is_small() -> None:
+    assert DEFAULT_MODEL.stat().st_size < 200_000
+    net = cv2.dnn.readNetFromONNX(str(DEFAULT_MODEL))
+    net.setInput(np.zeros((2, 1, 32, 32), np.float32))
+    assert net.forward().shape[0] == 2
+    meta = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
+    for key in ("input_size", "normalisation", "threshold", "seed", "dataset", "validation"):
+        assert key in meta
+    v = default_verifier()
+    p = v.probs(np.stack([rectify(np.full((64, 64), 128, np.uint8), (32, 32), (10, 8), 0.0)]))
+    assert p.shape == (1,) and 0.0 <= float(p[0]) <= 1.0
+
+
+def test_far_stage_finds_the_vehicle_when_the_marker_is_tiny() -> None:
+    found = n = 0
+    for i in range(20):
+        img, truth = renderer.random_view(200 + i, range_m=60.0, occlusion_prob=0.0)
+        if truth.marker_centre_px is None:
+            continue
+        n += 1
+        u, v = truth.marker_centre_px
+        far = [d for d in detect(img) if d.stage == "far"]
+        found += any(math.hypot(d.center_px[0] - u, d.center_px[1] - v) < max(8.0, 1.5 * d.axes_px[0])
+                     for d in far)
+    assert n >= 15
+    assert found >= 0.8 * n, (found, n)
+
+
+def test_detect_files(tmp_path: Path) -> None:
+    marker, _ = _views()
+    img = next(v for v in marker if v[1] is not None and v[2] < 10)[0]
+    good = tmp_path / "good.png"
+    cv2.imwrite(str(good), img)
+    corrupt = tmp_path / "corrupt.png"
+    corrupt.write_bytes(b"not a png")
+    out, err = io.StringIO(), io.StringIO()
+    rc = detect_files([str(good), str(corrupt), str(tmp_path / "missing.png")], json=False, out=out, err=err)
+    assert rc == 1
+    assert "near" in out.getvalue() and "verified=yes" in out.getvalue()
+    assert err.getvalue().count("error") == 2
+    out = io.StringIO()
+    rc = detect_files([str(good)], json=True, out=out, err=io.StringIO())
+    assert rc == 0
+    res = json.loads(out.getvalue())
+    assert res[0]["detections"][0]["stage"] == "near" and res[0]["detections"][0]["verified"] is True
