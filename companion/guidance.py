@@ -72,6 +72,11 @@ class GuidanceConfig:
     gear_height_m: height of the vehicle's reference point above the bottom of its landing gear, m.
     replan_from_plan_m: replan from the current plan's position/velocity (instead of the measured ones)
         while the vehicle is within this distance (and twice this in m/s) of it; 0: always measured.
+        Replanning from the measured state lets a small tracking bias (e.g. the vertical one under a
+        large horizontal acceleration) accumulate: every replan restarts the reference at the vehicle,
+        so the autopilot's feedback never pulls it back and the plan drifts (SEARCHING, Sim A).
+    replan_from_plan_landing_m: the same in LANDING. 0 (measured) was tried: the last plans then chase
+        the noisy/lagged measured state and Sim B touched down 0.5-0.7 m off at ~1 m/s.
     touchdown_max_offset_m: the autopilot's landed state counts as touchdown only within this horizontal
         distance of the platform estimate, m (about the roof's half-size).
     """
@@ -87,6 +92,7 @@ class GuidanceConfig:
     fixed_h_s: float = 0.1
     gear_height_m: float = 0.08
     replan_from_plan_m: float = 0.5
+    replan_from_plan_landing_m: float = 0.5
     touchdown_max_offset_m: float = 0.75
     prediction_model: PredictionModel = PredictionModel.CONSTANT_TURN
     mpc: MpcConfig = field(default_factory=MpcConfig)
@@ -343,7 +349,8 @@ class Guidance:
         if self.plan is not None:
             p_pl, v_pl, a_pl = self.plan.sample(now_s)
             acc = np.asarray(a_pl, dtype=float)        # continuity of the jerk-limited plan
-            tol = self.config.replan_from_plan_m
+            tol = (self.config.replan_from_plan_landing_m if self.fsm.mode is MissionMode.LANDING
+                   else self.config.replan_from_plan_m)
             if tol > 0 and np.linalg.norm(pos - p_pl) <= tol and np.linalg.norm(vel - v_pl) <= 2.0 * tol:
                 # tracking error is small: replan from the flown plan's state (no noise-driven jumps)
                 pos, vel = np.asarray(p_pl, dtype=float), np.asarray(v_pl, dtype=float)

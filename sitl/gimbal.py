@@ -151,14 +151,18 @@ def _vehicle_yaw(q: Quat) -> float:
 class GimbalDevice:
     """The gimbal device. ``command`` changes the target; ``step`` advances the dynamics by dt."""
 
-    def __init__(self, params: GimbalParams | None = None, seed: int = 0,
-                 initial_joints_rad: tuple[float, float] = (0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        params: GimbalParams | None = None,
+        seed: int = 0,
+        initial_joints_rad: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
         self.params = params if params is not None else GimbalParams()
         self._rng = random.Random(f"{seed}:gimbal")
         self._yaw_j, self._pitch_j = float(initial_joints_rad[0]), float(initial_joints_rad[1])
         self._cmd = GimbalCommand()
-        self._target: tuple[float, float] | None = None    # (pitch, yaw) earth or (pitch, yaw_rel)
-        self._ref: tuple[float, float] | None = None       # lagged earth-frame (pitch, yaw)
+        self._target: tuple[float, float] | None = None  # (pitch, yaw) earth or (pitch, yaw_rel)
+        self._ref: tuple[float, float] | None = None  # lagged earth-frame (pitch, yaw)
         self._yaw_rel_mode = False
         self._last_earth: tuple[float, float] | None = None
         self._t_last: float | None = None
@@ -210,17 +214,18 @@ class GimbalDevice:
         p = self.params
         a, b = gimbal_joint_angles(vehicle_q, pitch, yaw, None)
         fb = quat_rotate_inverse(vehicle_q, pointing_vector_ned(pitch, yaw))
-        if math.hypot(fb[0], fb[1]) < 1e-9:      # gimbal lock: the yaw joint only rolls the image
+        if math.hypot(fb[0], fb[1]) < 1e-9:  # gimbal lock: the yaw joint only rolls the image
             a = self._yaw_j
         cands = [(a, b), (a + math.pi, (-math.pi - b) if b < 0.0 else (math.pi - b))]
         best: tuple[float, tuple[float, float], bool] | None = None
         for ya, pa in cands:
-            if p.yaw_continuous:       # representative nearest the current yaw joint
+            if p.yaw_continuous:  # representative nearest the current yaw joint
                 ya = self._yaw_j + wrap_pi(ya - self._yaw_j)
             else:
                 ya = wrap_pi(ya)
             ok = p.joint_pitch_min_rad <= pa <= p.joint_pitch_max_rad and (
-                p.yaw_continuous or abs(ya) <= p.yaw_joint_limit_rad)
+                p.yaw_continuous or abs(ya) <= p.yaw_joint_limit_rad
+            )
             d = (ya - self._yaw_j) ** 2 + (pa - self._pitch_j) ** 2
             if best is None or (ok and not best[2]) or (ok == best[2] and d < best[0]):
                 best = (d, (ya, pa), ok)
@@ -238,7 +243,7 @@ class GimbalDevice:
             raise GimbalError(f"dt_s must be finite and >= 0, got {dt_s}")
         p = self.params
         vyaw = _vehicle_yaw(vehicle_q)
-        if self._target is None:      # first step: hold the current pointing
+        if self._target is None:  # first step: hold the current pointing
             r0, p0, y0 = pod_earth_angles(pod_quaternion(vehicle_q, self._yaw_j, self._pitch_j))
             p0 = _clamp(p0, p.pitch_cmd_min_rad, p.pitch_cmd_max_rad)
             self._target = (p0, wrap_pi(y0 - vyaw) if self._cmd.yaw_in_vehicle_frame else y0)
@@ -270,8 +275,11 @@ class GimbalDevice:
         roll_e, pitch_e, yaw_e = pod_earth_angles(q_pod)
         # pod angular velocity: vehicle rate + yaw joint rate about body z + pitch rate about the yoke y
         cy, sy = math.cos(self._yaw_j), math.sin(self._yaw_j)
-        w_body = (vehicle_omega_frd_rad_s[0] - sy * pdot, vehicle_omega_frd_rad_s[1] + cy * pdot,
-                  vehicle_omega_frd_rad_s[2] + ydot)
+        w_body = (
+            vehicle_omega_frd_rad_s[0] - sy * pdot,
+            vehicle_omega_frd_rad_s[1] + cy * pdot,
+            vehicle_omega_frd_rad_s[2] + ydot,
+        )
         q_rel = pod_quaternion((1.0, 0.0, 0.0, 0.0), self._yaw_j, self._pitch_j)
         w_pod = quat_rotate_inverse(q_rel, w_body)
         assert self._last_earth is not None
@@ -286,46 +294,81 @@ class GimbalDevice:
         g = self._rng.gauss
         enc_y = self._yaw_j + g(0.0, p.encoder_noise_rad)
         enc_p = self._pitch_j + g(0.0, p.encoder_noise_rad)
-        gyro = (w_pod[0] + g(0.0, p.gyro_noise_rad_s), w_pod[1] + g(0.0, p.gyro_noise_rad_s),
-                w_pod[2] + g(0.0, p.gyro_noise_rad_s))
+        gyro = (
+            w_pod[0] + g(0.0, p.gyro_noise_rad_s),
+            w_pod[1] + g(0.0, p.gyro_noise_rad_s),
+            w_pod[2] + g(0.0, p.gyro_noise_rad_s),
+        )
         at_p = self._pitch_j <= p.joint_pitch_min_rad + 1e-9 or self._pitch_j >= p.joint_pitch_max_rad - 1e-9
         at_y = (not p.yaw_continuous) and abs(self._yaw_j) >= p.yaw_joint_limit_rad - 1e-9
         self._t_last = t_s
         return GimbalState(
-            time_s=t_s, pitch_earth_rad=pitch_e, yaw_earth_rad=yaw_e, roll_earth_rad=roll_e,
-            q_pod_to_ned=q_pod, joint_yaw_rad=self._yaw_j, joint_pitch_rad=self._pitch_j,
-            joint_yaw_rate_rad_s=ydot, joint_pitch_rate_rad_s=pdot, angular_velocity_pod_rad_s=w_pod,
-            pitch_rate_earth_rad_s=prate, yaw_rate_earth_rad_s=yrate, encoder_yaw_rad=enc_y,
-            encoder_pitch_rad=enc_p, gyro_pod_rad_s=gyro,
+            time_s=t_s,
+            pitch_earth_rad=pitch_e,
+            yaw_earth_rad=yaw_e,
+            roll_earth_rad=roll_e,
+            q_pod_to_ned=q_pod,
+            joint_yaw_rad=self._yaw_j,
+            joint_pitch_rad=self._pitch_j,
+            joint_yaw_rate_rad_s=ydot,
+            joint_pitch_rate_rad_s=pdot,
+            angular_velocity_pod_rad_s=w_pod,
+            pitch_rate_earth_rad_s=prate,
+            yaw_rate_earth_rad_s=yrate,
+            encoder_yaw_rad=enc_y,
+            encoder_pitch_rad=enc_p,
+            gyro_pod_rad_s=gyro,
             q_pod_measured=pod_quaternion(vehicle_q, enc_y, enc_p),
-            setpoint_pitch_rad=rp, setpoint_yaw_rad=ry, yaw_in_vehicle_frame=self._yaw_rel_mode,
-            at_pitch_limit=at_p, at_yaw_limit=at_y, joint_rate_limited=limited, pointing_error_rad=err,
+            setpoint_pitch_rad=rp,
+            setpoint_yaw_rad=ry,
+            yaw_in_vehicle_frame=self._yaw_rel_mode,
+            at_pitch_limit=at_p,
+            at_yaw_limit=at_y,
+            joint_rate_limited=limited,
+            pointing_error_rad=err,
         )
 
 
-def camera_pose_for(state: GimbalState, vehicle_position_ned_m: Vec3, vehicle_q: Quat,
-                    vehicle_velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
-                    mount: GimbalMount = DEFAULT_MOUNT) -> CameraPose:
+def camera_pose_for(
+    state: GimbalState,
+    vehicle_position_ned_m: Vec3,
+    vehicle_q: Quat,
+    vehicle_velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
+    mount: GimbalMount = DEFAULT_MOUNT,
+) -> CameraPose:
     """TRUE camera pose (for the renderer) from a gimbal state and the vehicle's true pose."""
-    return camera_pose_from_joints(vehicle_position_ned_m, vehicle_q, state.joint_yaw_rad, state.joint_pitch_rad,
-                                   mount, state.angular_velocity_pod_rad_s, vehicle_velocity_ned_m_s)
+    return camera_pose_from_joints(
+        vehicle_position_ned_m,
+        vehicle_q,
+        state.joint_yaw_rad,
+        state.joint_pitch_rad,
+        mount,
+        state.angular_velocity_pod_rad_s,
+        vehicle_velocity_ned_m_s,
+    )
 
 
 # -- MAVLink gimbal v2 (thin adapters) -------------------------------------------------------------
 
-GIMBAL_DEVICE_ID = 1          # first gimbal device of the autopilot (MAVLink: 1..6 = non-MAVLink gimbals)
+GIMBAL_DEVICE_ID = 1  # first gimbal device of the autopilot (MAVLink: 1..6 = non-MAVLink gimbals)
 FLAG_RETRACT, FLAG_NEUTRAL, FLAG_ROLL_LOCK, FLAG_PITCH_LOCK, FLAG_YAW_LOCK = 1, 2, 4, 8, 16
 FLAG_YAW_IN_VEHICLE_FRAME, FLAG_YAW_IN_EARTH_FRAME = 32, 64
 
 
 def _mavlink():  # noqa: ANN202 - the pymavlink module
     from pymavlink.dialects.v20 import common
+
     return common
 
 
-def attitude_status_message(state: GimbalState, vehicle_q: Quat, vehicle_omega_frd_rad_s: Vec3,
-                            gimbal_device_id: int = GIMBAL_DEVICE_ID, target_system: int = 0,
-                            target_component: int = 0):  # noqa: ANN201
+def attitude_status_message(
+    state: GimbalState,
+    vehicle_q: Quat,
+    vehicle_omega_frd_rad_s: Vec3,
+    gimbal_device_id: int = GIMBAL_DEVICE_ID,
+    target_system: int = 0,
+    target_component: int = 0,
+):  # noqa: ANN201
     """GIMBAL_DEVICE_ATTITUDE_STATUS (285) from a state: earth-frame q from the encoders (see module doc)."""
     m = _mavlink()
     flags = FLAG_ROLL_LOCK | FLAG_PITCH_LOCK | FLAG_YAW_IN_EARTH_FRAME
@@ -334,14 +377,31 @@ def attitude_status_message(state: GimbalState, vehicle_q: Quat, vehicle_omega_f
     w_ned = quat_rotate(state.q_pod_measured, state.gyro_pod_rad_s)
     w_v_ned = quat_rotate(vehicle_q, vehicle_omega_frd_rad_s)
     return m.MAVLink_gimbal_device_attitude_status_message(
-        target_system, target_component, int(round(state.time_s * 1000.0)) & 0xFFFFFFFF, flags,
-        [float(c) for c in state.q_pod_measured], float(w_ned[0]), float(w_ned[1]), float(w_ned[2]),
-        int(state.failure_flags), float(_vehicle_yaw(vehicle_q)), float(w_v_ned[2]), gimbal_device_id)
+        target_system,
+        target_component,
+        int(round(state.time_s * 1000.0)) & 0xFFFFFFFF,
+        flags,
+        [float(c) for c in state.q_pod_measured],
+        float(w_ned[0]),
+        float(w_ned[1]),
+        float(w_ned[2]),
+        int(state.failure_flags),
+        float(_vehicle_yaw(vehicle_q)),
+        float(w_v_ned[2]),
+        gimbal_device_id,
+    )
 
 
 def _cap_flags(m, prefix: str, params: GimbalParams) -> int:  # noqa: ANN001
-    names = ("HAS_NEUTRAL", "HAS_PITCH_AXIS", "HAS_PITCH_LOCK", "HAS_YAW_AXIS", "HAS_YAW_FOLLOW",
-             "HAS_YAW_LOCK", "SUPPORTS_YAW_IN_EARTH_FRAME")
+    names = (
+        "HAS_NEUTRAL",
+        "HAS_PITCH_AXIS",
+        "HAS_PITCH_LOCK",
+        "HAS_YAW_AXIS",
+        "HAS_YAW_FOLLOW",
+        "HAS_YAW_LOCK",
+        "SUPPORTS_YAW_IN_EARTH_FRAME",
+    )
     flags = 0
     for n in names:
         flags |= getattr(m, f"{prefix}_CAP_FLAGS_{n}")
@@ -356,25 +416,49 @@ def _yaw_limits(params: GimbalParams) -> tuple[float, float]:
     return -params.yaw_joint_limit_rad, params.yaw_joint_limit_rad
 
 
-def manager_information_message(params: GimbalParams, time_s: float,
-                                gimbal_device_id: int = GIMBAL_DEVICE_ID):  # noqa: ANN201
+def manager_information_message(
+    params: GimbalParams, time_s: float, gimbal_device_id: int = GIMBAL_DEVICE_ID
+):  # noqa: ANN201
     """GIMBAL_MANAGER_INFORMATION (280): capabilities and the earth-frame command limits (rad)."""
     m = _mavlink()
     ylo, yhi = _yaw_limits(params)
     return m.MAVLink_gimbal_manager_information_message(
-        int(time_s * 1000.0) & 0xFFFFFFFF, _cap_flags(m, "GIMBAL_MANAGER", params), gimbal_device_id,
-        0.0, 0.0, params.pitch_cmd_min_rad, params.pitch_cmd_max_rad, ylo, yhi)
+        int(time_s * 1000.0) & 0xFFFFFFFF,
+        _cap_flags(m, "GIMBAL_MANAGER", params),
+        gimbal_device_id,
+        0.0,
+        0.0,
+        params.pitch_cmd_min_rad,
+        params.pitch_cmd_max_rad,
+        ylo,
+        yhi,
+    )
 
 
-def device_information_message(params: GimbalParams, time_s: float, gimbal_device_id: int = GIMBAL_DEVICE_ID,
-                               uid: int = 0x5349_544C_4731):  # noqa: ANN201
+def device_information_message(
+    params: GimbalParams, time_s: float, gimbal_device_id: int = GIMBAL_DEVICE_ID, uid: int = 0x5349_544C_4731
+):  # noqa: ANN201
     """GIMBAL_DEVICE_INFORMATION (283): vendor/model, capabilities, joint limits (rad)."""
     m = _mavlink()
     ylo, yhi = _yaw_limits(params)
     return m.MAVLink_gimbal_device_information_message(
-        int(time_s * 1000.0) & 0xFFFFFFFF, b"sitl", b"2-axis pod", b"landing camera", 1, 1, uid,
-        _cap_flags(m, "GIMBAL_DEVICE", params), 0, 0.0, 0.0, params.joint_pitch_min_rad,
-        params.joint_pitch_max_rad, ylo, yhi, gimbal_device_id)
+        int(time_s * 1000.0) & 0xFFFFFFFF,
+        b"sitl",
+        b"2-axis pod",
+        b"landing camera",
+        1,
+        1,
+        uid,
+        _cap_flags(m, "GIMBAL_DEVICE", params),
+        0,
+        0.0,
+        0.0,
+        params.joint_pitch_min_rad,
+        params.joint_pitch_max_rad,
+        ylo,
+        yhi,
+        gimbal_device_id,
+    )
 
 
 def _yaw_vehicle_frame(flags: int) -> bool:
@@ -398,32 +482,56 @@ def command_from_message(msg) -> GimbalCommand:  # noqa: ANN001
     t = msg.get_type()
     if t == "GIMBAL_MANAGER_SET_PITCHYAW":
         flags = int(msg.flags)
-        return GimbalCommand(_finite_or_nan(msg.pitch), _finite_or_nan(msg.yaw), _finite_or_nan(msg.pitch_rate),
-                             _finite_or_nan(msg.yaw_rate), _yaw_vehicle_frame(flags),
-                             bool(flags & (FLAG_NEUTRAL | FLAG_RETRACT)))
+        return GimbalCommand(
+            _finite_or_nan(msg.pitch),
+            _finite_or_nan(msg.yaw),
+            _finite_or_nan(msg.pitch_rate),
+            _finite_or_nan(msg.yaw_rate),
+            _yaw_vehicle_frame(flags),
+            bool(flags & (FLAG_NEUTRAL | FLAG_RETRACT)),
+        )
     if t == "COMMAND_LONG" and int(msg.command) == 1000:
+
         def deg(x: float) -> float:
             v = _finite_or_nan(x)
             return math.radians(v) if not math.isnan(v) else NAN
+
         flags = int(msg.param5) if math.isfinite(msg.param5) else 0
-        return GimbalCommand(deg(msg.param1), deg(msg.param2), deg(msg.param3), deg(msg.param4),
-                             _yaw_vehicle_frame(flags), bool(flags & (FLAG_NEUTRAL | FLAG_RETRACT)))
+        return GimbalCommand(
+            deg(msg.param1),
+            deg(msg.param2),
+            deg(msg.param3),
+            deg(msg.param4),
+            _yaw_vehicle_frame(flags),
+            bool(flags & (FLAG_NEUTRAL | FLAG_RETRACT)),
+        )
     if t == "GIMBAL_DEVICE_SET_ATTITUDE":
         flags = int(msg.flags)
         q = [float(c) for c in msg.q]
         vehicle_frame = _yaw_vehicle_frame(flags)
-        wx, wy, wz = (_finite_or_nan(msg.angular_velocity_x), _finite_or_nan(msg.angular_velocity_y),
-                      _finite_or_nan(msg.angular_velocity_z))
+        wy, wz = _finite_or_nan(msg.angular_velocity_y), _finite_or_nan(msg.angular_velocity_z)
         if all(math.isfinite(c) for c in q):
             n = math.sqrt(sum(c * c for c in q))
             if n < 1e-6:
                 raise GimbalError("GIMBAL_DEVICE_SET_ATTITUDE: zero quaternion")
             _, pitch, yaw = quat_to_euler(tuple(c / n for c in q))  # type: ignore[arg-type]
-            return GimbalCommand(pitch, yaw, NAN, NAN, vehicle_frame, bool(flags & (FLAG_NEUTRAL | FLAG_RETRACT)))
+            return GimbalCommand(
+                pitch, yaw, NAN, NAN, vehicle_frame, bool(flags & (FLAG_NEUTRAL | FLAG_RETRACT))
+            )
         # rates only: y = pitch rate, z = yaw rate (rad/s)
         return GimbalCommand(NAN, NAN, wy, wz, vehicle_frame, bool(flags & (FLAG_NEUTRAL | FLAG_RETRACT)))
     raise GimbalError(f"not a gimbal command: {t}")
 
 
-__all__ = ["GimbalCommand", "GimbalDevice", "GimbalError", "GimbalParams", "GimbalState", "attitude_status_message",
-           "camera_pose_for", "command_from_message", "device_information_message", "manager_information_message"]
+__all__ = [
+    "GimbalCommand",
+    "GimbalDevice",
+    "GimbalError",
+    "GimbalParams",
+    "GimbalState",
+    "attitude_status_message",
+    "camera_pose_for",
+    "command_from_message",
+    "device_information_message",
+    "manager_information_message",
+]

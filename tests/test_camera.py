@@ -46,6 +46,7 @@ def _nadir_pose(above: tuple[float, float, float]) -> CameraPose:
 
 # -- model ----------------------------------------------------------------------------------------
 
+
 def test_intrinsics_k_and_fov() -> None:
     k = INTR.K
     assert k[0, 0] == pytest.approx(320.0 / math.tan(math.radians(30.0)))
@@ -83,7 +84,7 @@ def test_camera_pose_points_where_commanded_and_leftover_roll() -> None:
     for pitch, yaw in ((-math.pi / 2 + 1e-3, 0.3), (-0.5, 2.0), (0.2, -2.5)):
         pose = camera_pose(pos, euler_to_quat(0.0, 0.0, 1.0), pitch, yaw)
         assert np.allclose(pose.optical_axis_ned, pointing_vector_ned(pitch, yaw), atol=1e-9)
-        assert abs(pose.R[2, 0]) < 1e-9          # camera x (image right) has no vertical component
+        assert abs(pose.R[2, 0]) < 1e-9  # camera x (image right) has no vertical component
     # rolled + pitched vehicle: pointing still exact, the image roll is the 2-axis leftover
     q = euler_to_quat(0.3, -0.2, 0.5)
     pose = camera_pose(pos, q, -0.6, 1.2)
@@ -96,6 +97,7 @@ def test_camera_pose_points_where_commanded_and_leftover_roll() -> None:
 
 # -- renderer ---------------------------------------------------------------------------------------
 
+
 def _clean_scene(**kw: object) -> SceneState:
     spec = dataclasses.replace(load_marker(), notch=False)
     base = {"platform": _platform(), "marker": spec, "noise_sigma": 0.0, "motion_blur": False}
@@ -105,8 +107,8 @@ def _clean_scene(**kw: object) -> SceneState:
 
 def _dark_centroid(img: np.ndarray, centre: tuple[float, float], radius_px: float) -> tuple[float, float]:
     gray = img.astype(float).mean(axis=2)
-    vv, uu = np.mgrid[0:img.shape[0], 0:img.shape[1]]
-    win = (uu - centre[0]) ** 2 + (vv - centre[1]) ** 2 < radius_px ** 2
+    vv, uu = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
+    win = (uu - centre[0]) ** 2 + (vv - centre[1]) ** 2 < radius_px**2
     w = (255.0 - gray) * win
     return float((w * uu).sum() / w.sum()), float((w * vv).sum() / w.sum())
 
@@ -125,7 +127,7 @@ def test_marker_appears_at_projected_roof_centre_nadir_10m() -> None:
 
 
 def test_marker_orientation_notch_points_forward() -> None:
-    spec = load_marker()     # with the notch at marker +x
+    spec = load_marker()  # with the notch at marker +x
     for heading in (0.0, 1.0, -2.2):
         ps = _platform(heading=heading)
         scene = _clean_scene(platform=ps, marker=spec)
@@ -136,9 +138,9 @@ def test_marker_orientation_notch_points_forward() -> None:
         f_dir = project(INTR, pose, fwd_pt[None])[0] - c
         f_dir /= np.linalg.norm(f_dir)
         ppm = INTR.fx_px / 8.0
-        vv, uu = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+        vv, uu = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
         rr = np.hypot(uu - c[0], vv - c[1])
-        ann = (rr > 0.51 * ppm) & (rr < 0.57 * ppm) & (img > 128)       # white pixels of the outer ring
+        ann = (rr > 0.51 * ppm) & (rr < 0.57 * ppm) & (img > 128)  # white pixels of the outer ring
         d = np.array([(uu[ann] - c[0]).mean(), (vv[ann] - c[1]).mean()])
         assert d @ f_dir / np.linalg.norm(d) > 0.95
 
@@ -162,6 +164,7 @@ def test_clipping_behind_camera_does_not_mirror() -> None:
     # polygon crossing the camera plane: the clipped polygon keeps z >= near, no vertex behind
     square = np.array([[-1.0, -1.0, -2.0], [1.0, -1.0, -2.0], [1.0, 1.0, 4.0], [-1.0, 1.0, 4.0]])
     from sitl.camera.renderer import _frustum_planes
+
     clipped = clip_polygon_camera(square, _frustum_planes(INTR))
     assert clipped.shape[0] >= 3 and clipped[:, 2].min() >= 0.03 - 1e-9
 
@@ -193,10 +196,28 @@ def test_render_deterministic_by_seed_and_timing() -> None:
 
 def test_random_view_truth_and_determinism() -> None:
     spec = dataclasses.replace(load_marker(), notch=False)
-    img, truth = random_view(11, range_m=12.0, off_nadir_deg=30.0, marker=spec, blur=False, lighting=False,
-                             clutter=False, occlusion_prob=0.0, noise=False)
-    img2, truth2 = random_view(11, range_m=12.0, off_nadir_deg=30.0, marker=spec, blur=False, lighting=False,
-                               clutter=False, occlusion_prob=0.0, noise=False)
+    img, truth = random_view(
+        11,
+        range_m=12.0,
+        off_nadir_deg=30.0,
+        marker=spec,
+        blur=False,
+        lighting=False,
+        clutter=False,
+        occlusion_prob=0.0,
+        noise=False,
+    )
+    img2, truth2 = random_view(
+        11,
+        range_m=12.0,
+        off_nadir_deg=30.0,
+        marker=spec,
+        blur=False,
+        lighting=False,
+        clutter=False,
+        occlusion_prob=0.0,
+        noise=False,
+    )
     assert np.array_equal(img, img2) and truth == truth2
     assert truth.marker_present and truth.marker_visible and truth.visible_fraction == pytest.approx(1.0)
     assert truth.range_m == pytest.approx(12.0) and truth.off_nadir_deg == pytest.approx(30.0, abs=1e-6)
@@ -225,3 +246,77 @@ def test_random_decoy_view_has_no_marker() -> None:
     a, _ = random_decoy_view(3)
     b, _ = random_decoy_view(3)
     assert np.array_equal(a, b)
+
+
+# -- stream -----------------------------------------------------------------------------------------
+
+
+def test_frame_strip_survives_jpeg() -> None:
+    import cv2
+
+    from sitl.camera.stream import decode_frame_strip, encode_frame_strip
+
+    img, _ = random_view(2)
+    for fid, ts in ((0, 0.0), (123_456, 3723.456789), ((1 << 24) + 5, 1e6)):
+        coded = encode_frame_strip(img, fid, ts)
+        assert np.array_equal(coded[8:], img[8:])
+        for q in (95, 50):
+            ok, buf = cv2.imencode(".jpg", coded, [cv2.IMWRITE_JPEG_QUALITY, q])
+            info = decode_frame_strip(cv2.imdecode(buf, cv2.IMREAD_COLOR))
+            assert info is not None and info.frame_id == fid % (1 << 24)
+            assert info.exposure_mid_s == pytest.approx(ts, abs=1e-6)
+    assert decode_frame_strip(img) is None
+
+
+def test_mjpeg_stream_videocapture_and_fallback_reader() -> None:
+    import threading
+
+    import cv2
+
+    from sitl.camera.stream import MjpegReader, MjpegServer, decode_frame_strip, video_stream_information
+
+    img, _ = random_view(4)
+    stop = threading.Event()
+    with MjpegServer() as srv:
+        assert srv.url.startswith("http://127.0.0.1:") and srv.url.endswith("/stream.mjpg")
+
+        def publisher() -> None:
+            i = 0
+            while not stop.is_set():
+                srv.publish_image(img, i, 10.0 + i / 30.0)
+                i += 1
+                stop.wait(1.0 / 30.0)
+
+        th = threading.Thread(target=publisher, daemon=True)
+        th.start()
+        try:
+            cap = cv2.VideoCapture(srv.url, cv2.CAP_FFMPEG)
+            assert cap.isOpened(), "FFmpeg could not open the MJPEG stream; use MjpegReader"
+            ids: list[int] = []
+            for _ in range(20):  # the first read() after open can fail: retry, like a client would
+                if len(ids) == 4:
+                    break
+                ok, frame = cap.read()
+                if not ok:
+                    continue
+                assert frame.shape == (480, 640, 3)
+                info = decode_frame_strip(frame)
+                assert info is not None
+                assert info.exposure_mid_s == pytest.approx(10.0 + info.frame_id / 30.0, abs=2e-6)
+                ids.append(info.frame_id)
+            cap.release()
+            assert len(ids) == 4
+            assert ids == sorted(ids) and len(set(ids)) == len(ids)
+            with MjpegReader(srv.url) as rd:
+                part = rd.read()
+                assert part.exposure_mid_s == pytest.approx(10.0 + part.frame_id / 30.0, abs=2e-6)
+                info = decode_frame_strip(part.image_bgr)
+                assert info is not None and info.frame_id == part.frame_id
+        finally:
+            stop.set()
+            th.join(timeout=2.0)
+    fields = video_stream_information(srv.url, INTR)
+    assert fields["resolution_h"] == 640 and fields["resolution_v"] == 480 and fields["hfov"] == 60
+    from sitl.camera.stream import video_stream_information_message
+
+    assert video_stream_information_message(fields).get_type() == "VIDEO_STREAM_INFORMATION"

@@ -44,7 +44,7 @@ def test_holds_earth_pointing_while_vehicle_rolls_and_pitches() -> None:
     pitch, yaw = math.radians(-60.0), math.radians(30.0)
     dev.command(GimbalCommand(pitch_rad=pitch, yaw_rad=yaw))
     worst, t = 0.0, 0.0
-    for k in range(int(4.5 / DT)):
+    for _ in range(int(4.5 / DT)):
         t += DT
         roll = math.radians(15.0) * math.sin(2 * math.pi * 1.0 * t)
         pit = math.radians(12.0) * math.sin(2 * math.pi * 0.7 * t + 1.0)
@@ -58,7 +58,7 @@ def test_holds_earth_pointing_while_vehicle_rolls_and_pitches() -> None:
     assert worst < 0.05, worst
     assert st.pitch_earth_rad == pytest.approx(pitch, abs=1e-3)
     assert wrap_pi(st.yaw_earth_rad - yaw) == pytest.approx(0.0, abs=1e-3)
-    assert abs(st.roll_earth_rad) > 1e-3          # the leftover roll a 2-axis pod cannot remove
+    assert abs(st.roll_earth_rad) > 1e-3  # the leftover roll a 2-axis pod cannot remove
 
 
 def test_nadir_held_with_pitching_vehicle_without_yaw_flips() -> None:
@@ -68,7 +68,7 @@ def test_nadir_held_with_pitching_vehicle_without_yaw_flips() -> None:
     dev = GimbalDevice()
     dev.command(GimbalCommand(pitch_rad=-math.pi / 2, yaw_rad=0.0))
     t, worst, jumps, last, min_pitch_joint = 0.0, 0.0, 0.0, None, 0.0
-    for k in range(int(4.0 / DT)):
+    for _ in range(int(4.0 / DT)):
         t += DT
         q = euler_to_quat(math.radians(8.0) * math.sin(3 * t), math.radians(10.0) * math.sin(2 * t), 0.2)
         st = dev.step(t, DT, q, ZERO)
@@ -90,7 +90,7 @@ def test_slew_rate_limit_and_angle_limits() -> None:
     _run(dev, 0.2)
     dev.command(GimbalCommand(pitch_rad=0.0, yaw_rad=math.radians(170.0)))
     st = _run(dev, 0.5, t0=0.2)
-    assert math.degrees(st.yaw_earth_rad) == pytest.approx(90.0, abs=1.5)   # 180 deg/s for 0.5 s
+    assert math.degrees(st.yaw_earth_rad) == pytest.approx(90.0, abs=1.5)  # 180 deg/s for 0.5 s
     st = _run(dev, 0.5, t0=0.7)
     assert math.degrees(st.yaw_earth_rad) == pytest.approx(170.0, abs=0.5)
     dev.command(GimbalCommand(pitch_rad=math.radians(-150.0)))
@@ -145,7 +145,7 @@ def test_rate_mode_and_vehicle_frame_yaw() -> None:
     # yaw relative to the vehicle: follows its heading
     dev.command(GimbalCommand(pitch_rad=-0.5, yaw_rad=math.radians(10.0), yaw_in_vehicle_frame=True))
     t = 1.5
-    for k in range(400):
+    for _ in range(400):
         t += DT
         st = dev.step(t, DT, euler_to_quat(0.0, 0.0, 0.5 * (t - 1.5)), (0.0, 0.0, 0.5))
     assert wrap_pi(st.yaw_earth_rad - (0.5 * (t - 1.5) + math.radians(10.0))) == pytest.approx(0.0, abs=0.02)
@@ -159,7 +159,12 @@ def test_measurement_noise_seeded() -> None:
         out = []
         for k in range(400):
             st = dev.step((k + 1) * DT, DT, LEVEL, ZERO)
-            out.append((st.encoder_pitch_rad - st.joint_pitch_rad, st.gyro_pod_rad_s[1] - st.angular_velocity_pod_rad_s[1]))
+            out.append(
+                (
+                    st.encoder_pitch_rad - st.joint_pitch_rad,
+                    st.gyro_pod_rad_s[1] - st.angular_velocity_pod_rad_s[1],
+                )
+            )
         return np.array(out)
 
     a, b, c = series(4), series(4), series(5)
@@ -187,8 +192,11 @@ def test_mavlink_messages_pack_and_parse() -> None:
     q = euler_to_quat(0.0, 0.0, 0.2)
     st = _run(dev, 1.0, q)
     p = GimbalParams()
-    for msg in (attitude_status_message(st, q, ZERO), manager_information_message(p, 1.0),
-                device_information_message(p, 1.0)):
+    for msg in (
+        attitude_status_message(st, q, ZERO),
+        manager_information_message(p, 1.0),
+        device_information_message(p, 1.0),
+    ):
         buf = msg.pack(link)
         back = link.decode(bytearray(buf))
         assert back.get_type() == msg.get_type()
@@ -198,14 +206,20 @@ def test_mavlink_messages_pack_and_parse() -> None:
     assert np.allclose(fa, pointing_vector_ned(-0.8, 0.4), atol=3e-3)
 
     nan = float("nan")
-    cmd = command_from_message(mav.MAVLink_gimbal_manager_set_pitchyaw_message(1, 154, 16, 0, -0.5, nan, nan, 0.1))
+    cmd = command_from_message(
+        mav.MAVLink_gimbal_manager_set_pitchyaw_message(1, 154, 16, 0, -0.5, nan, nan, 0.1)
+    )
     assert cmd.pitch_rad == -0.5 and math.isnan(cmd.yaw_rad) and cmd.yaw_rate_rad_s == pytest.approx(0.1)
     assert not cmd.yaw_in_vehicle_frame
-    cmd = command_from_message(mav.MAVLink_command_long_message(1, 154, 1000, 0, -45.0, 90.0, nan, nan, 32, 0, 0))
+    cmd = command_from_message(
+        mav.MAVLink_command_long_message(1, 154, 1000, 0, -45.0, 90.0, nan, nan, 32, 0, 0)
+    )
     assert cmd.pitch_rad == pytest.approx(math.radians(-45.0)) and cmd.yaw_rad == pytest.approx(math.pi / 2)
     assert cmd.yaw_in_vehicle_frame and math.isnan(cmd.pitch_rate_rad_s)
     qc = euler_to_quat(0.0, -0.6, 1.1)
-    cmd = command_from_message(mav.MAVLink_gimbal_device_set_attitude_message(1, 154, 64, list(qc), nan, nan, nan))
+    cmd = command_from_message(
+        mav.MAVLink_gimbal_device_set_attitude_message(1, 154, 64, list(qc), nan, nan, nan)
+    )
     assert cmd.pitch_rad == pytest.approx(-0.6) and cmd.yaw_rad == pytest.approx(1.1)
     with pytest.raises(GimbalError):
         command_from_message(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))

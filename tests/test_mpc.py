@@ -310,7 +310,9 @@ def test_w_a_shortens_t_a() -> None:
     veh = VehicleKinematics((-25.0, 8.0, 12.0), (5.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     t_go = []
     for w_a in (20.0, 200.0, 2000.0):     # J(T) of eq. 11 is ~3e4 m^2 here
-        r = LandingPlanner(MpcConfig(w_a_1_s2=w_a)).plan(0.0, veh, plat, PlannerMode.SEARCHING)
+        # small t_go_margin: the search bracket's lower end must not bind for this comparison
+        r = LandingPlanner(MpcConfig(w_a_1_s2=w_a, t_go_margin=0.15)).plan(0.0, veh, plat,
+                                                                          PlannerMode.SEARCHING)
         assert r.status is PlanStatus.SOLVED
         t_go.append(r.t_go_s)
     assert t_go[0] > t_go[1] > t_go[2]

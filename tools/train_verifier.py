@@ -188,7 +188,8 @@ def build_dataset(n_views: int, seed: int, log: bool = True, renderer_module: st
             y.append(0)
             counts["neg_wrong_ratio"] += 1
         if log and (i + 1) % 100 == 0:
-            print(f"  views {i + 1}/{n_views}: {len(y)} patches, {time.perf_counter() - t0:.0f} s", flush=True)
+            print(f"  views {i + 1}/{n_views}: {len(y)} patches, {time.perf_counter() - t0:.0f} s",
+                  flush=True)
     return np.stack(X).astype(np.uint8), np.asarray(y, np.int64), counts
 
 
@@ -240,7 +241,8 @@ def train(X: np.ndarray, y: np.ndarray, seed: int, epochs: int, log: bool = True
         sched.step()
         if log:
             acc = _accuracy(model, xt[va], y[va], 0.5)
-            print(f"  epoch {ep + 1}/{epochs}: loss {tot / len(tr):.4f}, val acc {acc['accuracy']:.4f}", flush=True)
+            print(f"  epoch {ep + 1}/{epochs}: loss {tot / len(tr):.4f}, val acc {acc['accuracy']:.4f}",
+                  flush=True)
     model.eval()
     with torch.no_grad():
         pv = model(xt[va]).numpy()[:, 0]
@@ -302,7 +304,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     print(f"building the dataset from sitl.camera.renderer ({args.views} + {args.views} views)", flush=True)
     X, y, counts = build_dataset(args.views, args.seed, renderer_module=args.renderer)
-    print(f"  {len(y)} patches ({int(y.sum())} positive), {time.perf_counter() - t0:.0f} s: {counts}", flush=True)
+    print(f"  {len(y)} patches ({int(y.sum())} positive), {time.perf_counter() - t0:.0f} s: {counts}",
+          flush=True)
     model, stats = train(X, y, args.seed, args.epochs)
     import torch
 

@@ -779,8 +779,13 @@ class _PlannerCore:
             w[:, vel_idx] = np.array(cfg.q_l_vel_s2_m2)[:, None] / t_ref ** 2
             w[:, jerk_idx] = np.array(cfg.r_l_s6_m2)[:, None] / t_ref ** 6
             horiz = [ax for ax in range(3) if ax != cfg.up_axis]
-            for i, ax in enumerate(horiz):
-                w[ax, 3 * kf + 2] += cfg.w_l_s4_m2[i] / t_ref ** 4
+            pinned = not beyond and (not cfg.terminal_acceleration_free
+                                     or cfg.landing_terminal_acceleration_pinned)
+            # a pinned a(N) is a constant (its weight would only skew the scaling); beyond the horizon
+            # the last knot is no touchdown, so W_L does not apply either
+            if not pinned and not beyond:
+                for i, ax in enumerate(horiz):
+                    w[ax, 3 * kf + 2] += cfg.w_l_s4_m2[i] / t_ref ** 4
         if beyond:
             # FixedStepPlanner terminal cost F (|e_p|^2 + 1 s^2 |e_v|^2); its T = n h is constant.
             w[:, 3 * kf] += cfg.fixed_terminal_weight
@@ -1218,6 +1223,11 @@ class FixedStepPlanner:
     def __init__(self, config: MpcConfig, h_s: float, n_knots: int) -> None:
         if not (math.isfinite(h_s) and h_s > 0 and n_knots >= 2):
             raise MpcConfigError("FixedStepPlanner: h_s > 0 and n_knots >= 2 required")
+        # the baseline keeps the free terminal acceleration and W_L <= 1 s^4/m^2: the LANDING pin and a
+        # strong W_L make its long (up to 160-knot) QP too ill-conditioned for OSQP at eps 1e-3
+        config = dataclasses.replace(config, landing_terminal_acceleration_pinned=False,
+                                     w_l_s4_m2=(min(config.w_l_s4_m2[0], 1.0),
+                                                min(config.w_l_s4_m2[1], 1.0)))
         self.config = config
         self.h_s = float(h_s)
         self.n_knots = int(n_knots)

@@ -31,8 +31,8 @@ from __future__ import annotations
 import json as _json
 import math
 import sys
-from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
 from typing import Any, Literal, TextIO
 
@@ -84,8 +84,10 @@ class DetectorConfig:
     threshold: float | None = None          # CNN threshold; None: the model metadata's
     keep_rejected: bool = False             # return CNN-rejected near candidates (verified=False)
     # near stage
-    block: int = 25                         # adaptive-threshold window, px (full frame)
-    c: float = 11.0                         # grey levels below the local mean counted as dark
+    block: int = 15                         # adaptive-threshold window, px (full frame)
+    c: float = 11.0                         # grey levels below the local mean counted as dark (at most)
+    c_contrast_frac: float = 0.06           # ... and at most this fraction of the frame's 5-95 % range
+    c_min: float = 3.0
     min_outer_axis_px: float = 4.0          # the smallest outer-ring semi-axis searched
     min_rings: int = 2                      # ring boundaries a candidate must explain
     max_verify: int = 8                     # CNN-check at most this many candidates per frame
@@ -151,6 +153,11 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
     """Candidates from the prior's ROI when it has any, else from the full frame; (cands, from_roi)."""
     ratios = cfg.marker.ring_ratios
     h, w = gray.shape
+    # dim or low-contrast frames: a lower dark margin (cheap percentile on a sparse sample)
+    sample = gray[::8, ::8]
+    lo_p, hi_p = np.percentile(sample, (5, 95)) if sample.size else (0.0, 255.0)
+    c_eff = float(np.clip(cfg.c_contrast_frac * (hi_p - lo_p), cfg.c_min, cfg.c))
+    cfg = replace(cfg, c=c_eff)
     if prior is not None and all(math.isfinite(v) for v in prior.center_px):
         a_pred = None
         if prior.outer_axes_px is not None and all(math.isfinite(v) and v > 0 for v in prior.outer_axes_px):
@@ -217,13 +224,14 @@ def far_candidates(gray: np.ndarray, cfg: DetectorConfig) -> list[Detection]:
     h, w = gray.shape
     s = float(cfg.far_scale)
     sw, sh = max(8, int(w * s)), max(8, int(h * s))
-    small = cv2.resize(gray, (sw, sh), interpolation=cv2.INTER_AREA) if s != 1.0 else gray
+    small = np.asarray(cv2.resize(gray, (sw, sh), interpolation=cv2.INTER_AREA) if s != 1.0 else gray,
+                       np.uint8)
     k = max(3, int(cfg.far_window_px * s) | 1)
     bg = cv2.blur(small, (k, k), borderType=cv2.BORDER_REFLECT)
     diff = cv2.subtract(bg, small)                      # saturating: darker than the background
-    mask = (diff > cfg.far_contrast).astype(np.uint8)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    raw = (diff > cfg.far_contrast).astype(np.uint8)
+    mask = np.asarray(cv2.morphologyEx(raw, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     out: list[Detection] = []
     lo, hi = cfg.far_min_side_px * s, cfg.far_max_side_px * s
     for i in range(1, n):
@@ -237,16 +245,18 @@ def far_candidates(gray: np.ndarray, cfg: DetectorConfig) -> list[Detection]:
         if aspect > cfg.far_max_aspect:
             continue
         # fill of the rotated bounding rectangle (a vehicle seen at any heading is a rectangle)
-        pts = np.column_stack(np.nonzero(labels[y:y + bh, x:x + bw] == i))[:, ::-1].astype(np.float32)
+        sub = labels[y:y + bh, x:x + bw] == i
+        pts = np.column_stack(np.nonzero(sub))[:, ::-1].astype(np.float32)
         (rcx, rcy), (rw, rh), rang = cv2.minAreaRect(pts)
         rarea = max(1.0, (rw + 1.0) * (rh + 1.0))
         fill = min(1.0, area / rarea)
         if fill < cfg.far_min_fill:
             continue
-        contrast = float(diff[labels == i].mean()) if area < 4000 else float(cfg.far_contrast * 2)
+        contrast = float(diff[y:y + bh, x:x + bw][sub].mean())
         # cost terms in [0, 1]: 0 is best
         c_fill = 1.0 - fill
-        c_aspect = min(1.0, max(0.0, (max(rw, rh) / max(1.0, min(rw, rh)) - 1.0) / (cfg.far_max_aspect - 1.0)))
+        elong = max(rw, rh) / max(1.0, min(rw, rh))
+        c_aspect = min(1.0, max(0.0, (elong - 1.0) / (cfg.far_max_aspect - 1.0)))
         c_contrast = math.exp(-(contrast - cfg.far_contrast) / 30.0)
         c_size = 0.0 if side >= 2 * lo else 0.5
         cost = 0.45 * c_fill + 0.15 * c_aspect + 0.3 * c_contrast + 0.1 * c_size
@@ -373,6 +383,3 @@ def detect_files(paths: Iterable[str], json: bool = False, *, verify: bool = Tru
         print(_json.dumps(results, indent=2), file=out)
     return rc
 
-
-def _seq(x: Sequence[float]) -> tuple[float, float]:
-    return float(x[0]), float(x[1])

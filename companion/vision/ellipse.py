@@ -156,7 +156,7 @@ def _corners_batch(contours: Sequence[np.ndarray], k: int = 3, turn_deg: float =
 def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float = 2.0,
                      max_axis: float = 1e9, max_residual: float = 0.06, min_ratio: float = 0.25,
                      offset: tuple[float, float] = (0.0, 0.0), max_contours: int = 4000,
-                     arcs: bool = True, min_arc_points: int = 14, min_arc_coverage: float = 0.3
+                     arcs: bool = True, min_arc_points: int = 12, min_arc_coverage: float = 0.18
                      ) -> list[Ellipse]:
     """Well-fitting ellipses of the contours (outer boundaries and holes) of a binary image.
 

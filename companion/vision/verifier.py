@@ -45,7 +45,6 @@ def rectify(gray: np.ndarray, center: tuple[float, float], axes: tuple[float, fl
     crop (the major axis along +u). Large ellipses are area-averaged first (no aliasing)."""
     a, b = max(float(axes[0]), 0.5), max(float(axes[1]), 0.5)
     cx, cy = float(center[0]), float(center[1])
-    scale = radius / b                      # the stronger shrink factor is along the major axis
     src_img = gray
     if radius / a < 0.5:
         # pre-shrink a local window with area averaging so the affine warp only downsamples <= 2x
@@ -63,14 +62,13 @@ def rectify(gray: np.ndarray, center: tuple[float, float], axes: tuple[float, fl
         else:
             src_img = win
             cx, cy = cx - x0, cy - y0
-    del scale
     t = math.radians(angle_deg)
     u = np.array([math.cos(t), math.sin(t)])
     v = np.array([-math.sin(t), math.cos(t)])
     c = np.array([cx, cy])
-    src = np.float32([c, c + a * u, c + b * v])
+    src = np.array([c, c + a * u, c + b * v], np.float32)
     m = (patch - 1) / 2.0
-    dst = np.float32([[m, m], [m + radius, m], [m, m + radius]])
+    dst = np.array([[m, m], [m + radius, m], [m, m + radius]], np.float32)
     warp = cv2.getAffineTransform(src, dst)
     return cv2.warpAffine(src_img, warp, (patch, patch), flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_REPLICATE)

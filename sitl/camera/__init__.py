@@ -16,5 +16,13 @@ from sitl.camera.model import (
     project,
 )
 
-__all__ = ["CameraIntrinsics", "CameraModelError", "CameraPose", "GimbalMount", "camera_pose",
-           "camera_pose_from_joints", "pixel_ray", "project"]
+__all__ = [
+    "CameraIntrinsics",
+    "CameraModelError",
+    "CameraPose",
+    "GimbalMount",
+    "camera_pose",
+    "camera_pose_from_joints",
+    "pixel_ray",
+    "project",
+]

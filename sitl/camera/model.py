@@ -38,10 +38,8 @@ import numpy as np
 from companion.frames import Quat, Vec3, euler_to_quat, quat_rotate, quat_rotate_inverse, quat_to_euler
 
 # columns: the OpenCV camera axes expressed in the pod FRD frame
-POD_FROM_CV = np.array([[0.0, 0.0, 1.0],
-                        [1.0, 0.0, 0.0],
-                        [0.0, 1.0, 0.0]])
-MIN_DEPTH_M = 1e-3      # points closer than this in front of the camera do not project
+POD_FROM_CV = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+MIN_DEPTH_M = 1e-3  # points closer than this in front of the camera do not project
 
 
 class CameraModelError(ValueError):
@@ -68,7 +66,9 @@ class CameraIntrinsics:
         if not 1.0 <= self.hfov_deg <= 170.0:
             raise CameraModelError(f"hfov_deg must be in [1, 170], got {self.hfov_deg}")
         if self.fps <= 0.0 or not 0.0 <= self.exposure_s <= 1.0 / self.fps:
-            raise CameraModelError(f"need fps > 0 and 0 <= exposure_s <= 1/fps, got {self.fps}, {self.exposure_s}")
+            raise CameraModelError(
+                f"need fps > 0 and 0 <= exposure_s <= 1/fps, got {self.fps}, {self.exposure_s}"
+            )
 
     @property
     def fx_px(self) -> float:
@@ -111,16 +111,22 @@ class CameraPose:
     velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
 
     @staticmethod
-    def from_matrix(position_ned_m: Vec3, r_cam_to_ned: np.ndarray,
-                    angular_velocity_cam_rad_s: Vec3 = (0.0, 0.0, 0.0),
-                    velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0)) -> CameraPose:
+    def from_matrix(
+        position_ned_m: Vec3,
+        r_cam_to_ned: np.ndarray,
+        angular_velocity_cam_rad_s: Vec3 = (0.0, 0.0, 0.0),
+        velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
+    ) -> CameraPose:
         r = np.asarray(r_cam_to_ned, float)
         if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
             raise CameraModelError("rotation_cam_to_ned must be a proper 3x3 rotation matrix")
         rows = tuple(tuple(float(x) for x in row) for row in r)
-        return CameraPose(tuple(float(x) for x in position_ned_m), rows,  # type: ignore[arg-type]
-                          tuple(float(x) for x in angular_velocity_cam_rad_s),  # type: ignore[arg-type]
-                          tuple(float(x) for x in velocity_ned_m_s))  # type: ignore[arg-type]
+        return CameraPose(
+            tuple(float(x) for x in position_ned_m),
+            rows,  # type: ignore[arg-type]
+            tuple(float(x) for x in angular_velocity_cam_rad_s),  # type: ignore[arg-type]
+            tuple(float(x) for x in velocity_ned_m_s),
+        )  # type: ignore[arg-type]
 
     @staticmethod
     def from_quaternion(position_ned_m: Vec3, q_cam_to_ned: Quat, **kw: Vec3) -> CameraPose:
@@ -150,10 +156,12 @@ def quat_mul(a: Quat, b: Quat) -> Quat:
     """Hamilton product a * b (apply b first, then a)."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
 
 
 def matrix_to_quat(r: np.ndarray) -> Quat:
@@ -179,14 +187,16 @@ def matrix_to_quat(r: np.ndarray) -> Quat:
 
 # -- projection ------------------------------------------------------------------------------------
 
+
 def world_to_camera(pose: CameraPose, points_ned: np.ndarray) -> np.ndarray:
     """(N, 3) NED points (m) -> (N, 3) camera-frame (OpenCV) coordinates (m)."""
     p = np.asarray(points_ned, float).reshape(-1, 3)
     return (p - np.asarray(pose.position_ned_m)) @ pose.R
 
 
-def project_with_depth(intrinsics: CameraIntrinsics, pose: CameraPose,
-                       points_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def project_with_depth(
+    intrinsics: CameraIntrinsics, pose: CameraPose, points_ned: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) NED points -> ((N, 2) pixels (u, v), (N,) depth along the optical axis, m).
 
     Pixels of points with depth < MIN_DEPTH_M (behind or at the camera) are NaN, never mirrored.
@@ -205,12 +215,19 @@ def project(intrinsics: CameraIntrinsics, pose: CameraPose, points_ned: np.ndarr
     return project_with_depth(intrinsics, pose, points_ned)[0]
 
 
-def pixel_ray(intrinsics: CameraIntrinsics, pose: CameraPose, u: float | np.ndarray,
-              v: float | np.ndarray) -> np.ndarray:
+def pixel_ray(
+    intrinsics: CameraIntrinsics, pose: CameraPose, u: float | np.ndarray, v: float | np.ndarray
+) -> np.ndarray:
     """Unit NED direction(s) of the ray through pixel (u, v): shape (3,) for scalars, (N, 3) for arrays."""
     uu, vv = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float))
-    d = np.stack([(uu - intrinsics.cx_px) / intrinsics.fx_px, (vv - intrinsics.cy_px) / intrinsics.fy_px,
-                  np.ones_like(uu)], axis=-1)
+    d = np.stack(
+        [
+            (uu - intrinsics.cx_px) / intrinsics.fx_px,
+            (vv - intrinsics.cy_px) / intrinsics.fy_px,
+            np.ones_like(uu),
+        ],
+        axis=-1,
+    )
     d = d @ pose.R.T
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     return d
@@ -218,9 +235,10 @@ def pixel_ray(intrinsics: CameraIntrinsics, pose: CameraPose, u: float | np.ndar
 
 # -- gimbal kinematics ----------------------------------------------------------------------------
 
+
 @dataclass(frozen=True, slots=True)
 class GimbalMount:
-    """Where the gimbal's rotation centre sits on the vehicle (body FRD offset from the reference point, m)."""
+    """Where the gimbal's rotation centre sits on the vehicle: body FRD offset from the ref. point, m."""
 
     offset_frd_m: Vec3 = (0.10, 0.0, 0.05)
 
@@ -234,9 +252,12 @@ def pointing_vector_ned(pitch_earth_rad: float, yaw_earth_rad: float) -> Vec3:
     return (cp * math.cos(yaw_earth_rad), cp * math.sin(yaw_earth_rad), -math.sin(pitch_earth_rad))
 
 
-def gimbal_joint_angles(vehicle_q: Quat, pitch_earth_rad: float, yaw_earth_rad: float,
-                        current_joints_rad: tuple[float, float] | None = None,
-                        ) -> tuple[float, float]:
+def gimbal_joint_angles(
+    vehicle_q: Quat,
+    pitch_earth_rad: float,
+    yaw_earth_rad: float,
+    current_joints_rad: tuple[float, float] | None = None,
+) -> tuple[float, float]:
     """Inverse kinematics: (yaw_joint, pitch_joint) in rad that point the optical axis along the
     earth-frame (pitch, yaw). Without ``current_joints_rad`` the solution with |pitch_joint| <= pi/2
     is returned; with it, whichever of the two solutions is closer (yaw difference wrapped). At the
@@ -275,28 +296,42 @@ def pod_earth_angles(q_pod: Quat) -> Vec3:
     return quat_to_euler(q_pod)
 
 
-def camera_pose_from_joints(vehicle_position_ned_m: Vec3, vehicle_q: Quat, yaw_joint_rad: float,
-                            pitch_joint_rad: float, mount: GimbalMount = DEFAULT_MOUNT,
-                            angular_velocity_pod_rad_s: Vec3 = (0.0, 0.0, 0.0),
-                            velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0)) -> CameraPose:
+def camera_pose_from_joints(
+    vehicle_position_ned_m: Vec3,
+    vehicle_q: Quat,
+    yaw_joint_rad: float,
+    pitch_joint_rad: float,
+    mount: GimbalMount = DEFAULT_MOUNT,
+    angular_velocity_pod_rad_s: Vec3 = (0.0, 0.0, 0.0),
+    velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
+) -> CameraPose:
     """Camera pose from the vehicle pose and the gimbal joint angles. The camera's optical centre is
     taken at the gimbal's rotation centre (mount offset). ``angular_velocity_pod_rad_s`` (pod FRD
     axes, as a gimbal gyro reads it) is turned into the camera's OpenCV axes for the pose."""
     q_pod = pod_quaternion(vehicle_q, yaw_joint_rad, pitch_joint_rad)
     off = quat_rotate(vehicle_q, mount.offset_frd_m)
-    pos = (vehicle_position_ned_m[0] + off[0], vehicle_position_ned_m[1] + off[1],
-           vehicle_position_ned_m[2] + off[2])
+    pos = (
+        vehicle_position_ned_m[0] + off[0],
+        vehicle_position_ned_m[1] + off[1],
+        vehicle_position_ned_m[2] + off[2],
+    )
     r = quat_to_matrix(q_pod) @ POD_FROM_CV
     w = angular_velocity_pod_rad_s
     return CameraPose.from_matrix(pos, r, (w[1], w[2], w[0]), velocity_ned_m_s)
 
 
-def camera_pose(vehicle_position_ned_m: Vec3, vehicle_q: Quat, gimbal_pitch_rad: float,
-                gimbal_yaw_rad: float, mount: GimbalMount = DEFAULT_MOUNT,
-                current_joints_rad: tuple[float, float] | None = None) -> CameraPose:
+def camera_pose(
+    vehicle_position_ned_m: Vec3,
+    vehicle_q: Quat,
+    gimbal_pitch_rad: float,
+    gimbal_yaw_rad: float,
+    mount: GimbalMount = DEFAULT_MOUNT,
+    current_joints_rad: tuple[float, float] | None = None,
+) -> CameraPose:
     """Camera pose for an ideal (limit-free, lag-free) 2-axis pod pointing at the earth-frame pitch
     (rad, negative = down) and yaw (rad from north); the image roll is the pod's leftover (see module doc).
-    For the simulated device with limits and lag use ``sitl.gimbal.GimbalDevice`` + ``camera_pose_from_joints``."""
+    For the simulated device with limits and lag use ``sitl.gimbal.GimbalDevice`` and
+    ``camera_pose_from_joints``."""
     a, b = gimbal_joint_angles(vehicle_q, gimbal_pitch_rad, gimbal_yaw_rad, current_joints_rad)
     return camera_pose_from_joints(vehicle_position_ned_m, vehicle_q, a, b, mount)
 
@@ -311,8 +346,8 @@ def look_at_rotation(camera_ned_m: Vec3, target_ned_m: Vec3, roll_rad: float = 0
         raise CameraModelError("camera and target coincide")
     z /= n
     down = np.array([0.0, 0.0, 1.0])
-    x = np.cross(down, z)             # horizontal, to the right of the view direction
-    if np.linalg.norm(x) < 1e-6:      # looking straight down/up: image up = north
+    x = np.cross(down, z)  # horizontal, to the right of the view direction
+    if np.linalg.norm(x) < 1e-6:  # looking straight down/up: image up = north
         x = np.array([0.0, 1.0, 0.0]) if z[2] > 0 else np.array([0.0, -1.0, 0.0])
     x /= np.linalg.norm(x)
     y = np.cross(z, x)

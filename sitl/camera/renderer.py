@@ -41,15 +41,15 @@ from companion.vision.marker import MarkerSpec, draw_marker, load_marker
 from sitl.camera.model import CameraIntrinsics, CameraPose, look_at_rotation, project_with_depth
 from sitl.types import PlatformState
 
-GROUND_RES_M = 0.05              # metres per ground texel (mip level 0)
-GROUND_TILE_PX = 1024            # texels per tile side (51.2 m)
-ROAD_EW_NORTH_M = 7.0            # the east-west road's centre line (paper scenario A drives along it)
+GROUND_RES_M = 0.05  # metres per ground texel (mip level 0)
+GROUND_TILE_PX = 1024  # texels per tile side (51.2 m)
+ROAD_EW_NORTH_M = 7.0  # the east-west road's centre line (paper scenario A drives along it)
 ROAD_HALF_WIDTH_M = 3.5
 HORIZON_MARGIN_RAD = math.radians(0.5)
-NEAR_M = 0.03                    # near clipping plane (m)
-FRUSTUM_MARGIN = 2.0             # clip frustum = this many times the half field of view (tan)
+NEAR_M = 0.03  # near clipping plane (m)
+FRUSTUM_MARGIN = 2.0  # clip frustum = this many times the half field of view (tan)
 SKY_BGR = (235, 205, 170)
-SUN_DIR_NED = (-0.40, -0.40, -0.82)   # towards the sun (unit-ish): from the north-west, high
+SUN_DIR_NED = (-0.40, -0.40, -0.82)  # towards the sun (unit-ish): from the north-west, high
 MARKER_PPM_LEVELS = (25.0, 50.0, 100.0, 200.0, 400.0, 800.0, 1600.0)
 
 
@@ -161,7 +161,8 @@ class ViewTruth:
     ``marker_present``: a marker is in the scene; ``marker_visible``: its outer ring is at least half
     visible (inside the image and not occluded) with a semi-minor axis >= 3 px; ``visible_fraction``:
     visible part of the outer disc area; ``marker_centre_px``: projected true centre (differs from the
-    ellipse centre under perspective); ``outer_ellipse``: the projected outer ring edge; ``marker_x_angle_deg``:
+    ellipse centre under perspective); ``outer_ellipse``: the projected outer ring edge;
+    ``marker_x_angle_deg``:
     direction of marker +x (platform forward) in the image, from +u towards +v; ``decoys``: projected
     outlines of the decoys whose centres are in front of the camera; ``range_m``: camera to marker
     centre (or to the looked-at decoy); ``off_nadir_deg``: angle between the line of sight and the vertical.
@@ -181,8 +182,14 @@ class ViewTruth:
     intrinsics: CameraIntrinsics
 
 
-def make_decoy(kind: str, centre_ned_m: Vec3, radius_m: float, rng: np.random.Generator | None = None,
-               aspect: float = 1.0, angle_rad: float = 0.0) -> Decoy:
+def make_decoy(
+    kind: str,
+    centre_ned_m: Vec3,
+    radius_m: float,
+    rng: np.random.Generator | None = None,
+    aspect: float = 1.0,
+    angle_rad: float = 0.0,
+) -> Decoy:
     """A decoy of ``kind`` (see ``DECOY_KINDS``) with plausible layers; ``rng`` varies colours/ratios."""
     g = rng if rng is not None else np.random.default_rng(0)
     if kind == "disc":
@@ -200,19 +207,29 @@ def make_decoy(kind: str, centre_ned_m: Vec3, radius_m: float, rng: np.random.Ge
             ls.append((float(r), light if i % 2 == 0 else dark))
         layers = tuple(ls)
     elif kind == "wheel":
-        layers = ((1.0, int(g.integers(15, 35))), (float(g.uniform(0.5, 0.65)), int(g.integers(110, 170))),
-                  (float(g.uniform(0.12, 0.25)), int(g.integers(40, 80))))
+        layers = (
+            (1.0, int(g.integers(15, 35))),
+            (float(g.uniform(0.5, 0.65)), int(g.integers(110, 170))),
+            (float(g.uniform(0.12, 0.25)), int(g.integers(40, 80))),
+        )
     elif kind == "manhole":
         base = int(g.integers(60, 110))
         layers = ((1.0, base - 30), (0.93, base), (float(g.uniform(0.3, 0.6)), base - 15))
     else:
         raise RenderError(f"unknown decoy kind {kind!r}; expected one of {DECOY_KINDS}")
-    return Decoy(kind, tuple(float(x) for x in centre_ned_m), float(radius_m), layers,  # type: ignore[arg-type]
-                 float(aspect), float(angle_rad))
+    return Decoy(
+        kind,
+        tuple(float(x) for x in centre_ned_m),
+        float(radius_m),
+        layers,  # type: ignore[arg-type]
+        float(aspect),
+        float(angle_rad),
+    )
 
 
-def scatter_decoys(seed: int, centre_ned_m: Vec3, radius_m: float, count: int,
-                   size_range_m: tuple[float, float] = (0.2, 0.9)) -> tuple[Decoy, ...]:
+def scatter_decoys(
+    seed: int, centre_ned_m: Vec3, radius_m: float, count: int, size_range_m: tuple[float, float] = (0.2, 0.9)
+) -> tuple[Decoy, ...]:
     """``count`` random decoys on the ground (z = 0) within ``radius_m`` of ``centre_ned_m`` (seeded)."""
     g = np.random.default_rng(seed)
     out = []
@@ -222,19 +239,21 @@ def scatter_decoys(seed: int, centre_ned_m: Vec3, radius_m: float, count: int,
         c = (centre_ned_m[0] + r * math.cos(a), centre_ned_m[1] + r * math.sin(a), 0.0)
         kind = DECOY_KINDS[int(g.integers(0, len(DECOY_KINDS)))]
         aspect = 1.0 if g.uniform() < 0.7 else float(g.uniform(0.5, 0.95))
-        out.append(make_decoy(kind, c, float(g.uniform(*size_range_m)), g, aspect,
-                              float(g.uniform(0.0, math.pi))))
+        out.append(
+            make_decoy(kind, c, float(g.uniform(*size_range_m)), g, aspect, float(g.uniform(0.0, math.pi)))
+        )
     return tuple(out)
 
 
 # -- memoised textures -----------------------------------------------------------------------------
+
 
 def _fbm(rng: np.random.Generator, n: int, beta: float) -> np.ndarray:
     """Periodic fractal noise (n x n, zero mean, unit std) by spectral synthesis."""
     f = np.fft.fftfreq(n)
     k = np.sqrt(f[:, None] ** 2 + f[None, :] ** 2)
     k[0, 0] = 1.0
-    spec = np.fft.fft2(rng.standard_normal((n, n))) / k ** beta
+    spec = np.fft.fft2(rng.standard_normal((n, n))) / k**beta
     spec[0, 0] = 0.0
     out = np.real(np.fft.ifft2(spec))
     return ((out - out.mean()) / (out.std() + 1e-12)).astype(np.float32)
@@ -258,8 +277,8 @@ def ground_texture(seed: int) -> tuple[np.ndarray, ...]:
     def wrapped_dist(i: np.ndarray, c: float) -> np.ndarray:
         return np.abs((i - c + n / 2) % n - n / 2)
 
-    d_ns = wrapped_dist(idx, 0.0)[None, :] * np.ones((n, 1))       # distance from the N-S road (cols)
-    d_ew = wrapped_dist(idx, ew_row)[:, None] * np.ones((1, n))    # from the E-W road (rows)
+    d_ns = wrapped_dist(idx, 0.0)[None, :] * np.ones((n, 1))  # distance from the N-S road (cols)
+    d_ew = wrapped_dist(idx, ew_row)[:, None] * np.ones((1, n))  # from the E-W road (rows)
     road = (d_ns < half) | (d_ew < half)
     asphalt = 88.0 + 7.0 * fine + 6.0 * mid
     for ch, tint in enumerate((4.0, 0.0, -3.0)):
@@ -275,8 +294,9 @@ def ground_texture(seed: int) -> tuple[np.ndarray, ...]:
     lvl0 = np.clip(tex, 0, 255).astype(np.uint8)
     levels = [lvl0]
     while levels[-1].shape[0] > 64:
-        levels.append(cv2.pyrDown(levels[-1], borderType=cv2.BORDER_WRAP)
-                      if _pyr_wrap_ok() else cv2.pyrDown(levels[-1]))
+        levels.append(
+            cv2.pyrDown(levels[-1], borderType=cv2.BORDER_WRAP) if _pyr_wrap_ok() else cv2.pyrDown(levels[-1])
+        )
     return tuple(levels)
 
 
@@ -304,12 +324,20 @@ def _noise_bank(h: int, w: int, sigma_q: int) -> np.ndarray:
 
 # -- geometry helpers ------------------------------------------------------------------------------
 
+
 def _frustum_planes(intr: CameraIntrinsics) -> np.ndarray:
     tx = FRUSTUM_MARGIN * (intr.width_px / 2.0) / intr.fx_px
     ty = FRUSTUM_MARGIN * (intr.height_px / 2.0) / intr.fy_px
     # rows (a, b, c, d): inside when a x + b y + c z + d >= 0 (camera coordinates)
-    return np.array([[0.0, 0.0, 1.0, -NEAR_M], [-1.0, 0.0, tx, 0.0], [1.0, 0.0, tx, 0.0],
-                     [0.0, -1.0, ty, 0.0], [0.0, 1.0, ty, 0.0]])
+    return np.array(
+        [
+            [0.0, 0.0, 1.0, -NEAR_M],
+            [-1.0, 0.0, tx, 0.0],
+            [1.0, 0.0, tx, 0.0],
+            [0.0, -1.0, ty, 0.0],
+            [0.0, 1.0, ty, 0.0],
+        ]
+    )
 
 
 def clip_polygon_camera(pc: np.ndarray, planes: np.ndarray) -> np.ndarray:
@@ -355,8 +383,13 @@ class _Projector:
 
     def to_px(self, pc: np.ndarray) -> np.ndarray:
         z = pc[:, 2]
-        return np.stack([self.intr.fx_px * pc[:, 0] / z + self.intr.cx_px,
-                         self.intr.fy_px * pc[:, 1] / z + self.intr.cy_px], axis=1)
+        return np.stack(
+            [
+                self.intr.fx_px * pc[:, 0] / z + self.intr.cx_px,
+                self.intr.fy_px * pc[:, 1] / z + self.intr.cy_px,
+            ],
+            axis=1,
+        )
 
     def clipped_px(self, p_ned: np.ndarray) -> np.ndarray:
         """World polygon -> clipped, projected (K, 2) pixel polygon (K = 0: invisible)."""
@@ -408,6 +441,7 @@ def _platform_axes(heading_rad: float) -> tuple[np.ndarray, np.ndarray]:
 
 # -- rendering passes ------------------------------------------------------------------------------
 
+
 def _render_ground(img: np.ndarray, pr: _Projector, seed: int) -> int:
     intr = pr.intr
     w, h = intr.width_px, intr.height_px
@@ -416,7 +450,7 @@ def _render_ground(img: np.ndarray, pr: _Projector, seed: int) -> int:
     a, b = r2[0] / intr.fx_px, r2[1] / intr.fy_px
     c = r2[2] - a * intr.cx_px - b * intr.cy_px
     eps = math.sin(HORIZON_MARGIN_RAD)
-    if pr.c[2] >= -1e-3:     # at or below the ground plane: nothing but a dark view
+    if pr.c[2] >= -1e-3:  # at or below the ground plane: nothing but a dark view
         img[:] = 30
         return -1
     ground = _clip_rect_halfplane(w, h, a, b, c - eps)
@@ -437,8 +471,9 @@ def _render_ground(img: np.ndarray, pr: _Projector, seed: int) -> int:
     res = GROUND_RES_M * (1 << level)
     a_tex = np.array([[0.0, res, n0], [res, 0.0, e0], [0.0, 0.0, 0.0]])  # (col, row, 1) -> NED
     hom = pr.plane_homography(a_tex)
-    cv2.warpPerspective(levels[level], hom, (w, h), dst=img, flags=cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_WRAP)
+    cv2.warpPerspective(
+        levels[level], hom, (w, h), dst=img, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
+    )
     sky = _clip_rect_halfplane(w, h, -a, -b, -(c - eps))
     _fill(img, sky, SKY_BGR)
     return level
@@ -459,7 +494,7 @@ def _render_decoys(img: np.ndarray, pr: _Projector, decoys: tuple[Decoy, ...]) -
     for d in decoys:
         c = np.asarray(d.centre_ned_m, float)
         pc = pr.to_cam(c)[0]
-        if pc[2] < -d.radius_m:      # entirely behind the camera
+        if pc[2] < -d.radius_m:  # entirely behind the camera
             continue
         ca, sa = math.cos(d.angle_rad), math.sin(d.angle_rad)
         ax1 = np.array([ca, sa, 0.0]) * d.radius_m
@@ -480,7 +515,10 @@ def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState) -> bool:
     hl, hw = scene.body_length_m / 2.0, scene.body_width_m / 2.0
     base = np.array([centre[0], centre[1], 0.0])
     # soft ground shadow
-    sh = [base + sx * (hl + 0.3) * fwd + sy * (hw + 0.3) * right for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+    sh = [
+        base + sx * (hl + 0.3) * fwd + sy * (hw + 0.3) * right
+        for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))
+    ]
     _fill(img, pr.clipped_px(np.array(sh)), (28, 34, 30))
     z_top, z_bot = roof_z, -scene.body_clearance_m
     if z_top >= z_bot:
@@ -490,18 +528,37 @@ def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState) -> bool:
         return base + sx * hl * fwd + sy * hw * right + z * down
 
     faces = {
-        "top": ([corner(1, -1, z_top), corner(1, 1, z_top), corner(-1, 1, z_top), corner(-1, -1, z_top)], -down),
-        "front": ([corner(1, -1, z_top), corner(1, 1, z_top), corner(1, 1, z_bot), corner(1, -1, z_bot)], fwd),
-        "back": ([corner(-1, -1, z_top), corner(-1, 1, z_top), corner(-1, 1, z_bot), corner(-1, -1, z_bot)], -fwd),
-        "right": ([corner(1, 1, z_top), corner(-1, 1, z_top), corner(-1, 1, z_bot), corner(1, 1, z_bot)], right),
-        "left": ([corner(1, -1, z_top), corner(-1, -1, z_top), corner(-1, -1, z_bot), corner(1, -1, z_bot)], -right),
+        "top": (
+            [corner(1, -1, z_top), corner(1, 1, z_top), corner(-1, 1, z_top), corner(-1, -1, z_top)],
+            -down,
+        ),
+        "front": (
+            [corner(1, -1, z_top), corner(1, 1, z_top), corner(1, 1, z_bot), corner(1, -1, z_bot)],
+            fwd,
+        ),
+        "back": (
+            [corner(-1, -1, z_top), corner(-1, 1, z_top), corner(-1, 1, z_bot), corner(-1, -1, z_bot)],
+            -fwd,
+        ),
+        "right": (
+            [corner(1, 1, z_top), corner(-1, 1, z_top), corner(-1, 1, z_bot), corner(1, 1, z_bot)],
+            right,
+        ),
+        "left": (
+            [corner(1, -1, z_top), corner(-1, -1, z_top), corner(-1, -1, z_bot), corner(1, -1, z_bot)],
+            -right,
+        ),
     }
     roof_visible = False
     for name, (pts, normal) in faces.items():
         pts_a = np.array(pts)
         if (pts_a.mean(axis=0) - pr.c) @ normal >= 0.0:
             continue
-        col = scene.body_color_bgr if name != "top" else tuple(min(255, int(x * 1.15)) for x in scene.body_color_bgr)
+        col = (
+            scene.body_color_bgr
+            if name != "top"
+            else tuple(min(255, int(x * 1.15)) for x in scene.body_color_bgr)
+        )
         _fill(img, pr.clipped_px(pts_a), _shade(normal, col))  # type: ignore[arg-type]
         roof_visible |= name == "top"
     # wheels (vertical discs just outside the body sides) on the sides facing the camera, drawn over
@@ -524,7 +581,9 @@ def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: Mar
     left = -right
     centre = np.asarray(ps.position_ned_m, float)
     hb = spec.board_size_m / 2.0
-    quad = np.array([centre + sx * hb * fwd + sy * hb * left for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
+    quad = np.array(
+        [centre + sx * hb * fwd + sy * hb * left for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+    )
     poly = pr.clipped_px(quad)
     if poly.shape[0] < 3:
         return
@@ -540,14 +599,15 @@ def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: Mar
     tex = marker_texture(spec, ppm)
     n = tex.shape[0]
     c0 = (n - 1) / 2.0
-    s = spec.board_size_m / n     # metres per texel (draw_marker rounds the size)
+    s = spec.board_size_m / n  # metres per texel (draw_marker rounds the size)
     # texel (col, row): marker x = (col - c0) s (forward), marker y = (c0 - row) s (left)
     a_tex = np.stack([fwd * s, -left * s, centre - c0 * s * fwd + c0 * s * left], axis=1)
     hom = pr.plane_homography(a_tex)
     shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
     roi_w, roi_h = x1 - x0, y1 - y0
-    warped = cv2.warpPerspective(tex, shift @ hom, (roi_w, roi_h), flags=cv2.INTER_LINEAR,
-                                 borderMode=cv2.BORDER_REPLICATE)
+    warped = cv2.warpPerspective(
+        tex, shift @ hom, (roi_w, roi_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
     mask = np.zeros((roi_h, roi_w), np.uint8)
     _fill(mask, poly - np.array([x0, y0]), 255)
     roi = img[y0:y1, x0:x1]
@@ -591,13 +651,15 @@ def _apply_lighting(img: np.ndarray, scene: SceneState) -> np.ndarray:
     sb = scene.shadow
     h, w = img.shape[:2]
     ca, sa = math.cos(sb.angle_rad), math.sin(sb.angle_rad)
-    # signed distance along the band normal (-sin, cos) from the band centre line
-    u = (np.arange(w, dtype=np.float32) - (w - 1) / 2.0) * -sa
-    v = (np.arange(h, dtype=np.float32) - (h - 1) / 2.0) * ca
+    # signed distance along the band normal (-sin, cos) from the band centre line, on a 1/4 grid
+    hs, ws = (h + 3) // 4, (w + 3) // 4
+    u = (np.arange(ws, dtype=np.float32) * 4.0 + 1.5 - (w - 1) / 2.0) * -sa
+    v = (np.arange(hs, dtype=np.float32) * 4.0 + 1.5 - (h - 1) / 2.0) * ca
     d = np.abs(v[:, None] + u[None, :] - sb.offset_px)
     inside = np.clip((sb.half_width_px + sb.softness_px / 2.0 - d) / max(sb.softness_px, 1e-3), 0.0, 1.0)
-    gain_map = (scene.gain * (1.0 - (1.0 - sb.darkness) * inside)).astype(np.float32)
-    return cv2.multiply(img, cv2.merge([gain_map, gain_map, gain_map]), dtype=cv2.CV_8U)
+    gain = np.clip(scene.gain * (1.0 - (1.0 - sb.darkness) * inside) * 64.0, 0.0, 255.0).astype(np.uint8)
+    gmap = cv2.resize(gain, (w, h), interpolation=cv2.INTER_LINEAR)
+    return cv2.multiply(img, cv2.merge([gmap, gmap, gmap]), scale=1.0 / 64.0)
 
 
 def _apply_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
@@ -607,11 +669,17 @@ def _apply_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.
     h, w = img.shape[:2]
     bank = _noise_bank(h, w, sq)
     oy, ox = int(rng.integers(0, 64)), int(rng.integers(0, 64))
-    return cv2.add(img, bank[oy:oy + h, ox:ox + w], dtype=cv2.CV_8U)
+    return cv2.add(img, bank[oy : oy + h, ox : ox + w], dtype=cv2.CV_8U)
 
 
-def render(t_s: float, pose: CameraPose, intrinsics: CameraIntrinsics, scene: SceneState, rng_seed: int,
-           frame_id: int = 0) -> RenderedFrame:
+def render(
+    t_s: float,
+    pose: CameraPose,
+    intrinsics: CameraIntrinsics,
+    scene: SceneState,
+    rng_seed: int,
+    frame_id: int = 0,
+) -> RenderedFrame:
     """Render one BGR frame (H x W x 3 uint8) of ``scene`` seen from ``pose`` at mid-exposure time ``t_s``.
 
     Deterministic in (pose, intrinsics, scene, rng_seed). Raises ``RenderError`` for inconsistent scenes.
@@ -636,18 +704,33 @@ def render(t_s: float, pose: CameraPose, intrinsics: CameraIntrinsics, scene: Sc
     img = _apply_blur(img, blur)
     img = _apply_lighting(img, scene)
     img = _apply_noise(img, scene.noise_sigma, np.random.default_rng(rng_seed))
-    return RenderedFrame(img, int(frame_id), float(t_s), intrinsics.exposure_s, pose, intrinsics, marker_px,
-                         (float(blur[0]), float(blur[1])), level)
+    return RenderedFrame(
+        img,
+        int(frame_id),
+        float(t_s),
+        intrinsics.exposure_s,
+        pose,
+        intrinsics,
+        marker_px,
+        (float(blur[0]), float(blur[1])),
+        level,
+    )
 
 
-def scene_for_platform(platform: PlatformState | None, marker: MarkerSpec | None = None,
-                       decoys: tuple[Decoy, ...] = (), **kw: object) -> SceneState:
+def scene_for_platform(
+    platform: PlatformState | None,
+    marker: MarkerSpec | None = None,
+    decoys: tuple[Decoy, ...] = (),
+    **kw: object,
+) -> SceneState:
     """SceneState for the SITL loop: the platform (true state) with the default marker on its roof."""
-    return SceneState(platform=platform, marker=marker if marker is not None else load_marker(),
-                      decoys=decoys, **kw)  # type: ignore[arg-type]
+    return SceneState(
+        platform=platform, marker=marker if marker is not None else load_marker(), decoys=decoys, **kw
+    )  # type: ignore[arg-type]
 
 
 # -- synthetic data ---------------------------------------------------------------------------------
+
 
 def _ellipse_from_points(px: np.ndarray) -> EllipsePx:
     (cx, cy), (d1, d2), ang = cv2.fitEllipse(px.astype(np.float32))
@@ -668,11 +751,23 @@ def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.eye(3) + vx + vx @ vx / (1.0 + c)
 
 
-def _place_camera(g: np.random.Generator, target: np.ndarray, range_m: float, off_nadir_rad: float,
-                  intr: CameraIntrinsics, centre_jitter: float, blur: bool) -> CameraPose:
+def _place_camera(
+    g: np.random.Generator,
+    target: np.ndarray,
+    range_m: float,
+    off_nadir_rad: float,
+    intr: CameraIntrinsics,
+    centre_jitter: float,
+    blur: bool,
+) -> CameraPose:
     az = float(g.uniform(0.0, 2.0 * math.pi))
-    dirn = np.array([math.sin(off_nadir_rad) * math.cos(az), math.sin(off_nadir_rad) * math.sin(az),
-                     -math.cos(off_nadir_rad)])
+    dirn = np.array(
+        [
+            math.sin(off_nadir_rad) * math.cos(az),
+            math.sin(off_nadir_rad) * math.sin(az),
+            -math.cos(off_nadir_rad),
+        ]
+    )
     cam = target + range_m * dirn
     r_look = look_at_rotation(tuple(cam), tuple(target), float(g.uniform(-0.25, 0.25)))
     u = intr.cx_px + centre_jitter * intr.width_px / 2.0 * float(g.uniform(-1.0, 1.0))
@@ -695,9 +790,13 @@ def _random_scene_extras(g: np.random.Generator, lighting: bool, noise: bool) ->
     if lighting:
         out["gain"] = float(g.uniform(0.55, 1.4))
         if g.uniform() < 0.4:
-            out["shadow"] = ShadowBand(float(g.uniform(0, math.pi)), float(g.uniform(-200, 200)),
-                                       float(g.uniform(20, 150)), float(g.uniform(0.35, 0.75)),
-                                       float(g.uniform(2, 25)))
+            out["shadow"] = ShadowBand(
+                float(g.uniform(0, math.pi)),
+                float(g.uniform(-200, 200)),
+                float(g.uniform(20, 150)),
+                float(g.uniform(0.35, 0.75)),
+                float(g.uniform(2, 25)),
+            )
     out["body_color_bgr"] = tuple(int(x) for x in g.integers(25, 140, 3))
     return out
 
@@ -711,18 +810,28 @@ def _occluder_over(g: np.random.Generator, ell: EllipsePx) -> Occluder:
     r = ell.semi_major_px
     edge = c + nrm * r * float(g.uniform(-0.3, 0.9))
     far = edge + nrm * 4.0 * r
-    verts = [edge + tan * 4 * r, edge - tan * 4 * r * float(g.uniform(0.2, 1.0)), far - tan * 4 * r, far + tan * 4 * r]
+    verts = [
+        edge + tan * 4 * r,
+        edge - tan * 4 * r * float(g.uniform(0.2, 1.0)),
+        far - tan * 4 * r,
+        far + tan * 4 * r,
+    ]
     color = tuple(int(x) for x in g.integers(20, 200, 3))
     return Occluder(tuple((float(p[0]), float(p[1])) for p in verts), color)  # type: ignore[arg-type]
 
 
-def _truth_for(pose: CameraPose, intr: CameraIntrinsics, scene: SceneState, target: np.ndarray,
-               blur: tuple[float, float]) -> ViewTruth:
+def _truth_for(
+    pose: CameraPose, intr: CameraIntrinsics, scene: SceneState, target: np.ndarray, blur: tuple[float, float]
+) -> ViewTruth:
     decoys = []
     for d in scene.decoys:
         ca, sa = math.cos(d.angle_rad), math.sin(d.angle_rad)
-        ring = _ellipse_ring(np.asarray(d.centre_ned_m), np.array([ca, sa, 0.0]) * d.radius_m,
-                             np.array([-sa, ca, 0.0]) * d.radius_m * d.aspect, 48)
+        ring = _ellipse_ring(
+            np.asarray(d.centre_ned_m),
+            np.array([ca, sa, 0.0]) * d.radius_m,
+            np.array([-sa, ca, 0.0]) * d.radius_m * d.aspect,
+            48,
+        )
         uv, z = project_with_depth(intr, pose, ring)
         if np.all(z > NEAR_M):
             decoys.append(_ellipse_from_points(uv))
@@ -739,7 +848,9 @@ def _truth_for(pose: CameraPose, intr: CameraIntrinsics, scene: SceneState, targ
         fwd, right = _platform_axes(ps.heading_rad)
         c = np.asarray(ps.position_ned_m, float)
         r0 = scene.marker.outer_diameter_m / 2.0
-        uv, z = project_with_depth(intr, pose, np.vstack([c, c + 0.5 * fwd, _ellipse_ring(c, fwd * r0, right * r0, 96)]))
+        uv, z = project_with_depth(
+            intr, pose, np.vstack([c, c + 0.5 * fwd, _ellipse_ring(c, fwd * r0, right * r0, 96)])
+        )
         if np.all(z > NEAR_M) and cam[2] < c[2]:
             centre_px = (float(uv[0, 0]), float(uv[0, 1]))
             x_ang = math.degrees(math.atan2(uv[1, 1] - uv[0, 1], uv[1, 0] - uv[0, 0]))
@@ -751,7 +862,9 @@ def _truth_for(pose: CameraPose, intr: CameraIntrinsics, scene: SceneState, targ
             size = hi - lo
             if size[0] * size[1] < 4_000_000:
                 disc = np.zeros((size[1], size[0]), np.uint8)
-                cv2.fillPoly(disc, [np.round((pts - lo) * 16).astype(np.int32).reshape(-1, 1, 2)], 255, cv2.LINE_8, 4)
+                cv2.fillPoly(
+                    disc, [np.round((pts - lo) * 16).astype(np.int32).reshape(-1, 1, 2)], 255, cv2.LINE_8, 4
+                )
                 total = max(1, int(np.count_nonzero(disc)))
                 vis = np.zeros_like(disc)
                 ix0, iy0 = max(0, -lo[0]), max(0, -lo[1])
@@ -760,17 +873,29 @@ def _truth_for(pose: CameraPose, intr: CameraIntrinsics, scene: SceneState, targ
                     vis[iy0:iy1, ix0:ix1] = 255
                 for occ in scene.occluders:
                     op = np.asarray(occ.vertices_px, float) - lo
-                    cv2.fillPoly(vis, [np.round(op * 16).astype(np.int32).reshape(-1, 1, 2)], 0, cv2.LINE_8, 4)
+                    cv2.fillPoly(
+                        vis, [np.round(op * 16).astype(np.int32).reshape(-1, 1, 2)], 0, cv2.LINE_8, 4
+                    )
                 frac = float(np.count_nonzero(disc & vis)) / total
     visible = bool(present and ell is not None and frac >= 0.5 and ell.semi_minor_px >= 3.0)
-    return ViewTruth(present, visible, frac, centre_px, ell, x_ang, tuple(decoys), rng_m, off, blur, pose, intr)
+    return ViewTruth(
+        present, visible, frac, centre_px, ell, x_ang, tuple(decoys), rng_m, off, blur, pose, intr
+    )
 
 
-def random_view(seed: int, range_m: float | None = None, off_nadir_deg: float | None = None,
-                intrinsics: CameraIntrinsics | None = None, marker: MarkerSpec | None = None,
-                blur: bool = True, lighting: bool = True, clutter: bool = True, occlusion_prob: float = 0.3,
-                noise: bool = True, centre_jitter: float = 0.6,
-                ) -> tuple[np.ndarray, ViewTruth]:
+def random_view(
+    seed: int,
+    range_m: float | None = None,
+    off_nadir_deg: float | None = None,
+    intrinsics: CameraIntrinsics | None = None,
+    marker: MarkerSpec | None = None,
+    blur: bool = True,
+    lighting: bool = True,
+    clutter: bool = True,
+    occlusion_prob: float = 0.3,
+    noise: bool = True,
+    centre_jitter: float = 0.6,
+) -> tuple[np.ndarray, ViewTruth]:
     """A random view of the marker on the vehicle roof, with its ground truth.
 
     ``range_m``: camera to marker centre (m; default uniform 5..35); ``off_nadir_deg``: line of sight
@@ -793,10 +918,13 @@ def random_view(seed: int, range_m: float | None = None, off_nadir_deg: float | 
     extras = _random_scene_extras(g, lighting, noise)
     decoys: tuple[Decoy, ...] = ()
     if clutter:
-        decoys = scatter_decoys(int(g.integers(0, 2**31)), (pos[0], pos[1], 0.0), max(4.0, 0.6 * rm),
-                                int(g.integers(0, 11)))
+        decoys = scatter_decoys(
+            int(g.integers(0, 2**31)), (pos[0], pos[1], 0.0), max(4.0, 0.6 * rm), int(g.integers(0, 11))
+        )
         # keep them off the vehicle footprint so they are visible
-        decoys = tuple(d for d in decoys if math.hypot(d.centre_ned_m[0] - pos[0], d.centre_ned_m[1] - pos[1]) > 3.2)
+        decoys = tuple(
+            d for d in decoys if math.hypot(d.centre_ned_m[0] - pos[0], d.centre_ned_m[1] - pos[1]) > 3.2
+        )
     scene = SceneState(platform=ps, marker=spec, decoys=decoys, motion_blur=blur, **extras)  # type: ignore[arg-type]
     if g.uniform() < occlusion_prob:
         t0 = _truth_for(pose, intr, scene, target, (0.0, 0.0))
@@ -806,10 +934,17 @@ def random_view(seed: int, range_m: float | None = None, off_nadir_deg: float | 
     return frame.image_bgr, _truth_for(pose, intr, scene, target, frame.blur_px)
 
 
-def random_decoy_view(seed: int, range_m: float | None = None, off_nadir_deg: float | None = None,
-                      intrinsics: CameraIntrinsics | None = None, blur: bool = True, lighting: bool = True,
-                      noise: bool = True, vehicle_prob: float = 0.5, centre_jitter: float = 0.6,
-                      ) -> tuple[np.ndarray, ViewTruth]:
+def random_decoy_view(
+    seed: int,
+    range_m: float | None = None,
+    off_nadir_deg: float | None = None,
+    intrinsics: CameraIntrinsics | None = None,
+    blur: bool = True,
+    lighting: bool = True,
+    noise: bool = True,
+    vehicle_prob: float = 0.5,
+    centre_jitter: float = 0.6,
+) -> tuple[np.ndarray, ViewTruth]:
     """A random view with decoys and NO marker: the camera looks at a decoy (range/angle as in
     ``random_view``); with ``vehicle_prob`` the (marker-less) vehicle stands nearby. Truth lists the
     decoy outlines; ``marker_present`` is False."""
@@ -826,8 +961,13 @@ def random_decoy_view(seed: int, range_m: float | None = None, off_nadir_deg: fl
     if g.uniform() < vehicle_prob:
         a = float(g.uniform(0, 2 * math.pi))
         d = float(g.uniform(3.5, 8.0))
-        ps = PlatformState(0.0, (centre[0] + d * math.cos(a), centre[1] + d * math.sin(a), -float(g.uniform(1.4, 2.4))),
-                           (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), float(g.uniform(-math.pi, math.pi)))
+        ps = PlatformState(
+            0.0,
+            (centre[0] + d * math.cos(a), centre[1] + d * math.sin(a), -float(g.uniform(1.4, 2.4))),
+            (0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+            float(g.uniform(-math.pi, math.pi)),
+        )
     target = np.asarray(centre, float)
     pose = _place_camera(g, target, rm, off, intr, centre_jitter, blur)
     extras = _random_scene_extras(g, lighting, noise)

@@ -1,0 +1,395 @@
+"""Real-time camera path: MJPEG over HTTP on loopback, like an IP camera.
+
+``MjpegServer`` serves ``GET /stream.mjpg`` as ``multipart/x-mixed-replace; boundary=frame``; each part
+carries ``Content-Type: image/jpeg``, ``Content-Length``, ``X-Frame-Id`` and ``X-Timestamp:
+<exposure_mid_s>`` (simulated seconds, 6 decimals). ``GET /snapshot.jpg`` returns the latest frame.
+The sim loop calls ``publish(frame)``; every client gets the newest frame (slow clients skip frames).
+A companion reads it with ``cv2.VideoCapture(url, cv2.CAP_FFMPEG)`` (FFmpeg's mpjpeg demuxer; works
+with opencv-python-headless; the first ``read()`` after opening sometimes returns False: retry) or, to
+get the headers and the lowest latency, with ``MjpegReader``.
+
+Frame strip (cv2.VideoCapture can't see part headers)
+-----------------------------------------------------
+The top ``STRIP_ROWS`` = 8 image rows are overwritten by 80 blocks, each ``width // 80`` px wide
+(8 px at 640 px) and 8 rows tall, black = bit 0, white = bit 1, left to right:
+
+    bits 0-3   sync 1 0 1 0
+    bits 4-27  frame_id mod 2**24, most significant bit first
+    bits 28-67 exposure_mid_s in microseconds, unsigned 40 bits, MSB first
+    bits 68-75 CRC-8 (poly 0x07, init 0) of the 8 bytes (frame_id 24 bits << 40 | time 40 bits), big endian
+    bits 76-79 sync 0 1 0 1
+
+8x8 blocks aligned to the JPEG DCT grid survive JPEG quality >= 30. Decode with ``decode_frame_strip``
+(the rows are useless image content: detectors should ignore rows 0-7).
+"""
+
+from __future__ import annotations
+
+import http.client
+import threading
+import urllib.parse
+from collections.abc import Iterator
+from dataclasses import dataclass
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+import cv2
+import numpy as np
+
+from sitl.camera.model import CameraIntrinsics
+from sitl.camera.renderer import RenderedFrame
+
+STRIP_ROWS = 8
+STRIP_BLOCKS = 80
+BOUNDARY = "frame"
+_SYNC_HEAD = (1, 0, 1, 0)
+_SYNC_TAIL = (0, 1, 0, 1)
+
+
+class StreamError(RuntimeError):
+    """Server/reader failure or an undecodable stream."""
+
+
+@dataclass(frozen=True, slots=True)
+class StripInfo:
+    """What the frame strip carries: ``frame_id`` (mod 2**24) and ``exposure_mid_s`` (s, 1 us resolution)."""
+
+    frame_id: int
+    exposure_mid_s: float
+
+
+def _crc8(data: bytes) -> int:
+    crc = 0
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc
+
+
+def _strip_bits(frame_id: int, exposure_mid_s: float) -> list[int]:
+    fid = int(frame_id) % (1 << 24)
+    us = int(round(exposure_mid_s * 1e6))
+    if not 0 <= us < (1 << 40):
+        raise StreamError(f"exposure_mid_s {exposure_mid_s} outside the strip's 0..12.7 day range")
+    payload = (fid << 40) | us
+    crc = _crc8(payload.to_bytes(8, "big"))
+    bits = list(_SYNC_HEAD)
+    bits += [(fid >> (23 - i)) & 1 for i in range(24)]
+    bits += [(us >> (39 - i)) & 1 for i in range(40)]
+    bits += [(crc >> (7 - i)) & 1 for i in range(8)]
+    bits += list(_SYNC_TAIL)
+    return bits
+
+
+def encode_frame_strip(image_bgr: np.ndarray, frame_id: int, exposure_mid_s: float) -> np.ndarray:
+    """A copy of ``image_bgr`` (H x W x 3 or H x W uint8, W >= 320) with the strip in rows 0-7."""
+    h, w = image_bgr.shape[:2]
+    bw = w // STRIP_BLOCKS
+    if bw < 4 or h < 2 * STRIP_ROWS:
+        raise StreamError(f"image {w}x{h} too small for the frame strip (need width >= 320)")
+    out = image_bgr.copy()
+    out[:STRIP_ROWS] = 0
+    for i, bit in enumerate(_strip_bits(frame_id, exposure_mid_s)):
+        if bit:
+            out[:STRIP_ROWS, i * bw : (i + 1) * bw] = 255
+    return out
+
+
+def decode_frame_strip(image: np.ndarray) -> StripInfo | None:
+    """Read the strip from a (possibly JPEG-degraded) BGR or gray image; None if absent or corrupt."""
+    if image is None or image.ndim not in (2, 3):
+        return None
+    h, w = image.shape[:2]
+    bw = w // STRIP_BLOCKS
+    if bw < 4 or h < STRIP_ROWS:
+        return None
+    rows = image[2 : STRIP_ROWS - 2].astype(np.float32)
+    if rows.ndim == 3:
+        rows = rows.mean(axis=2)
+    blocks = rows[:, : bw * STRIP_BLOCKS].reshape(rows.shape[0], STRIP_BLOCKS, bw)[:, :, 1 : bw - 1]
+    bits = (blocks.mean(axis=(0, 2)) > 127.5).astype(int).tolist()
+    if tuple(bits[:4]) != _SYNC_HEAD or tuple(bits[76:80]) != _SYNC_TAIL:
+        return None
+    fid = int("".join(map(str, bits[4:28])), 2)
+    us = int("".join(map(str, bits[28:68])), 2)
+    crc = int("".join(map(str, bits[68:76])), 2)
+    if _crc8(((fid << 40) | us).to_bytes(8, "big")) != crc:
+        return None
+    return StripInfo(fid, us * 1e-6)
+
+
+# -- VIDEO_STREAM_INFORMATION -----------------------------------------------------------------------
+
+VIDEO_STREAM_TYPE_TCP_MPEG = 2  # closest MAVLink type for MJPEG over HTTP (TCP)
+
+
+def video_stream_information(
+    uri: str,
+    intrinsics: CameraIntrinsics,
+    stream_id: int = 1,
+    name: str = "landing camera",
+    running: bool = True,
+) -> dict[str, Any]:
+    """Fields of VIDEO_STREAM_INFORMATION (269) for this stream: uri (<= 160 chars), resolution,
+    framerate (Hz), hfov (deg, integer), type TCP_MPEG (2; MAVLink has no MJPEG type),
+    encoding UNKNOWN (0)."""
+    if len(uri) > 160 or len(name) > 32:
+        raise StreamError("uri <= 160 and name <= 32 characters")
+    return {
+        "stream_id": stream_id,
+        "count": 1,
+        "type": VIDEO_STREAM_TYPE_TCP_MPEG,
+        "flags": 1 if running else 0,
+        "framerate": float(intrinsics.fps),
+        "resolution_h": intrinsics.width_px,
+        "resolution_v": intrinsics.height_px,
+        "bitrate": 0,
+        "rotation": 0,
+        "hfov": int(round(intrinsics.hfov_deg)),
+        "name": name,
+        "uri": uri,
+        "encoding": 0,
+    }
+
+
+def video_stream_information_message(fields: dict[str, Any]):  # noqa: ANN201
+    """pymavlink VIDEO_STREAM_INFORMATION message from ``video_stream_information`` fields."""
+    from pymavlink.dialects.v20 import common
+
+    f = dict(fields)
+    return common.MAVLink_video_stream_information_message(
+        f["stream_id"],
+        f["count"],
+        f["type"],
+        f["flags"],
+        f["framerate"],
+        f["resolution_h"],
+        f["resolution_v"],
+        f["bitrate"],
+        f["rotation"],
+        f["hfov"],
+        f["name"].encode(),
+        f["uri"].encode(),
+        f["encoding"],
+    )
+
+
+# -- server ----------------------------------------------------------------------------------------
+
+
+class _Latest:
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.seq = 0
+        self.jpeg = b""
+        self.frame_id = 0
+        self.exposure_mid_s = 0.0
+        self.closing = False
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server: _Server
+    protocol_version = "HTTP/1.0"
+
+    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - signature of the base
+        return
+
+    def do_GET(self) -> None:  # noqa: N802
+        path = urllib.parse.urlparse(self.path).path
+        latest = self.server.latest
+        if path == "/snapshot.jpg":
+            with latest.cond:
+                data, fid, ts = latest.jpeg, latest.frame_id, latest.exposure_mid_s
+            if not data:
+                self.send_error(503, "no frame yet")
+                return
+            self.send_response(200)
+            self.send_header("Content-Type", "image/jpeg")
+            self.send_header("Content-Length", str(len(data)))
+            self.send_header("X-Frame-Id", str(fid))
+            self.send_header("X-Timestamp", f"{ts:.6f}")
+            self.end_headers()
+            self.wfile.write(data)
+            return
+        if path != "/stream.mjpg":
+            self.send_error(404)
+            return
+        self.send_response(200)
+        self.send_header("Content-Type", f"multipart/x-mixed-replace; boundary={BOUNDARY}")
+        self.send_header("Cache-Control", "no-cache, private")
+        self.send_header("Pragma", "no-cache")
+        self.end_headers()
+        last = -1
+        try:
+            while True:
+                with latest.cond:
+                    while latest.seq == last and not latest.closing:
+                        latest.cond.wait(0.25)
+                    if latest.closing:
+                        return
+                    last, data, fid, ts = latest.seq, latest.jpeg, latest.frame_id, latest.exposure_mid_s
+                head = (
+                    f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(data)}\r\n"
+                    f"X-Frame-Id: {fid}\r\nX-Timestamp: {ts:.6f}\r\n\r\n"
+                ).encode()
+                self.wfile.write(head + data + b"\r\n")
+                self.wfile.flush()
+        except (BrokenPipeError, ConnectionResetError, ConnectionAbortedError, OSError):
+            return
+
+
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+    allow_reuse_address = True
+    latest: _Latest
+
+
+class MjpegServer:
+    """MJPEG-over-HTTP server on ``host`` (loopback) and ``port`` (0 = ephemeral).
+
+    ``publish(frame)`` JPEG-encodes (quality ``jpeg_quality``) the frame with its strip and wakes
+    the clients; ``close()`` stops everything (also a context manager).
+    """
+
+    def __init__(
+        self, host: str = "127.0.0.1", port: int = 0, jpeg_quality: int = 85, strip: bool = True
+    ) -> None:
+        if not 1 <= jpeg_quality <= 100:
+            raise StreamError(f"jpeg_quality must be 1..100, got {jpeg_quality}")
+        self.jpeg_quality = int(jpeg_quality)
+        self.strip = bool(strip)
+        self._latest = _Latest()
+        self._httpd = _Server((host, port), _Handler)
+        self._httpd.latest = self._latest
+        self._thread = threading.Thread(
+            target=self._httpd.serve_forever, kwargs={"poll_interval": 0.1}, name="mjpeg-server", daemon=True
+        )
+        self._thread.start()
+        self._closed = False
+
+    @property
+    def port(self) -> int:
+        return int(self._httpd.server_address[1])
+
+    @property
+    def url(self) -> str:
+        return f"http://{self._httpd.server_address[0]}:{self.port}/stream.mjpg"
+
+    def publish(self, frame: RenderedFrame) -> int:
+        """Encode and offer ``frame`` to all clients; returns the JPEG size in bytes."""
+        return self.publish_image(frame.image_bgr, frame.frame_id, frame.exposure_mid_s)
+
+    def publish_image(self, image_bgr: np.ndarray, frame_id: int, exposure_mid_s: float) -> int:
+        if self._closed:
+            raise StreamError("server is closed")
+        img = encode_frame_strip(image_bgr, frame_id, exposure_mid_s) if self.strip else image_bgr
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            raise StreamError("JPEG encoding failed")
+        data = buf.tobytes()
+        with self._latest.cond:
+            self._latest.jpeg, self._latest.frame_id = data, int(frame_id)
+            self._latest.exposure_mid_s = float(exposure_mid_s)
+            self._latest.seq += 1
+            self._latest.cond.notify_all()
+        return len(data)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        with self._latest.cond:
+            self._latest.closing = True
+            self._latest.cond.notify_all()
+        self._httpd.shutdown()
+        self._httpd.server_close()
+        self._thread.join(timeout=2.0)
+
+    def __enter__(self) -> MjpegServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# -- fallback reader -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class MjpegPart:
+    """One received frame: decoded BGR image, the part headers' frame id and exposure mid-time (s)."""
+
+    image_bgr: np.ndarray
+    frame_id: int
+    exposure_mid_s: float
+    headers: dict[str, str]
+
+
+class MjpegReader:
+    """Minimal blocking MJPEG client (http.client): iterate to get ``MjpegPart`` objects. Reads the
+    ``X-Timestamp``/``X-Frame-Id`` headers, so it needs no strip; no probing delay, no buffering
+    beyond the socket. ``close()`` ends the connection."""
+
+    def __init__(self, url: str, timeout_s: float = 5.0) -> None:
+        u = urllib.parse.urlparse(url)
+        if u.scheme != "http" or not u.hostname:
+            raise StreamError(f"expected an http:// URL, got {url!r}")
+        self._conn = http.client.HTTPConnection(u.hostname, u.port or 80, timeout=timeout_s)
+        self._conn.request("GET", u.path or "/")
+        self._resp = self._conn.getresponse()
+        ctype = self._resp.getheader("Content-Type", "")
+        if self._resp.status != 200 or "multipart/x-mixed-replace" not in ctype:
+            raise StreamError(f"not an MJPEG stream: HTTP {self._resp.status} {ctype!r}")
+        b = [
+            p.split("=", 1)[1].strip().strip('"')
+            for p in ctype.split(";")
+            if p.strip().startswith("boundary=")
+        ]
+        self._boundary = ("--" + (b[0] if b else BOUNDARY).removeprefix("--")).encode()
+
+    def read(self) -> MjpegPart:
+        """Block for the next frame; raises StreamError at end of stream."""
+        fp = self._resp
+        line = b""
+        while line.strip() != self._boundary:
+            line = fp.readline()
+            if not line:
+                raise StreamError("end of stream")
+        headers: dict[str, str] = {}
+        while True:
+            line = fp.readline()
+            if not line:
+                raise StreamError("end of stream")
+            if line in (b"\r\n", b"\n"):
+                break
+            k, _, v = line.decode("latin-1").partition(":")
+            headers[k.strip().lower()] = v.strip()
+        n = int(headers.get("content-length", "0"))
+        if n <= 0:
+            raise StreamError("part without Content-Length")
+        data = fp.read(n)
+        if len(data) != n:
+            raise StreamError("truncated part")
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise StreamError("undecodable JPEG")
+        return MjpegPart(
+            img, int(headers.get("x-frame-id", "-1")), float(headers.get("x-timestamp", "nan")), headers
+        )
+
+    def __iter__(self) -> Iterator[MjpegPart]:
+        while True:
+            try:
+                yield self.read()
+            except StreamError:
+                return
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> MjpegReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
