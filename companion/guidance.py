@@ -64,6 +64,8 @@ class GuidanceConfig:
 
     kind: which planner flies the approach. loop_rate_hz: ``step`` call rate, Hz, [20, 1000].
     setpoint_rate_hz: SET_POSITION_TARGET_LOCAL_NED rate, Hz, [20, 200] (PX4 needs > 2 Hz).
+    setpoint_lead_s: the plan is sampled this far ahead of now, s, [0, 0.1]: about half a setpoint period
+        plus the link and the autopilot's setpoint handling, the age of a setpoint while it is flown.
     offboard_warmup_s: setpoints streamed before requesting OFFBOARD, s (PX4: > 1 s).
     takeoff_altitude_m: ground start: AUTO.TAKEOFF to this height above home, m.
     abort_climb_m: ABORT climbs this much above the current altitude and holds, m.
@@ -84,6 +86,7 @@ class GuidanceConfig:
     kind: GuidanceKind = GuidanceKind.MPC
     loop_rate_hz: float = 100.0
     setpoint_rate_hz: float = 50.0
+    setpoint_lead_s: float = 0.02
     offboard_warmup_s: float = 1.2
     takeoff_altitude_m: float = 5.0
     abort_climb_m: float = 5.0
@@ -312,7 +315,9 @@ class Guidance:
         if self.plan is None:
             self._stream(now_s, (veh[0], veh[1], (0.0, 0.0, 0.0)))
         else:
-            p, v, a = self.plan.sample(now_s)
+            # a setpoint is used until the next one replaces it, a transport and a control tick later:
+            # sample the plan that far ahead, or a moving target is chased v * age behind
+            p, v, a = self.plan.sample(now_s + self.config.setpoint_lead_s)
             self._stream(now_s, (tuple(map(float, p)), tuple(map(float, v)), tuple(map(float, a))))
 
     def _begin(self, now_s: float, veh: tuple[Vec3, Vec3]) -> None:
