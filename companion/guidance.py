@@ -81,6 +81,12 @@ class GuidanceConfig:
         the noisy/lagged measured state and Sim B touched down 0.5-0.7 m off at ~1 m/s.
     touchdown_max_offset_m: the autopilot's landed state counts as touchdown only within this horizontal
         distance of the platform estimate, m (about the roof's half-size).
+    reanchor_final_approach: during the final approach (no more replans) the last plan is flown
+        *relative to the platform*: its horizontal setpoint is shifted by the difference between the
+        platform's current prediction (latest fixes) and the prediction the plan was made with
+        (position, velocity and acceleration), so the vehicle keeps following the roof when the
+        predictor is wrong (figure-eight turns: 0.1 m / 0.4 m/s over the last 0.7 s) and descends
+        velocity-matched after the plan's end. False: the last plan is flown open loop.
     """
 
     kind: GuidanceKind = GuidanceKind.MPC
@@ -97,6 +103,7 @@ class GuidanceConfig:
     replan_from_plan_m: float = 0.5
     replan_from_plan_landing_m: float = 0.5
     touchdown_max_offset_m: float = 0.75
+    reanchor_final_approach: bool = True
     prediction_model: PredictionModel = PredictionModel.CONSTANT_TURN
     mpc: MpcConfig = field(default_factory=MpcConfig)
     mission: MissionConfig = field(default_factory=lambda: MissionConfig(landing_start_distance_m=15.0,
@@ -151,6 +158,7 @@ class Guidance:
         self.baseline = PrecisionLandingBaseline(config.baseline)
         self.log = GuidanceLog()
         self.plan: Plan | None = None
+        self._plan_prediction: PlatformPrediction | None = None     # the prediction self.plan was made with
         self.final_approach = False
         self.planner_failures = 0
         self.platform_reachable = True
@@ -269,6 +277,7 @@ class Guidance:
     def _on_transition(self, now_s: float, tr: Transition) -> None:
         if tr.mode is MissionMode.BEGINNING:
             self.plan = None
+            self._plan_prediction = None
             self.final_approach = False
             self.planner_failures = 0
             self._stream_since_s = None
@@ -317,8 +326,50 @@ class Guidance:
         else:
             # a setpoint is used until the next one replaces it, a transport and a control tick later:
             # sample the plan that far ahead, or a moving target is chased v * age behind
-            p, v, a = self.plan.sample(now_s + self.config.setpoint_lead_s)
+            t_sp = now_s + self.config.setpoint_lead_s
+            p, v, a = self.plan.sample(t_sp)
+            if self.final_approach and self.config.reanchor_final_approach:
+                p, v, a = self._reanchored(now_s, t_sp, p, v, a)
             self._stream(now_s, (tuple(map(float, p)), tuple(map(float, v)), tuple(map(float, a))))
+
+    def _reanchored(self, now_s: float, t_sp: float, p: np.ndarray, v: np.ndarray, a: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The plan's setpoint at ``t_sp`` moved (horizontally) with the platform's current prediction.
+
+        The plan is a trajectory relative to the platform's prediction at plan time; flying it relative
+        to the latest prediction instead closes the loop on the platform (not on the vehicle) during the
+        final approach. Vertical: unchanged (the roof height estimate's noise would enter the descent).
+        """
+        old = self._plan_prediction
+        if old is None or not self.kf.initialised:
+            return p, v, a
+        new = self._prediction(now_s)
+        if new is None:
+            return p, v, a
+        # after the plan's end: hold its terminal state *relative to the platform* (velocity-matched
+        # descent at the touchdown speed), not the absolute extrapolation at the old terminal velocity
+        t_q = min(t_sp, self.plan.t_end_s) if self.plan is not None else t_sp
+        d = 0.01
+        pn, vn = new.predict_many(np.array([t_sp - d, t_sp, t_sp + d]))
+        po, vo = old.predict_many(np.array([t_q - d, t_q, t_q + d]))
+        an = (vn[2] - vn[0]) / (2.0 * d)
+        ao = (vo[2] - vo[0]) / (2.0 * d)
+        if not (np.all(np.isfinite(pn)) and np.all(np.isfinite(vn)) and np.all(np.isfinite(po))
+                and np.all(np.isfinite(vo))):
+            return p, v, a
+        h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+        p, v, a = np.array(p, dtype=float), np.array(v, dtype=float), np.array(a, dtype=float)
+        if t_sp > t_q and self.plan is not None:
+            p_e, v_e, a_e = self.plan.sample(t_q)
+            rel_p, rel_v = p_e - po[1], v_e - vo[1]
+            p[h] = pn[1, h] + rel_p[h] + rel_v[h] * (t_sp - t_q)
+            v[h] = vn[1, h] + rel_v[h]
+            a[h] = an[h]
+        else:
+            p[h] += pn[1, h] - po[1, h]
+            v[h] += vn[1, h] - vo[1, h]
+            a[h] += an[h] - ao[h]
+        return p, v, a
 
     def _begin(self, now_s: float, veh: tuple[Vec3, Vec3]) -> None:
         snap = self.link.snapshot
@@ -367,6 +418,7 @@ class Guidance:
         status = res.status
         if status is PlanStatus.SOLVED and res.plan is not None:
             self.plan = res.plan
+            self._plan_prediction = pred
             self.planner_failures = 0
             self.platform_reachable = True
         elif status is PlanStatus.FINAL_APPROACH:

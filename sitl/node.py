@@ -8,7 +8,9 @@ Transports are injected: UDP in real time (``sitl.runtime``), in-memory in locks
 from __future__ import annotations
 
 from companion.frames import DEFAULT_HOME_ALT_M, DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG
+from sitl.camera.rig import CameraRig
 from sitl.mavlink.endpoint import Px4Endpoint, VehicleTelemetry
+from sitl.mavlink.gimbal_component import GimbalComponent
 from sitl.mavlink.platform_radio import PlatformRadio
 from sitl.mavlink.transport import Transport
 from sitl.simulation import Simulation
@@ -31,6 +33,10 @@ class SitlNode:
                                               link="onboard"))
         if gcs is not None:
             self.endpoints.append(Px4Endpoint(gcs, sim.commander, sim.param_store, sysid=sysid, link="gcs"))
+        self.gimbal: GimbalComponent | None = None
+        if sim.has_camera and self.endpoints:
+            self.gimbal = GimbalComponent(self.endpoints[0], sim.gimbal)
+        self.camera: CameraRig | None = None
         self.radio_sysid = PLATFORM_SYSID
         self.radio = PlatformRadio(radio, sysid=PLATFORM_SYSID) if radio is not None else None
         self._radio_transport = radio
@@ -49,6 +55,9 @@ class SitlNode:
         tel = self.telemetry()
         for ep in self.endpoints:
             ep.poll(now, tel)
+        if self.gimbal is not None:
+            st = self.sim.state
+            self.gimbal.poll(now, self.sim.gimbal_state, st.attitude_q, st.angular_velocity_frd_rad_s)
         if self.radio is not None:
             for d in self.sim.take_dgps():
                 self.radio.send_dgps(now, d.measured_at_s, d.position_ned_m, d.velocity_ned_m_s, HOME)
@@ -56,10 +65,17 @@ class SitlNode:
         else:
             self.sim.take_dgps()
 
+    def attach_camera(self, rig: CameraRig) -> None:
+        """Render camera frames into ``rig``'s sink (only when the scenario carries the camera)."""
+        if self.sim.has_camera:
+            self.camera = rig
+
     def step(self) -> None:
         self.sim.step()
         if self.sim.tick % POLL_EVERY == 0:
             self.poll()
+            if self.camera is not None:
+                self.camera.poll(self.sim)
 
     def close(self) -> None:
         for t in (self.api, self.gcs, self._radio_transport):

@@ -19,6 +19,7 @@ from sitl.autopilot.params import ParamStore
 from sitl.dynamics.contact import GEAR_HEIGHT_M, ContactModel, ContactStatus
 from sitl.dynamics.disturbance import WindModel, moment_model
 from sitl.dynamics.quadrotor import Environment, initial_state, step
+from sitl.gimbal import GimbalDevice, GimbalState
 from sitl.platform import DgpsModel, DgpsSample, PlatformPath
 from sitl.scenario import Scenario
 from sitl.sensors import EARTH_FIELD_NED_GAUSS, SensorSuite
@@ -38,6 +39,7 @@ DT_S = 1.0 / PHYSICS_RATE_HZ
 GPS_EVERY = 100          # 10 Hz
 SLOW_EVERY = 20          # baro, mag, radar at 50 Hz
 COMMANDER_EVERY = 10     # commander / mode logic at 100 Hz
+GIMBAL_EVERY = 5         # gimbal device at 200 Hz
 CONTACT_CHECK_HEIGHT_M = 3.0   # above ground and roof by more than this, contact is checked at 50 Hz
 BATTERY_CAPACITY_WH = 60.0
 BATTERY_FULL_V = 16.8
@@ -111,6 +113,10 @@ class Simulation:
         self._specific_force = (0.0, 0.0, -9.80665)
         self.energy_used_wh = 0.0
         self._pending_dgps: list[DgpsSample] = []
+        # the gimbaled camera pod (stepped only when the scenario carries the vision payload)
+        self.has_camera = scenario.mission.vision
+        self.gimbal = GimbalDevice(seed=self.seed)
+        self.gimbal_state: GimbalState | None = None
         if airborne:
             self.commander.start_airborne(0.0, self.estimator.estimate(), vel)
 
@@ -175,6 +181,9 @@ class Simulation:
         d = self.dgps.sample(t_next)
         if d is not None:
             self._pending_dgps.append(d)
+        if self.has_camera and k % GIMBAL_EVERY == 0:
+            self.gimbal_state = self.gimbal.step(t_next, GIMBAL_EVERY * DT_S, state.attitude_q,
+                                                 state.angular_velocity_frd_rad_s)
         if k % SLOW_EVERY == 0:
             self._battery(state, SLOW_EVERY * DT_S)
         self.tick = k + 1

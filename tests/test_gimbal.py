@@ -15,8 +15,10 @@ from sitl.gimbal import (
     GimbalDevice,
     GimbalError,
     GimbalParams,
-    attitude_status_message,
     camera_pose_for,
+)
+from sitl.mavlink.gimbal_messages import (
+    attitude_status_message,
     command_from_message,
     device_information_message,
     manager_information_message,

@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from companion.frames import Quat, Vec3, euler_to_quat, quat_to_euler
+from companion.frames import Quat, Vec3, euler_to_quat, quat_rotate, quat_to_euler
 from sitl.autopilot.filters import Butterworth2, FirstOrderLag
 from sitl.types import (
     GRAVITY_M_S2,
@@ -67,13 +67,14 @@ class IndiGains:
     rate_max_dps  INDI_RATE_MAX  deg/s  [10, 720]  limit of the roll/pitch/yaw rate setpoint.
     """
 
-    # bandwidths: outer wn ~1.7 rad/s (zeta ~1.15), attitude ~14 rad/s, rate ~50 rad/s. Raised from
+    # bandwidths: outer wn ~1.7 rad/s (zeta ~1.15), attitude ~10 rad/s, rate ~40 rad/s. Raised from
     # (1.2, 3, 6, 25) so that 5 m/s^2 / 10 m/s^3 plans are tracked within a few cm (a 15 m minimum-jerk leg in
-    # 4 s: 0.32 m -> 0.055 m max error with the true state); both INDI and PID share them.
+    # 4 s: 0.32 m -> 0.08 m max error with the true state; 14/50 was faster still but went unstable on
+    # a 3.6 m step combined with a 90 deg yaw step); both INDI and PID share them.
     pos_kp: float = 3.0
     vel_kp: float = 4.0
-    att_kp: float = 14.0
-    rate_kp: float = 50.0
+    att_kp: float = 10.0
+    rate_kp: float = 40.0
     filt_hz: float = 20.0
     tilt_max_deg: float = 35.0
     yaw_kp: float = 3.0
@@ -151,6 +152,74 @@ def attitude_error_frd(q: Quat, q_d: Quat) -> Vec3:
     ez = w * dz - x * dy + y * dx - z * dw
     s = 2.0 if ew >= 0.0 else -2.0
     return ex * s, ey * s, ez * s
+
+
+def attitude_with_yaw(roll: float, pitch: float, yaw_now: float, yaw_d: float) -> Quat:
+    """The attitude whose thrust axis is that of (roll, pitch, yaw_now) and whose heading is yaw_d.
+
+    The outer loops compute roll and pitch for the current heading; applying them with a different
+    heading would point the thrust the wrong way (PX4's bodyzToAttitude does the same)."""
+    bz = quat_rotate(euler_to_quat(roll, pitch, yaw_now), (0.0, 0.0, 1.0))     # body z in NED
+    yc = (-math.sin(yaw_d), math.cos(yaw_d), 0.0)
+    bx = (yc[1] * bz[2] - yc[2] * bz[1], yc[2] * bz[0] - yc[0] * bz[2], yc[0] * bz[1] - yc[1] * bz[0])
+    n = math.sqrt(bx[0] ** 2 + bx[1] ** 2 + bx[2] ** 2)
+    if n < 1e-6:
+        return euler_to_quat(roll, pitch, yaw_d)
+    bx = (bx[0] / n, bx[1] / n, bx[2] / n)
+    by = (bz[1] * bx[2] - bz[2] * bx[1], bz[2] * bx[0] - bz[0] * bx[2], bz[0] * bx[1] - bz[1] * bx[0])
+    # rotation matrix [bx by bz] -> quaternion
+    m00, m11, m22 = bx[0], by[1], bz[2]
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s4 = 2.0 * math.sqrt(tr + 1.0)
+        return (0.25 * s4, (by[2] - bz[1]) / s4, (bz[0] - bx[2]) / s4, (bx[1] - by[0]) / s4)
+    if m00 > m11 and m00 > m22:
+        s4 = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        return ((by[2] - bz[1]) / s4, 0.25 * s4, (by[0] + bx[1]) / s4, (bz[0] + bx[2]) / s4)
+    if m11 > m22:
+        s4 = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        return ((bz[0] - bx[2]) / s4, (by[0] + bx[1]) / s4, 0.25 * s4, (bz[1] + by[2]) / s4)
+    s4 = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+    return ((bx[1] - by[0]) / s4, (bz[0] + bx[2]) / s4, (bz[1] + by[2]) / s4, 0.25 * s4)
+
+
+YAW_WEIGHT = 0.4     # PX4 MC_YAW_WEIGHT: how much of the yaw error the attitude loop takes at once
+
+
+def _qmul(a: Quat, b: Quat) -> Quat:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def tilt_prioritized_error_frd(q: Quat, q_d: Quat, yaw_weight: float = YAW_WEIGHT) -> Vec3:
+    """Attitude error (rad, body FRD) that corrects the thrust direction first and only a fraction of
+    the yaw error (PX4's AttitudeControl, after Brescianini & D'Andrea): with a full quaternion error a
+    large yaw step would rotate the tilt error through the body axes and destabilise the attitude."""
+    w, x, y, z = q
+    # body z axes (world) of q and q_d
+    ez = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+    dw, dx, dy, dz = q_d
+    ezd = (2.0 * (dx * dz + dw * dy), 2.0 * (dy * dz - dw * dx), 1.0 - 2.0 * (dx * dx + dy * dy))
+    # shortest rotation taking ez to ezd (world frame)
+    c = ez[0] * ezd[0] + ez[1] * ezd[1] + ez[2] * ezd[2]
+    ax_ = (ez[1] * ezd[2] - ez[2] * ezd[1], ez[2] * ezd[0] - ez[0] * ezd[2], ez[0] * ezd[1] - ez[1] * ezd[0])
+    qw_ = 1.0 + c
+    if qw_ < 1e-6:                      # opposite axes: rotate about body x
+        q_red = _qmul(q, (0.0, 1.0, 0.0, 0.0))
+    else:
+        n = math.sqrt(qw_ * qw_ + ax_[0] ** 2 + ax_[1] ** 2 + ax_[2] ** 2)
+        q_red = _qmul((qw_ / n, ax_[0] / n, ax_[1] / n, ax_[2] / n), q)
+    # remaining (yaw) rotation from q_red to q_d, scaled by the yaw weight
+    rw, rx, ry, rz = q_red
+    mw, mx, my, mz = _qmul((rw, -rx, -ry, -rz), q_d)
+    if mw < 0.0:
+        mw, mx, my, mz = -mw, -mx, -my, -mz
+    mw = max(-1.0, min(1.0, mw))
+    mz = max(-1.0, min(1.0, mz))
+    q_mix = (math.cos(yaw_weight * math.acos(mw)), 0.0, 0.0, math.sin(yaw_weight * math.asin(mz)))
+    return attitude_error_frd(q, _qmul(q_red, q_mix))
 
 
 def solve3(m: list[list[float]], b: Vec3) -> Vec3:
@@ -314,7 +383,7 @@ class IndiOuterLoop:
             yaw_d = self._yaw_hold
         else:
             self._yaw_hold = None
-        out = AttitudeThrustSetpoint(euler_to_quat(r_d, p_d, yaw_d), t_d)
+        out = AttitudeThrustSetpoint(attitude_with_yaw(r_d, p_d, yaw, yaw_d), t_d)
         self.last_setpoint = out
         return out
 
@@ -370,7 +439,7 @@ class IndiInnerLoop:
         dox, doy, doz = (gfx - px_) * fs, (gfy - py_) * fs, (gfz - pz_) * fs
         self._prev_gf = (gfx, gfy, gfz)
         # attitude P -> rate setpoint -> virtual angular acceleration
-        e0, e1, e2 = attitude_error_frd(attitude_q, sp.attitude_q)
+        e0, e1, e2 = tilt_prioritized_error_frd(attitude_q, sp.attitude_q)
         rmax = math.radians(g.rate_max_dps)
         rs0, rs1, rs2 = g.att_kp * e0, g.att_kp * e1, g.yaw_kp * e2 + sp.yaw_rate_ff_rad_s
         rs0 = rmax if rs0 > rmax else (-rmax if rs0 < -rmax else rs0)

@@ -17,13 +17,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.frames import Quat, Vec3, euler_to_quat, quat_to_euler
+from companion.frames import Quat, Vec3, quat_to_euler
 from sitl.autopilot.filters import Butterworth2
 from sitl.autopilot.indi import (
     IndiGains,
-    attitude_error_frd,
+    attitude_with_yaw,
     desired_acceleration_ned,
     inverse_mixer,
+    tilt_prioritized_error_frd,
 )
 from sitl.types import (
     GRAVITY_M_S2,
@@ -133,7 +134,7 @@ class PidOuterLoop:
             yaw_d = self._yaw_hold
         else:
             self._yaw_hold = None
-        out = AttitudeThrustSetpoint(euler_to_quat(r_d, p_d, yaw_d), t_d)
+        out = AttitudeThrustSetpoint(attitude_with_yaw(r_d, p_d, yaw, yaw_d), t_d)
         self.last_setpoint = out
         return out
 
@@ -161,7 +162,7 @@ class PidInnerLoop:
         g, k, p = self.gains, self.pid, self.params
         dt = 1.0 / self.rate_hz
         ox, oy, oz = angular_velocity_frd_rad_s
-        e0, e1, e2 = attitude_error_frd(attitude_q, sp.attitude_q)
+        e0, e1, e2 = tilt_prioritized_error_frd(attitude_q, sp.attitude_q)
         rmax = math.radians(g.rate_max_dps)
         rs0, rs1, rs2 = g.att_kp * e0, g.att_kp * e1, g.yaw_kp * e2 + sp.yaw_rate_ff_rad_s
         rs0 = rmax if rs0 > rmax else (-rmax if rs0 < -rmax else rs0)

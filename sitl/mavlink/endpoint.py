@@ -254,6 +254,8 @@ class Px4Endpoint:
             "PING": self._on_ping,
             "SYSTEM_TIME": lambda m: None,
         }
+        # other components behind this link (the gimbal) register here: message type -> handler
+        self.extra_handlers: dict[str, Callable[[MAVLinkMessage], None]] = {}
         commander.add_mode_listener(self._on_mode_change)
         commander.add_arming_listener(self._on_arming_change)
 
@@ -627,7 +629,7 @@ class Px4Endpoint:
         if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
             self.stats.rx_own_echo += 1
             return
-        handler = self._handlers.get(msg.get_type())
+        handler = self._handlers.get(msg.get_type()) or self.extra_handlers.get(msg.get_type())
         if handler is None:
             self.stats.rx_unhandled += 1
             return
