@@ -8,6 +8,7 @@ talk MAVLink through ``sitl.node.SitlNode``. Everything random is seeded from th
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -15,6 +16,7 @@ from companion.frames import enu_to_ned, quat_to_euler
 from sitl.autopilot.commander import Commander, Health
 from sitl.autopilot.estimator import StateEstimator
 from sitl.autopilot.flight_controller import FlightController
+from sitl.autopilot.indi import INDI_PARAM_FIELDS
 from sitl.autopilot.params import ParamStore
 from sitl.dynamics.contact import GEAR_HEIGHT_M, ContactModel, ContactStatus
 from sitl.dynamics.disturbance import WindModel, moment_model
@@ -80,6 +82,8 @@ class Simulation:
         self.commander.set_health(Health(estimator_ok=True, gps_ok=False, detail="waiting for GPS"))
         self.controller_kind = controller or scenario.autopilot.controller
         self.fc = FlightController(self.params, kind=self.controller_kind)
+        # INDI_* parameters set over MAVLink retune the running controller
+        self.param_store.on_change(self._on_param)
         self.sensors = SensorSuite(self.params, self.seed, noise, gps_profile=scenario.sensors.gps)
         self.estimator = StateEstimator()
         self.platform_path = PlatformPath(scenario.platform)
@@ -119,6 +123,11 @@ class Simulation:
         self.gimbal_state: GimbalState | None = None
         if airborne:
             self.commander.start_airborne(0.0, self.estimator.estimate(), vel)
+
+    def _on_param(self, name: str, value: float) -> None:
+        attr = INDI_PARAM_FIELDS.get(name)
+        if attr is not None:
+            self.fc.set_gains(dataclasses.replace(self.fc.gains, **{attr: float(value)}))
 
     # ------------------------------------------------------------------ stepping
     @property

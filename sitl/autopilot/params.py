@@ -13,6 +13,8 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from enum import IntEnum
 
+from sitl.autopilot.indi import INDI_PARAM_FIELDS, INDI_PARAM_RANGES, IndiGains
+
 
 class ParamType(IntEnum):
     """The MAV_PARAM_TYPE values this store uses."""
@@ -82,13 +84,17 @@ DEFAULT_PARAMS: tuple[ParamDef, ...] = (
     _f("MPC_XY_CRUISE", 5.0, 0.5, 20.0, "m/s", "horizontal speed in auto modes (RTL)"),
     _f("MPC_ACC_HOR", 3.0, 0.5, 15.0, "m/s^2", "horizontal deceleration used when braking into a hold"),
     _f("RTL_RETURN_ALT", 10.0, 0.0, 1000.0, "m", "return altitude above home"),
-    _f("INDI_POS_KP", 1.0, 0.0, 100.0, "1/s^2", "INDI outer loop position gain"),
-    _f("INDI_VEL_KP", 2.0, 0.0, 100.0, "1/s", "INDI outer loop velocity gain"),
-    _f("INDI_ATT_KP", 100.0, 0.0, 10000.0, "1/s^2", "INDI inner loop attitude gain"),
-    _f("INDI_RATE_KP", 20.0, 0.0, 1000.0, "1/s", "INDI inner loop rate gain"),
-    _f("INDI_FILT_HZ", 20.0, 0.5, 500.0, "Hz", "INDI synchronous low-pass cut-off"),
-    _f("INDI_TILT_MAX", 35.0, 5.0, 89.0, "deg", "maximum tilt commanded by the outer loop"),
 )
+
+# the controller's gains, one source of truth: defaults and ranges come from IndiGains
+_INDI_UNITS = {"INDI_POS_KP": "1/s^2", "INDI_VEL_KP": "1/s", "INDI_ATT_KP": "1/s", "INDI_RATE_KP": "1/s",
+               "INDI_FILT_HZ": "Hz", "INDI_TILT_MAX": "deg", "INDI_YAW_KP": "1/s", "INDI_YAWR_KP": "1/s",
+               "INDI_AFILT_HZ": "Hz", "INDI_AERR_XY": "m/s^2", "INDI_AERR_Z": "m/s^2",
+               "INDI_RATE_MAX": "deg/s"}
+DEFAULT_PARAMS = DEFAULT_PARAMS + tuple(
+    _f(name, float(getattr(IndiGains(), attr)), *INDI_PARAM_RANGES[name], _INDI_UNITS[name],
+       f"cascade INDI (and the PID baseline): {attr}, see sitl/autopilot/indi.py IndiGains")
+    for name, attr in INDI_PARAM_FIELDS.items())
 
 ChangeCallback = Callable[[str, float], None]
 
