@@ -232,13 +232,17 @@ class Guidance:
                                 and mode is MissionMode.LANDING and dist is not None
                                 and dist <= self.config.touchdown_max_offset_m),
             consecutive_planner_failures=self.planner_failures, platform_reachable=self.platform_reachable,
-            offboard_active=offboard)
+            offboard_active=offboard, **self.mission_extra_inputs(now_s))
         self._land_requested = self._abort_requested = self._reset_requested = False
         tr = self.fsm.step(inputs)
         if tr is not None:
             self.log.events.append((now_s, f"{tr.mode.name}: {tr.reason.name}"))
             self._on_transition(now_s, tr)
         self._act(now_s, veh)
+
+    def mission_extra_inputs(self, now_s: float) -> dict[str, object]:
+        """More MissionInputs fields from subclasses (vision: marker_verified, marker_last_seen_s)."""
+        return {}
 
     # ------------------------------------------------------------------ platform
     def _fuse_platform(self, now_s: float) -> None:
@@ -360,15 +364,29 @@ class Guidance:
         h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
         p, v, a = np.array(p, dtype=float), np.array(v, dtype=float), np.array(a, dtype=float)
         if t_sp > t_q and self.plan is not None:
+            # past the plan's end (touchdown late, e.g. a height bias): follow the platform at the plan's
+            # terminal relative state, but with the vehicle's horizontal acceleration capped at the
+            # touchdown tilt budget (matching a 2 m/s^2 turn would touch down tilted ~12 deg): the
+            # relative drift this leaves is planned (p, v, a consistent), so the autopilot does not fight it
             p_e, v_e, a_e = self.plan.sample(t_q)
             rel_p, rel_v = p_e - po[1], v_e - vo[1]
-            p[h] = pn[1, h] + rel_p[h] + rel_v[h] * (t_sp - t_q)
-            v[h] = vn[1, h] + rel_v[h]
-            a[h] = an[h]
+            dt = t_sp - t_q
+            a_h = an[h]
+            cap = self.config.mpc.landing_terminal_accel_max_m_s2
+            norm = float(np.hypot(a_h[0], a_h[1]))
+            a_v = a_h * (cap / norm) if norm > cap else a_h
+            p[h] = pn[1, h] + rel_p[h] + rel_v[h] * dt + 0.5 * (a_v - a_h) * dt * dt
+            v[h] = vn[1, h] + rel_v[h] + (a_v - a_h) * dt
+            a[h] = a_v
         else:
             p[h] += pn[1, h] - po[1, h]
             v[h] += vn[1, h] - vo[1, h]
-            a[h] += an[h] - ao[h]
+            # the acceleration correction may not tilt the vehicle beyond the plan's own tilt or the
+            # touchdown tilt budget, whichever is larger (the plan ramps down to the budget)
+            lim = max(float(np.hypot(a[h[0]], a[h[1]])), self.config.mpc.landing_terminal_accel_max_m_s2)
+            a_new = a[h] + an[h] - ao[h]
+            norm = float(np.hypot(a_new[0], a_new[1]))
+            a[h] = a_new * (lim / norm) if norm > lim else a_new
         return p, v, a
 
     def _begin(self, now_s: float, veh: tuple[Vec3, Vec3]) -> None:

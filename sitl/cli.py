@@ -35,7 +35,8 @@ def _fly(args: argparse.Namespace) -> int:
     else:
         from sitl.harness.lockstep import LockstepLanding
         from sitl.harness.report import build_report
-        run = LockstepLanding(sc, seed=args.seed, config=cfg, controller=args.controller).run()
+        run = LockstepLanding(sc, seed=args.seed, config=cfg, controller=args.controller,
+                              vision=args.vision).run()
         report = build_report(run)
     text = json.dumps(report, indent=2)
     if args.report:
@@ -95,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "sampling time; baseline: PX4/ArduPilot-style precision landing")
     f.add_argument("--controller", choices=("indi", "pid"), default=None,
                    help="override the scenario's [autopilot] controller")
+    f.add_argument("--vision", action="store_true",
+                   help="EXPERIMENTAL (vision issue in progress): fly on the gimbaled camera, detector and "
+                        "vision-DGPS fusion, lockstep only; default: the platform's DGPS only")
     f.set_defaults(func=_fly)
     return p
 

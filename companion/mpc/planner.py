@@ -253,6 +253,19 @@ class MpcConfig:
         time-to-go at the knot (both modes), so the vehicle comes down onto the roof from above in the last
         second(s), never from the side. If the vehicle is already lower, the floor is its current
         height (it may not descend further before the corridor allows). 0 disables (floor 0).
+    landing_terminal_accel_max_m_s2 : float
+        LANDING with the pinned terminal acceleration: the pin is the platform's acceleration *predicted
+        at touchdown* (the predictor's, not the current estimate), its horizontal norm capped at this
+        value, m/s^2, >= 0. The cap is a tilt budget: a vehicle matching a platform in a tight turn
+        (figure eight: 2.2 m/s^2) touches down tilted ~12 deg; 0.8 m/s^2 is ~4.7 deg. The relative
+        acceleration left over only matters through the touchdown-timing error.
+    landing_final_knots : int
+        LANDING: the last this many knots (before the terminal one) also carry the horizontal weights
+        below, 0..N-1 (0: off). In knots, not seconds, so P stays constant (time-scaled like Q_L).
+    q_l_final_vel_s2_m2, q_l_final_acc_s4_m2 : float
+        Horizontal relative-velocity (s^2/m^2) and vehicle-acceleration (s^4/m^2) weights on those
+        knots, physical at ``weight_reference_h_s``, >= 0: arrive over the roof settled (small relative
+        velocity, small tilt) rather than still manoeuvring at touchdown.
     stack_axes : bool
         Solve the 3 axes as one stacked QP (True) or 3 separate QPs (False).
     osqp : OsqpSettings
@@ -290,6 +303,10 @@ class MpcConfig:
     final_approach_t_go_s: float = 0.4
     descent_corridor_speed_m_s: float = 0.4
     descent_corridor_height_m: float = 1.0
+    landing_terminal_accel_max_m_s2: float = 0.8
+    landing_final_knots: int = 0
+    q_l_final_vel_s2_m2: float = 0.0
+    q_l_final_acc_s4_m2: float = 0.0
     stack_axes: bool = False
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
@@ -329,6 +346,9 @@ class MpcConfig:
             (0 <= self.late_fallback_t_go_s <= 10, "late_fallback_t_go_s in [0, 10]"),
             (0 <= self.descent_corridor_speed_m_s <= 10, "descent_corridor_speed_m_s in [0, 10]"),
             (0 <= self.descent_corridor_height_m <= 20, "descent_corridor_height_m in [0, 20]"),
+            (self.landing_terminal_accel_max_m_s2 >= 0, "landing_terminal_accel_max_m_s2 >= 0"),
+            (0 <= self.landing_final_knots < self.horizon_steps, "landing_final_knots in [0, N-1]"),
+            (self.q_l_final_vel_s2_m2 >= 0 and self.q_l_final_acc_s4_m2 >= 0, "q_l_final_* >= 0"),
         ]
         for ok, what in checks:
             if not ok:
@@ -699,8 +719,9 @@ class _PlannerCore:
         hi[:, o_acc:o_jerk] = a_lim[:, None]
         a_pin = not beyond and (not cfg.terminal_acceleration_free or (
             mode is PlannerMode.LANDING and cfg.landing_terminal_acceleration_pinned))
-        if a_pin:
-            lo[:, o_acc + kf - 1] = np.clip(platform.acceleration_m_s2 * (t2 * inv_l), -a_lim, a_lim)
+        a_term = self._terminal_acceleration(platform, t_s + kf * h, vp[kf], mode) if a_pin else None
+        if a_term is not None:
+            lo[:, o_acc + kf - 1] = np.clip(a_term * (t2 * inv_l), -a_lim, a_lim)
             hi[:, o_acc + kf - 1] = lo[:, o_acc + kf - 1]
         lo[:, o_jerk:] = -j_lim[:, None]
         hi[:, o_jerk:] = j_lim[:, None]
@@ -735,7 +756,7 @@ class _PlannerCore:
         pstatus = _QP_TO_PLAN[status]
         if pstatus is not PlanStatus.SOLVED or jerk_s is None:
             return _Candidate(t_go, pstatus, None, _INF, iters)
-        plan = self._build_plan(t_s, h, kf, beyond, a_pin, vehicle, platform, a0, pp, vp,
+        plan = self._build_plan(t_s, h, kf, beyond, a_term, vehicle, a0, pp, vp,
                                 jerk_s.T * (length / t3), mode, floor_rel)
         if plan is None:
             return _Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
@@ -786,6 +807,12 @@ class _PlannerCore:
             if not pinned and not beyond:
                 for i, ax in enumerate(horiz):
                     w[ax, 3 * kf + 2] += cfg.w_l_s4_m2[i] / t_ref ** 4
+            m_f = min(cfg.landing_final_knots, kf - 1)
+            if m_f > 0 and not beyond:
+                ks = np.arange(kf - m_f, kf)
+                for ax in horiz:
+                    w[ax, 3 * ks + 1] += cfg.q_l_final_vel_s2_m2 / t_ref ** 2
+                    w[ax, 3 * ks + 2] += cfg.q_l_final_acc_s4_m2 / t_ref ** 4
         if beyond:
             # FixedStepPlanner terminal cost F (|e_p|^2 + 1 s^2 |e_v|^2); its T = n h is constant.
             w[:, 3 * kf] += cfg.fixed_terminal_weight
@@ -810,8 +837,28 @@ class _PlannerCore:
         self._proj_cache[key] = g
         return g
 
-    def _build_plan(self, t_s: float, h: float, kf: int, beyond: bool, a_pin: bool,
-                    vehicle: VehicleKinematics, platform: PlatformPrediction, a0: FloatArray,
+    def _terminal_acceleration(self, platform: PlatformPrediction, t_end_s: float, v_end: FloatArray,
+                               mode: PlannerMode) -> FloatArray:
+        """Pinned terminal acceleration: the platform's predicted at ``t_end_s`` (backward difference
+        of the prediction), within a_max; in LANDING its horizontal norm capped at
+        ``landing_terminal_accel_max_m_s2``."""
+        cfg = self.config
+        d = 1e-2
+        _, v_before = platform.predict(t_end_s - d)
+        acc = (np.asarray(v_end, dtype=float) - v_before) / d
+        if not np.all(np.isfinite(acc)):
+            acc = np.array(platform.acceleration_m_s2, dtype=float)
+        acc = np.clip(acc, -cfg.a_max_m_s2, cfg.a_max_m_s2)
+        if mode is PlannerMode.LANDING:
+            horiz = [ax for ax in range(3) if ax != cfg.up_axis]
+            norm = float(np.hypot(acc[horiz[0]], acc[horiz[1]]))
+            cap = cfg.landing_terminal_accel_max_m_s2
+            if norm > cap:
+                acc[horiz] *= cap / norm
+        return acc
+
+    def _build_plan(self, t_s: float, h: float, kf: int, beyond: bool, a_term: FloatArray | None,
+                    vehicle: VehicleKinematics, a0: FloatArray,
                     pp: FloatArray, vp: FloatArray, jerk: FloatArray, mode: PlannerMode,
                     floor_rel: FloatArray) -> Plan | None:
         """Exact ZOH plan (knots 0..kf) from the true initial state and the QP jerk (kf, 3).
@@ -826,13 +873,13 @@ class _PlannerCore:
         j_max = cfg.j_max_m_s3
         g = target = np.zeros((0, 0))
         if not beyond:
-            g = self._projector(kf, a_pin)
+            g = self._projector(kf, a_term is not None)
             tt = kf * h
             # terminal targets minus the jerk-free part, in units of the sensitivities g
             tgt = [(pp[kf] - p0 - tt * v0 - (0.5 * tt * tt) * a0) / h ** 3,
                    (vp[kf] + self._v_target - v0 - tt * a0) / (h * h)]
-            if a_pin:
-                tgt.append((np.clip(platform.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2) - a0) / h)
+            if a_term is not None:
+                tgt.append((a_term - a0) / h)
             target = np.array(tgt)                      # (r, 3)
         a_cap = cfg.a_max_m_s2 * (1.0 - 0.5 * cfg.bound_margin)
         jerk = np.clip(jerk, -j_max, j_max)
@@ -910,6 +957,12 @@ class _PlannerCore:
             a_end = plan.acceleration_m_s2[kf]
             horiz = [ax for ax in range(3) if ax != cfg.up_axis]
             val += sum(cfg.w_l_s4_m2[i] * float(a_end[ax]) ** 2 for i, ax in enumerate(horiz))
+            m_f = min(cfg.landing_final_knots, kf - 1)
+            if m_f > 0 and not beyond:
+                ev_f = ev[kf - m_f:kf][:, horiz]
+                a_f = plan.acceleration_m_s2[kf - m_f:kf][:, horiz]
+                val += (cfg.q_l_final_vel_s2_m2 * float(np.sum(ev_f * ev_f))
+                        + cfg.q_l_final_acc_s4_m2 * float(np.sum(a_f * a_f)))
         if beyond:
             e_p, e_v = ep[kf], plan.velocity_m_s[kf] - vp[kf]
             val += cfg.fixed_terminal_weight * float(e_p @ e_p + e_v @ e_v)

@@ -55,6 +55,7 @@ class TrackPrior:
     center_px: tuple[float, float]
     outer_axes_px: tuple[float, float] | None = None
     search_radius_px: float = 40.0
+    roi_only: bool = False              # nothing in the ROI -> no full-frame fallback (frame budget)
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,7 +179,7 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
                                          min_matched=cfg.min_rings, offset=(float(x0), float(y0)))
             cands = [cd for cd in cands if cd.outer.a >= cfg.min_outer_axis_px
                      and (a_pred is None or 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred)]
-            if cands:
+            if cands or prior.roi_only:
                 return cands, True
     cands = find_ring_candidates(gray, ratios, pol, block=cfg.block, c=cfg.c,
                                  min_axis=cfg.min_outer_axis_px * 0.3, min_matched=cfg.min_rings)

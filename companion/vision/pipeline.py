@@ -9,15 +9,17 @@ trigger).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.frames import Vec3
+from companion.frames import Vec3, quat_rotate
 from companion.vision.detector import Detection, DetectorConfig, MarkerDetector
 from companion.vision.detector import TrackPrior as DetectorPrior
 from companion.vision.geometry import (
+    DEFAULT_CAMERA_OFFSET_FRD_M,
     CameraIntrinsics,
     GeometryConfig,
     GeometryError,
@@ -26,6 +28,7 @@ from companion.vision.geometry import (
     PlatformFixEnu,
     PoseHistory,
     fix_from_detection,
+    ned_to_camera,
     platform_position_enu,
 )
 from companion.vision.tracker import GimbalCommand, GimbalTracker, GimbalTrackerConfig, predict_track_prior
@@ -43,6 +46,8 @@ class VisionConfig:
     geometry: GeometryConfig = field(default_factory=lambda: GeometryConfig(axes_are_full_lengths=False))
     tracker: GimbalTrackerConfig = field(default_factory=GimbalTrackerConfig)
     confirm_frames: int = 3
+    far_stage_range_m: float = 30.0
+    full_frame_every: int = 15
     max_height_for_radar_m: float = 30.0
     radar_gate_m: float = 0.5
 
@@ -72,6 +77,9 @@ class VisionPipeline:
     def __init__(self, config: VisionConfig | None = None, detector: MarkerDetector | None = None) -> None:
         self.config = config or VisionConfig()
         self.detector = detector or MarkerDetector(self.config.detector)
+        # the near stage alone (same CNN) once the platform is close enough for the marker to resolve
+        self.near_detector = MarkerDetector(dataclasses.replace(self.detector.config, far=False),
+                                            self.detector._verifier)
         self.tracker = GimbalTracker(self.config.intrinsics, self.config.tracker)
         self.poses = PoseHistory()
         self.gimbal = GimbalHistory()
@@ -101,8 +109,31 @@ class VisionPipeline:
         semi = 0.5 * tp.major_axis_px
         return DetectorPrior(tp.center_px, (semi, semi), tp.search_radius_px)
 
+    def _estimate_prior(self, g: GimbalAttitude, pose_pos_ned: Vec3,
+                        pose_q: tuple[float, float, float, float],
+                        platform_ned: Vec3 | None) -> tuple[DetectorPrior | None, float]:
+        """Where the platform estimate (DGPS or fused) falls in the image: the detector's ROI when the
+        tracker has nothing (the paper's "prior information"); also the range to it (m)."""
+        if platform_ned is None:
+            return None, math.nan
+        off = quat_rotate(pose_q, DEFAULT_CAMERA_OFFSET_FRD_M)
+        d = tuple(platform_ned[i] - pose_pos_ned[i] - off[i] for i in range(3))
+        rng = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+        uv = self.config.intrinsics.project_cam(ned_to_camera(d, g))
+        if uv is None or not (0.0 <= uv[0] < self.config.intrinsics.width_px
+                              and 0.0 <= uv[1] < self.config.intrinsics.height_px) or rng <= 0.5:
+            return None, rng
+        f = self.config.intrinsics.fx_px
+        semi = 0.5 * f * self.config.geometry.marker_outer_diameter_m / rng
+        # the estimate's error (~0.3 m with DGPS) plus the vehicle body around the marker
+        radius = max(40.0, 3.0 * semi + f * 1.5 / rng)
+        # ROI only, except for a full-frame look now and then in case the estimate is off
+        full = self.stats.frames % self.config.full_frame_every == 0
+        return DetectorPrior(uv, (semi, semi), radius, roi_only=not full), rng
+
     def process(self, image: np.ndarray | None, exposure_s: float, *, height_above_roof_m: float | None,
-                radar_distance_m: float | None = None) -> VisionResult:
+                radar_distance_m: float | None = None,
+                platform_estimate_ned_m: Vec3 | None = None) -> VisionResult:
         """One frame exposed at ``exposure_s``. ``height_above_roof_m``: the vehicle reference point's
         height above the roof from the estimates (None: unknown); the radar distance replaces it when the
         two agree (the radar is precise but may be looking at the ground beside the platform)."""
@@ -112,7 +143,15 @@ class VisionPipeline:
             pose = self.poses.at(exposure_s)
         except GeometryError:
             return VisionResult((), None, None, math.nan, self.verified)
-        dets = tuple(self.detector.detect(image, self._prior(exposure_s, g)))
+        prior = self._prior(exposure_s, g)
+        est_prior, rng_est = self._estimate_prior(g, pose.position_ned_m, pose.attitude_q,
+                                                  platform_estimate_ned_m)
+        if prior is None:
+            prior = est_prior
+        # far away the marker cannot resolve: the far stage looks for the vehicle; close, the near stage
+        close = math.isfinite(rng_est) and rng_est < self.config.far_stage_range_m
+        detector = self.near_detector if close else self.detector
+        dets = tuple(detector.detect(image, prior))
         near = [d for d in dets if d.stage == "near" and d.verified]
         self.stats.detections_far += sum(1 for d in dets if d.stage == "far")
         self.stats.detections_near += len(near)

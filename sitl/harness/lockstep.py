@@ -89,7 +89,8 @@ class LockstepLanding:
     """Builds and steps one landing; ``run()`` returns the finished ``LandingRun``."""
 
     def __init__(self, scenario: Scenario, seed: int = 0, config: GuidanceConfig | None = None,
-                 controller: str | None = None) -> None:
+                 controller: str | None = None, vision: bool | None = None) -> None:
+        """vision: fly on the camera (experimental, opt in); default False: DGPS only."""
         self.clock = SimClock()
         self.sim = Simulation(scenario, seed=seed, controller=controller)
         api_sitl, api_comp = MemoryTransport.pair()
@@ -97,7 +98,18 @@ class LockstepLanding:
         self.node = SitlNode(self.sim, api=api_sitl, radio=radio_sitl)
         self.link = MavlinkLink(MergedTransport(api_comp, radio_comp), platform_sysid=self.node.radio_sysid)
         self.config = config or GuidanceConfig()
-        self.guidance = Guidance(self.config, self.link, t0_s=0.0)
+        self.vision = bool(vision) and scenario.mission.vision
+        if self.vision and self.sim.has_camera:
+            from companion.camera.capture import Capture, FrameQueueSource
+            from companion.vision_guidance import VisionGuidance
+            from sitl.camera.rig import CameraRig
+            queue = FrameQueueSource()
+            self.capture = Capture(queue, clock=self.clock)
+            self.node.attach_camera(CameraRig(lambda f: queue.push(f.image_bgr, f.exposure_mid_s), seed=seed))
+            self.guidance: Guidance = VisionGuidance(self.config, self.link, self.capture, t0_s=0.0)
+        else:
+            self.vision = False
+            self.guidance = Guidance(self.config, self.link, t0_s=0.0)
         self.run_data = LandingRun(scenario, seed, self.guidance, self.sim.controller_kind, sim=self.sim)
         self._guidance_every = max(1, int(round(1000.0 / self.config.loop_rate_hz)))
 
