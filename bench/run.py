@@ -61,6 +61,13 @@ def main(argv: list[str] | None = None) -> int:
         ok &= section("whole landings (lockstep, DGPS only)", lambda: landing_bench.run(args.quick), results)
     except ImportError as e:
         print(f"landing bench unavailable: {e}")
+    try:
+        from bench import camera_bench, vision_bench
+        ok &= section("camera renderer 640x480 (SITL)", camera_bench.run, results)
+        ok &= section("detector 640x480, one core: fps full frame / with the tracker ROI (target >= 100)",
+                      vision_bench.run, results)
+    except ImportError as e:
+        print(f"vision benches unavailable: {e}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(results, fh, indent=2, default=str)

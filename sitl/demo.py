@@ -198,24 +198,51 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--altitude", type=float, default=5.0, help="flight altitude, m")
     ap.add_argument("--leg-time", type=float, default=5.0, help="time per leg, s")
     ap.add_argument("--json", action="store_true", help="print the measurements as JSON only")
+    ap.add_argument("--landing", default="sim_a_straight",
+                    help="after the square, land on this scenario over UDP ('' skips it)")
+    ap.add_argument("--no-square", action="store_true", help="skip the square mission")
     args = ap.parse_args(argv)
     log = (lambda _m: None) if args.json else (lambda m: print(m, flush=True))
-    proc, ports = start_sitl("hover")
-    log(f"started sitl (pid {proc.pid}), API link -> udp 127.0.0.1:{ports['api_port']}")
-    try:
-        link = MavlinkLink(connect(f"udpin:127.0.0.1:{ports['api_port']}"))
-        res = fly_square(link, args.side, args.altitude, args.leg_time, log)
-    except DemoError as e:
-        print(f"demo failed: {e}", file=sys.stderr)
-        return 1
-    finally:
-        stop_process(proc)
+    res: dict[str, object] = {}
+    if not args.no_square:
+        proc, ports = start_sitl("hover")
+        log(f"started sitl (pid {proc.pid}), API link -> udp 127.0.0.1:{ports['api_port']}")
+        try:
+            link = MavlinkLink(connect(f"udpin:127.0.0.1:{ports['api_port']}"))
+            res = fly_square(link, args.side, args.altitude, args.leg_time, log)
+        except DemoError as e:
+            print(f"demo failed: {e}", file=sys.stderr)
+            return 1
+        finally:
+            stop_process(proc)
+        if not args.json:
+            print("\nsquare mission, measured:")
+            for k, v in res.items():
+                print(f"  {k:24s} {v}")
+    if args.landing:
+        from companion.guidance import GuidanceConfig
+        from sitl.harness.realtime import fly_realtime
+        from sitl.scenario import load_scenario
+        log(f"\nlanding on {args.landing}: `sitl run` + the companion guidance, two processes over UDP, "
+            "real time ...")
+        rep = fly_realtime(load_scenario(args.landing), 1, GuidanceConfig())
+        res["landing"] = rep
+        if not args.json:
+            td = rep.get("touchdown") or {}
+            print(f"\nlanding report ({args.landing}, real time over UDP):")
+            for k in ("outcome", "success", "time_to_touchdown_s", "time_optimal_bound_s"):
+                print(f"  {k:32s} {rep.get(k)}")
+            for k in ("horizontal_error_m", "horizontal_relative_speed_m_s", "vertical_speed_m_s", "roll_deg",
+                      "pitch_deg"):
+                print(f"  touchdown.{k:22s} {td.get(k)}")
+            print(f"  {'modes':32s} {' -> '.join(m['mode'] for m in rep.get('modes', []))}")
+            print(f"  {'mpc solves (failed)':32s} {rep['mpc']['solves']} ({rep['mpc']['failed']})")
+            print(f"  {'mpc sampling time first/last':32s} {rep['mpc']['sampling_time_s']['first']} / "
+                  f"{rep['mpc']['sampling_time_s']['last']} s")
+            print("  full report: `sitl fly sim_a_straight --realtime --report report.json`; figures: "
+                  "`sitl fly sim_a_straight --plots figs/`")
     if args.json:
         print(json.dumps(res))
-    else:
-        print("\nmeasured:")
-        for k, v in res.items():
-            print(f"  {k:24s} {v}")
     return 0
 
 

@@ -11,7 +11,8 @@ import pytest
 
 @pytest.mark.slow
 def test_demo_square_mission_over_udp() -> None:
-    out = subprocess.run([sys.executable, "-m", "sitl.demo", "--json", "--side", "6", "--leg-time", "4"],
+    out = subprocess.run([sys.executable, "-m", "sitl.demo", "--json", "--side", "6", "--leg-time", "4",
+                          "--landing", ""],
                          capture_output=True, text=True, timeout=180)
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout.strip().splitlines()[-1])
