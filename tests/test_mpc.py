@@ -380,3 +380,52 @@ def test_fixed_step_planner() -> None:
     r = FixedStepPlanner(cfg, h_s=0.05, n_knots=160).plan(0.0, veh, plat, PlannerMode.LANDING, t_go_s=8.0)
     assert r.status is PlanStatus.SOLVED and r.plan.n_intervals == 160
     _check_plan(r.plan, plat, cfg, PlannerMode.LANDING)
+
+
+def test_landing_terminal_acceleration_is_predicted_and_capped() -> None:
+    """LANDING pins a(T) to the platform's acceleration *at touchdown* (turning: rotated), its horizontal
+    norm capped at the tilt budget."""
+    omega, radius = 0.3, 10.0          # centripetal 0.9 m/s^2
+
+    def predictor(t):
+        return ((radius * math.cos(omega * t), radius * math.sin(omega * t), 2.0),
+                (-radius * omega * math.sin(omega * t), radius * omega * math.cos(omega * t), 0.0))
+
+    p0, v0 = predictor(0.0)
+    a0 = (-radius * omega ** 2, 0.0, 0.0)
+    plat = PlatformPrediction(0.0, p0, v0, a0, 2.0, predictor)
+    veh = VehicleKinematics((p0[0] - 1.0, p0[1] - 2.0, 5.0), v0, (0.0, 0.0, 0.0))
+    for cap in (5.0, 0.5):
+        cfg = MpcConfig(landing_terminal_accel_max_m_s2=cap)
+        r = LandingPlanner(cfg).plan(0.0, veh, plat, PlannerMode.LANDING)
+        assert r.status is PlanStatus.SOLVED
+        _check_plan(r.plan, plat, cfg, PlannerMode.LANDING)
+        t_end = r.plan.t_end_s
+        a_true = -radius * omega ** 2 * np.array([math.cos(omega * t_end), math.sin(omega * t_end)])
+        a_end = r.plan.acceleration_m_s2[-1, :2]
+        expect = a_true * min(1.0, cap / float(np.linalg.norm(a_true)))
+        assert np.allclose(a_end, expect, atol=0.02), (a_end, expect)
+
+
+@pytest.mark.parametrize("kw", [dict(landing_final_knots=0, q_l_final_vel_s2_m2=0.0, q_l_final_acc_s4_m2=0.0),
+                                dict(landing_final_knots=3),
+                                dict(landing_final_knots=0, landing_settle_s=0.3)])
+def test_landing_settling_weights_keep_plans_valid(kw) -> None:
+    """The settling weights over the last knots (knot or seconds window) change the shape, never the
+    constraints; a receding LANDING loop stays solved with them (P updates with the window)."""
+    cfg = MpcConfig(**kw)
+    planner = LandingPlanner(cfg)
+    plat = _platform(pos=(0.0, 0.0, 2.0), vel=(3.0, 0.0, 0.0))
+    veh = VehicleKinematics((-6.0, 1.5, 6.0), (4.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    t, plans = 0.0, []
+    for _ in range(60):
+        r = planner.plan(t, veh, plat, PlannerMode.LANDING)
+        if r.status is PlanStatus.FINAL_APPROACH:
+            break
+        assert r.status is PlanStatus.SOLVED, r.status
+        _check_plan(r.plan, plat, cfg, PlannerMode.LANDING)
+        plans.append(r.plan)
+        t += 0.1
+        p, v, a = r.plan.sample(t)
+        veh = VehicleKinematics(p, v, a)
+    assert len(plans) > 5

@@ -262,6 +262,12 @@ class MpcConfig:
     landing_final_knots : int
         LANDING: the last this many knots (before the terminal one) also carry the horizontal weights
         below, 0..N-1 (0: off). In knots, not seconds, so P stays constant (time-scaled like Q_L).
+    landing_settle_s : float
+        LANDING: also every knot within this time-to-go of touchdown (s, [0, 5], 0: off) carries those
+        weights (the larger of the two windows): horizontally settled over the roof for the last
+        fraction of a second, so a touchdown that comes early (height bias: ~6 cm at 0.4 m/s is
+        0.15 s) does not catch the vehicle mid-manoeuvre. In seconds, so P changes with h (an OSQP
+        ``update(Px)`` whenever the window's knot count changes).
     q_l_final_vel_s2_m2, q_l_final_acc_s4_m2 : float
         Horizontal relative-velocity (s^2/m^2) and vehicle-acceleration (s^4/m^2) weights on those
         knots, physical at ``weight_reference_h_s``, >= 0: arrive over the roof settled (small relative
@@ -304,9 +310,10 @@ class MpcConfig:
     descent_corridor_speed_m_s: float = 0.4
     descent_corridor_height_m: float = 1.0
     landing_terminal_accel_max_m_s2: float = 0.8
-    landing_final_knots: int = 0
-    q_l_final_vel_s2_m2: float = 0.0
-    q_l_final_acc_s4_m2: float = 0.0
+    landing_final_knots: int = 3
+    landing_settle_s: float = 0.0
+    q_l_final_vel_s2_m2: float = 100.0
+    q_l_final_acc_s4_m2: float = 3.0
     stack_axes: bool = False
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
@@ -348,6 +355,7 @@ class MpcConfig:
             (0 <= self.descent_corridor_height_m <= 20, "descent_corridor_height_m in [0, 20]"),
             (self.landing_terminal_accel_max_m_s2 >= 0, "landing_terminal_accel_max_m_s2 >= 0"),
             (0 <= self.landing_final_knots < self.horizon_steps, "landing_final_knots in [0, N-1]"),
+            (0 <= self.landing_settle_s <= 5, "landing_settle_s in [0, 5]"),
             (self.q_l_final_vel_s2_m2 >= 0 and self.q_l_final_acc_s4_m2 >= 0, "q_l_final_* >= 0"),
         ]
         for ok, what in checks:
@@ -623,7 +631,7 @@ class _PlannerCore:
         self._stack = config.stack_axes
         self._vel_every = velocity_rows_every_knot
         self._qps: dict[tuple[PlannerMode, bool], list[LandingQp]] = {}
-        self._cost_key: dict[tuple[PlannerMode, bool], tuple[int, bool]] = {}
+        self._cost_key: dict[tuple[PlannerMode, bool], tuple[int, bool, int]] = {}
         q0 = self._qp_set(PlannerMode.SEARCHING, False)[0]
         self.n_vel = q0.n_vel
         self.n_var = q0.n_var
@@ -632,7 +640,7 @@ class _PlannerCore:
         self._lo = np.zeros((3, self.n_con))
         self._hi = np.zeros((3, self.n_con))
         self._steps = np.arange(n + 1, dtype=float)
-        self._w_cache: dict[tuple[PlannerMode, int, bool], FloatArray] = {}
+        self._w_cache: dict[tuple[PlannerMode, int, bool, int], FloatArray] = {}
         self._proj_cache: dict[tuple[int, bool], FloatArray] = {}
         self._v_target = np.zeros(3)
         self._v_target[config.up_axis] = -config.touchdown_vertical_speed_m_s
@@ -731,9 +739,10 @@ class _PlannerCore:
         # solve (P constant per (mode, kf, beyond): update(Px) only when that changes)
         qps = self._qp_set(mode, search)
         key = (mode, search)
-        ckey = (kf, beyond)
+        m_f = self._final_knots(mode, h, kf, beyond)
+        ckey = (kf, beyond, m_f)
         if self._cost_key.get(key) != ckey:
-            w = self._weights(mode, kf, beyond)
+            w = self._weights(mode, kf, beyond, m_f)
             for i, qp in enumerate(qps):
                 qp.set_cost_diag(w if self._stack else w[i])
             self._cost_key[key] = ckey
@@ -760,7 +769,7 @@ class _PlannerCore:
                                 jerk_s.T * (length / t3), mode, floor_rel)
         if plan is None:
             return _Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
-        objective = self._objective(plan, pp, vp, h, kf, beyond, mode) + cfg.w_a_1_s2 * t_go * t_go
+        objective = self._objective(plan, pp, vp, h, kf, beyond, mode, m_f) + cfg.w_a_1_s2 * t_go * t_go
         return _Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
 
     def _floor(self, h: float, kf: int, k_term: int, height0: float) -> FloatArray:
@@ -777,9 +786,19 @@ class _PlannerCore:
         corridor = np.minimum(cfg.descent_corridor_height_m, slope * tau)
         return np.minimum(corridor, max(height0, 0.0))
 
-    def _weights(self, mode: PlannerMode, kf: int, beyond: bool) -> FloatArray:
+    def _final_knots(self, mode: PlannerMode, h: float, kf: int, beyond: bool) -> int:
+        """LANDING: number of knots before the terminal one that carry the settling weights."""
+        cfg = self.config
+        if mode is not PlannerMode.LANDING or beyond:
+            return 0
+        m = cfg.landing_final_knots
+        if cfg.landing_settle_s > 0.0 and (cfg.q_l_final_vel_s2_m2 > 0 or cfg.q_l_final_acc_s4_m2 > 0):
+            m = max(m, int(math.floor(cfg.landing_settle_s / h + 1e-9)))
+        return max(0, min(m, kf - 1))
+
+    def _weights(self, mode: PlannerMode, kf: int, beyond: bool, m_f: int = 0) -> FloatArray:
         """h-free diagonal weights (3, n_var) of the scaled QP, normalised to max 1 (cached)."""
-        key = (mode, kf, beyond)
+        key = (mode, kf, beyond, m_f)
         w = self._w_cache.get(key)
         if w is not None:
             return w
@@ -807,7 +826,6 @@ class _PlannerCore:
             if not pinned and not beyond:
                 for i, ax in enumerate(horiz):
                     w[ax, 3 * kf + 2] += cfg.w_l_s4_m2[i] / t_ref ** 4
-            m_f = min(cfg.landing_final_knots, kf - 1)
             if m_f > 0 and not beyond:
                 ks = np.arange(kf - m_f, kf)
                 for ax in horiz:
@@ -941,7 +959,7 @@ class _PlannerCore:
         return jerk
 
     def _objective(self, plan: Plan, pp: FloatArray, vp: FloatArray, h: float, kf: int, beyond: bool,
-                   mode: PlannerMode) -> float:
+                   mode: PlannerMode, m_f: int = 0) -> float:
         """J(T) of the plan in physical units: eq. 11 (SEARCHING) or eq. 13 at the configured weights."""
         cfg = self.config
         ep = plan.position_m - pp[:kf + 1]
@@ -957,7 +975,6 @@ class _PlannerCore:
             a_end = plan.acceleration_m_s2[kf]
             horiz = [ax for ax in range(3) if ax != cfg.up_axis]
             val += sum(cfg.w_l_s4_m2[i] * float(a_end[ax]) ** 2 for i, ax in enumerate(horiz))
-            m_f = min(cfg.landing_final_knots, kf - 1)
             if m_f > 0 and not beyond:
                 ev_f = ev[kf - m_f:kf][:, horiz]
                 a_f = plan.acceleration_m_s2[kf - m_f:kf][:, horiz]
