@@ -19,7 +19,8 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check companion sitl tests bench
-	$(BIN)/python -m pytest -n auto -q
+	$(BIN)/python -m pytest -n auto -q -m "not realtime"
+	$(BIN)/python -m pytest -q -m realtime
 
 bench: $(STAMP)
 	$(BIN)/python -m bench.run

@@ -81,6 +81,9 @@ class GuidanceConfig:
         the noisy/lagged measured state and Sim B touched down 0.5-0.7 m off at ~1 m/s.
     touchdown_max_offset_m: the autopilot's landed state counts as touchdown only within this horizontal
         distance of the platform estimate, m (about the roof's half-size).
+    radar_height: over the roof, take the height above it from the radar (DISTANCE_SENSOR);
+        radar_max_height_m (m), radar_footprint_m (horizontal distance to the roof centre, m) and
+        radar_gate_m (agreement with the estimated height, m) say when.
     reanchor_final_approach: during the final approach (no more replans) the last plan is flown
         *relative to the platform*: its horizontal setpoint is shifted by the difference between the
         platform's current prediction (latest fixes) and the prediction the plan was made with
@@ -103,6 +106,10 @@ class GuidanceConfig:
     replan_from_plan_m: float = 0.5
     replan_from_plan_landing_m: float = 0.5
     touchdown_max_offset_m: float = 0.75
+    radar_height: bool = True
+    radar_max_height_m: float = 10.0
+    radar_footprint_m: float = 0.6
+    radar_gate_m: float = 0.5
     reanchor_final_approach: bool = True
     prediction_model: PredictionModel = PredictionModel.CONSTANT_TURN
     mpc: MpcConfig = field(default_factory=MpcConfig)
@@ -199,10 +206,26 @@ class Guidance:
 
     # ------------------------------------------------------------------ vehicle state helpers
     def vehicle_enu(self) -> tuple[Vec3, Vec3] | None:
+        """The vehicle's position and velocity (ENU) as guidance uses them. Over the roof, the height
+        comes from the millimetre-wave radar (DISTANCE_SENSOR, 0.01 m) on top of the platform's roof
+        estimate: the autopilot's own height (baro + GPS) is centimetres off, which makes touchdown come
+        early or late (the paper feeds the radar to the altitude loop for the same reason)."""
         s = self.link.snapshot
         if not all(math.isfinite(c) for c in s.position_ned_m + s.velocity_ned_m_s):
             return None
-        return ned_to_enu(s.position_ned_m), ned_to_enu(s.velocity_ned_m_s)
+        p = ned_to_enu(s.position_ned_m)
+        d = s.distance_bottom_m
+        c = self.config
+        if (c.radar_height and math.isfinite(d) and 0.0 < d < c.radar_max_height_m and self.kf.initialised
+                and math.isfinite(s.roll_rad) and math.isfinite(s.position_rx_s)):
+            est = self.kf.predict(s.position_rx_s)
+            near = math.hypot(p[0] - est.position_m[0], p[1] - est.position_m[1]) < c.radar_footprint_m
+            if est.valid and near:
+                h = d * math.cos(s.roll_rad) * math.cos(s.pitch_rad)
+                roof = est.position_m[2]
+                if abs((p[2] - roof) - h) < c.radar_gate_m:
+                    p = (p[0], p[1], roof + h)
+        return p, ned_to_enu(s.velocity_ned_m_s)
 
     # ------------------------------------------------------------------ main step
     def step(self, now_s: float) -> None:

@@ -27,7 +27,7 @@ HOLD_CUSTOM_MODE = 50593792
 OFFBOARD_CUSTOM_MODE = 393216
 NAN = math.nan
 
-pytestmark = pytest.mark.skipif(not (ROOT / "sitl" / "cli.py").exists(), reason="sitl run not available")
+pytestmark = pytest.mark.realtime
 
 
 def _free_udp_ports(n: int) -> list[int]:

@@ -8,6 +8,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.realtime
+
 
 @pytest.mark.slow
 def test_demo_square_mission_over_udp() -> None:

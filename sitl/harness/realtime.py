@@ -45,13 +45,14 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
     link = MavlinkLink(connect(f"udpin:127.0.0.1:{ports['api_port']}"), platform_sysid=PLATFORM_SYSID)
     g = Guidance(config, link, t0_s=clock.now())
     wall0 = time.perf_counter()
+    t_start = clock.now()
     end = "timeout"
     ended_at: float | None = None
     try:
         g.request_land()
         period = 1.0 / config.loop_rate_hz
         next_t = clock.now()
-        while clock.now() - wall0 < scenario.duration_s + 5.0:
+        while clock.now() - t_start < scenario.duration_s + 5.0:
             now = clock.now()
             g.step(now)
             if ended_at is None:
