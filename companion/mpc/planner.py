@@ -125,6 +125,7 @@ from companion.mpc.time_optimal import TimeOptimalError, time_optimal_bound
 FloatArray = NDArray[np.float64]
 _INF = math.inf
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+SLIP_FACTORS = (1.05, 1.12, 1.25, 1.4)   # committed T infeasible: try these later touchdowns first
 
 
 class MpcError(Exception):
@@ -1140,6 +1141,16 @@ class LandingPlanner:
                 keep = None
         ev = _Evaluator(self._core, t_s, vehicle, platform, mode, n_knots)
         best: _Candidate | None
+        if keep is None and tracked is not None and tracked <= cfg.t_go_max_s:
+            # the committed touchdown became infeasible (a lagged state, a new prediction): move it a
+            # little later rather than re-choosing T from scratch, which jumps the plan by seconds
+            for factor in SLIP_FACTORS:
+                t_slip = min(tracked * factor, cfg.t_go_max_s)
+                c = self._core.solve(t_s, t_slip / n_knots, n_knots, vehicle, platform, mode)
+                n_solves += 1
+                if c.status is PlanStatus.SOLVED:
+                    self._replans_since_search = 0
+                    return self._finish(c, t_start, searched=True, n_solves=n_solves)
         if keep is not None:
             # the committed touchdown is feasible: only a shorter one may replace it
             best = self._shorten(ev, keep, t_lo)
