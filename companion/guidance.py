@@ -70,7 +70,8 @@ class GuidanceConfig:
     takeoff_altitude_m: ground start: AUTO.TAKEOFF to this height above home, m.
     abort_climb_m: ABORT climbs this much above the current altitude and holds, m.
     max_setpoint_speed_m_s, max_setpoint_accel_m_s2: a setpoint beyond these is not sent.
-    fixed_h_s: sampling time of the fixed-h baseline, s.
+    fixed_h_s: sampling time of the fixed-h baseline, s; fixed_h_knots: its knots (the horizon it can see
+        is fixed_h_s * fixed_h_knots; beyond it a terminal cost replaces the rendezvous constraint).
     gear_height_m: height of the vehicle's reference point above the bottom of its landing gear, m.
     replan_from_plan_m: replan from the current plan's position/velocity (instead of the measured ones)
         while the vehicle is within this distance (and twice this in m/s) of it; 0: always measured.
@@ -102,6 +103,7 @@ class GuidanceConfig:
     max_setpoint_speed_m_s: float = 20.0
     max_setpoint_accel_m_s2: float = 8.0
     fixed_h_s: float = 0.1
+    fixed_h_knots: int = 150
     gear_height_m: float = 0.08
     replan_from_plan_m: float = 0.5
     replan_from_plan_landing_m: float = 0.5
@@ -159,7 +161,7 @@ class Guidance:
         self.kf = PlatformKalmanFilter(config.platform_kf)
         if config.kind is GuidanceKind.MPC_FIXED_H:
             self.planner: LandingPlanner | FixedStepPlanner = FixedStepPlanner(
-                config.mpc, config.fixed_h_s, config.mpc.horizon_steps)
+                config.mpc, config.fixed_h_s, config.fixed_h_knots)
         else:
             self.planner = LandingPlanner(config.mpc)
         self.baseline = PrecisionLandingBaseline(config.baseline)
