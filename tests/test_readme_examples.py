@@ -1,0 +1,59 @@
+"""The README's commands, run as a user would (console scripts from the venv)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent
+
+
+def _cli(name: str) -> list[str]:
+    exe = BIN / name
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", name]
+
+
+def run(args: list[str], timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("cmd", [["sitl", "run", "--help"], ["sitl", "fly", "--help"],
+                                 ["companion", "marker", "--help"], ["companion", "detect", "--help"]])
+def test_help(cmd: list[str]) -> None:
+    out = run(_cli(cmd[0]) + cmd[1:])
+    assert out.returncode == 0 and "usage" in out.stdout
+
+
+def test_sitl_fly_with_report_and_plots(tmp_path: Path) -> None:
+    rep, figs = tmp_path / "report.json", tmp_path / "figs"
+    out = run(_cli("sitl") + ["fly", "sim_a_straight", "--report", str(rep), "--plots", str(figs)], 300)
+    assert out.returncode in (0, 3), out.stderr
+    d = json.loads(rep.read_text())
+    for key in ("scenario", "seed", "outcome", "success", "time_to_touchdown_s", "time_optimal_bound_s",
+                "touchdown", "modes", "mpc", "limits"):
+        assert key in d
+    assert d["outcome"] == "landed"
+    assert len(list(figs.glob("fig*.png"))) == 7
+
+
+def test_marker_and_detect(tmp_path: Path) -> None:
+    pdf = tmp_path / "marker.pdf"
+    assert run(_cli("companion") + ["marker", "--out", str(pdf)]).returncode == 0
+    assert pdf.read_bytes().startswith(b"%PDF")
+    import cv2
+
+    from sitl.camera.renderer import random_view
+    img, _truth = random_view(1, 12.0)   # a view the detector finds (seeded)
+    frame = tmp_path / "frame.png"
+    cv2.imwrite(str(frame), img)
+    bad = tmp_path / "corrupt.png"
+    bad.write_bytes(b"not an image")
+    out = run(_cli("companion") + ["detect", str(frame), str(bad), "--json"])
+    assert out.returncode == 1                      # the corrupt file is reported, the good one processed
+    assert "corrupt.png" in (out.stdout + out.stderr)
+    assert "near" in out.stdout
+
