@@ -445,14 +445,25 @@ class Guidance:
         if pred is None:
             return
         pos, vel, acc = np.array(veh[0]), np.array(veh[1]), np.zeros(3)
+        # the telemetry describes the vehicle a little in the past (50 Hz stream, link latency): compare
+        # and propagate at its own time, or at speed the vehicle looks metres behind its plan
+        t_meas = self.link.position_time_s()
+        age = now_s - t_meas if math.isfinite(t_meas) else 0.0
+        age = min(max(age, 0.0), 0.2)
         if self.plan is not None:
             p_pl, v_pl, a_pl = self.plan.sample(now_s)
+            p_then, v_then, _ = self.plan.sample(now_s - age)
             acc = np.asarray(a_pl, dtype=float)        # continuity of the jerk-limited plan
             tol = (self.config.replan_from_plan_landing_m if self.fsm.mode is MissionMode.LANDING
                    else self.config.replan_from_plan_m)
-            if tol > 0 and np.linalg.norm(pos - p_pl) <= tol and np.linalg.norm(vel - v_pl) <= 2.0 * tol:
+            if tol > 0 and np.linalg.norm(pos - p_then) <= tol and np.linalg.norm(vel - v_then) <= 2.0 * tol:
                 # tracking error is small: replan from the flown plan's state (no noise-driven jumps)
                 pos, vel = np.asarray(p_pl, dtype=float), np.asarray(v_pl, dtype=float)
+            else:
+                pos = pos + vel * age + 0.5 * acc * age * age
+                vel = vel + acc * age
+        else:
+            pos = pos + vel * age
         vk = VehicleKinematics(pos, vel, acc)
         pmode = PlannerMode.LANDING if self.fsm.mode is MissionMode.LANDING else PlannerMode.SEARCHING
         t0 = time.perf_counter()

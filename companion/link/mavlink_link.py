@@ -146,6 +146,14 @@ class MavlinkLink:
                                     0, 0, mavlink.MAV_STATE_ACTIVE)
         self._flush()
 
+    def position_time_s(self) -> float:
+        """Local-clock time at which the last LOCAL_POSITION_NED was valid (the autopilot's time_boot_ms
+        mapped with the smallest observed latency); its receive time if no mapping yet."""
+        s = self.snapshot
+        if self._remote_offset_s is None or not s.time_boot_ms:
+            return s.position_rx_s
+        return s.time_boot_ms / 1000.0 + self._remote_offset_s
+
     def _remote_time_to_local(self, now_s: float, remote_s: float) -> float:
         off = now_s - remote_s
         if self._remote_offset_s is None or off < self._remote_offset_s:
