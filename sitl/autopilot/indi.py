@@ -183,6 +183,23 @@ def attitude_with_yaw(roll: float, pitch: float, yaw_now: float, yaw_d: float) -
     return ((bx[1] - by[0]) / s4, (bz[0] + bx[2]) / s4, (bz[1] + by[2]) / s4, 0.25 * s4)
 
 
+def clamp_thrust(t_n: float, p: QuadrotorParams) -> float:
+    """Collective thrust (N) within what the rotors give between their minimum and 90 % of maximum speed."""
+    kf = p.thrust_coeff_n_s2
+    t_min = 4.0 * kf * p.rotor_speed_min_rad_s ** 2
+    t_max = 0.9 * 4.0 * kf * p.rotor_speed_max_rad_s ** 2
+    return t_min if t_n < t_min else (t_max if t_n > t_max else t_n)
+
+
+def resolve_yaw(yaw_sp: float, yaw_now: float, hold: float | None) -> tuple[float, float | None]:
+    """(yaw to command, new hold): a NaN setpoint holds the yaw it was first seen at."""
+    if yaw_sp != yaw_sp:
+        if hold is None:
+            hold = yaw_now
+        return hold, hold
+    return yaw_sp, None
+
+
 YAW_WEIGHT = 0.4     # PX4 MC_YAW_WEIGHT: how much of the yaw error the attitude loop takes at once
 
 
@@ -370,19 +387,9 @@ class IndiOuterLoop:
         du_r, du_p, du_t = solve3(g1, (ex, ey, ez))
         tilt_max = math.radians(g.tilt_max_deg)
         r_d, p_d = limit_tilt(uf_r + du_r, uf_p + du_p, tilt_max)
-        kf = p.thrust_coeff_n_s2
-        t_min = 4.0 * kf * p.rotor_speed_min_rad_s ** 2
-        t_max = 0.9 * 4.0 * kf * p.rotor_speed_max_rad_s ** 2
-        t_d = uf_t + du_t
-        t_d = t_min if t_d < t_min else (t_max if t_d > t_max else t_d)
+        t_d = clamp_thrust(uf_t + du_t, p)
         self._cmd = (r_d, p_d, t_d)
-        yaw_d = sp.yaw_rad
-        if yaw_d != yaw_d:
-            if self._yaw_hold is None:
-                self._yaw_hold = yaw
-            yaw_d = self._yaw_hold
-        else:
-            self._yaw_hold = None
+        yaw_d, self._yaw_hold = resolve_yaw(sp.yaw_rad, yaw, self._yaw_hold)
         out = AttitudeThrustSetpoint(attitude_with_yaw(r_d, p_d, yaw, yaw_d), t_d)
         self.last_setpoint = out
         return out

@@ -22,8 +22,10 @@ from sitl.autopilot.filters import Butterworth2
 from sitl.autopilot.indi import (
     IndiGains,
     attitude_with_yaw,
+    clamp_thrust,
     desired_acceleration_ned,
     inverse_mixer,
+    resolve_yaw,
     tilt_prioritized_error_frd,
 )
 from sitl.types import (
@@ -122,18 +124,8 @@ class PidOuterLoop:
             self._iz = max(-lim, min(lim, self._iz + k.vel_i_z * evz * dt))
         f = (ax + self._ix, ay + self._iy, az + self._iz - GRAVITY_M_S2)
         r_d, p_d, t_d = thrust_vector_to_attitude(f, yaw, self.params.mass_kg, math.radians(g.tilt_max_deg))
-        p = self.params
-        kf = p.thrust_coeff_n_s2
-        t_min = 4.0 * kf * p.rotor_speed_min_rad_s ** 2
-        t_max = 0.9 * 4.0 * kf * p.rotor_speed_max_rad_s ** 2
-        t_d = t_min if t_d < t_min else (t_max if t_d > t_max else t_d)
-        yaw_d = sp.yaw_rad
-        if yaw_d != yaw_d:
-            if self._yaw_hold is None:
-                self._yaw_hold = yaw
-            yaw_d = self._yaw_hold
-        else:
-            self._yaw_hold = None
+        t_d = clamp_thrust(t_d, self.params)
+        yaw_d, self._yaw_hold = resolve_yaw(sp.yaw_rad, yaw, self._yaw_hold)
         out = AttitudeThrustSetpoint(attitude_with_yaw(r_d, p_d, yaw, yaw_d), t_d)
         self.last_setpoint = out
         return out
