@@ -201,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--landing", default="sim_a_straight",
                     help="after the square, land on this scenario over UDP ('' skips it)")
     ap.add_argument("--no-square", action="store_true", help="skip the square mission")
+    ap.add_argument("--landing-realtime", action="store_true",
+                    help="fly the landing as two processes over UDP in real time (default: lockstep, the "
+                         "deterministic run; real time is still less accurate, see README)")
     args = ap.parse_args(argv)
     log = (lambda _m: None) if args.json else (lambda m: print(m, flush=True))
     res: dict[str, object] = {}
@@ -221,15 +224,21 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  {k:24s} {v}")
     if args.landing:
         from companion.guidance import GuidanceConfig
+        from sitl.harness.lockstep import LockstepLanding
         from sitl.harness.realtime import fly_realtime
+        from sitl.harness.report import build_report
         from sitl.scenario import load_scenario
-        log(f"\nlanding on {args.landing}: `sitl run` + the companion guidance, two processes over UDP, "
-            "real time ...")
-        rep = fly_realtime(load_scenario(args.landing), 1, GuidanceConfig())
+        how = ("`sitl run` + the companion guidance, two processes over UDP, real time"
+               if args.landing_realtime else "SITL + companion in lockstep, real MAVLink bytes in memory")
+        log(f"\nlanding on {args.landing}: {how} ...")
+        sc = load_scenario(args.landing)
+        rep = (fly_realtime(sc, 1, GuidanceConfig()) if args.landing_realtime
+               else build_report(LockstepLanding(sc, seed=1).run()))
         res["landing"] = rep
         if not args.json:
             td = rep.get("touchdown") or {}
-            print(f"\nlanding report ({args.landing}, real time over UDP):")
+            mode = "real time over UDP" if args.landing_realtime else "lockstep"
+            print(f"\nlanding report ({args.landing}, {mode}):")
             for k in ("outcome", "success", "time_to_touchdown_s", "time_optimal_bound_s"):
                 print(f"  {k:32s} {rep.get(k)}")
             for k in ("horizontal_error_m", "horizontal_relative_speed_m_s", "vertical_speed_m_s", "roll_deg",
@@ -239,8 +248,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {'mpc solves (failed)':32s} {rep['mpc']['solves']} ({rep['mpc']['failed']})")
             print(f"  {'mpc sampling time first/last':32s} {rep['mpc']['sampling_time_s']['first']} / "
                   f"{rep['mpc']['sampling_time_s']['last']} s")
-            print("  full report: `sitl fly sim_a_straight --realtime --report report.json`; figures: "
-                  "`sitl fly sim_a_straight --plots figs/`")
+            print("  full report: `sitl fly sim_a_straight --report report.json`; figures: "
+                  "`sitl fly sim_a_straight --plots figs/`; over UDP: `sitl fly sim_a_straight --realtime`")
     if args.json:
         print(json.dumps(res))
     return 0
