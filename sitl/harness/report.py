@@ -91,7 +91,7 @@ def build_report(run: LandingRun) -> dict[str, Any]:
     bound = initial_time_optimal_bound(run, cfg.a_max_m_s2, cfg.j_max_m_s3)
     mode_list = [{"mode": tr.mode.name.lower(), "t_s": _r(tr.t_s, 3), "reason": tr.reason.name.lower()}
                  for tr in g.history]
-    return {
+    rep: dict[str, Any] = {
         "scenario": sc.name,
         "seed": run.seed,
         "guidance": g.config.kind.value,
@@ -125,4 +125,28 @@ def build_report(run: LandingRun) -> dict[str, Any]:
         "sim_time_s": _r(run.end_t_s, 3),
         "wall_time_s": _r(run.wall_time_s, 3),
         "realtime_factor": _r(run.end_t_s / run.wall_time_s, 2) if run.wall_time_s > 0 else None,
+    }
+    vision = getattr(g, "vision", None)
+    if vision is not None:
+        rep["vision"] = vision_block(run, vision.stats)
+    return rep
+
+
+def vision_block(run: LandingRun, stats: Any) -> dict[str, Any]:
+    """The vision layer's figures; the estimate error is against truth while in LANDING (lockstep)."""
+    landing = [(tr.t_s, tr.platform_position_m) for tr in run.trace if tr.mode == "LANDING"]
+    errs: list[float] = []
+    if landing:
+        truth = dict((round(t, 2), p) for t, p in landing)
+        for t, p_est, _ in run.guidance.log.platform_estimates:
+            p_true = truth.get(round(round(t / 0.02) * 0.02, 2))
+            if p_true is not None:
+                errs.append(math.dist(p_est, p_true) ** 2)
+    return {
+        "frames": stats.frames,
+        "detections_far": stats.detections_far,
+        "detections_near": stats.detections_near,
+        "first_marker_detection_range_m": _r(stats.first_marker_detection_range_m, 2),
+        "estimate_error_rms_m": _r(math.sqrt(sum(errs) / len(errs)), 4) if errs else None,
+        "marker_lost_s": _r(stats.marker_lost_s, 2),
     }
