@@ -34,6 +34,14 @@ def butterworth2_coefficients(cutoff_hz: float, sample_rate_hz: float) -> tuple[
     return b0, 2.0 * b0, b0, 2.0 * (kk - 1.0) * norm, (1.0 - _SQRT2 * k + kk) * norm
 
 
+
+def channel_values(value: Sequence[float] | float, n: int) -> list[float]:
+    """A scalar broadcast to ``n`` channels, or ``n`` values checked for length."""
+    vals = [float(value)] * n if isinstance(value, (int, float)) else [float(v) for v in value]
+    if len(vals) != n:
+        raise ValueError(f"expected {n} values, got {len(vals)}")
+    return vals
+
 class Butterworth2:
     """2nd-order Butterworth low-pass on ``n`` channels.
 
@@ -58,10 +66,7 @@ class Butterworth2:
 
     def reset(self, value: Sequence[float] | float = 0.0) -> None:
         """Set the filter to the steady state of a constant input ``value`` (scalar: all channels)."""
-        vals = [float(value)] * self.n if isinstance(value, (int, float)) else [float(v) for v in value]
-        if len(vals) != self.n:
-            raise ValueError(f"expected {self.n} values, got {len(vals)}")
-        for i, v in enumerate(vals):
+        for i, v in enumerate(channel_values(value, self.n)):
             self._z2[i] = (self._b2 - self._a2) * v
             self._z1[i] = (self._b1 - self._a1) * v + self._z2[i]
             self._y[i] = v
@@ -120,10 +125,7 @@ class FirstOrderLag:
         self.reset(initial)
 
     def reset(self, value: Sequence[float] | float = 0.0) -> None:
-        vals = [float(value)] * self.n if isinstance(value, (int, float)) else [float(v) for v in value]
-        if len(vals) != self.n:
-            raise ValueError(f"expected {self.n} values, got {len(vals)}")
-        self._y[:] = vals
+        self._y[:] = channel_values(value, self.n)
 
     def update(self, u: Sequence[float]) -> tuple[float, ...]:
         a = self.alpha
@@ -151,10 +153,7 @@ class RateLimiter:
         self.reset(initial)
 
     def reset(self, value: Sequence[float] | float = 0.0) -> None:
-        vals = [float(value)] * self.n if isinstance(value, (int, float)) else [float(v) for v in value]
-        if len(vals) != self.n:
-            raise ValueError(f"expected {self.n} values, got {len(vals)}")
-        self._y[:] = vals
+        self._y[:] = channel_values(value, self.n)
 
     def update(self, target: Sequence[float], dt_s: float) -> tuple[float, ...]:
         step = self.max_rate_per_s * dt_s

@@ -859,29 +859,17 @@ class Px4Endpoint:
             )
         )
 
-    def _on_mission_clear_all(self, m: MAVLinkMessage) -> None:
+    def _mission_ack(self, m: MAVLinkMessage, result: int) -> None:
         if not self._for_us(int(m.target_system), int(m.target_component)):
             return
-        self._send(
-            M.MAVLink_mission_ack_message(
-                m.get_srcSystem(),
-                m.get_srcComponent(),
-                M.MAV_MISSION_ACCEPTED,
-                int(getattr(m, "mission_type", 0)),
-            )
-        )
+        self._send(M.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(), result,
+                                                 int(getattr(m, "mission_type", 0))))
+
+    def _on_mission_clear_all(self, m: MAVLinkMessage) -> None:
+        self._mission_ack(m, M.MAV_MISSION_ACCEPTED)      # nothing stored, so clearing always succeeds
 
     def _on_mission_count(self, m: MAVLinkMessage) -> None:
-        if not self._for_us(int(m.target_system), int(m.target_component)):
-            return
-        self._send(
-            M.MAVLink_mission_ack_message(
-                m.get_srcSystem(),
-                m.get_srcComponent(),
-                M.MAV_MISSION_UNSUPPORTED,
-                int(getattr(m, "mission_type", 0)),
-            )
-        )
+        self._mission_ack(m, M.MAV_MISSION_UNSUPPORTED)   # no mission upload in this SITL
 
     def _on_ftp(self, m: MAVLinkMessage) -> None:
         if int(m.target_system) not in (self.sysid, 0):
