@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import random
 from dataclasses import dataclass
 
 from companion.frames import enu_to_ned, quat_to_euler
@@ -44,6 +45,7 @@ COMMANDER_EVERY = 10     # commander / mode logic at 100 Hz
 GIMBAL_EVERY = 5         # gimbal device at 200 Hz
 CONTACT_CHECK_HEIGHT_M = 3.0   # above ground and roof by more than this, contact is checked at 50 Hz
 BATTERY_CAPACITY_WH = 60.0
+GYRO_BIAS_RESIDUAL_RAD_S = 2.0e-4   # bias left after the pre-arm calibration, 1-sigma per axis
 BATTERY_FULL_V = 16.8
 BATTERY_EMPTY_V = 13.2
 
@@ -102,7 +104,12 @@ class Simulation:
             pos = (pos[0], pos[1], -GEAR_HEIGHT_M)
             vel = (0.0, 0.0, 0.0)
         self.state: RigidBodyState = initial_state(pos, vel, yaw, self.params, airborne)
-        self.estimator.reset(0.0, pos, vel, self.state.attitude_q,
+        # PX4 learns the gyro bias while still before it arms (EKF2 converged): the estimator starts with
+        # the IMU's bias up to a residual of GYRO_BIAS_RESIDUAL_RAD_S (1-sigma, seeded), not with zero
+        rng = random.Random(f"gyro-bias-residual:{self.seed}")
+        bias = tuple(b + rng.gauss(0.0, GYRO_BIAS_RESIDUAL_RAD_S) if noise else 0.0
+                     for b in self.sensors.gyro_bias_frd_rad_s)
+        self.estimator.reset(0.0, pos, vel, self.state.attitude_q, gyro_bias_frd_rad_s=bias,  # type: ignore[arg-type]
                              mag_reference_ned_gauss=EARTH_FIELD_NED_GAUSS)
         self.tick = 0
         self.t_s = 0.0

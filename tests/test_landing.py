@@ -89,15 +89,14 @@ def _sweep_one(seed: int) -> tuple[int, bool, str, float | None]:
     return seed, rep["success"], rep["outcome"], (rep["touchdown"] or {}).get("horizontal_error_m")
 
 
-# The issue's target is >= 95 % (19 of 20). Measured on this tree: 18/20 (seed 3: straight at 4.3 m/s,
-# 0.197 m off, touching down early on the autopilot's 6-8 cm height bias; seed 13: figure-eight at
-# 4.7 m/s, beyond what the 5 m/s^2 limit lets the vehicle follow: 2.2 m/s, 24 deg). This guards the
-# measured level until those are fixed; the issue stays open for the last seed.
-SWEEP_MIN_SUCCESS = 18
+# The issue's target: >= 95 % (19 of 20). Measured on this tree: 19/20; the failure is seed 13, a
+# figure-eight at 4.7 m/s whose turns accelerate the platform at up to 4.5 m/s^2 (the vehicle's limit is
+# 5): the touchdown falls in a turn and the vehicle touches down tilted ~21 deg, sliding at 1.7 m/s.
+SWEEP_MIN_SUCCESS = 19
 
 
 @pytest.mark.slow
-def test_seeded_sweep_lands_at_least_18_of_20() -> None:
+def test_seeded_sweep_lands_at_least_19_of_20() -> None:
     from concurrent.futures import ProcessPoolExecutor
     with ProcessPoolExecutor(max_workers=2) as ex:
         results = list(ex.map(_sweep_one, SWEEP_SEEDS))

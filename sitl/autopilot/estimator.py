@@ -49,6 +49,10 @@ class EstimatorGains:
       gps_pos_gain / gps_vel_from_pos_gain_1_s: position innovation -> position / velocity (1/s).
       gps_vel_gain: velocity innovation -> velocity.
       acc_bias_gain_1_s: velocity innovation -> NED accelerometer bias (1/s).
+      gps_vel_tilt_gain_1_s: horizontal velocity innovation / g -> tilt correction rate (1/s): a tilt
+        error psi makes the NED-rotated accelerometer wrong by g x psi, which the GPS velocity sees; this
+        corrects roll/pitch through manoeuvres, when the accelerometer's direction is gated off (what
+        EKF2's velocity-tilt cross-covariance does). 0: off.
       gps_z_pos_gain, baro_gain, baro_offset_gain: vertical channel (per sample).
       radar_gain, radar_vel_gain_1_s: radar z correction near the ground (per sample; 1/s).
       radar_max_use_m: radar used for z only below this height; radar_gate_m: and only when it agrees
@@ -64,6 +68,7 @@ class EstimatorGains:
     gps_vel_from_pos_gain_1_s: float = 0.25
     gps_vel_gain: float = 0.25
     acc_bias_gain_1_s: float = 0.05
+    gps_vel_tilt_gain_1_s: float = 1.0
     gps_z_pos_gain: float = 0.04
     baro_gain: float = 0.005
     baro_offset_gain: float = 0.03
@@ -132,6 +137,7 @@ class StateEstimator:
             self._set_mag_ref(mag_reference_ned_gauss)
             self._mag_learn = MAG_LEARN_SAMPLES
         self._yaw_err = 0.0
+        self._tilt_ned_x = self._tilt_ned_y = 0.0    # tilt correction rate from the GPS velocity, rad/s
         self._baro_offset_m: float | None = None
         self._last_baro_alt = 0.0
         self._height_m = math.nan
@@ -192,6 +198,12 @@ class StateEstimator:
         ey *= ka
         ez *= ka
         # ---- heading correction (computed at mag rate, applied as a world-z rate)
+        # ---- GPS-velocity tilt correction (an NED rotation rate, set at GPS rate) mapped to body
+        tnx, tny = self._tilt_ned_x, self._tilt_ned_y
+        if tnx != 0.0 or tny != 0.0:
+            ex += r00 * tnx + r10 * tny
+            ey += r01 * tnx + r11 * tny
+            ez += r02 * tnx + r12 * tny
         ye = self._yaw_err
         if ye != 0.0:
             km = g.mag_yaw_gain_rad_s * ye
@@ -288,6 +300,9 @@ class StateEstimator:
         kpz = g.gps_z_pos_gain
         self._correct(kp * rpx, kp * rpy, kpz * rpz,
                       kv * rvx + kvp * rpx, kv * rvy + kvp * rpy, kv * rvz + kvp * rpz * (kpz / kp))
+        # est tilted by psi (NED) => est NED accel off by (-g psi_y, g psi_x): rotate back, -k psi
+        kt = g.gps_vel_tilt_gain_1_s / GRAVITY_M_S2
+        self._tilt_ned_x, self._tilt_ned_y = kt * rvy, -kt * rvx
         kb = g.acc_bias_gain_1_s
         self._bax -= kb * rvx
         self._bay -= kb * rvy
