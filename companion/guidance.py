@@ -19,6 +19,7 @@ from __future__ import annotations
 import enum
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,6 +72,8 @@ class GuidanceConfig:
         changes quickly (the last second's braking) is flown behind and the position loop catches up by
         tilting at touchdown. 0.05 s measured: Sim A touchdown 0.07 -> 0.05 m (seed 1), 0.02-0.05 m over
         seeds 1-6; the seeded sweep 18 -> 19 of 20. Larger leads (0.1) overshoot in figure-eight turns.
+    plan_in_thread: solve replans in a worker thread while the loop keeps streaming the current plan (real
+        time: ``sitl fly --realtime``, ``companion run``); False solves inline (lockstep: deterministic).
     offboard_warmup_s: setpoints streamed before requesting OFFBOARD, s (PX4: > 1 s).
     takeoff_altitude_m: ground start: AUTO.TAKEOFF to this height above home, m.
     abort_climb_m: ABORT climbs this much above the current altitude and holds, m.
@@ -103,6 +106,7 @@ class GuidanceConfig:
     setpoint_rate_hz: float = 50.0
     setpoint_lead_s: float = 0.02
     accel_lead_s: float = 0.05
+    plan_in_thread: bool = False
     offboard_warmup_s: float = 1.2
     takeoff_altitude_m: float = 5.0
     abort_climb_m: float = 5.0
@@ -193,6 +197,11 @@ class Guidance:
         self._streams_configured = 0
         self._infeasible_in_a_row = 0
         self._streams_configured_s = -math.inf
+        # real time: replans in one worker thread (``plan_in_thread``); lockstep: inline, deterministic
+        self._executor = (ThreadPoolExecutor(1, thread_name_prefix="planner") if config.plan_in_thread
+                          else None)
+        self._pending: tuple[float, PlatformPrediction, PlannerMode, int, Future] | None = None
+        self._generation = 0
 
     # ------------------------------------------------------------------ operator commands
     def request_land(self) -> None:
@@ -265,6 +274,7 @@ class Guidance:
             consecutive_planner_failures=self.planner_failures, platform_reachable=self.platform_reachable,
             offboard_active=offboard, **self.mission_extra_inputs(now_s))
         self._land_requested = self._abort_requested = self._reset_requested = False
+        self._collect_plan()
         tr = self.fsm.step(inputs)
         if tr is not None:
             self.log.events.append((now_s, f"{tr.mode.name}: {tr.reason.name}"))
@@ -311,6 +321,10 @@ class Guidance:
     # ------------------------------------------------------------------ modes
     def _on_transition(self, now_s: float, tr: Transition) -> None:
         if tr.mode is MissionMode.BEGINNING:
+            self._generation += 1          # a plan still being solved belongs to the previous mission
+            if self._pending is not None:
+                self._pending[4].result()  # let it finish before the planner is reset under it
+                self._pending = None
             self.plan = None
             self._plan_prediction = None
             self.final_approach = False
@@ -354,8 +368,10 @@ class Guidance:
             self._baseline_step(now_s, veh)
             return
         if self._new_platform_info and not self.final_approach:
-            self._replan(now_s, veh)
-        self._new_platform_info = False
+            if self._replan(now_s, veh) or self._pending is None:
+                self._new_platform_info = False
+        else:
+            self._new_platform_info = False
         if self.plan is None:
             self._stream(now_s, (veh[0], veh[1], (0.0, 0.0, 0.0)))
         else:
@@ -448,10 +464,14 @@ class Guidance:
             self._last_mode_request_s = now_s
             self.link.set_mode("OFFBOARD")
 
-    def _replan(self, now_s: float, veh: tuple[Vec3, Vec3]) -> None:
+    def _replan(self, now_s: float, veh: tuple[Vec3, Vec3]) -> bool:
+        """Start a replan from the vehicle's state now; False if none could start (no prediction, or
+        one is still being solved in the planner thread)."""
+        if self._pending is not None:
+            return False
         pred = self._prediction(now_s)
         if pred is None:
-            return
+            return False
         pos, vel, acc = np.array(veh[0]), np.array(veh[1]), np.zeros(3)
         # the telemetry describes the vehicle a little in the past (50 Hz stream, link latency): compare
         # and propagate at its own time, or at speed the vehicle looks metres behind its plan
@@ -474,9 +494,41 @@ class Guidance:
             pos = pos + vel * age
         vk = VehicleKinematics(pos, vel, acc)
         pmode = PlannerMode.LANDING if self.fsm.mode is MissionMode.LANDING else PlannerMode.SEARCHING
+        if self._executor is None:
+            t0 = time.perf_counter()
+            res: PlanResult = self.planner.plan(now_s, vk, pred, pmode)
+            self._apply_plan(now_s, pred, pmode, res, time.perf_counter() - t0)
+        else:
+            # real time: the solve runs beside the loop, which keeps streaming the current plan (a
+            # search under CPU load can take 100s of ms; PX4 drops OFFBOARD after COM_OF_LOSS_T)
+            self._pending = (now_s, pred, pmode, self._generation,
+                             self._executor.submit(self._timed_plan, now_s, vk, pred, pmode))
+        return True
+
+    def _timed_plan(self, now_s: float, vk: VehicleKinematics, pred: PlatformPrediction,
+                    pmode: PlannerMode) -> tuple[PlanResult, float]:
         t0 = time.perf_counter()
-        res: PlanResult = self.planner.plan(now_s, vk, pred, pmode)
-        dt = time.perf_counter() - t0
+        res = self.planner.plan(now_s, vk, pred, pmode)
+        return res, time.perf_counter() - t0
+
+    def _collect_plan(self) -> None:
+        """Apply a plan the planner thread has finished (real-time mode)."""
+        if self._pending is None or not self._pending[4].done():
+            return
+        t_plan, pred, pmode, gen, fut = self._pending
+        self._pending = None
+        if gen != self._generation:
+            return                       # solved for a mission that has since been reset
+        try:
+            res, dt = fut.result()
+        except Exception as e:           # the planner never raises on bad numbers; anything else is a bug
+            self.log.events.append((t_plan, f"planner thread error: {e!r}"))
+            self.planner_failures += 1
+            return
+        self._apply_plan(t_plan, pred, pmode, res, dt)
+
+    def _apply_plan(self, now_s: float, pred: PlatformPrediction, pmode: PlannerMode, res: PlanResult,
+                    dt: float) -> None:
         status = res.status
         if status is PlanStatus.SOLVED and res.plan is not None:
             self.plan = res.plan
@@ -495,6 +547,13 @@ class Guidance:
             self._infeasible_in_a_row = 0
         self.log.plans.append(PlanRecord(now_s, status.value, res.solve_time_s or dt, res.h_s, res.t_go_s,
                                          pmode.value, res.plan if status is PlanStatus.SOLVED else None))
+
+    def close(self) -> None:
+        """Stop the planner thread (real-time mode); idempotent."""
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+            self._pending = None
 
     def _baseline_step(self, now_s: float, veh: tuple[Vec3, Vec3]) -> None:
         est = self.kf.predict(now_s)

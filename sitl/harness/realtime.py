@@ -7,6 +7,7 @@ the report from the SITL's ground truth and the companion's own log.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import tempfile
@@ -43,7 +44,7 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
     proc, ports = start_sitl(src, seed, extra)
     clock = WallClock()
     link = MavlinkLink(connect(f"udpin:127.0.0.1:{ports['api_port']}"), platform_sysid=PLATFORM_SYSID)
-    g = Guidance(config, link, t0_s=clock.now())
+    g = Guidance(dataclasses.replace(config, plan_in_thread=True), link, t0_s=clock.now())
     wall0 = time.perf_counter()
     t_start = clock.now()
     end = "timeout"
@@ -68,6 +69,7 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
             next_t += period
             clock.sleep_until(next_t)
     finally:
+        g.close()
         stop_process(proc)
     wall = time.perf_counter() - wall0
     truth = json.loads(truth_file.read_text()) if truth_file.stat().st_size else {}
