@@ -93,6 +93,9 @@ class LockstepLanding:
         """vision: fly on the camera (experimental, opt in); default False: DGPS only."""
         self.clock = SimClock()
         self.sim = Simulation(scenario, seed=seed, controller=controller)
+        if not (vision and scenario.mission.vision):
+            # DGPS only: fly without the camera payload (no gimbal device to step, no component on the link)
+            self.sim.has_camera = False
         api_sitl, api_comp = MemoryTransport.pair()
         radio_sitl, radio_comp = MemoryTransport.pair()
         self.node = SitlNode(self.sim, api=api_sitl, radio=radio_sitl)
