@@ -1308,9 +1308,14 @@ class FixedStepPlanner:
             raise MpcConfigError("FixedStepPlanner: h_s > 0 and n_knots >= 2 required")
         # the baseline keeps the free terminal acceleration and W_L <= 1 s^4/m^2: the LANDING pin and a
         # strong W_L make its long (up to 160-knot) QP too ill-conditioned for OSQP at eps 1e-3
+        # and it gets the iterations and polish its size needs (4000 iterations left ~25 % of its Sim A
+        # solves inaccurate and the mission aborted): a baseline that fails for lack of budget compares
+        # nothing
         config = dataclasses.replace(config, landing_terminal_acceleration_pinned=False,
                                      w_l_s4_m2=(min(config.w_l_s4_m2[0], 1.0),
-                                                min(config.w_l_s4_m2[1], 1.0)))
+                                                min(config.w_l_s4_m2[1], 1.0)),
+                                     osqp=dataclasses.replace(config.osqp, polish=True,
+                                                              max_iter=max(config.osqp.max_iter, 20000)))
         self.config = config
         self.h_s = float(h_s)
         self.n_knots = int(n_knots)
