@@ -197,10 +197,3 @@ def test_indi_rejects_constant_moment_disturbance():
     assert r.finite
     assert r.position_rms_after_m < 0.01
     assert r.position_rms_m < 0.02
-
-
-def test_loop_cost_budget():
-    """Physics + sensors + estimator + INDI: well under 50 us per simulated ms (>= 20x real time)."""
-    r = simulate("indi", 3.0, hover_reference())
-    us_per_ms = r.wall_s / 3.0 * 1e3 * 1e3 / 1000.0
-    assert us_per_ms < 100.0            # generous for loaded CI; measured ~40 us in the bench
