@@ -246,6 +246,7 @@ class PlatformKalmanFilter:
         self._rej_outlier = 0
         self._reinit = 0
         self._consecutive = 0
+        self._predict_cache: tuple[tuple[float, float | None, bytes, bytes], PlatformEstimate] | None = None
 
     # -- queries -------------------------------------------------------------------------------
     @property
@@ -407,11 +408,18 @@ class PlatformKalmanFilter:
         if self._t_s is None or not math.isfinite(t_s):
             z = (0.0, 0.0, 0.0)
             return PlatformEstimate(float(t_s), z, z, z, (math.inf, math.inf, math.inf), False)
+        # guidance asks for the same instant several times per step: a one-entry cache keyed by the
+        # query time and the filter's state bytes (so any update invalidates it)
+        key = (float(t_s), self._t_s, self._x.tobytes(), self._p.tobytes())
+        if self._predict_cache is not None and self._predict_cache[0] == key:
+            return self._predict_cache[1]
         dt = t_s - self._t_s
         x, p = self._propagate(dt)
         std = np.sqrt(np.maximum(p[:, 0, 0], 0.0))
         valid = dt <= self.config.max_extrapolation_s
-        return PlatformEstimate(float(t_s), _vec3(x[:, 0]), _vec3(x[:, 1]), _vec3(x[:, 2]), _vec3(std), valid)
+        est = PlatformEstimate(float(t_s), _vec3(x[:, 0]), _vec3(x[:, 1]), _vec3(x[:, 2]), _vec3(std), valid)
+        self._predict_cache = (key, est)
+        return est
 
     def predict_state(self, t_s: float, horizon_s: float,
                       model: PredictionModel = PredictionModel.CONSTANT_TURN) -> PredictedState:
