@@ -63,6 +63,24 @@ SCHEMA: dict[str, Any] = {
     "mission": {
         "vision": Field("bool", True, doc="false: the platform is known from its DGPS only"),
     },
+    # Monte Carlo variants (`sitl campaign`): each key is a [lo, hi] range drawn uniformly per run; an
+    # absent key (empty) keeps the scenario's own value. Replayable: a run's draws depend only on its seed.
+    "campaign": {
+        "platform_speed_m_s": Field("floats", (), lo=0.0, hi=40.0, unit="m/s"),
+        "platform_heading_deg": Field("floats", (), lo=-360.0, hi=360.0, unit="deg"),
+        "platform_paths": Field("str", "", doc="comma-separated subset of " + ", ".join(PATHS)
+                                + "; one is drawn per run (empty: the scenario's path)"),
+        "platform_size_m": Field("floats", (), lo=1.0, hi=10000.0, unit="m"),
+        "roof_height_m": Field("floats", (), lo=0.0, hi=10.0, unit="m"),
+        "start_distance_m": Field("floats", (), lo=0.0, hi=1000.0, unit="m",
+                                  doc="horizontal vehicle-to-platform distance at t = 0, random bearing"),
+        "start_height_m": Field("floats", (), lo=0.5, hi=500.0, unit="m", doc="vehicle height at t = 0"),
+        "start_speed_m_s": Field("floats", (), lo=0.0, hi=20.0, unit="m/s",
+                                 doc="vehicle horizontal speed at t = 0, random direction"),
+        "wind_m_s": Field("floats", (), lo=0.0, hi=40.0, unit="m/s", doc="mean wind speed, random direction"),
+        "gust_m_s": Field("floats", (), lo=0.0, hi=30.0, unit="m/s", doc="1-sigma gust speed"),
+        "dgps_noise_m": Field("floats", (), lo=0.0, hi=10.0, unit="m"),
+    },
     "limits": {
         "horizontal_error_m": Field("float", 0.15, lo=0.0, hi=10.0, unit="m",
                                     doc="touchdown: vehicle to roof-centre horizontal distance"),
@@ -130,6 +148,44 @@ class MissionSpec:
     vision: bool
 
 
+RANGE_KEYS = ("platform_speed_m_s", "platform_heading_deg", "platform_size_m", "roof_height_m",
+              "start_distance_m", "start_height_m", "start_speed_m_s", "wind_m_s", "gust_m_s", "dgps_noise_m")
+
+
+@dataclass(frozen=True, slots=True)
+class CampaignSpec:
+    """Distributions of a Monte Carlo campaign: each range is () (not randomised) or (lo, hi)."""
+
+    platform_speed_m_s: tuple[float, ...] = ()
+    platform_heading_deg: tuple[float, ...] = ()
+    platform_paths: tuple[str, ...] = ()
+    platform_size_m: tuple[float, ...] = ()
+    roof_height_m: tuple[float, ...] = ()
+    start_distance_m: tuple[float, ...] = ()
+    start_height_m: tuple[float, ...] = ()
+    start_speed_m_s: tuple[float, ...] = ()
+    wind_m_s: tuple[float, ...] = ()
+    gust_m_s: tuple[float, ...] = ()
+    dgps_noise_m: tuple[float, ...] = ()
+
+    @staticmethod
+    def from_validated(v: dict[str, Any], file: str) -> CampaignSpec:
+        for k in RANGE_KEYS:
+            r = v[k]
+            if r and (len(r) != 2 or r[0] > r[1]):
+                raise ConfigError(file, f"campaign.{k}", "[lo, hi] with lo <= hi (or absent)", list(r))
+        paths = tuple(p.strip() for p in v["platform_paths"].split(",") if p.strip())
+        for p in paths:
+            if p not in PATHS:
+                raise ConfigError(file, "campaign.platform_paths",
+                                  "a comma-separated subset of " + ", ".join(PATHS), v["platform_paths"])
+        return CampaignSpec(**{k: v[k] for k in RANGE_KEYS}, platform_paths=paths)
+
+    @property
+    def randomised(self) -> bool:
+        return bool(self.platform_paths) or any(getattr(self, k) for k in RANGE_KEYS)
+
+
 @dataclass(frozen=True, slots=True)
 class TouchdownLimits:
     horizontal_error_m: float = 0.15
@@ -150,6 +206,7 @@ class Scenario:
     mission: MissionSpec
     limits: TouchdownLimits = TouchdownLimits()
     source: str = "<memory>"
+    campaign: CampaignSpec = CampaignSpec()
 
 
 def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario:
@@ -166,6 +223,7 @@ def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario
         mission=MissionSpec(**v["mission"]),
         limits=TouchdownLimits(**v["limits"]),
         source=file,
+        campaign=CampaignSpec.from_validated(v["campaign"], file),
     )
 
 

@@ -1,0 +1,428 @@
+"""Monte Carlo landing campaigns: ``sitl campaign SCENARIO --runs N --seed S``.
+
+Each run is one lockstep landing of a randomised variant of the scenario. The variant is drawn from the
+scenario's ``[campaign]`` distributions with a generator seeded by the run's seed alone (run ``i`` has
+seed ``S + i``), so any run replays from its seed (``--replay SEED``) on any machine and in any order.
+
+Runs execute in local worker processes by default, or as Ray tasks when ``--ray ADDRESS`` is given
+(``local`` starts a private Ray instance; Ray is the optional ``campaign`` extra). Results stream into
+``OUT/runs.jsonl`` as they finish, so an interrupted campaign resumes where it stopped (same scenario,
+seed and run count: ``OUT/campaign.json`` records them and a mismatch is refused). ``OUT/summary.json``
+holds the statistics (success rate with a Wilson 95 % interval, touchdown-error percentiles, time to
+touchdown against the time-optimal bound, failures by cause with their seeds), ``OUT/*.png`` the plots.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from companion.configio import ConfigError, load_toml
+from sitl.scenario import PATHS, Scenario, load_scenario, resolve_scenario_path, scenario_from_dict
+
+# outcome classes: what a PX4 engineer asks of a failed landing
+SAFE_OUTCOMES = ("landed", "aborted", "timeout", "missed")
+UNSAFE_OUTCOMES = ("crashed", "landed_on_ground")
+
+
+class CampaignError(RuntimeError):
+    """A campaign that cannot run or resume (bad output directory, mismatched resume, no Ray)."""
+
+
+# ---------------------------------------------------------------------------------------------- variants
+def variant_data(base: dict[str, Any], run_seed: int, scenario: Scenario) -> dict[str, Any]:
+    """The scenario dict of run ``run_seed``: the base with the ``[campaign]`` ranges drawn (pure)."""
+    c = scenario.campaign
+    rng = random.Random(f"campaign-run:{run_seed}")
+    d = json.loads(json.dumps(base))           # deep copy of plain TOML data
+    d.pop("campaign", None)
+    d["name"] = f"{scenario.name}#{run_seed}"
+    veh = d.setdefault("vehicle", {})
+    plat = d.setdefault("platform", {})
+    dist = d.setdefault("disturbance", {})
+
+    def draw(r: tuple[float, ...]) -> float | None:
+        return rng.uniform(r[0], r[1]) if r else None
+
+    # draw every key in a fixed order, whether used or not, so adding a range never reshuffles the others
+    path = rng.choice(c.platform_paths) if c.platform_paths else None
+    speed, heading = draw(c.platform_speed_m_s), draw(c.platform_heading_deg)
+    size, roof = draw(c.platform_size_m), draw(c.roof_height_m)
+    d0, bearing = draw(c.start_distance_m), rng.uniform(0.0, 2.0 * math.pi)
+    h0 = draw(c.start_height_m)
+    v0, v_dir = draw(c.start_speed_m_s), rng.uniform(0.0, 2.0 * math.pi)
+    wind, w_dir = draw(c.wind_m_s), rng.uniform(0.0, 2.0 * math.pi)
+    gust, dgps = draw(c.gust_m_s), draw(c.dgps_noise_m)
+    if path is not None:
+        plat["path"] = path
+    if speed is not None:
+        plat["speed_m_s"] = speed
+    if heading is not None:
+        plat["heading_deg"] = heading
+    if size is not None:
+        plat["size_m"] = size
+    p_pos = list(plat.get("initial_position_m", scenario.platform.initial_position_m))
+    if roof is not None:
+        p_pos[2] = roof
+    plat["initial_position_m"] = p_pos
+    v_pos = list(veh.get("initial_position_m", scenario.vehicle.initial_position_m))
+    if d0 is not None:
+        v_pos[0], v_pos[1] = p_pos[0] + d0 * math.cos(bearing), p_pos[1] + d0 * math.sin(bearing)
+    if h0 is not None:
+        v_pos[2] = h0
+    veh["initial_position_m"] = v_pos
+    if v0 is not None:
+        veh["initial_velocity_m_s"] = [v0 * math.cos(v_dir), v0 * math.sin(v_dir), 0.0]
+    if wind is not None:
+        dist["wind_m_s"] = [wind * math.cos(w_dir), wind * math.sin(w_dir), 0.0]
+    if gust is not None:
+        dist["gust_m_s"] = gust
+    if dgps is not None:
+        plat["dgps_noise_m"] = dgps
+    return d
+
+
+def load_base(scenario_path: str) -> tuple[dict[str, Any], Scenario]:
+    p = resolve_scenario_path(scenario_path)
+    return load_toml(p), load_scenario(p)
+
+
+def variant(scenario_path: str, run_seed: int) -> Scenario:
+    base, sc = load_base(scenario_path)
+    return scenario_from_dict(variant_data(base, run_seed, sc), f"{sc.source} (campaign run {run_seed})")
+
+
+# ---------------------------------------------------------------------------------------------- one run
+def failure_cause(rep: dict[str, Any], limits: Any) -> str | None:
+    """None for a success; else the outcome, or for a landing outside the limits the limits it broke
+    (``limits``: the scenario's ``TouchdownLimits``)."""
+    if rep.get("success"):
+        return None
+    outcome = str(rep.get("outcome"))
+    if outcome != "landed":
+        return outcome
+    td = rep.get("touchdown") or {}
+    broken = []
+    if (td.get("horizontal_error_m") or 0.0) > limits.horizontal_error_m:
+        broken.append("error")
+    if (td.get("horizontal_relative_speed_m_s") or 0.0) > limits.horizontal_speed_m_s:
+        broken.append("speed")
+    if max(abs(td.get("roll_deg") or 0.0), abs(td.get("pitch_deg") or 0.0)) > limits.attitude_deg:
+        broken.append("attitude")
+    if abs(td.get("vertical_speed_m_s") or 0.0) > limits.vertical_speed_m_s:
+        broken.append("vertical_speed")
+    return "landed_outside:" + "+".join(broken or ["limits"])
+
+
+def run_one(scenario_path: str, run_seed: int, vision: bool = False) -> dict[str, Any]:
+    """One campaign run (a top-level function: it travels to worker processes and Ray tasks)."""
+    from sitl.harness.lockstep import LockstepLanding
+    from sitl.harness.report import build_report
+
+    t0 = time.perf_counter()
+    sc = variant(scenario_path, run_seed)
+    try:
+        run = LockstepLanding(sc, seed=run_seed, vision=vision).run()
+        rep = build_report(run)
+        refused = sum(1 for _, e in run.guidance.log.events if e.startswith("setpoint refused"))
+    except Exception as e:               # a run that raises is a finding, not the end of the campaign
+        return {"run_seed": run_seed, "outcome": "error", "success": False, "cause": f"error:{e!r}",
+                "wall_s": time.perf_counter() - t0}
+    td = rep.get("touchdown") or {}
+    wind = sc.disturbance.wind_m_s
+    return {
+        "run_seed": run_seed,
+        "outcome": rep["outcome"],
+        "success": bool(rep["success"]),
+        "cause": failure_cause(rep, sc.limits),
+        "horizontal_error_m": td.get("horizontal_error_m"),
+        "horizontal_relative_speed_m_s": td.get("horizontal_relative_speed_m_s"),
+        "vertical_speed_m_s": td.get("vertical_speed_m_s"),
+        "roll_deg": td.get("roll_deg"),
+        "pitch_deg": td.get("pitch_deg"),
+        "time_to_touchdown_s": rep.get("time_to_touchdown_s"),
+        "time_optimal_bound_s": rep.get("time_optimal_bound_s"),
+        "setpoints_refused": refused,
+        "platform_path": sc.platform.path,
+        "platform_speed_m_s": sc.platform.speed_m_s,
+        "wind_m_s": math.hypot(wind[0], wind[1]),
+        "gust_m_s": sc.disturbance.gust_m_s,
+        "sim_s": run.end_t_s,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+# ---------------------------------------------------------------------------------------------- statistics
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k/n (95 % by default)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = k / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _percentiles(xs: list[float]) -> dict[str, float] | None:
+    if not xs:
+        return None
+    s = sorted(xs)
+
+    def q(f: float) -> float:
+        i = f * (len(s) - 1)
+        lo, hi = int(math.floor(i)), int(math.ceil(i))
+        return s[lo] + (s[hi] - s[lo]) * (i - lo)
+    return {"p50": round(q(0.5), 4), "p90": round(q(0.9), 4), "p95": round(q(0.95), 4),
+            "p99": round(q(0.99), 4), "max": round(s[-1], 4)}
+
+
+def summarise(rows: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any]:
+    """Campaign statistics from the per-run rows."""
+    n = len(rows)
+    ok = [r for r in rows if r.get("success")]
+    lo, hi = wilson_interval(len(ok), n)
+    by_cause: dict[str, list[int]] = {}
+    for r in rows:
+        if not r.get("success"):
+            by_cause.setdefault(str(r.get("cause")), []).append(int(r["run_seed"]))
+    errs = [float(r["horizontal_error_m"]) for r in rows if r.get("outcome") == "landed"
+            and r.get("horizontal_error_m") is not None]
+    ratios = [float(r["time_to_touchdown_s"]) / float(r["time_optimal_bound_s"]) for r in ok
+              if r.get("time_to_touchdown_s") and r.get("time_optimal_bound_s")]
+    wall = sum(float(r.get("wall_s") or 0.0) for r in rows)
+    sim = sum(float(r.get("sim_s") or 0.0) for r in rows)
+    return {
+        **meta,
+        "runs": n,
+        "successes": len(ok),
+        "success_rate": round(len(ok) / n, 4) if n else None,
+        "success_rate_ci95": [round(lo, 4), round(hi, 4)],
+        "unsafe_outcomes": sum(1 for r in rows if r.get("outcome") in UNSAFE_OUTCOMES),
+        "runs_with_refused_setpoints": sum(1 for r in rows if (r.get("setpoints_refused") or 0) > 0),
+        "horizontal_error_m": _percentiles(errs),
+        "time_over_bound": _percentiles(ratios),
+        "failures_by_cause": {k: sorted(v) for k, v in sorted(by_cause.items())},
+        "cpu_s_per_run": round(wall / n, 3) if n else None,
+        "simulated_s": round(sim, 1),
+    }
+
+
+# ---------------------------------------------------------------------------------------------- executors
+Submit = Callable[[str, int, bool], Any]
+
+
+def _local_results(scenario: str, seeds: list[int], workers: int, vision: bool
+                   ) -> Iterator[dict[str, Any]]:
+    if workers <= 1:
+        for s in seeds:
+            yield run_one(scenario, s, vision)
+        return
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        pending: set[Future[dict[str, Any]]] = set()
+        it = iter(seeds)
+        for s in it:                   # keep at most 2 per worker in flight: results stream, memory bounded
+            pending.add(ex.submit(run_one, scenario, s, vision))
+            if len(pending) >= 2 * workers:
+                break
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                yield f.result()
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.add(ex.submit(run_one, scenario, nxt, vision))
+
+
+def _ray_results(scenario: str, seeds: list[int], address: str, workers: int, vision: bool
+                 ) -> Iterator[dict[str, Any]]:
+    try:
+        import ray
+    except ImportError:
+        raise CampaignError("--ray needs the ray package: pip install -e '.[campaign]'") from None
+    started = False
+    if not ray.is_initialized():
+        if address == "local":
+            ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False,
+                     configure_logging=False)
+        else:
+            ray.init(address=address, log_to_driver=False, configure_logging=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(run_one)
+        pending = [remote.remote(scenario, s, vision) for s in seeds]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                yield ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ---------------------------------------------------------------------------------------------- campaign
+@dataclass(frozen=True)
+class CampaignResult:
+    out_dir: Path
+    summary: dict[str, Any]
+    rows: list[dict[str, Any]]
+    ran_now: int
+
+
+def _read_rows(path: Path) -> list[dict[str, Any]]:
+    rows = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue                 # a line cut by an interrupted write: that run reruns
+    return rows
+
+
+def run_campaign(scenario: str, runs: int, seed: int, out_dir: str | Path, workers: int | None = None,
+                 ray_address: str | None = None, vision: bool = False, plots: bool = True,
+                 progress: Callable[[int, int, dict[str, Any]], None] | None = None) -> CampaignResult:
+    """Run (or resume) a campaign of ``runs`` landings with seeds ``seed .. seed + runs - 1``."""
+    if runs < 1:
+        raise CampaignError("--runs must be >= 1")
+    sc_path = str(resolve_scenario_path(scenario))
+    _, sc = load_base(sc_path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"scenario": sc.name, "scenario_file": sc_path, "seed": seed, "runs_requested": runs,
+            "vision": vision}
+    meta_file = out / "campaign.json"
+    if meta_file.exists():
+        old = json.loads(meta_file.read_text())
+        for k in ("scenario", "seed", "vision"):
+            if old.get(k) != meta[k]:
+                raise CampaignError(f"{out} holds a campaign with {k}={old.get(k)!r}, not {meta[k]!r}: "
+                                    "use another --out to start a new one")
+    meta_file.write_text(json.dumps(meta, indent=2) + "\n")
+    rows_file = out / "runs.jsonl"
+    wanted = set(range(seed, seed + runs))
+    rows = [r for r in _read_rows(rows_file) if r.get("run_seed") in wanted]
+    done = {int(r["run_seed"]) for r in rows}
+    todo = [s for s in range(seed, seed + runs) if s not in done]
+    n_workers = workers if workers is not None else max(1, os.cpu_count() or 1)
+    results: Iterable[dict[str, Any]]
+    if ray_address:
+        results = _ray_results(sc_path, todo, ray_address, n_workers, vision)
+    else:
+        results = _local_results(sc_path, todo, n_workers, vision)
+    ran = 0
+    with rows_file.open("a") as fh:
+        for row in results:
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            rows.append(row)
+            ran += 1
+            if progress is not None:
+                progress(len(rows), runs, row)
+    rows.sort(key=lambda r: int(r["run_seed"]))
+    summary = summarise(rows, meta | {"engine": "ray" if ray_address else "local", "workers": n_workers})
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if plots:
+        write_campaign_plots(rows, out)
+    return CampaignResult(out, summary, rows, ran)
+
+
+def write_campaign_plots(rows: list[dict[str, Any]], out: Path) -> list[Path]:
+    """Touchdown-error histogram; success rate against platform speed and against wind."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files: list[Path] = []
+    errs = [r["horizontal_error_m"] for r in rows if r.get("outcome") == "landed"
+            and r.get("horizontal_error_m") is not None]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.hist(errs, bins=30, color="tab:blue")
+    ax.set_xlabel("horizontal touchdown error [m]")
+    ax.set_ylabel("runs")
+    ax.set_title(f"touchdown error, {len(errs)} landings")
+    f = out / "error_histogram.png"
+    fig.tight_layout()
+    fig.savefig(f, dpi=100)
+    plt.close(fig)
+    files.append(f)
+    for key, label, name in (("platform_speed_m_s", "platform speed [m/s]", "success_vs_speed.png"),
+                             ("wind_m_s", "mean wind [m/s]", "success_vs_wind.png")):
+        xs = [float(r.get(key) or 0.0) for r in rows]
+        if not xs:
+            continue
+        lo, hi = min(xs), max(xs)
+        nb = 8
+        width = (hi - lo) / nb if hi > lo else 1.0
+        centres, rates, ci_lo, ci_hi = [], [], [], []
+        for b in range(nb):
+            a0 = lo + b * width
+            sel = [r for r, x in zip(rows, xs) if a0 <= x < a0 + width or (b == nb - 1 and x == hi)]
+            if not sel:
+                continue
+            k = sum(1 for r in sel if r.get("success"))
+            w0, w1 = wilson_interval(k, len(sel))
+            centres.append(a0 + width / 2)
+            rates.append(k / len(sel))
+            ci_lo.append(k / len(sel) - w0)
+            ci_hi.append(w1 - k / len(sel))
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.errorbar(centres, rates, yerr=[ci_lo, ci_hi], fmt="o-", capsize=3)
+        ax.set_ylim(0, 1.05)
+        ax.set_xlabel(label)
+        ax.set_ylabel("success rate (95 % CI)")
+        fig.tight_layout()
+        f = out / name
+        fig.savefig(f, dpi=100)
+        plt.close(fig)
+        files.append(f)
+    return files
+
+
+# ---------------------------------------------------------------------------------------------- CLI glue
+def tty_progress(stream: Any = None) -> Callable[[int, int, dict[str, Any]], None]:
+    """A one-line progress bar on a terminal; a line every 10 % otherwise."""
+    s = stream or sys.stderr
+    tty = hasattr(s, "isatty") and s.isatty()
+    t0 = time.monotonic()
+    ok = [0]
+
+    def show(done: int, total: int, row: dict[str, Any]) -> None:
+        ok[0] += 1 if row.get("success") else 0
+        el = time.monotonic() - t0
+        bar = "#" * int(30 * done / total)
+        text = f"[{bar:<30}] {done}/{total} runs, {ok[0]} ok (this session), {el:.0f} s"
+        if tty:
+            s.write("\r" + text)
+            if done == total:
+                s.write("\n")
+            s.flush()
+        elif done == total or done % max(1, total // 10) == 0:
+            s.write(text + "\n")
+            s.flush()
+    return show
+
+
+def replay(scenario: str, run_seed: int, vision: bool = False) -> dict[str, Any]:
+    """Fly one campaign run again (same variant, same seed) and return its full landing report."""
+    from sitl.harness.lockstep import LockstepLanding
+    from sitl.harness.report import build_report
+    sc = variant(str(resolve_scenario_path(scenario)), run_seed)
+    return build_report(LockstepLanding(sc, seed=run_seed, vision=vision).run())
+
+
+__all__ = ["CampaignError", "CampaignResult", "ConfigError", "PATHS", "failure_cause", "replay",
+           "run_campaign", "run_one", "summarise", "variant", "variant_data", "wilson_interval"]
