@@ -22,8 +22,14 @@ class LinkUrlError(ValueError):
     pass
 
 
+MAX_REMOTES = 8
+
+
 class UdpLink:
-    """A UDP datagram socket. ``remote`` None: learn it from the first datagram received."""
+    """A UDP datagram socket. ``remote`` None (``udpin``): every peer that sends to us is remembered and
+    each datagram goes to all of them, as MAVSDK's udpin does. The companion's port hears the autopilot
+    *and* the platform's DGPS radio (another source port): replying only to the last sender sent setpoints
+    to the radio after each of its fixes."""
 
     def __init__(self, bind: tuple[str, int] | None, remote: tuple[str, int] | None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -31,21 +37,25 @@ class UdpLink:
         if bind is not None:
             self.sock.bind(bind)
         self.sock.setblocking(False)
-        self.remote = remote
+        self.remotes: list[tuple[str, int]] = [remote] if remote is not None else []
         self._learn = remote is None
         self.send_errors = 0
+
+    @property
+    def remote(self) -> tuple[str, int] | None:
+        """The first peer (the fixed one for ``udpout``)."""
+        return self.remotes[0] if self.remotes else None
 
     @property
     def local_address(self) -> tuple[str, int]:
         return self.sock.getsockname()  # type: ignore[no-any-return]
 
     def send(self, data: bytes) -> None:
-        if self.remote is None:
-            return
-        try:
-            self.sock.sendto(data, self.remote)
-        except OSError:
-            self.send_errors += 1
+        for addr in self.remotes:
+            try:
+                self.sock.sendto(data, addr)
+            except OSError:
+                self.send_errors += 1
 
     def recv(self) -> list[bytes]:
         out: list[bytes] = []
@@ -58,8 +68,10 @@ class UdpLink:
                 if e.errno in (errno.ECONNREFUSED, errno.ENETUNREACH, errno.EHOSTUNREACH):
                     continue
                 break
-            if self._learn and self.remote != addr:
-                self.remote = addr
+            if self._learn and addr not in self.remotes:
+                if len(self.remotes) >= MAX_REMOTES:    # bounded: a spoofing flood cannot grow it
+                    self.remotes.pop(0)
+                self.remotes.append(addr)
             out.append(data)
         return out
 
