@@ -30,7 +30,11 @@ def _fly(args: argparse.Namespace) -> int:
     cfg = GuidanceConfig(kind=GuidanceKind(args.guidance))
     if args.realtime:
         from sitl.harness.realtime import fly_realtime
-        report = fly_realtime(sc, args.seed, cfg, controller=args.controller)
+        on_step, done = _progress_on_tty()
+        try:
+            report = fly_realtime(sc, args.seed, cfg, controller=args.controller, on_step=on_step)
+        finally:
+            done()
         run = None
     else:
         from sitl.harness.lockstep import LockstepLanding
@@ -51,6 +55,52 @@ def _fly(args: argparse.Namespace) -> int:
             files = write_plots(run, args.plots)
             print(f"plots: {len(files)} figures in {args.plots}", file=sys.stderr)
     return 0 if report.get("success") else 3
+
+
+def _campaign(args: argparse.Namespace) -> int:
+    import json
+
+    from sitl.harness.campaign import CampaignError, replay, run_campaign, tty_progress
+    from sitl.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)           # validates the file (and its [campaign] table) first
+    if args.replay is not None:
+        rep = replay(args.scenario, args.replay, vision=args.vision)
+        print(json.dumps(rep, indent=2))
+        return 0 if rep.get("success") else 3
+    out = args.out or f"campaign-{sc.name}-{args.seed}"
+    try:
+        res = run_campaign(args.scenario, args.runs, args.seed, out, workers=args.workers,
+                           ray_address=args.ray, vision=args.vision, plots=not args.no_plots,
+                           progress=tty_progress())
+    except CampaignError as e:
+        print(f"sitl: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(res.summary, indent=2))
+    print(f"results: {out}/runs.jsonl, summary: {out}/summary.json", file=sys.stderr)
+    return 0 if res.summary["successes"] == res.summary["runs"] else 3
+
+
+def _progress_on_tty():  # type: ignore[no-untyped-def]
+    """`sitl fly --realtime` on a terminal: one progress line (mode, distance to the platform) on stderr,
+    drawn after each guidance step. Returns (on_step callback or None, done)."""
+    import math
+
+    from companion.reporting.progress import ProgressLine, progress_text
+
+    line = ProgressLine(sys.stderr)
+    if not line.enabled:
+        return None, line.done
+
+    def on_step(g, now_s: float) -> None:  # type: ignore[no-untyped-def]
+        est = g.log.platform_estimates[-1] if g.log.platform_estimates else None
+        veh = g.vehicle_enu()
+        d = h = None
+        if est is not None and veh is not None:
+            d = math.hypot(veh[0][0] - est[1][0], veh[0][1] - est[1][1])
+            h = veh[0][2] - est[1][2]
+        line.update(now_s, progress_text(now_s, g.mode.value, d, h, g.link.snapshot.flight_mode))
+    return on_step, line.done
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -100,6 +150,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="EXPERIMENTAL (vision issue in progress): fly on the gimbaled camera, detector and "
                         "vision-DGPS fusion, lockstep only; default: the platform's DGPS only")
     f.set_defaults(func=_fly)
+
+    c = sub.add_parser(
+        "campaign", help="Monte Carlo campaign of lockstep landings with summary statistics and plots",
+        description="Fly N randomised variants of a scenario (its [campaign] ranges), each a lockstep "
+                    "landing with seed SEED + i, in local worker processes or on a Ray cluster. Results "
+                    "stream to OUT/runs.jsonl (an interrupted campaign resumes), statistics to "
+                    "OUT/summary.json (success rate with a Wilson 95 %% interval, touchdown-error "
+                    "percentiles, time over the time-optimal bound, failures by cause with seeds), plots "
+                    "to OUT/*.png. --replay SEED flies one run again and prints its full report. Exit "
+                    "status 0 when every run succeeded, 3 otherwise, 2 on a config error.")
+    c.add_argument("scenario", help="scenario file or name in config/scenarios (e.g. campaign_ab)")
+    c.add_argument("--runs", type=int, default=100, help="number of runs (default 100)")
+    c.add_argument("--seed", type=int, default=0, help="seed of the first run (default 0)")
+    c.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPU count)")
+    c.add_argument("--ray", metavar="ADDRESS", default=None,
+                   help="run on Ray: 'local' starts a private instance, else a cluster address "
+                        "(needs the 'campaign' extra: pip install -e '.[campaign]')")
+    c.add_argument("--out", metavar="DIR", default=None, help="output directory (default campaign-NAME-SEED)")
+    c.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    c.add_argument("--vision", action="store_true", help="fly each run on the camera (much slower)")
+    c.add_argument("--replay", type=int, metavar="SEED", default=None,
+                   help="fly the run with this seed again and print its landing report")
+    c.set_defaults(func=_campaign)
     return p
 
 

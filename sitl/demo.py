@@ -1,22 +1,33 @@
-"""``make demo``: a short SITL mission over real UDP, two processes.
+"""``make demo``: the landing as an operator does it — the SITL and the companion service as processes.
 
-Starts ``sitl run hover`` as a subprocess, connects to its API link with the companion's MAVLink
-adapter, arms, takes off (AUTO.TAKEOFF), flies an offboard square with position, velocity and
-acceleration setpoints (minimum-jerk legs), lands (AUTO.LAND) and waits for the auto-disarm. Prints
-what it measured. (Once the landing guidance exists, the demo flies Simulation A instead.)
+1. ``sitl run sim_a_straight`` (the autopilot and the platform, real time, UDP on free loopback ports);
+2. ``companion run --config FILE`` (the service, a config written for those ports into the work dir);
+3. ``companion mission land`` over the service's control socket, then ``companion mission status`` until
+   the service is back to idle (progress on a terminal);
+4. ``companion report LOG_DIR --plots DIR``: the landing report rebuilt from the flight's own logs, beside
+   the SITL's ground truth of the same touchdown;
+5. everything it started is stopped (also on Ctrl-C or a failure).
+
+``--square`` first flies the old offboard square mission on ``sitl run hover`` (MAVLink link check).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
+import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 from companion.clock import WallClock
 from companion.link.mavlink_link import MavlinkLink
@@ -35,11 +46,16 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def start_sitl(scenario: str = "hover", seed: int = 0, extra: list[str] | None = None,
-               timeout_s: float = 30.0) -> tuple[subprocess.Popen[str], dict[str, int]]:
+def start_sitl(
+    scenario: str = "hover", seed: int = 0, extra: list[str] | None = None, timeout_s: float = 30.0
+) -> tuple[subprocess.Popen[str], dict[str, int]]:
     """Start ``sitl run`` on free ports; returns the process and its ports once it says 'SITL ready'."""
-    ports = {"api_bind_port": free_udp_port(), "api_port": free_udp_port(),
-             "gcs_bind_port": free_udp_port(), "gcs_port": free_udp_port()}
+    ports = {
+        "api_bind_port": free_udp_port(),
+        "api_port": free_udp_port(),
+        "gcs_bind_port": free_udp_port(),
+        "gcs_port": free_udp_port(),
+    }
     cmd = [sys.executable, "-m", "sitl", "run", scenario, "--seed", str(seed)]
     for k, v in ports.items():
         cmd += ["--" + k.replace("_", "-"), str(v)]
@@ -68,8 +84,9 @@ def stop_process(proc: subprocess.Popen[str]) -> None:
             proc.wait()
 
 
-def min_jerk(p0: tuple[float, float, float], p1: tuple[float, float, float], duration_s: float,
-             t_s: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+def min_jerk(
+    p0: tuple[float, float, float], p1: tuple[float, float, float], duration_s: float, t_s: float
+) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
     """Minimum-jerk rest-to-rest leg: position, velocity, acceleration at ``t_s`` (clamped)."""
     s = min(max(t_s / duration_s, 0.0), 1.0)
     f = 10 * s**3 - 15 * s**4 + 6 * s**5
@@ -104,8 +121,13 @@ class Pilot:
             n_before = len(self.link.acks)
             send()
             try:
-                self.wait(f"ack of {what}", lambda n=n_before: any(  # type: ignore[misc]
-                    c == command_id for _, c, _ in list(self.link.acks)[n:]), 0.5)
+                self.wait(
+                    f"ack of {what}",
+                    lambda n=n_before: any(  # type: ignore[misc]
+                        c == command_id for _, c, _ in list(self.link.acks)[n:]
+                    ),
+                    0.5,
+                )
             except DemoError:
                 continue
             result = self.link.last_ack(command_id)
@@ -115,8 +137,13 @@ class Pilot:
             raise DemoError(f"{what} refused (MAV_RESULT {result}): {texts}")
         raise DemoError(f"no COMMAND_ACK for {what}")
 
-    def wait(self, what: str, cond: Callable[[], bool], timeout_s: float,
-             each: Callable[[float], None] | None = None) -> float:
+    def wait(
+        self,
+        what: str,
+        cond: Callable[[], bool],
+        timeout_s: float,
+        each: Callable[[float], None] | None = None,
+    ) -> float:
         t0 = self.clock.now()
         next_sp = t0
         while self.clock.now() - t0 < timeout_s:
@@ -131,14 +158,26 @@ class Pilot:
         raise DemoError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
-def fly_square(link: MavlinkLink, side_m: float = 10.0, altitude_m: float = 5.0, leg_s: float = 5.0,
-               log: Callable[[str], None] = print) -> dict[str, object]:
+def fly_square(
+    link: MavlinkLink,
+    side_m: float = 10.0,
+    altitude_m: float = 5.0,
+    leg_s: float = 5.0,
+    log: Callable[[str], None] = print,
+) -> dict[str, object]:
     pilot = Pilot(link, log=log)
     s = lambda: link.snapshot  # noqa: E731
     res: dict[str, object] = {}
-    pilot.wait("heartbeat, home and position", lambda: s().home is not None and
-               math.isfinite(s().position_ned_m[0]) and s().heartbeat_rx_s == s().heartbeat_rx_s, 20.0)
-    link.request_message_interval(32, 50.0)   # LOCAL_POSITION_NED at 50 Hz
+    pilot.wait(
+        "heartbeat, home and position",
+        lambda: (
+            s().home is not None
+            and math.isfinite(s().position_ned_m[0])
+            and s().heartbeat_rx_s == s().heartbeat_rx_s
+        ),
+        20.0,
+    )
+    link.request_message_interval(32, 50.0)  # LOCAL_POSITION_NED at 50 Hz
     log(f"connected: mode {s().flight_mode}, home {s().home}")
     pilot.command("arm", link.arm, 400)
     pilot.wait("armed", lambda: s().armed, 5.0)
@@ -150,9 +189,13 @@ def fly_square(link: MavlinkLink, side_m: float = 10.0, altitude_m: float = 5.0,
     p_start = s().position_ned_m
     log(f"took off in {t:.1f} s to {-p_start[2]:.2f} m, holding")
 
-    corners = [(p_start[0], p_start[1], -altitude_m), (p_start[0] + side_m, p_start[1], -altitude_m),
-               (p_start[0] + side_m, p_start[1] + side_m, -altitude_m),
-               (p_start[0], p_start[1] + side_m, -altitude_m), (p_start[0], p_start[1], -altitude_m)]
+    corners = [
+        (p_start[0], p_start[1], -altitude_m),
+        (p_start[0] + side_m, p_start[1], -altitude_m),
+        (p_start[0] + side_m, p_start[1] + side_m, -altitude_m),
+        (p_start[0], p_start[1] + side_m, -altitude_m),
+        (p_start[0], p_start[1], -altitude_m),
+    ]
     state = {"leg": -1, "t0": 0.0}
     errors: list[float] = []
     corner_err: list[float] = []
@@ -167,7 +210,7 @@ def fly_square(link: MavlinkLink, side_m: float = 10.0, altitude_m: float = 5.0,
             errors.append(math.dist(pos, p))
         link.send_setpoint(s().time_boot_ms, p, v, a)  # type: ignore[arg-type]
 
-    pilot.spin(1.5, send)                       # PX4: setpoints for > 1 s before OFFBOARD
+    pilot.spin(1.5, send)  # PX4: setpoints for > 1 s before OFFBOARD
     pilot.command("OFFBOARD", lambda: link.set_mode("OFFBOARD"), 176)
     pilot.wait("OFFBOARD", lambda: s().flight_mode == "OFFBOARD", 5.0, send)
     for leg in range(4):
@@ -192,64 +235,335 @@ def fly_square(link: MavlinkLink, side_m: float = 10.0, altitude_m: float = 5.0,
     return res
 
 
+# ------------------------------------------------------------------------------------ the service demo
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def cli(name: str) -> list[str]:
+    """The console script from this interpreter's venv, else ``python -m name``."""
+    exe = Path(sys.executable).parent / name
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", name]
+
+
+def write_companion_config(
+    path: Path,
+    api_port: int,
+    *,
+    gcs_port: int | None = None,
+    log_dir: Path | None = None,
+    socket_path: Path | None = None,
+) -> Path:
+    """A companion config for a SITL whose API link sends to ``api_port`` (everything else default)."""
+    log_dir = log_dir or path.parent / "logs"
+    socket_path = socket_path or path.parent / "control.sock"
+    gcs = f'gcs_url = "udpin:127.0.0.1:{gcs_port}"\n' if gcs_port else ""
+    path.write_text(
+        f"# written by sitl.demo for a `sitl run` on loopback\n[link]\n"
+        f'autopilot_url = "udpin:127.0.0.1:{api_port}"\n{gcs}'
+        f'[service]\ncontrol_socket = "{socket_path}"\nlog_dir = "{log_dir}"\n'
+    )
+    return path
+
+
+@dataclass
+class CompanionProcess:
+    """``companion run`` as a child process; its stdout (the event log) goes to ``log_path``."""
+
+    config: Path
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    _fh: Any = None
+
+    def start(self, ready_timeout_s: float = 30.0) -> CompanionProcess:
+        self._fh = self.log_path.open("ab")
+        self.proc = subprocess.Popen(
+            cli("companion") + ["run", "--config", str(self.config)],
+            stdout=self._fh,
+            stderr=subprocess.STDOUT,
+            cwd=ROOT,
+        )
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < ready_timeout_s:
+            if self.proc.poll() is not None:
+                raise DemoError(f"companion exited with {self.proc.returncode}:\n{self.output()[-2000:]}")
+            st = self.status()
+            if st is not None and st["link"]["connected"]:
+                return self
+            time.sleep(0.2)
+        raise DemoError(
+            f"companion not connected to the autopilot after {ready_timeout_s:g} s:\n{self.output()[-2000:]}"
+        )
+
+    def mission(self, action: str, *extra: str, timeout_s: float = 10.0) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            cli("companion") + ["mission", action, "--config", str(self.config), *extra],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            cwd=ROOT,
+        )
+
+    def status(self) -> dict[str, Any] | None:
+        out = self.mission("status", "--json")
+        if out.returncode != 0:
+            return None
+        return json.loads(out.stdout)  # type: ignore[no-any-return]
+
+    def output(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def signal(self, sig: int) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(sig)
+
+    def wait(self, timeout_s: float = 15.0) -> int:
+        assert self.proc is not None
+        try:
+            return self.proc.wait(timeout=timeout_s)
+        finally:
+            if self._fh is not None:
+                self._fh.close()
+                self._fh = None
+
+    def stop(self) -> int | None:
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+        return self.proc.returncode
+
+
+def wait_for_flight_end(
+    comp: CompanionProcess,
+    timeout_s: float,
+    on_status: Callable[[float, dict[str, Any]], None] | None = None,
+    poll_s: float = 0.25,
+) -> dict[str, Any]:
+    """Poll the service's status until its flight has ended and it is idle again; returns the last status."""
+    t0 = time.monotonic()
+    seen_flight = False
+    while time.monotonic() - t0 < timeout_s:
+        st = comp.status()
+        if st is not None:
+            if on_status is not None:
+                on_status(time.monotonic() - t0, st)
+            if st["service"]["flight"]:
+                seen_flight = True
+            elif seen_flight and st["service"]["state"] == "idle":
+                return st
+        elif comp.proc is not None and comp.proc.poll() is not None:
+            raise DemoError(f"companion exited with {comp.proc.returncode}:\n{comp.output()[-2000:]}")
+        time.sleep(poll_s)
+    raise DemoError(f"the landing did not end within {timeout_s:g} s")
+
+
+def truth_touchdown(truth: dict[str, Any]) -> dict[str, Any] | None:
+    """The SITL's first roof contact in the report's terms (scenario frame), or None."""
+    from companion.frames import ned_to_enu, quat_to_euler
+
+    ev = next((e for e in truth.get("contact_events", []) if e["kind"] == "roof"), None) or next(
+        iter(truth.get("contact_events", [])), None
+    )
+    if ev is None:
+        return None
+    rp, rv = (
+        ned_to_enu(tuple(ev["relative_position_ned_m"])),
+        ned_to_enu(tuple(ev["relative_velocity_ned_m_s"])),
+    )
+    roll, pitch, _ = quat_to_euler(tuple(ev["attitude_q"]))
+    return {
+        "time_s": round(ev["time_s"], 3),
+        "kind": ev["kind"],
+        "horizontal_error_m": round(math.hypot(rp[0], rp[1]), 4),
+        "relative_position_m": [round(c, 4) for c in rp],
+        "relative_velocity_m_s": [round(c, 4) for c in rv],
+        "horizontal_relative_speed_m_s": round(math.hypot(rv[0], rv[1]), 4),
+        "vertical_speed_m_s": round(rv[2], 4),
+        "roll_deg": round(math.degrees(roll), 3),
+        "pitch_deg": round(math.degrees(pitch), 3),
+    }
+
+
+@contextlib.contextmanager
+def _stopping(*stoppers: Callable[[], object]) -> Iterator[None]:
+    """Run every stopper on the way out, also on Ctrl-C and failures (SIGTERM becomes KeyboardInterrupt)."""
+    old = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    with contextlib.suppress(ValueError):  # not the main thread
+        signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        for stop in stoppers:
+            with contextlib.suppress(Exception):
+                stop()
+        with contextlib.suppress(ValueError, TypeError):
+            signal.signal(signal.SIGTERM, old)
+
+
+def service_landing(
+    workdir: Path,
+    scenario: str = "sim_a_straight",
+    seed: int = 1,
+    timeout_s: float = 120.0,
+    log: Callable[[str], None] = print,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """The demo proper: SITL + service processes, land via the CLI, report from the logs."""
+    from companion.reporting.progress import ProgressLine, progress_text
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    truth_file = workdir / "truth.json"
+    proc, ports = start_sitl(scenario, seed, ["--truth-out", str(truth_file)])
+    comp = CompanionProcess(
+        write_companion_config(workdir / "companion.toml", ports["api_port"]), workdir / "companion.log"
+    )
+    res: dict[str, Any] = {"workdir": str(workdir), "scenario": scenario, "seed": seed}
+    line = ProgressLine(sys.stderr if progress else open(os.devnull, "w"))  # noqa: SIM115
+    with _stopping(comp.stop, lambda: stop_process(proc), line.done):
+        log(
+            f"started `sitl run {scenario}` (pid {proc.pid}); API link -> udp 127.0.0.1:{ports['api_port']}, "
+            f"GCS link -> udp 127.0.0.1:{ports['gcs_port']}"
+        )
+        chk = subprocess.run(
+            cli("companion") + ["config", "check", str(comp.config)], capture_output=True, text=True, cwd=ROOT
+        )
+        if chk.returncode != 0:
+            raise DemoError(chk.stderr.strip())
+        log(f"$ companion config check {comp.config}\n  {chk.stdout.strip()}")
+        comp.start()
+        assert comp.proc is not None
+        log(
+            f"started `companion run --config {comp.config}` (pid {comp.proc.pid}), "
+            "connected to the autopilot"
+        )
+        out = comp.mission("land")
+        if out.returncode != 0:
+            raise DemoError(f"companion mission land: {out.stderr.strip()}")
+        log(f"$ companion mission land\n  {out.stdout.strip()}")
+
+        def show(t: float, st: dict[str, Any]) -> None:
+            est = st["estimator"]
+            line.update(
+                t,
+                progress_text(
+                    t,
+                    st["mode"],
+                    est["distance_to_platform_m"],
+                    est["height_above_roof_m"],
+                    st["link"]["autopilot_mode"],
+                ),
+            )
+
+        final = wait_for_flight_end(comp, timeout_s, show)
+        line.done()
+        res["final_status"] = {"mode": final["mode"], "state": final["service"]["state"]}
+        log(
+            f"service back to {final['mode']} ({final['service']['state']}); "
+            "stopping the service and the SITL"
+        )
+        res["companion_exit"] = comp.stop()
+        stop_process(proc)
+    truth = json.loads(truth_file.read_text()) if truth_file.is_file() and truth_file.stat().st_size else {}
+    res["truth_touchdown"] = truth_touchdown(truth)
+    res["autopilot_mode_changes"] = truth.get("mode_changes", [])
+    figs = workdir / "figs"
+    rep = subprocess.run(
+        cli("companion") + ["report", str(workdir / "logs"), "--plots", str(figs), "--json"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    if rep.returncode != 0:
+        raise DemoError(f"companion report: {rep.stderr.strip()}")
+    res["report"] = json.loads(rep.stdout)
+    res["plots_dir"] = str(figs)
+    return res
+
+
+def _print_landing(res: dict[str, Any]) -> None:
+    rep = res["report"]
+    td, tt = rep.get("touchdown") or {}, res.get("truth_touchdown") or {}
+    print(f"\n$ companion report {res['workdir']}/logs --plots {res['plots_dir']}")
+    print(f"landing report from the companion's logs (flight {rep.get('flight')}), beside the SITL's truth:")
+    for k in ("outcome", "success", "time_to_touchdown_s", "time_optimal_bound_s"):
+        print(f"  {k:32s} {rep.get(k)}")
+    print(f"  {'touchdown':32s} {'companion logs':>16s} {'SITL truth':>12s}")
+    for k in (
+        "horizontal_error_m",
+        "horizontal_relative_speed_m_s",
+        "vertical_speed_m_s",
+        "roll_deg",
+        "pitch_deg",
+    ):
+        print(f"    {k:30s} {td.get(k)!s:>16s} {tt.get(k)!s:>12s}")
+    print(f"  {'modes':32s} {' -> '.join(m['mode'] for m in rep.get('modes', []))}")
+    print(f"  {'mpc solves (failed)':32s} {rep['mpc']['solves']} ({rep['mpc']['failed']})")
+    print(
+        f"  {'autopilot modes':32s} {' -> '.join(m['mode'] for m in res.get('autopilot_mode_changes', []))}"
+    )
+    print(f"\nplots: {res['plots_dir']} ({len(rep.get('plots', []))} figures)")
+    print(f"logs:  {res['workdir']}/logs (.tlog: `mavlogdump.py FILE.tlog`; .jsonl: the companion's own log)")
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sitl.demo", description=__doc__)
-    ap.add_argument("--side", type=float, default=10.0, help="square side, m")
-    ap.add_argument("--altitude", type=float, default=5.0, help="flight altitude, m")
-    ap.add_argument("--leg-time", type=float, default=5.0, help="time per leg, s")
+    ap = argparse.ArgumentParser(
+        prog="python -m sitl.demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--scenario", default="sim_a_straight", help="scenario of the landing (default sim_a_straight)"
+    )
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--workdir", default=None, help="where config, logs, plots go (default: a new temp dir)")
+    ap.add_argument("--timeout", type=float, default=120.0, help="give the landing this long, s")
     ap.add_argument("--json", action="store_true", help="print the measurements as JSON only")
-    ap.add_argument("--landing", default="sim_a_straight",
-                    help="after the square, land on this scenario over UDP ('' skips it)")
-    ap.add_argument("--no-square", action="store_true", help="skip the square mission")
-    ap.add_argument("--landing-realtime", action="store_true",
-                    help="fly the landing as two processes over UDP in real time (default: lockstep, the "
-                         "deterministic run; real time is still less accurate, see README)")
+    ap.add_argument("--square", action="store_true", help="first fly the offboard square on `sitl run hover`")
+    ap.add_argument("--no-landing", action="store_true", help="skip the landing (with --square)")
+    ap.add_argument("--side", type=float, default=10.0, help="square side, m")
+    ap.add_argument("--altitude", type=float, default=5.0, help="square altitude, m")
+    ap.add_argument("--leg-time", type=float, default=5.0, help="square: time per leg, s")
     args = ap.parse_args(argv)
     log = (lambda _m: None) if args.json else (lambda m: print(m, flush=True))
-    res: dict[str, object] = {}
-    if not args.no_square:
-        proc, ports = start_sitl("hover")
-        log(f"started sitl (pid {proc.pid}), API link -> udp 127.0.0.1:{ports['api_port']}")
-        try:
-            link = MavlinkLink(connect(f"udpin:127.0.0.1:{ports['api_port']}"))
-            res = fly_square(link, args.side, args.altitude, args.leg_time, log)
-        except DemoError as e:
-            print(f"demo failed: {e}", file=sys.stderr)
-            return 1
-        finally:
-            stop_process(proc)
-        if not args.json:
-            print("\nsquare mission, measured:")
-            for k, v in res.items():
-                print(f"  {k:24s} {v}")
-    if args.landing:
-        from companion.guidance import GuidanceConfig
-        from sitl.harness.lockstep import LockstepLanding
-        from sitl.harness.realtime import fly_realtime
-        from sitl.harness.report import build_report
-        from sitl.scenario import load_scenario
-        how = ("`sitl run` + the companion guidance, two processes over UDP, real time"
-               if args.landing_realtime else "SITL + companion in lockstep, real MAVLink bytes in memory")
-        log(f"\nlanding on {args.landing}: {how} ...")
-        sc = load_scenario(args.landing)
-        rep = (fly_realtime(sc, 1, GuidanceConfig()) if args.landing_realtime
-               else build_report(LockstepLanding(sc, seed=1).run()))
-        res["landing"] = rep
-        if not args.json:
-            td = rep.get("touchdown") or {}
-            mode = "real time over UDP" if args.landing_realtime else "lockstep"
-            print(f"\nlanding report ({args.landing}, {mode}):")
-            for k in ("outcome", "success", "time_to_touchdown_s", "time_optimal_bound_s"):
-                print(f"  {k:32s} {rep.get(k)}")
-            for k in ("horizontal_error_m", "horizontal_relative_speed_m_s", "vertical_speed_m_s", "roll_deg",
-                      "pitch_deg"):
-                print(f"  touchdown.{k:22s} {td.get(k)}")
-            print(f"  {'modes':32s} {' -> '.join(m['mode'] for m in rep.get('modes', []))}")
-            print(f"  {'mpc solves (failed)':32s} {rep['mpc']['solves']} ({rep['mpc']['failed']})")
-            print(f"  {'mpc sampling time first/last':32s} {rep['mpc']['sampling_time_s']['first']} / "
-                  f"{rep['mpc']['sampling_time_s']['last']} s")
-            print("  full report: `sitl fly sim_a_straight --report report.json`; figures: "
-                  "`sitl fly sim_a_straight --plots figs/`; over UDP: `sitl fly sim_a_straight --realtime`")
+    res: dict[str, Any] = {}
+    try:
+        if args.square:
+            proc, ports = start_sitl("hover")
+            log(f"started sitl (pid {proc.pid}), API link -> udp 127.0.0.1:{ports['api_port']}")
+            with _stopping(lambda: stop_process(proc)):
+                link = MavlinkLink(connect(f"udpin:127.0.0.1:{ports['api_port']}"))
+                res["square"] = fly_square(link, args.side, args.altitude, args.leg_time, log)
+            if not args.json:
+                print("\nsquare mission, measured:")
+                for k, v in res["square"].items():
+                    print(f"  {k:24s} {v}")
+        if not args.no_landing:
+            workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="companion-demo-"))
+            res["landing"] = service_landing(
+                workdir, args.scenario, args.seed, args.timeout, log, progress=not args.json
+            )
+            if not args.json:
+                _print_landing(res["landing"])
+    except DemoError as e:
+        print(f"demo failed: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("demo interrupted: stopped everything it started", file=sys.stderr)
+        return 130
     if args.json:
         print(json.dumps(res))
     return 0

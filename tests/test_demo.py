@@ -1,26 +1,41 @@
-"""The README's `make demo` mission (issue: foundation): two processes, real UDP, real MAVLink bytes."""
+"""`make demo` (python -m sitl.demo): the SITL and the companion service as processes, the landing
+commanded with the mission CLI, the report rebuilt from the flight's logs, everything stopped after."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 pytestmark = pytest.mark.realtime
 
 
-@pytest.mark.slow
-def test_demo_square_mission_over_udp() -> None:
-    out = subprocess.run([sys.executable, "-m", "sitl.demo", "--json", "--side", "6", "--leg-time", "4",
-                          "--landing", ""],
-                         capture_output=True, text=True, timeout=180)
-    assert out.returncode == 0, out.stderr
-    res = json.loads(out.stdout.strip().splitlines()[-1])
-    assert res["takeoff_time_s"] < 10.0
-    assert res["corner_error_max_m"] < 0.5
-    assert res["tracking_error_rms_m"] < 0.4
-    assert res["landing_offset_m"] < 0.5           # AUTO.LAND holds x, y
-    assert res["setpoints_sent"] > 50 * 4 * 4 * 0.8  # >= 50 Hz over the four legs
-    assert res["mavlink_rx_bad"] == 0
+def test_demo_lands_through_the_service_and_reports_from_its_logs(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "sitl.demo", "--json", "--workdir", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])["landing"]
+    assert res["final_status"] == {"mode": "idle", "state": "idle"}  # back to idle after the flight
+    assert res["companion_exit"] == 0  # SIGTERM: clean exit
+    rep = res["report"]
+    assert rep["modes"][0]["mode"] == "beginning" and rep["setpoints_sent"] > 250
+    assert len(rep["plots"]) == 7 and all(Path(p).is_file() for p in rep["plots"])
+    assert [m["mode"] for m in res["autopilot_mode_changes"]][:2] == ["POSCTL", "OFFBOARD"]
+    assert (tmp_path / "companion.toml").is_file() and list((tmp_path / "logs").glob("flight-*.tlog"))
+    # nothing left running: the SITL's truth was written on its clean exit
+    assert (tmp_path / "truth.json").stat().st_size > 1000
+    assert res["truth_touchdown"] is not None
+
+
+def test_demo_help() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "sitl.demo", "--help"], capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 0 and "companion mission land" in out.stdout

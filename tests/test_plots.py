@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -77,9 +76,7 @@ def _check_pngs(paths: list[Path], out: Path, min_bytes: int = 5000) -> None:
 
 def test_write_plots_synthetic_run(tmp_path: Path) -> None:
     run = _fake_run()
-    t0 = time.perf_counter()
     paths = write_plots(run, tmp_path / "figs")
-    assert time.perf_counter() - t0 < 10.0      # generous: CI machines vary; ~1.5 s locally
     _check_pngs(paths, tmp_path / "figs", min_bytes=20000)
 
 

@@ -79,6 +79,18 @@ class PlatformFix:
     velocity_ned_m_s: Vec3
 
 
+@dataclass(frozen=True, slots=True)
+class IncomingCommand:
+    """A COMMAND_LONG addressed to this component (e.g. a ground station's MAV_CMD_NAV_LAND)."""
+
+    received_s: float
+    source_sysid: int
+    source_compid: int
+    command: int
+    params: tuple[float, ...]
+    confirmation: int = 0
+
+
 @dataclass
 class LinkStats:
     rx_datagrams: int = 0
@@ -112,6 +124,8 @@ class MavlinkLink:
         # (local time of the sample, decoded status) from GIMBAL_DEVICE_ATTITUDE_STATUS of our system
         self.gimbal_status: deque[tuple[float, gimbal.GimbalStatus]] = deque(maxlen=64)
         self.stats = LinkStats()
+        # COMMAND_LONGs addressed to our (sysid, compid), for the service to act on and acknowledge
+        self.incoming_commands: deque[IncomingCommand] = deque(maxlen=32)
         self._last_hb_s = -math.inf
         self._remote_offset_s: float | None = None   # local_now - remote boot time, minimum seen
         self._boot_t0_s: float | None = None
@@ -165,6 +179,12 @@ class MavlinkLink:
         comp = m.get_srcComponent()  # type: ignore[attr-defined]
         t = m.get_type()  # type: ignore[attr-defined]
         s = self.snapshot
+        if t == "COMMAND_LONG" and m.target_system == self.mav.srcSystem \
+                and m.target_component == self.mav.srcComponent:
+            p = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
+            self.incoming_commands.append(IncomingCommand(now_s, src, comp, int(m.command), p,
+                                                          int(m.confirmation)))
+            return
         if src == self.platform_sysid:
             if t == "FOLLOW_TARGET" and s.home is not None:
                 self._platform_fix(now_s, m)
@@ -220,6 +240,11 @@ class MavlinkLink:
     def command_long(self, command: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))
         self.mav.command_long_send(self.target_sysid, self.target_compid, command, 0, *p[:7])
+        self._flush()
+
+    def send_command_ack(self, command: int, result: int, target: tuple[int, int]) -> None:
+        """COMMAND_ACK for a command someone sent us (``target``: its sender's sysid, compid)."""
+        self.mav.command_ack_send(command, result, 0, 0, target[0], target[1])
         self._flush()
 
     def request_message_interval(self, msg_id: int, rate_hz: float) -> None:

@@ -12,6 +12,7 @@ import json
 import math
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,9 @@ def _event(d: dict[str, Any]) -> ContactEvent:
 
 
 def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controller: str | None = None,
-                 settle_s: float = 1.5) -> dict[str, Any]:
+                 settle_s: float = 1.5, on_step: Callable[[Guidance, float], None] | None = None
+                 ) -> dict[str, Any]:
+    """on_step(guidance, now_s): called after every guidance step (progress display)."""
     truth_file = Path(tempfile.mkstemp(prefix="sitl_truth_", suffix=".json")[1])
     extra = ["--truth-out", str(truth_file)]
     if controller:
@@ -56,6 +59,8 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
         while clock.now() - t_start < scenario.duration_s + 5.0:
             now = clock.now()
             g.step(now)
+            if on_step is not None:
+                on_step(g, now)
             if ended_at is None:
                 if g.mode is MissionMode.ENDING:
                     ended_at, end = now, "touchdown"

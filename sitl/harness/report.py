@@ -1,4 +1,5 @@
-"""The landing report: what happened, judged against the touchdown limits. Scenario frame (ENU)."""
+"""The landing report of a SITL run (truth), judged against the scenario's touchdown limits. Scenario frame
+(ENU). The blocks are ``companion.reporting.report``'s, shared with ``companion report``."""
 
 from __future__ import annotations
 
@@ -8,19 +9,31 @@ from typing import Any
 import numpy as np
 
 from companion.frames import ned_to_enu, quat_to_euler
-from companion.mpc import time_optimal_bound
+from companion.reporting.report import (
+    Limits,
+    TouchdownState,
+    modes_block,
+    mpc_block,
+    pct,
+    plan_extremes_block,
+    r,
+    time_optimal_bound_s,
+    touchdown_block,
+    within_limits,
+)
 from sitl.dynamics.contact import GEAR_HEIGHT_M
 from sitl.harness.lockstep import LandingRun
+from sitl.types import ContactEvent
 
 OUTCOMES = ("landed", "missed", "crashed", "timeout", "aborted")
 
 
 def _pct(values: list[float], q: float) -> float:
-    return float(np.percentile(values, q)) if values else math.nan
+    return pct(values, q)
 
 
 def _r(x: float, nd: int = 4) -> float | None:
-    return None if x is None or not math.isfinite(x) else round(float(x), nd)
+    return r(x, nd)
 
 
 def initial_time_optimal_bound(run: LandingRun, a_max: float, j_max: float) -> float:
@@ -29,15 +42,22 @@ def initial_time_optimal_bound(run: LandingRun, a_max: float, j_max: float) -> f
     rp = np.subtract(tr0.vehicle_position_m, tr0.platform_position_m)
     rp[2] -= GEAR_HEIGHT_M
     rv = np.subtract(tr0.vehicle_velocity_m_s, tr0.platform_velocity_m_s)
-    try:
-        return float(time_optimal_bound(rp, rv, np.zeros(3), a_max, j_max))
-    except Exception:
-        return math.nan
+    return time_optimal_bound_s(rp, rv, a_max, j_max)
+
+
+def truth_touchdown(ev: ContactEvent) -> TouchdownState:
+    """The first roof contact as the SITL measured it (truth), scenario frame."""
+    roll, pitch, _ = quat_to_euler(ev.attitude_q)
+    return TouchdownState(ev.time_s, ned_to_enu(ev.relative_position_ned_m),
+                          ned_to_enu(ev.relative_velocity_ned_m_s), roll, pitch)
 
 
 def build_report(run: LandingRun) -> dict[str, Any]:
+    """The report of a SITL run, touchdown from the SITL's truth (``companion report`` builds the same
+    blocks from a flight's own logs)."""
     sc = run.scenario
-    lim = sc.limits
+    lim = Limits(sc.limits.horizontal_error_m, sc.limits.horizontal_speed_m_s, sc.limits.attitude_deg,
+                 sc.limits.vertical_speed_m_s)
     g = run.guidance
     ev = run.first_roof_event
     events = run.contact_events
@@ -57,40 +77,17 @@ def build_report(run: LandingRun) -> dict[str, Any]:
     t_td = math.nan
     if ev is not None:
         t_td = ev.time_s
-        rp = ned_to_enu(ev.relative_position_ned_m)
-        rv = ned_to_enu(ev.relative_velocity_ned_m_s)
-        roll, pitch, _ = quat_to_euler(ev.attitude_q)
-        herr = math.hypot(rp[0], rp[1])
-        hspd = math.hypot(rv[0], rv[1])
-        touchdown = {
-            "t_s": _r(ev.time_s, 3),
-            "horizontal_error_m": _r(herr),
-            "relative_position_m": [_r(c) for c in rp],
-            "relative_velocity_m_s": [_r(c) for c in rv],
-            "horizontal_relative_speed_m_s": _r(hspd),
-            "vertical_speed_m_s": _r(rv[2]),
-            "roll_deg": _r(math.degrees(roll), 3),
-            "pitch_deg": _r(math.degrees(pitch), 3),
-        }
-        success = (outcome == "landed" and herr <= lim.horizontal_error_m
-                   and hspd <= lim.horizontal_speed_m_s
-                   and abs(math.degrees(roll)) <= lim.attitude_deg
-                   and abs(math.degrees(pitch)) <= lim.attitude_deg
-                   and abs(rv[2]) <= lim.vertical_speed_m_s)
+        td = truth_touchdown(ev)
+        touchdown = touchdown_block(td)
+        success = outcome == "landed" and within_limits(td, lim)
     plans = g.log.plans
-    solved = [p for p in plans if p.status == "solved"]
-    times_ms = [p.solve_time_s * 1e3 for p in plans if math.isfinite(p.solve_time_s)]
-    hs = [p.h_s for p in solved if math.isfinite(p.h_s)]
-    failed = [p for p in plans if p.status not in ("solved", "final_approach")]
-    amax = jmax = 0.0
-    for p in solved:
-        if p.plan is not None:
-            amax = max(amax, float(np.max(np.abs(p.plan.acceleration_m_s2))))
-            jmax = max(jmax, float(np.max(np.abs(p.plan.jerk_m_s3))))
+    accels, jerks = [], []
+    for p in plans:
+        if p.status == "solved" and p.plan is not None:
+            accels.append(float(np.max(np.abs(p.plan.acceleration_m_s2))))
+            jerks.append(float(np.max(np.abs(p.plan.jerk_m_s3))))
     cfg = g.config.mpc
     bound = initial_time_optimal_bound(run, cfg.a_max_m_s2, cfg.j_max_m_s3)
-    mode_list = [{"mode": tr.mode.name.lower(), "t_s": _r(tr.t_s, 3), "reason": tr.reason.name.lower()}
-                 for tr in g.history]
     rep: dict[str, Any] = {
         "scenario": sc.name,
         "seed": run.seed,
@@ -105,21 +102,10 @@ def build_report(run: LandingRun) -> dict[str, Any]:
         "time_to_touchdown_s": _r(t_td, 3),
         "time_optimal_bound_s": _r(bound, 3),
         "touchdown": touchdown,
-        "limits_checked": {"horizontal_error_m": lim.horizontal_error_m,
-                           "horizontal_speed_m_s": lim.horizontal_speed_m_s,
-                           "attitude_deg": lim.attitude_deg, "vertical_speed_m_s": lim.vertical_speed_m_s},
-        "modes": mode_list,
-        "mpc": {
-            "solves": len(plans),
-            "failed": len(failed),
-            "statuses": {st: sum(1 for p in plans if p.status == st)
-                         for st in sorted({p.status for p in plans})},
-            "solve_time_ms": {"median": _r(_pct(times_ms, 50), 3), "p99": _r(_pct(times_ms, 99), 3),
-                              "max": _r(max(times_ms), 3) if times_ms else None},
-            "sampling_time_s": {"first": _r(hs[0]) if hs else None, "last": _r(hs[-1]) if hs else None,
-                                "min": _r(min(hs)) if hs else None, "max": _r(max(hs)) if hs else None},
-        },
-        "limits": {"max_abs_accel_m_s2": _r(amax), "max_abs_jerk_m_s3": _r(jmax)},
+        "limits_checked": lim.as_dict(),
+        "modes": modes_block(g.history),
+        "mpc": mpc_block(plans),
+        "limits": plan_extremes_block(accels, jerks),
         "setpoints_sent": len(g.log.setpoints),
         "platform_updates": len(g.log.platform_updates_s),
         "sim_time_s": _r(run.end_t_s, 3),

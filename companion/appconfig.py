@@ -1,0 +1,492 @@
+"""The companion service's configuration (``config/companion.toml``), validated once at load.
+
+``load_app_config(path)`` checks the file against ``SCHEMA`` (``companion.configio``: an unknown key, a
+wrong type or an out-of-range value is a ``ConfigError`` naming the file, the dotted key and what was
+expected) and returns a frozen ``AppConfig``. The guidance tuning keys default to the dataclass defaults
+of ``GuidanceConfig`` / ``MpcConfig`` / ``MissionConfig`` (what ``sitl fly`` flies), so a file that leaves
+them out flies exactly the tuned configuration; ``AppConfig.guidance`` is the mapped ``GuidanceConfig``.
+
+Units are in the key names and in each field's ``unit``; ranges are the schema's ``lo``/``hi``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from companion.configio import ConfigError, Field, Schema, load_toml, validate
+from companion.guidance import GuidanceConfig, GuidanceKind
+from companion.link.transport import LinkUrlError, parse_url
+from companion.mission.modes import MissionModeError
+from companion.mpc import MpcConfig
+
+_G = GuidanceConfig()
+_M = _G.mpc
+_MI = _G.mission
+
+DEFAULT_SOCKET_NAME = "companion/control.sock"
+
+
+def _mpc_field(name: str, kind: str, lo: float | None, hi: float | None, unit: str, doc: str) -> Field:
+    return Field(kind, getattr(_M, name), lo=lo, hi=hi, unit=unit, doc=doc)
+
+
+SCHEMA: Schema = {
+    "link": {
+        "autopilot_url": Field(
+            "str",
+            "udpin:0.0.0.0:14540",
+            doc="MAVLink link to the autopilot: "
+            "udpin:HOST:PORT (bind and answer whoever talks: PX4's onboard link) or "
+            "udpout:HOST:PORT (send to a fixed address)",
+        ),
+        "gcs_url": Field(
+            "str",
+            "",
+            doc="optional second MAVLink endpoint where a ground station (or "
+            "mavlink-router) can send COMMAND_LONG to the companion; '' disables it",
+        ),
+        "autopilot_sysid": Field("int", 1, lo=1, hi=255, doc="MAVLink system id of the autopilot"),
+        "autopilot_compid": Field("int", 1, lo=1, hi=255, doc="MAVLink component id of the autopilot"),
+        "companion_compid": Field(
+            "int", 191, lo=1, hi=255, doc="our component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)"
+        ),
+        "platform_sysid": Field(
+            "int", 200, lo=1, hi=255, doc="system id of the platform's radio (FOLLOW_TARGET with its DGPS)"
+        ),
+        "heartbeat_timeout_s": Field(
+            "float",
+            3.0,
+            lo=0.5,
+            hi=60.0,
+            unit="s",
+            doc="no autopilot heartbeat for this long: link lost, reconnect",
+        ),
+        "reconnect_interval_s": Field(
+            "float", 1.0, lo=0.1, hi=60.0, unit="s", doc="pause between reconnect attempts"
+        ),
+    },
+    "camera": {
+        "source": Field(
+            "str",
+            "",
+            doc="'' disables vision (DGPS only); else a device index ('0'), a "
+            "V4L2 device or video file path, an rtsp://, http(s)://, udp:// or sitl:// URL",
+        ),
+        "width_px": Field("int", 640, lo=16, hi=8192, unit="px", doc="image width"),
+        "height_px": Field("int", 480, lo=16, hi=8192, unit="px", doc="image height"),
+        "hfov_deg": Field("float", 60.0, lo=1.0, hi=179.0, unit="deg", doc="horizontal field of view"),
+        "latency_s": Field("float", 0.0, lo=0.0, hi=1.0, unit="s", doc="exposure-to-delivery latency"),
+        "stall_periods": Field(
+            "float", 5.0, lo=1.0, hi=100.0, doc="no frame for this many frame periods: capture STALLED"
+        ),
+    },
+    "gimbal": {
+        "pitch_min_deg": Field(
+            "float", -90.0, lo=-90.0, hi=0.0, unit="deg", doc="lowest pitch command (negative = down)"
+        ),
+        "pitch_max_deg": Field("float", 20.0, lo=-89.0, hi=90.0, unit="deg", doc="highest pitch command"),
+        "max_rate_deg_s": Field(
+            "float", 180.0, lo=1.0, hi=1000.0, unit="deg/s", doc="slew limit of the pointing command"
+        ),
+    },
+    "guidance": {
+        "kind": Field(
+            "str",
+            _G.kind.value,
+            choices=tuple(k.value for k in GuidanceKind),
+            doc="mpc: variable sampling time (the paper); mpc_fixed_h; baseline",
+        ),
+        "loop_rate_hz": Field(
+            "float", _G.loop_rate_hz, lo=20.0, hi=1000.0, unit="Hz", doc="guidance step rate"
+        ),
+        "setpoint_rate_hz": Field(
+            "float",
+            _G.setpoint_rate_hz,
+            lo=20.0,
+            hi=200.0,
+            unit="Hz",
+            doc="SET_POSITION_TARGET_LOCAL_NED rate (PX4 needs > 2 Hz)",
+        ),
+        "takeoff_altitude_m": Field(
+            "float",
+            _G.takeoff_altitude_m,
+            lo=1.0,
+            hi=100.0,
+            unit="m",
+            doc="ground start: AUTO.TAKEOFF to this height above home",
+        ),
+        "abort_climb_m": Field(
+            "float",
+            _G.abort_climb_m,
+            lo=0.0,
+            hi=50.0,
+            unit="m",
+            doc="ABORT climbs this much above the current altitude and holds",
+        ),
+        "max_setpoint_speed_m_s": Field(
+            "float",
+            _G.max_setpoint_speed_m_s,
+            lo=0.1,
+            hi=50.0,
+            unit="m/s",
+            doc="a setpoint faster than this is not sent",
+        ),
+        "max_setpoint_accel_m_s2": Field(
+            "float",
+            _G.max_setpoint_accel_m_s2,
+            lo=0.1,
+            hi=50.0,
+            unit="m/s^2",
+            doc="a setpoint with a larger acceleration is not sent",
+        ),
+        "touchdown_max_offset_m": Field(
+            "float",
+            _G.touchdown_max_offset_m,
+            lo=0.05,
+            hi=10.0,
+            unit="m",
+            doc="the autopilot's 'landed' counts only this close to the platform",
+        ),
+        "gear_height_m": Field(
+            "float",
+            _G.gear_height_m,
+            lo=0.0,
+            hi=2.0,
+            unit="m",
+            doc="vehicle reference point above the bottom of its landing gear",
+        ),
+    },
+    "mpc": {
+        "horizon_steps": _mpc_field("horizon_steps", "int", 4, 200, "", "N, sampling intervals"),
+        "a_max_m_s2": _mpc_field("a_max_m_s2", "float", 0.1, 50.0, "m/s^2", "per-axis acceleration limit"),
+        "j_max_m_s3": _mpc_field("j_max_m_s3", "float", 0.1, 500.0, "m/s^3", "per-axis jerk limit"),
+        "h_min_s": _mpc_field("h_min_s", "float", 0.001, 1.0, "s", "smallest sampling time"),
+        "h_max_s": _mpc_field("h_max_s", "float", 0.01, 2.0, "s", "largest sampling time (> h_min_s)"),
+        "q_a_1_m2": _mpc_field("q_a_1_m2", "vec3", 0.0, 1e6, "1/m^2", "Q_A (eq. 11) relative position"),
+        "w_a_1_s2": _mpc_field("w_a_1_s2", "float", 0.0, 1e6, "1/s^2", "W_A (eq. 11) weight of T_A^2"),
+        "q_l_pos_1_m2": _mpc_field("q_l_pos_1_m2", "vec3", 0.0, 1e6, "1/m^2", "Q_L (eq. 13) position"),
+        "q_l_vel_s2_m2": _mpc_field("q_l_vel_s2_m2", "vec3", 0.0, 1e6, "s^2/m^2", "Q_L (eq. 13) velocity"),
+        "r_l_s6_m2": _mpc_field("r_l_s6_m2", "vec3", 1e-9, 1e6, "s^6/m^2", "R_L (eq. 13) jerk"),
+        "w_l_s4_m2": _mpc_field(
+            "w_l_s4_m2", "vec2", 0.0, 1e6, "s^4/m^2", "W_L (eq. 13) terminal horizontal acceleration"
+        ),
+        "touchdown_vertical_speed_m_s": _mpc_field(
+            "touchdown_vertical_speed_m_s",
+            "float",
+            0.0,
+            2.0,
+            "m/s",
+            "terminal relative vertical speed, downward",
+        ),
+    },
+    "mission": {
+        "landing_start_distance_m": Field(
+            "float",
+            _MI.landing_start_distance_m,
+            lo=0.1,
+            hi=1000.0,
+            unit="m",
+            doc="DGPS only: SEARCHING -> LANDING within this",
+        ),
+        "landing_exit_distance_m": Field(
+            "float",
+            _MI.landing_exit_distance_m,
+            lo=0.1,
+            hi=2000.0,
+            unit="m",
+            doc="DGPS only: LANDING -> SEARCHING beyond this (>= start)",
+        ),
+        "marker_loss_s": Field(
+            "float",
+            _MI.marker_loss_s,
+            lo=0.01,
+            hi=60.0,
+            unit="s",
+            doc="vision: LANDING -> SEARCHING when the marker is unseen this long",
+        ),
+        "platform_timeout_s": Field(
+            "float",
+            _MI.platform_timeout_s,
+            lo=0.01,
+            hi=60.0,
+            unit="s",
+            doc="no platform state this long: ABORT",
+        ),
+        "telemetry_timeout_s": Field(
+            "float",
+            _MI.telemetry_timeout_s,
+            lo=0.01,
+            hi=60.0,
+            unit="s",
+            doc="no autopilot telemetry this long: ABORT",
+        ),
+        "max_planner_failures": Field(
+            "int", _MI.max_planner_failures, lo=1, hi=1000, doc="consecutive planner failures that abort"
+        ),
+        "beginning_timeout_s": Field(
+            "float",
+            _MI.beginning_timeout_s,
+            lo=0.1,
+            hi=600.0,
+            unit="s",
+            doc="arming/takeoff/OFFBOARD must finish within this",
+        ),
+        "mission_timeout_s": Field(
+            "float",
+            _MI.mission_timeout_s,
+            lo=1.0,
+            hi=7200.0,
+            unit="s",
+            doc="the whole landing must finish within this",
+        ),
+        "touchdown_max_height_m": Field(
+            "float",
+            _MI.touchdown_max_height_m,
+            lo=0.01,
+            hi=10.0,
+            unit="m",
+            doc="a touchdown is accepted only this low above the roof",
+        ),
+    },
+    "limits": {
+        "horizontal_error_m": Field(
+            "float", 0.15, lo=0.0, hi=10.0, unit="m", doc="report: touchdown horizontal error limit"
+        ),
+        "horizontal_speed_m_s": Field(
+            "float", 0.3, lo=0.0, hi=10.0, unit="m/s", doc="report: touchdown horizontal relative speed limit"
+        ),
+        "attitude_deg": Field(
+            "float", 6.0, lo=0.0, hi=90.0, unit="deg", doc="report: touchdown roll and pitch limit"
+        ),
+        "vertical_speed_m_s": Field(
+            "float", 1.0, lo=0.0, hi=10.0, unit="m/s", doc="report: touchdown vertical relative speed limit"
+        ),
+    },
+    "service": {
+        "control_socket": Field(
+            "str",
+            "",
+            doc="Unix socket of the mission CLI; '' = "
+            "$RUNTIME_DIRECTORY/control.sock, else $XDG_RUNTIME_DIR/companion/"
+            "control.sock, else /run/companion/control.sock, else /tmp/companion-$UID/",
+        ),
+        "socket_mode": Field(
+            "int", 0o600, lo=0, hi=0o777, doc="permissions of the control socket (0o600: owner only)"
+        ),
+        "log_dir": Field(
+            "str",
+            "/var/log/companion",
+            doc="flight logs (.tlog + .jsonl per flight); relative paths: to the config file",
+        ),
+        "idle_after_s": Field(
+            "float",
+            3.0,
+            lo=0.0,
+            hi=600.0,
+            unit="s",
+            doc="after ENDING/ABORT the service returns to IDLE after this",
+        ),
+        "hold_confirm_timeout_s": Field(
+            "float",
+            3.0,
+            lo=0.1,
+            hi=60.0,
+            unit="s",
+            doc="hold/shutdown: give up waiting for AUTO.LOITER after this",
+        ),
+        "watchdog_period_s": Field(
+            "float",
+            1.0,
+            lo=0.05,
+            hi=60.0,
+            unit="s",
+            doc="WATCHDOG=1 period to systemd (keep below WatchdogSec/2)",
+        ),
+    },
+}
+
+
+@dataclass(frozen=True, slots=True)
+class LinkSettings:
+    autopilot_url: str
+    gcs_url: str
+    autopilot_sysid: int
+    autopilot_compid: int
+    companion_compid: int
+    platform_sysid: int
+    heartbeat_timeout_s: float
+    reconnect_interval_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class CameraSettings:
+    """source '' = vision disabled."""
+
+    source: str
+    width_px: int
+    height_px: int
+    hfov_deg: float
+    latency_s: float
+    stall_periods: float
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.source.strip())
+
+
+@dataclass(frozen=True, slots=True)
+class GimbalSettings:
+    pitch_min_deg: float
+    pitch_max_deg: float
+    max_rate_deg_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class TouchdownLimitsSettings:
+    horizontal_error_m: float
+    horizontal_speed_m_s: float
+    attitude_deg: float
+    vertical_speed_m_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceSettings:
+    control_socket: Path
+    socket_mode: int
+    log_dir: Path
+    idle_after_s: float
+    hold_confirm_timeout_s: float
+    watchdog_period_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class AppConfig:
+    """The validated file: ``guidance`` is what ``Guidance`` flies."""
+
+    source: str
+    link: LinkSettings
+    camera: CameraSettings
+    gimbal: GimbalSettings
+    limits: TouchdownLimitsSettings
+    service: ServiceSettings
+    guidance: GuidanceConfig
+    raw: dict[str, Any] = dataclasses.field(compare=False, repr=False, default_factory=dict)
+
+
+def default_socket_path(env: dict[str, str] | None = None) -> Path:
+    """Where the control socket lives when the config leaves it empty (systemd's RuntimeDirectory first)."""
+    e = os.environ if env is None else env
+    if e.get("RUNTIME_DIRECTORY"):
+        return Path(e["RUNTIME_DIRECTORY"].split(":")[0]) / "control.sock"
+    if e.get("XDG_RUNTIME_DIR"):
+        return Path(e["XDG_RUNTIME_DIR"]) / DEFAULT_SOCKET_NAME
+    run = Path("/run/companion")
+    if run.is_dir() and os.access(run, os.W_OK):
+        return run / "control.sock"
+    return Path(f"/tmp/companion-{os.getuid()}") / "control.sock"
+
+
+def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
+    g, m, mi = v["guidance"], v["mpc"], v["mission"]
+    if m["h_min_s"] >= m["h_max_s"]:
+        raise ConfigError(file, "mpc.h_max_s", f"a number > mpc.h_min_s ({m['h_min_s']:g}) s", m["h_max_s"])
+    if sum(m["q_a_1_m2"]) <= 0:
+        raise ConfigError(file, "mpc.q_a_1_m2", "an array of 3 numbers >= 0, not all 0", m["q_a_1_m2"])
+    if mi["landing_exit_distance_m"] < mi["landing_start_distance_m"]:
+        raise ConfigError(
+            file,
+            "mission.landing_exit_distance_m",
+            f"a number >= mission.landing_start_distance_m ({mi['landing_start_distance_m']:g}) m",
+            mi["landing_exit_distance_m"],
+        )
+    try:
+        mpc = dataclasses.replace(_M, **m)
+        mission = dataclasses.replace(_MI, use_vision=bool(v["camera"]["source"].strip()), **mi)
+    except (ValueError, MissionModeError) as e:  # a cross-field rule of the dataclasses themselves
+        raise ConfigError(
+            file, "mpc" if "Mpc" in type(e).__name__ else "mission", "a consistent table", str(e)
+        ) from None
+    return dataclasses.replace(_G, kind=GuidanceKind(g.pop("kind")), mpc=mpc, mission=mission, **g)
+
+
+def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
+    """Validate parsed TOML ``data`` (from ``file``, for messages and relative paths)."""
+    v = validate(data, SCHEMA, file)
+    lk = v["link"]
+    for key in ("autopilot_url", "gcs_url"):
+        if key == "gcs_url" and not lk[key].strip():
+            continue
+        try:
+            parse_url(lk[key])
+        except LinkUrlError:
+            raise ConfigError(
+                file, f"link.{key}", "a MAVLink URL udpin:HOST:PORT or udpout:HOST:PORT", lk[key]
+            ) from None
+    gm = v["gimbal"]
+    if gm["pitch_min_deg"] >= gm["pitch_max_deg"]:
+        raise ConfigError(
+            file,
+            "gimbal.pitch_max_deg",
+            f"a number > gimbal.pitch_min_deg ({gm['pitch_min_deg']:g}) deg",
+            gm["pitch_max_deg"],
+        )
+    sv = v["service"]
+    base = Path(file).resolve().parent if file and not file.startswith("<") else Path.cwd()
+    sock = Path(os.path.expandvars(sv["control_socket"])) if sv["control_socket"] else default_socket_path()
+    log_dir = Path(os.path.expandvars(os.path.expanduser(sv["log_dir"])))
+    if not log_dir.is_absolute():
+        log_dir = base / log_dir
+    if not sock.is_absolute():
+        sock = base / sock
+    if not math.isfinite(sv["idle_after_s"]):  # validate() already checks; keeps mypy honest
+        raise ConfigError(file, "service.idle_after_s", "a finite number")
+    return AppConfig(
+        source=file,
+        link=LinkSettings(**lk),
+        camera=CameraSettings(**v["camera"]),
+        gimbal=GimbalSettings(**gm),
+        limits=TouchdownLimitsSettings(**v["limits"]),
+        service=ServiceSettings(
+            control_socket=sock,
+            socket_mode=sv["socket_mode"],
+            log_dir=log_dir,
+            idle_after_s=sv["idle_after_s"],
+            hold_confirm_timeout_s=sv["hold_confirm_timeout_s"],
+            watchdog_period_s=sv["watchdog_period_s"],
+        ),
+        guidance=_guidance(file, {k: dict(v[k]) for k in ("guidance", "mpc", "mission", "camera")}),
+        raw=v,
+    )
+
+
+def load_app_config(path: str | Path) -> AppConfig:
+    """Load and validate a companion config file; ``ConfigError`` (file, key, expected) on any problem."""
+    return parse_app_config(load_toml(path), str(path))
+
+
+def schema_keys(schema: Schema = SCHEMA, prefix: str = "") -> dict[str, Field]:
+    """Every leaf as dotted key -> Field (docs and the config-file completeness test)."""
+    out: dict[str, Field] = {}
+    for k, sub in schema.items():
+        if isinstance(sub, Field):
+            out[prefix + k] = sub
+        else:
+            out.update(schema_keys(sub, prefix + k + "."))
+    return out
+
+
+__all__ = [
+    "AppConfig",
+    "ConfigError",
+    "MpcConfig",
+    "SCHEMA",
+    "default_socket_path",
+    "load_app_config",
+    "parse_app_config",
+    "schema_keys",
+]

@@ -1,0 +1,183 @@
+"""``companion run``: the adapters around ``CompanionService`` — wall clock, UDP MAVLink with its tlog,
+the control socket, systemd notification and signals. One thread; the loop runs at the guidance rate.
+
+systemd: READY=1 once the control socket is bound and the autopilot link is open (the service accepts
+commands from then on); WATCHDOG=1 from the loop (a stuck loop gets the service restarted); STATUS=
+one line with the mission mode; STOPPING=1 on SIGTERM. Exit status 0 after a clean stop, 1 if the
+control socket or the log directory cannot be set up.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from companion.appconfig import AppConfig
+from companion.clock import WallClock, unix_time_s
+from companion.guidance import Guidance
+from companion.link import sdnotify
+from companion.link.control import ControlServer, ControlSocketError
+from companion.link.mavlink_link import MavlinkLink
+from companion.link.tlog import TlogTransport
+from companion.link.transport import connect
+from companion.service.core import CompanionService
+from companion.service.protocol import ProtocolError, encode_response, error, parse_request
+
+STATUS_PERIOD_S = 1.0
+
+
+def link_factory(cfg: AppConfig) -> Callable[[], tuple[MavlinkLink, TlogTransport]]:
+    lk = cfg.link
+
+    def make() -> tuple[MavlinkLink, TlogTransport]:
+        tlog = TlogTransport(connect(lk.autopilot_url))
+        link = MavlinkLink(
+            tlog,
+            sysid=lk.autopilot_sysid,
+            compid=lk.companion_compid,
+            target=(lk.autopilot_sysid, lk.autopilot_compid),
+            platform_sysid=lk.platform_sysid,
+        )
+        return link, tlog
+
+    return make
+
+
+def gcs_factory(cfg: AppConfig) -> Callable[[], MavlinkLink] | None:
+    lk = cfg.link
+    if not lk.gcs_url.strip():
+        return None
+    return lambda: MavlinkLink(
+        connect(lk.gcs_url),
+        sysid=lk.autopilot_sysid,
+        compid=lk.companion_compid,
+        target=(lk.autopilot_sysid, lk.autopilot_compid),
+        platform_sysid=lk.platform_sysid,
+    )
+
+
+def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[MavlinkLink, float], Guidance]:
+    """DGPS-only ``Guidance``, or ``VisionGuidance`` on the configured camera (opened once, shared)."""
+    import dataclasses
+
+    # real time: replans run in a worker thread so a slow search never stalls the setpoint stream
+    gcfg = dataclasses.replace(cfg.guidance, plan_in_thread=True)
+    if not cfg.camera.enabled:
+        return lambda link, t: Guidance(gcfg, link, t0_s=t)
+
+    from companion.camera.capture import Capture, open_source
+    from companion.vision.geometry import CameraIntrinsics
+    from companion.vision.pipeline import VisionConfig
+    from companion.vision.tracker import GimbalTrackerConfig
+    from companion.vision_guidance import VisionGuidance
+
+    cam, gm = cfg.camera, cfg.gimbal
+    capture = Capture(open_source(cam.source), stall_periods=cam.stall_periods, latency_s=cam.latency_s)
+    vis = VisionConfig(
+        intrinsics=CameraIntrinsics.from_hfov(cam.width_px, cam.height_px, math.radians(cam.hfov_deg)),
+        tracker=dataclasses.replace(
+            GimbalTrackerConfig(),
+            pitch_min_rad=math.radians(gm.pitch_min_deg),
+            pitch_max_rad=math.radians(gm.pitch_max_deg),
+            max_rate_rad_s=math.radians(gm.max_rate_deg_s),
+        ),
+    )
+    log(f"camera {cam.source}: open ({cam.width_px}x{cam.height_px}, hfov {cam.hfov_deg:g} deg)")
+    return lambda link, t: VisionGuidance(gcfg, link, capture, t0_s=t, vision=vis)
+
+
+def _log(text: str) -> None:
+    # one line per event; journald stamps it (stdout is a pipe under systemd: flush each line)
+    print(text, flush=True)
+
+
+def run_service(cfg: AppConfig, log: Callable[[str], None] = _log) -> int:
+    clock = WallClock()
+    unix0 = unix_time_s() - clock.now()
+    stop_requests: list[int] = []
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop_requests.append(signum)
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        cfg.service.log_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        log(f"log directory {cfg.service.log_dir}: {e}")
+        return 1
+    try:
+        server = ControlServer(cfg.service.control_socket, cfg.service.socket_mode)
+    except (ControlSocketError, OSError) as e:
+        log(f"control socket {cfg.service.control_socket}: {e}")
+        return 1
+    now = clock.now()
+    svc = CompanionService(
+        cfg,
+        link_factory(cfg),
+        guidance_factory=guidance_factory(cfg, log),
+        gcs_factory=gcs_factory(cfg),
+        log=log,
+        unix0_s=unix0,
+        now_s=now,
+    )
+    log(
+        f"companion ready: config {cfg.source}, autopilot {cfg.link.autopilot_url}, control socket "
+        f"{cfg.service.control_socket}, logs {cfg.service.log_dir}, guidance {cfg.guidance.kind.value}, "
+        f"camera {cfg.camera.source or 'disabled'}"
+    )
+    sdnotify.notify("READY=1\nSTATUS=idle")
+    wd = sdnotify.watchdog_period_s() or cfg.service.watchdog_period_s
+    period = 1.0 / cfg.guidance.loop_rate_hz
+    next_t = now
+    last_wd = last_status = -math.inf
+    last_mode = ""
+    handled_signals = 0
+
+    def handle_line(line: bytes) -> bytes:
+        try:
+            req = parse_request(line)
+        except ProtocolError as e:
+            return encode_response(error(None, str(e)))
+        return encode_response(svc.handle(req, clock.now()))
+
+    try:
+        while not svc.finished:
+            now = clock.now()
+            while handled_signals < len(stop_requests):
+                handled_signals += 1
+                if handled_signals == 1:
+                    sdnotify.notify("STOPPING=1")
+                svc.request_shutdown(now)
+            svc.step(now)
+            server.poll(handle_line, now)
+            if now - last_wd >= wd:
+                last_wd = now
+                sdnotify.notify("WATCHDOG=1")
+            mode = svc.guidance.mode.value if svc.guidance is not None else "-"
+            if mode != last_mode or now - last_status >= 10 * STATUS_PERIOD_S:
+                last_mode, last_status = mode, now
+                sdnotify.notify(
+                    f"STATUS=service {svc.state.value}, mission {mode}, link "
+                    f"{'up' if svc.link_up(now) else 'down'}"
+                )
+            next_t += period
+            if next_t < now - 0.5:  # fell far behind (suspended?): don't try to catch up
+                next_t = now
+            clock.sleep_until(next_t)
+    finally:
+        svc.close(clock.now())
+        server.close()
+    return 0
+
+
+def main_run(cfg: AppConfig) -> int:
+    try:
+        return run_service(cfg)
+    except KeyboardInterrupt:  # pragma: no cover - SIGINT is handled by the loop
+        return 0
+    finally:
+        sys.stdout.flush()
