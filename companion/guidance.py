@@ -49,6 +49,7 @@ from companion.mpc import (
 )
 
 MAV_LANDED_STATE_ON_GROUND = 1
+LANDED_OFF_PLATFORM_S = 1.0     # landed state held this long away from the roof ends the mission
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
 
@@ -202,6 +203,7 @@ class Guidance:
                           else None)
         self._pending: tuple[float, PlatformPrediction, PlannerMode, int, Future] | None = None
         self._generation = 0
+        self._off_platform_since_s: float | None = None
 
     # ------------------------------------------------------------------ operator commands
     def request_land(self) -> None:
@@ -271,6 +273,7 @@ class Guidance:
             touchdown_detected=(snap.landed_state == MAV_LANDED_STATE_ON_GROUND
                                 and mode is MissionMode.LANDING and dist is not None
                                 and dist <= self.config.touchdown_max_offset_m),
+            landed_off_platform=self._landed_off_platform(now_s, mode, dist),
             consecutive_planner_failures=self.planner_failures, platform_reachable=self.platform_reachable,
             offboard_active=offboard, **self.mission_extra_inputs(now_s))
         self._land_requested = self._abort_requested = self._reset_requested = False
@@ -280,6 +283,19 @@ class Guidance:
             self.log.events.append((now_s, f"{tr.mode.name}: {tr.reason.name}"))
             self._on_transition(now_s, tr)
         self._act(now_s, veh)
+
+    def _landed_off_platform(self, now_s: float, mode: MissionMode, dist: float | None) -> bool:
+        """The autopilot has said "landed" for LANDED_OFF_PLATFORM_S while we are not over the roof."""
+        snap = self.link.snapshot
+        on_ground = (snap.landed_state == MAV_LANDED_STATE_ON_GROUND
+                     and mode in (MissionMode.SEARCHING, MissionMode.LANDING)
+                     and (dist is None or dist > self.config.touchdown_max_offset_m))
+        if not on_ground:
+            self._off_platform_since_s = None
+            return False
+        if self._off_platform_since_s is None:
+            self._off_platform_since_s = now_s
+        return now_s - self._off_platform_since_s >= LANDED_OFF_PLATFORM_S
 
     def mission_extra_inputs(self, now_s: float) -> dict[str, object]:
         """More MissionInputs fields from subclasses (vision: marker_verified, marker_last_seen_s)."""

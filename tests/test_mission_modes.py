@@ -86,6 +86,7 @@ EVENTS: dict[str, Event] = {
     "beginning_timeout": at_time(ENTERED_S + 30.1),
     "mission_timeout": at_time(STARTED_S + 300.1),
     "marker_verified": set_(marker_verified=True),
+    "landed_off_platform": set_(landed_off_platform=True),
 }
 
 ABORT_ON_WATCHDOGS = {
@@ -108,6 +109,7 @@ EXPECTED: dict[MissionMode, dict[str, tuple[MissionMode, Reason]]] = {
     M.SEARCHING: {
         **{e: (M.ABORT, r) for e, r in ABORT_ON_WATCHDOGS.items()},
         "in_range": (M.LANDING, R.PLATFORM_IN_RANGE),
+        "landed_off_platform": (M.ENDING, R.LANDED_OFF_PLATFORM),
     },
     M.LANDING: {
         **{e: (M.ABORT, r) for e, r in ABORT_ON_WATCHDOGS.items()},
@@ -115,6 +117,7 @@ EXPECTED: dict[MissionMode, dict[str, tuple[MissionMode, Reason]]] = {
         "no_estimate": (M.SEARCHING, R.PLATFORM_OUT_OF_RANGE),
         "touchdown": (M.ENDING, R.TOUCHDOWN),
         "touchdown_height_unknown": (M.ENDING, R.TOUCHDOWN),
+        "landed_off_platform": (M.ENDING, R.LANDED_OFF_PLATFORM),
     },
     M.ENDING: {"reset": (M.IDLE, R.RESET)},
     M.ABORT: {"reset": (M.IDLE, R.RESET)},

@@ -71,6 +71,7 @@ class Reason(Enum):
     MARKER_LOST = "marker_lost"                      # vision: marker unseen for marker_loss_s
     PLATFORM_OUT_OF_RANGE = "platform_out_of_range"  # DGPS-only: beyond landing_exit_distance_m
     TOUCHDOWN = "touchdown"
+    LANDED_OFF_PLATFORM = "landed_off_platform"      # on the ground but not on the roof (missed, knocked off)
     ABORT_COMMANDED = "abort_commanded"
     PLATFORM_DATA_TIMEOUT = "platform_data_timeout"
     TELEMETRY_TIMEOUT = "telemetry_timeout"
@@ -94,6 +95,8 @@ class MissionInputs:
         None if there is no estimate.
     height_above_roof_m: vehicle height above the roof (m); None if unknown.
     touchdown_detected: landed state from the autopilot or from the relative state.
+    landed_off_platform: the autopilot has reported the vehicle landed for a while, away from the roof
+        (it missed the platform or fell off it): the mission is over, the motors are stopped.
     consecutive_planner_failures: planner failures in a row (0 after a success), >= 0.
     platform_reachable: the planner says a feasible rendezvous exists.
     offboard_active: the autopilot is in OFFBOARD.
@@ -111,6 +114,7 @@ class MissionInputs:
     distance_to_platform_m: float | None = None
     height_above_roof_m: float | None = None
     touchdown_detected: bool = False
+    landed_off_platform: bool = False
     consecutive_planner_failures: int = 0
     platform_reachable: bool = True
     offboard_active: bool = False
@@ -221,6 +225,10 @@ def _touchdown(c: _Ctx) -> bool:
     return c.inputs.touchdown_detected and (h is None or h <= c.config.touchdown_max_height_m)
 
 
+def _landed_off_platform(c: _Ctx) -> bool:
+    return c.inputs.landed_off_platform
+
+
 def _offboard_lost(c: _Ctx) -> bool:
     return not c.inputs.offboard_active
 
@@ -302,6 +310,7 @@ RULES: dict[MissionMode, tuple[tuple[Predicate, MissionMode, Reason], ...]] = {
     MissionMode.SEARCHING: (
         (_abort_commanded, _A, _R.ABORT_COMMANDED),
         (_telemetry_timeout, _A, _R.TELEMETRY_TIMEOUT),
+        (_landed_off_platform, MissionMode.ENDING, _R.LANDED_OFF_PLATFORM),
         (_offboard_lost, _A, _R.OFFBOARD_LOST),
         (_platform_timeout, _A, _R.PLATFORM_DATA_TIMEOUT),
         (_mission_timeout, _A, _R.MISSION_TIMEOUT),
@@ -314,6 +323,7 @@ RULES: dict[MissionMode, tuple[tuple[Predicate, MissionMode, Reason], ...]] = {
         (_abort_commanded, _A, _R.ABORT_COMMANDED),
         (_telemetry_timeout, _A, _R.TELEMETRY_TIMEOUT),
         (_touchdown, MissionMode.ENDING, _R.TOUCHDOWN),
+        (_landed_off_platform, MissionMode.ENDING, _R.LANDED_OFF_PLATFORM),
         (_offboard_lost, _A, _R.OFFBOARD_LOST),
         (_platform_timeout, _A, _R.PLATFORM_DATA_TIMEOUT),
         (_mission_timeout, _A, _R.MISSION_TIMEOUT),
