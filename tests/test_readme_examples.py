@@ -22,7 +22,11 @@ def run(args: list[str], timeout: float = 120.0) -> subprocess.CompletedProcess[
 
 
 @pytest.mark.parametrize("cmd", [["sitl", "run", "--help"], ["sitl", "fly", "--help"],
-                                 ["companion", "marker", "--help"], ["companion", "detect", "--help"]])
+                                 ["sitl", "campaign", "--help"],
+                                 ["companion", "marker", "--help"], ["companion", "detect", "--help"],
+                                 ["companion", "run", "--help"], ["companion", "mission", "--help"],
+                                 ["companion", "report", "--help"],
+                                 ["companion", "config", "check", "--help"]])
 def test_help(cmd: list[str]) -> None:
     out = run(_cli(cmd[0]) + cmd[1:])
     assert out.returncode == 0 and "usage" in out.stdout
@@ -57,3 +61,23 @@ def test_marker_and_detect(tmp_path: Path) -> None:
     assert "corrupt.png" in (out.stdout + out.stderr)
     assert "near" in out.stdout
 
+
+
+def test_config_check_of_the_shipped_config() -> None:
+    out = run(_cli("companion") + ["config", "check", "config/companion.toml"])
+    assert out.returncode == 0, out.stderr
+    assert "config/companion.toml: ok" in out.stdout
+
+
+def test_mission_status_without_a_service_says_so(tmp_path: Path) -> None:
+    out = run(_cli("companion") + ["mission", "status", "--socket", str(tmp_path / "none.sock")])
+    assert out.returncode == 3 and out.stderr.strip()
+
+
+def test_sitl_campaign_example(tmp_path: Path) -> None:
+    out_dir = tmp_path / "c"
+    out = run(_cli("sitl") + ["campaign", "campaign_ab", "--runs", "2", "--seed", "0", "--workers", "2",
+                              "--no-plots", "--out", str(out_dir)], 300)
+    assert out.returncode in (0, 3), out.stderr
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["runs"] == 2
