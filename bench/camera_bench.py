@@ -50,6 +50,13 @@ def run(frames: int = 60) -> dict:
         med, p95 = _median_ms(one, frames)
         out[f"render_{name}_ms_median"] = round(med, 2)
         out[f"render_{name}_ms_p95"] = round(p95, 2)
+    # the SITL flight loop's setting (``CameraRig``): the ground at half resolution, upscaled
+    import dataclasses
+    coarse = dataclasses.replace(scene, ground_scale=2)
+    for name, cam in (("nadir_10m", (7.0, 50.0, -12.0)), ("oblique_25m", (-5.0, 30.0, -15.0))):
+        pz = CameraPose.from_matrix(cam, look_at_rotation(cam, ps.position_ned_m), (0.3, 0.5, 0.0))
+        med, _ = _median_ms(lambda pz=pz: render(0.0, pz, intr, coarse, 1), frames)
+        out[f"render_{name}_flight_rig_ground_scale2_ms_median"] = round(med, 2)
     img = render(0.0, pose, intr, scene, 0).image_bgr
     med, _ = _median_ms(
         lambda: cv2.imencode(".jpg", encode_frame_strip(img, 1, 0.1), [cv2.IMWRITE_JPEG_QUALITY, 85]), frames

@@ -1,8 +1,17 @@
-"""Vision benchmark: detection frame rate at 640x480 on one core, and the CNN verifier's cost.
+"""Vision benchmark: detection frame rate at 640x480 on one core, the CNN verifier's cost, the
+frame-to-setpoint latency and the lockstep real-time factor of a whole vision landing.
 
-``run()`` returns a dict: frames per second of the full-frame search and of the prior-ROI fast path
-(marker views from ``sitl.camera.renderer`` at 5-30 m), with and without the verifier, the verifier's
-cost per candidate batch and per patch, and the ONNX size. OpenCV is pinned to one thread.
+``run()`` returns a dict:
+
+* frames per second of the full-frame search and of the prior-ROI fast path (marker views from
+  ``sitl.camera.renderer`` at 5-30 m), with and without the verifier (OpenCV pinned to one thread);
+  the verifier's cost per candidate batch and per patch, and the ONNX size;
+* ``landing(...)``: one lockstep Sim A landing with vision (seed 1), through the real code path (camera
+  rig -> ``Capture`` -> ``VisionPipeline`` -> ``PlatformFusion`` -> planner -> SET_POSITION_TARGET): for
+  every frame, the companion's processing latency (wall clock, from the step that takes the frame from
+  the capture to the setpoint that step sends, p50/p99; target p99 <= 30 ms) and, on top, the modelled
+  camera latency (sim time from the exposure to that step: readout/transfer + waiting for the loop);
+  and the run's real-time factor (sim time / wall time; target >= 5x).
 """
 
 from __future__ import annotations
@@ -24,7 +33,58 @@ def _fps(fn: Any, items: list[Any], reps: int) -> float:
     return reps * len(items) / (time.perf_counter() - t0)
 
 
-def run(n_views: int = 30, reps: int = 3) -> dict[str, Any]:
+def landing(scenario: str = "sim_a_straight", seed: int = 1) -> dict[str, Any]:
+    """Latency and real-time factor of one lockstep vision landing (see the module docstring)."""
+    from companion.vision_guidance import VisionGuidance
+    from sitl.harness.lockstep import LockstepLanding
+    from sitl.scenario import load_scenario
+
+    ll = LockstepLanding(load_scenario(scenario), seed=seed, vision=True)
+    g = ll.guidance
+    assert isinstance(g, VisionGuidance)
+    proc_ms: list[float] = []
+    total_ms: list[float] = []
+    step = g.step
+    pending: list[tuple[float, float, float]] = []      # (exposure, step time, wall of that step)
+
+    def timed_step(now_s: float) -> None:
+        n0, sp0 = g.capture.stats.delivered, len(g.log.setpoints)
+        t0 = time.perf_counter()
+        step(now_s)
+        dt = time.perf_counter() - t0
+        if g.capture.stats.delivered > n0:
+            pending.append((g.last_frame_exposure_s, now_s, dt))
+        if len(g.log.setpoints) > sp0:
+            # the first setpoint after the frame was fused: loop pacing (sim time between the two steps,
+            # what it is in real time too) + the processing of the frame's step (+ this step's, if later)
+            for exp, t_f, dt_f in pending:
+                lat = (now_s - t_f) + dt_f + (dt if now_s > t_f else 0.0)
+                proc_ms.append(1e3 * lat)
+                total_ms.append(1e3 * (t_f - exp + lat))
+            pending.clear()
+
+    g.step = timed_step  # type: ignore[method-assign]
+    run = ll.run()
+    p = np.percentile
+    return {
+        f"{scenario}_frames_to_setpoint": len(proc_ms),
+        "frame_to_setpoint_ms_p50 (frame taken -> setpoint)": float(p(proc_ms, 50)) if proc_ms else None,
+        "frame_to_setpoint_ms_p99 (target <= 30)": float(p(proc_ms, 99)) if proc_ms else None,
+        "exposure_to_setpoint_ms_p50 (incl. camera 33 ms)": float(p(total_ms, 50)) if total_ms else None,
+        "exposure_to_setpoint_ms_p99": float(p(total_ms, 99)) if total_ms else None,
+        f"{scenario}_vision_lockstep_realtime_factor (target >= 5)": run.end_t_s / run.wall_time_s,
+        f"{scenario}_dgps_only_lockstep_realtime_factor (reference)": _dgps_rtf(scenario, seed),
+    }
+
+
+def _dgps_rtf(scenario: str, seed: int) -> float:
+    from sitl.harness.lockstep import LockstepLanding
+    from sitl.scenario import load_scenario
+    run = LockstepLanding(load_scenario(scenario), seed=seed, vision=False).run()
+    return run.end_t_s / run.wall_time_s
+
+
+def run(n_views: int = 30, reps: int = 3, with_landing: bool = True) -> dict[str, Any]:
     from companion.vision.detector import DetectorConfig, MarkerDetector, TrackPrior
     from companion.vision.verifier import DEFAULT_MODEL, default_verifier, rectify
     from sitl.camera import renderer
@@ -56,7 +116,7 @@ def run(n_views: int = 30, reps: int = 3) -> dict[str, Any]:
         for _ in range(100):
             ver.probs(patches)
         t8 = (time.perf_counter() - t0) / 100
-        return {
+        out: dict[str, Any] = {
             "views": len(views),
             "full_frame_fps_verifier_on": _fps(lambda v: det_on.detect(v[0]), views, reps),
             "full_frame_fps_verifier_off": _fps(lambda v: det_off.detect(v[0]), views, reps),
@@ -69,6 +129,9 @@ def run(n_views: int = 30, reps: int = 3) -> dict[str, Any]:
         }
     finally:
         cv2.setNumThreads(prev_threads)
+    if with_landing:
+        out.update(landing())
+    return out
 
 
 if __name__ == "__main__":

@@ -5,6 +5,12 @@ the DGPS estimate while it is not seen); our estimate goes to the autopilot as L
 
 Everything else (modes, planner, setpoints) is ``Guidance``'s; this subclass only replaces where the
 platform information comes from.
+
+Timing: a frame arrives a readout/transfer after its exposure (one frame period in the SITL); every
+state it is combined with (vehicle pose, gimbal attitude, radar, the platform estimate's roof height) is
+taken from histories AT THE EXPOSURE, and the fix enters the fusion at its exposure time (out-of-order
+replay). New platform information triggers a replan at most every ``REPLAN_PERIOD_S``; the planner and
+the final-approach re-anchoring read the fused filter every step.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ from typing import Any
 
 from companion.camera.capture import Capture
 from companion.estimation.fusion import FusionConfig, PlatformFusion
-from companion.estimation.platform_kf import FusionStatus
+from companion.estimation.platform_kf import FusionStatus, PlatformKalmanFilter
 from companion.frames import enu_to_ned, euler_to_quat, ned_to_enu
 from companion.guidance import Guidance, GuidanceConfig
 from companion.link.mavlink_link import MavlinkLink
@@ -24,6 +30,7 @@ from companion.vision.pipeline import VisionConfig, VisionPipeline, VisionResult
 
 GIMBAL_COMMAND_PERIOD_S = 1.0 / 30.0
 LANDING_TARGET_PERIOD_S = 0.1
+REPLAN_PERIOD_S = 0.1          # new platform information triggers a replan at most this often
 COMMIT_HEIGHT_M = 3.0          # below this height above the roof in LANDING, marker loss no longer aborts
 ACCEPTED = (FusionStatus.FUSED, FusionStatus.INITIALISED, FusionStatus.REINITIALISED)
 
@@ -36,14 +43,28 @@ class VisionGuidance(Guidance):
         super().__init__(config, link, t0_s)
         self.capture = capture
         self.fusion = PlatformFusion(fusion)
-        self.kf = self.fusion.kf          # the planner predicts from the fused filter
         self.vision = VisionPipeline(vision)
         self.last_vision: VisionResult | None = None
+        self.last_frame_exposure_s = math.nan       # exposure time (s) of the newest processed frame
         self._last_gimbal_cmd_s = -math.inf
         self._last_lt_s = -math.inf
         self._gimbal_seen = 0
         self._lost_since: float | None = None
+        self._last_radar_m = math.nan
+        self._last_replan_trigger_s = -math.inf
         self.estimate_errors: list[tuple[float, tuple[float, float, float]]] = []
+
+    # The planner, the mission logic and the gimbal predict from the FUSED filter. A property, not an
+    # alias: the fusion's out-of-order replay replaces its filter object (rewind to a snapshot), and an
+    # alias taken once would keep predicting from a stale filter that no fix reaches any more (that drifted
+    # the estimate 0.6 m away in Sim A while every DGPS fix was "fused").
+    @property
+    def kf(self) -> PlatformKalmanFilter:  # type: ignore[override]
+        return self.fusion.kf
+
+    @kf.setter
+    def kf(self, value: PlatformKalmanFilter) -> None:
+        pass   # Guidance.__init__ builds a DGPS-only filter; the fused one is authoritative
 
     # the mission logic reads these through MissionInputs
     def mission_extra_inputs(self, now_s: float) -> dict[str, Any]:
@@ -60,19 +81,24 @@ class VisionGuidance(Guidance):
 
     def _on_transition(self, now_s: float, tr: Any) -> None:
         super()._on_transition(now_s, tr)
-        if tr.mode is MissionMode.SEARCHING:
-            self.vision.reset_verification()      # LANDING again only on a fresh confirmation
+        if tr.mode is MissionMode.SEARCHING and tr.from_mode is MissionMode.LANDING:
+            # LANDING again only on a fresh confirmation; a confirmation made while taking off / waiting
+            # for OFFBOARD stands (resetting it there cost Sim B 0.1 s and its touchdown attitude)
+            self.vision.reset_verification()
 
     def _fuse_platform(self, now_s: float) -> None:
         link = self.link
         snap = link.snapshot
         # the vehicle's pose history (for pairing frames with where we were at the exposure)
-        if math.isfinite(snap.position_rx_s) and math.isfinite(snap.roll_rad):
+        # keyed by the time the position was VALID (the autopilot's time_boot_ms mapped to our clock), not
+        # by its arrival: the fix is vehicle position + camera vector at the exposure
+        t_pos = link.position_time_s()
+        if math.isfinite(t_pos) and math.isfinite(snap.roll_rad):
             q = euler_to_quat(snap.roll_rad, snap.pitch_rad, snap.yaw_rad)
-            self.vision.add_pose(snap.position_rx_s, snap.position_ned_m, q)
+            self.vision.add_pose(t_pos, snap.position_ned_m, q)
         while link.gimbal_status:
             t, g = link.gimbal_status.popleft()
-            self.vision.add_gimbal(t, g.pitch_rad, g.yaw_earth_rad)
+            self.vision.add_gimbal(t, g.pitch_rad, g.yaw_earth_rad, g.roll_rad)
         # DGPS
         for fix in link.take_platform_fixes():
             st = self.fusion.add_dgps(fix.measured_at_s, ned_to_enu(fix.position_ned_m),
@@ -80,16 +106,19 @@ class VisionGuidance(Guidance):
             if st in ACCEPTED:
                 self._mark_update(now_s)
         # camera
+        if math.isfinite(snap.distance_bottom_m) and snap.distance_bottom_m != self._last_radar_m:
+            self._last_radar_m = snap.distance_bottom_m
+            self.vision.add_radar(now_s, snap.distance_bottom_m)
         frame = self.capture.latest()
         result: VisionResult | None = None
         if frame is not None:
+            self.last_frame_exposure_s = frame.timestamp_s
+            # everything paired with the frame is taken at its EXPOSURE (it arrives a frame or more later)
             est = self.kf.predict(frame.timestamp_s) if self.kf.initialised else None
-            h = None
-            if est is not None and est.valid and math.isfinite(snap.position_ned_m[2]):
-                h = -snap.position_ned_m[2] - (est.position_m[2] + 0.0)
-            plat_ned = enu_to_ned(est.position_m) if est is not None and est.valid else None
-            result = self.vision.process(frame.image, frame.timestamp_s, height_above_roof_m=h,
-                                         radar_distance_m=snap.distance_bottom_m,
+            ok = est is not None and est.valid
+            plat_ned = enu_to_ned(est.position_m) if ok else None  # type: ignore[union-attr]
+            result = self.vision.process(frame.image, frame.timestamp_s,
+                                         roof_down_m=plat_ned[2] if plat_ned is not None else None,
                                          platform_estimate_ned_m=plat_ned)
             self.last_vision = result
             if result.fix is not None:
@@ -103,8 +132,12 @@ class VisionGuidance(Guidance):
 
     def _mark_update(self, now_s: float) -> None:
         self._last_platform_s = now_s
-        self._new_platform_info = True
         self.log.platform_updates_s.append(now_s)
+        # replan at the DGPS rate, not on every 30 Hz vision fix: the fused estimate is fresh either way,
+        # and 3x the solves only made the plans jitter (Sim B touched down tilted 6-7 deg instead of 4-5)
+        if now_s - self._last_replan_trigger_s >= REPLAN_PERIOD_S - 1e-9:
+            self._last_replan_trigger_s = now_s
+            self._new_platform_info = True
 
     def _gimbal_and_target(self, now_s: float, result: VisionResult | None) -> None:
         veh = self.vehicle_enu()

@@ -41,6 +41,7 @@ import numpy as np
 from companion.frames import Quat, Vec3, quat_rotate, quat_rotate_inverse, quat_to_euler, wrap_pi
 from sitl.camera.model import (
     DEFAULT_MOUNT,
+    POD_FROM_CV,
     CameraPose,
     GimbalMount,
     camera_pose_from_joints,
@@ -48,6 +49,7 @@ from sitl.camera.model import (
     pod_earth_angles,
     pod_quaternion,
     pointing_vector_ned,
+    quat_to_matrix,
 )
 
 NAN = math.nan
@@ -336,8 +338,13 @@ def camera_pose_for(
     vehicle_velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
     mount: GimbalMount = DEFAULT_MOUNT,
 ) -> CameraPose:
-    """TRUE camera pose (for the renderer) from a gimbal state and the vehicle's true pose."""
-    return camera_pose_from_joints(
+    """TRUE camera pose (for the renderer) from a gimbal state and the vehicle's true pose.
+
+    Orientation: the pod's earth-frame attitude of the state (``q_pod_to_ned``), held between device
+    steps (200 Hz) as the stabilisation loop does; composing the state's joints with a NEWER vehicle
+    attitude would turn the view by the vehicle's rotation since the step (up to 4 ms of it), an error
+    the companion cannot know about. Position: the mount on the vehicle's current pose."""
+    pose = camera_pose_from_joints(
         vehicle_position_ned_m,
         vehicle_q,
         state.joint_yaw_rad,
@@ -346,6 +353,9 @@ def camera_pose_for(
         state.angular_velocity_pod_rad_s,
         vehicle_velocity_ned_m_s,
     )
+    r = quat_to_matrix(state.q_pod_to_ned) @ POD_FROM_CV
+    return CameraPose.from_matrix(pose.position_ned_m, r, pose.angular_velocity_cam_rad_s,
+                                  pose.velocity_ned_m_s)
 
 
 # -- MAVLink gimbal v2 (thin adapters) -------------------------------------------------------------

@@ -320,3 +320,70 @@ def test_mjpeg_stream_videocapture_and_fallback_reader() -> None:
     from sitl.camera.stream import video_stream_information_message
 
     assert video_stream_information_message(fields).get_type() == "VIDEO_STREAM_INFORMATION"
+
+
+def test_ground_level_roof_renders_a_flat_platform() -> None:
+    """Simulation B's roof is at ground level: a flat platform bed with the marker, no box."""
+    ps = _platform(roof_h=0.0)
+    scene = _clean_scene(platform=ps)
+    cam = (ps.position_ned_m[0], ps.position_ned_m[1], -8.0)
+    pose = _nadir_pose(cam)
+    f = render(1.0, pose, INTR, scene, rng_seed=0)
+    expect = project(INTR, pose, np.asarray([ps.position_ned_m]))[0]
+    r_board_px = INTR.fx_px * scene.marker.board_size_m / 2.0 / 8.0
+    got = _dark_centroid(f.image_bgr, tuple(expect), 0.92 * r_board_px)
+    assert math.hypot(got[0] - expect[0], got[1] - expect[1]) < 1.0, (got, expect)
+
+
+def test_coarse_ground_is_the_same_scene_smoother() -> None:
+    ps = _platform()
+    pose = _nadir_pose((ps.position_ned_m[0] + 3.0, ps.position_ned_m[1] - 2.0, -14.0))
+    fine = render(0.0, pose, INTR, _clean_scene(platform=ps), rng_seed=0).image_bgr.astype(float)
+    coarse = render(0.0, pose, INTR, _clean_scene(platform=ps, ground_scale=2), rng_seed=0).image_bgr
+    coarse = coarse.astype(float)
+    assert abs(fine.mean() - coarse.mean()) < 2.0           # same ground, same light
+    assert np.abs(np.diff(coarse, axis=1)).mean() < np.abs(np.diff(fine, axis=1)).mean()   # less detail
+
+
+class _FakeSim:
+    """What ``CameraRig.poll`` reads from a ``Simulation``: a hovering vehicle over the platform."""
+
+    def __init__(self) -> None:
+        from sitl.gimbal import GimbalCommand, GimbalDevice
+        self.t_s = 0.0
+        self.platform_state = _platform()
+        self.gimbal = GimbalDevice()
+        self.gimbal.command(GimbalCommand(pitch_rad=-math.pi / 2, yaw_rad=0.0))
+        p = self.platform_state.position_ned_m
+        self.state = dataclasses.make_dataclass("S", ["position_ned_m", "attitude_q", "velocity_ned_m_s"])(
+            (p[0], p[1], -12.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self.gimbal_state = None
+
+    def step(self) -> None:
+        self.t_s = round(self.t_s + 0.005, 6)
+        self.gimbal_state = self.gimbal.step(self.t_s, 0.005, self.state.attitude_q, (0.0, 0.0, 0.0))
+
+
+def test_rig_delivers_on_a_30fps_grid_after_its_latency_threaded_or_not() -> None:
+    """Frames are exposed every 1/fps of sim time and delivered ``delivery_latency_s`` later; the worker
+    thread changes nothing but the wall-clock (same frames, same times)."""
+    from sitl.camera.rig import CameraRig
+    out: dict[bool, list] = {}
+    for threaded in (False, True):
+        got: list = []
+        sim = _FakeSim()
+
+        def sink(f, got=got, sim=sim) -> None:  # noqa: ANN001
+            got.append((sim.t_s, f.exposure_mid_s, f.image_bgr.copy()))
+        rig = CameraRig(sink, seed=3, threaded=threaded)
+        for _ in range(400):                     # 2 s
+            sim.step()
+            rig.poll(sim)
+        rig.close()
+        out[threaded] = got
+    a, b = out[False], out[True]
+    assert len(a) == len(b) >= 58
+    exp = np.array([x[1] for x in a])
+    assert np.diff(exp).mean() == pytest.approx(1.0 / 30.0, abs=1e-3)   # 30 fps, no drift
+    assert all(d - e >= 1.0 / 30.0 - 1e-9 for d, e, _ in a)              # delivered a frame late
+    assert all(x[0] == y[0] and x[1] == y[1] and np.array_equal(x[2], y[2]) for x, y in zip(a, b))

@@ -17,7 +17,6 @@ import functools
 import io
 import json
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -110,8 +109,10 @@ def test_precision_recall_with_verifier() -> None:
     assert r["recall"] >= 0.90, r
 
 
-@pytest.mark.xfail(reason="heavily occluded (50-70 % visible) and very dim views: the geometric stage "
-                          "finds ~93 % of all renderer-'visible' markers, the issue asks 95 %", strict=False)
+@pytest.mark.xfail(reason="recall 0.930 (120/129), the issue asks 0.95: of the 9 misses 6 are partly "
+                          "occluded (63-79 % visible) and 3 are fully visible but smeared by strong "
+                          "directional motion blur at 16-26 m; the geometric stage finds no ring set",
+                   strict=False)
 def test_recall_target_over_all_visible_views() -> None:
     r = _evaluate(True)
     assert r["recall"] >= 0.95 and r["recall_70pct_visible"] >= 0.95, r
@@ -145,19 +146,19 @@ def test_prior_roi_fast_path_finds_the_marker() -> None:
     assert found >= 0.95 * n, (found, n)
 
 
-def test_prior_roi_is_fast() -> None:
-    """Wall-clock is only loosely asserted (shared CI machines); bench/vision_bench.py reports it."""
+def test_prior_roi_scales_big_markers_down() -> None:
+    """A big marker (> 50 px semi-axis) with a size prior is searched at reduced resolution (the fast path
+    for close range) and still found, centred and sized right in full-resolution pixels (speed:
+    bench/vision_bench.py)."""
     marker, _ = _views()
     det = MarkerDetector()
-    img, gt, _, _, _ = next(v for v in marker if v[3] and v[2] < 15)
-    (gx, gy), ga = gt
-    prior = TrackPrior((gx, gy), (ga, ga), 20.0)
-    det.detect(img, prior)
-    t0 = time.perf_counter()
-    for _ in range(20):
-        det.detect(img, prior)
-    dt = (time.perf_counter() - t0) / 20
-    assert dt < 0.05, dt
+    big = [(img, gt) for img, gt, _, vis, frac in marker
+           if vis and gt is not None and gt[1] > 50 and frac > 0.9]
+    assert big
+    for img, gt in big[:5]:
+        (gx, gy), ga = gt
+        dets = det.detect(img, TrackPrior((gx + 5.0, gy + 4.0), (ga, ga), 30.0, roi_only=True))
+        assert any(_correct(d, gt) and d.verified for d in dets), (gt, dets[:2])
 
 
 @pytest.mark.parametrize("bad", [

@@ -54,7 +54,9 @@ def _project(rel_marker_ned: np.ndarray, gimbal: GimbalAttitude, q_vehicle: tupl
 
 def test_camera_frame_conventions() -> None:
     down = GimbalAttitude(-math.pi / 2, 0.0)
-    assert camera_ray_to_ned(K.pixel_to_ray_cam(320, 240), down) == pytest.approx((0.0, 0.0, 1.0), abs=1e-12)
+    # pixel centres at integer coordinates: the optical axis goes through (319.5, 239.5)
+    axis = camera_ray_to_ned(K.pixel_to_ray_cam(319.5, 239.5), down)
+    assert axis == pytest.approx((0.0, 0.0, 1.0), abs=1e-12)
     fwd = GimbalAttitude(0.0, math.pi / 2)    # looking east
     assert camera_ray_to_ned((0, 0, 1), fwd) == pytest.approx((0.0, 1.0, 0.0), abs=1e-12)
     assert camera_ray_to_ned((1, 0, 0), fwd) == pytest.approx((-1.0, 0.0, 0.0), abs=1e-12)   # right=S
@@ -160,7 +162,7 @@ def test_pose_history_interpolates_and_enu_output() -> None:
     with pytest.raises(PoseUnavailableError):
         hist.at(1.2)
     g = GimbalAttitude(-math.pi / 2 + 0.01, 0.0)
-    fix = relative_fix(1.05, (320, 240), None, g, LEVEL, K, height_above_roof_m=10.0,
+    fix = relative_fix(1.05, (319.5, 239.5), None, g, LEVEL, K, height_above_roof_m=10.0,
                        camera_offset_frd_m=(0.0, 0.0, 0.0))
     out = platform_position_enu_from_history(fix, hist)
     assert out.position_enu_m == pytest.approx((1.0, 0.5 + 0.1, 0.0), abs=2e-3)   # ENU: x east, y north, z up
@@ -278,3 +280,32 @@ def test_gimbal_mavlink_helpers_roundtrip() -> None:
     assert (d.x, d.y, d.z) == pytest.approx((5.0, -2.0, -1.5)) and d.distance == pytest.approx(5.0)
     with pytest.raises(gm.GimbalMessageError):
         gm.landing_target(0, (math.nan, 0.0, 0.0))
+
+
+def test_intrinsics_match_the_sitl_camera() -> None:
+    from sitl.camera.model import CameraIntrinsics as SitlIntrinsics
+    sc = SitlIntrinsics()
+    assert (K.cx_px, K.cy_px, K.fx_px) == pytest.approx((sc.cx_px, sc.cy_px, sc.fx_px))
+
+
+@pytest.mark.parametrize("rel", [(1.0, 0.4, 1.0), (3.0, -2.0, 4.0), (12.0, 5.0, 6.0)])
+def test_circle_centre_from_conic_is_the_projected_centre(rel: tuple[float, float, float]) -> None:
+    """The pole of the roof's vanishing line w.r.t. the ring's image ellipse is the image of the ring's
+    centre, exactly (the ellipse centre is off by the perspective shift)."""
+    import cv2
+
+    from companion.vision.geometry import circle_centre_px
+    v = np.asarray(rel, float)
+    g = GimbalAttitude(*pointing_angles(tuple(v)))
+    g = GimbalAttitude(g.pitch_rad + 0.08, g.yaw_rad - 0.05, 0.03)     # marker off-centre, image rolled
+    ring = np.array([v + 0.6 * np.array([math.cos(t), math.sin(t), 0.0])
+                     for t in np.linspace(0, 2 * math.pi, 400, endpoint=False)])
+    uv = np.array([K.project_cam(ned_to_camera(tuple(p), g)) for p in ring])
+    (cx, cy), (d1, d2), ang = cv2.fitEllipse(uv.astype(np.float32))
+    conic = (cx, cy, d1 / 2.0, d2 / 2.0, ang)
+    truth = K.project_cam(ned_to_camera(tuple(v), g))
+    got = circle_centre_px(conic, ned_to_camera((0.0, 0.0, 1.0), g), K)
+    assert got is not None
+    assert got == pytest.approx(truth, abs=0.05)
+    if rel[2] < 2.0:
+        assert math.dist((cx, cy), truth) > 3.0      # the naive ellipse centre is visibly off

@@ -53,7 +53,8 @@ class FusionConfig:
     """dgps_position_std_m: DGPS position 1-sigma per axis as seen from the vehicle (m): the platform's 2 cm
     plus the vehicle's own GPS error; dgps_velocity_std_m_s: DGPS velocity 1-sigma (m/s);
     kf: the underlying filter's tuning (its position/velocity noise are overridden by the two above);
-    vision_gate_chi2: 3-dof gate of vision fixes; vision_min_std_m: floor of a vision fix's std (m);
+    vision_gate_chi2: 3-dof gate of vision fixes; vision_min_std_m: floor of a vision fix's std (m): what
+    the geometry cannot see, the pairing with the vehicle pose (5 ms at 3 m/s is 1.5 cm) and its attitude;
     vision_initial_velocity_std_m_s: velocity prior when vision initialises the filter (m/s);
     replay_window_s: how far back a late fix can still be fused (s);
     vision_timeout_s: vision counts as "active" this long after its last accepted fix (s)."""
@@ -62,7 +63,7 @@ class FusionConfig:
     dgps_velocity_std_m_s: float = 0.05
     kf: PlatformKfConfig = field(default_factory=PlatformKfConfig)
     vision_gate_chi2: float = CHI2_3DOF_P9999
-    vision_min_std_m: float = 0.01
+    vision_min_std_m: float = 0.03
     vision_initial_velocity_std_m_s: float = 3.0
     replay_window_s: float = 0.5
     vision_timeout_s: float = 0.5

@@ -39,7 +39,7 @@ from typing import Any, Literal, TextIO
 import cv2
 import numpy as np
 
-from companion.vision.ellipse import RingCandidate, find_ring_candidates, ring_polarities
+from companion.vision.ellipse import Ellipse, RingCandidate, find_ring_candidates, ring_polarities
 from companion.vision.marker import MarkerSpec, load_marker
 from companion.vision.verifier import Verifier, default_verifier
 
@@ -56,6 +56,7 @@ class TrackPrior:
     outer_axes_px: tuple[float, float] | None = None
     search_radius_px: float = 40.0
     roi_only: bool = False              # nothing in the ROI -> no full-frame fallback (frame budget)
+    near: bool = True                   # False: the marker is too small to resolve, far stage only
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,6 +69,9 @@ class Detection:
     verified: bool
     prob: float | None = None           # CNN marker probability (None: not run)
     rings: int = 0                      # near: marker ring boundaries found
+    # near: the largest ring boundary as fitted, (cx, cy, semi-major, semi-minor, angle_deg) px: with the
+    # roof plane's orientation it gives the exact image of the marker centre (``geometry``)
+    conic: tuple[float, float, float, float, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -76,6 +80,7 @@ class Detection:
         d["angle_deg"] = round(float(self.angle_deg), 2)
         d["score"] = round(float(self.score), 4)
         d["prob"] = None if self.prob is None else round(float(self.prob), 4)
+        d.pop("conic", None)            # internal (geometry); the CLI prints what the issue lists
         return d
 
 
@@ -94,6 +99,7 @@ class DetectorConfig:
     max_verify: int = 8                     # CNN-check at most this many candidates per frame
     pyramid_above_px: float = 60.0          # also search at half resolution (big markers)
     roi_min_half_px: int = 24
+    work_outer_px: float = 40.0             # with a size prior, search where the outer semi-axis is ~this
     # far stage
     far: bool = True
     far_scale: float = 0.5                  # work resolution of the far stage
@@ -159,8 +165,8 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
     lo_p, hi_p = np.percentile(sample, (5, 95)) if sample.size else (0.0, 255.0)
     c_eff = float(np.clip(cfg.c_contrast_frac * (hi_p - lo_p), cfg.c_min, cfg.c))
     cfg = replace(cfg, c=c_eff)
+    a_pred: float | None = None
     if prior is not None and all(math.isfinite(v) for v in prior.center_px):
-        a_pred = None
         if prior.outer_axes_px is not None and all(math.isfinite(v) and v > 0 for v in prior.outer_axes_px):
             a_pred = float(max(prior.outer_axes_px))
         r = float(prior.search_radius_px) if math.isfinite(prior.search_radius_px) else 40.0
@@ -171,16 +177,42 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
         if x1 - x0 >= 16 and y1 - y0 >= 16:
             roi = gray[y0:y1, x0:x1]
             if a_pred:
-                block = int(np.clip(0.5 * a_pred, 11, 61)) | 1
-                lo, hi = max(cfg.min_outer_axis_px * 0.3, 0.1 * a_pred), 2.0 * a_pred
+                # a big marker needs no full resolution: work where its outer ring is ~work_outer_px
+                # (cost ~ 1 / scale^2; at 2 m the ring is ~300 px and the ROI the whole frame)
+                sc = max(1.0, a_pred / cfg.work_outer_px)
+                if sc > 1.0:
+                    roi = cv2.resize(roi, (max(16, int(round((x1 - x0) / sc))),
+                                           max(16, int(round((y1 - y0) / sc)))), interpolation=cv2.INTER_AREA)
+                sx, sy = (x1 - x0) / roi.shape[1], (y1 - y0) / roi.shape[0]
+                a_w = a_pred / sx
+                block = int(np.clip(0.5 * a_w, 11, 61)) | 1
+                lo, hi = max(cfg.min_outer_axis_px * 0.3, 0.1 * a_w), 2.0 * a_w
+                # every ring of the marker surrounds its centre: contours away from the search disc are
+                # texture, not worth a fit
+                near_w = ((u - x0 + 0.5) / sx - 0.5, (v - y0 + 0.5) / sy - 0.5, (r + 2.0) / sx)
+                cands = find_ring_candidates(roi, ratios, pol, block=block, c=cfg.c, min_axis=lo, max_axis=hi,
+                                             min_matched=cfg.min_rings, near=near_w)
+                cands = [_rescaled(cd, sx, sy, x0, y0) for cd in cands]
             else:
-                block, lo, hi = cfg.block, cfg.min_outer_axis_px * 0.3, 1e9
-            cands = find_ring_candidates(roi, ratios, pol, block=block, c=cfg.c, min_axis=lo, max_axis=hi,
-                                         min_matched=cfg.min_rings, offset=(float(x0), float(y0)))
+                cands = find_ring_candidates(roi, ratios, pol, block=cfg.block, c=cfg.c,
+                                             min_axis=cfg.min_outer_axis_px * 0.3, max_axis=1e9,
+                                             min_matched=cfg.min_rings, offset=(float(x0), float(y0)))
             cands = [cd for cd in cands if cd.outer.a >= cfg.min_outer_axis_px
                      and (a_pred is None or 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred)]
             if cands or prior.roi_only:
                 return cands, True
+        if a_pred is not None and a_pred > 2.0 * cfg.work_outer_px:
+            # the marker is known to be big: the full-frame look at reduced resolution only
+            sc = a_pred / cfg.work_outer_px
+            small = cv2.resize(gray, (max(16, int(round(w / sc))), max(16, int(round(h / sc)))),
+                               interpolation=cv2.INTER_AREA)
+            sx, sy = w / small.shape[1], h / small.shape[0]
+            a_w = a_pred / sx
+            cands = find_ring_candidates(small, ratios, pol, block=int(np.clip(0.5 * a_w, 11, 61)) | 1,
+                                         c=cfg.c, min_axis=max(cfg.min_outer_axis_px * 0.3, 0.1 * a_w),
+                                         max_axis=2.0 * a_w, min_matched=cfg.min_rings)
+            cands = [_rescaled(cd, sx, sy, 0, 0) for cd in cands]
+            return _nms([cd for cd in cands if 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred]), False
     cands = find_ring_candidates(gray, ratios, pol, block=cfg.block, c=cfg.c,
                                  min_axis=cfg.min_outer_axis_px * 0.3, min_matched=cfg.min_rings)
     cands = [cd for cd in cands if cd.outer.a >= cfg.min_outer_axis_px]
@@ -190,14 +222,22 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
         big = find_ring_candidates(small, ratios, pol, block=cfg.block, c=cfg.c,
                                    min_axis=cfg.pyramid_above_px * 0.5 * 0.3, min_matched=cfg.min_rings)
         for cd in big:
-            o = cd.outer
-            if o.a * 2.0 < cfg.pyramid_above_px:
+            if cd.outer.a * 2.0 < cfg.pyramid_above_px:
                 continue
-            s = 2.0
-            o2 = type(o)((o.cx + 0.5) * s - 0.5, (o.cy + 0.5) * s - 0.5, o.a * s, o.b * s, o.angle_deg,
-                         o.residual, o.n_points, o.dark_inside)
-            cands.append(RingCandidate(o2, cd.members, cd.rings_matched, cd.ratio_error, cd.score))
+            cands.append(_rescaled(cd, 2.0, 2.0, 0, 0))
     return _nms(cands), False
+
+
+def _rescaled(cd: RingCandidate, sx: float, sy: float, x0: float, y0: float) -> RingCandidate:
+    """A candidate found in an image resized by 1/(sx, sy) (pixel-centre convention) from offset
+    (x0, y0), in full-resolution coordinates. The members keep their work-image geometry."""
+    s = 0.5 * (sx + sy)
+
+    def sc(o: Ellipse) -> Ellipse:
+        return Ellipse((o.cx + 0.5) * sx - 0.5 + x0, (o.cy + 0.5) * sy - 0.5 + y0, o.a * s, o.b * s,
+                       o.angle_deg, o.residual, o.n_points, o.dark_inside)
+    return RingCandidate(sc(cd.outer), cd.members, cd.rings_matched, cd.ratio_error, cd.score,
+                         sc(cd.anchor) if cd.anchor is not None else None)
 
 
 def _nms(cands: list[RingCandidate]) -> list[RingCandidate]:
@@ -220,8 +260,32 @@ def _nms(cands: list[RingCandidate]) -> list[RingCandidate]:
 
 # -------------------------------------------------------------------------------------- far stage
 
-def far_candidates(gray: np.ndarray, cfg: DetectorConfig) -> list[Detection]:
-    """Dark compact blobs of plausible vehicle size, best (lowest cost) first, as "far" detections."""
+def _far_roi(shape: tuple[int, ...], cfg: DetectorConfig, prior: TrackPrior | None
+             ) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1) the far stage searches with an ROI-only prior: the vehicle is around the marker's
+    predicted place, a few times the background window wide; None: the full frame."""
+    if prior is None or not prior.roi_only or not all(math.isfinite(v) for v in prior.center_px):
+        return None
+    h, w = shape[:2]
+    a = max(prior.outer_axes_px) if prior.outer_axes_px is not None else 0.0
+    # the vehicle body is ~4 marker diameters long; the background window must fit around it
+    half = int(max(cfg.far_window_px, prior.search_radius_px + 8.0 * a + 0.5 * cfg.far_window_px))
+    u, v = prior.center_px
+    x0, y0 = max(0, int(u) - half), max(0, int(v) - half)
+    x1, y1 = min(w, int(u) + half + 1), min(h, int(v) + half + 1)
+    if x1 - x0 < 32 or y1 - y0 < 32:
+        return None
+    return x0, y0, x1, y1
+
+
+def far_candidates(gray: np.ndarray, cfg: DetectorConfig, roi: tuple[int, int, int, int] | None = None
+                   ) -> list[Detection]:
+    """Dark compact blobs of plausible vehicle size, best (lowest cost) first, as "far" detections;
+    ``roi`` (x0, y0, x1, y1): search only there (full-frame coordinates out)."""
+    if roi is not None:
+        x0, y0, x1, y1 = roi
+        dets = far_candidates(np.ascontiguousarray(gray[y0:y1, x0:x1]), cfg)
+        return [replace(d, center_px=(d.center_px[0] + x0, d.center_px[1] + y0)) for d in dets]
     h, w = gray.shape
     s = float(cfg.far_scale)
     sw, sh = max(8, int(w * s)), max(8, int(h * s))
@@ -295,7 +359,7 @@ class MarkerDetector:
         gray = to_gray(image)
         if gray is None:
             return []
-        cands, _ = _near_candidates(gray, cfg, prior, self._pol)
+        cands = _near_candidates(gray, cfg, prior, self._pol)[0] if prior is None or prior.near else []
         near: list[Detection] = []
         if cands:
             if do_verify:
@@ -313,13 +377,17 @@ class MarkerDetector:
                 near = [_near_det(cd, cd.score, False, None) for cd in cands]
         near.sort(key=lambda d: (not d.verified, -d.score))
         found = any(d.verified for d in near) if do_verify else bool(near)
-        far = far_candidates(gray, cfg) if cfg.far and not found else []
+        far: list[Detection] = []
+        if cfg.far and not found:
+            far = far_candidates(gray, cfg, _far_roi(gray.shape, cfg, prior))
         return near + far
 
 
 def _near_det(cd: RingCandidate, score: float, verified: bool, prob: float | None) -> Detection:
-    o = cd.outer
-    return Detection("near", (o.cx, o.cy), (o.a, o.b), o.angle_deg, score, verified, prob, cd.rings_matched)
+    o, k = cd.outer, cd.anchor
+    conic = (k.cx, k.cy, k.a, k.b, k.angle_deg) if k is not None else None
+    return Detection("near", (o.cx, o.cy), (o.a, o.b), o.angle_deg, score, verified, prob, cd.rings_matched,
+                     conic)
 
 
 @lru_cache(maxsize=1)

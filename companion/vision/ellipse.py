@@ -27,6 +27,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+# A hole's contour (light inside) runs on the dark pixels AROUND it, and the adaptive threshold's dark
+# side grows into the blurred edge, so a hole's fitted semi-axes come out this much too long (px); the
+# dark-inside boundaries come out unbiased (measured on the SITL renderer's marker views at 3-30 m, sharp
+# and blurred: holes +0.80..0.88 px, dark -0.14..+0.08 px).
+HOLE_AXIS_BIAS_PX = 0.85
+
 
 @dataclass(frozen=True, slots=True)
 class Ellipse:
@@ -51,6 +57,7 @@ class RingCandidate:
     rings_matched: int          # how many marker boundaries were found
     ratio_error: float          # mean relative error of the matched boundaries
     score: float                # geometric score in [0, 1]
+    anchor: Ellipse | None = None   # the largest matched boundary as fitted (its conic, for the centre)
 
 
 def binarize(gray: np.ndarray, block: int, c: float) -> np.ndarray:
@@ -156,13 +163,17 @@ def _corners_batch(contours: Sequence[np.ndarray], k: int = 3, turn_deg: float =
 def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float = 2.0,
                      max_axis: float = 1e9, max_residual: float = 0.06, min_ratio: float = 0.25,
                      offset: tuple[float, float] = (0.0, 0.0), max_contours: int = 4000,
-                     arcs: bool = True, min_arc_points: int = 12, min_arc_coverage: float = 0.18
-                     ) -> list[Ellipse]:
+                     arcs: bool = True, min_arc_points: int = 12, min_arc_coverage: float = 0.18,
+                     near: tuple[float, float, float] | None = None) -> list[Ellipse]:
     """Well-fitting ellipses of the contours (outer boundaries and holes) of a binary image.
 
     A closed contour that is not an ellipse is cut into smooth arcs at its sharp corners (a ring cut
     by an occluder, the notched outer ring joined to its inner edge) and each arc long enough is
-    fitted on its own; an arc's polarity is read from the binary image on its inner side."""
+    fitted on its own; an arc's polarity is read from the binary image on its inner side.
+
+    ``near`` (u, v, r), in ``binary``'s own pixels: only contours whose bounding box comes within r of
+    (u, v) are fitted (a tracked marker's rings surround its predicted centre; the ground texture's many
+    small contours elsewhere in the ROI cost a fit each, 3-4 ms per 110 px ROI without this)."""
     # two-level hierarchy: top level = outer boundaries of dark regions, second level = their holes
     contours, hier = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     if hier is None:
@@ -184,9 +195,14 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
         n = len(cnt)
         if n < min_points:
             continue
-        _, _, w, h = cv2.boundingRect(cnt)
+        bx, by, w, h = cv2.boundingRect(cnt)
         if max(w, h) < min_extent:
             continue
+        if near is not None:
+            du = max(bx - near[0], 0.0, near[0] - (bx + w))
+            dv = max(by - near[1], 0.0, near[1] - (by + h))
+            if du * du + dv * dv > near[2] * near[2]:
+                continue
         count += 1
         if count > max_contours:
             break
@@ -287,13 +303,15 @@ def ring_polarities(n_rings: int, outer_color: str = "black") -> tuple[bool, ...
 
 def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float],
                 polarities: Sequence[bool] | None = None, *, tol: float = 0.05, tol_px: float = 1.2,
-                min_matched: int = 2) -> RingCandidate | None:
+                min_matched: int = 2, hole_bias_px: float | None = None) -> RingCandidate | None:
     """Explain a concentric group as the marker's rings under one scale (the outer semi-major axis).
 
     Every (member, ring) pair of equal polarity proposes a scale; the scale explaining the most members
     (each ring used once, polarity respected) with the smallest error wins. Unexplained members INSIDE
     the predicted outer ring contradict the model and lower the score; those outside (the board edge,
     the threshold's halo, the roof) do not."""
+    if hole_bias_px is None:
+        hole_bias_px = HOLE_AXIS_BIAS_PX
     if len(group) < min_matched:
         return None
     ratios = np.asarray(ring_ratios, np.float64)
@@ -328,32 +346,51 @@ def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float],
         return None
     net, neg_err, _, pairs = best
     nm = len(pairs)
-    # refine the scale by least squares over the matched pairs
-    num = sum(axes[j] * ratios[k] for j, k in pairs)
+    # refine the scale by least squares over the matched pairs, hole boundaries corrected for their
+    # contour bias (see HOLE_AXIS_BIAS_PX): an uncorrected outer axis was 0.5 px (2-4 % at 15-30 m) too
+    # long, which put every size-ranged fix that much too close
+    corr = [hole_bias_px if not group[j].dark_inside else 0.0 for j, _ in pairs]
+    num = sum((axes[j] - cj) * ratios[k] for (j, k), cj in zip(pairs, corr))
     den = sum(ratios[k] ** 2 for _, k in pairs)
     s = float(num / den)
     members = tuple(group[j] for j, _ in pairs)
     w = np.array([m.a for m in members])
-    cx = float(np.average([m.cx for m in members], weights=w))
-    cy = float(np.average([m.cy for m in members], weights=w))
-    ratio = float(np.average([m.ratio for m in members], weights=w))
+    cx, cy = _projected_centre(members, w)
+    ratio = float(np.average([(m.b - cj) / max(m.a - cj, 1e-6) for m, cj in zip(members, corr)], weights=w))
     big = max(members, key=lambda m: m.a)
     outer = Ellipse(cx, cy, s, s * ratio, big.angle_deg,
                     float(np.mean([m.residual for m in members])), sum(m.n_points for m in members))
     inside_bad = nm - net
     err = -neg_err
     score = (nm / len(ratios)) * (1.0 - 0.5 * err) * (0.7 ** inside_bad)
-    return RingCandidate(outer, members, nm, err, float(min(1.0, max(0.0, score))))
+    return RingCandidate(outer, members, nm, err, float(min(1.0, max(0.0, score))), big)
+
+
+def _projected_centre(members: Sequence[Ellipse], weights: np.ndarray) -> tuple[float, float]:
+    """Image of the rings' common CENTRE (px). Perspective moves the centre of a circle's image ellipse
+    away from the image of the circle's centre by about k * r^2 (towards the vanishing line; 3-4 px for
+    the outer ring at 3-8 m oblique), so with rings of clearly different sizes the member centres are
+    extrapolated linearly in a^2 to a = 0; otherwise their weighted mean (the ellipse centre)."""
+    cxs = np.array([m.cx for m in members])
+    cys = np.array([m.cy for m in members])
+    a2 = np.array([m.a for m in members]) ** 2
+    if len(members) >= 2 and a2.min() <= 0.36 * a2.max() and a2.max() >= 100.0:
+        # least squares c_k = c0 + d a_k^2 (unweighted: the small rings carry the extrapolation)
+        A = np.column_stack([np.ones_like(a2), a2])
+        sol, *_ = np.linalg.lstsq(A, np.column_stack([cxs, cys]), rcond=None)
+        return float(sol[0, 0]), float(sol[0, 1])
+    return float(np.average(cxs, weights=weights)), float(np.average(cys, weights=weights))
 
 
 def find_ring_candidates(gray: np.ndarray, ring_ratios: Sequence[float],
                          polarities: Sequence[bool] | None = None, *, block: int = 25,
                          c: float = 6.0, min_axis: float = 2.0, max_axis: float = 1e9,
-                         min_matched: int = 2, offset: tuple[float, float] = (0.0, 0.0)
-                         ) -> list[RingCandidate]:
-    """All marker-like concentric groups in ``gray`` (uint8), best geometric score first."""
+                         min_matched: int = 2, offset: tuple[float, float] = (0.0, 0.0),
+                         near: tuple[float, float, float] | None = None) -> list[RingCandidate]:
+    """All marker-like concentric groups in ``gray`` (uint8), best geometric score first; ``near``: see
+    ``contour_ellipses``."""
     binary = binarize(gray, block, c)
-    ells = contour_ellipses(binary, min_axis=min_axis, max_axis=max_axis, offset=offset)
+    ells = contour_ellipses(binary, min_axis=min_axis, max_axis=max_axis, offset=offset, near=near)
     out = []
     for g in group_concentric(ells):
         cand = match_rings(g, ring_ratios, polarities, min_matched=min_matched)

@@ -22,8 +22,12 @@ is the ZYX Euler (roll, pitch, yaw) of that FRD frame in NED (yaw from north, pi
 Pure: time and values in, results out. ``PoseHistory`` / ``GimbalHistory`` are small interpolating
 buffers keyed by time (the caller's clock) so a fix uses the poses at the exposure time, not at arrival.
 
-Known approximations: no lens distortion; the ellipse centre is taken as the projection of the circle
-centre (perspective bias ~ (a/f)^2, sub-pixel at the sizes that matter); the roof is level.
+The marker centre's pixel: perspective moves an ellipse's centre away from the image of the circle's
+centre (~(a/f)^2: sub-pixel at 10-30 m, 10-30 px below 2 m), so ``circle_centre_px`` computes the exact
+image of the centre from the ring's conic and the roof plane's orientation (pole of the vanishing line);
+the pipeline uses it whenever the detector hands over the conic.
+
+Known approximations: no lens distortion; the roof is level.
 """
 
 from __future__ import annotations
@@ -66,7 +70,8 @@ class RangeMethod(Enum):
 @dataclass(frozen=True, slots=True)
 class CameraIntrinsics:
     """Pinhole intrinsics (px). ``from_hfov`` builds square pixels with the principal point at the
-    image centre (``width/2, height/2``, the convention of the SITL renderer)."""
+    image centre (``(width - 1)/2, (height - 1)/2``: pixel centres at integer coordinates, the convention
+    of OpenCV's contour points and of the SITL renderer)."""
 
     width_px: int
     height_px: int
@@ -85,7 +90,9 @@ class CameraIntrinsics:
         if not (0.0 < hfov_rad < math.pi):
             raise GeometryError(f"hfov_rad must be in (0, pi), got {hfov_rad!r}")
         f = (width_px / 2.0) / math.tan(hfov_rad / 2.0)
-        return cls(width_px, height_px, f, f, width_px / 2.0, height_px / 2.0)
+        # pixel centres at integer coordinates (OpenCV's contours and ellipse fits use them): the image
+        # centre is ((W - 1) / 2, (H - 1) / 2); W / 2 was half a pixel off (0.9 mrad at 640 px, 60 deg)
+        return cls(width_px, height_px, f, f, (width_px - 1) / 2.0, (height_px - 1) / 2.0)
 
     def pixel_to_ray_cam(self, u_px: float, v_px: float) -> Vec3:
         """Unit ray (camera frame) through pixel (u right, v down)."""
@@ -145,6 +152,44 @@ def pointing_angles(direction_ned: Sequence[float]) -> tuple[float, float]:
     if h == 0.0 and d == 0.0:
         raise GeometryError("zero direction")
     return math.atan2(-d, h), math.atan2(e, n)
+
+
+def circle_centre_px(conic: Sequence[float], plane_normal_cam: Sequence[float],
+                     intrinsics: CameraIntrinsics) -> tuple[float, float] | None:
+    """Image of the CENTRE of a circle from its image ellipse ``conic`` (cx, cy, semi-major, semi-minor,
+    angle_deg; px) and the unit normal of the circle's plane in the camera frame (pure, exact pinhole).
+
+    Projective geometry: a circle's centre is the pole of the line at infinity of its plane w.r.t. the
+    circle, so its image is the pole of the plane's vanishing line ``l = K^-T n`` w.r.t. the image conic
+    ``C``: ``x = C^-1 l``. The ellipse's own centre is NOT the image of the circle's centre: perspective
+    shifts it towards the vanishing line by ~(a/f)^2 -- 30 px for the 1.2 m marker seen from 1.5 m at
+    45 deg. None when degenerate (the result must fall inside the ellipse)."""
+    cx, cy, a, b, ang = (float(v) for v in conic)
+    if not (a > 0.0 and b > 0.0 and all(math.isfinite(v) for v in (cx, cy, ang))):
+        return None
+    t = math.radians(ang)
+    u = np.array([math.cos(t), math.sin(t)])
+    w = np.array([-math.sin(t), math.cos(t)])
+    m = np.outer(u, u) / (a * a) + np.outer(w, w) / (b * b)
+    c = np.array([cx, cy])
+    conic_m = np.empty((3, 3))
+    conic_m[:2, :2] = m
+    conic_m[:2, 2] = conic_m[2, :2] = -m @ c
+    conic_m[2, 2] = float(c @ m @ c) - 1.0
+    k = np.array([[intrinsics.fx_px, 0.0, intrinsics.cx_px], [0.0, intrinsics.fy_px, intrinsics.cy_px],
+                  [0.0, 0.0, 1.0]])
+    line = np.linalg.solve(k.T, np.asarray(plane_normal_cam, dtype=float))
+    try:
+        x = np.linalg.solve(conic_m, line)
+    except np.linalg.LinAlgError:
+        return None
+    if abs(x[2]) < 1e-12:
+        return None
+    p = (float(x[0] / x[2]), float(x[1] / x[2]))
+    d = np.array(p) - c
+    if float(d @ m @ d) >= 1.0 or not all(math.isfinite(v) for v in p):
+        return None
+    return p
 
 
 def height_from_distance_sensor(distance_m: float, roll_rad: float, pitch_rad: float) -> float:
@@ -315,17 +360,20 @@ class VehiclePose:
 
 
 def _slerp(q0: Quat, q1: Quat, s: float) -> Quat:
-    a, b = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
-    dot = float(a @ b)
+    # plain floats: called per frame, and numpy's per-call overhead on 4-vectors was ~1 ms under load
+    a = tuple(float(x) for x in q0)
+    b = tuple(float(x) for x in q1)
+    dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
     if dot < 0.0:
-        b, dot = -b, -dot
+        b, dot = tuple(-x for x in b), -dot
     if dot > 0.9995:
-        q = a + s * (b - a)
+        q = [x + s * (y - x) for x, y in zip(a, b)]
     else:
         th = math.acos(min(1.0, dot))
-        q = (math.sin((1.0 - s) * th) * a + math.sin(s * th) * b) / math.sin(th)
-    q = q / np.linalg.norm(q)
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        k0, k1 = math.sin((1.0 - s) * th) / math.sin(th), math.sin(s * th) / math.sin(th)
+        q = [k0 * x + k1 * y for x, y in zip(a, b)]
+    n = math.sqrt(sum(x * x for x in q))
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
 class _TimedBuffer:

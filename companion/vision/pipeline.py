@@ -9,13 +9,14 @@ trigger).
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.frames import Vec3, quat_rotate
+from companion.frames import Vec3, quat_rotate, quat_to_euler
 from companion.vision.detector import Detection, DetectorConfig, MarkerDetector
 from companion.vision.detector import TrackPrior as DetectorPrior
 from companion.vision.geometry import (
@@ -27,7 +28,9 @@ from companion.vision.geometry import (
     GimbalHistory,
     PlatformFixEnu,
     PoseHistory,
+    circle_centre_px,
     fix_from_detection,
+    height_from_distance_sensor,
     ned_to_camera,
     platform_position_enu,
 )
@@ -39,17 +42,26 @@ class VisionConfig:
     """intrinsics: the camera (must match the real one); confirm_frames: consecutive verified frames
     before the marker counts as verified; max_height_for_radar_m: above this the radar's distance is not
     trusted as height above the roof (m); radar_gate_m: the radar must agree with the estimate's roof
-    height within this (m) to be used (it may be seeing the ground beside the platform)."""
+    height within this (m) to be used (it may be seeing the ground beside the platform);
+    min_marker_semi_px: below this predicted outer semi-axis (px) the near stage is not run (the rings
+    cannot resolve; 7 px is ~47 m with the default camera)."""
 
     intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics.from_hfov)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
-    geometry: GeometryConfig = field(default_factory=lambda: GeometryConfig(axes_are_full_lengths=False))
+    # axis noise: sd 0.6-0.9 % on the renderer's still views at 3-30 m after the hole-bias correction, but
+    # in flight 1 frame in 3-5 is 5-7 % off (blur, a ring lost at 20 m): 3 % keeps the height in charge;
+    # centre 1-2 px and gimbal pairing ~0.1 deg rms in flight (below 4 m the fixes scattered 3-5x their
+    # claimed std with 1 px / 0.002 rad, and the filter's acceleration followed the noise)
+    geometry: GeometryConfig = field(default_factory=lambda: GeometryConfig(
+        axes_are_full_lengths=False, axis_std_px=0.5, axis_rel_std=0.03, pixel_std_px=1.5,
+        gimbal_angle_std_rad=0.003))
     tracker: GimbalTrackerConfig = field(default_factory=GimbalTrackerConfig)
     confirm_frames: int = 3
     far_stage_range_m: float = 30.0
     full_frame_every: int = 15
     max_height_for_radar_m: float = 30.0
     radar_gate_m: float = 0.5
+    min_marker_semi_px: float = 7.0
 
 
 @dataclass
@@ -87,15 +99,19 @@ class VisionPipeline:
         self._last: tuple[float, Detection, GimbalAttitude] | None = None
         self._streak = 0
         self.verified = False
+        self._radar: list[tuple[float, float]] = []
 
     # ------------------------------------------------------------------ state inputs
     def add_pose(self, t_s: float, position_ned_m: Vec3,
                  attitude_q: tuple[float, float, float, float]) -> None:
         self.poses.add(t_s, position_ned_m, attitude_q)
 
-    def add_gimbal(self, t_s: float, pitch_rad: float, yaw_rad: float) -> None:
+    def add_gimbal(self, t_s: float, pitch_rad: float, yaw_rad: float, roll_rad: float = 0.0) -> None:
+        """The gimbal's earth-frame attitude at ``t_s``; ``roll_rad``: the image roll about the optical
+        axis a 2-axis gimbal leaves when the vehicle tilts (GIMBAL_DEVICE_ATTITUDE_STATUS carries it)."""
         if math.isfinite(pitch_rad) and math.isfinite(yaw_rad):
-            self.gimbal.add(t_s, GimbalAttitude(pitch_rad, yaw_rad))
+            roll = roll_rad if math.isfinite(roll_rad) else 0.0
+            self.gimbal.add(t_s, GimbalAttitude(pitch_rad, yaw_rad, roll))
 
     # ------------------------------------------------------------------ per frame
     def _prior(self, exposure_s: float, g_now: GimbalAttitude) -> DetectorPrior | None:
@@ -106,8 +122,11 @@ class VisionPipeline:
                                  config=None)
         if tp is None or not tp.in_view:
             return None
-        semi = 0.5 * tp.major_axis_px
-        return DetectorPrior(tp.center_px, (semi, semi), tp.search_radius_px)
+        # the tracker carries the detection's semi-major axis along (Detection axes are semi-axes);
+        # halving it here made the ROI's size window reject the marker and fall back to full frames
+        semi = tp.major_axis_px
+        full = self.stats.frames % self.config.full_frame_every == 0
+        return DetectorPrior(tp.center_px, (semi, semi), tp.search_radius_px, roi_only=not full)
 
     def _estimate_prior(self, g: GimbalAttitude, pose_pos_ned: Vec3,
                         pose_q: tuple[float, float, float, float],
@@ -125,24 +144,65 @@ class VisionPipeline:
             return None, rng
         f = self.config.intrinsics.fx_px
         semi = 0.5 * f * self.config.geometry.marker_outer_diameter_m / rng
-        # the estimate's error (~0.3 m with DGPS) plus the vehicle body around the marker
-        radius = max(40.0, 3.0 * semi + f * 1.5 / rng)
-        # ROI only, except for a full-frame look now and then in case the estimate is off
-        full = self.stats.frames % self.config.full_frame_every == 0
+        if semi < self.config.min_marker_semi_px:
+            # too far for the rings to resolve (> ~50 m): no near-stage look, the far stage only
+            return DetectorPrior(uv, (semi, semi), 0.0, roi_only=True, near=False), rng
+        # the estimate's error (~0.1 m fused, 0.3 m with a standard vehicle GPS) and the gimbal/pose pairing
+        # (~0.2 deg) around the predicted centre, plus the marker itself
+        radius = max(24.0, 2.0 * semi + f * 0.6 / rng)
+        # ROI only, except for a full-frame look now and then in case the estimate is off (only once the
+        # marker can resolve: farther away a full-frame look cannot find it and costs 50-90 ms)
+        full = (self.stats.frames % self.config.full_frame_every == 0
+                and rng < self.config.far_stage_range_m)
         return DetectorPrior(uv, (semi, semi), radius, roi_only=not full), rng
 
-    def process(self, image: np.ndarray | None, exposure_s: float, *, height_above_roof_m: float | None,
-                radar_distance_m: float | None = None,
+    def add_radar(self, t_s: float, distance_m: float) -> None:
+        """The downward radar's distance (m, along the body z axis) measured at ``t_s``."""
+        if math.isfinite(t_s) and math.isfinite(distance_m) and distance_m > 0.0:
+            if not self._radar or t_s > self._radar[-1][0]:
+                self._radar.append((float(t_s), float(distance_m)))
+                if len(self._radar) > 256:
+                    del self._radar[:128]
+
+    def _radar_at(self, t_s: float) -> float | None:
+        """Radar distance interpolated at ``t_s`` (held up to 0.1 s beyond the samples), else None."""
+        r = self._radar
+        if not r or t_s < r[0][0] - 0.1 or t_s > r[-1][0] + 0.1:
+            return None
+        i = bisect.bisect_right([x[0] for x in r[-16:]], t_s) + max(0, len(r) - 16)
+        if i <= 0:
+            return r[0][1]
+        if i >= len(r):
+            return r[-1][1]
+        (t0, d0), (t1, d1) = r[i - 1], r[i]
+        return d0 + (d1 - d0) * (t_s - t0) / (t1 - t0) if t1 > t0 else d1
+
+    def process(self, image: np.ndarray | None, exposure_s: float, *,
+                height_above_roof_m: float | None = None,
+                roof_down_m: float | None = None, radar_distance_m: float | None = None,
                 platform_estimate_ned_m: Vec3 | None = None) -> VisionResult:
-        """One frame exposed at ``exposure_s``. ``height_above_roof_m``: the vehicle reference point's
-        height above the roof from the estimates (None: unknown); the radar distance replaces it when the
-        two agree (the radar is precise but may be looking at the ground beside the platform)."""
+        """One frame exposed at ``exposure_s`` (s), processed whenever it arrives (frames come a readout
+        and a transfer late): every state it is paired with is taken AT THE EXPOSURE from the histories.
+
+        Range sources: ``roof_down_m``, the roof's NED down coordinate from the platform estimate (the
+        vehicle's height above it is taken from the pose at the exposure), or ``height_above_roof_m``
+        directly (m, the vehicle reference point's height; None: unknown); the radar (``add_radar``
+        history at the exposure, or ``radar_distance_m`` as measured then) replaces it when the two agree
+        (the radar is precise but may be looking at the ground beside the platform). Pairing the frame
+        with the height NOW instead put fixes 2 % too close at 20 m with a 33 ms frame latency."""
         self.stats.frames += 1
         try:
             g = self.gimbal.at(exposure_s)
             pose = self.poses.at(exposure_s)
         except GeometryError:
             return VisionResult((), None, None, math.nan, self.verified)
+        if roof_down_m is not None and math.isfinite(roof_down_m):
+            height_above_roof_m = roof_down_m - pose.position_ned_m[2]
+        if radar_distance_m is None:
+            d = self._radar_at(exposure_s)
+            if d is not None:
+                roll, pitch, _ = quat_to_euler(pose.attitude_q)
+                radar_distance_m = height_from_distance_sensor(d, roll, pitch)
         prior = self._prior(exposure_s, g)
         est_prior, rng_est = self._estimate_prior(g, pose.position_ned_m, pose.attitude_q,
                                                   platform_estimate_ned_m)
@@ -165,6 +225,12 @@ class VisionPipeline:
                     and radar_distance_m < c.max_height_for_radar_m
                     and abs(radar_distance_m - h) < c.radar_gate_m):
                 h = radar_distance_m
+            # the marker centre's image from the ring's conic and the (level) roof plane's orientation,
+            # exact under perspective: the ellipse centre is 10-30 px off below 2 m
+            if marker.conic is not None:
+                ctr = circle_centre_px(marker.conic, ned_to_camera((0.0, 0.0, 1.0), g), c.intrinsics)
+                if ctr is not None:
+                    marker = dataclasses.replace(marker, center_px=ctr)
             try:
                 rel = fix_from_detection(exposure_s, marker, g, pose.attitude_q, c.intrinsics,
                                          height_above_roof_m=h, config=c.geometry)

@@ -201,7 +201,8 @@ class TrackPriorConfig:
 
 @dataclass(frozen=True, slots=True)
 class TrackPrior:
-    """Where the detector should look: predicted centre (u, v) px, expected full major axis (px),
+    """Where the detector should look: predicted centre (u, v) px, expected major axis (px, in the
+    detection's own convention: the detector's ``axes_px`` are SEMI-axes, so this is the semi-major),
     search half-size (px), age of the detection it comes from (s), and whether the centre is in view."""
 
     center_px: tuple[float, float]

@@ -108,7 +108,9 @@ class SceneState:
     ``platform``: the roof centre (NED, z = -roof height) and heading, or None for no vehicle;
     ``marker``: the marker on the roof, or None (vehicle without marker);
     ``gain``: global brightness multiplier; ``noise_sigma``: gray levels (1-sigma), 0 = none;
-    ``motion_blur``: apply the camera-motion blur.
+    ``motion_blur``: apply the camera-motion blur; ``ground_scale``: 1 = ground texture at full image
+    resolution; 2 = rendered at half resolution (one mip level coarser) and upscaled, a smoother ground
+    for ~1/4 of the warp's cost (the SITL flight loop; the detector test sets keep 1).
     """
 
     platform: PlatformState | None = None
@@ -124,6 +126,7 @@ class SceneState:
     noise_sigma: float = 2.0
     motion_blur: bool = True
     ground_seed: int = 0
+    ground_scale: int = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -442,7 +445,7 @@ def _platform_axes(heading_rad: float) -> tuple[np.ndarray, np.ndarray]:
 # -- rendering passes ------------------------------------------------------------------------------
 
 
-def _render_ground(img: np.ndarray, pr: _Projector, seed: int) -> int:
+def _render_ground(img: np.ndarray, pr: _Projector, seed: int, ground_scale: int = 1) -> int:
     intr = pr.intr
     w, h = intr.width_px, intr.height_px
     r2 = pr.R[2]
@@ -471,9 +474,22 @@ def _render_ground(img: np.ndarray, pr: _Projector, seed: int) -> int:
     res = GROUND_RES_M * (1 << level)
     a_tex = np.array([[0.0, res, n0], [res, 0.0, e0], [0.0, 0.0, 0.0]])  # (col, row, 1) -> NED
     hom = pr.plane_homography(a_tex)
-    cv2.warpPerspective(
-        levels[level], hom, (w, h), dst=img, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
-    )
+    if ground_scale > 1:
+        # coarse ground: warp at 1/ground_scale resolution one mip level up, then upscale (the wrapped
+        # perspective warp is memory bound: 2-7 ms at full resolution, ~1/4 of it here)
+        k = int(ground_scale)
+        lvl = min(len(levels) - 1, level + k.bit_length() - 1)
+        r = GROUND_RES_M * (1 << lvl)
+        sw, sh = (w + k - 1) // k, (h + k - 1) // k
+        down = np.array([[1.0 / k, 0.0, 0.5 / k - 0.5], [0.0, 1.0 / k, 0.5 / k - 0.5], [0.0, 0.0, 1.0]])
+        a_c = np.array([[0.0, r, n0], [r, 0.0, e0], [0.0, 0.0, 0.0]])
+        small = cv2.warpPerspective(levels[lvl], down @ pr.plane_homography(a_c), (sw, sh),
+                                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        cv2.resize(small, (w, h), dst=img, interpolation=cv2.INTER_LINEAR)
+    else:
+        cv2.warpPerspective(
+            levels[level], hom, (w, h), dst=img, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
+        )
     sky = _clip_rect_halfplane(w, h, -a, -b, -(c - eps))
     _fill(img, sky, SKY_BGR)
     return level
@@ -521,8 +537,18 @@ def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState) -> bool:
     ]
     _fill(img, pr.clipped_px(np.array(sh)), (28, 34, 30))
     z_top, z_bot = roof_z, -scene.body_clearance_m
+    if z_top > 1e-6:
+        raise RenderError(f"roof height {-roof_z} m is below the ground")
     if z_top >= z_bot:
-        raise RenderError(f"roof height {-roof_z} m is below the body clearance {scene.body_clearance_m} m")
+        # a roof at (or just above) ground level (the paper's Simulation B: h_p = 0): a flat, dark
+        # platform bed lying on the ground, no sides and no wheels
+        top = [base + sx * hl * fwd + sy * hw * right + z_top * down
+               for sx, sy in ((1, -1), (1, 1), (-1, 1), (-1, -1))]
+        if pr.c[2] >= z_top:
+            return False
+        col = tuple(min(255, int(x * 1.15)) for x in scene.body_color_bgr)
+        _fill(img, pr.clipped_px(np.array(top)), _shade(-down, col))  # type: ignore[arg-type]
+        return True
 
     def corner(sx: float, sy: float, z: float) -> np.ndarray:
         return base + sx * hl * fwd + sy * hw * right + z * down
@@ -687,7 +713,7 @@ def render(
     w, h = intrinsics.width_px, intrinsics.height_px
     pr = _Projector(pose, intrinsics)
     img = np.empty((h, w, 3), np.uint8)
-    level = _render_ground(img, pr, scene.ground_seed)
+    level = _render_ground(img, pr, scene.ground_seed, scene.ground_scale)
     _render_decoys(img, pr, scene.decoys)
     marker_px: tuple[float, float] | None = None
     if scene.platform is not None:
