@@ -16,6 +16,7 @@ one is repeated); a failed solve keeps the last valid plan; ABORT climbs and hol
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import time
@@ -73,6 +74,9 @@ class GuidanceConfig:
         changes quickly (the last second's braking) is flown behind and the position loop catches up by
         tilting at touchdown. 0.05 s measured: Sim A touchdown 0.07 -> 0.05 m (seed 1), 0.02-0.05 m over
         seeds 1-6; the seeded sweep 18 -> 19 of 20. Larger leads (0.1) overshoot in figure-eight turns.
+    max_vehicle_speed_m_s: the vehicle's top horizontal speed, m/s, (0, 40] (PX4: MPC_XY_VEL_MAX): a plan
+        faster than this, or a platform faster than this, counts as infeasible (ABORT after
+        max_planner_failures in a row: the platform is out of reach).
     plan_in_thread: solve replans in a worker thread while the loop keeps streaming the current plan (real
         time: ``sitl fly --realtime``, ``companion run``); False solves inline (lockstep: deterministic).
     offboard_warmup_s: setpoints streamed before requesting OFFBOARD, s (PX4: > 1 s).
@@ -108,6 +112,7 @@ class GuidanceConfig:
     setpoint_lead_s: float = 0.02
     accel_lead_s: float = 0.05
     plan_in_thread: bool = False
+    max_vehicle_speed_m_s: float = 15.0
     offboard_warmup_s: float = 1.2
     takeoff_altitude_m: float = 5.0
     abort_climb_m: float = 5.0
@@ -204,6 +209,7 @@ class Guidance:
         self._pending: tuple[float, PlatformPrediction, PlannerMode, int, Future] | None = None
         self._generation = 0
         self._off_platform_since_s: float | None = None
+        self._held: tuple[float, Vec3, Vec3] | None = None
 
     # ------------------------------------------------------------------ operator commands
     def request_land(self) -> None:
@@ -389,7 +395,7 @@ class Guidance:
         else:
             self._new_platform_info = False
         if self.plan is None:
-            self._stream(now_s, (veh[0], veh[1], (0.0, 0.0, 0.0)))
+            self._stream(now_s, self._held_reference(now_s, veh))
         else:
             # a setpoint is used until the next one replaces it, a transport and a control tick later:
             # sample the plan that far ahead, or a moving target is chased v * age behind
@@ -454,6 +460,17 @@ class Guidance:
             a[h] = a_new * (lim / norm) if norm > lim else a_new
         return p, v, a
 
+    def _held_reference(self, now_s: float, veh: tuple[Vec3, Vec3]) -> tuple[Vec3, Vec3, Vec3]:
+        """'Keep doing what you are doing' before there is a plan: the state when it started, carried on at
+        constant velocity (open loop). Echoing the latest telemetry back as the setpoint closes a loop
+        through the link's latency, which is unstable: with 30 ms latency and 20 % loss the vehicle
+        oscillated into a tumble before OFFBOARD was even entered."""
+        if self._held is None:
+            self._held = (now_s, veh[0], veh[1])
+        t0, p0, v0 = self._held
+        dt = now_s - t0
+        return ((p0[0] + v0[0] * dt, p0[1] + v0[1] * dt, p0[2] + v0[2] * dt), v0, (0.0, 0.0, 0.0))
+
     def _begin(self, now_s: float, veh: tuple[Vec3, Vec3]) -> None:
         snap = self.link.snapshot
         if self._streams_configured < 3 and now_s - self._streams_configured_s > 0.5:
@@ -474,7 +491,8 @@ class Guidance:
         # airborne: stream "keep doing what you are doing", then ask for OFFBOARD
         if self._stream_since_s is None:
             self._stream_since_s = now_s
-        self._stream(now_s, (veh[0], veh[1], (0.0, 0.0, 0.0)))
+            self._held = None
+        self._stream(now_s, self._held_reference(now_s, veh))
         if snap.flight_mode != "OFFBOARD" and now_s - self._stream_since_s >= self.config.offboard_warmup_s \
                 and now_s - self._last_mode_request_s > 0.5:
             self._last_mode_request_s = now_s
@@ -546,6 +564,16 @@ class Guidance:
     def _apply_plan(self, now_s: float, pred: PlatformPrediction, pmode: PlannerMode, res: PlanResult,
                     dt: float) -> None:
         status = res.status
+        vmax = self.config.max_vehicle_speed_m_s
+        if status is PlanStatus.SOLVED and res.plan is not None:
+            h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+            v_h = np.hypot(res.plan.velocity_m_s[:, h[0]], res.plan.velocity_m_s[:, h[1]])
+            p_speed = math.hypot(pred.velocity_m_s[h[0]], pred.velocity_m_s[h[1]])
+            if float(np.max(v_h)) > vmax or p_speed > vmax:
+                # the rendezvous needs more speed than this vehicle has (the platform outruns it):
+                # infeasible for the mission logic, which aborts (climb and hold) instead of chasing
+                status = PlanStatus.INFEASIBLE
+                res = dataclasses.replace(res, status=status, plan=None)
         if status is PlanStatus.SOLVED and res.plan is not None:
             self.plan = res.plan
             self._plan_prediction = pred

@@ -134,6 +134,42 @@ class PlatformPath:
         )
 
 
+class BrakingPath:
+    """A path whose platform brakes to a stop from ``brake_at_s`` at ``decel_m_s2`` (a fault: an emergency
+    stop under the landing vehicle). A time warp of the base path: ``P(t) = B(tau(t))`` with
+    ``tau' = v(t) / v0``, so ``P' = B' tau'`` and ``P'' = B'' tau'^2 + B' tau''`` (exact for every path)."""
+
+    def __init__(self, base: PlatformPath, brake_at_s: float, decel_m_s2: float) -> None:
+        if decel_m_s2 <= 0.0:
+            raise PlatformError(f"braking deceleration must be > 0, got {decel_m_s2}")
+        self.base = base
+        self.spec = base.spec
+        self.path = base.path
+        self.roof_height_m = base.roof_height_m
+        self.initial_heading_rad = base.initial_heading_rad
+        self.speed_m_s = base.speed_m_s
+        self.brake_at_s = float(brake_at_s)
+        self.decel_m_s2 = float(decel_m_s2)
+
+    def state(self, t_s: float) -> PlatformState:
+        v0, tb, a = self.speed_m_s, self.brake_at_s, self.decel_m_s2
+        if v0 <= 0.0 or t_s <= tb:
+            return self.base.state(t_s)
+        dt = min(t_s - tb, v0 / a)                  # braking time so far (stopped after v0 / a)
+        tau = tb + (v0 * dt - 0.5 * a * dt * dt) / v0
+        r = max(0.0, 1.0 - a * dt / v0)             # tau'
+        r2 = -a / v0 if t_s - tb < v0 / a else 0.0  # tau''
+        st = self.base.state(tau)
+        v, acc = st.velocity_ned_m_s, st.acceleration_ned_m_s2
+        return PlatformState(
+            time_s=t_s,
+            position_ned_m=st.position_ned_m,
+            velocity_ned_m_s=(v[0] * r, v[1] * r, v[2] * r),
+            acceleration_ned_m_s2=tuple(acc[i] * r * r + v[i] * r2 for i in range(3)),  # type: ignore[arg-type]
+            heading_rad=st.heading_rad,
+        )
+
+
 def heading_rate_rad_s(platform: PlatformState) -> float:
     """Rate of change of the direction of travel (rad/s, NED yaw sense), from velocity and acceleration."""
     vn, ve, _ = platform.velocity_ned_m_s
@@ -160,7 +196,8 @@ class DgpsModel:
     deliverable since the previous call, or None; older undelivered ones are superseded (dropped).
     """
 
-    def __init__(self, spec: PlatformSpec, seed: int, noise: bool, path: PlatformPath | None = None) -> None:
+    def __init__(self, spec: PlatformSpec, seed: int, noise: bool,
+                 path: PlatformPath | BrakingPath | None = None) -> None:
         self.spec = spec
         self.path = path if path is not None else PlatformPath(spec)
         self.period_s = 1.0 / spec.dgps_rate_hz

@@ -63,6 +63,26 @@ SCHEMA: dict[str, Any] = {
     "mission": {
         "vision": Field("bool", True, doc="false: the platform is known from its DGPS only"),
     },
+    # Injected faults (lockstep and real time). Windows are [start, end] in s of scenario time; () = off.
+    "faults": {
+        "dgps_dropout_s": Field("floats", (), lo=0.0, hi=3600.0, unit="s",
+                                doc="the platform radio sends nothing in this window"),
+        "dgps_jump_m": Field("float", 0.0, lo=0.0, hi=1000.0, unit="m",
+                             doc="DGPS positions offset by this much (a seeded horizontal direction) ..."),
+        "dgps_jump_s": Field("floats", (), lo=0.0, hi=3600.0, unit="s", doc="... in this window"),
+        "link_loss": Field("float", 0.0, lo=0.0, hi=1.0, doc="probability a datagram is lost (each way)"),
+        "link_latency_s": Field("float", 0.0, lo=0.0, hi=2.0, unit="s", doc="one-way added latency"),
+        "link_jitter_s": Field("float", 0.0, lo=0.0, hi=2.0, unit="s",
+                               doc="uniform extra latency in [0, jitter]: reorders datagrams"),
+        "link_duplicate": Field("float", 0.0, lo=0.0, hi=1.0, doc="probability a datagram arrives twice"),
+        "platform_brake_at_s": Field("float", -1.0, lo=-1.0, hi=3600.0, unit="s",
+                                     doc="the platform brakes to a stop from this time (-1: never)"),
+        "platform_brake_m_s2": Field("float", 3.0, lo=0.1, hi=20.0, unit="m/s^2", doc="its deceleration"),
+        "marker_occluded_s": Field("floats", (), lo=0.0, hi=3600.0, unit="s",
+                                   doc="vision: the camera sees no marker (lens covered) in this window"),
+        "camera_stall_s": Field("floats", (), lo=0.0, hi=3600.0, unit="s",
+                                doc="vision: the camera delivers no frames in this window"),
+    },
     # Monte Carlo variants (`sitl campaign`): each key is a [lo, hi] range drawn uniformly per run; an
     # absent key (empty) keeps the scenario's own value. Replayable: a run's draws depend only on its seed.
     "campaign": {
@@ -148,6 +168,43 @@ class MissionSpec:
     vision: bool
 
 
+WINDOW_KEYS = ("dgps_dropout_s", "dgps_jump_s", "marker_occluded_s", "camera_stall_s")
+
+
+@dataclass(frozen=True, slots=True)
+class FaultSpec:
+    """Faults injected into a run (see the schema's [faults] docs); windows are () or (start, end) in s."""
+
+    dgps_dropout_s: tuple[float, ...] = ()
+    dgps_jump_m: float = 0.0
+    dgps_jump_s: tuple[float, ...] = ()
+    link_loss: float = 0.0
+    link_latency_s: float = 0.0
+    link_jitter_s: float = 0.0
+    link_duplicate: float = 0.0
+    platform_brake_at_s: float = -1.0
+    platform_brake_m_s2: float = 3.0
+    marker_occluded_s: tuple[float, ...] = ()
+    camera_stall_s: tuple[float, ...] = ()
+
+    @staticmethod
+    def from_validated(v: dict[str, Any], file: str) -> FaultSpec:
+        for k in WINDOW_KEYS:
+            w = v[k]
+            if w and (len(w) != 2 or w[0] > w[1]):
+                raise ConfigError(file, f"faults.{k}", "[start, end] with start <= end (or absent)", list(w))
+        return FaultSpec(**v)
+
+    @property
+    def link_faulty(self) -> bool:
+        return (self.link_loss > 0 or self.link_latency_s > 0 or self.link_jitter_s > 0
+                or self.link_duplicate > 0)
+
+
+def in_window(window: tuple[float, ...], t_s: float) -> bool:
+    return bool(window) and window[0] <= t_s < window[1]
+
+
 RANGE_KEYS = ("platform_speed_m_s", "platform_heading_deg", "platform_size_m", "roof_height_m",
               "start_distance_m", "start_height_m", "start_speed_m_s", "wind_m_s", "gust_m_s", "dgps_noise_m")
 
@@ -207,6 +264,7 @@ class Scenario:
     limits: TouchdownLimits = TouchdownLimits()
     source: str = "<memory>"
     campaign: CampaignSpec = CampaignSpec()
+    faults: FaultSpec = FaultSpec()
 
 
 def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario:
@@ -224,6 +282,7 @@ def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario
         limits=TouchdownLimits(**v["limits"]),
         source=file,
         campaign=CampaignSpec.from_validated(v["campaign"], file),
+        faults=FaultSpec.from_validated(v["faults"], file),
     )
 
 

@@ -23,8 +23,8 @@ from sitl.dynamics.contact import GEAR_HEIGHT_M, ContactModel, ContactStatus
 from sitl.dynamics.disturbance import WindModel, moment_model
 from sitl.dynamics.quadrotor import Environment, initial_state, step
 from sitl.gimbal import GimbalDevice, GimbalState
-from sitl.platform import DgpsModel, DgpsSample, PlatformPath
-from sitl.scenario import Scenario
+from sitl.platform import BrakingPath, DgpsModel, DgpsSample, PlatformPath
+from sitl.scenario import Scenario, in_window
 from sitl.sensors import EARTH_FIELD_NED_GAUSS, SensorSuite
 from sitl.types import (
     BaroSample,
@@ -88,7 +88,15 @@ class Simulation:
         self.param_store.on_change(self._on_param)
         self.sensors = SensorSuite(self.params, self.seed, noise, gps_profile=scenario.sensors.gps)
         self.estimator = StateEstimator()
-        self.platform_path = PlatformPath(scenario.platform)
+        self.platform_path: PlatformPath | BrakingPath = PlatformPath(scenario.platform)
+        fl = scenario.faults
+        self.faults = fl
+        if fl.platform_brake_at_s >= 0.0:
+            self.platform_path = BrakingPath(self.platform_path, fl.platform_brake_at_s,
+                                             fl.platform_brake_m_s2)
+        # DGPS position jump (fault): a seeded horizontal direction
+        jd = random.Random(f"dgps-jump:{self.seed}").uniform(0.0, 2.0 * math.pi)
+        self._dgps_jump_ned_m = (fl.dgps_jump_m * math.cos(jd), fl.dgps_jump_m * math.sin(jd), 0.0)
         self.dgps = DgpsModel(scenario.platform, self.seed, noise, path=self.platform_path)
         self.contact = ContactModel(self.params, scenario.platform.roof_size_m)
         self.wind = WindModel.from_spec(scenario.disturbance, self.seed)
@@ -195,6 +203,13 @@ class Simulation:
             self.range = self.sensors.radar(t_next, state, self._surface_height_below(state, plat))
             self.estimator.update_range(self.range)
         d = self.dgps.sample(t_next)
+        if d is not None:
+            fl = self.faults
+            if in_window(fl.dgps_dropout_s, t_next):
+                d = None                                   # fault: the radio link is down
+            elif in_window(fl.dgps_jump_s, d.measured_at_s):
+                j, p = self._dgps_jump_ned_m, d.position_ned_m
+                d = DgpsSample(d.measured_at_s, (p[0] + j[0], p[1] + j[1], p[2]), d.velocity_ned_m_s)
         if d is not None:
             self._pending_dgps.append(d)
         if self.has_camera and k % GIMBAL_EVERY == 0:

@@ -168,14 +168,13 @@ def test_progress_line_only_on_a_terminal() -> None:
 def test_sitl_fly_realtime_progress_hook(monkeypatch: pytest.MonkeyPatch) -> None:
     import sys
 
-    import sitl.harness.realtime as rt
     from sitl.cli import _progress_on_tty
 
     monkeypatch.setattr(sys, "stderr", FakeTty())
-    base = rt.Guidance
-    with _progress_on_tty():
-        assert rt.Guidance is not base and issubclass(rt.Guidance, base)
-        g = rt.Guidance(GuidanceConfig(), MavlinkLink(NullTransport()), t0_s=0.0)
-        g.step(0.5)
-    assert rt.Guidance is base
+    on_step, done = _progress_on_tty()
+    assert on_step is not None                  # a terminal: fly_realtime gets the callback
+    g = Guidance(GuidanceConfig(), MavlinkLink(NullTransport()), t0_s=0.0)
+    g.step(0.5)
+    on_step(g, 0.5)
+    done()
     assert "idle" in sys.stderr.text  # type: ignore[attr-defined]

@@ -258,10 +258,10 @@ class MpcConfig:
         LANDING with the pinned terminal acceleration: the pin is the platform's acceleration *predicted
         at touchdown* (the predictor's, not the current estimate), its horizontal norm capped at this
         value, m/s^2, >= 0. The cap is a tilt budget: a vehicle matching a platform in a tight turn
-        (figure eight: 2.2 m/s^2) touches down tilted ~12 deg; 0.4 m/s^2 is ~2.3 deg, which leaves room
-        for the autopilot's tracking transient on top (Sim B seeds 1-6: |roll| at touchdown 3.5-6.6 deg
-        with 0.4, 4.9-9.2 deg with 0.8). The relative acceleration left over only matters through the
-        touchdown-timing error.
+        (figure eight: 2.2 m/s^2) touches down tilted ~12 deg; 0.2 m/s^2 is ~1.2 deg, which leaves room
+        for the autopilot's roll-out transient on top (Sim B seeds 1-6: |roll| at touchdown 2.2-5.4 deg
+        and error 0.03-0.10 m with 0.2; with 0.8, 4.9-9.2 deg). The relative acceleration left over only
+        matters through the touchdown-timing error (0: roll <= 5.0 deg but errors up to 0.103 m).
     landing_final_knots : int
         LANDING: the last this many knots (before the terminal one) also carry the horizontal weights
         below, 0..N-1 (0: off). In knots, not seconds, so P stays constant (time-scaled like Q_L).
@@ -312,7 +312,7 @@ class MpcConfig:
     final_approach_t_go_s: float = 0.4
     descent_corridor_speed_m_s: float = 0.4
     descent_corridor_height_m: float = 1.0
-    landing_terminal_accel_max_m_s2: float = 0.4
+    landing_terminal_accel_max_m_s2: float = 0.2
     landing_final_knots: int = 3
     landing_settle_s: float = 0.0
     q_l_final_vel_s2_m2: float = 100.0

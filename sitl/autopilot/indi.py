@@ -284,19 +284,36 @@ def inverse_mixer(params: QuadrotorParams) -> list[list[float]]:
 
 def allocate_increment(base: tuple[float, ...], d_w: list[float], d_w_yaw: list[float], w_min: float,
                        w_max: float) -> tuple[float, float, float, float]:
-    """base + d_w + s d_w_yaw, with the largest s in [0, 1] keeping all rotors in range, clamped."""
+    """base + d_w + s d_w_yaw within [w_min, w_max], attitude first (PX4's mixer priorities).
+
+    Saturation is resolved by shifting all four rotors by the same amount (a pure thrust change: the
+    roll/pitch torques are kept), and only if the roll/pitch spread itself exceeds the range by scaling
+    it down; yaw gets what is left (the largest s in [0, 1]). Clipping each rotor on its own instead
+    turns a thrust demand beyond the limits into a torque error: a hard climb command flipped the
+    vehicle (ABORT from a fast descent, seen under link faults)."""
+    u = [base[i] + d_w[i] for i in range(4)]
+    hi, lo = max(u), min(u)
+    span = w_max - w_min
+    if hi - lo > span:                       # roll/pitch alone need more than the range: scale about the mean
+        m = 0.25 * (u[0] + u[1] + u[2] + u[3])
+        k = span / (hi - lo)
+        u = [m + k * (x - m) for x in u]
+        hi, lo = max(u), min(u)
+    if hi > w_max:                           # less thrust, same torques
+        u = [x - (hi - w_max) for x in u]
+    elif lo < w_min:                         # more thrust, same torques
+        u = [x + (w_min - lo) for x in u]
     s = 1.0
     for i in range(4):
-        u = base[i] + d_w[i]
         y = d_w_yaw[i]
-        if y > 0.0 and u + y > w_max:
-            s = min(s, max(0.0, (w_max - u) / y))
-        elif y < 0.0 and u + y < w_min:
-            s = min(s, max(0.0, (w_min - u) / y))
+        if y > 0.0 and u[i] + y > w_max:
+            s = min(s, max(0.0, (w_max - u[i]) / y))
+        elif y < 0.0 and u[i] + y < w_min:
+            s = min(s, max(0.0, (w_min - u[i]) / y))
     out = [0.0, 0.0, 0.0, 0.0]
     for i in range(4):
-        u = base[i] + d_w[i] + s * d_w_yaw[i]
-        out[i] = w_min if u < w_min else (w_max if u > w_max else u)
+        x = u[i] + s * d_w_yaw[i]
+        out[i] = w_min if x < w_min else (w_max if x > w_max else x)
     return out[0], out[1], out[2], out[3]
 
 

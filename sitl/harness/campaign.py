@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from companion.clock import WallClock
 from companion.configio import ConfigError, load_toml
 from sitl.scenario import PATHS, Scenario, load_scenario, resolve_scenario_path, scenario_from_dict
 
@@ -397,12 +398,12 @@ def tty_progress(stream: Any = None) -> Callable[[int, int, dict[str, Any]], Non
     """A one-line progress bar on a terminal; a line every 10 % otherwise."""
     s = stream or sys.stderr
     tty = hasattr(s, "isatty") and s.isatty()
-    t0 = time.monotonic()
+    clock = WallClock()
     ok = [0]
 
     def show(done: int, total: int, row: dict[str, Any]) -> None:
         ok[0] += 1 if row.get("success") else 0
-        el = time.monotonic() - t0
+        el = clock.now()
         bar = "#" * int(30 * done / total)
         text = f"[{bar:<30}] {done}/{total} runs, {ok[0]} ok (this session), {el:.0f} s"
         if tty:

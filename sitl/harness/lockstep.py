@@ -7,7 +7,11 @@ Real MAVLink bytes pass through in-memory datagram transports; the same ``SitlNo
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 from companion.clock import SimClock
 from companion.frames import ned_to_enu, quat_to_euler
@@ -15,9 +19,10 @@ from companion.guidance import Guidance, GuidanceConfig
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode
 from sitl.dynamics.contact import ContactStatus
+from sitl.harness.faults import FaultyTransport, LinkFaults
 from sitl.mavlink.transport import MemoryTransport
 from sitl.node import SitlNode
-from sitl.scenario import Scenario
+from sitl.scenario import Scenario, in_window
 from sitl.simulation import Simulation
 from sitl.types import ContactEvent
 
@@ -98,8 +103,18 @@ class LockstepLanding:
             self.sim.has_camera = False
         api_sitl, api_comp = MemoryTransport.pair()
         radio_sitl, radio_comp = MemoryTransport.pair()
-        self.node = SitlNode(self.sim, api=api_sitl, radio=radio_sitl)
-        self.link = MavlinkLink(MergedTransport(api_comp, radio_comp), platform_sysid=self.node.radio_sysid)
+        fl = scenario.faults
+        self.link_faults: tuple[FaultyTransport, FaultyTransport] | None = None
+        sitl_side: Any = api_sitl
+        comp_side: Any = api_comp
+        if fl.link_faulty:
+            # the companion <-> autopilot link misbehaves both ways (seeded: still deterministic)
+            lf = LinkFaults(fl.link_loss, fl.link_latency_s, fl.link_jitter_s, fl.link_duplicate)
+            sitl_side = FaultyTransport(api_sitl, lf, lambda: self.sim.t_s, random.Random(f"link-up:{seed}"))
+            comp_side = FaultyTransport(api_comp, lf, lambda: self.sim.t_s, random.Random(f"link-dn:{seed}"))
+            self.link_faults = (sitl_side, comp_side)
+        self.node = SitlNode(self.sim, api=sitl_side, radio=radio_sitl)
+        self.link = MavlinkLink(MergedTransport(comp_side, radio_comp), platform_sysid=self.node.radio_sysid)
         self.config = config or GuidanceConfig()
         self.vision = bool(vision) and scenario.mission.vision
         if self.vision and self.sim.has_camera:
@@ -108,13 +123,25 @@ class LockstepLanding:
             from sitl.camera.rig import CameraRig
             queue = FrameQueueSource()
             self.capture = Capture(queue, clock=self.clock)
-            self.node.attach_camera(CameraRig(lambda f: queue.push(f.image_bgr, f.exposure_mid_s), seed=seed))
+            self.node.attach_camera(CameraRig(lambda f: self._deliver_frame(queue, f), seed=seed))
             self.guidance: Guidance = VisionGuidance(self.config, self.link, self.capture, t0_s=0.0)
         else:
             self.vision = False
             self.guidance = Guidance(self.config, self.link, t0_s=0.0)
         self.run_data = LandingRun(scenario, seed, self.guidance, self.sim.controller_kind, sim=self.sim)
         self._guidance_every = max(1, int(round(1000.0 / self.config.loop_rate_hz)))
+
+    def _deliver_frame(self, queue: Any, frame: Any) -> None:
+        """Camera faults: no frame in a stall window; a covered lens (dark, noisy) while occluded."""
+        fl = self.sim.scenario.faults
+        t = frame.exposure_mid_s
+        if in_window(fl.camera_stall_s, t):
+            return
+        img = frame.image_bgr
+        if in_window(fl.marker_occluded_s, t):
+            img = np.clip(np.random.default_rng(int(t * 1e3)).normal(30.0, 4.0, img.shape), 0, 255
+                          ).astype(np.uint8)
+        queue.push(img, t)
 
     def _trace(self) -> None:
         self.run_data.trace.append(trace_row(self.sim, self.guidance.mode.name))
