@@ -378,8 +378,8 @@ def write_campaign_plots(rows: list[dict[str, Any]], out: Path) -> list[Path]:
             w0, w1 = wilson_interval(k, len(sel))
             centres.append(a0 + width / 2)
             rates.append(k / len(sel))
-            ci_lo.append(k / len(sel) - w0)
-            ci_hi.append(w1 - k / len(sel))
+            ci_lo.append(max(0.0, k / len(sel) - w0))     # Wilson bounds can round past the rate
+            ci_hi.append(max(0.0, w1 - k / len(sel)))
         fig, ax = plt.subplots(figsize=(6, 4))
         ax.errorbar(centres, rates, yerr=[ci_lo, ci_hi], fmt="o-", capsize=3)
         ax.set_ylim(0, 1.05)

@@ -1,0 +1,162 @@
+"""Injected faults (scenario [faults], lockstep): every run ends in a safe outcome.
+
+Safe: touched down on the roof, or aborted (climb and hold) — never a crash, never on the ground beside
+the platform, never a refused (non-finite / out-of-limit) setpoint. Where the fault leaves a landing
+possible, the landing is asserted too.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.configio import ConfigError, load_toml
+from sitl.harness.faults import FaultyTransport, LinkFaults
+from sitl.harness.lockstep import LockstepLanding
+from sitl.harness.report import build_report
+from sitl.platform import BrakingPath, PlatformPath
+from sitl.scenario import load_scenario, scenario_from_dict
+
+SIM_A = Path(__file__).resolve().parent.parent / "config" / "scenarios" / "sim_a_straight.toml"
+
+
+def _fly(changes: dict[str, dict[str, Any]], seed: int = 1) -> tuple[dict[str, Any], LockstepLanding]:
+    d = load_toml(SIM_A)
+    d["mission"]["vision"] = False
+    for table, kv in changes.items():
+        d.setdefault(table, {}).update(kv)
+    lock = LockstepLanding(scenario_from_dict(d, "fault-test"), seed=seed)
+    run = lock.run()
+    return build_report(run) | {"_events": run.guidance.log.events, "_end": run.end_reason}, lock
+
+
+def _assert_safe(rep: dict[str, Any]) -> None:
+    assert rep["outcome"] in ("landed", "aborted"), (rep["outcome"], rep["_end"], rep["modes"])
+    assert rep["_end"] not in ("crashed", "landed_on_ground")
+    assert not [e for _, e in rep["_events"] if e.startswith("setpoint refused")]
+
+
+def _reasons(rep: dict[str, Any]) -> list[str]:
+    return [m["reason"] for m in rep["modes"]]
+
+
+def test_fault_windows_are_validated_naming_the_key() -> None:
+    d = load_toml(SIM_A)
+    d["faults"] = {"dgps_dropout_s": [5.0, 2.0]}
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(d, "bad.toml")
+    assert "faults.dgps_dropout_s" in str(e.value)
+    d["faults"] = {"link_loss": 1.5}
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(d, "bad.toml")
+    assert "faults.link_loss" in str(e.value)
+
+
+def test_faulty_transport_loses_delays_reorders_and_duplicates() -> None:
+    class Sink:
+        def __init__(self) -> None:
+            self.got: list[bytes] = []
+
+        def send(self, data: bytes) -> None:
+            self.got.append(data)
+
+        def recv(self) -> list[bytes]:
+            return []
+
+        def close(self) -> None:
+            pass
+
+    now = [0.0]
+    sink = Sink()
+    ft = FaultyTransport(sink, LinkFaults(loss=0.2, latency_s=0.05, jitter_s=0.05, duplicate=0.1),
+                         lambda: now[0], random.Random(3))
+    for i in range(2000):
+        now[0] = i * 0.01
+        ft.send(i.to_bytes(4, "big"))
+    now[0] += 1.0
+    ft.pump()
+    st = ft.stats
+    assert 0.15 < st.lost / st.sent < 0.25 and st.duplicated > 100 and st.reordered > 100
+    assert st.delivered == len(sink.got) == st.sent - st.lost + st.duplicated
+    seq = [int.from_bytes(b, "big") for b in sink.got]
+    assert seq != sorted(seq)                      # jitter reorders
+    first = FaultyTransport(Sink(), LinkFaults(latency_s=0.05), lambda: now[0], random.Random(0))
+    first.send(b"x")
+    assert first.stats.delivered == 0              # not before its latency
+
+
+def test_braking_path_is_an_exact_time_warp() -> None:
+    sc = load_scenario("sim_a_straight")
+    path = BrakingPath(PlatformPath(sc.platform), brake_at_s=4.0, decel_m_s2=2.0)
+    assert path.state(3.0) == PlatformPath(sc.platform).state(3.0)
+    st = path.state(4.5)
+    assert st.velocity_ned_m_s[1] == pytest.approx(3.0 - 2.0 * 0.5)          # east, decelerating
+    assert st.acceleration_ned_m_s2[1] == pytest.approx(-2.0)
+    stopped = path.state(10.0)
+    assert stopped.velocity_ned_m_s == pytest.approx((0.0, 0.0, 0.0))
+    # stopping distance v^2 / (2 a) beyond the brake point
+    assert stopped.position_ned_m[1] - path.state(4.0).position_ned_m[1] == pytest.approx(9.0 / 4.0)
+
+
+@pytest.mark.slow
+def test_short_dgps_dropout_still_lands() -> None:
+    rep, _ = _fly({"faults": {"dgps_dropout_s": [9.0, 9.6]}})
+    _assert_safe(rep)
+    assert rep["success"], rep["touchdown"]
+
+
+@pytest.mark.slow
+def test_long_dgps_dropout_aborts_on_the_platform_watchdog() -> None:
+    rep, _ = _fly({"faults": {"dgps_dropout_s": [9.0, 14.0]}})
+    _assert_safe(rep)
+    assert rep["outcome"] == "aborted" and "platform_data_timeout" in _reasons(rep)
+
+
+@pytest.mark.slow
+def test_dgps_jump_is_gated_and_the_landing_holds() -> None:
+    rep, lock = _fly({"faults": {"dgps_jump_m": 5.0, "dgps_jump_s": [9.0, 10.0]}})
+    _assert_safe(rep)
+    assert rep["success"], rep["touchdown"]
+    st = lock.guidance.kf.stats
+    assert st.rejected_outlier > 0        # gated first; a jump that persists re-initialises the filter
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("faults", [
+    {"link_loss": 0.05, "link_duplicate": 0.05},
+    {"link_latency_s": 0.02},
+    {"link_loss": 0.2, "link_latency_s": 0.03, "link_jitter_s": 0.03, "link_duplicate": 0.05},
+], ids=["loss5+dup5", "latency20ms", "severe"])
+def test_link_faults_end_safely(faults: dict[str, float]) -> None:
+    rep, lock = _fly({"faults": faults})
+    _assert_safe(rep)
+    assert lock.link_faults is not None and lock.link_faults[1].stats.sent > 100
+
+
+@pytest.mark.slow
+def test_platform_braking_under_the_vehicle_ends_safely() -> None:
+    rep, _ = _fly({"faults": {"platform_brake_at_s": 12.0, "platform_brake_m_s2": 3.0}})
+    _assert_safe(rep)
+    assert rep["success"], rep["touchdown"]
+
+
+@pytest.mark.slow
+def test_platform_faster_than_the_vehicle_aborts_with_a_climb() -> None:
+    rep, lock = _fly({"platform": {"speed_m_s": 18.0}})
+    _assert_safe(rep)
+    assert rep["outcome"] == "aborted"
+    assert _reasons(rep)[-1] in ("planner_failed", "platform_unreachable")
+    tr = lock.run_data.trace
+    i = next(k for k, r in enumerate(tr) if r.mode == "ABORT")
+    assert tr[-1].vehicle_position_m[2] > tr[i].vehicle_position_m[2]           # it climbed
+    assert min(r.vehicle_position_m[2] for r in tr[i:]) > 5.0                      # never into the ground
+
+
+@pytest.mark.slow
+def test_wind_with_gusts_still_lands() -> None:
+    rep, _ = _fly({"disturbance": {"wind_m_s": [4.0, 2.0, 0.0], "gust_m_s": 1.5}})
+    _assert_safe(rep)
+    assert rep["success"], rep["touchdown"]
