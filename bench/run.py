@@ -68,6 +68,12 @@ def main(argv: list[str] | None = None) -> int:
                       vision_bench.run, results)
     except ImportError as e:
         print(f"vision benches unavailable: {e}")
+    try:
+        from bench import campaign_bench
+        ok &= section("Monte Carlo campaign throughput (campaign_ab): local workers vs Ray",
+                      lambda: campaign_bench.run(args.quick), results)
+    except ImportError as e:
+        print(f"campaign bench unavailable: {e}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(results, fh, indent=2, default=str)
