@@ -15,7 +15,8 @@ SCENARIOS = ("sim_a_straight", "sim_b_figure_eight")
 
 
 def fly(name: str, kind: GuidanceKind, seed: int = 1) -> dict[str, Any]:
-    run = LockstepLanding(load_scenario(name), seed=seed, config=GuidanceConfig(kind=kind)).run()
+    run = LockstepLanding(load_scenario(name), seed=seed, config=GuidanceConfig(kind=kind),
+                          vision=False).run()
     rep = build_report(run)
     plans = run.guidance.log.plans
     rep["planning_cpu_s"] = sum(p.solve_time_s for p in plans)

@@ -13,11 +13,15 @@ def _run(args: argparse.Namespace) -> int:
     from sitl.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
+    key = None
+    if args.signing_key:
+        from companion.link.signing import load_key
+        key = load_key(args.signing_key)        # SigningKeyError is a ConfigError: exit 2, one line
     ports = UdpPorts(host=args.host, api_bind_port=args.api_bind_port, api_port=args.api_port,
                      gcs_bind_port=args.gcs_bind_port, gcs_port=args.gcs_port,
                      platform_bind_port=args.platform_bind_port, remote_host=args.remote_host)
     return serve(sc, args.seed, ports, controller=args.controller, duration_s=args.duration,
-                 truth_out=args.truth_out)
+                 truth_out=args.truth_out, signing_key=key)
 
 
 def _fly(args: argparse.Namespace) -> int:
@@ -115,7 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--controller", choices=("indi", "pid"), default=None,
                    help="override the scenario's [autopilot] controller")
     r.add_argument("--host", default="127.0.0.1",
-                   help="address the MAVLink sockets bind to (default loopback)")
+                   help="address the MAVLink sockets bind to (default loopback; 0.0.0.0 opens them to "
+                        "the network, e.g. a companion on Ethernet: use --signing-key then)")
     r.add_argument("--remote-host", default="127.0.0.1",
                    help="address telemetry is sent to (default loopback)")
     r.add_argument("--api-bind-port", type=int, default=14580)
@@ -124,6 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--gcs-port", type=int, default=14550, help="where the GCS link sends (QGC/MAVProxy)")
     r.add_argument("--platform-bind-port", type=int, default=0, help="platform radio socket (0: ephemeral)")
     r.add_argument("--duration", type=float, default=None, help="stop after this many seconds of sim time")
+    r.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing: 32 raw bytes or 64 hex characters in an owner-only file "
+                        "(chmod 600); every link signs, unsigned or wrongly signed input is refused "
+                        "(except PX4's allow-list: HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION)")
     r.add_argument("--truth-out", metavar="FILE", default=None,
                    help="on exit, write ground truth (contact events, 50 Hz trace) as JSON to FILE")
     r.set_defaults(func=_run)
@@ -146,9 +155,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "sampling time; baseline: PX4/ArduPilot-style precision landing")
     f.add_argument("--controller", choices=("indi", "pid"), default=None,
                    help="override the scenario's [autopilot] controller")
-    f.add_argument("--vision", action="store_true",
-                   help="EXPERIMENTAL (vision issue in progress): fly on the gimbaled camera, detector and "
-                        "vision-DGPS fusion, lockstep only; default: the platform's DGPS only")
+    vg = f.add_mutually_exclusive_group()
+    vg.add_argument("--vision", dest="vision", action="store_const", const=True, default=None,
+                    help="fly on the gimbaled camera, the two-stage detector and vision-DGPS fusion "
+                         "(lockstep; default: as the scenario's [mission] vision says)")
+    vg.add_argument("--dgps-only", dest="vision", action="store_const", const=False,
+                    help="fly on the platform's DGPS only (the landing-guidance issue's setting)")
     f.set_defaults(func=_fly)
 
     c = sub.add_parser(

@@ -14,7 +14,8 @@ PAPER = ("sim_a_straight", "sim_b_figure_eight")
 
 
 def _fly(name: str, seed: int = 1, kind: GuidanceKind = GuidanceKind.MPC) -> dict:
-    run = LockstepLanding(load_scenario(name), seed=seed, config=GuidanceConfig(kind=kind)).run()
+    run = LockstepLanding(load_scenario(name), seed=seed, config=GuidanceConfig(kind=kind),
+                          vision=False).run()
     return build_report(run) | {"_run": run}
 
 

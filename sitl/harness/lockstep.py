@@ -95,9 +95,12 @@ class LockstepLanding:
 
     def __init__(self, scenario: Scenario, seed: int = 0, config: GuidanceConfig | None = None,
                  controller: str | None = None, vision: bool | None = None) -> None:
-        """vision: fly on the camera (experimental, opt in); default False: DGPS only."""
+        """vision: fly on the camera (True), on the platform's DGPS only (False), or as the scenario's
+        ``[mission] vision`` says (None, the default)."""
         self.clock = SimClock()
         self.sim = Simulation(scenario, seed=seed, controller=controller)
+        if vision is None:
+            vision = scenario.mission.vision
         if not (vision and scenario.mission.vision):
             # DGPS only: fly without the camera payload (no gimbal device to step, no component on the link)
             self.sim.has_camera = False
