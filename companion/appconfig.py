@@ -20,6 +20,7 @@ from typing import Any
 
 from companion.configio import ConfigError, Field, Schema, load_toml, validate
 from companion.guidance import GuidanceConfig, GuidanceKind
+from companion.link.signing import SigningKeyError, load_key
 from companion.link.transport import LinkUrlError, parse_url
 from companion.mission.modes import MissionModeError
 from companion.mpc import MpcConfig
@@ -39,10 +40,18 @@ SCHEMA: Schema = {
     "link": {
         "autopilot_url": Field(
             "str",
-            "udpin:0.0.0.0:14540",
+            "udpin:127.0.0.1:14540",
             doc="MAVLink link to the autopilot: "
             "udpin:HOST:PORT (bind and answer whoever talks: PX4's onboard link) or "
-            "udpout:HOST:PORT (send to a fixed address)",
+            "udpout:HOST:PORT (send to a fixed address); loopback by default, a companion on "
+            "Ethernet next to the autopilot sets udpin:0.0.0.0:14540 explicitly (and a signing key)",
+        ),
+        "signing_key_file": Field(
+            "str",
+            "",
+            doc="MAVLink 2 signing key of the autopilot (and GCS) link: a file of 32 raw bytes or 64 hex "
+            "characters, readable only by its owner (chmod 600); relative paths: to the config file; "
+            "'' = signing off",
         ),
         "gcs_url": Field(
             "str",
@@ -313,6 +322,8 @@ SCHEMA: Schema = {
 
 @dataclass(frozen=True, slots=True)
 class LinkSettings:
+    """signing_key: the 32-byte secret read from ``signing_key_file`` at load (None: signing off)."""
+
     autopilot_url: str
     gcs_url: str
     autopilot_sysid: int
@@ -321,6 +332,8 @@ class LinkSettings:
     platform_sysid: int
     heartbeat_timeout_s: float
     reconnect_interval_s: float
+    signing_key_file: Path | None = None
+    signing_key: bytes | None = dataclasses.field(default=None, repr=False)
 
 
 @dataclass(frozen=True, slots=True)
@@ -427,6 +440,17 @@ def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
             raise ConfigError(
                 file, f"link.{key}", "a MAVLink URL udpin:HOST:PORT or udpout:HOST:PORT", lk[key]
             ) from None
+    base = Path(file).resolve().parent if file and not file.startswith("<") else Path.cwd()
+    key_file: Path | None = None
+    key: bytes | None = None
+    if lk["signing_key_file"].strip():
+        key_file = Path(os.path.expandvars(os.path.expanduser(lk["signing_key_file"].strip())))
+        if not key_file.is_absolute():
+            key_file = base / key_file
+        try:
+            key = load_key(key_file)
+        except SigningKeyError as e:
+            raise ConfigError(file, "link.signing_key_file", e.expected, f"{e.file}: {e.got}") from None
     gm = v["gimbal"]
     if gm["pitch_min_deg"] >= gm["pitch_max_deg"]:
         raise ConfigError(
@@ -436,7 +460,6 @@ def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
             gm["pitch_max_deg"],
         )
     sv = v["service"]
-    base = Path(file).resolve().parent if file and not file.startswith("<") else Path.cwd()
     sock = Path(os.path.expandvars(sv["control_socket"])) if sv["control_socket"] else default_socket_path()
     log_dir = Path(os.path.expandvars(os.path.expanduser(sv["log_dir"])))
     if not log_dir.is_absolute():
@@ -447,7 +470,7 @@ def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
         raise ConfigError(file, "service.idle_after_s", "a finite number")
     return AppConfig(
         source=file,
-        link=LinkSettings(**lk),
+        link=LinkSettings(**{**lk, "signing_key_file": key_file, "signing_key": key}),
         camera=CameraSettings(**v["camera"]),
         gimbal=GimbalSettings(**gm),
         limits=TouchdownLimitsSettings(**v["limits"]),

@@ -139,3 +139,11 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(str(p), "(file)", "an existing TOML file", "no such file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(str(p), "(syntax)", "valid TOML", str(e)) from None
+    except UnicodeDecodeError as e:      # binary garbage: tomllib decodes UTF-8 and raises this
+        raise ConfigError(str(p), "(syntax)", "a UTF-8 TOML file", f"undecodable byte at {e.start}") from None
+    except RecursionError:               # tomllib is recursive: "x = [[[[..." thousands deep
+        raise ConfigError(str(p), "(syntax)", "valid TOML", "nesting too deep") from None
+    except IsADirectoryError:
+        raise ConfigError(str(p), "(file)", "a TOML file", "a directory") from None
+    except PermissionError:
+        raise ConfigError(str(p), "(file)", "a readable TOML file", "permission denied") from None

@@ -7,8 +7,11 @@ Transports are injected: UDP in real time (``sitl.runtime``), in-memory in locks
 
 from __future__ import annotations
 
+import dataclasses
+
 from companion.frames import DEFAULT_HOME_ALT_M, DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG
 from sitl.camera.rig import CameraRig
+from sitl.mavlink.codec import SigningConfig
 from sitl.mavlink.endpoint import Px4Endpoint, VehicleTelemetry
 from sitl.mavlink.gimbal_component import GimbalComponent
 from sitl.mavlink.platform_radio import PlatformRadio
@@ -20,9 +23,15 @@ HOME = (DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG, DEFAULT_HOME_ALT_M)
 PLATFORM_SYSID = 200
 
 
+def _link(signing: SigningConfig, link_id: int) -> SigningConfig:
+    return dataclasses.replace(signing, link_id=link_id)
+
+
 class SitlNode:
     def __init__(self, sim: Simulation, *, api: Transport | None = None, gcs: Transport | None = None,
-                 radio: Transport | None = None) -> None:
+                 radio: Transport | None = None, signing: SigningConfig | None = None) -> None:
+        """signing: MAVLink 2 signing on every link (PX4 signs all links once it has a key); the
+        platform radio and the gimbal sign with the same key (the companion refuses unsigned input)."""
         self.sim = sim
         self.api = api
         self.gcs = gcs
@@ -40,6 +49,20 @@ class SitlNode:
         self.radio_sysid = PLATFORM_SYSID
         self.radio = PlatformRadio(radio, sysid=PLATFORM_SYSID) if radio is not None else None
         self._radio_transport = radio
+        self.signing: SigningConfig | None = None
+        if signing is not None:
+            self.enable_signing(signing)
+
+    def enable_signing(self, signing: SigningConfig) -> None:
+        """Sign on every link from now on (link ids: API 0, GCS 1, platform radio 2; the gimbal shares
+        the API link) and refuse unsigned or wrongly signed input on each."""
+        self.signing = signing
+        for ep in self.endpoints:
+            ep.codec.enable_signing(_link(signing, 0 if ep.link == "onboard" else 1))
+        if self.gimbal is not None:
+            self.gimbal.codec.enable_signing(_link(signing, 0))
+        if self.radio is not None:
+            self.radio.codec.enable_signing(_link(signing, 2))
 
     def telemetry(self) -> VehicleTelemetry:
         s = self.sim

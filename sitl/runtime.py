@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from companion.clock import Clock, WallClock
 from sitl.harness.lockstep import TraceRow, trace_row
+from sitl.mavlink.codec import SigningConfig
 from sitl.mavlink.transport import UdpTransport
 from sitl.node import SitlNode
 from sitl.scenario import Scenario
@@ -37,11 +38,11 @@ class UdpPorts:
     remote_host: str = "127.0.0.1"
 
 
-def make_udp_node(sim: Simulation, ports: UdpPorts) -> SitlNode:
+def make_udp_node(sim: Simulation, ports: UdpPorts, signing: SigningConfig | None = None) -> SitlNode:
     api = UdpTransport(ports.host, ports.api_bind_port, ports.remote_host, ports.api_port)
     gcs = UdpTransport(ports.host, ports.gcs_bind_port, ports.remote_host, ports.gcs_port)
     radio = UdpTransport(ports.host, ports.platform_bind_port, ports.remote_host, ports.api_port)
-    return SitlNode(sim, api=api, gcs=gcs, radio=radio)
+    return SitlNode(sim, api=api, gcs=gcs, radio=radio, signing=signing)
 
 
 def run_realtime(node: SitlNode, clock: Clock, stop: threading.Event, until_s: float | None = None,
@@ -76,10 +77,12 @@ def truth_record(sim: Simulation, trace: list[TraceRow]) -> dict[str, object]:
 
 
 def serve(scenario: Scenario, seed: int, ports: UdpPorts, controller: str | None = None,
-          duration_s: float | None = None, truth_out: str | None = None) -> int:
-    """``sitl run``: serve until SIGINT/SIGTERM (or ``duration_s`` of sim time)."""
+          duration_s: float | None = None, truth_out: str | None = None,
+          signing_key: bytes | None = None) -> int:
+    """``sitl run``: serve until SIGINT/SIGTERM (or ``duration_s`` of sim time). signing_key: the
+    32-byte MAVLink 2 signing secret (every link signs and refuses unsigned input); None: off."""
     sim = Simulation(scenario, seed=seed, controller=controller)
-    node = make_udp_node(sim, ports)
+    node = make_udp_node(sim, ports, SigningConfig(signing_key) if signing_key is not None else None)
     trace: list[TraceRow] = []
 
     def record(n: SitlNode) -> None:
@@ -97,8 +100,8 @@ def serve(scenario: Scenario, seed: int, ports: UdpPorts, controller: str | None
     print(f"SITL ready: scenario {scenario.name} seed {seed} controller {sim.controller_kind}; "
           f"API link udp {api[0]}:{api[1]} -> {ports.remote_host}:{ports.api_port} (MAVSDK: udpin://0.0.0.0:"
           f"{ports.api_port}); GCS link udp {gcs[0]}:{gcs[1]} -> {ports.remote_host}:{ports.gcs_port} "
-          f"(QGroundControl / MAVProxy); platform radio sysid {node.radio_sysid} -> {ports.api_port}",
-          flush=True)
+          f"(QGroundControl / MAVProxy); platform radio sysid {node.radio_sysid} -> {ports.api_port}; "
+          f"signing {'on' if signing_key is not None else 'off'}", flush=True)
     try:
         run_realtime(node, WallClock(), stop, until_s=duration_s, on_tick=record)
     finally:

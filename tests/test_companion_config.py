@@ -20,7 +20,7 @@ SHIPPED = ROOT / "config/companion.toml"
 def test_shipped_config_flies_the_tuned_guidance() -> None:
     cfg = load_app_config(SHIPPED)
     assert cfg.guidance == GuidanceConfig()  # the tuned defaults, what `sitl fly` flies
-    assert cfg.link.autopilot_url == "udpin:0.0.0.0:14540" and cfg.link.companion_compid == 191
+    assert cfg.link.autopilot_url == "udpin:127.0.0.1:14540" and cfg.link.companion_compid == 191
     assert not cfg.camera.enabled and not cfg.guidance.mission.use_vision
     assert cfg.service.socket_mode == 0o600
     assert cfg.service.log_dir == Path("/var/log/companion")

@@ -5,20 +5,31 @@ run on the same thread as the guidance (no locks). The socket file is created ow
 default 0600, umask held while binding so there is no window with wider permissions); a stale socket
 file from a killed service is replaced, a live one (another service answering) is an error.
 ``request(path, line)`` is the client side.
+
+Hostile or broken clients cannot stop the service: a request line is cut at MAX_REQUEST_BYTES, a
+client that does not finish its line within CLIENT_TIMEOUT_S is dropped, at most MAX_CLIENTS wait at
+once (more are closed unanswered), and a handler that raises answers ``{"ok": false, ...}`` instead of
+taking the service loop down.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import json
+import logging
 import os
 import socket
 import stat
+import time
 from collections.abc import Callable
 from pathlib import Path
 
 MAX_REQUEST_BYTES = 4096
 CLIENT_TIMEOUT_S = 2.0
+MAX_CLIENTS = 64
+
+log = logging.getLogger(__name__)
 
 
 class ControlSocketError(OSError):
@@ -57,12 +68,21 @@ class ControlServer:
         finally:
             os.umask(old)
         os.chmod(self.path, mode)
-        self.sock.listen(8)
+        self.sock.listen(MAX_CLIENTS)     # a burst of CLI calls queues instead of failing with EAGAIN
         self.sock.setblocking(False)
         self._clients: list[tuple[socket.socket, bytearray, float]] = []
+        self.refused = 0            # connections closed unanswered because MAX_CLIENTS were waiting
+        self.handler_errors = 0
 
     def poll(self, handler: Callable[[bytes], bytes], now_s: float) -> int:
         """Accept, read and answer whatever is ready; returns the number of requests handled."""
+        keep_waiting = []
+        for c, buf, t0 in self._clients:         # drop the timed-out first: their slots are free now
+            if now_s - t0 > CLIENT_TIMEOUT_S:
+                c.close()
+            else:
+                keep_waiting.append((c, buf, t0))
+        self._clients = keep_waiting
         while True:
             try:
                 c, _ = self.sock.accept()
@@ -70,6 +90,10 @@ class ControlServer:
                 break
             except OSError:
                 break
+            if len(self._clients) >= MAX_CLIENTS:   # a connection flood: refuse, keep serving the rest
+                c.close()
+                self.refused += 1
+                continue
             c.setblocking(False)
             self._clients.append((c, bytearray(), now_s))
         handled = 0
@@ -93,9 +117,16 @@ class ControlServer:
             if b"\n" in buf or done or len(buf) > MAX_REQUEST_BYTES:
                 line = bytes(buf).split(b"\n", 1)[0]
                 try:
+                    answer = handler(line)
+                except Exception as e:  # noqa: BLE001 - one bad request must not stop the service
+                    self.handler_errors += 1
+                    log.exception("control request %r failed", line[:80])
+                    answer = (json.dumps({"ok": False, "command": None,
+                                          "error": f"internal error: {type(e).__name__}"}) + "\n").encode()
+                try:
                     c.setblocking(True)
                     c.settimeout(CLIENT_TIMEOUT_S)
-                    c.sendall(handler(line))
+                    c.sendall(answer)
                 except OSError:
                     pass
                 c.close()
@@ -116,13 +147,27 @@ class ControlServer:
             self.path.unlink()
 
 
+def _connect(s: socket.socket, path: Path, timeout_s: float) -> None:
+    """connect(); a full listen queue (EAGAIN on a Unix socket with a timeout) is retried until timeout_s."""
+    waited = 0.0
+    while True:
+        try:
+            s.connect(str(path))
+            return
+        except BlockingIOError:
+            if waited >= timeout_s:
+                raise ControlSocketError(f"the service at {path} is busy (connection queue full)") from None
+            time.sleep(0.01)
+            waited += 0.01
+
+
 def request(path: str | Path, line: bytes, timeout_s: float = 5.0) -> bytes:
     """Send one request line to the service at ``path``; returns its response line."""
     p = Path(path)
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(timeout_s)
         try:
-            s.connect(str(p))
+            _connect(s, p, timeout_s)
         except FileNotFoundError:
             raise ServiceUnavailable(
                 f"no companion service at {p} (is `companion run` running? "

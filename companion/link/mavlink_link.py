@@ -3,7 +3,15 @@ commands and SET_POSITION_TARGET_LOCAL_NED out.
 
 Non-blocking: ``poll(now_s)`` drains the transport, updates the typed snapshot and sends the 1 Hz
 heartbeat. Everything in and out of here is in the autopilot's local NED frame; conversions to the
-scenario/ENU frame are ``companion.frames``'. Garbage input is counted, never raised.
+scenario/ENU frame are ``companion.frames``'. Garbage input is counted, never raised: each datagram is
+parsed on its own (a truncated frame never swallows the next datagram), and values no autopilot or
+platform radio can send (positions beyond 10 km, speeds beyond 100 m/s, latitudes beyond ±90°, remote
+clocks jumping ahead, undefined PX4 modes) are dropped and counted as ``rx_implausible``.
+
+With ``signing`` (``companion.link.signing.SigningConfig``) every packet sent is signed and every packet
+received must be validly signed by the same key, newer than the last of its stream: unsigned, wrongly
+signed and replayed packets are dropped and counted (``rx_unsigned_rejected``, ``rx_bad_signature``,
+``rx_replay_rejected``).
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from companion.frames import Vec3, geodetic_to_ned  # noqa: E402
 from companion.link import gimbal, px4  # noqa: E402
+from companion.link.signing import SigningConfig, SigningGuard  # noqa: E402
 from companion.link.transport import DatagramTransport  # noqa: E402
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
@@ -25,6 +34,16 @@ MAV_COMP_ID_ONBOARD_COMPUTER = 191
 MAX_SETPOINT_ABS_M = 10_000.0
 MAX_SETPOINT_ABS_M_S = 100.0
 MAX_SETPOINT_ABS_M_S2 = 100.0
+
+# plausibility of what we receive (beyond these it is garbage or an attack, never a vehicle state)
+MAX_POSITION_ABS_M = 10_000.0          # local NED position from home
+MAX_SPEED_ABS_M_S = 100.0
+MAX_ANGLE_ABS_RAD = 2.0 * math.pi
+MAX_REMOTE_TIME_S = 2.0**32 / 1000.0   # time_boot_ms is a uint32 of ms
+MAX_CLOCK_STEP_S = 1.0                 # a remote time implying the clock offset drops by more: refused
+OFFSET_RECOVERY_SAMPLES = 100          # this many in a row above offset + step: adopt their minimum
+MAX_FIX_AGE_S = 2.0                    # a platform fix measured longer ago than this is useless
+INVALID_SIGNATURE = "Invalid signature"   # pymavlink's BAD_DATA reason for a packet signing refused
 
 
 # message id -> rate (Hz) the guidance asks for; 0 switches the stream off
@@ -99,6 +118,10 @@ class LinkStats:
     tx_messages: int = 0
     setpoints_sent: int = 0
     setpoints_refused: int = 0
+    rx_implausible: int = 0
+    rx_unsigned_rejected: int = 0
+    rx_bad_signature: int = 0
+    rx_replay_rejected: int = 0
     acks: dict[int, int] = field(default_factory=dict)
 
 
@@ -110,11 +133,15 @@ class MavlinkLink:
 
     def __init__(self, transport: DatagramTransport, *, sysid: int = 1,
                  compid: int = MAV_COMP_ID_ONBOARD_COMPUTER, target: tuple[int, int] = (1, 1),
-                 platform_sysid: int = 200) -> None:
+                 platform_sysid: int = 200, signing: SigningConfig | None = None) -> None:
+        """signing: MAVLink 2 signing on this link (None: off, everything accepted unsigned)."""
         self.transport = transport
         self._out = _Sink()
         self.mav = mavlink.MAVLink(self._out, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        self.signing: SigningGuard | None = None
+        if signing is not None:
+            self.enable_signing(signing)
         self.target_sysid, self.target_compid = target
         self.platform_sysid = platform_sysid
         self.snapshot = VehicleSnapshot()
@@ -128,7 +155,14 @@ class MavlinkLink:
         self.incoming_commands: deque[IncomingCommand] = deque(maxlen=32)
         self._last_hb_s = -math.inf
         self._remote_offset_s: float | None = None   # local_now - remote boot time, minimum seen
+        self._offset_above = 0                          # consecutive samples > offset + MAX_CLOCK_STEP_S
+        self._offset_above_min = math.inf
         self._boot_t0_s: float | None = None
+
+    def enable_signing(self, config: SigningConfig) -> None:
+        """Sign everything sent from now on; refuse unsigned, wrongly signed and replayed input."""
+        self.signing = SigningGuard(config)
+        self.signing.install(self.mav)
 
     # ------------------------------------------------------------------ io
     def _flush(self) -> None:
@@ -138,8 +172,11 @@ class MavlinkLink:
 
     def poll(self, now_s: float) -> None:
         """Drain incoming datagrams, update the snapshot, send the heartbeat when due."""
+        if self.signing is not None:
+            self.signing.before_send()
         for data in self.transport.recv():
             self.stats.rx_datagrams += 1
+            self._reset_parser()      # a datagram is whole: leftovers of a truncated one must not stay
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:   # pymavlink raises on many kinds of garbage
@@ -147,18 +184,34 @@ class MavlinkLink:
                 continue
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
-                    self.stats.rx_bad += 1
+                    if getattr(m, "reason", "") != INVALID_SIGNATURE:   # signing counts those itself
+                        self.stats.rx_bad += 1
                     continue
                 self.stats.rx_messages += 1
                 try:
                     self._handle(now_s, m)
-                except (ValueError, TypeError, OverflowError):
+                except (ValueError, TypeError, OverflowError, ArithmeticError, IndexError, KeyError):
                     self.stats.rx_bad += 1
+            if self.mav.buf_len() > 0:     # a truncated frame at the end of the datagram
+                self.stats.rx_bad += 1
+        self._reset_parser()
+        if self.signing is not None:
+            st = self.signing.stats
+            self.stats.rx_unsigned_rejected = st.unsigned_rejected
+            self.stats.rx_bad_signature = st.bad_signature
+            self.stats.rx_replay_rejected = st.replay_rejected
         if now_s - self._last_hb_s >= 1.0:
             self._last_hb_s = now_s
             self.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
                                     0, 0, mavlink.MAV_STATE_ACTIVE)
         self._flush()
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
 
     def position_time_s(self) -> float:
         """Local-clock time at which the last LOCAL_POSITION_NED was valid (the autopilot's time_boot_ms
@@ -168,10 +221,38 @@ class MavlinkLink:
             return s.position_rx_s
         return s.time_boot_ms / 1000.0 + self._remote_offset_s
 
-    def _remote_time_to_local(self, now_s: float, remote_s: float) -> float:
+    def _remote_time_to_local(self, now_s: float, remote_s: float, establish: bool = False) -> float | None:
+        """Map a remote time (s on the autopilot's boot clock) to the local clock with the smallest
+        latency seen; None (counted, the message is dropped) for a time no clock of ours can produce:
+        beyond the uint32 ms range, or more than MAX_CLOCK_STEP_S ahead of the established mapping (one
+        such sample would otherwise shift every later timestamp for good). Only the autopilot's own
+        position stream (``establish``) starts the mapping; other sources are dropped until then."""
+        if not (math.isfinite(remote_s) and 0.0 <= remote_s <= MAX_REMOTE_TIME_S):
+            self.stats.rx_implausible += 1
+            return None
         off = now_s - remote_s
-        if self._remote_offset_s is None or off < self._remote_offset_s:
+        cur = self._remote_offset_s
+        if cur is None:
+            if not establish:
+                return None
             self._remote_offset_s = off
+        elif off < cur - MAX_CLOCK_STEP_S:
+            self.stats.rx_implausible += 1
+            return None
+        elif off < cur:
+            self._remote_offset_s = off
+            self._offset_above, self._offset_above_min = 0, math.inf
+        elif off > cur + MAX_CLOCK_STEP_S:
+            # consistently later than the mapping: the remote clock restarted (or a bogus first sample
+            # set the mapping): after enough samples in a row, follow the remote clock again
+            self._offset_above += 1
+            self._offset_above_min = min(self._offset_above_min, off)
+            if self._offset_above >= OFFSET_RECOVERY_SAMPLES:
+                self._remote_offset_s = self._offset_above_min
+                self._offset_above, self._offset_above_min = 0, math.inf
+        else:
+            self._offset_above, self._offset_above_min = 0, math.inf
+        assert self._remote_offset_s is not None
         return remote_s + self._remote_offset_s
 
     def _handle(self, now_s: float, m: object) -> None:
@@ -195,29 +276,46 @@ class MavlinkLink:
             except gimbal.GimbalMessageError:
                 self.stats.rx_bad += 1
                 return
-            self.gimbal_status.append((self._remote_time_to_local(now_s, g.time_boot_ms / 1000.0), g))
+            t_local = self._remote_time_to_local(now_s, g.time_boot_ms / 1000.0)
+            if t_local is not None:
+                self.gimbal_status.append((t_local, g))
             return
         if src != self.target_sysid or comp != self.target_compid:
             return
         if t == "HEARTBEAT":
+            mode = px4.decode(m.custom_mode)
+            if "UNKNOWN" in mode or not (m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                self.stats.rx_implausible += 1      # PX4 always reports one of its custom modes
+                return
             self.snapshot = _replace(s, heartbeat_rx_s=now_s, armed=bool(m.base_mode & 128),
-                                     flight_mode=px4.decode(m.custom_mode), system_status=m.system_status)
+                                     flight_mode=mode, system_status=m.system_status)
         elif t == "LOCAL_POSITION_NED":
             p, v = (m.x, m.y, m.z), (m.vx, m.vy, m.vz)
-            if all(math.isfinite(c) for c in p + v):
-                self._remote_time_to_local(now_s, m.time_boot_ms / 1000.0)
+            if not (_bounded(p, MAX_POSITION_ABS_M) and _bounded(v, MAX_SPEED_ABS_M_S)):
+                self.stats.rx_implausible += 1
+                return
+            if self._remote_time_to_local(now_s, m.time_boot_ms / 1000.0, establish=True) is not None:
                 self.snapshot = _replace(s, position_ned_m=p, velocity_ned_m_s=v, position_rx_s=now_s,
                                          time_boot_ms=m.time_boot_ms)
         elif t == "ATTITUDE":
-            if all(math.isfinite(c) for c in (m.roll, m.pitch, m.yaw)):
+            if _bounded((m.roll, m.pitch, m.yaw), MAX_ANGLE_ABS_RAD):
                 self.snapshot = _replace(s, roll_rad=m.roll, pitch_rad=m.pitch, yaw_rad=m.yaw,
                                          attitude_rx_s=now_s)
+            else:
+                self.stats.rx_implausible += 1
         elif t == "EXTENDED_SYS_STATE":
-            self.snapshot = _replace(s, landed_state=m.landed_state)
+            if 0 <= m.landed_state <= mavlink.MAV_LANDED_STATE_LANDING:
+                self.snapshot = _replace(s, landed_state=m.landed_state)
+            else:
+                self.stats.rx_implausible += 1
         elif t == "DISTANCE_SENSOR":
             self.snapshot = _replace(s, distance_bottom_m=m.current_distance / 100.0)
         elif t == "HOME_POSITION":
-            self.snapshot = _replace(s, home=(m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0))
+            lat, lon, alt = m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0
+            if abs(lat) <= 90.0 and abs(lon) <= 180.0 and abs(alt) <= MAX_POSITION_ABS_M:
+                self.snapshot = _replace(s, home=(lat, lon, alt))
+            else:
+                self.stats.rx_implausible += 1
         elif t == "COMMAND_ACK":
             self.acks.append((now_s, m.command, m.result))
             self.stats.acks[m.result] = self.stats.acks.get(m.result, 0) + 1
@@ -232,8 +330,19 @@ class MavlinkLink:
         if not all(math.isfinite(c) for c in (lat, lon, alt, *vel)):
             self.stats.rx_bad += 1
             return
+        if abs(lat) > 90.0 or abs(lon) > 180.0 or not _bounded(vel, MAX_SPEED_ABS_M_S):
+            self.stats.rx_implausible += 1
+            return
         pos = geodetic_to_ned(lat, lon, alt, *home)
+        if not _bounded(pos, MAX_POSITION_ABS_M):
+            self.stats.rx_implausible += 1
+            return
         measured = self._remote_time_to_local(now_s, m.timestamp / 1000.0)  # type: ignore[attr-defined]
+        if measured is None:
+            return
+        if now_s - measured > MAX_FIX_AGE_S:
+            self.stats.rx_implausible += 1
+            return
         self.platform_fixes.append(PlatformFix(min(measured, now_s), now_s, pos, (vel[0], vel[1], vel[2])))
 
     # ------------------------------------------------------------------ commands
@@ -349,6 +458,11 @@ class _Sink:
     def take(self) -> list[bytes]:
         out, self._pkts = self._pkts, []
         return out
+
+
+def _bounded(values: tuple[float, ...], limit: float) -> bool:
+    """All finite and within ±limit."""
+    return all(math.isfinite(v) and abs(v) <= limit for v in values)
 
 
 def _replace(s: VehicleSnapshot, **kw: object) -> VehicleSnapshot:

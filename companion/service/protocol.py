@@ -42,6 +42,8 @@ def parse_request(line: bytes | str) -> Request:
         obj = json.loads(line)
     except json.JSONDecodeError as e:
         raise ProtocolError(f"request is not JSON: {e.msg}") from None
+    except RecursionError:   # "[[[[..." nested deeper than the decoder's recursion limit
+        raise ProtocolError("request is not JSON: nested too deeply") from None
     if not isinstance(obj, dict):
         raise ProtocolError("request must be a JSON object")
     unknown = set(obj) - {"command", "id"}

@@ -21,12 +21,18 @@ from companion.guidance import Guidance
 from companion.link import sdnotify
 from companion.link.control import ControlServer, ControlSocketError
 from companion.link.mavlink_link import MavlinkLink
+from companion.link.signing import SigningConfig
 from companion.link.tlog import TlogTransport
 from companion.link.transport import connect
 from companion.service.core import CompanionService
 from companion.service.protocol import ProtocolError, encode_response, error, parse_request
 
 STATUS_PERIOD_S = 1.0
+
+
+def _signing(cfg: AppConfig, link_id: int) -> SigningConfig | None:
+    key = cfg.link.signing_key
+    return None if key is None else SigningConfig(key, link_id)
 
 
 def link_factory(cfg: AppConfig) -> Callable[[], tuple[MavlinkLink, TlogTransport]]:
@@ -40,6 +46,7 @@ def link_factory(cfg: AppConfig) -> Callable[[], tuple[MavlinkLink, TlogTranspor
             compid=lk.companion_compid,
             target=(lk.autopilot_sysid, lk.autopilot_compid),
             platform_sysid=lk.platform_sysid,
+            signing=_signing(cfg, 0),
         )
         return link, tlog
 
@@ -56,6 +63,7 @@ def gcs_factory(cfg: AppConfig) -> Callable[[], MavlinkLink] | None:
         compid=lk.companion_compid,
         target=(lk.autopilot_sysid, lk.autopilot_compid),
         platform_sysid=lk.platform_sysid,
+        signing=_signing(cfg, 1),
     )
 
 

@@ -427,7 +427,10 @@ def detect_files(paths: Iterable[str], json: bool = False, *, verify: bool = Tru
     results: list[dict[str, Any]] = []
     det = _default_detector()
     for p in paths:
-        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        try:
+            img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        except cv2.error:           # e.g. a header claiming more pixels than CV_IO_MAX_IMAGE_PIXELS
+            img = None
         if img is None:
             msg = "cannot read image (missing, unreadable or not an image)"
             rc = max(rc, 1)

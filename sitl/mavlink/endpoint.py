@@ -31,7 +31,7 @@ from sitl.autopilot.commander import (
     ModeChange,
 )
 from sitl.autopilot.params import ParamError, ParamStore, UnknownParamError
-from sitl.mavlink.codec import MavCodec, MAVLinkMessage, mavlink
+from sitl.mavlink.codec import MavCodec, MAVLinkMessage, SigningConfig, mavlink
 from sitl.mavlink.transport import Transport
 from sitl.types import (
     AttitudeThrustSetpoint,
@@ -114,6 +114,7 @@ DEFAULT_RATES_HZ: dict[str, dict[str, float]] = {
     },
 }
 MAX_RATE_HZ = 1000.0
+MAX_INTERVAL_US = 1e8          # 100 s between two messages: slower than any use of a stream
 
 
 class EndpointConfigError(ValueError):
@@ -162,6 +163,10 @@ class EndpointStats:
     ftp_naks: int = 0
     timesync_replies: int = 0
     pings: int = 0
+    # MAVLink signing (only with a key): refused input, never dispatched
+    rx_unsigned_rejected: int = 0
+    rx_bad_signature: int = 0
+    rx_replay_rejected: int = 0
     reject_reasons: dict[str, int] = field(default_factory=dict)
 
 
@@ -200,7 +205,9 @@ class Px4Endpoint:
         compid: int = 1,
         link: str = "onboard",
         boot_time_s: float = 0.0,
+        signing: SigningConfig | None = None,
     ) -> None:
+        """signing: MAVLink 2 signing of this link (PX4 with a key on its SD card); None: off."""
         if link not in DEFAULT_RATES_HZ:
             raise EndpointConfigError(f"link must be one of {sorted(DEFAULT_RATES_HZ)}, got {link!r}")
         self.transport = transport
@@ -208,8 +215,9 @@ class Px4Endpoint:
         self.params = params
         self.sysid, self.compid, self.link = int(sysid), int(compid), link
         self.boot_time_s = float(boot_time_s)
-        self.codec = MavCodec(self.sysid, self.compid)
+        self.codec = MavCodec(self.sysid, self.compid, signing=signing)
         self.stats = EndpointStats()
+        self._signing_warned = False
         self._default_interval_s: dict[int, float | None] = {}
         for name, msg_id in STREAM_IDS.items():
             hz = DEFAULT_RATES_HZ[link].get(name, 0.0)
@@ -272,6 +280,12 @@ class Px4Endpoint:
                 self._dispatch(msg)
         c = self.codec.stats
         self.stats.rx_ok, self.stats.rx_malformed, self.stats.rx_unknown = c.ok, c.malformed, c.unknown
+        self.stats.rx_unsigned_rejected, self.stats.rx_bad_signature = c.unsigned_rejected, c.bad_signature
+        self.stats.rx_replay_rejected = c.replay_rejected
+        if c.signing_rejected and not self._signing_warned:   # once: a flood must not flood the link
+            self._signing_warned = True
+            self.send_statustext(f"Signing: rejected {c.unsigned_rejected} unsigned, {c.bad_signature} "
+                                 f"bad, {c.replay_rejected} replayed", M.MAV_SEVERITY_WARNING)
         self._flush_text()
         self._send_due(now_s, tel)
 
@@ -282,8 +296,11 @@ class Px4Endpoint:
         return self._interval_s.get(msg_id)
 
     def set_message_interval(self, msg_id: int, interval_us: float) -> bool:
-        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, > 0 interval in µs."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, > 0 interval in µs (at most
+        MAX_INTERVAL_US); any other value is refused (a stray -1e30 must not switch a stream off)."""
         if msg_id not in self._interval_s or not _fin(interval_us):
+            return False
+        if interval_us > MAX_INTERVAL_US or (interval_us < 0 and round(interval_us) != -1):
             return False
         if interval_us < 0:
             self._interval_s[msg_id] = None
@@ -719,8 +736,8 @@ class Px4Endpoint:
 
     def _takeoff_alt(self, p7: float) -> float:
         """NAV_TAKEOFF param7: PX4 reads it as AMSL; a value below home altitude is taken as relative."""
-        if not _fin(p7):
-            return math.nan
+        if not _fin(p7):      # NaN: "use the default"; ±inf is no altitude (the commander denies it)
+            return math.nan if isinstance(p7, float | int) and math.isnan(p7) else math.inf
         home_alt = self._tel.home_alt_m if self._tel is not None else DEFAULT_HOME_ALT_M
         return p7 - home_alt if p7 > home_alt else p7
 
