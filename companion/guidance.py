@@ -55,6 +55,13 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
 
 
+def _tilt_deg(roll_rad: float, pitch_rad: float) -> float | None:
+    """Angle between the body z axis and the vertical (deg); None when the attitude is unknown."""
+    if not (math.isfinite(roll_rad) and math.isfinite(pitch_rad)):
+        return None
+    return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll_rad) * math.cos(pitch_rad)))))
+
+
 class GuidanceKind(enum.Enum):
     MPC = "mpc"                    # variable sampling time (the paper)
     MPC_FIXED_H = "mpc_fixed_h"    # same planner, fixed sampling time (benchmark baseline)
@@ -280,6 +287,7 @@ class Guidance:
                                 and mode is MissionMode.LANDING and dist is not None
                                 and dist <= self.config.touchdown_max_offset_m),
             landed_off_platform=self._landed_off_platform(now_s, mode, dist),
+            tilt_deg=_tilt_deg(snap.roll_rad, snap.pitch_rad),
             consecutive_planner_failures=self.planner_failures, platform_reachable=self.platform_reachable,
             offboard_active=offboard, **self.mission_extra_inputs(now_s))
         self._land_requested = self._abort_requested = self._reset_requested = False

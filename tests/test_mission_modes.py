@@ -87,6 +87,8 @@ EVENTS: dict[str, Event] = {
     "mission_timeout": at_time(STARTED_S + 300.1),
     "marker_verified": set_(marker_verified=True),
     "landed_off_platform": set_(landed_off_platform=True),
+    "missed_approach": set_(height_above_roof_m=0.3, distance_to_platform_m=2.0),
+    "steep_final": set_(height_above_roof_m=0.15, distance_to_platform_m=0.3, tilt_deg=30.0),
 }
 
 ABORT_ON_WATCHDOGS = {
@@ -110,6 +112,8 @@ EXPECTED: dict[MissionMode, dict[str, tuple[MissionMode, Reason]]] = {
         **{e: (M.ABORT, r) for e, r in ABORT_ON_WATCHDOGS.items()},
         "in_range": (M.LANDING, R.PLATFORM_IN_RANGE),
         "landed_off_platform": (M.ENDING, R.LANDED_OFF_PLATFORM),
+        "missed_approach": (M.LANDING, R.PLATFORM_IN_RANGE),     # 2 m away: within the start distance
+        "steep_final": (M.LANDING, R.PLATFORM_IN_RANGE),
     },
     M.LANDING: {
         **{e: (M.ABORT, r) for e, r in ABORT_ON_WATCHDOGS.items()},
@@ -118,6 +122,8 @@ EXPECTED: dict[MissionMode, dict[str, tuple[MissionMode, Reason]]] = {
         "touchdown": (M.ENDING, R.TOUCHDOWN),
         "touchdown_height_unknown": (M.ENDING, R.TOUCHDOWN),
         "landed_off_platform": (M.ENDING, R.LANDED_OFF_PLATFORM),
+        "missed_approach": (M.ABORT, R.MISSED_APPROACH),
+        "steep_final": (M.ABORT, R.MISSED_APPROACH),
     },
     M.ENDING: {"reset": (M.IDLE, R.RESET)},
     M.ABORT: {"reset": (M.IDLE, R.RESET)},

@@ -71,6 +71,7 @@ class Reason(Enum):
     MARKER_LOST = "marker_lost"                      # vision: marker unseen for marker_loss_s
     PLATFORM_OUT_OF_RANGE = "platform_out_of_range"  # DGPS-only: beyond landing_exit_distance_m
     TOUCHDOWN = "touchdown"
+    MISSED_APPROACH = "missed_approach"              # low over the roof level but not over the roof
     LANDED_OFF_PLATFORM = "landed_off_platform"      # on the ground but not on the roof (missed, knocked off)
     ABORT_COMMANDED = "abort_commanded"
     PLATFORM_DATA_TIMEOUT = "platform_data_timeout"
@@ -95,6 +96,7 @@ class MissionInputs:
         None if there is no estimate.
     height_above_roof_m: vehicle height above the roof (m); None if unknown.
     touchdown_detected: landed state from the autopilot or from the relative state.
+    tilt_deg: the vehicle's tilt from the vertical (deg, >= 0); None if unknown.
     landed_off_platform: the autopilot has reported the vehicle landed for a while, away from the roof
         (it missed the platform or fell off it): the mission is over, the motors are stopped.
     consecutive_planner_failures: planner failures in a row (0 after a success), >= 0.
@@ -115,6 +117,7 @@ class MissionInputs:
     height_above_roof_m: float | None = None
     touchdown_detected: bool = False
     landed_off_platform: bool = False
+    tilt_deg: float | None = None
     consecutive_planner_failures: int = 0
     platform_reachable: bool = True
     offboard_active: bool = False
@@ -141,6 +144,13 @@ class MissionConfig:
         in (0, 7200].
     touchdown_max_height_m: a touchdown report is accepted only if the height above the roof is
         known to be <= this (m) or is unknown, in (0, 10]; guards against disarming in the air.
+    missed_approach_height_m, missed_approach_distance_m: LANDING -> ABORT (climb and hold) when the
+        vehicle is below this height above the roof (m, (0, 10]) while still farther than this from the
+        roof centre horizontally (m, (0, 100]): the platform got away in the last second (a turn harder
+        than the vehicle can follow), and going on means descending beside the roof into the ground.
+    missed_approach_tilt_deg, missed_approach_tilt_height_m: ... or tilted more than this (deg, (0, 90])
+        below this height (m, (0, 10]): a touchdown that steep is a crash into the roof's edge (the limits
+        allow 6 deg; a tight turn flies 20+ deg at 0.5 m and rolls out in the last 0.2 s).
     """
 
     landing_start_distance_m: float = 5.0
@@ -153,6 +163,10 @@ class MissionConfig:
     beginning_timeout_s: float = 30.0
     mission_timeout_s: float = 300.0
     touchdown_max_height_m: float = 0.3
+    missed_approach_height_m: float = 0.5
+    missed_approach_distance_m: float = 1.0
+    missed_approach_tilt_deg: float = 20.0
+    missed_approach_tilt_height_m: float = 0.2
 
     def __post_init__(self) -> None:
         ranges: dict[str, tuple[float, float]] = {
@@ -164,6 +178,10 @@ class MissionConfig:
             "beginning_timeout_s": (0.0, 600.0),
             "mission_timeout_s": (0.0, 7200.0),
             "touchdown_max_height_m": (0.0, 10.0),
+            "missed_approach_height_m": (0.0, 10.0),
+            "missed_approach_distance_m": (0.0, 100.0),
+            "missed_approach_tilt_deg": (0.0, 90.0),
+            "missed_approach_tilt_height_m": (0.0, 10.0),
         }
         for name, (lo, hi) in ranges.items():
             v = float(getattr(self, name))
@@ -223,6 +241,18 @@ def _telemetry_lost(c: _Ctx) -> bool:
 def _touchdown(c: _Ctx) -> bool:
     h = c.inputs.height_above_roof_m
     return c.inputs.touchdown_detected and (h is None or h <= c.config.touchdown_max_height_m)
+
+
+def _missed_approach(c: _Ctx) -> bool:
+    i, cfg = c.inputs, c.config
+    h = i.height_above_roof_m
+    if h is None:
+        return False
+    off = (h < cfg.missed_approach_height_m and i.distance_to_platform_m is not None
+           and i.distance_to_platform_m > cfg.missed_approach_distance_m)
+    steep = (h < cfg.missed_approach_tilt_height_m and i.tilt_deg is not None
+             and i.tilt_deg > cfg.missed_approach_tilt_deg)
+    return off or steep
 
 
 def _landed_off_platform(c: _Ctx) -> bool:
@@ -324,6 +354,7 @@ RULES: dict[MissionMode, tuple[tuple[Predicate, MissionMode, Reason], ...]] = {
         (_telemetry_timeout, _A, _R.TELEMETRY_TIMEOUT),
         (_touchdown, MissionMode.ENDING, _R.TOUCHDOWN),
         (_landed_off_platform, MissionMode.ENDING, _R.LANDED_OFF_PLATFORM),
+        (_missed_approach, _A, _R.MISSED_APPROACH),
         (_offboard_lost, _A, _R.OFFBOARD_LOST),
         (_platform_timeout, _A, _R.PLATFORM_DATA_TIMEOUT),
         (_mission_timeout, _A, _R.MISSION_TIMEOUT),
