@@ -66,9 +66,10 @@ def test_paper_simulation_flies_the_whole_mission_over_realtime_udp(name: str) -
 
 
 @pytest.mark.realtime
-@pytest.mark.xfail(strict=False, reason="real time over UDP the committed touchdown time keeps slipping "
-                   "(replans find it infeasible, unlike lockstep) and Sim A lands late and off; open in the "
-                   "landing issue")
+@pytest.mark.xfail(strict=False, reason="usually lands within the limits over UDP (idle machine: A 0.05 m, "
+                   "B 0.09 m, roll -5.3..-5.5 deg), but about one Sim A run in four sees the vehicle 1 m/s "
+                   "off its plan after LANDING starts, the committed touchdown slips and the mission aborts "
+                   "(MISSED_APPROACH); cause not found yet (open in the landing issue)")
 @pytest.mark.parametrize("name", PAPER)
 def test_paper_simulation_lands_within_limits_over_realtime_udp(name: str) -> None:
     _assert_paper_limits(_fly_realtime(name))
