@@ -98,6 +98,10 @@ class GuidanceConfig:
         Replanning from the measured state lets a small tracking bias (e.g. the vertical one under a
         large horizontal acceleration) accumulate: every replan restarts the reference at the vehicle,
         so the autopilot's feedback never pulls it back and the plan drifts (SEARCHING, Sim A).
+        2 m (4 m/s): over real-time UDP a transient past the old 0.5 m / 1 m/s made a replan start from the
+        measured (lagged) state, the new plan jumped, the vehicle answered, and the replans fed the
+        tracking error back (a loop through the telemetry delay): ~1 Sim A run in 4 oscillated at +-1 m/s
+        and aborted; 5 of 5 land with 2 m. Lockstep never reaches either threshold (same results).
     replan_from_plan_landing_m: the same in LANDING. 0 (measured) was tried: the last plans then chase
         the noisy/lagged measured state and Sim B touched down 0.5-0.7 m off at ~1 m/s.
     touchdown_max_offset_m: the autopilot's landed state counts as touchdown only within this horizontal
@@ -128,8 +132,8 @@ class GuidanceConfig:
     fixed_h_s: float = 0.1
     fixed_h_knots: int = 150
     gear_height_m: float = 0.08
-    replan_from_plan_m: float = 0.5
-    replan_from_plan_landing_m: float = 0.5
+    replan_from_plan_m: float = 2.0
+    replan_from_plan_landing_m: float = 2.0
     touchdown_max_offset_m: float = 0.75
     radar_height: bool = True
     radar_max_height_m: float = 10.0
