@@ -313,8 +313,8 @@ def test_report_from_the_logs_reproduces_the_truth_touchdown(loopback: dict[str,
 
 @pytest.mark.xfail(
     strict=False,
-    reason="real-time guidance accuracy over UDP is being fixed in the landing "
-    "issue (lockstep lands within the limits; real time sometimes lands off or fast)",
+    reason="the service's last landing (from a hold after SIGTERM/SIGKILL/restart) ends without a roof "
+    "touchdown in about 1 run in 4 (measured 2 of 8 after the replan fix); cause under investigation",
 )
 def test_touchdown_within_limits(loopback: dict[str, Any]) -> None:
     truth = truth_touchdown(loopback["truth"])
