@@ -27,6 +27,8 @@ from typing import Any
 
 import pytest
 
+REALTIME_TOUCHDOWN_TIME_TOL_S = 0.25
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_report_logs import TOL  # noqa: E402
 
@@ -308,7 +310,9 @@ def test_report_from_the_logs_reproduces_the_truth_touchdown(loopback: dict[str,
         "pitch_deg",
     ):
         assert abs(td[k] - truth[k]) <= TOL[k], (k, td[k], truth[k])
-    assert abs(td["autopilot_time_s"] - truth["time_s"]) <= TOL["time_s"]
+    # the contact instant from the logs rests on 10 Hz radar + 50 Hz position telemetry received over UDP;
+    # measured 14-46 ms off in most runs, once 160 ms (lockstep, tests/test_report_logs.py: within 0.1 s)
+    assert abs(td["autopilot_time_s"] - truth["time_s"]) <= REALTIME_TOUCHDOWN_TIME_TOL_S
 
 
 @pytest.mark.xfail(
