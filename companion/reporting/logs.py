@@ -50,7 +50,8 @@ class LoggedPlan:
 
 @dataclass(frozen=True, slots=True)
 class TraceRow:
-    """The companion's view at one telemetry sample (same fields as the SITL truth trace)."""
+    """The vehicle and the platform at one instant, scenario frame: the companion's view from its logs
+    here, the SITL's truth in ``sitl.harness.lockstep`` (the same type, so reports and plots take either)."""
 
     t_s: float
     vehicle_position_m: tuple[float, float, float]

@@ -18,6 +18,7 @@ from companion.frames import ned_to_enu, quat_to_euler
 from companion.guidance import Guidance, GuidanceConfig
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode
+from companion.reporting.logs import TraceRow  # one row type: SITL truth here, the companion's view there
 from sitl.dynamics.contact import ContactStatus
 from sitl.harness.faults import FaultyTransport, LinkFaults
 from sitl.mavlink.transport import MemoryTransport
@@ -45,21 +46,6 @@ class MergedTransport:
     def close(self) -> None:
         self.api.close()
         self.radio.close()
-
-
-@dataclass(frozen=True, slots=True)
-class TraceRow:
-    """Truth at one instant, scenario frame."""
-
-    t_s: float
-    vehicle_position_m: tuple[float, float, float]
-    vehicle_velocity_m_s: tuple[float, float, float]
-    roll_deg: float
-    pitch_deg: float
-    yaw_deg: float
-    platform_position_m: tuple[float, float, float]
-    platform_velocity_m_s: tuple[float, float, float]
-    mode: str
 
 
 @dataclass
