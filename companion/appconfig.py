@@ -28,6 +28,7 @@ from companion.mpc import MpcConfig
 _G = GuidanceConfig()
 _M = _G.mpc
 _MI = _G.mission
+_TG = _G.touchdown_gate
 
 DEFAULT_SOCKET_NAME = "companion/control.sock"
 
@@ -192,6 +193,29 @@ SCHEMA: Schema = {
             "m/s",
             "terminal relative vertical speed, downward",
         ),
+    },
+    "touchdown_gate": {
+        "enabled": Field("bool", _TG.enabled,
+                         doc="hold above the roof until the touchdown can meet its limits"),
+        "commit_t_go_s": Field("float", _TG.commit_t_go_s, lo=0.5, hi=10.0, unit="s",
+                               doc="decide (descend or hold) this long before the planned touchdown"),
+        "hold_height_m": Field("float", _TG.hold_height_m, lo=0.3, hi=10.0, unit="m",
+                               doc="hold this far above the touchdown point"),
+        "max_platform_accel_m_s2": Field("float", _TG.max_platform_accel_m_s2, lo=0.05, hi=10.0, unit="m/s^2",
+                                         doc="platform acceleration (predicted) allowed at touchdown"),
+        "balk_accel_m_s2": Field("float", _TG.balk_accel_m_s2, lo=0.05, hi=10.0, unit="m/s^2",
+                                 doc="after committing, a platform turning harder than this: back to the "
+                                     "hold (>= max_platform_accel_m_s2)"),
+        "max_tilt_deg": Field("float", _TG.max_tilt_deg, lo=0.5, hi=45.0, unit="deg",
+                              doc="tilt allowed while holding before the descent"),
+        "max_hold_s": Field("float", _TG.max_hold_s, lo=0.0, hi=600.0, unit="s",
+                            doc="after this, descend whatever the tilt (a steady wind), never in a turn"),
+        "give_up_s": Field("float", _TG.give_up_s, lo=0.1, hi=3600.0, unit="s",
+                           doc="no calm moment in this long: ABORT (> max_hold_s)"),
+        "descent_speed_m_s": Field("float", _TG.descent_speed_m_s, lo=0.05, hi=5.0, unit="m/s",
+                                   doc="descent speed from the hold (ends at the touchdown speed)"),
+        "descent_accel_m_s2": Field("float", _TG.descent_accel_m_s2, lo=0.05, hi=10.0, unit="m/s^2",
+                                    doc="descent acceleration from the hold"),
     },
     "mission": {
         "landing_start_distance_m": Field(
@@ -405,7 +429,7 @@ def default_socket_path(env: dict[str, str] | None = None) -> Path:
 
 
 def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
-    g, m, mi = v["guidance"], v["mpc"], v["mission"]
+    g, m, mi, tg = v["guidance"], v["mpc"], v["mission"], v["touchdown_gate"]
     if m["h_min_s"] >= m["h_max_s"]:
         raise ConfigError(file, "mpc.h_max_s", f"a number > mpc.h_min_s ({m['h_min_s']:g}) s", m["h_max_s"])
     if sum(m["q_a_1_m2"]) <= 0:
@@ -418,13 +442,18 @@ def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
             mi["landing_exit_distance_m"],
         )
     try:
+        gate = dataclasses.replace(_TG, **tg)
+    except ValueError as e:   # give_up_s > max_hold_s, balk >= max accel: the dataclass's own rules
+        raise ConfigError(file, "touchdown_gate", "a consistent table", str(e)) from None
+    try:
         mpc = dataclasses.replace(_M, **m)
         mission = dataclasses.replace(_MI, use_vision=bool(v["camera"]["source"].strip()), **mi)
     except (ValueError, MissionModeError) as e:  # a cross-field rule of the dataclasses themselves
         raise ConfigError(
             file, "mpc" if "Mpc" in type(e).__name__ else "mission", "a consistent table", str(e)
         ) from None
-    return dataclasses.replace(_G, kind=GuidanceKind(g.pop("kind")), mpc=mpc, mission=mission, **g)
+    return dataclasses.replace(_G, kind=GuidanceKind(g.pop("kind")), mpc=mpc, mission=mission,
+                               touchdown_gate=gate, **g)
 
 
 def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
@@ -482,7 +511,8 @@ def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
             hold_confirm_timeout_s=sv["hold_confirm_timeout_s"],
             watchdog_period_s=sv["watchdog_period_s"],
         ),
-        guidance=_guidance(file, {k: dict(v[k]) for k in ("guidance", "mpc", "mission", "camera")}),
+        guidance=_guidance(file, {k: dict(v[k]) for k in ("guidance", "mpc", "mission", "touchdown_gate",
+                                                          "camera")}),
         raw=v,
     )
 

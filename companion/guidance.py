@@ -37,6 +37,13 @@ from companion.estimation.platform_kf import (
 from companion.frames import Vec3, enu_to_ned, ned_to_enu
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionConfig, MissionInputs, MissionMode, MissionStateMachine, Transition
+from companion.mission.touchdown_gate import (
+    GateReason,
+    GateState,
+    TouchdownGate,
+    TouchdownGateConfig,
+    descent_profile,
+)
 from companion.mpc import (
     FixedStepPlanner,
     LandingPlanner,
@@ -115,6 +122,8 @@ class GuidanceConfig:
         (position, velocity and acceleration), so the vehicle keeps following the roof when the
         predictor is wrong (figure-eight turns: 0.1 m / 0.4 m/s over the last 0.7 s) and descends
         velocity-matched after the plan's end. False: the last plan is flown open loop.
+    touchdown_gate: hold above the roof until the touchdown can meet its limits (platform not turning,
+        vehicle tilt low), see companion.mission.touchdown_gate. MPC kinds only.
     """
 
     kind: GuidanceKind = GuidanceKind.MPC
@@ -145,6 +154,7 @@ class GuidanceConfig:
     mission: MissionConfig = field(default_factory=lambda: MissionConfig(landing_start_distance_m=15.0,
                                                                          landing_exit_distance_m=30.0))
     platform_kf: PlatformKfConfig = field(default_factory=PlatformKfConfig)
+    touchdown_gate: TouchdownGateConfig = field(default_factory=TouchdownGateConfig)
     baseline: PrecisionLandingConfig = field(default_factory=PrecisionLandingConfig)
 
 
@@ -221,6 +231,12 @@ class Guidance:
         self._generation = 0
         self._off_platform_since_s: float | None = None
         self._held: tuple[float, Vec3, Vec3] | None = None
+        self.gate = TouchdownGate(config.touchdown_gate)
+        # hold reference: (since, position error, velocity error) of the plan against the hold point
+        self._gate_blend: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._gate_descent: tuple[float, float] | None = None    # (since, height above touchdown point)
+        self._gate_balks = 0
+        self._pred_cache: tuple[object, float, PlatformPrediction] | None = None
 
     # ------------------------------------------------------------------ operator commands
     def request_land(self) -> None:
@@ -276,6 +292,9 @@ class Guidance:
             dist = math.hypot(veh[0][0] - est.position_m[0], veh[0][1] - est.position_m[1])
             height = veh[0][2] - est.position_m[2]
             self.log.platform_estimates.append((now_s, est.position_m, est.velocity_m_s))
+        self.gate.observe(now_s, (est.acceleration_m_s2[0], est.acceleration_m_s2[1])
+                          if est is not None and est.valid else None,
+                          _tilt_deg(snap.roll_rad, snap.pitch_rad))
         mode = self.fsm.mode
         offboard = snap.flight_mode == "OFFBOARD"
         ready = snap.armed and offboard
@@ -293,6 +312,7 @@ class Guidance:
             landed_off_platform=self._landed_off_platform(now_s, mode, dist),
             tilt_deg=_tilt_deg(snap.roll_rad, snap.pitch_rad),
             consecutive_planner_failures=self.planner_failures, platform_reachable=self.platform_reachable,
+            touchdown_gate_expired=self.gate.state is GateState.EXPIRED,
             offboard_active=offboard, **self.mission_extra_inputs(now_s))
         self._land_requested = self._abort_requested = self._reset_requested = False
         self._collect_plan()
@@ -337,6 +357,9 @@ class Guidance:
         est = self.kf.predict(now_s)
         if not est.valid:
             return None
+        cached = self._pred_cache
+        if cached is not None and cached[0] is est and cached[1] == now_s:
+            return cached[2]       # the filter returned its cached estimate: same prediction (hold: 100 Hz)
         # the touchdown point is the roof centre raised by the gear height: that is where the vehicle's
         # reference point (what LOCAL_POSITION_NED reports) is when the gear touches the roof
         p = (est.position_m[0], est.position_m[1], est.position_m[2] + self.config.gear_height_m)
@@ -349,11 +372,21 @@ class Guidance:
                 return predict_constant_turn(p, v, a, max(0.0, t_s - now_s),
                                              min_speed_m_s=kc.min_turn_speed_m_s,
                                              max_turn_rate_rad_s=kc.max_turn_rate_rad_s)
-            return PlatformPrediction(now_s, p, v, a, roof_height_m=p[2], predictor=predictor)
-        return PlatformPrediction(now_s, p, v, a, roof_height_m=p[2])
+            pred = PlatformPrediction(now_s, p, v, a, roof_height_m=p[2], predictor=predictor)
+        else:
+            pred = PlatformPrediction(now_s, p, v, a, roof_height_m=p[2])
+        self._pred_cache = (est, now_s, pred)
+        return pred
 
     # ------------------------------------------------------------------ modes
     def _on_transition(self, now_s: float, tr: Transition) -> None:
+        if self.gate.state is not GateState.PENDING:
+            if self.gate.state in (GateState.HOLDING, GateState.RELEASING):
+                self._held = None          # no plan after a hold: "carry on" from where the vehicle is
+            self.gate.reset(now_s)
+            self._gate_blend = None
+            self._gate_descent = None
+            self._gate_balks = 0
         if tr.mode is MissionMode.BEGINNING:
             self._generation += 1          # a plan still being solved belongs to the previous mission
             if self._pending is not None:
@@ -401,6 +434,9 @@ class Guidance:
         if self.config.kind is GuidanceKind.BASELINE:
             self._baseline_step(now_s, veh)
             return
+        if (mode is MissionMode.LANDING and self.config.touchdown_gate.enabled
+                and self.config.kind is GuidanceKind.MPC and self._gate_step(now_s, veh)):
+            return
         if self._new_platform_info and not self.final_approach:
             if self._replan(now_s, veh) or self._pending is None:
                 self._new_platform_info = False
@@ -418,6 +454,156 @@ class Guidance:
             if self.final_approach and self.config.reanchor_final_approach:
                 p, v, a = self._reanchored(now_s, t_sp, p, v, a)
             self._stream(now_s, (tuple(map(float, p)), tuple(map(float, v)), tuple(map(float, a))))
+
+    def _gate_step(self, now_s: float, veh: tuple[Vec3, Vec3]) -> bool:
+        """The touchdown gate's part of a LANDING step; True if it streamed the hold reference."""
+        gate = self.gate
+        gc = self.config.touchdown_gate
+        if gate.state is GateState.PENDING and self.plan is not None and self._pending is None:
+            t_go = self.plan.t_end_s - now_s
+            if t_go <= gc.commit_t_go_s:
+                d = gate.at_commit(now_s, t_go)
+                if not d.go:
+                    self._start_hold(now_s, veh)
+                    self.log.events.append((now_s, f"touchdown gate: hold {gc.hold_height_m:g} m above the "
+                                            f"roof ({d.reason.value}: platform accel "
+                                            f"{d.predicted_accel_m_s2:.2f} m/s^2)"))
+        if gate.state is GateState.COMMITTED and self.plan is not None:
+            t_go = self.plan.t_end_s - now_s
+            if gate.should_balk(now_s, t_go, math.inf):
+                self._balk(now_s, veh, f"{t_go:.1f} s before touchdown")
+        elif (gate.state is GateState.RELEASING and self._last_sp is not None
+              and self._gate_descent is not None):
+            tgt = self._hold_target(now_s, now_s)
+            if tgt is not None:
+                up = self.config.mpc.up_axis
+                height = self._last_sp[0][up] - (tgt[0][up] - gc.hold_height_m)
+                if gate.should_balk(now_s, gc.descent_time_s, height):
+                    self._balk(now_s, veh, f"{height:.1f} m above the roof")
+        if gate.state is GateState.HOLDING:
+            pred = self._prediction(now_s)
+            if pred is not None:
+                h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+                pp, vp = pred.predict(now_s)
+                off = math.hypot(veh[0][h[0]] - pp[h[0]], veh[0][h[1]] - pp[h[1]])
+                rel_v = math.hypot(veh[1][h[0]] - vp[h[0]], veh[1][h[1]] - vp[h[1]])
+                since = gate.hold_since_s if gate.hold_since_s is not None else now_s
+                d = gate.in_hold(now_s, off, rel_v)
+                if gate.state is GateState.EXPIRED:
+                    self.log.events.append((now_s, f"touchdown gate: no calm moment in "
+                                            f"{gc.give_up_s:g} s (platform accel {d.predicted_accel_m_s2:.2f}"
+                                            f" m/s^2)"))
+                if d.go:
+                    self.log.events.append((now_s, f"touchdown gate: descend after {now_s - since:.1f} s "
+                                            f"({d.reason.value}: platform accel {d.predicted_accel_m_s2:.2f} "
+                                            f"m/s^2, tilt {d.tilt_deg:.1f} deg, offset {off:.2f} m)"))
+                    self._start_descent(now_s)
+        if gate.state in (GateState.HOLDING, GateState.RELEASING, GateState.EXPIRED):
+            self._new_platform_info = False
+            sp = self._hold_reference(now_s)
+            if sp is not None and gate.state is GateState.RELEASING and self._gate_descent is not None:
+                t_d, h0 = self._gate_descent
+                tgt = self._hold_target(now_s, now_s + self.config.setpoint_lead_s)
+                if tgt is not None:
+                    up = self.config.mpc.up_axis
+                    z, zd, zdd = descent_profile(h0, now_s + self.config.setpoint_lead_s - t_d,
+                                                 gc.descent_speed_m_s, gc.descent_accel_m_s2,
+                                                 self.config.mpc.touchdown_vertical_speed_m_s)
+                    p, v, a = list(sp[0]), list(sp[1]), list(sp[2])
+                    p[up] = float(tgt[0][up] - gc.hold_height_m + z)
+                    v[up], a[up] = zd, zdd
+                    sp = ((p[0], p[1], p[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2]))
+            if sp is not None:
+                self._stream(now_s, sp)
+                return True
+        return False
+
+    def _balk(self, now_s: float, veh: tuple[Vec3, Vec3], where: str) -> None:
+        d = self.gate.hold(now_s, GateReason.PLATFORM_TURNING)
+        self._gate_balks += 1
+        sp = self._last_sp
+        descending = sp is not None and self._gate_descent is not None
+        self._start_hold(now_s, veh, (sp[0], sp[1]) if sp is not None and descending else None)
+        self._gate_descent = None
+        self.log.events.append((now_s, f"touchdown gate: balk {where}, back to the hold (platform accel "
+                                       f"{d.predicted_accel_m_s2:.2f} m/s^2)"))
+
+    def _start_descent(self, now_s: float) -> None:
+        """Leave the hold: the descent starts from the hold reference's current height."""
+        t_sp = now_s + self.config.setpoint_lead_s
+        sp = self._hold_reference(now_s)
+        tgt = self._hold_target(now_s, t_sp)
+        up = self.config.mpc.up_axis
+        h0 = self.config.touchdown_gate.hold_height_m
+        if sp is not None and tgt is not None:
+            h0 = float(sp[0][up] - (tgt[0][up] - h0))
+        self._gate_descent = (t_sp, h0)
+
+    def _start_hold(self, now_s: float, veh: tuple[Vec3, Vec3],
+                    reference: tuple[Vec3, Vec3] | None = None) -> None:
+        """Blend from ``reference`` (position, velocity), else the current plan, else the vehicle, onto
+        the hold point above the roof."""
+        t_sp = now_s + self.config.setpoint_lead_s
+        target = self._hold_target(now_s, t_sp)
+        if reference is not None:
+            p, v = np.array(reference[0], dtype=float), np.array(reference[1], dtype=float)
+        elif self.plan is not None:
+            p, v, _ = self.plan.sample(t_sp)
+        else:
+            p, v = np.array(veh[0], dtype=float), np.array(veh[1], dtype=float)
+        if target is None:
+            self._gate_blend = (t_sp, np.zeros(3), np.zeros(3))
+        else:
+            self._gate_blend = (t_sp, np.asarray(p, dtype=float) - target[0],
+                                np.asarray(v, dtype=float) - target[1])
+        self.final_approach = False
+
+    def _hold_target(self, now_s: float, t_sp: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Hold point (hold_height_m above the touchdown point) at ``t_sp``: position, velocity and
+        horizontal acceleration of the platform's current prediction."""
+        pred = self._prediction(now_s)
+        if pred is None:
+            return None
+        d = 0.01
+        pn, vn = pred.predict_many(np.array([t_sp - d, t_sp, t_sp + d]))
+        if not (np.all(np.isfinite(pn)) and np.all(np.isfinite(vn))):
+            return None
+        up = self.config.mpc.up_axis
+        p = np.array(pn[1], dtype=float)
+        p[up] += self.config.touchdown_gate.hold_height_m
+        v = np.array(vn[1], dtype=float)
+        v[up] = 0.0
+        a = (vn[2] - vn[0]) / (2.0 * d)
+        a[up] = 0.0
+        return p, v, a
+
+    def _hold_reference(self, now_s: float) -> tuple[Vec3, Vec3, Vec3] | None:
+        """The hold point plus a critically damped blend from where the plan was when the hold began:
+        err(s) = (e0 + (e0' + e0/tau) s) exp(-s/tau), so position, velocity and acceleration stay
+        consistent and continuous with the plan. Acceleration within a_max per axis."""
+        t_sp = now_s + self.config.setpoint_lead_s
+        tgt = self._hold_target(now_s, t_sp)
+        if tgt is None or self._gate_blend is None:
+            return None
+        p, v, a = tgt
+        t0, e0, ed0 = self._gate_blend
+        tau = self.config.touchdown_gate.blend_time_constant_s
+        s = max(0.0, t_sp - t0)
+        c1 = ed0 + e0 / tau
+        ex = math.exp(-s / tau)
+        p = p + (e0 + c1 * s) * ex
+        v = v + (ed0 - c1 * s / tau) * ex
+        a = a + (-(c1 + ed0) / tau + c1 * s / (tau * tau)) * ex
+        # a platform turning harder than a_max (figure eight at 5 m/s: 6 m/s^2) is followed at a_max:
+        # the vehicle lags in the turn and catches up after it (horizontal norm, not per axis)
+        a_max = self.config.mpc.a_max_m_s2
+        h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+        norm = math.hypot(a[h[0]], a[h[1]])
+        if norm > a_max:
+            a[h] *= a_max / norm
+        a = np.clip(a, -a_max, a_max)
+        return ((float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2])),
+                (float(a[0]), float(a[1]), float(a[2])))
 
     def _reanchored(self, now_s: float, t_sp: float, p: np.ndarray, v: np.ndarray, a: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -593,6 +779,8 @@ class Guidance:
             self.platform_reachable = True
         elif status is PlanStatus.FINAL_APPROACH:
             self.final_approach = True
+        elif self._hold_on_failure(now_s, pred, status):
+            pass
         else:
             self.planner_failures += 1
             if status is PlanStatus.INFEASIBLE:
@@ -603,6 +791,28 @@ class Guidance:
             self._infeasible_in_a_row = 0
         self.log.plans.append(PlanRecord(now_s, status.value, res.solve_time_s or dt, res.h_s, res.t_go_s,
                                          pmode.value, res.plan if status is PlanStatus.SOLVED else None))
+
+    def _hold_on_failure(self, now_s: float, pred: PlatformPrediction, status: PlanStatus) -> bool:
+        """A landing plan failed close to the roof (e.g. the platform turns harder than the vehicle can
+        follow): hold above the roof and wait for a calm moment instead of counting towards ABORT.
+        Not for a platform faster than the vehicle (that is unreachable, and aborts)."""
+        gc = self.config.touchdown_gate
+        if not (gc.enabled and self.config.kind is GuidanceKind.MPC and self.fsm.mode is MissionMode.LANDING
+                and self.gate.state in (GateState.PENDING, GateState.COMMITTED)):
+            return False
+        veh = self.vehicle_enu()
+        h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+        p_speed = math.hypot(pred.velocity_m_s[h[0]], pred.velocity_m_s[h[1]])
+        if veh is None or p_speed > 0.8 * self.config.max_vehicle_speed_m_s:
+            return False
+        pp, _ = pred.predict(now_s)
+        if math.hypot(veh[0][h[0]] - pp[h[0]], veh[0][h[1]] - pp[h[1]]) > gc.hold_on_failure_distance_m:
+            return False
+        self.gate.hold(now_s)
+        self._start_hold(now_s, veh)
+        self.log.events.append((now_s, f"touchdown gate: hold {gc.hold_height_m:g} m above the roof "
+                                       f"(landing plan {status.value})"))
+        return True
 
     def close(self) -> None:
         """Stop the planner thread (real-time mode); idempotent."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 from companion.camera.capture import Capture
@@ -26,7 +27,7 @@ from companion.frames import enu_to_ned, euler_to_quat, ned_to_enu
 from companion.guidance import Guidance, GuidanceConfig
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode
-from companion.vision.pipeline import VisionConfig, VisionPipeline, VisionResult
+from companion.vision.pipeline import FrameJob, VisionConfig, VisionPipeline, VisionResult
 
 GIMBAL_COMMAND_PERIOD_S = 1.0 / 30.0
 LANDING_TARGET_PERIOD_S = 0.1
@@ -53,6 +54,10 @@ class VisionGuidance(Guidance):
         self._last_radar_m = math.nan
         self._last_replan_trigger_s = -math.inf
         self.estimate_errors: list[tuple[float, tuple[float, float, float]]] = []
+        # real time (``plan_in_thread``): detection on a worker thread; lockstep: inline, deterministic
+        self._detect_pool = (ThreadPoolExecutor(1, thread_name_prefix="vision") if config.plan_in_thread
+                             else None)
+        self._detect_job: tuple[FrameJob, Future[tuple[Any, ...]]] | None = None
 
     # The planner, the mission logic and the gimbal predict from the FUSED filter. A property, not an
     # alias: the fusion's out-of-order replay replaces its filter object (rewind to a snapshot), and an
@@ -109,17 +114,15 @@ class VisionGuidance(Guidance):
         if math.isfinite(snap.distance_bottom_m) and snap.distance_bottom_m != self._last_radar_m:
             self._last_radar_m = snap.distance_bottom_m
             self.vision.add_radar(now_s, snap.distance_bottom_m)
-        frame = self.capture.latest()
         result: VisionResult | None = None
-        if frame is not None:
-            self.last_frame_exposure_s = frame.timestamp_s
-            # everything paired with the frame is taken at its EXPOSURE (it arrives a frame or more later)
-            est = self.kf.predict(frame.timestamp_s) if self.kf.initialised else None
-            ok = est is not None and est.valid
-            plat_ned = enu_to_ned(est.position_m) if ok else None  # type: ignore[union-attr]
-            result = self.vision.process(frame.image, frame.timestamp_s,
-                                         roof_down_m=plat_ned[2] if plat_ned is not None else None,
-                                         platform_estimate_ned_m=plat_ned)
+        if self._detect_pool is not None:
+            result = self._threaded_vision()
+        else:
+            frame = self.capture.latest()
+            if frame is not None:
+                job = self._prepare(frame)
+                result = job if isinstance(job, VisionResult) else self.vision.finish(job, job.detect())
+        if result is not None:
             self.last_vision = result
             if result.fix is not None:
                 st = self.fusion.add_vision(result.fix.measured_at_s, result.fix.position_enu_m,
@@ -129,6 +132,61 @@ class VisionGuidance(Guidance):
         self._gimbal_and_target(now_s, result)
         if self.fsm.mode is MissionMode.LANDING and not self.fusion.vision_active(now_s):
             self.vision.stats.marker_lost_s += 1.0 / self.config.loop_rate_hz
+
+    def _prepare(self, frame: Any) -> FrameJob | VisionResult:
+        t_exp = self._exposure_time(frame)
+        self.last_frame_exposure_s = t_exp
+        # everything paired with the frame is taken at its EXPOSURE (it arrives a frame or more later)
+        est = self.kf.predict(t_exp) if self.kf.initialised else None
+        ok = est is not None and est.valid
+        plat_ned = enu_to_ned(est.position_m) if ok else None  # type: ignore[union-attr]
+        roof = plat_ned[2] if plat_ned is not None else None
+        return self.vision.prepare(frame.image, t_exp, roof_down_m=roof, platform_estimate_ned_m=plat_ned)
+
+    def _threaded_vision(self) -> VisionResult | None:
+        """Real time: the detection of one frame at a time runs on a worker thread while the loop keeps
+        its rate (a full-frame search costs 30-100 ms, the loop period is 10 ms); the frame is paired
+        with the state at its exposure before, and its result fused after, on this thread. Frames that
+        arrive meanwhile are skipped (the capture keeps the newest)."""
+        result: VisionResult | None = None
+        if self._detect_job is not None and self._detect_job[1].done():
+            job, fut = self._detect_job
+            self._detect_job = None
+            try:
+                dets = fut.result()
+            except Exception as e:          # the detector never raises on image content: a bug
+                self.log.events.append((self.last_frame_exposure_s, f"vision thread error: {e!r}"))
+                dets = ()
+            result = self.vision.finish(job, dets)
+        if self._detect_job is None and self._detect_pool is not None:
+            frame = self.capture.latest()
+            if frame is not None:
+                job = self._prepare(frame)
+                if isinstance(job, VisionResult):
+                    result = result or job
+                else:
+                    self._detect_job = (job, self._detect_pool.submit(job.detect))
+        return result
+
+    def close(self) -> None:
+        if self._detect_pool is not None:
+            self._detect_pool.shutdown(wait=True, cancel_futures=True)
+            self._detect_pool = None
+            self._detect_job = None
+        super().close()
+
+    def _exposure_time(self, frame: Any) -> float:
+        """The frame's exposure on our clock. A frame that states its exposure on the autopilot's boot
+        clock (the SITL camera's frame strip, ``sitl://``) is mapped like the autopilot's own timestamps
+        (the link's smallest-latency offset of ``time_boot_ms``); otherwise the capture's stamp (arrival
+        minus the configured latency, or the exposure itself for in-memory frames)."""
+        t_src = getattr(frame, "source_time_s", math.nan)
+        boot_ms = self.link.snapshot.time_boot_ms
+        if math.isfinite(t_src) and boot_ms:
+            offset = self.link.position_time_s() - boot_ms / 1000.0
+            if math.isfinite(offset):
+                return t_src + offset
+        return float(frame.timestamp_s)
 
     def _mark_update(self, now_s: float) -> None:
         self._last_platform_s = now_s

@@ -21,7 +21,7 @@ def _run(args: argparse.Namespace) -> int:
                      gcs_bind_port=args.gcs_bind_port, gcs_port=args.gcs_port,
                      platform_bind_port=args.platform_bind_port, remote_host=args.remote_host)
     return serve(sc, args.seed, ports, controller=args.controller, duration_s=args.duration,
-                 truth_out=args.truth_out, signing_key=key)
+                 truth_out=args.truth_out, signing_key=key, camera_port=args.camera_port)
 
 
 def _fly(args: argparse.Namespace) -> int:
@@ -36,7 +36,8 @@ def _fly(args: argparse.Namespace) -> int:
         from sitl.harness.realtime import fly_realtime
         on_step, done = _progress_on_tty()
         try:
-            report = fly_realtime(sc, args.seed, cfg, controller=args.controller, on_step=on_step)
+            report = fly_realtime(sc, args.seed, cfg, controller=args.controller, on_step=on_step,
+                                  vision=bool(args.vision))
         finally:
             done()
         run = None
@@ -83,6 +84,57 @@ def _campaign(args: argparse.Namespace) -> int:
     print(json.dumps(res.summary, indent=2))
     print(f"results: {out}/runs.jsonl, summary: {out}/summary.json", file=sys.stderr)
     return 0 if res.summary["successes"] == res.summary["runs"] else 3
+
+
+def _proxy(args: argparse.Namespace) -> int:
+    import json
+    import signal
+    import threading
+
+    from sitl.harness.faults import LinkFaults
+    from sitl.harness.udp_proxy import ProxyConfig, UdpFaultProxy
+
+    try:
+        faults = LinkFaults(loss=args.loss, latency_s=args.latency_ms / 1000.0,
+                            jitter_s=args.jitter_ms / 1000.0, duplicate=args.duplicate,
+                            reorder=args.reorder, reorder_s=args.reorder_ms / 1000.0)
+    except ValueError as e:
+        print(f"sitl proxy: {e}", file=sys.stderr)
+        return 2
+    up = faults if args.direction in ("both", "up") else LinkFaults()
+    down = faults if args.direction in ("both", "down") else LinkFaults()
+    # the autopilot-facing socket: loopback for a loopback autopilot (local by default), else any interface
+    local = args.to[0] == "localhost" or args.to[0].startswith("127.")
+    cfg = ProxyConfig(listen=args.listen, target=args.to, up=up, down=down, seed=args.seed,
+                      upstream_bind=args.upstream or ("127.0.0.1" if local else "0.0.0.0", 0),
+                      peer=args.companion)
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    proxy = UdpFaultProxy(cfg).start()
+    la, ua = proxy.listen_address, proxy.upstream_address
+    print(f"proxy ready: companion -> udp {la[0]}:{la[1]} -> (faults {args.direction}) -> "
+          f"{args.to[0]}:{args.to[1]} from udp {ua[0]}:{ua[1]} (point `sitl run --api-port {ua[1]}` here); "
+          f"loss {faults.loss:g} latency {args.latency_ms:g} ms jitter {args.jitter_ms:g} ms reorder "
+          f"{faults.reorder:g} duplicate {faults.duplicate:g} seed {args.seed}", flush=True)
+    try:
+        stop.wait(args.duration)          # None: until SIGINT/SIGTERM
+    finally:
+        proxy.stop()
+    print(json.dumps(proxy.stats_dict()), flush=True)
+    return 0
+
+
+def _address(text: str) -> tuple[str, int]:
+    from sitl.harness.udp_proxy import parse_address
+    try:
+        return parse_address(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _progress_on_tty():  # type: ignore[no-untyped-def]
@@ -133,6 +185,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink 2 signing: 32 raw bytes or 64 hex characters in an owner-only file "
                         "(chmod 600); every link signs, unsigned or wrongly signed input is refused "
                         "(except PX4's allow-list: HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION)")
+    r.add_argument("--camera-port", type=int, default=None, metavar="PORT",
+                   help="stream the gimbal camera (scenarios with [mission] vision = true) as MJPEG over "
+                        "HTTP on this TCP port (0: any free port), advertised with VIDEO_STREAM_INFORMATION; "
+                        "the companion reads it with [camera] source = sitl://HOST:PORT/stream.mjpg")
     r.add_argument("--truth-out", metavar="FILE", default=None,
                    help="on exit, write ground truth (contact events, 50 Hz trace) as JSON to FILE")
     r.set_defaults(func=_run)
@@ -158,10 +214,44 @@ def build_parser() -> argparse.ArgumentParser:
     vg = f.add_mutually_exclusive_group()
     vg.add_argument("--vision", dest="vision", action="store_const", const=True, default=None,
                     help="fly on the gimbaled camera, the two-stage detector and vision-DGPS fusion "
-                         "(lockstep; default: as the scenario's [mission] vision says)")
+                         "(default: as the scenario's [mission] vision says in lockstep; with --realtime "
+                         "only when given: the SITL streams the camera as MJPEG over HTTP, the companion "
+                         "reads it with cv2.VideoCapture)")
     vg.add_argument("--dgps-only", dest="vision", action="store_const", const=False,
                     help="fly on the platform's DGPS only (the landing-guidance issue's setting)")
     f.set_defaults(func=_fly)
+
+    x = sub.add_parser(
+        "proxy", help="UDP fault proxy between the companion and the autopilot (real-time link faults)",
+        description="Forward MAVLink datagrams between the companion (which sends to --listen) and the "
+                    "autopilot's API port (--to), losing, delaying, reordering and duplicating them as the "
+                    "scenario's [faults] link_* keys do in lockstep (one seeded generator per direction). "
+                    "The companion's address is the last source seen on --listen. Datagrams reaching the "
+                    "upstream socket from another source (the platform radio) pass unfaulted. Prints one "
+                    "'proxy ready' line, and the counters as JSON on exit (SIGINT/SIGTERM or --duration).")
+    x.add_argument("--listen", type=_address, required=True, metavar="HOST:PORT",
+                   help="where the companion sends (e.g. its autopilot_url = udpout:HOST:PORT)")
+    x.add_argument("--to", type=_address, required=True, metavar="HOST:PORT",
+                   help="the autopilot's API link (sitl run --api-bind-port, default 14580)")
+    x.add_argument("--upstream", type=_address, default=None, metavar="HOST:PORT",
+                   help="bind the autopilot-facing socket here (default: an ephemeral port); give the "
+                        "SITL this port as --api-port so its first datagrams and the platform radio's "
+                        "reach the proxy")
+    x.add_argument("--companion", type=_address, default=None, metavar="HOST:PORT",
+                   help="send to this companion address until it has sent something (a udpin companion)")
+    x.add_argument("--loss", type=float, default=0.0, help="probability a datagram is lost (each way)")
+    x.add_argument("--latency-ms", type=float, default=0.0, help="one-way added latency, ms")
+    x.add_argument("--jitter-ms", type=float, default=0.0,
+                   help="uniform extra latency in [0, J] ms (reorders datagrams)")
+    x.add_argument("--reorder", type=float, default=0.0,
+                   help="probability a datagram is held back by --reorder-ms (later ones overtake it)")
+    x.add_argument("--reorder-ms", type=float, default=20.0, help="hold-back of --reorder, ms (default 20)")
+    x.add_argument("--duplicate", type=float, default=0.0, help="probability a datagram arrives twice")
+    x.add_argument("--direction", choices=("both", "up", "down"), default="both",
+                   help="fault both ways (default), only companion -> autopilot (up) or only back (down)")
+    x.add_argument("--seed", type=int, default=0, help="seed of the fault generators (default 0)")
+    x.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    x.set_defaults(func=_proxy)
 
     c = sub.add_parser(
         "campaign", help="Monte Carlo campaign of lockstep landings with summary statistics and plots",

@@ -11,16 +11,19 @@ import dataclasses
 
 from companion.frames import DEFAULT_HOME_ALT_M, DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG
 from sitl.camera.rig import CameraRig
+from sitl.dynamics.frozen import fast_constructor
 from sitl.mavlink.codec import SigningConfig
 from sitl.mavlink.endpoint import Px4Endpoint, VehicleTelemetry
 from sitl.mavlink.gimbal_component import GimbalComponent
 from sitl.mavlink.platform_radio import PlatformRadio
 from sitl.mavlink.transport import Transport
+from sitl.scenario import in_window
 from sitl.simulation import Simulation
 
 POLL_EVERY = 5          # MAVLink serviced at 200 Hz (setpoints reach the commander within 5 ms)
 HOME = (DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG, DEFAULT_HOME_ALT_M)
 PLATFORM_SYSID = 200
+_make_telemetry = fast_constructor(VehicleTelemetry)     # 200 Hz
 
 
 def _link(signing: SigningConfig, link_id: int) -> SigningConfig:
@@ -50,6 +53,10 @@ class SitlNode:
         self.radio = PlatformRadio(radio, sysid=PLATFORM_SYSID) if radio is not None else None
         self._radio_transport = radio
         self.signing: SigningConfig | None = None
+        # fault injection (scenario [faults] autopilot_link_restart_s): restarts seen, datagrams lost
+        self._link_down = False
+        self.link_restarts = 0
+        self.link_down_discarded = 0
         if signing is not None:
             self.enable_signing(signing)
 
@@ -66,21 +73,33 @@ class SitlNode:
 
     def telemetry(self) -> VehicleTelemetry:
         s = self.sim
-        return VehicleTelemetry(
-            est=s.estimator.estimate(), imu=s.imu, gps=s.gps, baro=s.baro, range=s.range,
-            home_lat_deg=HOME[0], home_lon_deg=HOME[1], home_alt_m=HOME[2],
-            battery_voltage_v=s.battery_voltage_v, battery_remaining_frac=s.battery_remaining,
-            attitude_setpoint=s.fc.last_attitude_setpoint, position_target=s.setpoint,
-            sensors_healthy=s.sensors_healthy)
+        # every field, in declaration order (mag: not streamed, None as by default)
+        return _make_telemetry(s.estimator.estimate(), s.imu, s.gps, s.baro, None, s.range, HOME[0], HOME[1],
+                               HOME[2], s.battery_voltage_v, s.battery_remaining, s.fc.last_attitude_setpoint,
+                               s.setpoint, s.sensors_healthy)
 
     def poll(self) -> None:
         now = self.sim.t_s
-        tel = self.telemetry()
-        for ep in self.endpoints:
-            ep.poll(now, tel)
-        if self.gimbal is not None:
-            st = self.sim.state
-            self.gimbal.poll(now, self.sim.gimbal_state, st.attitude_q, st.angular_velocity_frd_rad_s)
+        if in_window(self.sim.faults.autopilot_link_restart_s, now):
+            # fault: the autopilot's MAVLink side is down (flight control flies on): every link is
+            # silent and what arrives is lost
+            self._link_down = True
+            for ep in self.endpoints:
+                self.link_down_discarded += ep.discard_input()
+        else:
+            if self._link_down:
+                # back as after a reboot: sequence numbers, boot clock and stream rates from scratch
+                self._link_down = False
+                self.link_restarts += 1
+                for ep in self.endpoints:
+                    ep.restart_link(now)
+            tel = self.telemetry()
+            for ep in self.endpoints:
+                ep.poll(now, tel)
+            if self.gimbal is not None:
+                st = self.sim.state
+                self.gimbal.poll(now, self.sim.gimbal_state, st.attitude_q, st.angular_velocity_frd_rad_s)
+        # the platform's radio is another system: the autopilot's restart does not touch it
         if self.radio is not None:
             for d in self.sim.take_dgps():
                 self.radio.send_dgps(now, d.measured_at_s, d.position_ned_m, d.velocity_ned_m_s, HOME)

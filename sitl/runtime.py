@@ -78,11 +78,18 @@ def truth_record(sim: Simulation, trace: list[TraceRow]) -> dict[str, object]:
 
 def serve(scenario: Scenario, seed: int, ports: UdpPorts, controller: str | None = None,
           duration_s: float | None = None, truth_out: str | None = None,
-          signing_key: bytes | None = None) -> int:
+          signing_key: bytes | None = None, camera_port: int | None = None) -> int:
     """``sitl run``: serve until SIGINT/SIGTERM (or ``duration_s`` of sim time). signing_key: the
-    32-byte MAVLink 2 signing secret (every link signs and refuses unsigned input); None: off."""
+    32-byte MAVLink 2 signing secret (every link signs and refuses unsigned input); None: off.
+    camera_port: stream the gimbal camera as MJPEG over HTTP on this TCP port (0: ephemeral; the URL is
+    in the ready line and in VIDEO_STREAM_INFORMATION) when the scenario carries it; None: no stream."""
     sim = Simulation(scenario, seed=seed, controller=controller)
-    node = make_udp_node(sim, ports, SigningConfig(signing_key) if signing_key is not None else None)
+    signing = SigningConfig(signing_key) if signing_key is not None else None
+    node = make_udp_node(sim, ports, signing)
+    camera = None
+    if camera_port is not None and sim.has_camera:
+        from sitl.camera.stream import SitlCameraStream
+        camera = SitlCameraStream(node, ports.host, camera_port, seed=seed, signing=signing)
     trace: list[TraceRow] = []
 
     def record(n: SitlNode) -> None:
@@ -101,10 +108,13 @@ def serve(scenario: Scenario, seed: int, ports: UdpPorts, controller: str | None
           f"API link udp {api[0]}:{api[1]} -> {ports.remote_host}:{ports.api_port} (MAVSDK: udpin://0.0.0.0:"
           f"{ports.api_port}); GCS link udp {gcs[0]}:{gcs[1]} -> {ports.remote_host}:{ports.gcs_port} "
           f"(QGroundControl / MAVProxy); platform radio sysid {node.radio_sysid} -> {ports.api_port}; "
-          f"signing {'on' if signing_key is not None else 'off'}", flush=True)
+          f"signing {'on' if signing_key is not None else 'off'}"
+          + (f"; camera stream {camera.url}" if camera is not None else ""), flush=True)
     try:
         run_realtime(node, WallClock(), stop, until_s=duration_s, on_tick=record)
     finally:
+        if camera is not None:
+            camera.close()
         node.close()
         if truth_out is not None:
             with open(truth_out, "w") as fh:

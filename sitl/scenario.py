@@ -82,6 +82,11 @@ SCHEMA: dict[str, Any] = {
                                    doc="vision: the camera sees no marker (lens covered) in this window"),
         "camera_stall_s": Field("floats", (), lo=0.0, hi=3600.0, unit="s",
                                 doc="vision: the camera delivers no frames in this window"),
+        "autopilot_link_restart_s": Field(
+            "floats", (), lo=0.0, hi=3600.0, unit="s",
+            doc="the autopilot's MAVLink side restarts: silent in this window (no heartbeat, input lost), "
+                "then back as after a reboot (sequence numbers and boot clock from 0, default stream "
+                "rates) while the flight control keeps flying"),
     },
     # Monte Carlo variants (`sitl campaign`): each key is a [lo, hi] range drawn uniformly per run; an
     # absent key (empty) keeps the scenario's own value. Replayable: a run's draws depend only on its seed.
@@ -168,7 +173,8 @@ class MissionSpec:
     vision: bool
 
 
-WINDOW_KEYS = ("dgps_dropout_s", "dgps_jump_s", "marker_occluded_s", "camera_stall_s")
+WINDOW_KEYS = ("dgps_dropout_s", "dgps_jump_s", "marker_occluded_s", "camera_stall_s",
+               "autopilot_link_restart_s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,6 +192,7 @@ class FaultSpec:
     platform_brake_m_s2: float = 3.0
     marker_occluded_s: tuple[float, ...] = ()
     camera_stall_s: tuple[float, ...] = ()
+    autopilot_link_restart_s: tuple[float, ...] = ()
 
     @staticmethod
     def from_validated(v: dict[str, Any], file: str) -> FaultSpec:

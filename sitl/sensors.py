@@ -16,6 +16,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from companion.frames import Vec3, quat_rotate_inverse
+from sitl.dynamics.frozen import fast_constructor
 from sitl.types import (
     BaroSample,
     GpsSample,
@@ -86,6 +87,25 @@ RADAR_NOISE_M = 0.01
 RADAR_MIN_M = 0.05
 RADAR_MAX_M = 50.0
 RADAR_MAX_TILT_RAD = math.radians(60.0)   # beyond this the beam misses the surface below
+
+_make_imu = fast_constructor(ImuSample)
+_TWOPI, _sqrt, _log, _cos, _sin = math.tau, math.sqrt, math.log, math.cos, math.sin
+
+
+def _inline_gauss_matches() -> bool:
+    """True if ``SensorSuite.imu``'s written-out Box-Muller pairs reproduce ``random.gauss`` here (the
+    algorithm of CPython 3.x's ``random`` module); otherwise the IMU calls ``gauss`` itself."""
+    a, b = random.Random(12345), random.Random(12345)
+    for _ in range(8):
+        x2pi = b.random() * _TWOPI
+        g2rad = _sqrt(-2.0 * _log(1.0 - b.random()))
+        if (a.gauss(0.0, 0.5), a.gauss(0.0, 0.5)) != (0.0 + _cos(x2pi) * g2rad * 0.5,
+                                                      0.0 + _sin(x2pi) * g2rad * 0.5):
+            return False
+    return True
+
+
+_INLINE_GAUSS = _inline_gauss_matches()
 
 # ISA troposphere
 ISA_P0_HPA = 1013.25
@@ -189,7 +209,7 @@ class SensorSuite:
         p, q, r = state.angular_velocity_frd_rad_s
         fx, fy, fz = specific_force_frd_m_s2
         if not self.noise:
-            return ImuSample(t_s, (fx, fy, fz), (p, q, r))
+            return _make_imu(t_s, (fx, fy, fz), (p, q, r))
         ab, gb, g = self.accel_bias_frd_m_s2, self.gyro_bias_frd_rad_s, self._imu_rng.gauss
         if self._bias_t is None:
             self._bias_t = t_s
@@ -201,9 +221,25 @@ class SensorSuite:
                 gb[k] += g(0.0, sg)
             self._bias_t = t_s
         na, ng = ACCEL_NOISE_M_S2, GYRO_NOISE_RAD_S
-        return ImuSample(t_s,
-                         (fx + ab[0] + g(0.0, na), fy + ab[1] + g(0.0, na), fz + ab[2] + g(0.0, na)),
-                         (p + gb[0] + g(0.0, ng), q + gb[1] + g(0.0, ng), r + gb[2] + g(0.0, ng)))
+        rng = self._imu_rng
+        if _INLINE_GAUSS and rng.gauss_next is None:  # type: ignore[attr-defined]
+            # six rng.gauss draws in three Box-Muller pairs, written out (random.gauss's own algorithm
+            # and operations, so the values are bit-identical; the 1 kHz loop saves the six calls)
+            rnd = rng.random
+            x2pi = rnd() * _TWOPI
+            g2rad = _sqrt(-2.0 * _log(1.0 - rnd()))
+            n0, n1 = 0.0 + _cos(x2pi) * g2rad * na, 0.0 + _sin(x2pi) * g2rad * na
+            x2pi = rnd() * _TWOPI
+            g2rad = _sqrt(-2.0 * _log(1.0 - rnd()))
+            n2, n3 = 0.0 + _cos(x2pi) * g2rad * na, 0.0 + _sin(x2pi) * g2rad * ng
+            x2pi = rnd() * _TWOPI
+            g2rad = _sqrt(-2.0 * _log(1.0 - rnd()))
+            n4, n5 = 0.0 + _cos(x2pi) * g2rad * ng, 0.0 + _sin(x2pi) * g2rad * ng
+        else:
+            n0, n1, n2 = g(0.0, na), g(0.0, na), g(0.0, na)
+            n3, n4, n5 = g(0.0, ng), g(0.0, ng), g(0.0, ng)
+        return _make_imu(t_s, (fx + ab[0] + n0, fy + ab[1] + n1, fz + ab[2] + n2),
+                         (p + gb[0] + n3, q + gb[1] + n4, r + gb[2] + n5))
 
     def gps(self, t_s: float, state: RigidBodyState) -> GpsSample:
         """GPS fix delivered at ``t_s`` describing the vehicle at ``t_s - GPS_LATENCY_S`` (NED, m, m/s)."""

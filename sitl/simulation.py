@@ -21,7 +21,7 @@ from sitl.autopilot.indi import INDI_PARAM_FIELDS
 from sitl.autopilot.params import ParamStore
 from sitl.dynamics.contact import GEAR_HEIGHT_M, ContactModel, ContactStatus
 from sitl.dynamics.disturbance import WindModel, moment_model
-from sitl.dynamics.quadrotor import Environment, initial_state, step
+from sitl.dynamics.quadrotor import advance, initial_state
 from sitl.gimbal import GimbalDevice, GimbalState
 from sitl.platform import BrakingPath, DgpsModel, DgpsSample, PlatformPath
 from sitl.scenario import Scenario, in_window
@@ -48,6 +48,8 @@ BATTERY_CAPACITY_WH = 60.0
 GYRO_BIAS_RESIDUAL_RAD_S = 2.0e-4   # bias left after the pre-arm calibration, 1-sigma per axis
 BATTERY_FULL_V = 16.8
 BATTERY_EMPTY_V = 13.2
+_ZERO3 = (0.0, 0.0, 0.0)
+_AIRBORNE = ContactStatus.AIRBORNE
 
 
 def vehicle_params(scenario: Scenario) -> QuadrotorParams:
@@ -153,27 +155,28 @@ class Simulation:
         """Advance one physics step (1 ms)."""
         t = self.t_s
         k = self.tick
-        est = self.estimator.estimate()
+        estimator, sensors, commander = self.estimator, self.sensors, self.commander
+        est = estimator.estimate()
         if k % COMMANDER_EVERY == 0:
-            self.setpoint = self.commander.update(t, est)
+            self.setpoint = commander.update(t, est)
         imu = self.imu
         if imu is not None:
-            self.rotor_cmd = self.fc.update(t, est, imu, self.setpoint, self.commander.armed,
-                                            self.commander.ground_idle)
+            self.rotor_cmd = self.fc.update(t, est, imu, self.setpoint, commander.armed,
+                                            commander.ground_idle)
 
-        airborne = self.contact_status is ContactStatus.AIRBORNE
-        env = Environment(
-            disturbance_moment_frd_nm=(self._moment(t, self.params.inertia_kg_m2) if airborne
-                                       else (0.0, 0.0, 0.0)),
-            wind_ned_m_s=self.wind.wind_ned_m_s(t),
-        )
-        state, sf = step(self.state, self.rotor_cmd, DT_S, self.params, env)
+        status = self.contact_status
+        params = self.params
+        # quadrotor.advance = quadrotor.step without building an Environment every millisecond
+        state, sf = advance(self.state, self.rotor_cmd.rotor_speed_rad_s, DT_S, params,
+                            self._moment(t, params.inertia_kg_m2) if status is _AIRBORNE else _ZERO3,
+                            self.wind.wind_ned_m_s(t), _ZERO3)
         t_next = t + DT_S
+        slow = k % SLOW_EVERY == 0
         # contact needs the platform every step only near a surface; far above it 50 Hz is plenty
         height = -state.position_ned_m[2]
         near = (height < CONTACT_CHECK_HEIGHT_M or height - self.roof_height_m < CONTACT_CHECK_HEIGHT_M
-                or self.contact_status is not ContactStatus.AIRBORNE)
-        if near or k % SLOW_EVERY == 0:
+                or status is not _AIRBORNE)
+        if near or slow:
             self.platform_state = self.platform_path.state(t_next)
         plat = self.platform_state
         if near:
@@ -181,27 +184,27 @@ class Simulation:
             self.contact_status = res.status
             if res.forced_state is not None:
                 state = res.forced_state
-                if res.status is not ContactStatus.AIRBORNE:
+                if res.status is not _AIRBORNE:
                     # resting or latched: the accelerometer feels the support, not free fall
                     sf = self._support_specific_force(state, plat)
         self.state = state
         self._specific_force = sf
 
         # sensors -> estimator
-        imu = self.sensors.imu(t_next, state, sf)
+        imu = sensors.imu(t_next, state, sf)
         self.imu = imu
-        self.estimator.update_imu(imu)
+        estimator.update_imu(imu)
         if k % GPS_EVERY == 0:
             if self.gps is None:
-                self.commander.set_health(Health(estimator_ok=True, gps_ok=True))
-            self.gps = self.sensors.gps(t_next, state)
-            self.estimator.update_gps(self.gps)
-        if k % SLOW_EVERY == 0:
-            self.baro = self.sensors.baro(t_next, state)
-            self.estimator.update_baro(self.baro)
-            self.estimator.update_mag(self.sensors.mag(t_next, state))
-            self.range = self.sensors.radar(t_next, state, self._surface_height_below(state, plat))
-            self.estimator.update_range(self.range)
+                commander.set_health(Health(estimator_ok=True, gps_ok=True))
+            self.gps = sensors.gps(t_next, state)
+            estimator.update_gps(self.gps)
+        if slow:
+            self.baro = sensors.baro(t_next, state)
+            estimator.update_baro(self.baro)
+            estimator.update_mag(sensors.mag(t_next, state))
+            self.range = sensors.radar(t_next, state, self._surface_height_below(state, plat))
+            estimator.update_range(self.range)
         d = self.dgps.sample(t_next)
         if d is not None:
             fl = self.faults
@@ -215,7 +218,7 @@ class Simulation:
         if self.has_camera and k % GIMBAL_EVERY == 0:
             self.gimbal_state = self.gimbal.step(t_next, GIMBAL_EVERY * DT_S, state.attitude_q,
                                                  state.angular_velocity_frd_rad_s)
-        if k % SLOW_EVERY == 0:
+        if slow:
             self._battery(state, SLOW_EVERY * DT_S)
         self.tick = k + 1
         self.t_s = self.tick * DT_S

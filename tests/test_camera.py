@@ -387,3 +387,45 @@ def test_rig_delivers_on_a_30fps_grid_after_its_latency_threaded_or_not() -> Non
     assert np.diff(exp).mean() == pytest.approx(1.0 / 30.0, abs=1e-3)   # 30 fps, no drift
     assert all(d - e >= 1.0 / 30.0 - 1e-9 for d, e, _ in a)              # delivered a frame late
     assert all(x[0] == y[0] and x[1] == y[1] and np.array_equal(x[2], y[2]) for x, y in zip(a, b))
+
+
+def test_sitl_camera_stream_serves_the_rig_and_advertises_it_over_mavlink() -> None:
+    """``sitl run --camera-port``'s camera: the rig renders the sim's true poses into the MJPEG server
+    and a camera component (compid 100) sends HEARTBEAT + VIDEO_STREAM_INFORMATION with the URL."""
+    from pymavlink.dialects.v20 import common
+
+    from sitl.camera.stream import CAMERA_COMPID, MjpegReader, SitlCameraStream
+    from sitl.mavlink.transport import MemoryTransport
+    from sitl.node import SitlNode
+    from sitl.scenario import load_scenario
+    from sitl.simulation import Simulation
+
+    sim = Simulation(load_scenario("sim_a_straight"), seed=1)
+    a, b = MemoryTransport.pair()
+    node = SitlNode(sim, api=a)
+    cam = SitlCameraStream(node, port=0, seed=1)
+    try:
+        assert node.camera is cam.rig and cam.sitl_url.startswith("sitl://127.0.0.1:")
+        for _ in range(300):          # 0.3 s of sim time: ~9 frames rendered, delivered a frame late
+            node.step()
+        with MjpegReader(cam.url, timeout_s=5.0) as rd:
+            for _ in range(3):
+                node.step()
+            for _ in range(200):
+                node.step()
+                if cam.rig.frame_id > 12:
+                    break
+            part = rd.read()
+        assert part.image_bgr.shape == (480, 640, 3)
+        assert 0.0 < part.exposure_mid_s <= sim.t_s
+        parser = common.MAVLink(None)
+        parser.robust_parsing = True
+        msgs = [m for d in b.recv() for m in (parser.parse_buffer(d) or [])]
+        vsi = [m for m in msgs if m.get_type() == "VIDEO_STREAM_INFORMATION"]
+        assert vsi and vsi[0].get_srcComponent() == CAMERA_COMPID
+        assert vsi[0].uri == cam.url and vsi[0].resolution_h == 640 and vsi[0].hfov == 60
+        assert any(m.get_type() == "HEARTBEAT" and m.get_srcComponent() == CAMERA_COMPID
+                   and m.type == common.MAV_TYPE_CAMERA for m in msgs)
+    finally:
+        cam.close()
+        node.close()

@@ -141,3 +141,30 @@ def test_campaign_on_a_local_ray_instance(scenario_file: Path, tmp_path: Path) -
     # the engine does not change a run: same seeds, same results
     key = ("run_seed", "outcome", "horizontal_error_m", "time_to_touchdown_s")
     assert [[r[k] for k in key] for r in res.rows] == [[r[k] for k in key] for r in local.rows]
+
+
+def test_trim_tilt_and_the_attainable_success_rate() -> None:
+    """The steady tilt needed to ride with the platform through the mean wind; runs whose trim alone
+    exceeds the attitude limit are reported apart (they cannot meet it)."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from sitl.harness.campaign import summarise, trim_tilt_deg
+    from sitl.scenario import load_scenario
+    from sitl.simulation import Simulation
+
+    sc = load_scenario("sim_a_straight")
+    still = dataclasses.replace(sc, platform=dataclasses.replace(sc.platform, path="stationary"),
+                                disturbance=dataclasses.replace(sc.disturbance, wind_m_s=(10.0, 0.0, 0.0)))
+    run = SimpleNamespace(sim=Simulation(still, seed=0), end_t_s=5.0)
+    expect = math.degrees(math.atan(0.02 * 100.0 / (0.96 * 9.80665)))
+    assert trim_tilt_deg(still, run) == pytest.approx(expect, rel=1e-6)
+    no_wind = dataclasses.replace(still.disturbance, wind_m_s=(0.0, 0.0, 0.0))
+    calm = dataclasses.replace(still, disturbance=no_wind)
+    calm_run = SimpleNamespace(sim=Simulation(calm, seed=0), end_t_s=5.0)
+    assert trim_tilt_deg(calm, calm_run) == pytest.approx(0.0)
+    rows = [{"run_seed": i, "success": i < 8, "outcome": "landed", "trim_tilt_deg": 9.0 if i >= 9 else 1.0,
+             "cause": None if i < 8 else "landed_outside:attitude"} for i in range(10)]
+    s = summarise(rows, {"attitude_limit_deg": 6.0})
+    assert s["success_rate"] == 0.8
+    assert s["attainable_runs"] == 9 and s["attainable_success_rate"] == pytest.approx(8 / 9, abs=1e-4)

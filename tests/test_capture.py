@@ -129,3 +129,54 @@ def test_reader_errors_never_raise_into_caller() -> None:
     assert cap.status is CaptureStatus.FAILED and cap.error is not None and "unplugged" in cap.error
     assert cap.latest() is None
     cap.close()
+
+
+def test_sitl_source_reads_exposure_times_from_the_frame_strip() -> None:
+    """``sitl://`` = the SITL's MJPEG stream through cv2.VideoCapture: every frame carries its exposure
+    time on the SITL's clock and its frame id (from the strip), and the strip rows are blanked."""
+    import time
+
+    from sitl.camera.renderer import random_view
+    from sitl.camera.stream import MjpegServer
+
+    img, _ = random_view(5)
+    stop = threading.Event()
+    with MjpegServer() as srv:
+        def publisher() -> None:
+            i = 0
+            while not stop.is_set():
+                srv.publish_image(img, i, 3.0 + i / 30.0)
+                i += 1
+                stop.wait(1.0 / 30.0)
+
+        th = threading.Thread(target=publisher, daemon=True)
+        th.start()
+        try:
+            spec = "sitl://" + srv.url.removeprefix("http://")
+            frames = []
+            with Capture(open_source(spec, timeout_s=5.0)) as cap:
+                t_end = time.monotonic() + 5.0
+                while len(frames) < 5 and time.monotonic() < t_end:
+                    f = cap.latest()
+                    if f is not None:
+                        frames.append(f)
+                    time.sleep(0.005)
+            # the same stream read as a plain http:// camera: no strip decoding, arrival stamps only
+            with Capture(open_source(srv.url, timeout_s=5.0)) as cap2:
+                plain = None
+                t_end = time.monotonic() + 5.0
+                while plain is None and time.monotonic() < t_end:
+                    plain = cap2.latest()
+                    time.sleep(0.005)
+        finally:
+            stop.set()
+            th.join(timeout=2.0)
+    assert len(frames) == 5
+    for f in frames:
+        assert f.source_id >= 0
+        assert f.source_time_s == pytest.approx(3.0 + f.source_id / 30.0, abs=2e-6)
+        # rows 0-7 (the strip) now repeat row 8: no black/white blocks left for the detector
+        assert np.array_equal(f.image[0], f.image[8]) and np.array_equal(f.image[7], f.image[8])
+    ids = [f.source_id for f in frames]
+    assert ids == sorted(ids) and len(set(ids)) == len(ids)
+    assert plain is not None and plain.source_id == -1 and np.isnan(plain.source_time_s)

@@ -107,7 +107,8 @@ def test_default_socket_path_prefers_systemd_runtime_directory() -> None:
 def test_parse_from_memory_uses_cwd_for_relative_paths() -> None:
     cfg = parse_app_config({"service": {"log_dir": "l"}}, "<memory>")
     assert cfg.service.log_dir == Path.cwd() / "l"
-    assert set(SCHEMA) == {"link", "camera", "gimbal", "guidance", "mpc", "mission", "limits", "service"}
+    assert set(SCHEMA) == {"link", "camera", "gimbal", "guidance", "mpc", "touchdown_gate", "mission",
+                           "limits", "service"}
 
 
 def _check(path: Path) -> subprocess.CompletedProcess[str]:
@@ -127,3 +128,12 @@ def test_config_check_cli(tmp_path: Path) -> None:
     out = _check(bad)
     assert out.returncode == 2
     assert f"{bad}: key 'mpc.j_max_m_s3': expected a number in [0.1, 500] m/s^3, got -1" in out.stderr
+
+
+def test_touchdown_gate_table(tmp_path: Path) -> None:
+    cfg, _ = _load(tmp_path, "[touchdown_gate]\nenabled = false\nhold_height_m = 2.0\n")
+    assert not cfg.guidance.touchdown_gate.enabled and cfg.guidance.touchdown_gate.hold_height_m == 2.0
+    with pytest.raises(ConfigError, match=r"touchdown_gate\.hold_height_m"):
+        _load(tmp_path, "[touchdown_gate]\nhold_height_m = 0.0\n")
+    with pytest.raises(ConfigError, match="give_up_s"):   # cross-field: give_up_s > max_hold_s
+        _load(tmp_path, "[touchdown_gate]\nmax_hold_s = 30.0\ngive_up_s = 10.0\n")

@@ -104,18 +104,27 @@ def test_precision_recall_with_verifier() -> None:
     print("verifier on:", r)
     assert r["visible"] >= 100
     assert r["precision"] >= 0.99, r
-    # regression guards at the measured level (0.947 / 0.930); the 95 % target is the xfail below
-    assert r["recall_70pct_visible"] >= 0.93, r
-    assert r["recall"] >= 0.90, r
+    # the issue's target over all visible views (measured 0.953 = 123/129, 0.973 of the >= 70 % visible):
+    # the second look around unmatched concentric structures finds 3 of the 9 the first pass missed
+    assert r["recall"] >= 0.95, r
+    assert r["recall_70pct_visible"] >= 0.95, r
 
 
-@pytest.mark.xfail(reason="recall 0.930 (120/129), the issue asks 0.95: of the 9 misses 6 are partly "
-                          "occluded (63-79 % visible) and 3 are fully visible but smeared by strong "
-                          "directional motion blur at 16-26 m; the geometric stage finds no ring set",
-                   strict=False)
-def test_recall_target_over_all_visible_views() -> None:
-    r = _evaluate(True)
-    assert r["recall"] >= 0.95 and r["recall_70pct_visible"] >= 0.95, r
+def test_second_look_is_what_finds_the_hard_views() -> None:
+    """The misses of the first pass (blur, dim light, a ring joined to an occluder) are found by the second
+    look; without it recall falls back below the target (0.930)."""
+    marker, _ = _views()
+    det = MarkerDetector(DetectorConfig())
+    first = MarkerDetector(DetectorConfig(retry_settings=()), det.verifier)
+    rescued = lost = 0
+    for img, gt, _, vis, _ in marker:
+        if not (vis and gt is not None):
+            continue
+        a = any(_correct(d, gt) and d.verified for d in det.detect(img))
+        b = any(_correct(d, gt) and d.verified for d in first.detect(img))
+        rescued += a and not b
+        lost += b and not a
+    assert lost == 0 and rescued >= 3, (rescued, lost)
 
 
 def test_verifier_is_what_rejects_the_decoys() -> None:

@@ -65,17 +65,11 @@ def test_paper_simulation_flies_the_whole_mission_over_realtime_udp(name: str) -
     assert rep["limits"]["max_abs_accel_m_s2"] <= 5.0 + 1e-6
 
 
-_B_REALTIME_XFAIL = pytest.mark.xfail(
-    strict=False, reason="Sim B over UDP lands 0.089-0.107 m off with roll -5.3..-5.5 deg, at the edge of "
-    "the 0.10 m / 6 deg this test asserts (lockstep: 0.097 m, -5.3 deg): it touches down in the figure "
-    "eight's 2.2 m/s^2 turn")
-
-
 @pytest.mark.realtime
-@pytest.mark.parametrize("name", ["sim_a_straight",
-                                  pytest.param("sim_b_figure_eight", marks=_B_REALTIME_XFAIL)])
+@pytest.mark.parametrize("name", PAPER)
 def test_paper_simulation_lands_within_limits_over_realtime_udp(name: str) -> None:
-    """Sim A over UDP: 5 of 5 runs within the limits (0.045-0.059 m) since replans stay on the flown plan."""
+    """Sim A over UDP: 5 of 5 runs within the limits (0.045-0.059 m) since replans stay on the flown plan;
+    Sim B since the touchdown gate waits out the figure eight's turn (0.014-0.029 m, roll 0.1-0.2 deg)."""
     _assert_paper_limits(_fly_realtime(name))
 
 

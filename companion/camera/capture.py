@@ -6,7 +6,10 @@
 * a path: a V4L2 device (``/dev/video0``) or a video file (paced at its frame rate, like a camera);
 * an ``rtsp://``, ``http(s)://``, ``udp://`` URL (OpenCV/FFmpeg with open and read timeouts);
 * ``sitl://host:port/path``: the SITL camera's MJPEG-over-HTTP stream (same VideoCapture path as
-  ``http://host:port/path``).
+  ``http://host:port/path``), whose frames carry their exposure time in the frame strip
+  (``companion.camera.strip``): ``Frame.source_time_s`` is that time on the SITL's clock (the autopilot's
+  boot clock; the guidance maps it to its own clock like any autopilot timestamp) and the strip rows
+  are blanked before the frame is handed on.
 
 ``FrameQueueSource`` is pushed frames with their exposure timestamps (lockstep simulation).
 
@@ -18,11 +21,13 @@ after a successful open; ``close()`` is clean and idempotent. A queue source is 
 ``latest()`` (no thread, deterministic).
 
 Timestamps: queue frames carry their exposure time; real frames are stamped with the capture clock at
-the read (minus ``latency_s``, the configured exposure-to-delivery latency).
+the read (minus ``latency_s``, the configured exposure-to-delivery latency); frames with a frame strip
+(``sitl://`` sources) also carry the exposure time on the source's clock (``Frame.source_time_s``).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 from collections import deque
@@ -35,6 +40,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.camera.strip import blank_strip, decode_frame_strip
 from companion.clock import Clock, WallClock
 
 Image = NDArray[np.uint8]
@@ -60,11 +66,15 @@ class CaptureStatus(Enum):
 @dataclass(frozen=True, slots=True)
 class Frame:
     """One image (H x W x C or H x W, uint8), its exposure time on the capture clock (s), a sequence
-    number (good frames of this capture, from 0)."""
+    number (good frames of this capture, from 0); ``source_time_s``: the exposure time on the source's
+    own clock when the frame says it (the SITL's frame strip), else NaN; ``source_id``: the source's
+    frame id (strip), else -1."""
 
     image: Image
     timestamp_s: float
     seq: int
+    source_time_s: float = math.nan
+    source_id: int = -1
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,9 +148,10 @@ class VideoCaptureSource:
     live = True
 
     def __init__(self, cap: cv2.VideoCapture, description: str, *, is_file: bool, fps: float,
-                 sleep: Callable[[float], None] | None = None) -> None:
+                 sleep: Callable[[float], None] | None = None, frame_strip: bool = False) -> None:
         self._cap = cap
         self.description = description
+        self.frame_strip = frame_strip        # frames carry the SITL's frame strip (``sitl://``)
         self.is_file = is_file
         self.nominal_fps = fps if fps > 0 else 30.0
         self.ended = False
@@ -204,7 +215,8 @@ def open_source(spec: str, *, timeout_s: float = 5.0) -> FrameSource:
         cap.release()
         raise SourceOpenError(f"cannot open video source {desc!r}")
     fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-    return VideoCaptureSource(cap, desc, is_file=is_file, fps=fps if 0 < fps < 1000 else 30.0)
+    return VideoCaptureSource(cap, desc, is_file=is_file, fps=fps if 0 < fps < 1000 else 30.0,
+                              frame_strip=spec.startswith("sitl://"))
 
 
 class Capture:
@@ -221,6 +233,7 @@ class Capture:
         self.expected_shape = expected_shape
         self.latency_s = latency_s
         self.read_timeout_s = read_timeout_s
+        self._strip = bool(getattr(source, "frame_strip", False))
         self.error: str | None = None
         self._lock = threading.Lock()
         self._latest: Frame | None = None
@@ -249,7 +262,14 @@ class Capture:
             self._n["corrupt"] += 1
             return
         t = t_src if t_src is not None else self.clock.now() - self.latency_s
-        frame = Frame(img, float(t), self._n["frames"])
+        t_own, fid = math.nan, -1
+        if self._strip:
+            info = decode_frame_strip(img)
+            if info is not None:
+                t_own, fid = info.exposure_mid_s, info.frame_id
+                img = np.array(img, copy=True) if not img.flags.writeable else img
+                blank_strip(img)
+        frame = Frame(img, float(t), self._n["frames"], t_own, fid)
         self._n["frames"] += 1
         if not self._taken:
             self._n["dropped"] += 1

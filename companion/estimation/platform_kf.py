@@ -393,10 +393,17 @@ class PlatformKalmanFilter:
         return x, p
 
     def _process_noise(self, dt_s: float) -> FloatArray:
-        """Per-axis process noise, shape (3 axes, 3, 3)."""
-        qh = process_noise(dt_s, self.config.jerk_psd_m2_s5)
-        qv = process_noise(dt_s, self.config.vertical_jerk_psd_m2_s5)
-        return np.stack([qh, qh, qv])
+        """Per-axis process noise, shape (3 axes, 3, 3): ``process_noise`` for the horizontal axes twice
+        and the vertical one, built in one array (the same float products as ``psd * np.array(...)``)."""
+        if dt_s <= 0.0:
+            return np.zeros((3, 3, 3))
+        d = dt_s
+        d2, d3 = d * d, d * d * d
+        d4, d5 = d3 * d, d3 * d2
+        m = ((d5 / 20.0, d4 / 8.0, d3 / 6.0), (d4 / 8.0, d3 / 3.0, d2 / 2.0), (d3 / 6.0, d2 / 2.0, d))
+        jh, jv = self.config.jerk_psd_m2_s5, self.config.vertical_jerk_psd_m2_s5
+        qh = [[jh * e for e in row] for row in m]
+        return np.array([qh, qh, [[jv * e for e in row] for row in m]])
 
     # -- prediction ----------------------------------------------------------------------------
     def predict(self, t_s: float) -> PlatformEstimate:
@@ -415,9 +422,11 @@ class PlatformKalmanFilter:
             return self._predict_cache[1]
         dt = t_s - self._t_s
         x, p = self._propagate(dt)
-        std = np.sqrt(np.maximum(p[:, 0, 0], 0.0))
+        std = np.sqrt(np.maximum(p[:, 0, 0], 0.0)).tolist()
         valid = dt <= self.config.max_extrapolation_s
-        est = PlatformEstimate(float(t_s), _vec3(x[:, 0]), _vec3(x[:, 1]), _vec3(x[:, 2]), _vec3(std), valid)
+        xp, xv, xa = x.T.tolist()               # Python floats, as _vec3 gives them (one conversion)
+        est = PlatformEstimate(float(t_s), (xp[0], xp[1], xp[2]), (xv[0], xv[1], xv[2]),
+                               (xa[0], xa[1], xa[2]), (std[0], std[1], std[2]), valid)
         self._predict_cache = (key, est)
         return est
 

@@ -19,13 +19,13 @@ from __future__ import annotations
 import math
 import os
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from companion.frames import Vec3, geodetic_to_ned  # noqa: E402
-from companion.link import gimbal, px4  # noqa: E402
+from companion.link import fastcodec, gimbal, px4  # noqa: E402
 from companion.link.signing import SigningConfig, SigningGuard  # noqa: E402
 from companion.link.transport import DatagramTransport  # noqa: E402
 
@@ -42,6 +42,7 @@ MAX_ANGLE_ABS_RAD = 2.0 * math.pi
 MAX_REMOTE_TIME_S = 2.0**32 / 1000.0   # time_boot_ms is a uint32 of ms
 MAX_CLOCK_STEP_S = 1.0                 # a remote time implying the clock offset drops by more: refused
 OFFSET_RECOVERY_SAMPLES = 100          # this many in a row above offset + step: adopt their minimum
+OTHER_CLOCK_RECOVERY_SAMPLES = 10      # platform fixes in a row ahead of the autopilot's clock: own mapping
 MAX_FIX_AGE_S = 2.0                    # a platform fix measured longer ago than this is useless
 INVALID_SIGNATURE = "Invalid signature"   # pymavlink's BAD_DATA reason for a packet signing refused
 
@@ -139,6 +140,7 @@ class MavlinkLink:
         self._out = _Sink()
         self.mav = mavlink.MAVLink(self._out, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        fastcodec.install_fast_send(self.mav)     # the same bytes as pymavlink's MAVLink.send, faster
         self.signing: SigningGuard | None = None
         if signing is not None:
             self.enable_signing(signing)
@@ -157,6 +159,10 @@ class MavlinkLink:
         self._remote_offset_s: float | None = None   # local_now - remote boot time, minimum seen
         self._offset_above = 0                          # consecutive samples > offset + MAX_CLOCK_STEP_S
         self._offset_above_min = math.inf
+        # the platform radio's clock shares the autopilot's mapping (both GPS-disciplined here, so the
+        # DGPS latency survives it) until the autopilot's boot clock restarts: then the radio keeps the
+        # old mapping and is tracked on its own (its clock did not restart)
+        self._platform_clock: list[float | int | None] = [None, 0, math.inf]
         self._boot_t0_s: float | None = None
 
     def enable_signing(self, config: SigningConfig) -> None:
@@ -176,12 +182,15 @@ class MavlinkLink:
             self.signing.before_send()
         for data in self.transport.recv():
             self.stats.rx_datagrams += 1
-            self._reset_parser()      # a datagram is whole: leftovers of a truncated one must not stay
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except Exception:   # pymavlink raises on many kinds of garbage
-                self.stats.rx_bad += 1
-                continue
+            # whole valid unsigned frames: the fast path (the same messages); anything else: pymavlink
+            msgs = fastcodec.decode_datagram(self.mav, data)
+            if msgs is None:
+                self._reset_parser()      # a datagram is whole: leftovers of a truncated one must not stay
+                try:
+                    msgs = self.mav.parse_buffer(data) or []
+                except Exception:   # pymavlink raises on many kinds of garbage
+                    self.stats.rx_bad += 1
+                    continue
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
                     if getattr(m, "reason", "") != INVALID_SIGNATURE:   # signing counts those itself
@@ -221,17 +230,35 @@ class MavlinkLink:
             return s.position_rx_s
         return s.time_boot_ms / 1000.0 + self._remote_offset_s
 
-    def _remote_time_to_local(self, now_s: float, remote_s: float, establish: bool = False) -> float | None:
+    def _remote_time_to_local(self, now_s: float, remote_s: float, establish: bool = False,
+                              clock: list[float | int | None] | None = None) -> float | None:
         """Map a remote time (s on the autopilot's boot clock) to the local clock with the smallest
         latency seen; None (counted, the message is dropped) for a time no clock of ours can produce:
         beyond the uint32 ms range, or more than MAX_CLOCK_STEP_S ahead of the established mapping (one
         such sample would otherwise shift every later timestamp for good). Only the autopilot's own
-        position stream (``establish``) starts the mapping; other sources are dropped until then."""
+        position stream (``establish``) starts the mapping; other sources are dropped until then.
+        ``clock``: another remote clock's state [offset, above, above_min] (the platform radio's):
+        while its offset is None it shares this mapping."""
         if not (math.isfinite(remote_s) and 0.0 <= remote_s <= MAX_REMOTE_TIME_S):
             self.stats.rx_implausible += 1
             return None
+        if clock is not None and clock[0] is not None:
+            return self._other_clock_to_local(now_s, remote_s, clock)
         off = now_s - remote_s
         cur = self._remote_offset_s
+        if clock is not None and cur is not None and off < cur - MAX_CLOCK_STEP_S:
+            # a second clock consistently "ahead" of the autopilot's mapping is not the same clock (the
+            # link restarted with the autopilot, not with the radio): track it on its own from its
+            # freshest samples (the mapping then puts its latency at zero)
+            clock[1] = int(clock[1] or 0) + 1
+            clock[2] = min(float(clock[2] if clock[2] is not None else math.inf), off)
+            if clock[1] >= OTHER_CLOCK_RECOVERY_SAMPLES:
+                clock[0], clock[1], clock[2] = clock[2], 0, math.inf
+                return self._other_clock_to_local(now_s, remote_s, clock)
+            self.stats.rx_implausible += 1
+            return None
+        if clock is not None:
+            clock[1], clock[2] = 0, math.inf
         if cur is None:
             if not establish:
                 return None
@@ -248,12 +275,35 @@ class MavlinkLink:
             self._offset_above += 1
             self._offset_above_min = min(self._offset_above_min, off)
             if self._offset_above >= OFFSET_RECOVERY_SAMPLES:
+                if establish and self._platform_clock[0] is None:
+                    self._platform_clock[0] = cur     # the autopilot restarted, not the platform radio
                 self._remote_offset_s = self._offset_above_min
                 self._offset_above, self._offset_above_min = 0, math.inf
         else:
             self._offset_above, self._offset_above_min = 0, math.inf
         assert self._remote_offset_s is not None
         return remote_s + self._remote_offset_s
+
+    def _other_clock_to_local(self, now_s: float, remote_s: float, clock: list[float | int | None]
+                              ) -> float | None:
+        """``_remote_time_to_local``'s rules for a second remote clock (state in ``clock``)."""
+        off = now_s - remote_s
+        cur = clock[0]
+        assert isinstance(cur, float)
+        if off < cur - MAX_CLOCK_STEP_S:
+            self.stats.rx_implausible += 1
+            return None
+        if off < cur:
+            clock[0], clock[1], clock[2] = off, 0, math.inf
+        elif off > cur + MAX_CLOCK_STEP_S:
+            clock[1] = int(clock[1] or 0) + 1
+            clock[2] = min(float(clock[2] if clock[2] is not None else math.inf), off)
+            if clock[1] >= OFFSET_RECOVERY_SAMPLES:
+                clock[0], clock[1], clock[2] = clock[2], 0, math.inf
+        else:
+            clock[1], clock[2] = 0, math.inf
+        assert isinstance(clock[0], float)
+        return remote_s + clock[0]
 
     def _handle(self, now_s: float, m: object) -> None:
         src = m.get_srcSystem()  # type: ignore[attr-defined]
@@ -337,7 +387,8 @@ class MavlinkLink:
         if not _bounded(pos, MAX_POSITION_ABS_M):
             self.stats.rx_implausible += 1
             return
-        measured = self._remote_time_to_local(now_s, m.timestamp / 1000.0)  # type: ignore[attr-defined]
+        measured = self._remote_time_to_local(now_s, m.timestamp / 1000.0,  # type: ignore[attr-defined]
+                                              clock=self._platform_clock)
         if measured is None:
             return
         if now_s - measured > MAX_FIX_AGE_S:
@@ -400,10 +451,10 @@ class MavlinkLink:
         """SET_POSITION_TARGET_LOCAL_NED with position, velocity and acceleration (type_mask 2048 or
         3072 without yaw). A non-finite or absurd value is never sent: returns False and counts it."""
         vals = (*position_ned_m, *velocity_ned_m_s, *acceleration_ned_m_s2)
-        if not all(math.isfinite(v) for v in vals) or \
-                max(abs(v) for v in position_ned_m) > MAX_SETPOINT_ABS_M or \
-                max(abs(v) for v in velocity_ned_m_s) > MAX_SETPOINT_ABS_M_S or \
-                max(abs(v) for v in acceleration_ned_m_s2) > MAX_SETPOINT_ABS_M_S2:
+        if not all(map(math.isfinite, vals)) or \
+                max(map(abs, position_ned_m)) > MAX_SETPOINT_ABS_M or \
+                max(map(abs, velocity_ned_m_s)) > MAX_SETPOINT_ABS_M_S or \
+                max(map(abs, acceleration_ned_m_s2)) > MAX_SETPOINT_ABS_M_S2:
             self.stats.setpoints_refused += 1
             return False
         mask = 2048 if math.isfinite(yaw_rad) else 2048 | 1024
@@ -462,9 +513,23 @@ class _Sink:
 
 def _bounded(values: tuple[float, ...], limit: float) -> bool:
     """All finite and within ±limit."""
-    return all(math.isfinite(v) and abs(v) <= limit for v in values)
+    isfinite = math.isfinite
+    for v in values:          # a plain loop: several calls per received message
+        if not (isfinite(v) and abs(v) <= limit):
+            return False
+    return True
+
+
+_SNAPSHOT_SLOTS = [(f.name, getattr(VehicleSnapshot, f.name)) for f in fields(VehicleSnapshot)]
+_SNAPSHOT_NAMES = frozenset(n for n, _ in _SNAPSHOT_SLOTS)
 
 
 def _replace(s: VehicleSnapshot, **kw: object) -> VehicleSnapshot:
-    from dataclasses import replace
-    return replace(s, **kw)  # type: ignore[arg-type]
+    """``dataclasses.replace(s, **kw)`` for the snapshot, slot by slot (several times per 10 ms poll:
+    ``replace`` goes through the frozen ``__init__`` and costs several times more)."""
+    if not kw.keys() <= _SNAPSHOT_NAMES:
+        raise TypeError(f"VehicleSnapshot has no field(s) {sorted(kw.keys() - _SNAPSHOT_NAMES)}")
+    o = object.__new__(VehicleSnapshot)
+    for name, slot in _SNAPSHOT_SLOTS:
+        slot.__set__(o, kw[name] if name in kw else slot.__get__(s))
+    return o

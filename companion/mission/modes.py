@@ -78,6 +78,7 @@ class Reason(Enum):
     TELEMETRY_TIMEOUT = "telemetry_timeout"
     PLANNER_FAILED = "planner_failed"
     PLATFORM_UNREACHABLE = "platform_unreachable"
+    TOUCHDOWN_GATE_EXPIRED = "touchdown_gate_expired"  # held above the roof, never a calm moment
     OFFBOARD_LOST = "offboard_lost"
     MODULES_TIMEOUT = "modules_timeout"
     MISSION_TIMEOUT = "mission_timeout"
@@ -101,6 +102,7 @@ class MissionInputs:
         (it missed the platform or fell off it): the mission is over, the motors are stopped.
     consecutive_planner_failures: planner failures in a row (0 after a success), >= 0.
     platform_reachable: the planner says a feasible rendezvous exists.
+    touchdown_gate_expired: the touchdown gate held above the roof and found no calm moment.
     offboard_active: the autopilot is in OFFBOARD.
     marker_verified: vision has verified the guide marker (vision mode only).
     marker_last_seen_s: time (s) the marker was last seen; None if never (vision mode only).
@@ -120,6 +122,7 @@ class MissionInputs:
     tilt_deg: float | None = None
     consecutive_planner_failures: int = 0
     platform_reachable: bool = True
+    touchdown_gate_expired: bool = False
     offboard_active: bool = False
     marker_verified: bool = False
     marker_last_seen_s: float | None = None
@@ -284,6 +287,10 @@ def _platform_unreachable(c: _Ctx) -> bool:
     return not c.inputs.platform_reachable
 
 
+def _touchdown_gate_expired(c: _Ctx) -> bool:
+    return c.inputs.touchdown_gate_expired
+
+
 def _platform_fresh(c: _Ctx) -> bool:
     i = c.inputs
     return (i.last_platform_update_s is not None
@@ -360,6 +367,7 @@ RULES: dict[MissionMode, tuple[tuple[Predicate, MissionMode, Reason], ...]] = {
         (_mission_timeout, _A, _R.MISSION_TIMEOUT),
         (_planner_failed, _A, _R.PLANNER_FAILED),
         (_platform_unreachable, _A, _R.PLATFORM_UNREACHABLE),
+        (_touchdown_gate_expired, _A, _R.TOUCHDOWN_GATE_EXPIRED),
         (_marker_lost, MissionMode.SEARCHING, _R.MARKER_LOST),
         (_platform_out_of_range, MissionMode.SEARCHING, _R.PLATFORM_OUT_OF_RANGE),
     ),

@@ -78,6 +78,22 @@ def zoh_state(p: FloatArray, v: FloatArray, a: FloatArray, j: FloatArray,
         State at ``tau_s``, same broadcast shape.
     """
     t = tau_s
+    if type(t) is float and _is_vec3(p) and _is_vec3(v) and _is_vec3(a) and _is_vec3(j):
+        # the planner samples one knot at a time (100 Hz): the same IEEE operations per element in
+        # Python floats, then one array each, cost a third of ten 3-element ufunc calls
+        t2, t3 = t * t / 2.0, t ** 3 / 6.0
+        p0, p1, p2 = p.tolist()
+        v0, v1, v2 = v.tolist()
+        a0, a1, a2 = a.tolist()
+        j0, j1, j2 = j.tolist()
+        return (np.array([p0 + v0 * t + a0 * t2 + j0 * t3, p1 + v1 * t + a1 * t2 + j1 * t3,
+                          p2 + v2 * t + a2 * t2 + j2 * t3]),
+                np.array([v0 + a0 * t + j0 * t2, v1 + a1 * t + j1 * t2, v2 + a2 * t + j2 * t2]),
+                np.array([a0 + j0 * t, a1 + j1 * t, a2 + j2 * t]))
     return (p + v * t + a * (t * t / 2.0) + j * (t ** 3 / 6.0),
             v + a * t + j * (t * t / 2.0),
             a + j * t)
+
+
+def _is_vec3(x: object) -> bool:
+    return type(x) is np.ndarray and x.shape == (3,) and x.dtype == np.float64

@@ -253,7 +253,17 @@ class MpcConfig:
         touchdown_vertical_speed_m_s)`` (a steeper corridor would be infeasible at the end), ``tau_k`` =
         time-to-go at the knot (both modes), so the vehicle comes down onto the roof from above in the last
         second(s), never from the side. If the vehicle is already lower, the floor is its current
-        height (it may not descend further before the corridor allows). 0 disables (floor 0).
+        height less the slack (it may not descend further before the corridor allows). 0 disables.
+    max_speed_m_s : float
+        A plan whose horizontal speed exceeds this anywhere is infeasible, m/s, (0, 100] (the vehicle's
+        top speed, PX4's MPC_XY_VEL_MAX).
+    far_h_max_s : float
+        When no T_A up to ``N h_max`` is feasible (a receding platform that needs more than N h_max at
+        ``max_speed_m_s``), the last-resort ladder goes on up to ``N far_h_max_s``, s, [h_max, 10]; such a
+        long committed T is then tracked, not re-searched, until it is back under ``N h_max``.
+    descent_corridor_slack_m : float
+        Where the vehicle is on or below the corridor, the floor sits this far (plus half a second of
+        its current descent) below it, m, [0, 5] (see ``_PlannerCore._floor``).
     landing_terminal_accel_max_m_s2 : float
         LANDING with the pinned terminal acceleration: the pin is the platform's acceleration *predicted
         at touchdown* (the predictor's, not the current estimate), its horizontal norm capped at this
@@ -312,6 +322,9 @@ class MpcConfig:
     final_approach_t_go_s: float = 0.4
     descent_corridor_speed_m_s: float = 0.4
     descent_corridor_height_m: float = 1.0
+    descent_corridor_slack_m: float = 0.1
+    max_speed_m_s: float = 15.0
+    far_h_max_s: float = 2.0
     landing_terminal_accel_max_m_s2: float = 0.2
     landing_final_knots: int = 3
     landing_settle_s: float = 0.0
@@ -356,6 +369,9 @@ class MpcConfig:
             (0 <= self.late_fallback_t_go_s <= 10, "late_fallback_t_go_s in [0, 10]"),
             (0 <= self.descent_corridor_speed_m_s <= 10, "descent_corridor_speed_m_s in [0, 10]"),
             (0 <= self.descent_corridor_height_m <= 20, "descent_corridor_height_m in [0, 20]"),
+            (0 <= self.descent_corridor_slack_m <= 5, "descent_corridor_slack_m in [0, 5]"),
+            (0 < self.max_speed_m_s <= 100, "max_speed_m_s in (0, 100]"),
+            (self.h_max_s <= self.far_h_max_s <= 10, "far_h_max_s in [h_max_s, 10]"),
             (self.landing_terminal_accel_max_m_s2 >= 0, "landing_terminal_accel_max_m_s2 >= 0"),
             (0 <= self.landing_final_knots < self.horizon_steps, "landing_final_knots in [0, N-1]"),
             (0 <= self.landing_settle_s <= 5, "landing_settle_s in [0, 5]"),
@@ -381,8 +397,13 @@ class MpcConfig:
 
     @property
     def t_go_max_s(self) -> float:
-        """Longest time-to-go, ``N h_max``, s."""
+        """Longest time-to-go of the T_A search, ``N h_max``, s."""
         return self.horizon_steps * self.h_max_s
+
+    @property
+    def t_go_far_max_s(self) -> float:
+        """Longest time-to-go at all, ``N max(h_max, far_h_max)``: the last-resort ladder's, s."""
+        return self.horizon_steps * max(self.h_max_s, self.far_h_max_s)
 
 
 def _as3(name: str, v: ArrayLike) -> FloatArray:
@@ -714,7 +735,7 @@ class _PlannerCore:
         # position rows: altitude floor at k = 1..kf-1, terminal equality at kf
         lo[:, o_pos:o_vel] = -_QP_INF
         hi[:, o_pos:o_vel] = _QP_INF
-        floor_rel = self._floor(h, kf, k_term, float(ep0[up]))
+        floor_rel = self._floor(h, kf, k_term, float(ep0[up]), float(ev0[up]))
         lo[up, o_pos:o_pos + kf - 1] = floor_rel * inv_l[up]
         lo[:, o_vel:o_acc] = -_QP_INF
         hi[:, o_vel:o_acc] = _QP_INF
@@ -772,14 +793,23 @@ class _PlannerCore:
                                 jerk_s.T * (length / t3), mode, floor_rel)
         if plan is None:
             return _Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
+        hz = [ax for ax in range(3) if ax != up]
+        if float(np.max(plan.velocity_m_s[:, hz[0]] ** 2 + plan.velocity_m_s[:, hz[1]] ** 2)) > \
+                cfg.max_speed_m_s ** 2:
+            return _Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters)   # faster than the vehicle
         objective = self._objective(plan, pp, vp, h, kf, beyond, mode, m_f) + cfg.w_a_1_s2 * t_go * t_go
         return _Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
 
-    def _floor(self, h: float, kf: int, k_term: int, height0: float) -> FloatArray:
+    def _floor(self, h: float, kf: int, k_term: int, height0: float, vz0: float = 0.0) -> FloatArray:
         """Altitude floor (height above the predicted touchdown point) at knots 1..kf-1, m.
 
         Descent corridor ``min(c_max, v_d tau_k)`` with ``tau_k = (k_term - k) h``; where the vehicle
-        is already below it, its current height (never below 0: the roof level).
+        is already near or below it, its current height less ``descent_corridor_slack_m`` and half a
+        second of its descent ``vz0`` (m/s, up positive), never below 0 (the roof level). Without
+        the slack a vehicle on or just below the corridor (holding above the roof, a late replan)
+        makes the floor active at knot 1 with zero margin: nearly degenerate or infeasible QPs that
+        run OSQP into its iteration cap (measured: from 1.03 m above the roof, every T >= 3 s
+        INACCURATE or MAX_ITER; from 0.9 m, every T infeasible).
         """
         cfg = self.config
         if k_term > self.n:     # FixedStepPlanner beyond the horizon: touchdown not in view, floor 0
@@ -787,7 +817,8 @@ class _PlannerCore:
         tau = (k_term - self._steps[1:kf]) * h
         slope = min(cfg.descent_corridor_speed_m_s, cfg.touchdown_vertical_speed_m_s)
         corridor = np.minimum(cfg.descent_corridor_height_m, slope * tau)
-        return np.minimum(corridor, max(height0, 0.0))
+        slack = cfg.descent_corridor_slack_m + 0.5 * max(0.0, -vz0)
+        return np.minimum(corridor, max(height0 - slack, 0.0))
 
     def _final_knots(self, mode: PlannerMode, h: float, kf: int, beyond: bool) -> int:
         """LANDING: number of knots before the terminal one that carry the settling weights."""
@@ -1131,23 +1162,23 @@ class LandingPlanner:
         except TimeOptimalError:
             return self._fail(PlanStatus.SOLVER_ERROR, t_start, 0, math.nan)
         t_lo = max(t_star * (1.0 + cfg.t_go_margin), cfg.t_go_min_s)
-        if t_lo > cfg.t_go_max_s:
+        if t_lo > cfg.t_go_far_max_s:
             return self._fail(PlanStatus.INFEASIBLE, t_start, 0, t_star)
         t12 = eq12_time_to_go(rel_p, rel_v, cfg)
         t_hi = min(cfg.t_go_max_s, cfg.search_upper_factor * max(t12, t_lo))
         keep: _Candidate | None = None
-        if tracked is not None and cand is None and tracked <= cfg.t_go_max_s:
+        if tracked is not None and cand is None and tracked <= cfg.t_go_far_max_s:
             keep = self._core.solve(t_s, tracked / n_knots, n_knots, vehicle, platform, mode)
             n_solves += 1
             if keep.status is not PlanStatus.SOLVED:
                 keep = None
         ev = _Evaluator(self._core, t_s, vehicle, platform, mode, n_knots)
         best: _Candidate | None
-        if keep is None and tracked is not None and tracked <= cfg.t_go_max_s:
+        if keep is None and tracked is not None and tracked <= cfg.t_go_far_max_s:
             # the committed touchdown became infeasible (a lagged state, a new prediction): move it a
             # little later rather than re-choosing T from scratch, which jumps the plan by seconds
             for factor in SLIP_FACTORS:
-                t_slip = min(tracked * factor, cfg.t_go_max_s)
+                t_slip = min(tracked * factor, cfg.t_go_far_max_s)
                 c = self._core.solve(t_s, t_slip / n_knots, n_knots, vehicle, platform, mode)
                 n_solves += 1
                 if c.status is PlanStatus.SOLVED:
@@ -1159,8 +1190,8 @@ class LandingPlanner:
         else:
             best = self._golden(ev, t_lo, max(t_hi, t_lo))
             t_try = max(t_hi, t_lo)
-            while best is None and t_try < cfg.t_go_max_s:     # last resort: ladder up to N h_max
-                t_try = min(2.0 * t_try, cfg.t_go_max_s)
+            while best is None and t_try < cfg.t_go_far_max_s:     # last resort: ladder up to N far_h_max
+                t_try = min(2.0 * t_try, cfg.t_go_far_max_s)
                 ev(t_try)
                 best = ev.best
         n_solves += ev.n_eval
@@ -1196,13 +1227,13 @@ class LandingPlanner:
         except TimeOptimalError:
             return None, 0
         t_lo = max(t_star * (1.0 + cfg.t_go_margin), cfg.t_go_min_s)
-        if t_lo > cfg.t_go_max_s:
+        if t_lo > cfg.t_go_far_max_s:
             return None, 0
         ev = _Evaluator(self._core, t_s, vehicle, platform, mode, cfg.horizon_steps)
         best = self._golden(ev, t_lo, max(t_hi, t_lo))
         t_try = max(t_hi, t_lo)
-        while best is None and t_try < cfg.t_go_max_s:
-            t_try = min(2.0 * t_try, cfg.t_go_max_s)
+        while best is None and t_try < cfg.t_go_far_max_s:
+            t_try = min(2.0 * t_try, cfg.t_go_far_max_s)
             ev(t_try)
             best = ev.best
         return best, ev.n_eval

@@ -100,6 +100,17 @@ class DetectorConfig:
     pyramid_above_px: float = 60.0          # also search at half resolution (big markers)
     roi_min_half_px: int = 24
     work_outer_px: float = 40.0             # with a size prior, search where the outer semi-axis is ~this
+    # second look when nothing verified (``MarkerDetector._second_look``): (threshold window px, dark
+    # margin x the frame's) tried in a window around each of at most retry_max_seeds concentric structures
+    # with an outer semi-axis up to retry_max_axis_px; () turns it off
+    retry_settings: tuple[tuple[int, float], ...] = ((15, 1.0), (11, 1.0), (9, 1.0), (15, 1.5))
+    retry_max_seeds: int = 6
+    retry_max_axis_px: float = 32.0
+    # ... and with a size prior (the tracker's or the estimate's ROI in flight) only while the marker is
+    # predicted at most this big; 0: never. Off by default: in flight it added two fixes at 20-26 m in
+    # Sim A seed 2, which then touched down pitched 8.8 deg (2.1 without): the landing is that sensitive
+    # to its acquisition timing, and the ROI search already acquires at 25-26 m (seeds 1-3)
+    retry_max_pred_px: float = 0.0
     # far stage
     far: bool = True
     far_scale: float = 0.5                  # work resolution of the far stage
@@ -155,15 +166,33 @@ def to_gray(image: Any) -> np.ndarray | None:
 
 # ------------------------------------------------------------------------------------- near stage
 
+def contrast_margin(gray: np.ndarray, cfg: DetectorConfig) -> float:
+    """The adaptive threshold's dark margin for this frame: lower in dim or low-contrast frames (from a
+    cheap 5-95 % range on a sparse sample)."""
+    sample = gray[::8, ::8]
+    if not sample.size:
+        return float(cfg.c)
+    srt = np.sort(sample, axis=None).astype(np.float64)
+
+    def pct(q: float) -> float:           # np.percentile's linear interpolation, on the sorted sample
+        x = q * (srt.size - 1)
+        i = min(int(x), srt.size - 1)
+        j = min(i + 1, srt.size - 1)
+        return float(srt[i] + (x - i) * (srt[j] - srt[i]))
+
+    lo_p, hi_p = pct(0.05), pct(0.95)
+    return float(np.clip(cfg.c_contrast_frac * (hi_p - lo_p), cfg.c_min, cfg.c))
+
+
 def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | None,
-                     pol: tuple[bool, ...]) -> tuple[list[RingCandidate], bool]:
-    """Candidates from the prior's ROI when it has any, else from the full frame; (cands, from_roi)."""
+                     pol: tuple[bool, ...], groups: list[tuple[float, float, float]] | None = None,
+                     c_eff: float | None = None) -> tuple[list[RingCandidate], bool]:
+    """Candidates from the prior's ROI when it has any, else from the full frame; (cands, from_roi).
+    ``groups`` receives the concentric groups that matched no ring set (``find_ring_candidates``)."""
     ratios = cfg.marker.ring_ratios
     h, w = gray.shape
-    # dim or low-contrast frames: a lower dark margin (cheap percentile on a sparse sample)
-    sample = gray[::8, ::8]
-    lo_p, hi_p = np.percentile(sample, (5, 95)) if sample.size else (0.0, 255.0)
-    c_eff = float(np.clip(cfg.c_contrast_frac * (hi_p - lo_p), cfg.c_min, cfg.c))
+    if c_eff is None:
+        c_eff = contrast_margin(gray, cfg)
     cfg = replace(cfg, c=c_eff)
     a_pred: float | None = None
     if prior is not None and all(math.isfinite(v) for v in prior.center_px):
@@ -196,7 +225,8 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
             else:
                 cands = find_ring_candidates(roi, ratios, pol, block=cfg.block, c=cfg.c,
                                              min_axis=cfg.min_outer_axis_px * 0.3, max_axis=1e9,
-                                             min_matched=cfg.min_rings, offset=(float(x0), float(y0)))
+                                             min_matched=cfg.min_rings, offset=(float(x0), float(y0)),
+                                             groups_out=groups)
             cands = [cd for cd in cands if cd.outer.a >= cfg.min_outer_axis_px
                      and (a_pred is None or 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred)]
             if cands or prior.roi_only:
@@ -214,7 +244,8 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
             cands = [_rescaled(cd, sx, sy, 0, 0) for cd in cands]
             return _nms([cd for cd in cands if 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred]), False
     cands = find_ring_candidates(gray, ratios, pol, block=cfg.block, c=cfg.c,
-                                 min_axis=cfg.min_outer_axis_px * 0.3, min_matched=cfg.min_rings)
+                                 min_axis=cfg.min_outer_axis_px * 0.3, min_matched=cfg.min_rings,
+                                 groups_out=groups)
     cands = [cd for cd in cands if cd.outer.a >= cfg.min_outer_axis_px]
     if cfg.pyramid_above_px > 0 and min(h, w) >= 64:
         # big markers: thick rings defeat a small threshold window; search at half resolution too
@@ -299,13 +330,16 @@ def far_candidates(gray: np.ndarray, cfg: DetectorConfig, roi: tuple[int, int, i
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     out: list[Detection] = []
     lo, hi = cfg.far_min_side_px * s, cfg.far_max_side_px * s
-    for i in range(1, n):
+    # the box tests on all components at once (the mask has hundreds of specks of texture and noise)
+    st = stats[1:].astype(np.int64)
+    bx, by, bws, bhs = st[:, 0], st[:, 1], st[:, 2], st[:, 3]
+    sides, shorts = np.maximum(bws, bhs), np.minimum(bws, bhs)
+    keep = ((sides >= lo) & (sides <= hi) & (shorts >= 0.5 * lo)
+            & (bx > 0) & (by > 0) & (bx + bws < sw) & (by + bhs < sh)      # cut by the frame: not whole
+            & (sides <= cfg.far_max_aspect * np.maximum(shorts, 1)))
+    for i in (np.flatnonzero(keep) + 1).tolist():
         x, y, bw, bh, area = (int(v) for v in stats[i])
         side = max(bw, bh)
-        if side < lo or side > hi or min(bw, bh) < 0.5 * lo:
-            continue
-        if x == 0 or y == 0 or x + bw >= sw or y + bh >= sh:
-            continue                                    # cut by the frame: not a whole vehicle
         aspect = side / max(1, min(bw, bh))
         if aspect > cfg.far_max_aspect:
             continue
@@ -359,28 +393,93 @@ class MarkerDetector:
         gray = to_gray(image)
         if gray is None:
             return []
-        cands = _near_candidates(gray, cfg, prior, self._pol)[0] if prior is None or prior.near else []
+        look_near = prior is None or prior.near
+        retry = do_verify and look_near and bool(cfg.retry_settings)
+        groups: list[tuple[float, float, float]] | None = [] if retry else None
+        c_eff = contrast_margin(gray, cfg)
+        cands = _near_candidates(gray, cfg, prior, self._pol, groups, c_eff)[0] if look_near else []
         near: list[Detection] = []
         if cands:
             if do_verify:
-                ver = self.verifier
-                thr = ver.threshold if cfg.threshold is None else cfg.threshold
-                top = cands[: cfg.max_verify]
-                patches = [ver.crop(gray, (c.outer.cx, c.outer.cy), (c.outer.a, c.outer.b), c.outer.angle_deg)
-                           for c in top]
-                probs = ver.probs(np.stack(patches))
-                for cd, p in zip(top, probs):
-                    ok = bool(p >= thr)
-                    if ok or cfg.keep_rejected:
-                        near.append(_near_det(cd, float(p) if ok else cd.score, ok, float(p)))
+                near = self._verified(gray, cands[: cfg.max_verify])
             else:
                 near = [_near_det(cd, cd.score, False, None) for cd in cands]
-        near.sort(key=lambda d: (not d.verified, -d.score))
         found = any(d.verified for d in near) if do_verify else bool(near)
+        if retry and not found:
+            seeds = [(c.outer.cx, c.outer.cy, c.outer.a) for c in cands] + (groups or [])
+            near += self._second_look(gray, prior, seeds, c_eff)
+            found = any(d.verified for d in near)
+        near.sort(key=lambda d: (not d.verified, -d.score))
         far: list[Detection] = []
         if cfg.far and not found:
             far = far_candidates(gray, cfg, _far_roi(gray.shape, cfg, prior))
         return near + far
+
+
+    def _verified(self, gray: np.ndarray, cands: list[RingCandidate]) -> list[Detection]:
+        """CNN check of ``cands`` (one batch): the accepted ones (and the rejected, with keep_rejected)."""
+        cfg = self.config
+        ver = self.verifier
+        thr = ver.threshold if cfg.threshold is None else cfg.threshold
+        patches = [ver.crop(gray, (c.outer.cx, c.outer.cy), (c.outer.a, c.outer.b), c.outer.angle_deg)
+                   for c in cands]
+        out = []
+        for cd, p in zip(cands, ver.probs(np.stack(patches))):
+            ok = bool(p >= thr)
+            if ok or cfg.keep_rejected:
+                out.append(_near_det(cd, float(p) if ok else cd.score, ok, float(p)))
+        return out
+
+    def _second_look(self, gray: np.ndarray, prior: TrackPrior | None,
+                     seeds: list[tuple[float, float, float]], c_eff: float) -> list[Detection]:
+        """Nothing verified: look again around the concentric structures the first pass found (its
+        unverified candidates and its unmatched concentric groups), in a small window each, with other
+        threshold settings (``retry_settings``). A marker at 15-30 m (outer semi-axis 10-20 px, rings
+        2-4 px wide) can lose a ring boundary to motion blur, dim light or a threshold window that
+        bridges two rings, or have its outer ring joined to an occluder or the roof edge in the full
+        frame; a window around it cuts those joins. Stops at the first verified marker."""
+        cfg = self.config
+        h, w = gray.shape
+        a_pred = max(prior.outer_axes_px) if prior is not None and prior.outer_axes_px is not None else None
+        if a_pred is not None and a_pred > cfg.retry_max_pred_px:
+            return []
+        picked: list[tuple[float, float, float]] = []
+        for x, y, a in sorted(seeds, key=lambda sd: -sd[2]):
+            if not (math.isfinite(x) and math.isfinite(y)
+                    and cfg.min_outer_axis_px <= a <= cfg.retry_max_axis_px):
+                continue
+            if a_pred is not None and not 0.5 * a_pred <= a <= 2.5 * a_pred:
+                continue
+            if any(math.hypot(x - px, y - py) < 0.5 * max(a, pa) for px, py, pa in picked):
+                continue
+            picked.append((x, y, a))
+            if len(picked) >= cfg.retry_max_seeds:
+                break
+        out: list[Detection] = []
+        ratios = cfg.marker.ring_ratios
+        for x, y, a in picked:
+            half = int(2.0 * a + 8.0)
+            x0, y0 = max(0, int(x) - half), max(0, int(y) - half)
+            x1, y1 = min(w, int(x) + half + 1), min(h, int(y) + half + 1)
+            if x1 - x0 < 16 or y1 - y0 < 16:
+                continue
+            roi = gray[y0:y1, x0:x1]
+            found: list[RingCandidate] = []
+            for block, c_mult in cfg.retry_settings:
+                c = max(cfg.c_min, c_eff * c_mult)
+                cs = find_ring_candidates(roi, ratios, self._pol, block=block, c=c,
+                                          min_axis=cfg.min_outer_axis_px * 0.3, max_axis=2.0 * a + 4.0,
+                                          min_matched=cfg.min_rings, offset=(float(x0), float(y0)))
+                found += [cd for cd in cs if cd.outer.a >= cfg.min_outer_axis_px
+                          and math.hypot(cd.outer.cx - x, cd.outer.cy - y) <= 0.5 * a + 3.0
+                          and (a_pred is None or 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred)]
+            if not found:
+                continue
+            dets = self._verified(gray, _nms(found)[:3])
+            out += dets
+            if any(d.verified for d in dets):
+                break
+        return out
 
 
 def _near_det(cd: RingCandidate, score: float, verified: bool, prob: float | None) -> Detection:

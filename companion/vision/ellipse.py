@@ -386,9 +386,11 @@ def find_ring_candidates(gray: np.ndarray, ring_ratios: Sequence[float],
                          polarities: Sequence[bool] | None = None, *, block: int = 25,
                          c: float = 6.0, min_axis: float = 2.0, max_axis: float = 1e9,
                          min_matched: int = 2, offset: tuple[float, float] = (0.0, 0.0),
-                         near: tuple[float, float, float] | None = None) -> list[RingCandidate]:
+                         near: tuple[float, float, float] | None = None,
+                         groups_out: list[tuple[float, float, float]] | None = None) -> list[RingCandidate]:
     """All marker-like concentric groups in ``gray`` (uint8), best geometric score first; ``near``: see
-    ``contour_ellipses``."""
+    ``contour_ellipses``. ``groups_out``: receives (cx, cy, largest semi-major axis) of every concentric
+    group of two or more boundaries that did NOT match the rings (where a second look may find them)."""
     binary = binarize(gray, block, c)
     ells = contour_ellipses(binary, min_axis=min_axis, max_axis=max_axis, offset=offset, near=near)
     out = []
@@ -396,5 +398,7 @@ def find_ring_candidates(gray: np.ndarray, ring_ratios: Sequence[float],
         cand = match_rings(g, ring_ratios, polarities, min_matched=min_matched)
         if cand is not None:
             out.append(cand)
+        elif groups_out is not None and len(g) >= 2:
+            groups_out.append((g[0].cx, g[0].cy, g[0].a))
     out.sort(key=lambda c_: -c_.score)
     return out

@@ -13,6 +13,7 @@ import bisect
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -83,6 +84,24 @@ class VisionResult:
     fix: PlatformFixEnu | None
     range_m: float
     verified: bool
+
+
+@dataclass(frozen=True, slots=True)
+class FrameJob:
+    """A frame paired with the state at its exposure and the detector + prior chosen for it."""
+
+    image: np.ndarray | None
+    exposure_s: float
+    detector: MarkerDetector
+    prior: DetectorPrior | None
+    gimbal: GimbalAttitude
+    pose: Any
+    height_above_roof_m: float | None
+    radar_distance_m: float | None
+
+    def detect(self) -> tuple[Detection, ...]:
+        """The detection itself: a pure function of the image and the prior (thread-safe)."""
+        return tuple(self.detector.detect(self.image, self.prior))
 
 
 class VisionPipeline:
@@ -189,7 +208,24 @@ class VisionPipeline:
         directly (m, the vehicle reference point's height; None: unknown); the radar (``add_radar``
         history at the exposure, or ``radar_distance_m`` as measured then) replaces it when the two agree
         (the radar is precise but may be looking at the ground beside the platform). Pairing the frame
-        with the height NOW instead put fixes 2 % too close at 20 m with a 33 ms frame latency."""
+        with the height NOW instead put fixes 2 % too close at 20 m with a 33 ms frame latency.
+
+        ``prepare`` + ``FrameJob.detect`` + ``finish`` are the same in three steps, for a caller that
+        runs the detection (the pure, costly part) on a worker thread."""
+        job = self.prepare(image, exposure_s, height_above_roof_m=height_above_roof_m,
+                           roof_down_m=roof_down_m, radar_distance_m=radar_distance_m,
+                           platform_estimate_ned_m=platform_estimate_ned_m)
+        if isinstance(job, VisionResult):
+            return job
+        return self.finish(job, job.detect())
+
+    def prepare(self, image: np.ndarray | None, exposure_s: float, *,
+                height_above_roof_m: float | None = None,
+                roof_down_m: float | None = None, radar_distance_m: float | None = None,
+                platform_estimate_ned_m: Vec3 | None = None) -> FrameJob | VisionResult:
+        """Pair the frame with the state at its exposure and choose the detector and its prior: a
+        ``FrameJob`` (run ``job.detect()``, anywhere, then ``finish``), or the result at once when the
+        exposure is outside the histories."""
         self.stats.frames += 1
         try:
             g = self.gimbal.at(exposure_s)
@@ -211,7 +247,12 @@ class VisionPipeline:
         # far away the marker cannot resolve: the far stage looks for the vehicle; close, the near stage
         close = math.isfinite(rng_est) and rng_est < self.config.far_stage_range_m
         detector = self.near_detector if close else self.detector
-        dets = tuple(detector.detect(image, prior))
+        return FrameJob(image, exposure_s, detector, prior, g, pose, height_above_roof_m, radar_distance_m)
+
+    def finish(self, job: FrameJob, dets: tuple[Detection, ...]) -> VisionResult:
+        """The frame's marker fix and the pipeline's state from ``job``'s detections (in frame order)."""
+        exposure_s, g, pose = job.exposure_s, job.gimbal, job.pose
+        radar_distance_m = job.radar_distance_m
         near = [d for d in dets if d.stage == "near" and d.verified]
         self.stats.detections_far += sum(1 for d in dets if d.stage == "far")
         self.stats.detections_near += len(near)
@@ -219,7 +260,7 @@ class VisionPipeline:
         fix = None
         rng = math.nan
         if marker is not None:
-            h = height_above_roof_m
+            h = job.height_above_roof_m
             c = self.config
             if (radar_distance_m is not None and math.isfinite(radar_distance_m) and h is not None
                     and radar_distance_m < c.max_height_for_radar_m

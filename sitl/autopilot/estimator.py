@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 from companion.frames import Quat, Vec3
+from sitl.dynamics.frozen import fast_constructor
 from sitl.types import (
     GRAVITY_M_S2,
     BaroSample,
@@ -31,6 +32,7 @@ from sitl.types import (
     RangeSample,
 )
 
+_make_estimate = fast_constructor(EstimatedState)   # called at >= 1 kHz
 MAG_LEARN_SAMPLES = 50      # mag samples averaged to learn the reference heading (1 s at 50 Hz)
 
 
@@ -192,8 +194,11 @@ class StateEstimator:
         # (and while the GPS says we are accelerating): the gyro alone holds the attitude through a
         # manoeuvre of a few seconds (bias 0.002 rad/s -> 0.3 deg over 3 s)
         kin = math.sqrt(self._kax * self._kax + self._kay * self._kay + self._kaz * self._kaz)
-        ka = (g.acc_tilt_gain_rad_s * max(0.0, 1.0 - abs(fn - GRAVITY_M_S2) / g.acc_gate_m_s2)
-              * max(0.0, 1.0 - kin / g.acc_gate_m_s2))
+        gate = g.acc_gate_m_s2
+        k1 = 1.0 - abs(fn - GRAVITY_M_S2) / gate
+        k2 = 1.0 - kin / gate
+        # max(0.0, k) as a comparison (the same result, NaN included)
+        ka = g.acc_tilt_gain_rad_s * (k1 if k1 > 0.0 else 0.0) * (k2 if k2 > 0.0 else 0.0)
         ex *= ka
         ey *= ka
         ez *= ka
@@ -368,15 +373,9 @@ class StateEstimator:
     # ------------------------------------------------------------------ output
     def estimate(self) -> EstimatedState:
         h = self._height_m if self._t - self._height_t < 0.2 else math.nan
-        return EstimatedState(
-            time_s=self._t,
-            position_ned_m=(self._px, self._py, self._pz),
-            velocity_ned_m_s=(self._vx, self._vy, self._vz),
-            attitude_q=(self._qw, self._qx, self._qy, self._qz),
-            angular_velocity_frd_rad_s=(self._wx, self._wy, self._wz),
-            acceleration_ned_m_s2=(self._ax, self._ay, self._az),
-            height_above_surface_m=h,
-        )
+        return _make_estimate(self._t, (self._px, self._py, self._pz), (self._vx, self._vy, self._vz),
+                              (self._qw, self._qx, self._qy, self._qz), (self._wx, self._wy, self._wz),
+                              (self._ax, self._ay, self._az), h)
 
     @property
     def gyro_bias_frd_rad_s(self) -> Vec3:

@@ -102,6 +102,29 @@ class Butterworth2:
         yv[2] = y2
         return y0, y1, y2
 
+    def update4(self, x0: float, x1: float, x2: float, x3: float) -> tuple[float, float, float, float]:
+        """Unrolled ``update`` for a 4-channel filter (the hot path: the INDI actuator model)."""
+        b0, b1, b2, a1, a2 = self._b0, self._b1, self._b2, self._a1, self._a2
+        z1, z2 = self._z1, self._z2
+        y0 = b0 * x0 + z1[0]
+        z1[0] = b1 * x0 - a1 * y0 + z2[0]
+        z2[0] = b2 * x0 - a2 * y0
+        y1 = b0 * x1 + z1[1]
+        z1[1] = b1 * x1 - a1 * y1 + z2[1]
+        z2[1] = b2 * x1 - a2 * y1
+        y2 = b0 * x2 + z1[2]
+        z1[2] = b1 * x2 - a1 * y2 + z2[2]
+        z2[2] = b2 * x2 - a2 * y2
+        y3 = b0 * x3 + z1[3]
+        z1[3] = b1 * x3 - a1 * y3 + z2[3]
+        z2[3] = b2 * x3 - a2 * y3
+        yv = self._y
+        yv[0] = y0
+        yv[1] = y1
+        yv[2] = y2
+        yv[3] = y3
+        return y0, y1, y2, y3
+
     @property
     def output(self) -> tuple[float, ...]:
         return tuple(self._y)

@@ -13,6 +13,7 @@ import math
 from companion.frames import quat_to_euler
 from sitl.autopilot.indi import IndiGains, IndiInnerLoop, IndiOuterLoop, validate_gains
 from sitl.autopilot.pid import PidGains, PidInnerLoop, PidOuterLoop
+from sitl.dynamics.frozen import fast_constructor
 from sitl.types import (
     GRAVITY_M_S2,
     AttitudeThrustSetpoint,
@@ -24,6 +25,7 @@ from sitl.types import (
 )
 
 STOPPED = RotorCommand((0.0, 0.0, 0.0, 0.0))
+_make_rotor_command = fast_constructor(RotorCommand)    # one per control tick (1 kHz)
 CONTROLLER_KINDS = ("indi", "pid")
 
 
@@ -53,6 +55,7 @@ class FlightController:
         else:
             self._outer = PidOuterLoop(params, self.gains, pid_gains, outer_hz)
             self._inner = PidInnerLoop(params, self.gains, pid_gains, self.rate_hz)
+        self._indi = isinstance(self._outer, IndiOuterLoop)
         self._armed_prev = False
         self.reset()
 
@@ -120,20 +123,22 @@ class FlightController:
         else:
             self._hold_sp = None
         outer = self._outer
-        if isinstance(outer, IndiOuterLoop):
+        if self._indi:
             q = est.attitude_q
             w, x, y, z = q
             roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-            pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+            sp = 2.0 * (w * y - z * x)
+            sp = sp if sp < 1.0 else 1.0           # max(-1, min(1, sp)) as comparisons (same result)
+            pitch = math.asin(sp if sp > -1.0 else -1.0)
             # measured kinematic acceleration from this IMU sample (a = R f + g)
             fx, fy, fz = imu.specific_force_frd_m_s2
             an = (1.0 - 2.0 * (y * y + z * z)) * fx + 2.0 * (x * y - w * z) * fy + 2.0 * (x * z + w * y) * fz
             ae = 2.0 * (x * y + w * z) * fx + (1.0 - 2.0 * (x * x + z * z)) * fy + 2.0 * (y * z - w * x) * fz
             ad = 2.0 * (x * z - w * y) * fx + 2.0 * (y * z + w * x) * fy \
                 + (1.0 - 2.0 * (x * x + y * y)) * fz + GRAVITY_M_S2
-            outer.sample((an, ae, ad), roll, pitch, self._inner.actuator_thrust_n)   # type: ignore[union-attr]
+            outer.sample3(an, ae, ad, roll, pitch)   # type: ignore[union-attr]
         if self._tick % self.outer_decimation == 0 or self._att_sp is None:
             self._att_sp = outer.update(est, setpoint)
         self._tick += 1
         cmd = self._inner.update(est.attitude_q, est.angular_velocity_frd_rad_s, self._att_sp)
-        return RotorCommand(cmd)
+        return _make_rotor_command(cmd)

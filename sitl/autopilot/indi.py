@@ -214,29 +214,50 @@ def tilt_prioritized_error_frd(q: Quat, q_d: Quat, yaw_weight: float = YAW_WEIGH
     """Attitude error (rad, body FRD) that corrects the thrust direction first and only a fraction of
     the yaw error (PX4's AttitudeControl, after Brescianini & D'Andrea): with a full quaternion error a
     large yaw step would rotate the tilt error through the body axes and destabilise the attitude."""
+    # 1 kHz hot path: the quaternion products (_qmul) and attitude_error_frd are written out inline,
+    # term for term in the same order, so the result is bit-identical to the composed form
     w, x, y, z = q
     # body z axes (world) of q and q_d
-    ez = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+    ez0, ez1, ez2 = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
     dw, dx, dy, dz = q_d
-    ezd = (2.0 * (dx * dz + dw * dy), 2.0 * (dy * dz - dw * dx), 1.0 - 2.0 * (dx * dx + dy * dy))
+    ed0, ed1, ed2 = 2.0 * (dx * dz + dw * dy), 2.0 * (dy * dz - dw * dx), 1.0 - 2.0 * (dx * dx + dy * dy)
     # shortest rotation taking ez to ezd (world frame)
-    c = ez[0] * ezd[0] + ez[1] * ezd[1] + ez[2] * ezd[2]
-    ax_ = (ez[1] * ezd[2] - ez[2] * ezd[1], ez[2] * ezd[0] - ez[0] * ezd[2], ez[0] * ezd[1] - ez[1] * ezd[0])
+    c = ez0 * ed0 + ez1 * ed1 + ez2 * ed2
+    a0, a1, a2 = ez1 * ed2 - ez2 * ed1, ez2 * ed0 - ez0 * ed2, ez0 * ed1 - ez1 * ed0
     qw_ = 1.0 + c
     if qw_ < 1e-6:                      # opposite axes: rotate about body x
-        q_red = _qmul(q, (0.0, 1.0, 0.0, 0.0))
+        rw, rx, ry, rz = _qmul(q, (0.0, 1.0, 0.0, 0.0))
     else:
-        n = math.sqrt(qw_ * qw_ + ax_[0] ** 2 + ax_[1] ** 2 + ax_[2] ** 2)
-        q_red = _qmul((qw_ / n, ax_[0] / n, ax_[1] / n, ax_[2] / n), q)
+        n = math.sqrt(qw_ * qw_ + a0 ** 2 + a1 ** 2 + a2 ** 2)
+        aw, ax, ay, az = qw_ / n, a0 / n, a1 / n, a2 / n
+        rw = aw * w - ax * x - ay * y - az * z
+        rx = aw * x + ax * w + ay * z - az * y
+        ry = aw * y - ax * z + ay * w + az * x
+        rz = aw * z + ax * y - ay * x + az * w
     # remaining (yaw) rotation from q_red to q_d, scaled by the yaw weight
-    rw, rx, ry, rz = q_red
-    mw, mx, my, mz = _qmul((rw, -rx, -ry, -rz), q_d)
+    aw, ax, ay, az = rw, -rx, -ry, -rz
+    mw = aw * dw - ax * dx - ay * dy - az * dz
+    mz = aw * dz + ax * dy - ay * dx + az * dw
     if mw < 0.0:
-        mw, mx, my, mz = -mw, -mx, -my, -mz
-    mw = max(-1.0, min(1.0, mw))
-    mz = max(-1.0, min(1.0, mz))
-    q_mix = (math.cos(yaw_weight * math.acos(mw)), 0.0, 0.0, math.sin(yaw_weight * math.asin(mz)))
-    return attitude_error_frd(q, _qmul(q_red, q_mix))
+        mw, mz = -mw, -mz
+    # max(-1, min(1, .)) as comparisons (the same result, NaN included, without two builtin calls)
+    mw = mw if mw < 1.0 else 1.0
+    mw = mw if mw > -1.0 else -1.0
+    mz = mz if mz < 1.0 else 1.0
+    mz = mz if mz > -1.0 else -1.0
+    bw, bz = math.cos(yaw_weight * math.acos(mw)), math.sin(yaw_weight * math.asin(mz))
+    # q_e = q_red (x) q_mix with q_mix = (bw, 0, 0, bz)
+    qw = rw * bw - rx * 0.0 - ry * 0.0 - rz * bz
+    qx = rw * 0.0 + rx * bw + ry * bz - rz * 0.0
+    qy = rw * 0.0 - rx * bz + ry * bw + rz * 0.0
+    qz = rw * bz + rx * 0.0 - ry * 0.0 + rz * bw
+    # attitude_error_frd(q, q_e)
+    ew = w * qw + x * qx + y * qy + z * qz
+    ex = w * qx - x * qw - y * qz + z * qy
+    ey = w * qy + x * qz - y * qw - z * qx
+    ez = w * qz - x * qy + y * qx - z * qw
+    s = 2.0 if ew >= 0.0 else -2.0
+    return ex * s, ey * s, ez * s
 
 
 def solve3(m: list[list[float]], b: Vec3) -> Vec3:
@@ -317,6 +338,24 @@ def allocate_increment(base: tuple[float, ...], d_w: list[float], d_w_yaw: list[
     return out[0], out[1], out[2], out[3]
 
 
+def _butter3(f: Butterworth2, x0: float, x1: float, x2: float) -> None:
+    """``f.update3(x0, x1, x2)`` without building the returned tuple (the 1 kHz sample path)."""
+    b0, b1, b2, a1, a2 = f._b0, f._b1, f._b2, f._a1, f._a2
+    z1, z2, yv = f._z1, f._z2, f._y
+    y = b0 * x0 + z1[0]
+    z1[0] = b1 * x0 - a1 * y + z2[0]
+    z2[0] = b2 * x0 - a2 * y
+    yv[0] = y
+    y = b0 * x1 + z1[1]
+    z1[1] = b1 * x1 - a1 * y + z2[1]
+    z2[1] = b2 * x1 - a2 * y
+    yv[1] = y
+    y = b0 * x2 + z1[2]
+    z1[2] = b1 * x2 - a1 * y + z2[2]
+    z2[2] = b2 * x2 - a2 * y
+    yv[2] = y
+
+
 # ---------------------------------------------------------------------------- outer loop
 class IndiOuterLoop:
     """Eq. 16-17: virtual acceleration -> [roll, pitch, thrust] increment around the filtered state.
@@ -374,6 +413,17 @@ class IndiOuterLoop:
         else:
             c = self._cmd
             self._u_f.update3(c[0], c[1], c[2])
+
+    def sample3(self, an: float, ae: float, ad: float, roll_rad: float, pitch_rad: float) -> None:
+        """``sample`` with the acceleration as three floats (the 1 kHz call, no tuple to build)."""
+        _butter3(self._acc_f, an, ae, ad)
+        th = self._thrust_act + self._thrust_alpha * (self._cmd[2] - self._thrust_act)
+        self._thrust_act = th
+        if self.uf_source == "measured":
+            _butter3(self._u_f, roll_rad, pitch_rad, th)
+        else:
+            c = self._cmd
+            _butter3(self._u_f, c[0], c[1], c[2])
 
     def update(self, est: EstimatedState, sp: TrajectorySetpoint) -> AttitudeThrustSetpoint:
         """One outer-loop step: returns the attitude (quaternion) and thrust (N) setpoint."""
@@ -447,15 +497,23 @@ class IndiInnerLoop:
     def update(self, attitude_q: Quat, angular_velocity_frd_rad_s: Vec3,
                sp: AttitudeThrustSetpoint) -> tuple[float, float, float, float]:
         """One inner-loop step: rotor speed commands, rad/s (already clamped to the rotor limits)."""
+        # 1 kHz hot path: the 4-channel actuator lag and Butterworth are unrolled here (same arithmetic,
+        # same order as FirstOrderLag.update / Butterworth2.update, so the results are bit-identical)
         g = self.gains
         p = self.params
         # actuator model: rotor speeds now, given the previous command; then the delay-matched filter
-        act = self._act.update(self._cmd)
-        a0, a1, a2, a3 = act
+        c0, c1, c2, c3 = self._cmd
+        al = self._act.alpha
+        ya = self._act._y
+        a0 = ya[0] + al * (c0 - ya[0])
+        a1 = ya[1] + al * (c1 - ya[1])
+        a2 = ya[2] + al * (c2 - ya[2])
+        a3 = ya[3] + al * (c3 - ya[3])
+        ya[0], ya[1], ya[2], ya[3] = a0, a1, a2, a3
         kf = p.thrust_coeff_n_s2
         s0, s1, s2, s3 = a0 * a0, a1 * a1, a2 * a2, a3 * a3
         self.actuator_thrust_n = kf * (s0 + s1 + s2 + s3)
-        wf2 = self._w_f.update((s0, s1, s2, s3))         # (w^2)_f, delay-matched with the gyro
+        f0, f1, f2, f3 = self._w_f.update4(s0, s1, s2, s3)     # (w^2)_f, delay-matched with the gyro
         ox, oy, oz = angular_velocity_frd_rad_s
         gfx, gfy, gfz = self._gyro_f.update3(ox, oy, oz)
         px_, py_, pz_ = self._prev_gf
@@ -465,22 +523,22 @@ class IndiInnerLoop:
         # attitude P -> rate setpoint -> virtual angular acceleration
         e0, e1, e2 = tilt_prioritized_error_frd(attitude_q, sp.attitude_q)
         rmax = math.radians(g.rate_max_dps)
-        rs0, rs1, rs2 = g.att_kp * e0, g.att_kp * e1, g.yaw_kp * e2 + sp.yaw_rate_ff_rad_s
+        att_kp = g.att_kp
+        rs0, rs1, rs2 = att_kp * e0, att_kp * e1, g.yaw_kp * e2 + sp.yaw_rate_ff_rad_s
         rs0 = rmax if rs0 > rmax else (-rmax if rs0 < -rmax else rs0)
         rs1 = rmax if rs1 > rmax else (-rmax if rs1 < -rmax else rs1)
         rs2 = rmax if rs2 > rmax else (-rmax if rs2 < -rmax else rs2)
-        nu0 = g.rate_kp * (rs0 - ox)
-        nu1 = g.rate_kp * (rs1 - oy)
+        rate_kp = g.rate_kp
+        nu0 = rate_kp * (rs0 - ox)
+        nu1 = rate_kp * (rs1 - oy)
         nu2 = g.yaw_rate_kp * (rs2 - oz)
         ix, iy, iz = p.inertia_kg_m2
         dmx, dmy, dmz = ix * (nu0 - dox), iy * (nu1 - doy), iz * (nu2 - doz)
-        f0, f1, f2, f3 = wf2
         dt_ = sp.thrust_n - kf * (f0 + f1 + f2 + f3)
         # increment in w^2 (A^-1 exact), yaw column kept apart for desaturation, then sqrt
-        ai = self._ainv
+        r0, r1, r2, r3 = self._ainv
         wmin, wmax = p.rotor_speed_min_rad_s, p.rotor_speed_max_rad_s
         wmin2, wmax2 = wmin * wmin, wmax * wmax
-        r0, r1, r2, r3 = ai
         b0 = f0 + r0[0] * dt_ + r0[2] * dmy
         b1 = f1 + r1[0] * dt_ + r1[1] * dmx
         b2 = f2 + r2[0] * dt_ + r2[2] * dmy
@@ -488,17 +546,32 @@ class IndiInnerLoop:
         y0 = r0[3] * dmz                                  # '+' layout: yaw +, -, +, -
         y1 = -y0
         s = 1.0
-        for u, y in ((b0, y0), (b1, y1), (b2, y0), (b3, y1)):
-            if y > 0.0 and u + y > wmax2:
-                s = min(s, max(0.0, (wmax2 - u) / y))
-            elif y < 0.0 and u + y < wmin2:
-                s = min(s, max(0.0, (wmin2 - u) / y))
+        # desaturation, rotors 0..3 in order (rotors 0/2 take +y0, 1/3 take y1 = -y0)
+        if y0 > 0.0:
+            if b0 + y0 > wmax2:
+                s = min(s, max(0.0, (wmax2 - b0) / y0))
+            if b1 + y1 < wmin2:
+                s = min(s, max(0.0, (wmin2 - b1) / y1))
+            if b2 + y0 > wmax2:
+                s = min(s, max(0.0, (wmax2 - b2) / y0))
+            if b3 + y1 < wmin2:
+                s = min(s, max(0.0, (wmin2 - b3) / y1))
+        elif y0 < 0.0:
+            if b0 + y0 < wmin2:
+                s = min(s, max(0.0, (wmin2 - b0) / y0))
+            if b1 + y1 > wmax2:
+                s = min(s, max(0.0, (wmax2 - b1) / y1))
+            if b2 + y0 < wmin2:
+                s = min(s, max(0.0, (wmin2 - b2) / y0))
+            if b3 + y1 > wmax2:
+                s = min(s, max(0.0, (wmax2 - b3) / y1))
         y0 *= s
         y1 *= s
         q0, q1, q2, q3 = b0 + y0, b1 + y1, b2 + y0, b3 + y1
-        cmd = (wmin if q0 < wmin2 else (wmax if q0 > wmax2 else math.sqrt(q0)),
-               wmin if q1 < wmin2 else (wmax if q1 > wmax2 else math.sqrt(q1)),
-               wmin if q2 < wmin2 else (wmax if q2 > wmax2 else math.sqrt(q2)),
-               wmin if q3 < wmin2 else (wmax if q3 > wmax2 else math.sqrt(q3)))
+        sqrt = math.sqrt
+        cmd = (wmin if q0 < wmin2 else (wmax if q0 > wmax2 else sqrt(q0)),
+               wmin if q1 < wmin2 else (wmax if q1 > wmax2 else sqrt(q1)),
+               wmin if q2 < wmin2 else (wmax if q2 > wmax2 else sqrt(q2)),
+               wmin if q3 < wmin2 else (wmax if q3 > wmax2 else sqrt(q3)))
         self._cmd = cmd
         return cmd

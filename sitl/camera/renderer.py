@@ -303,6 +303,16 @@ def ground_texture(seed: int) -> tuple[np.ndarray, ...]:
     return tuple(levels)
 
 
+TILED_MIN_PX = 1024  # coarse mip levels are tiled up to this size (periodic: the same texture)
+
+
+@functools.lru_cache(maxsize=4)
+def _tiled_ground(seed: int) -> tuple[np.ndarray, ...]:
+    """``ground_texture(seed)`` with every level repeated to at least ``TILED_MIN_PX`` texels a side."""
+    return tuple(np.ascontiguousarray(np.tile(lv, (max(1, TILED_MIN_PX // lv.shape[0]),) * 2 + (1,)))
+                 for lv in ground_texture(seed))
+
+
 @functools.lru_cache(maxsize=1)
 def _pyr_wrap_ok() -> bool:
     try:
@@ -323,6 +333,15 @@ def _noise_bank(h: int, w: int, sigma_q: int) -> np.ndarray:
     """Gaussian noise (h + 64, w + 64, 3) int16 of 1-sigma ``sigma_q`` gray levels, fixed seed."""
     g = np.random.default_rng(1_000_003 + sigma_q)
     return np.round(g.standard_normal((h + 64, w + 64, 3)) * sigma_q).astype(np.int16)
+
+
+@functools.lru_cache(maxsize=8)
+def _noise_bank_split(h: int, w: int, sigma_q: int) -> tuple[np.ndarray, np.ndarray]:
+    """``_noise_bank`` as its positive and negative parts, uint8 each (at most one is non-zero per
+    element): adding one and subtracting the other with saturation is exactly the clipped int16 sum,
+    in two uint8 passes instead of a widening one (0.8 -> 0.2 ms a frame)."""
+    bank = _noise_bank(h, w, sigma_q)
+    return (np.clip(bank, 0, 255).astype(np.uint8), np.clip(-bank, 0, 255).astype(np.uint8))
 
 
 # -- geometry helpers ------------------------------------------------------------------------------
@@ -461,34 +480,46 @@ def _render_ground(img: np.ndarray, pr: _Projector, seed: int, ground_scale: int
         img[:] = SKY_BGR
         return -1
     levels = ground_texture(seed)
+    tiled = _tiled_ground(seed)
     tile_m = GROUND_TILE_PX * GROUND_RES_M
-    n0 = math.floor(pr.c[0] / tile_m) * tile_m
-    e0 = math.floor(pr.c[1] / tile_m) * tile_m
     # texel footprint at a representative ground pixel (centroid of the visible ground) -> mip level
     uc, vc = ground.mean(axis=0)
     ray = pr.R @ np.array([(uc - intr.cx_px) / intr.fx_px, (vc - intr.cy_px) / intr.fy_px, 1.0])
     dist = -pr.c[2] / max(ray[2], eps) * np.linalg.norm(ray)
+    # texture origin: whole tiles (the texture is periodic: the same image) such that the visible ground
+    # falls inside the tiled level, where the warp runs its fast path (a warp that wraps around a small
+    # tile for every pixel cost 1.5-2 ms of the frame's ~6 ms)
+    g_n = pr.c[0] + ray[0] * (-pr.c[2] / max(ray[2], eps))
+    g_e = pr.c[1] + ray[1] * (-pr.c[2] / max(ray[2], eps))
     cos_inc = max(ray[2] / np.linalg.norm(ray), 0.05)
     gsd_m = dist / (intr.fx_px * math.sqrt(cos_inc))
     level = int(min(len(levels) - 1, max(0, math.floor(math.log2(max(gsd_m / GROUND_RES_M, 1.0)) + 0.25))))
-    res = GROUND_RES_M * (1 << level)
-    a_tex = np.array([[0.0, res, n0], [res, 0.0, e0], [0.0, 0.0, 0.0]])  # (col, row, 1) -> NED
-    hom = pr.plane_homography(a_tex)
+
+    def origin(lvl: int) -> tuple[float, float]:
+        half = (tiled[lvl].shape[0] // levels[lvl].shape[0]) // 2     # tiles from the edge to the middle
+        return ((math.floor(g_n / tile_m + 0.5) - half) * tile_m,
+                (math.floor(g_e / tile_m + 0.5) - half) * tile_m)
+
     if ground_scale > 1:
         # coarse ground: warp at 1/ground_scale resolution one mip level up, then upscale (the wrapped
         # perspective warp is memory bound: 2-7 ms at full resolution, ~1/4 of it here)
         k = int(ground_scale)
         lvl = min(len(levels) - 1, level + k.bit_length() - 1)
         r = GROUND_RES_M * (1 << lvl)
+        n0, e0 = origin(lvl)
         sw, sh = (w + k - 1) // k, (h + k - 1) // k
         down = np.array([[1.0 / k, 0.0, 0.5 / k - 0.5], [0.0, 1.0 / k, 0.5 / k - 0.5], [0.0, 0.0, 1.0]])
         a_c = np.array([[0.0, r, n0], [r, 0.0, e0], [0.0, 0.0, 0.0]])
-        small = cv2.warpPerspective(levels[lvl], down @ pr.plane_homography(a_c), (sw, sh),
+        small = cv2.warpPerspective(tiled[lvl], down @ pr.plane_homography(a_c), (sw, sh),
                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         cv2.resize(small, (w, h), dst=img, interpolation=cv2.INTER_LINEAR)
     else:
+        res = GROUND_RES_M * (1 << level)
+        n0, e0 = origin(level)
+        a_tex = np.array([[0.0, res, n0], [res, 0.0, e0], [0.0, 0.0, 0.0]])  # (col, row, 1) -> NED
         cv2.warpPerspective(
-            levels[level], hom, (w, h), dst=img, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
+            tiled[level], pr.plane_homography(a_tex), (w, h), dst=img, flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_WRAP,
         )
     sky = _clip_rect_halfplane(w, h, -a, -b, -(c - eps))
     _fill(img, sky, SKY_BGR)
@@ -637,8 +668,10 @@ def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: Mar
     mask = np.zeros((roi_h, roi_w), np.uint8)
     _fill(mask, poly - np.array([x0, y0]), 255)
     roi = img[y0:y1, x0:x1]
-    alpha = mask.astype(np.float32)[:, :, None] * (1.0 / 255.0)
-    roi[:] = (warped * alpha + roi * (1.0 - alpha) + 0.5).astype(np.uint8)
+    # anti-aliased edge: blend by the (AA-filled) outline's coverage, in OpenCV (a numpy float blend of
+    # a frame-filling board cost ~1 ms)
+    w1 = mask.astype(np.float32) * (1.0 / 255.0)
+    roi[:] = cv2.blendLinear(warped, roi, w1, 1.0 - w1)
 
 
 def _motion_blur_vector(pose: CameraPose, intr: CameraIntrinsics) -> tuple[float, float]:
@@ -693,9 +726,12 @@ def _apply_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.
     if sq <= 0:
         return img
     h, w = img.shape[:2]
-    bank = _noise_bank(h, w, sq)
+    pos, neg = _noise_bank_split(h, w, sq)
     oy, ox = int(rng.integers(0, 64)), int(rng.integers(0, 64))
-    return cv2.add(img, bank[oy : oy + h, ox : ox + w], dtype=cv2.CV_8U)
+    if img.ndim != 3 or img.shape[2] != 3:
+        return cv2.add(img, _noise_bank(h, w, sq)[oy : oy + h, ox : ox + w], dtype=cv2.CV_8U)
+    out = cv2.add(img, pos[oy : oy + h, ox : ox + w])
+    return cv2.subtract(out, neg[oy : oy + h, ox : ox + w], dst=out)
 
 
 def render(

@@ -8,19 +8,11 @@ A companion reads it with ``cv2.VideoCapture(url, cv2.CAP_FFMPEG)`` (FFmpeg's mp
 with opencv-python-headless; the first ``read()`` after opening sometimes returns False: retry) or, to
 get the headers and the lowest latency, with ``MjpegReader``.
 
-Frame strip (cv2.VideoCapture can't see part headers)
------------------------------------------------------
-The top ``STRIP_ROWS`` = 8 image rows are overwritten by 80 blocks, each ``width // 80`` px wide
-(8 px at 640 px) and 8 rows tall, black = bit 0, white = bit 1, left to right:
-
-    bits 0-3   sync 1 0 1 0
-    bits 4-27  frame_id mod 2**24, most significant bit first
-    bits 28-67 exposure_mid_s in microseconds, unsigned 40 bits, MSB first
-    bits 68-75 CRC-8 (poly 0x07, init 0) of the 8 bytes (frame_id 24 bits << 40 | time 40 bits), big endian
-    bits 76-79 sync 0 1 0 1
-
-8x8 blocks aligned to the JPEG DCT grid survive JPEG quality >= 30. Decode with ``decode_frame_strip``
-(the rows are useless image content: detectors should ignore rows 0-7).
+Frame strip (cv2.VideoCapture can't see part headers): the top 8 image rows carry the frame id and the
+exposure time (``companion.camera.strip`` has the layout and ``decode_frame_strip``; the companion's
+``sitl://`` capture source reads it). ``SitlCameraStream`` runs all of it in ``sitl run --camera-port``:
+the camera rig renders into the server, and a MAVLink camera component (compid 100) advertises the
+stream with VIDEO_STREAM_INFORMATION.
 """
 
 from __future__ import annotations
@@ -36,50 +28,27 @@ from typing import Any
 import cv2
 import numpy as np
 
+from companion.camera.strip import (
+    STRIP_BLOCKS,
+    STRIP_ROWS,
+    StripError,
+    StripInfo,
+    decode_frame_strip,
+    strip_bits,
+)
 from sitl.camera.model import CameraIntrinsics
 from sitl.camera.renderer import RenderedFrame
+from sitl.camera.rig import CameraRig
 
-STRIP_ROWS = 8
-STRIP_BLOCKS = 80
+__all__ = ["STRIP_ROWS", "StripInfo", "decode_frame_strip", "encode_frame_strip", "MjpegServer",
+           "MjpegReader", "MjpegPart", "StreamError", "SitlCameraStream", "CameraComponent",
+           "video_stream_information", "video_stream_information_message"]
+
 BOUNDARY = "frame"
-_SYNC_HEAD = (1, 0, 1, 0)
-_SYNC_TAIL = (0, 1, 0, 1)
 
 
 class StreamError(RuntimeError):
     """Server/reader failure or an undecodable stream."""
-
-
-@dataclass(frozen=True, slots=True)
-class StripInfo:
-    """What the frame strip carries: ``frame_id`` (mod 2**24) and ``exposure_mid_s`` (s, 1 us resolution)."""
-
-    frame_id: int
-    exposure_mid_s: float
-
-
-def _crc8(data: bytes) -> int:
-    crc = 0
-    for b in data:
-        crc ^= b
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc
-
-
-def _strip_bits(frame_id: int, exposure_mid_s: float) -> list[int]:
-    fid = int(frame_id) % (1 << 24)
-    us = int(round(exposure_mid_s * 1e6))
-    if not 0 <= us < (1 << 40):
-        raise StreamError(f"exposure_mid_s {exposure_mid_s} outside the strip's 0..12.7 day range")
-    payload = (fid << 40) | us
-    crc = _crc8(payload.to_bytes(8, "big"))
-    bits = list(_SYNC_HEAD)
-    bits += [(fid >> (23 - i)) & 1 for i in range(24)]
-    bits += [(us >> (39 - i)) & 1 for i in range(40)]
-    bits += [(crc >> (7 - i)) & 1 for i in range(8)]
-    bits += list(_SYNC_TAIL)
-    return bits
 
 
 def encode_frame_strip(image_bgr: np.ndarray, frame_id: int, exposure_mid_s: float) -> np.ndarray:
@@ -88,35 +57,16 @@ def encode_frame_strip(image_bgr: np.ndarray, frame_id: int, exposure_mid_s: flo
     bw = w // STRIP_BLOCKS
     if bw < 4 or h < 2 * STRIP_ROWS:
         raise StreamError(f"image {w}x{h} too small for the frame strip (need width >= 320)")
+    try:
+        bits = strip_bits(frame_id, exposure_mid_s)
+    except StripError as e:
+        raise StreamError(str(e)) from e
     out = image_bgr.copy()
     out[:STRIP_ROWS] = 0
-    for i, bit in enumerate(_strip_bits(frame_id, exposure_mid_s)):
+    for i, bit in enumerate(bits):
         if bit:
             out[:STRIP_ROWS, i * bw : (i + 1) * bw] = 255
     return out
-
-
-def decode_frame_strip(image: np.ndarray) -> StripInfo | None:
-    """Read the strip from a (possibly JPEG-degraded) BGR or gray image; None if absent or corrupt."""
-    if image is None or image.ndim not in (2, 3):
-        return None
-    h, w = image.shape[:2]
-    bw = w // STRIP_BLOCKS
-    if bw < 4 or h < STRIP_ROWS:
-        return None
-    rows = image[2 : STRIP_ROWS - 2].astype(np.float32)
-    if rows.ndim == 3:
-        rows = rows.mean(axis=2)
-    blocks = rows[:, : bw * STRIP_BLOCKS].reshape(rows.shape[0], STRIP_BLOCKS, bw)[:, :, 1 : bw - 1]
-    bits = (blocks.mean(axis=(0, 2)) > 127.5).astype(int).tolist()
-    if tuple(bits[:4]) != _SYNC_HEAD or tuple(bits[76:80]) != _SYNC_TAIL:
-        return None
-    fid = int("".join(map(str, bits[4:28])), 2)
-    us = int("".join(map(str, bits[28:68])), 2)
-    crc = int("".join(map(str, bits[68:76])), 2)
-    if _crc8(((fid << 40) | us).to_bytes(8, "big")) != crc:
-        return None
-    return StripInfo(fid, us * 1e-6)
 
 
 # -- VIDEO_STREAM_INFORMATION -----------------------------------------------------------------------
@@ -393,3 +343,85 @@ class MjpegReader:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+# -- the SITL's camera as a streaming MAVLink camera (``sitl run --camera-port``) ----------------------
+
+CAMERA_COMPID = 100            # MAV_COMP_ID_CAMERA
+MAV_TYPE_CAMERA = 30
+
+
+class CameraComponent:
+    """The camera as a MAVLink component (vehicle sysid, compid 100) on the autopilot's API link, like a
+    PX4 camera: HEARTBEAT (MAV_TYPE_CAMERA) and VIDEO_STREAM_INFORMATION (the stream's URI, resolution,
+    frame rate, HFOV) once a second, so a ground station or the companion finds the stream. It shares
+    the endpoint's transport (as the gimbal component does)."""
+
+    def __init__(self, endpoint: Any, fields: dict[str, Any], period_s: float = 1.0) -> None:
+        from sitl.mavlink.codec import MavCodec
+
+        self.endpoint = endpoint
+        self.fields = dict(fields)
+        self.codec = MavCodec(endpoint.sysid, CAMERA_COMPID)
+        self.period_s = float(period_s)
+        self._next_s = 0.0
+        self.sent = 0
+
+    def _send(self, msg: Any) -> None:
+        self.endpoint.transport.send(self.codec.encode(msg))
+
+    def poll(self, now_s: float) -> None:
+        if now_s < self._next_s:
+            return
+        from pymavlink.dialects.v20 import common
+
+        self._next_s = now_s + self.period_s
+        self._send(common.MAVLink_heartbeat_message(MAV_TYPE_CAMERA, common.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                    common.MAV_STATE_ACTIVE, 3))
+        self._send(video_stream_information_message(self.fields))
+        self.sent += 1
+
+
+class StreamingRig(CameraRig):
+    """A ``CameraRig`` that also polls the camera's MAVLink component on the sim's clock."""
+
+    component: CameraComponent | None = None
+
+    def poll(self, sim: object) -> None:
+        super().poll(sim)
+        if self.component is not None:
+            self.component.poll(sim.t_s)  # type: ignore[attr-defined]
+
+
+class SitlCameraStream:
+    """The SITL camera in real time: a ``CameraRig`` rendering the true poses into an ``MjpegServer``
+    (frame strip on: the companion's ``sitl://`` source reads the exposure times from it), attached to
+    ``node``, and a ``CameraComponent`` advertising ``url`` on the node's API link. ``close()`` stops it."""
+
+    def __init__(self, node: Any, host: str = "127.0.0.1", port: int = 0, seed: int = 0,
+                 jpeg_quality: int = 85, signing: Any = None) -> None:
+        import dataclasses
+
+        self.server = MjpegServer(host, port, jpeg_quality=jpeg_quality)
+        self.rig = StreamingRig(self.server.publish, seed=seed)
+        self.component: CameraComponent | None = None
+        if node.endpoints:
+            uri_host = "127.0.0.1" if host in ("", "0.0.0.0") else host
+            self.url = f"http://{uri_host}:{self.server.port}/stream.mjpg"
+            self.component = CameraComponent(node.endpoints[0],
+                                             video_stream_information(self.url, self.rig.intrinsics))
+            if signing is not None:
+                self.component.codec.enable_signing(dataclasses.replace(signing, link_id=0))
+        else:
+            self.url = self.server.url
+        self.rig.component = self.component
+        node.attach_camera(self.rig)
+
+    @property
+    def sitl_url(self) -> str:
+        """The URL for the companion's ``[camera] source`` (``sitl://``: exposure times from the strip)."""
+        return "sitl://" + self.url.removeprefix("http://")
+
+    def close(self) -> None:
+        self.rig.close()
+        self.server.close()

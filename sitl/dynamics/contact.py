@@ -64,6 +64,9 @@ class ContactResult:
     new_event: bool = False
 
 
+_AIRBORNE_RESULT = ContactResult(ContactStatus.AIRBORNE)   # immutable: one for every airborne update
+
+
 def tilt_rad(q: tuple[float, float, float, float]) -> float:
     """Angle between body z and world z (rad)."""
     _, x, y, _ = q
@@ -193,8 +196,9 @@ class ContactModel:
         above_roof = pp[2] - gear_z             # > 0: gear above the roof plane
         h = platform.heading_rad
         dn, de = p[0] - pp[0], p[1] - pp[1]
-        along = dn * math.cos(h) + de * math.sin(h)
-        across = -dn * math.sin(h) + de * math.cos(h)
+        ch, sh = math.cos(h), math.sin(h)
+        along = dn * ch + de * sh
+        across = -dn * sh + de * ch
         half_l, half_w = 0.5 * self.roof_size_m[0], 0.5 * self.roof_size_m[1]
         centre_inside = abs(along) <= half_l and abs(across) <= half_w
         gear_overlaps = (abs(along) <= half_l + self.gear_half_extent_m
@@ -233,7 +237,7 @@ class ContactModel:
                 # lift-off: let the dynamics take over from the ground level
                 self.status = ContactStatus.AIRBORNE
                 self._event = None
-                return ContactResult(ContactStatus.AIRBORNE)
+                return _AIRBORNE_RESULT
             new = self.status is not ContactStatus.ON_GROUND
             if new:
                 gentle = (v[2] <= GROUND_MAX_VERTICAL_SPEED_M_S
@@ -255,4 +259,4 @@ class ContactModel:
             # climbed off the ground without the thrust check (e.g. forced state moved): airborne
             self.status = ContactStatus.AIRBORNE
             self._event = None
-        return ContactResult(ContactStatus.AIRBORNE)
+        return _AIRBORNE_RESULT

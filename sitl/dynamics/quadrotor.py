@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 from companion.frames import Vec3, euler_to_quat
+from sitl.dynamics.frozen import fast_constructor
 from sitl.types import GRAVITY_M_S2, QuadrotorParams, RigidBodyState, RotorCommand
 
 # Spin sign of each rotor about body -z (up): rotors 0 and 2 counter-clockwise seen from above.
@@ -82,6 +83,18 @@ def step(state: RigidBodyState, cmd: RotorCommand, dt_s: float, params: Quadroto
     """
     if not dt_s > 0.0:
         raise DynamicsError(f"dt_s must be > 0, got {dt_s!r}")
+    return advance(state, cmd.rotor_speed_rad_s, dt_s, params, env.disturbance_moment_frd_nm,
+                   env.wind_ned_m_s, env.external_force_ned_n)
+
+
+_make_state = fast_constructor(RigidBodyState)
+
+
+def advance(state: RigidBodyState, rotor_cmd_rad_s: tuple[float, float, float, float], dt_s: float,
+            params: QuadrotorParams, disturbance_moment_frd_nm: Vec3, wind_ned_m_s: Vec3,
+            external_force_ned_n: Vec3) -> tuple[RigidBodyState, Vec3]:
+    """``step`` without the checks and the ``Environment``/``RotorCommand`` wrappers (``dt_s`` must be
+    > 0): what the 1 kHz simulation calls, so that it builds no value objects it does not need."""
     m = params.mass_kg
     ix, iy, iz = params.inertia_kg_m2
     kf = params.thrust_coeff_n_s2
@@ -101,7 +114,7 @@ def step(state: RigidBodyState, cmd: RotorCommand, dt_s: float, params: Quadroto
 
     f = _lag_factor(dt_s, params.motor_time_constant_s)
     g = 1.0 - f
-    c0, c1, c2, c3 = cmd.rotor_speed_rad_s
+    c0, c1, c2, c3 = rotor_cmd_rad_s
     lo, hi = params.rotor_speed_min_rad_s, params.rotor_speed_max_rad_s
     c0 = 0.0 if c0 <= 0.0 else (lo if c0 < lo else (hi if c0 > hi else c0))
     c1 = 0.0 if c1 <= 0.0 else (lo if c1 < lo else (hi if c1 > hi else c1))
@@ -126,7 +139,7 @@ def step(state: RigidBodyState, cmd: RotorCommand, dt_s: float, params: Quadroto
 
     # --- forces in body axes: thrust (-z), quadratic drag on the airspeed, external (contact)
     vn, ve, vd = state.velocity_ned_m_s
-    wn, we, wd = env.wind_ned_m_s
+    wn, we, wd = wind_ned_m_s
     an, ae, ad = vn - wn, ve - we, vd - wd
     ub = r00 * an + r10 * ae + r20 * ad
     vb = r01 * an + r11 * ae + r21 * ad
@@ -135,7 +148,7 @@ def step(state: RigidBodyState, cmd: RotorCommand, dt_s: float, params: Quadroto
     fx = -cdx * ub * abs(ub)
     fy = -cdy * vb * abs(vb)
     fz = -cdz * wb * abs(wb) - thrust
-    en, ee, ed = env.external_force_ned_n
+    en, ee, ed = external_force_ned_n
     if en or ee or ed:
         fx += r00 * en + r10 * ee + r20 * ed
         fy += r01 * en + r11 * ee + r21 * ed
@@ -155,7 +168,7 @@ def step(state: RigidBodyState, cmd: RotorCommand, dt_s: float, params: Quadroto
     position = (pn + (vn + vn1) * h, pe + (ve + ve1) * h, pd + (vd + vd1) * h)
 
     # --- rotation (FRD): I W' = M - W x (I W + h_r), explicit midpoint
-    dmx, dmy, dmz = env.disturbance_moment_frd_nm
+    dmx, dmy, dmz = disturbance_moment_frd_nm
     mx += dmx
     my += dmy
     mz += dmz
@@ -188,7 +201,7 @@ def step(state: RigidBodyState, cmd: RotorCommand, dt_s: float, params: Quadroto
     inv_n = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     quat = (nw * inv_n, nx * inv_n, ny * inv_n, nz * inv_n)
 
-    new = RigidBodyState(position, (vn1, ve1, vd1), quat, (p1, q1, r1), rotors)
+    new = _make_state(position, (vn1, ve1, vd1), quat, (p1, q1, r1), rotors)
     return new, (sfx, sfy, sfz)
 
 

@@ -28,7 +28,10 @@ from typing import Any
 
 from companion.clock import WallClock
 from companion.configio import ConfigError, load_toml
+from companion.frames import enu_to_ned
 from sitl.scenario import PATHS, Scenario, load_scenario, resolve_scenario_path, scenario_from_dict
+from sitl.simulation import vehicle_params
+from sitl.types import GRAVITY_M_S2
 
 # outcome classes: what a PX4 engineer asks of a failed landing
 SAFE_OUTCOMES = ("landed", "aborted", "timeout", "missed")
@@ -124,6 +127,22 @@ def failure_cause(rep: dict[str, Any], limits: Any) -> str | None:
     return "landed_outside:" + "+".join(broken or ["limits"])
 
 
+def trim_tilt_deg(sc: Scenario, run: Any) -> float | None:
+    """The tilt the vehicle needs just to move with the platform through the mean wind at the end of the
+    run (touchdown), deg: quadratic drag on the airspeed ``v_platform - wind`` balanced by thrust
+    (``atan(c |v_air|^2 / (m g))``, the model's horizontal drag coefficient). Gusts and the platform's
+    own acceleration come on top: a run whose trim alone exceeds the attitude limit cannot meet it."""
+    sim = getattr(run, "sim", None)
+    if sim is None or not math.isfinite(run.end_t_s):
+        return None
+    v = sim.platform_path.state(run.end_t_s).velocity_ned_m_s
+    w = enu_to_ned(sc.disturbance.wind_m_s)
+    air2 = (v[0] - w[0]) ** 2 + (v[1] - w[1]) ** 2
+    q = vehicle_params(sc)
+    c = 0.5 * (q.drag_coeff_n_s2_m2[0] + q.drag_coeff_n_s2_m2[1])
+    return math.degrees(math.atan(c * air2 / (q.mass_kg * GRAVITY_M_S2)))
+
+
 def run_one(scenario_path: str, run_seed: int, vision: bool = False) -> dict[str, Any]:
     """One campaign run (a top-level function: it travels to worker processes and Ray tasks)."""
     from sitl.harness.lockstep import LockstepLanding
@@ -135,6 +154,7 @@ def run_one(scenario_path: str, run_seed: int, vision: bool = False) -> dict[str
         run = LockstepLanding(sc, seed=run_seed, vision=vision).run()
         rep = build_report(run)
         refused = sum(1 for _, e in run.guidance.log.events if e.startswith("setpoint refused"))
+        trim = trim_tilt_deg(sc, run)
     except Exception as e:               # a run that raises is a finding, not the end of the campaign
         return {"run_seed": run_seed, "outcome": "error", "success": False, "cause": f"error:{e!r}",
                 "wall_s": time.perf_counter() - t0}
@@ -153,6 +173,9 @@ def run_one(scenario_path: str, run_seed: int, vision: bool = False) -> dict[str
         "time_to_touchdown_s": rep.get("time_to_touchdown_s"),
         "time_optimal_bound_s": rep.get("time_optimal_bound_s"),
         "setpoints_refused": refused,
+        "abort_reason": next((m["reason"] for m in reversed(rep["modes"]) if m["mode"] == "abort"), None),
+        "gate_held_s": (rep.get("touchdown_gate") or {}).get("held_s"),
+        "trim_tilt_deg": None if trim is None else round(trim, 2),
         "platform_path": sc.platform.path,
         "platform_speed_m_s": sc.platform.speed_m_s,
         "wind_m_s": math.hypot(wind[0], wind[1]),
@@ -200,6 +223,11 @@ def summarise(rows: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any
             and r.get("horizontal_error_m") is not None]
     ratios = [float(r["time_to_touchdown_s"]) / float(r["time_optimal_bound_s"]) for r in ok
               if r.get("time_to_touchdown_s") and r.get("time_optimal_bound_s")]
+    lim_att = meta.get("attitude_limit_deg")
+    attainable = [r for r in rows if lim_att is None or r.get("trim_tilt_deg") is None
+                  or float(r["trim_tilt_deg"]) <= float(lim_att)]
+    ok_att = [r for r in attainable if r.get("success")]
+    lo_a, hi_a = wilson_interval(len(ok_att), len(attainable))
     wall = sum(float(r.get("wall_s") or 0.0) for r in rows)
     sim = sum(float(r.get("sim_s") or 0.0) for r in rows)
     return {
@@ -208,6 +236,10 @@ def summarise(rows: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any
         "successes": len(ok),
         "success_rate": round(len(ok) / n, 4) if n else None,
         "success_rate_ci95": [round(lo, 4), round(hi, 4)],
+        # runs whose steady wind trim alone is within the attitude limit (the others cannot meet it)
+        "attainable_runs": len(attainable),
+        "attainable_success_rate": round(len(ok_att) / len(attainable), 4) if attainable else None,
+        "attainable_success_rate_ci95": [round(lo_a, 4), round(hi_a, 4)],
         "unsafe_outcomes": sum(1 for r in rows if r.get("outcome") in UNSAFE_OUTCOMES),
         "runs_with_refused_setpoints": sum(1 for r in rows if (r.get("setpoints_refused") or 0) > 0),
         "horizontal_error_m": _percentiles(errs),
@@ -304,7 +336,7 @@ def run_campaign(scenario: str, runs: int, seed: int, out_dir: str | Path, worke
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"scenario": sc.name, "scenario_file": sc_path, "seed": seed, "runs_requested": runs,
-            "vision": vision}
+            "vision": vision, "attitude_limit_deg": sc.limits.attitude_deg}
     meta_file = out / "campaign.json"
     if meta_file.exists():
         old = json.loads(meta_file.read_text())

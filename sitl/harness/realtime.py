@@ -21,7 +21,7 @@ from companion.guidance import Guidance, GuidanceConfig
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.transport import connect
 from companion.mission.modes import MissionMode
-from sitl.demo import start_sitl, stop_process
+from sitl.demo import free_udp_port, start_sitl, stop_process
 from sitl.harness.lockstep import LandingRun, TraceRow
 from sitl.harness.report import build_report
 from sitl.node import PLATFORM_SYSID
@@ -35,19 +35,132 @@ def _event(d: dict[str, Any]) -> ContactEvent:
                         dict(d.get("extra", {})))
 
 
+def _free_tcp_port() -> int:
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _start_link_proxy(scenario: Scenario, seed: int, listen_port: int, upstream_port: int,
+                      sitl_api_port: int) -> Any:
+    """The scenario's [faults] link_* keys in real time: ``sitl proxy`` as its own process between the
+    companion (sends to ``listen_port``) and the SITL's API link (sends to ``upstream_port``); a process
+    so that the companion's threads never delay its deliveries (GIL). Returns it once it forwards."""
+    import subprocess
+    import sys
+    fl = scenario.faults
+    cmd = [sys.executable, "-m", "sitl", "proxy", "--listen", f"127.0.0.1:{listen_port}",
+           "--upstream", f"127.0.0.1:{upstream_port}", "--to", f"127.0.0.1:{sitl_api_port}",
+           "--loss", repr(fl.link_loss), "--latency-ms", repr(fl.link_latency_s * 1e3),
+           "--jitter-ms", repr(fl.link_jitter_s * 1e3), "--duplicate", repr(fl.link_duplicate),
+           "--seed", str(seed)]
+    proxy = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proxy.stdout is not None
+    line = proxy.stdout.readline()
+    if not line.startswith("proxy ready"):
+        err = proxy.stderr.read() if proxy.poll() is not None and proxy.stderr else ""
+        stop_process(proxy)
+        raise RuntimeError(f"sitl proxy did not start: {line.strip()} {err.strip()}")
+    return proxy
+
+
+def _stop_link_proxy(proxy: Any) -> dict[str, Any]:
+    """Stop the proxy (SIGTERM: it prints its counters as JSON) and return the counters."""
+    proxy.terminate()
+    try:
+        out, _ = proxy.communicate(timeout=10.0)
+    except Exception:  # noqa: BLE001 - a stuck proxy must not hide the landing's report
+        proxy.kill()
+        return {}
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    return dict(json.loads(lines[-1])) if lines else {}
+
+
+def _realtime_vision_figures(g: Guidance, trace: list[TraceRow], capture: Any) -> dict[str, Any]:
+    """The real-time vision run's capture figures, and the fused estimate's error against the SITL's
+    truth while in LANDING: the companion's times mapped to sim time with the link's boot-clock offset
+    (the truth trace carries no companion mode in real time)."""
+    import bisect
+
+    st = capture.stats
+    out: dict[str, Any] = {"capture_frames": st.frames, "capture_dropped": st.dropped,
+                           "capture_corrupt": st.corrupt, "capture_stalls": st.stalls}
+    snap = g.link.snapshot
+    if not trace or not snap.time_boot_ms:
+        return out
+    offset = g.link.position_time_s() - snap.time_boot_ms / 1000.0
+    spans, start = [], None
+    for tr in g.history:
+        if tr.mode is MissionMode.LANDING and start is None:
+            start = tr.t_s
+        elif tr.mode is not MissionMode.LANDING and start is not None:
+            spans.append((start, tr.t_s))
+            start = None
+    if start is not None:
+        spans.append((start, math.inf))
+    ts = [r.t_s for r in trace]
+    errs = []
+    for t, p_est, _ in g.log.platform_estimates:
+        if not any(a <= t < b for a, b in spans):
+            continue
+        t_sim = t - offset
+        i = bisect.bisect_left(ts, t_sim)
+        if 0 < i < len(ts) and ts[i] - ts[i - 1] > 0:
+            a, b = trace[i - 1], trace[i]
+            w = (t_sim - ts[i - 1]) / (ts[i] - ts[i - 1])
+            p_true = [pa + w * (pb - pa) for pa, pb in zip(a.platform_position_m, b.platform_position_m)]
+            errs.append(math.dist(p_est, p_true) ** 2)
+    out["estimate_error_rms_m"] = round(math.sqrt(sum(errs) / len(errs)), 4) if errs else None
+    return out
+
+
 def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controller: str | None = None,
-                 settle_s: float = 1.5, on_step: Callable[[Guidance, float], None] | None = None
-                 ) -> dict[str, Any]:
-    """on_step(guidance, now_s): called after every guidance step (progress display)."""
+                 settle_s: float = 1.5, on_step: Callable[[Guidance, float], None] | None = None,
+                 vision: bool = False) -> dict[str, Any]:
+    """on_step(guidance, now_s): called after every guidance step (progress display). vision: fly on the
+    camera (scenarios with ``[mission] vision = true``): the SITL streams it as MJPEG over HTTP
+    (``sitl run --camera-port``) and the companion reads it through ``cv2.VideoCapture`` (``sitl://``
+    source, ``companion.camera.capture``), exactly as ``companion run`` with ``[camera] source``."""
     truth_file = Path(tempfile.mkstemp(prefix="sitl_truth_", suffix=".json")[1])
     extra = ["--truth-out", str(truth_file)]
     if controller:
         extra += ["--controller", controller]
+    vision = bool(vision) and scenario.mission.vision
+    camera_port = _free_tcp_port() if vision else None
+    if camera_port is not None:
+        extra += ["--camera-port", str(camera_port)]
     src = scenario.source if scenario.source != "<memory>" else scenario.name
+    proxy = None
+    if scenario.faults.link_faulty:     # the SITL sends to the proxy (the last --api-port wins)
+        proxy_ports = (free_udp_port(), free_udp_port())
+        extra += ["--api-port", str(proxy_ports[1])]
     proc, ports = start_sitl(src, seed, extra)
+    link_url = f"udpin:127.0.0.1:{ports['api_port']}"
+    if scenario.faults.link_faulty:     # the companion sends to the proxy, which forwards to the SITL
+        try:
+            proxy = _start_link_proxy(scenario, seed, *proxy_ports, ports["api_bind_port"])
+        except BaseException:
+            stop_process(proc)
+            raise
+        link_url = f"udpout:127.0.0.1:{proxy_ports[0]}"
     clock = WallClock()
-    link = MavlinkLink(connect(f"udpin:127.0.0.1:{ports['api_port']}"), platform_sysid=PLATFORM_SYSID)
-    g = Guidance(dataclasses.replace(config, plan_in_thread=True), link, t0_s=clock.now())
+    link = MavlinkLink(connect(link_url), platform_sysid=PLATFORM_SYSID)
+    rt_config = dataclasses.replace(config, plan_in_thread=True)
+    capture = None
+    if camera_port is not None:
+        from companion.camera.capture import Capture, SourceOpenError, open_source
+        from companion.vision_guidance import VisionGuidance
+        try:
+            capture = Capture(open_source(f"sitl://127.0.0.1:{camera_port}/stream.mjpg", timeout_s=10.0))
+        except SourceOpenError:
+            stop_process(proc)
+            if proxy is not None:
+                _stop_link_proxy(proxy)
+            raise
+        g: Guidance = VisionGuidance(rt_config, link, capture, t0_s=clock.now())
+    else:
+        g = Guidance(rt_config, link, t0_s=clock.now())
     wall0 = time.perf_counter()
     t_start = clock.now()
     end = "timeout"
@@ -75,7 +188,10 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
             clock.sleep_until(next_t)
     finally:
         g.close()
+        if capture is not None:
+            capture.close()
         stop_process(proc)
+        proxy_stats = _stop_link_proxy(proxy) if proxy is not None else None
     wall = time.perf_counter() - wall0
     truth = json.loads(truth_file.read_text()) if truth_file.stat().st_size else {}
     truth_file.unlink(missing_ok=True)
@@ -91,5 +207,9 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
                      float(truth.get("end_t_s", math.nan)), wall)
     rep = build_report(run)
     rep["mode"] = "realtime_udp"
+    if capture is not None and "vision" in rep:
+        rep["vision"].update(_realtime_vision_figures(g, trace, capture))
     rep["autopilot_mode_changes"] = truth.get("mode_changes", [])
+    if proxy_stats is not None:
+        rep["link_proxy"] = proxy_stats
     return rep

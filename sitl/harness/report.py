@@ -52,6 +52,20 @@ def truth_touchdown(ev: ContactEvent) -> TouchdownState:
                           ned_to_enu(ev.relative_velocity_ned_m_s), roll, pitch)
 
 
+def touchdown_gate_block(g: Any) -> dict[str, Any] | None:
+    """The touchdown gate's part of the landing: holds, time held above the roof, its events."""
+    gate = getattr(g, "gate", None)
+    if gate is None:
+        return None
+    held = gate.held_s
+    if gate.hold_since_s is not None and g.log.setpoints:
+        held += max(0.0, g.log.setpoints[-1].t_s - gate.hold_since_s)
+    return {"enabled": bool(gate.config.enabled), "holds": int(gate.holds), "held_s": _r(held, 2),
+            "state": gate.state.value,
+            "events": [{"t_s": _r(t, 2), "event": e} for t, e in g.log.events
+                       if e.startswith("touchdown gate")]}
+
+
 def build_report(run: LandingRun) -> dict[str, Any]:
     """The report of a SITL run, touchdown from the SITL's truth (``companion report`` builds the same
     blocks from a flight's own logs)."""
@@ -106,6 +120,7 @@ def build_report(run: LandingRun) -> dict[str, Any]:
         "modes": modes_block(g.history),
         "mpc": mpc_block(plans),
         "limits": plan_extremes_block(accels, jerks),
+        "touchdown_gate": touchdown_gate_block(g),
         "setpoints_sent": len(g.log.setpoints),
         "platform_updates": len(g.log.platform_updates_s),
         "sim_time_s": _r(run.end_t_s, 3),

@@ -29,6 +29,7 @@ from typing import Any  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from companion.clock import unix_time_s  # noqa: E402
+from sitl.mavlink import fastcodec  # noqa: E402
 
 MAVLinkMessage = mavlink.MAVLink_message
 
@@ -154,7 +155,7 @@ class MavCodec:
         if self.signing is not None:      # keep the signing timestamp at least at calendar time
             s = self.mav.signing
             s.timestamp = max(s.timestamp, _signing_ticks(unix_time_s()))
-        buf = bytes(msg.pack(self.mav))
+        buf = fastcodec.pack(self.mav, msg)      # = bytes(msg.pack(self.mav)), faster when unsigned
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
 
@@ -168,6 +169,10 @@ class MavCodec:
     def decode(self, datagram: bytes) -> list[MAVLinkMessage]:
         """All valid messages in one datagram; everything else is counted and dropped."""
         self.stats.datagrams += 1
+        fast = fastcodec.decode_datagram(self._rx, datagram)   # whole valid unsigned frames only
+        if fast is not None:
+            self.stats.ok += len(fast)
+            return fast
         out: list[MAVLinkMessage] = []
         self._reset_rx()
         chunk: bytes = bytes(datagram)

@@ -314,6 +314,22 @@ class Px4Endpoint:
     def send_statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
         self._pending_text.append((severity, text))
 
+    def discard_input(self) -> int:
+        """Drop everything pending on the transport unread (a link that is down hears nothing)."""
+        return len(self.transport.recv())
+
+    def restart_link(self, now_s: float) -> None:
+        """Fault injection: this link's MAVLink side comes back as after a reboot: boot clock from
+        ``now_s`` (time_boot_ms restarts at 0), sequence numbers from 0, stream rates back to the defaults
+        (SET_MESSAGE_INTERVAL requests forgotten), nothing queued. The commander behind it keeps flying."""
+        self.discard_input()
+        self.boot_time_s = float(now_s)
+        self.codec.mav.seq = 0
+        self._interval_s = dict(self._default_interval_s)
+        self._next_due.clear()
+        self._next_heartbeat_s = None
+        self._pending_text.clear()
+
     def close(self) -> None:
         self.transport.close()
 

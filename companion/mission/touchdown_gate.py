@@ -1,0 +1,376 @@
+"""Touchdown gate: descend onto the roof only when the touchdown can meet its limits.
+
+Why: the landing MPC plans a rendezvous at a committed time T_A. Whether the touchdown at that
+instant is *smooth* depends on what the platform does then: matching a platform in a turn needs the
+vehicle's horizontal acceleration to match the platform's (a figure eight at 3 m/s: up to
+2.2 m/s^2, ~12 deg of tilt; at 5 m/s: 6 m/s^2, beyond a_max), and a touchdown tilted or sliding
+relative to the roof is outside the limits (|roll|, |pitch| <= 6 deg, relative speed <= 0.3 m/s).
+A pilot, like PX4's precision land, would wait above the roof for a calm moment; so does this gate.
+
+States (``GateState``):
+
+* ``PENDING``: the approach is flown as planned. When the committed time-to-go falls below
+  ``commit_t_go_s`` the gate decides (``at_commit``): if the platform's horizontal acceleration,
+  predicted up to touchdown from its estimate and trend, is within ``max_platform_accel_m_s2`` the
+  landing goes on (``COMMITTED``: nothing changes, the gate never acts again in this landing);
+  otherwise ``HOLDING``.
+* ``HOLDING``: the caller flies ``hold_height_m`` above the roof, velocity-matched (it streams a
+  reference that blends from its plan onto the platform). ``in_hold`` releases the gate when the
+  vehicle has settled (``settle_s``), is within ``max_offset_m`` / ``max_relative_speed_m_s`` of the
+  roof, its tilt has stayed below ``max_tilt_deg`` (the tilt it will touch down with: a steady wind or
+  a turn shows here), and the platform's acceleration is predicted calm for the descent
+  (``descent_time_s``). After ``max_hold_s`` the tilt limit is relaxed to ``timeout_max_tilt_deg``
+  (``TIMEOUT``: a steady wind needs that tilt; land as well as it can); the platform and offset
+  conditions never are: landing on a turning roof is what the gate exists to avoid. After
+  ``give_up_s`` without a calm moment: ``EXPIRED`` (the caller aborts). The caller also enters
+  HOLDING (``hold``) when the landing planner fails close to the roof (a platform turning harder
+  than the vehicle can follow).
+* ``COMMITTED`` and ``RELEASING`` balk back to ``HOLDING`` when the platform starts turning while
+  there is still time to go around (``balk_*``).
+* ``RELEASING``: the descent from the hold: the caller keeps following the roof horizontally and
+  comes down on ``descent_profile`` (accelerate at ``descent_accel_m_s2`` to ``descent_speed_m_s``,
+  brake to the touchdown speed at the roof), ~1.6 s from 1.3 m. Not an MPC replan: from a
+  velocity-matched hold the manoeuvre is vertical, and the landing QP's descent corridor makes the
+  plan from just above the roof slow (0.4 m/s: 3.3 s, longer than a figure eight's calm stretch at
+  5 m/s) and badly conditioned (OSQP at its iteration cap for most T from 0.6-1 m).
+
+Pure logic: time and measurements are arguments; no I/O. Units: s, m, m/s, m/s^2, deg; horizontal
+vectors are (x, y) in any fixed frame (the companion uses ENU).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from dataclasses import dataclass
+
+
+class GateState(enum.Enum):
+    PENDING = "pending"
+    HOLDING = "holding"
+    RELEASING = "releasing"
+    COMMITTED = "committed"
+    EXPIRED = "expired"
+
+
+class GateReason(enum.Enum):
+    CLEAR = "clear"                          # every condition met
+    PLATFORM_TURNING = "platform_turning"    # platform acceleration (predicted) above the limit
+    TILT = "tilt"                            # the vehicle's tilt above the limit (wind, turn)
+    OFFSET = "offset"                        # not yet over the roof centre / not velocity-matched
+    SETTLING = "settling"                    # hold entered less than settle_s ago
+    TIMEOUT = "timeout"                      # held max_hold_s: land anyway (platform calm, any tilt)
+    NO_DATA = "no_data"                      # no platform acceleration or tilt observed yet
+    PLANNER_FAILED = "planner_failed"        # the landing plan failed near the roof: hold and retry
+    GAVE_UP = "gave_up"                      # held give_up_s without a calm moment
+
+
+@dataclass(frozen=True, slots=True)
+class TouchdownGateConfig:
+    """Touchdown gate settings. Every field: unit, range.
+
+    enabled: False: the gate always commits (the landing is flown as planned).
+    commit_t_go_s: decide when the committed time-to-go falls below this, s, [0.5, 10]. On the descent
+        corridor the vehicle is then at its cap height (MpcConfig.descent_corridor_height_m) above the
+        roof, so holding there needs no climb.
+    hold_height_m: hold this far above the touchdown point, m, [0.3, 10].
+    max_platform_accel_m_s2: horizontal platform acceleration allowed at touchdown, m/s^2, [0.05, 10]
+        (0.5 m/s^2 is ~3 deg of tilt, half the 6 deg limit: room for the autopilot's transient).
+    max_steady_accel_m_s2: a steady turn (|a| constant within this, m/s^2, [max_platform_accel_m_s2, 10]:
+        a circle) is no reason to wait: it never gets calmer, and the vehicle touches down tilted with it
+        (0.9 m/s^2: ~5.2 deg).
+    accel_trend_window_s: the acceleration's trend is taken over this window, s, [0.1, 5]; and
+        extrapolated at most accel_trend_horizon_s ahead, s, [0, 10]. The filter's acceleration is noisy
+        (straight road, Sim A: |a| <= 0.18 m/s^2, but a 0.5 s trend extrapolated 2.5 s reached 1.6 m/s^2;
+        1.5 s over at most 1.5 s stays below ~0.4) while a turn builds up over seconds.
+    max_tilt_deg: tilt (from roll and pitch) allowed while holding before the descent, deg, [0.5, 45].
+    tilt_window_s: the tilt must have stayed below max_tilt_deg this long, s, [0, 5].
+    max_offset_m, max_relative_speed_m_s: horizontal offset from the roof centre and relative speed
+        allowed while holding before the descent, m, m/s, > 0.
+    settle_s: minimum hold before a release, s, [0, 30].
+    max_hold_s: after this long, release with a tilt up to timeout_max_tilt_deg (TIMEOUT: a steady wind
+        needs that tilt), s, [0, 600]; the platform and offset conditions stay (a vehicle still
+        catching up after a turn it could not follow is tilted too, and not over the roof).
+    timeout_max_tilt_deg: tilt allowed after max_hold_s, deg, [max_tilt_deg, 45].
+    give_up_s: no calm moment in this long: EXPIRED (the caller aborts), s, > max_hold_s.
+    descent_time_s: the platform must be predicted calm this long after a release, s, [0.5, 10].
+    descent_speed_m_s, descent_accel_m_s2: the descent from the hold (RELEASING), m/s, (0, 5], m/s^2,
+        (0, 10]; it ends at the touchdown speed given to ``descent_profile``.
+    balk_accel_m_s2, balk_min_t_go_s, balk_min_height_m: after committing (or during the descent from a
+        hold) the platform starts to turn: its predicted acceleration over the rest of the landing rises
+        above balk_accel_m_s2 (m/s^2, >= max_platform_accel_m_s2) with more than balk_min_t_go_s (s) to go,
+        or the vehicle still more than balk_min_height_m (m) above the roof on the descent: balk, back
+        to HOLDING (a go-around to the hold point; the estimate lags a turn's onset by ~0.5 s).
+    hold_on_failure_distance_m: a failed landing plan within this horizontal distance of the roof holds
+        (and retries after a calm moment) instead of counting towards ABORT, m, [0, 100].
+    blend_time_constant_s: the hold reference converges onto the roof with this critically damped time
+        constant from where the plan was, s, [0.1, 10].
+    """
+
+    enabled: bool = True
+    commit_t_go_s: float = 2.5
+    hold_height_m: float = 1.3
+    max_platform_accel_m_s2: float = 0.5
+    accel_trend_window_s: float = 1.5
+    accel_trend_horizon_s: float = 1.5
+    max_tilt_deg: float = 4.5
+    tilt_window_s: float = 0.3
+    max_offset_m: float = 0.25
+    max_relative_speed_m_s: float = 0.3
+    settle_s: float = 1.5
+    max_hold_s: float = 20.0
+    timeout_max_tilt_deg: float = 12.0
+    give_up_s: float = 60.0
+    descent_time_s: float = 2.5
+    descent_speed_m_s: float = 1.0
+    descent_accel_m_s2: float = 2.0
+    hold_on_failure_distance_m: float = 10.0
+    balk_accel_m_s2: float = 0.8
+    max_steady_accel_m_s2: float = 0.9
+    balk_min_t_go_s: float = 0.5
+    balk_min_height_m: float = 0.3
+    blend_time_constant_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        checks = [
+            (0.5 <= self.commit_t_go_s <= 10.0, "commit_t_go_s in [0.5, 10]"),
+            (0.3 <= self.hold_height_m <= 10.0, "hold_height_m in [0.3, 10]"),
+            (0.05 <= self.max_platform_accel_m_s2 <= 10.0, "max_platform_accel_m_s2 in [0.05, 10]"),
+            (0.1 <= self.accel_trend_window_s <= 5.0, "accel_trend_window_s in [0.1, 5]"),
+            (0.0 <= self.accel_trend_horizon_s <= 10.0, "accel_trend_horizon_s in [0, 10]"),
+            (0.5 <= self.max_tilt_deg <= 45.0, "max_tilt_deg in [0.5, 45]"),
+            (0.0 <= self.tilt_window_s <= 5.0, "tilt_window_s in [0, 5]"),
+            (self.max_offset_m > 0.0, "max_offset_m > 0"),
+            (self.max_relative_speed_m_s > 0.0, "max_relative_speed_m_s > 0"),
+            (0.0 <= self.settle_s <= 30.0, "settle_s in [0, 30]"),
+            (0.0 <= self.max_hold_s <= 600.0, "max_hold_s in [0, 600]"),
+            (self.max_hold_s < self.give_up_s <= 3600.0, "give_up_s in (max_hold_s, 3600]"),
+            (self.max_tilt_deg <= self.timeout_max_tilt_deg <= 45.0,
+             "timeout_max_tilt_deg in [max_tilt_deg, 45]"),
+            (0.5 <= self.descent_time_s <= 10.0, "descent_time_s in [0.5, 10]"),
+            (self.balk_accel_m_s2 >= self.max_platform_accel_m_s2,
+             "balk_accel_m_s2 >= max_platform_accel_m_s2"),
+            (self.max_platform_accel_m_s2 <= self.max_steady_accel_m_s2 <= 10.0,
+             "max_steady_accel_m_s2 in [max_platform_accel_m_s2, 10]"),
+            (self.balk_min_t_go_s >= 0.0 and self.balk_min_height_m >= 0.0, "balk_min_* >= 0"),
+            (0.0 < self.descent_speed_m_s <= 5.0, "descent_speed_m_s in (0, 5]"),
+            (0.0 < self.descent_accel_m_s2 <= 10.0, "descent_accel_m_s2 in (0, 10]"),
+            (0.0 <= self.hold_on_failure_distance_m <= 100.0, "hold_on_failure_distance_m in [0, 100]"),
+            (0.1 <= self.blend_time_constant_s <= 10.0, "blend_time_constant_s in [0.1, 10]"),
+        ]
+        for ok, what in checks:
+            if not ok:
+                raise ValueError(f"TouchdownGateConfig: expected {what}")
+
+
+@dataclass(frozen=True, slots=True)
+class GateDecision:
+    """What the gate said at ``t_s``: go (descend now) or not, why, and the figures behind it."""
+
+    t_s: float
+    go: bool
+    reason: GateReason
+    predicted_accel_m_s2: float
+    tilt_deg: float
+
+
+class TouchdownGate:
+    """The gate's state machine (module docstring). Feed it observations every step."""
+
+    def __init__(self, config: TouchdownGateConfig) -> None:
+        self.config = config
+        self.state = GateState.PENDING
+        self.hold_since_s: float | None = None
+        self.first_hold_s: float | None = None     # give_up_s counts from the first hold of a landing
+        self.holds = 0
+        self.held_s = 0.0
+        self.last_decision: GateDecision | None = None
+        self._accel: deque[tuple[float, float, float]] = deque()
+        self._tilt: deque[tuple[float, float]] = deque()
+
+    def reset(self, t_s: float) -> None:
+        """A new landing (mode change at ``t_s``): back to PENDING; the hold statistics stay."""
+        if self.state is GateState.HOLDING and self.hold_since_s is not None:
+            self.held_s += max(0.0, t_s - self.hold_since_s)
+        self.state = GateState.PENDING
+        self.hold_since_s = None
+        self.first_hold_s = None
+
+    # ------------------------------------------------------------------ observations
+    def observe(self, t_s: float, platform_accel_xy_m_s2: tuple[float, float] | None,
+                tilt_deg: float | None) -> None:
+        """The platform's estimated horizontal acceleration and the vehicle's tilt at ``t_s``."""
+        keep = max(self.config.accel_trend_window_s, self.config.tilt_window_s) + 0.5
+        if platform_accel_xy_m_s2 is not None and all(math.isfinite(x) for x in platform_accel_xy_m_s2):
+            self._accel.append((t_s, float(platform_accel_xy_m_s2[0]), float(platform_accel_xy_m_s2[1])))
+        if tilt_deg is not None and math.isfinite(tilt_deg):
+            self._tilt.append((t_s, float(tilt_deg)))
+        while self._accel and self._accel[0][0] < t_s - keep:
+            self._accel.popleft()
+        while self._tilt and self._tilt[0][0] < t_s - keep:
+            self._tilt.popleft()
+
+    def predicted_accel_max(self, t_s: float, horizon_s: float) -> float:
+        """Largest horizontal platform acceleration over ``[t_s, t_s + horizon_s]`` from the latest
+        estimate and its linear trend over ``accel_trend_window_s``, m/s^2 (inf without data)."""
+        if not self._accel:
+            return math.inf
+        t1, ax, ay = self._accel[-1]
+        now = math.hypot(ax, ay)
+        # the oldest sample inside the trend window
+        t0 = ax0 = ay0 = None
+        for t, x, y in self._accel:
+            if t >= t1 - self.config.accel_trend_window_s:
+                t0, ax0, ay0 = t, x, y
+                break
+        if t0 is None or ax0 is None or ay0 is None or t1 - t0 < 0.5 * self.config.accel_trend_window_s:
+            return now
+        dt = t1 - t0
+        h = min(max(0.0, t_s - t1) + max(0.0, horizon_s), self.config.accel_trend_horizon_s)
+        later = math.hypot(ax + (ax - ax0) / dt * h, ay + (ay - ay0) / dt * h)
+        return max(now, later)
+
+    def steady_turn(self, t_s: float, horizon_s: float, margin: float = 0.0) -> bool:
+        """A steady turn (a circle): |a| within ``max_steady_accel_m_s2`` now and over the horizon by the
+        trend of its *magnitude* (the vector of a circle's acceleration rotates, its size does not)."""
+        c = self.config
+        if not self._accel:
+            return False
+        t1, ax, ay = self._accel[-1]
+        now = math.hypot(ax, ay)
+        lim = c.max_steady_accel_m_s2 + margin
+        if now > lim:
+            return False
+        old = next(((t, x, y) for t, x, y in self._accel if t >= t1 - c.accel_trend_window_s), None)
+        if old is None or t1 - old[0] < 0.5 * c.accel_trend_window_s:
+            return False
+        rate = (now - math.hypot(old[1], old[2])) / (t1 - old[0])
+        h = min(max(0.0, t_s - t1) + max(0.0, horizon_s), c.accel_trend_horizon_s)
+        return now + abs(rate) * h <= lim
+
+    def _turning(self, t_s: float, horizon_s: float, limit: float, margin: float = 0.0) -> tuple[bool, float]:
+        """(turning, predicted |a|): above ``limit`` by the vector trend, unless a steady turn (its limit
+        raised by ``margin``: the balk's hysteresis)."""
+        acc = self.predicted_accel_max(t_s, horizon_s)
+        return (acc > limit and not self.steady_turn(t_s, horizon_s, margin)), acc
+
+    def recent_tilt_deg(self, t_s: float) -> float:
+        """Largest tilt observed over the last ``tilt_window_s``, deg (inf without data)."""
+        xs = [d for t, d in self._tilt if t >= t_s - self.config.tilt_window_s]
+        if not xs:
+            return self._tilt[-1][1] if self._tilt else math.inf
+        return max(xs)
+
+    # ------------------------------------------------------------------ decisions
+    def at_commit(self, t_s: float, t_go_s: float) -> GateDecision:
+        """PENDING, committed time-to-go below ``commit_t_go_s``: commit, or hold."""
+        c = self.config
+        turning, acc = self._turning(t_s, t_go_s, c.max_platform_accel_m_s2)
+        tilt = self.recent_tilt_deg(t_s)
+        if not c.enabled:
+            d = GateDecision(t_s, True, GateReason.CLEAR, acc, tilt)
+        elif not math.isfinite(acc):
+            d = GateDecision(t_s, False, GateReason.NO_DATA, acc, tilt)
+        elif turning:
+            d = GateDecision(t_s, False, GateReason.PLATFORM_TURNING, acc, tilt)
+        else:
+            d = GateDecision(t_s, True, GateReason.CLEAR, acc, tilt)
+        if d.go:
+            self.state = GateState.COMMITTED
+        else:
+            self._enter_hold(t_s)
+        self.last_decision = d
+        return d
+
+    def _enter_hold(self, t_s: float) -> None:
+        self.state = GateState.HOLDING
+        self.hold_since_s = t_s
+        if self.first_hold_s is None:
+            self.first_hold_s = t_s
+        self.holds += 1
+
+    def hold(self, t_s: float, reason: GateReason = GateReason.PLANNER_FAILED) -> GateDecision:
+        """Enter HOLDING from PENDING or COMMITTED (the caller's landing plan failed near the roof)."""
+        d = GateDecision(t_s, False, reason, self.predicted_accel_max(t_s, 0.0), self.recent_tilt_deg(t_s))
+        if self.state is not GateState.HOLDING:
+            self._enter_hold(t_s)
+        self.last_decision = d
+        return d
+
+    def should_balk(self, t_s: float, t_go_s: float, height_m: float) -> bool:
+        """COMMITTED / RELEASING: the platform is (predicted) turning before touchdown and there is still
+        time (``t_go_s``, s) or height (``height_m``, m) to go around."""
+        c = self.config
+        if not c.enabled or self.state not in (GateState.COMMITTED, GateState.RELEASING):
+            return False
+        if self.state is GateState.COMMITTED and t_go_s <= c.balk_min_t_go_s:
+            return False
+        if self.state is GateState.RELEASING and height_m <= c.balk_min_height_m:
+            return False
+        margin = c.balk_accel_m_s2 - c.max_platform_accel_m_s2
+        return self._turning(t_s, max(0.0, t_go_s), c.balk_accel_m_s2, margin)[0]
+
+    def in_hold(self, t_s: float, offset_m: float, relative_speed_m_s: float) -> GateDecision:
+        """HOLDING: release (-> RELEASING) when every condition holds (after max_hold_s: the platform
+        condition only); EXPIRED after give_up_s."""
+        c = self.config
+        since = self.hold_since_s if self.hold_since_s is not None else t_s
+        held = t_s - since
+        first = self.first_hold_s if self.first_hold_s is not None else since
+        turning, acc = self._turning(t_s, c.descent_time_s, c.max_platform_accel_m_s2)
+        tilt = self.recent_tilt_deg(t_s)
+        reason = GateReason.CLEAR
+        if t_s - first >= c.give_up_s:
+            reason = GateReason.GAVE_UP
+        elif held < c.settle_s:
+            reason = GateReason.SETTLING
+        elif not math.isfinite(acc):
+            reason = GateReason.NO_DATA
+        elif turning:
+            reason = GateReason.PLATFORM_TURNING
+        elif not (offset_m <= c.max_offset_m and relative_speed_m_s <= c.max_relative_speed_m_s):
+            reason = GateReason.OFFSET
+        elif held >= c.max_hold_s and tilt <= c.timeout_max_tilt_deg:
+            reason = GateReason.TIMEOUT
+        elif not (tilt <= c.max_tilt_deg):
+            reason = GateReason.TILT
+        go = reason in (GateReason.CLEAR, GateReason.TIMEOUT)
+        d = GateDecision(t_s, go, reason, acc, tilt)
+        if go or reason is GateReason.GAVE_UP:
+            self.state = GateState.RELEASING if go else GateState.EXPIRED
+            self.held_s += held
+            self.hold_since_s = None
+        self.last_decision = d
+        return d
+
+
+
+def descent_profile(height0_m: float, t_s: float, speed_m_s: float, accel_m_s2: float,
+                    touchdown_speed_m_s: float) -> tuple[float, float, float]:
+    """Height above the touchdown point, its rate and acceleration (m, m/s, m/s^2; up positive) at
+    ``t_s`` after leaving ``height0_m`` at rest: accelerate down at ``accel_m_s2`` to ``speed_m_s``,
+    cruise, brake at ``accel_m_s2`` to ``touchdown_speed_m_s`` on reaching 0; then keep descending at
+    ``touchdown_speed_m_s`` (the roof stops the vehicle; the land detector ends the landing). A short
+    drop that cannot reach ``speed_m_s`` peaks lower (triangular profile)."""
+    a = max(accel_m_s2, 1e-6)
+    v_td = max(0.0, min(touchdown_speed_m_s, speed_m_s))
+    h0 = max(0.0, height0_m)
+    # peak speed: accelerating from 0 and braking to v_td must fit in h0
+    v_pk = min(speed_m_s, math.sqrt(max(v_td * v_td, (2.0 * a * h0 + v_td * v_td) / 2.0)))
+    t1 = v_pk / a
+    d1 = 0.5 * v_pk * v_pk / a
+    d3 = max(0.0, (v_pk * v_pk - v_td * v_td) / (2.0 * a))
+    t3 = (v_pk - v_td) / a
+    d2 = max(0.0, h0 - d1 - d3)
+    t2 = d2 / v_pk if v_pk > 0.0 else 0.0
+    t = max(0.0, t_s)
+    if t < t1:
+        return h0 - 0.5 * a * t * t, -a * t, -a
+    if t < t1 + t2:
+        return h0 - d1 - v_pk * (t - t1), -v_pk, 0.0
+    if t < t1 + t2 + t3:
+        u = t - t1 - t2
+        return h0 - d1 - d2 - (v_pk * u - 0.5 * a * u * u), -(v_pk - a * u), a
+    u = t - t1 - t2 - t3
+    return h0 - d1 - d2 - d3 - v_td * u, -v_td, 0.0

@@ -1,0 +1,251 @@
+"""Touchdown gate: the pure decision core and the descent profile (companion.mission.touchdown_gate),
+and the gate in a lockstep landing (Simulation B: the figure eight's turn is waited out)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from companion.mission.touchdown_gate import (
+    GateReason,
+    GateState,
+    TouchdownGate,
+    TouchdownGateConfig,
+    descent_profile,
+)
+
+
+def _feed(gate: TouchdownGate, t0: float, t1: float, accel: tuple[float, float] | None, tilt: float,
+          dt: float = 0.01) -> float:
+    t = t0
+    while t < t1 - 1e-9:
+        gate.observe(t, accel, tilt)
+        t += dt
+    return t
+
+
+def test_commit_on_a_straight_road() -> None:
+    g = TouchdownGate(TouchdownGateConfig())
+    _feed(g, 0.0, 2.0, (0.1, -0.05), 2.0)
+    d = g.at_commit(2.0, 2.5)
+    assert d.go and d.reason is GateReason.CLEAR
+    assert g.state is GateState.COMMITTED
+
+
+def test_hold_when_the_platform_turns() -> None:
+    g = TouchdownGate(TouchdownGateConfig())
+    _feed(g, 0.0, 2.0, (1.5, 0.8), 2.0)
+    d = g.at_commit(2.0, 2.5)
+    assert not d.go and d.reason is GateReason.PLATFORM_TURNING
+    assert g.state is GateState.HOLDING and g.holds == 1
+    assert d.predicted_accel_m_s2 == pytest.approx(math.hypot(1.5, 0.8), rel=1e-6)
+
+
+def test_trend_of_a_turn_building_up_holds() -> None:
+    """|a| 0.1 now but rising 0.3 m/s^2 per second: within 1.5 s it is past 0.5 m/s^2."""
+    g = TouchdownGate(TouchdownGateConfig())
+    t = 0.0
+    while t < 2.0:
+        g.observe(t, (0.1 + 0.3 * max(0.0, t - 0.5), 0.0), 1.0)
+        t += 0.01
+    assert g.predicted_accel_max(2.0, 2.5) > 0.5
+    assert not g.at_commit(2.0, 2.5).go
+
+
+def test_no_data_never_commits() -> None:
+    g = TouchdownGate(TouchdownGateConfig())
+    d = g.at_commit(0.0, 2.0)
+    assert not d.go and d.reason is GateReason.NO_DATA
+
+
+def test_disabled_gate_always_commits() -> None:
+    g = TouchdownGate(TouchdownGateConfig(enabled=False))
+    _feed(g, 0.0, 1.0, (3.0, 0.0), 20.0)
+    assert g.at_commit(1.0, 2.0).go
+    assert not g.should_balk(1.5, 2.0, math.inf)
+
+
+def _holding(cfg: TouchdownGateConfig | None = None) -> TouchdownGate:
+    g = TouchdownGate(cfg or TouchdownGateConfig())
+    _feed(g, 0.0, 1.0, (2.0, 0.0), 10.0)
+    assert not g.at_commit(1.0, 2.5).go
+    return g
+
+
+def test_release_needs_every_condition() -> None:
+    g = _holding()
+    # settling first
+    _feed(g, 1.0, 1.5, (2.0, 0.0), 1.0)
+    assert g.in_hold(1.5, 0.05, 0.05).reason is GateReason.SETTLING
+    # the turn ends at 2.0 s; at 2.6 s the 1.5 s trend still remembers it
+    _feed(g, 1.5, 2.0, (2.0, 0.0), 1.0)
+    _feed(g, 2.0, 2.6, (0.1, 0.0), 1.0)
+    assert g.in_hold(2.6, 0.05, 0.05).reason is GateReason.PLATFORM_TURNING
+    _feed(g, 2.6, 5.0, (0.1, 0.0), 1.0)
+    # calm, but off the roof centre
+    assert g.in_hold(5.0, 0.5, 0.05).reason is GateReason.OFFSET
+    # calm, centred, tilted (a gust)
+    _feed(g, 5.0, 5.5, (0.1, 0.0), 6.0)
+    assert g.in_hold(5.5, 0.05, 0.05).reason is GateReason.TILT
+    assert g.state is GateState.HOLDING
+    _feed(g, 5.5, 6.0, (0.1, 0.0), 1.0)
+    d = g.in_hold(6.0, 0.05, 0.05)
+    assert d.go and d.reason is GateReason.CLEAR
+    assert g.state is GateState.RELEASING
+    assert g.held_s == pytest.approx(5.0, abs=0.02)
+
+
+def test_timeout_drops_tilt_but_never_the_platform_condition() -> None:
+    cfg = TouchdownGateConfig(max_hold_s=5.0, give_up_s=20.0)
+    g = _holding(cfg)
+    # a steady wind: tilt 8 deg forever (within timeout_max_tilt_deg), platform calm
+    _feed(g, 1.0, 5.9, (0.1, 0.0), 8.0)
+    assert g.in_hold(5.9, 0.05, 0.05).reason is GateReason.TILT
+    _feed(g, 5.9, 6.1, (0.1, 0.0), 8.0)
+    d = g.in_hold(6.1, 0.05, 0.05)
+    assert d.go and d.reason is GateReason.TIMEOUT
+    # a platform that keeps turning: no release at the timeout, EXPIRED at give_up_s
+    g = _holding(cfg)
+    _feed(g, 1.0, 6.5, (1.0, 0.0), 1.0)
+    assert g.in_hold(6.5, 0.05, 0.05).reason is GateReason.PLATFORM_TURNING
+    _feed(g, 6.5, 21.1, (1.0, 0.0), 1.0)
+    d = g.in_hold(21.1, 0.05, 0.05)
+    assert not d.go and d.reason is GateReason.GAVE_UP
+    assert g.state is GateState.EXPIRED
+
+
+def test_balk_when_a_turn_starts_after_commit() -> None:
+    g = TouchdownGate(TouchdownGateConfig())
+    _feed(g, 0.0, 2.0, (0.05, 0.0), 1.0)
+    assert g.at_commit(2.0, 2.5).go
+    assert not g.should_balk(2.0, 2.0, math.inf)
+    t = 2.0
+    while t < 3.0:
+        g.observe(t, (0.05 + 1.5 * (t - 2.0), 0.0), 1.0)
+        t += 0.01
+    assert g.should_balk(3.0, 1.0, math.inf)
+    # too late to go around: fly it out
+    assert not g.should_balk(3.0, 0.3, math.inf)
+    g.hold(3.0, GateReason.PLATFORM_TURNING)
+    assert g.state is GateState.HOLDING and g.holds == 1
+
+
+def test_reset_keeps_statistics() -> None:
+    g = _holding()
+    g.reset(4.0)
+    assert g.state is GateState.PENDING and g.hold_since_s is None
+    assert g.held_s == pytest.approx(3.0)
+    assert g.holds == 1
+
+
+def test_nonfinite_observations_are_ignored() -> None:
+    g = TouchdownGate(TouchdownGateConfig())
+    g.observe(0.0, (math.nan, 0.0), math.inf)
+    assert g.predicted_accel_max(0.0, 1.0) == math.inf
+    assert g.recent_tilt_deg(0.0) == math.inf
+
+
+@pytest.mark.parametrize("bad", [
+    {"commit_t_go_s": 0.1}, {"hold_height_m": 0.0}, {"max_platform_accel_m_s2": -1.0},
+    {"max_hold_s": 30.0, "give_up_s": 20.0}, {"balk_accel_m_s2": 0.1}, {"descent_speed_m_s": 0.0},
+    {"max_offset_m": 0.0},
+])
+def test_config_is_validated(bad: dict[str, float]) -> None:
+    with pytest.raises(ValueError, match="expected"):
+        TouchdownGateConfig(**bad)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("h0", [0.2, 0.8, 1.3, 3.0])
+def test_descent_profile_is_continuous_and_ends_at_the_touchdown_speed(h0: float) -> None:
+    v_max, a, v_td = 1.0, 2.0, 0.4
+    dt = 1e-3
+    prev = descent_profile(h0, 0.0, v_max, a, v_td)
+    assert prev == (pytest.approx(h0), 0.0, -a)
+    t = dt
+    t_zero = None
+    while t < 6.0:
+        z, zd, zdd = descent_profile(h0, t, v_max, a, v_td)
+        assert abs(z - prev[0]) <= v_max * dt + 1e-9          # position continuous, speed limited
+        assert abs(zd - prev[1]) <= a * dt + 1e-9             # velocity continuous, accel limited
+        assert -v_max - 1e-9 <= zd <= 0.0
+        assert abs(zdd) <= a + 1e-9
+        # consistent: velocity integrates to position
+        assert (z - prev[0]) / dt == pytest.approx(0.5 * (zd + prev[1]), abs=2e-3)
+        if t_zero is None and z <= 0.0:
+            t_zero = t
+            assert zd == pytest.approx(-v_td, abs=5e-3)
+        prev = (z, zd, zdd)
+        t += dt
+    assert t_zero is not None
+    assert prev[1] == pytest.approx(-v_td)
+
+
+def test_descent_from_the_hold_is_short() -> None:
+    """From 1.3 m: 1.64 s at 1 m/s and 2 m/s^2 (the 0.4 m/s descent corridor would take 3.25 s)."""
+    t = 0.0
+    while descent_profile(1.3, t, 1.0, 2.0, 0.4)[0] > 0.0:
+        t += 1e-3
+    assert t == pytest.approx(0.5 + 0.84 + 0.3, abs=0.01)
+
+
+def _fly(gate: bool) -> tuple[dict, list[str]]:
+    import dataclasses
+
+    from companion.guidance import GuidanceConfig
+    from sitl.harness.lockstep import LockstepLanding
+    from sitl.harness.report import build_report
+    from sitl.scenario import load_scenario
+
+    cfg = dataclasses.replace(GuidanceConfig(), touchdown_gate=TouchdownGateConfig(enabled=gate))
+    ll = LockstepLanding(load_scenario("sim_b_figure_eight"), seed=1, vision=False, config=cfg)
+    rep = build_report(ll.run())
+    return rep, [e for _, e in ll.guidance.log.events]
+
+
+def test_sim_b_waits_out_the_turn() -> None:
+    """Simulation B reaches the roof in the figure eight's turn: with the gate it holds above the roof,
+    descends on the straight and touches down level; without it, it touches down in the turn."""
+    rep, events = _fly(True)
+    assert rep["outcome"] == "landed" and rep["success"], rep
+    assert any(e.startswith(("touchdown gate: hold", "touchdown gate: balk")) for e in events), events
+    assert any(e.startswith("touchdown gate: descend") for e in events), events
+    td = rep["touchdown"]
+    assert abs(td["roll_deg"]) <= 3.0 and abs(td["pitch_deg"]) <= 3.0, td
+    assert td["horizontal_error_m"] <= 0.10 and td["horizontal_relative_speed_m_s"] <= 0.2, td
+    rep0, events0 = _fly(False)
+    assert not any("touchdown gate" in e for e in events0)
+    tilt0 = max(abs(rep0["touchdown"]["roll_deg"]), abs(rep0["touchdown"]["pitch_deg"]))
+    assert tilt0 > max(abs(td["roll_deg"]), abs(td["pitch_deg"])) + 1.0, (rep0["touchdown"], td)
+
+
+def test_timeout_keeps_the_offset_and_a_tilt_cap() -> None:
+    """A vehicle still catching up after a turn it could not follow (30 deg, off the roof centre) does
+    not descend at the timeout; once over the roof at a wind's 8 deg it does."""
+    cfg = TouchdownGateConfig(max_hold_s=5.0, give_up_s=60.0)
+    g = _holding(cfg)
+    _feed(g, 1.0, 7.0, (0.1, 0.0), 30.0)
+    assert g.in_hold(7.0, 0.05, 0.05).reason is GateReason.TILT
+    assert g.in_hold(7.0, 0.6, 0.05).reason is GateReason.OFFSET
+    _feed(g, 7.0, 7.5, (0.1, 0.0), 8.0)
+    assert g.in_hold(7.5, 0.05, 0.05).reason is GateReason.TIMEOUT
+
+
+def test_a_steady_circle_is_no_reason_to_wait() -> None:
+    """|a| = 0.8 m/s^2 whose vector rotates (a circle at 4 m/s, r = 20 m): commit; the same |a| rising
+    (a figure eight's turn building up): hold."""
+    g = TouchdownGate(TouchdownGateConfig())
+    w = 4.0 / 20.0
+    t = 0.0
+    while t < 2.0:
+        g.observe(t, (0.8 * math.cos(w * t), 0.8 * math.sin(w * t)), 4.0)
+        t += 0.01
+    assert g.steady_turn(2.0, 2.5)
+    assert g.at_commit(2.0, 2.5).go
+    g = TouchdownGate(TouchdownGateConfig())
+    t = 0.0
+    while t < 2.0:
+        g.observe(t, (0.2 + 0.3 * t, 0.0), 4.0)
+        t += 0.01
+    assert not g.steady_turn(2.0, 2.5)
+    assert not g.at_commit(2.0, 2.5).go
