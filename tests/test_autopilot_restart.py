@@ -230,11 +230,6 @@ def test_service_lands_again_safely_after_the_restart(service_run: dict[str, Any
         assert b.ap_mode == "AUTO.LOITER"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "after the restart the platform fixes are accepted again (the radio's clock is tracked on its own), "
-    "but the new landing starts 1.4 m above roof level 32 m behind a receding platform and every "
-    "SEARCHING QP hits OSQP's iteration cap (the descent-corridor floor is active over the whole "
-    "horizon against eq. 11's pull towards roof level): PLANNER_FAILED -> ABORT, a safe outcome"))
 def test_service_relands_on_the_roof_after_the_restart(service_run: dict[str, Any]) -> None:
     b: Bench = service_run["bench"]
     assert any(e.kind == "roof" for e in b.sim.contact.events), "\n".join(b.lines[-30:])

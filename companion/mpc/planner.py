@@ -252,7 +252,12 @@ class MpcConfig:
         ``min(descent_corridor_height_m, v_d * tau_k)``, ``v_d = min(descent_corridor_speed_m_s,
         touchdown_vertical_speed_m_s)`` (a steeper corridor would be infeasible at the end), ``tau_k`` =
         time-to-go at the knot (both modes), so the vehicle comes down onto the roof from above in the last
-        second(s), never from the side. If the vehicle is already lower, the floor is its current
+        second(s), never from the side. The default 0.3 m/s sits below the 0.4 m/s touchdown speed on
+        purpose: a corridor as steep as the touchdown speed is tangent to every plan's end (height
+        ``v_td tau`` exactly), a degenerate vertex at which OSQP ran into its iteration cap or reported
+        infeasible from a vehicle low above the roof (1.4 m, 32 m behind: every T; from 5 m: T >= 15 s);
+        with 0.3 the same QPs solve in 50-210 iterations and Sim A/B fly bit-identical plans. If the
+        vehicle is already lower, the floor is its current
         height less the slack (it may not descend further before the corridor allows). 0 disables.
     max_speed_m_s : float
         A plan whose horizontal speed exceeds this anywhere is infeasible, m/s, (0, 100] (the vehicle's
@@ -320,7 +325,7 @@ class MpcConfig:
     fixed_terminal_weight: float = 100.0
     weight_reference_h_s: float = 0.05
     final_approach_t_go_s: float = 0.4
-    descent_corridor_speed_m_s: float = 0.4
+    descent_corridor_speed_m_s: float = 0.3
     descent_corridor_height_m: float = 1.0
     descent_corridor_slack_m: float = 0.1
     max_speed_m_s: float = 15.0
