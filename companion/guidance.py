@@ -236,6 +236,7 @@ class Guidance:
         self._gate_blend: tuple[float, np.ndarray, np.ndarray] | None = None
         self._gate_descent: tuple[float, float] | None = None    # (since, height above touchdown point)
         self._gate_balks = 0
+        self._hold_a: tuple[float, np.ndarray] | None = None      # last hold feed-forward (t, a)
         self._pred_cache: tuple[object, float, PlatformPrediction] | None = None
 
     # ------------------------------------------------------------------ operator commands
@@ -551,6 +552,8 @@ class Guidance:
             p, v, _ = self.plan.sample(t_sp)
         else:
             p, v = np.array(veh[0], dtype=float), np.array(veh[1], dtype=float)
+        self._hold_a = (None if self.plan is None
+                        else (t_sp, np.asarray(self.plan.sample(t_sp)[2], dtype=float)))
         if target is None:
             self._gate_blend = (t_sp, np.zeros(3), np.zeros(3))
         else:
@@ -602,6 +605,14 @@ class Guidance:
         if norm > a_max:
             a[h] *= a_max / norm
         a = np.clip(a, -a_max, a_max)
+        # jerk-limited feed-forward: the prediction's acceleration steps with every DGPS fix in a hard
+        # turn (10 Hz); fed raw, the attitude loop chased the steps and the vehicle rocked +-50 deg at
+        # 1.3 m above the roof (campaign seed 725, figure eight at 4.1 m/s)
+        prev = self._hold_a
+        if prev is not None and t_sp > prev[0]:
+            step = self.config.mpc.j_max_m_s3 * (t_sp - prev[0])
+            a = prev[1] + np.clip(a - prev[1], -step, step)
+        self._hold_a = (t_sp, a.copy())
         return ((float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2])),
                 (float(a[0]), float(a[1]), float(a[2])))
 
