@@ -366,23 +366,25 @@ class _FakeSim:
 
 def test_rig_delivers_on_a_30fps_grid_after_its_latency_threaded_or_not() -> None:
     """Frames are exposed every 1/fps of sim time and delivered ``delivery_latency_s`` later; the worker
-    thread changes nothing but the wall-clock (same frames, same times)."""
+    thread or process changes nothing but the wall-clock (same frames, same times)."""
     from sitl.camera.rig import CameraRig
-    out: dict[bool, list] = {}
-    for threaded in (False, True):
+    out: dict[str, list] = {}
+    for mode in ("inline", "thread", "process"):
         got: list = []
         sim = _FakeSim()
 
         def sink(f, got=got, sim=sim) -> None:  # noqa: ANN001
             got.append((sim.t_s, f.exposure_mid_s, f.image_bgr.copy()))
-        rig = CameraRig(sink, seed=3, threaded=threaded)
+        rig = CameraRig(sink, seed=3, threaded=mode != "inline",
+                        worker="process" if mode == "process" else "thread")
         for _ in range(400):                     # 2 s
             sim.step()
             rig.poll(sim)
         rig.close()
-        out[threaded] = got
-    a, b = out[False], out[True]
-    assert len(a) == len(b) >= 58
+        out[mode] = got
+    a, b, c = out["inline"], out["thread"], out["process"]
+    assert len(a) == len(b) == len(c) >= 58
+    assert all(x[0] == y[0] and x[1] == y[1] and np.array_equal(x[2], y[2]) for x, y in zip(a, c))
     exp = np.array([x[1] for x in a])
     assert np.diff(exp).mean() == pytest.approx(1.0 / 30.0, abs=1e-3)   # 30 fps, no drift
     assert all(d - e >= 1.0 / 30.0 - 1e-9 for d, e, _ in a)              # delivered a frame late

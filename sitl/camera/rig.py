@@ -7,14 +7,19 @@ delivers each frame ``delivery_latency_s`` of SIM time after its exposure (defau
 That latency is what lets the lockstep loop render on a worker thread while the simulation and the
 companion carry on: the frame is rendered from poses captured at the exposure (deterministic), and the
 loop waits for it only when its delivery time comes. ``threaded=False`` renders inline (same frames).
+``worker="process"`` renders in a child process instead of a thread: ``render`` is a pure function of
+its arguments (poses, scene, per-frame seed), so the frames are the same, and on two cores the render
+(~5 ms a frame, numpy/OpenCV plus Python that holds the GIL) no longer competes with the simulation
+and the companion for the interpreter.
 """
 
 from __future__ import annotations
 
 import math
+import multiprocessing
 from collections import deque
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 
 from companion.vision.marker import load_marker
 from sitl.camera.model import CameraIntrinsics
@@ -27,10 +32,14 @@ FrameSink = Callable[[RenderedFrame], None]
 class CameraRig:
     def __init__(self, sink: FrameSink, intrinsics: CameraIntrinsics | None = None, seed: int = 0,
                  ground_scale: int = 2, delivery_latency_s: float | None = None,
-                 threaded: bool = True) -> None:
+                 threaded: bool = True, worker: str = "thread") -> None:
         """ground_scale: the ground texture's resolution divisor (``SceneState.ground_scale``): 2 renders
         a smoother ground at a quarter of the cost; the image stays at the camera's resolution.
-        delivery_latency_s: exposure -> sink (s of sim time); None: one frame period."""
+        delivery_latency_s: exposure -> sink (s of sim time); None: one frame period.
+        worker: "thread" or "process" (with ``threaded``): where frames are rendered."""
+        if worker not in ("thread", "process"):
+            raise ValueError(f"worker must be 'thread' or 'process', got {worker!r}")
+        self._worker = worker
         self.sink = sink
         self.ground_scale = int(ground_scale)
         self.intrinsics = intrinsics or CameraIntrinsics()
@@ -43,7 +52,7 @@ class CameraRig:
         self._next_s: float | None = None
         self._marker = load_marker()        # read once: the config file per frame cost 0.7 ms
         self._threaded = bool(threaded)
-        self._pool: ThreadPoolExecutor | None = None
+        self._pool: Executor | None = None
         self._pending: deque[tuple[float, Future[RenderedFrame] | RenderedFrame]] = deque()
 
     def poll(self, sim: object) -> None:
@@ -69,7 +78,12 @@ class CameraRig:
         self.frame_id += 1
         if self._threaded and self.delivery_latency_s > 0.0:
             if self._pool is None:
-                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="camera-render")
+                if self._worker == "process":
+                    # fork: the child starts with the renderer's caches (textures) already built
+                    self._pool = ProcessPoolExecutor(max_workers=1,
+                                                     mp_context=multiprocessing.get_context("fork"))
+                else:
+                    self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="camera-render")
             self._pending.append((t + self.delivery_latency_s, self._pool.submit(render, *args)))
         else:
             self._pending.append((t + self.delivery_latency_s, render(*args)))

@@ -7,6 +7,7 @@ Real MAVLink bytes pass through in-memory datagram transports; the same ``SitlNo
 from __future__ import annotations
 
 import math
+import os
 import random
 from dataclasses import dataclass, field
 from typing import Any
@@ -112,7 +113,10 @@ class LockstepLanding:
             from sitl.camera.rig import CameraRig
             queue = FrameQueueSource()
             self.capture = Capture(queue, clock=self.clock)
-            self.node.attach_camera(CameraRig(lambda f: self._deliver_frame(queue, f), seed=seed))
+            # render in a child process when there is a second core (same frames, see CameraRig)
+            worker = "process" if (os.cpu_count() or 1) > 1 else "thread"
+            self.node.attach_camera(CameraRig(lambda f: self._deliver_frame(queue, f), seed=seed,
+                                              worker=worker))
             self.guidance: Guidance = VisionGuidance(self.config, self.link, self.capture, t0_s=0.0)
         else:
             self.vision = False
@@ -173,6 +177,9 @@ class LockstepLanding:
                 end = "timeout"
                 break
         self._trace()
+        cam = getattr(self.node, "camera", None)
+        if cam is not None:
+            cam.close()              # its render thread or process
         self.run_data.contact_events = list(sim.contact.events)
         self.run_data.end_reason = end
         self.run_data.end_t_s = sim.t_s
