@@ -318,7 +318,8 @@ def test_report_from_the_logs_reproduces_the_truth_touchdown(loopback: dict[str,
 @pytest.mark.xfail(
     strict=False,
     reason="the service's last landing (from a hold after SIGTERM/SIGKILL/restart) ends without a roof "
-    "touchdown in about 1 run in 4 (measured 2 of 8 after the replan fix); cause under investigation",
+    "touchdown in about 1 run in 4 (2 of 8 after the replan fix; 1 of 4 with the touchdown gate and the "
+    "0.3 m/s corridor); cause under investigation",
 )
 def test_touchdown_within_limits(loopback: dict[str, Any]) -> None:
     truth = truth_touchdown(loopback["truth"])
