@@ -197,6 +197,9 @@ SCHEMA: Schema = {
     "touchdown_gate": {
         "enabled": Field("bool", _TG.enabled,
                          doc="hold above the roof until the touchdown can meet its limits"),
+        "always_hold": Field("bool", _TG.always_hold,
+                             doc="every landing through the hold and its steady descent (more landings "
+                                 "within the tilt limit in wind, slower)"),
         "commit_t_go_s": Field("float", _TG.commit_t_go_s, lo=0.5, hi=10.0, unit="s",
                                doc="decide (descend or hold) this long before the planned touchdown"),
         "hold_height_m": Field("float", _TG.hold_height_m, lo=0.3, hi=10.0, unit="m",

@@ -249,3 +249,12 @@ def test_a_steady_circle_is_no_reason_to_wait() -> None:
         t += 0.01
     assert not g.steady_turn(2.0, 2.5)
     assert not g.at_commit(2.0, 2.5).go
+
+
+def test_always_hold_holds_a_calm_approach_too() -> None:
+    g = TouchdownGate(TouchdownGateConfig(always_hold=True))
+    _feed(g, 0.0, 2.0, (0.05, 0.0), 1.0)
+    d = g.at_commit(2.0, 2.5)
+    assert not d.go and g.state is GateState.HOLDING
+    _feed(g, 2.0, 4.0, (0.05, 0.0), 1.0)
+    assert g.in_hold(4.0, 0.05, 0.05).go          # calm, settled, level: descend
