@@ -235,7 +235,6 @@ class Guidance:
         # hold reference: (since, position error, velocity error) of the plan against the hold point
         self._gate_blend: tuple[float, np.ndarray, np.ndarray] | None = None
         self._gate_descent: tuple[float, float] | None = None    # (since, height above touchdown point)
-        self._gate_balks = 0
         self._hold_a: tuple[float, np.ndarray] | None = None      # last hold feed-forward (t, a)
         self._pred_cache: tuple[object, float, PlatformPrediction] | None = None
 
@@ -387,7 +386,6 @@ class Guidance:
             self.gate.reset(now_s)
             self._gate_blend = None
             self._gate_descent = None
-            self._gate_balks = 0
         if tr.mode is MissionMode.BEGINNING:
             self._generation += 1          # a plan still being solved belongs to the previous mission
             if self._pending is not None:
@@ -473,14 +471,10 @@ class Guidance:
             t_go = self.plan.t_end_s - now_s
             if gate.should_balk(now_s, t_go, math.inf):
                 self._balk(now_s, veh, f"{t_go:.1f} s before touchdown")
-        elif (gate.state is GateState.RELEASING and self._last_sp is not None
-              and self._gate_descent is not None):
-            tgt = self._hold_target(now_s, now_s)
-            if tgt is not None:
-                up = self.config.mpc.up_axis
-                height = self._last_sp[0][up] - (tgt[0][up] - gc.hold_height_m)
-                if gate.should_balk(now_s, gc.descent_time_s, height):
-                    self._balk(now_s, veh, f"{height:.1f} m above the roof")
+        elif gate.state is GateState.RELEASING and self._gate_descent is not None:
+            height = self._descent(now_s + self.config.setpoint_lead_s)[0]
+            if gate.should_balk(now_s, gc.descent_time_s, height):
+                self._balk(now_s, veh, f"{height:.1f} m above the roof")
         if gate.state is GateState.HOLDING:
             pred = self._prediction(now_s)
             if pred is not None:
@@ -502,18 +496,6 @@ class Guidance:
         if gate.state in (GateState.HOLDING, GateState.RELEASING, GateState.EXPIRED):
             self._new_platform_info = False
             sp = self._hold_reference(now_s)
-            if sp is not None and gate.state is GateState.RELEASING and self._gate_descent is not None:
-                t_d, h0 = self._gate_descent
-                tgt = self._hold_target(now_s, now_s + self.config.setpoint_lead_s)
-                if tgt is not None:
-                    up = self.config.mpc.up_axis
-                    z, zd, zdd = descent_profile(h0, now_s + self.config.setpoint_lead_s - t_d,
-                                                 gc.descent_speed_m_s, gc.descent_accel_m_s2,
-                                                 self.config.mpc.touchdown_vertical_speed_m_s)
-                    p, v, a = list(sp[0]), list(sp[1]), list(sp[2])
-                    p[up] = float(tgt[0][up] - gc.hold_height_m + z)
-                    v[up], a[up] = zd, zdd
-                    sp = ((p[0], p[1], p[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2]))
             if sp is not None:
                 self._stream(now_s, sp)
                 return True
@@ -521,7 +503,6 @@ class Guidance:
 
     def _balk(self, now_s: float, veh: tuple[Vec3, Vec3], where: str) -> None:
         d = self.gate.hold(now_s, GateReason.PLATFORM_TURNING)
-        self._gate_balks += 1
         sp = self._last_sp
         descending = sp is not None and self._gate_descent is not None
         self._start_hold(now_s, veh, (sp[0], sp[1]) if sp is not None and descending else None)
@@ -530,15 +511,33 @@ class Guidance:
                                        f"{d.predicted_accel_m_s2:.2f} m/s^2)"))
 
     def _start_descent(self, now_s: float) -> None:
-        """Leave the hold: the descent starts from the hold reference's current height."""
+        """Leave the hold: the descent starts from the hold reference's current height (the hold height
+        plus what is left of the blend)."""
         t_sp = now_s + self.config.setpoint_lead_s
-        sp = self._hold_reference(now_s)
-        tgt = self._hold_target(now_s, t_sp)
-        up = self.config.mpc.up_axis
         h0 = self.config.touchdown_gate.hold_height_m
-        if sp is not None and tgt is not None:
-            h0 = float(sp[0][up] - (tgt[0][up] - h0))
+        if self._gate_blend is not None:
+            h0 += float(self._blend(t_sp)[0][self.config.mpc.up_axis])
         self._gate_descent = (t_sp, h0)
+
+    def _descent(self, t_sp: float) -> tuple[float, float, float]:
+        """The descent profile at ``t_sp``: height above the touchdown point, its rate and acceleration."""
+        assert self._gate_descent is not None
+        t_d, h0 = self._gate_descent
+        gc = self.config.touchdown_gate
+        return descent_profile(h0, t_sp - t_d, gc.descent_speed_m_s, gc.descent_accel_m_s2,
+                               self.config.mpc.touchdown_vertical_speed_m_s)
+
+    def _blend(self, t_sp: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The hold reference's offset from the hold point at ``t_sp`` (position, velocity, acceleration):
+        err(s) = (e0 + (e0' + e0/tau) s) exp(-s/tau), critically damped from where the plan was."""
+        assert self._gate_blend is not None
+        t0, e0, ed0 = self._gate_blend
+        tau = self.config.touchdown_gate.blend_time_constant_s
+        s = max(0.0, t_sp - t0)
+        c1 = ed0 + e0 / tau
+        ex = math.exp(-s / tau)
+        return ((e0 + c1 * s) * ex, (ed0 - c1 * s / tau) * ex,
+                (-(c1 + ed0) / tau + c1 * s / (tau * tau)) * ex)
 
     def _start_hold(self, now_s: float, veh: tuple[Vec3, Vec3],
                     reference: tuple[Vec3, Vec3] | None = None) -> None:
@@ -581,22 +580,15 @@ class Guidance:
         return p, v, a
 
     def _hold_reference(self, now_s: float) -> tuple[Vec3, Vec3, Vec3] | None:
-        """The hold point plus a critically damped blend from where the plan was when the hold began:
-        err(s) = (e0 + (e0' + e0/tau) s) exp(-s/tau), so position, velocity and acceleration stay
-        consistent and continuous with the plan. Acceleration within a_max per axis."""
+        """The hold point plus the blend (``_blend``) from where the plan was when the hold began, so
+        position, velocity and acceleration stay consistent and continuous with the plan; during the
+        descent (RELEASING) the vertical follows ``descent_profile`` instead. Acceleration within a_max."""
         t_sp = now_s + self.config.setpoint_lead_s
         tgt = self._hold_target(now_s, t_sp)
         if tgt is None or self._gate_blend is None:
             return None
-        p, v, a = tgt
-        t0, e0, ed0 = self._gate_blend
-        tau = self.config.touchdown_gate.blend_time_constant_s
-        s = max(0.0, t_sp - t0)
-        c1 = ed0 + e0 / tau
-        ex = math.exp(-s / tau)
-        p = p + (e0 + c1 * s) * ex
-        v = v + (ed0 - c1 * s / tau) * ex
-        a = a + (-(c1 + ed0) / tau + c1 * s / (tau * tau)) * ex
+        ep, ev, ea = self._blend(t_sp)
+        p, v, a = tgt[0] + ep, tgt[1] + ev, tgt[2] + ea
         # a platform turning harder than a_max (figure eight at 5 m/s: 6 m/s^2) is followed at a_max:
         # the vehicle lags in the turn and catches up after it (horizontal norm, not per axis)
         a_max = self.config.mpc.a_max_m_s2
@@ -613,6 +605,11 @@ class Guidance:
             step = self.config.mpc.j_max_m_s3 * (t_sp - prev[0])
             a = prev[1] + np.clip(a - prev[1], -step, step)
         self._hold_a = (t_sp, a.copy())
+        if self.gate.state is GateState.RELEASING and self._gate_descent is not None:
+            up = self.config.mpc.up_axis
+            z, zd, zdd = self._descent(t_sp)
+            p[up] = tgt[0][up] - self.config.touchdown_gate.hold_height_m + z
+            v[up], a[up] = zd, zdd
         return ((float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2])),
                 (float(a[0]), float(a[1]), float(a[2])))
 

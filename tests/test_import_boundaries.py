@@ -14,7 +14,8 @@ ALLOWED_IO = {
 # cv2 is the image-processing library of the vision cores; only its capture API is I/O
 CAPTURE_ALLOWED = {"companion/camera", "sitl/camera/stream.py"}
 # what the emulated autopilot may take from the companion package: shared helpers only
-AUTOPILOT_MAY_IMPORT = {"companion.frames", "companion.clock", "companion.configio"}
+AUTOPILOT_MAY_IMPORT = {"companion.frames", "companion.clock", "companion.configio",
+                        "companion.link.fastcodec"}   # pymavlink's wire format, no companion logic
 
 
 def _imports(path: Path) -> set[str]:

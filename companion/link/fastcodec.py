@@ -16,8 +16,9 @@ the same work in fewer steps, *only* for the plain case, and hands everything el
   that type back to pymavlink for good.
 * ``install_fast_send(mav)``: ``mav.send`` (used by every ``*_send`` helper) through ``pack``.
 
-The SITL has an identical copy (``sitl/mavlink/fastcodec.py``): the autopilot's MAVLink code must not
-import the companion's (tests/test_import_boundaries.py).
+Both MAVLink ends use this one module (``sitl/mavlink/codec.py`` too): it holds no link logic, only
+pymavlink's own wire format taken in fewer steps and checked against pymavlink (the import-boundary
+test lists it as a shared helper). Its caches are per message type of the one dialect.
 """
 
 from __future__ import annotations

@@ -16,6 +16,7 @@ signed and replayed packets are dropped and counted (``rx_unsigned_rejected``, `
 
 from __future__ import annotations
 
+import enum
 import math
 import os
 from collections import deque
@@ -126,6 +127,54 @@ class LinkStats:
     acks: dict[int, int] = field(default_factory=dict)
 
 
+
+class _Track(enum.Enum):
+    TRACKED = "tracked"
+    RECOVERED = "recovered"      # the remote clock restarted: the mapping now follows it
+    REJECTED = "rejected"        # more than MAX_CLOCK_STEP_S ahead of the mapping
+
+
+class _ClockMap:
+    """One remote clock mapped onto the local one: ``offset_s`` = local - remote, the minimum seen (the
+    least-latency sample); a run of samples later than it by more than MAX_CLOCK_STEP_S means the
+    remote clock restarted, and the mapping follows their minimum."""
+
+    def __init__(self) -> None:
+        self.offset_s: float | None = None
+        self._off_run = 0
+        self._off_min = math.inf
+
+    def reset_count(self) -> None:
+        self._off_run, self._off_min = 0, math.inf
+
+    def count_off(self, off: float, samples: int) -> bool:
+        """Count a sample off the mapping; after ``samples`` in a row adopt their minimum (True)."""
+        self._off_run += 1
+        self._off_min = min(self._off_min, off)
+        if self._off_run >= samples:
+            self.offset_s = self._off_min
+            self.reset_count()
+            return True
+        return False
+
+    def track(self, off: float, samples: int) -> _Track:
+        """One sample's offset against the established mapping."""
+        cur = self.offset_s
+        assert cur is not None
+        if off < cur - MAX_CLOCK_STEP_S:
+            return _Track.REJECTED
+        if off < cur:
+            self.offset_s = off
+            self.reset_count()
+        elif off > cur + MAX_CLOCK_STEP_S:
+            # consistently later than the mapping: the remote clock restarted (or a bogus first sample
+            # set the mapping): after enough samples in a row, follow the remote clock again
+            if self.count_off(off, samples):
+                return _Track.RECOVERED
+        else:
+            self.reset_count()
+        return _Track.TRACKED
+
 class MavlinkLink:
     """One MAVLink connection from the companion to the autopilot (and the platform's radio).
 
@@ -156,13 +205,11 @@ class MavlinkLink:
         # COMMAND_LONGs addressed to our (sysid, compid), for the service to act on and acknowledge
         self.incoming_commands: deque[IncomingCommand] = deque(maxlen=32)
         self._last_hb_s = -math.inf
-        self._remote_offset_s: float | None = None   # local_now - remote boot time, minimum seen
-        self._offset_above = 0                          # consecutive samples > offset + MAX_CLOCK_STEP_S
-        self._offset_above_min = math.inf
+        self._clock = _ClockMap()                       # the autopilot's boot clock
         # the platform radio's clock shares the autopilot's mapping (both GPS-disciplined here, so the
         # DGPS latency survives it) until the autopilot's boot clock restarts: then the radio keeps the
         # old mapping and is tracked on its own (its clock did not restart)
-        self._platform_clock: list[float | int | None] = [None, 0, math.inf]
+        self._platform_clock = _ClockMap()
         self._boot_t0_s: float | None = None
 
     def enable_signing(self, config: SigningConfig) -> None:
@@ -226,84 +273,53 @@ class MavlinkLink:
         """Local-clock time at which the last LOCAL_POSITION_NED was valid (the autopilot's time_boot_ms
         mapped with the smallest observed latency); its receive time if no mapping yet."""
         s = self.snapshot
-        if self._remote_offset_s is None or not s.time_boot_ms:
+        if self._clock.offset_s is None or not s.time_boot_ms:
             return s.position_rx_s
-        return s.time_boot_ms / 1000.0 + self._remote_offset_s
+        return s.time_boot_ms / 1000.0 + self._clock.offset_s
 
     def _remote_time_to_local(self, now_s: float, remote_s: float, establish: bool = False,
-                              clock: list[float | int | None] | None = None) -> float | None:
+                              platform: bool = False) -> float | None:
         """Map a remote time (s on the autopilot's boot clock) to the local clock with the smallest
         latency seen; None (counted, the message is dropped) for a time no clock of ours can produce:
         beyond the uint32 ms range, or more than MAX_CLOCK_STEP_S ahead of the established mapping (one
         such sample would otherwise shift every later timestamp for good). Only the autopilot's own
         position stream (``establish``) starts the mapping; other sources are dropped until then.
-        ``clock``: another remote clock's state [offset, above, above_min] (the platform radio's):
-        while its offset is None it shares this mapping."""
+        ``platform``: the platform radio's clock, which shares the autopilot's mapping until it has one
+        of its own (see ``_platform_clock``)."""
         if not (math.isfinite(remote_s) and 0.0 <= remote_s <= MAX_REMOTE_TIME_S):
             self.stats.rx_implausible += 1
             return None
-        if clock is not None and clock[0] is not None:
-            return self._other_clock_to_local(now_s, remote_s, clock)
         off = now_s - remote_s
-        cur = self._remote_offset_s
-        if clock is not None and cur is not None and off < cur - MAX_CLOCK_STEP_S:
-            # a second clock consistently "ahead" of the autopilot's mapping is not the same clock (the
-            # link restarted with the autopilot, not with the radio): track it on its own from its
-            # freshest samples (the mapping then puts its latency at zero)
-            clock[1] = int(clock[1] or 0) + 1
-            clock[2] = min(float(clock[2] if clock[2] is not None else math.inf), off)
-            if clock[1] >= OTHER_CLOCK_RECOVERY_SAMPLES:
-                clock[0], clock[1], clock[2] = clock[2], 0, math.inf
-                return self._other_clock_to_local(now_s, remote_s, clock)
-            self.stats.rx_implausible += 1
-            return None
-        if clock is not None:
-            clock[1], clock[2] = 0, math.inf
-        if cur is None:
+        ap, pf = self._clock, self._platform_clock
+        if platform and pf.offset_s is not None:
+            return self._mapped(remote_s, pf.track(off, OFFSET_RECOVERY_SAMPLES), pf)
+        if ap.offset_s is None:
             if not establish:
                 return None
-            self._remote_offset_s = off
-        elif off < cur - MAX_CLOCK_STEP_S:
-            self.stats.rx_implausible += 1
-            return None
-        elif off < cur:
-            self._remote_offset_s = off
-            self._offset_above, self._offset_above_min = 0, math.inf
-        elif off > cur + MAX_CLOCK_STEP_S:
-            # consistently later than the mapping: the remote clock restarted (or a bogus first sample
-            # set the mapping): after enough samples in a row, follow the remote clock again
-            self._offset_above += 1
-            self._offset_above_min = min(self._offset_above_min, off)
-            if self._offset_above >= OFFSET_RECOVERY_SAMPLES:
-                if establish and self._platform_clock[0] is None:
-                    self._platform_clock[0] = cur     # the autopilot restarted, not the platform radio
-                self._remote_offset_s = self._offset_above_min
-                self._offset_above, self._offset_above_min = 0, math.inf
-        else:
-            self._offset_above, self._offset_above_min = 0, math.inf
-        assert self._remote_offset_s is not None
-        return remote_s + self._remote_offset_s
+            ap.offset_s = off
+            return remote_s + off
+        if platform:
+            if off < ap.offset_s - MAX_CLOCK_STEP_S:
+                # a second clock consistently "ahead" of the autopilot's mapping is not the same clock
+                # (the link restarted with the autopilot, not with the radio): track it on its own from
+                # its freshest samples (the mapping then puts its latency at zero)
+                if pf.count_off(off, OTHER_CLOCK_RECOVERY_SAMPLES):
+                    return self._mapped(remote_s, pf.track(off, OFFSET_RECOVERY_SAMPLES), pf)
+                self.stats.rx_implausible += 1
+                return None
+            pf.reset_count()
+        before = ap.offset_s
+        status = ap.track(off, OFFSET_RECOVERY_SAMPLES)
+        if status is _Track.RECOVERED and establish and pf.offset_s is None:
+            pf.offset_s = before        # the autopilot restarted, not the platform radio
+        return self._mapped(remote_s, status, ap)
 
-    def _other_clock_to_local(self, now_s: float, remote_s: float, clock: list[float | int | None]
-                              ) -> float | None:
-        """``_remote_time_to_local``'s rules for a second remote clock (state in ``clock``)."""
-        off = now_s - remote_s
-        cur = clock[0]
-        assert isinstance(cur, float)
-        if off < cur - MAX_CLOCK_STEP_S:
+    def _mapped(self, remote_s: float, status: _Track, clock: _ClockMap) -> float | None:
+        if status is _Track.REJECTED:
             self.stats.rx_implausible += 1
             return None
-        if off < cur:
-            clock[0], clock[1], clock[2] = off, 0, math.inf
-        elif off > cur + MAX_CLOCK_STEP_S:
-            clock[1] = int(clock[1] or 0) + 1
-            clock[2] = min(float(clock[2] if clock[2] is not None else math.inf), off)
-            if clock[1] >= OFFSET_RECOVERY_SAMPLES:
-                clock[0], clock[1], clock[2] = clock[2], 0, math.inf
-        else:
-            clock[1], clock[2] = 0, math.inf
-        assert isinstance(clock[0], float)
-        return remote_s + clock[0]
+        assert clock.offset_s is not None
+        return remote_s + clock.offset_s
 
     def _handle(self, now_s: float, m: object) -> None:
         src = m.get_srcSystem()  # type: ignore[attr-defined]
@@ -388,7 +404,7 @@ class MavlinkLink:
             self.stats.rx_implausible += 1
             return
         measured = self._remote_time_to_local(now_s, m.timestamp / 1000.0,  # type: ignore[attr-defined]
-                                              clock=self._platform_clock)
+                                              platform=True)
         if measured is None:
             return
         if now_s - measured > MAX_FIX_AGE_S:

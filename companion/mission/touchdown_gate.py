@@ -224,18 +224,26 @@ class TouchdownGate:
             return math.inf
         t1, ax, ay = self._accel[-1]
         now = math.hypot(ax, ay)
-        # the oldest sample inside the trend window
-        t0 = ax0 = ay0 = None
-        for t, x, y in self._accel:
-            if t >= t1 - self.config.accel_trend_window_s:
-                t0, ax0, ay0 = t, x, y
-                break
-        if t0 is None or ax0 is None or ay0 is None or t1 - t0 < 0.5 * self.config.accel_trend_window_s:
+        old = self._trend_start()
+        if old is None:
             return now
+        t0, ax0, ay0 = old
         dt = t1 - t0
-        h = min(max(0.0, t_s - t1) + max(0.0, horizon_s), self.config.accel_trend_horizon_s)
+        h = self._trend_horizon(t_s, horizon_s)
         later = math.hypot(ax + (ax - ax0) / dt * h, ay + (ay - ay0) / dt * h)
         return max(now, later)
+
+    def _trend_start(self) -> tuple[float, float, float] | None:
+        """The oldest sample inside the trend window, None if the window is less than half filled."""
+        t1 = self._accel[-1][0]
+        w = self.config.accel_trend_window_s
+        old = next(((t, x, y) for t, x, y in self._accel if t >= t1 - w), None)
+        return None if old is None or t1 - old[0] < 0.5 * w else old
+
+    def _trend_horizon(self, t_s: float, horizon_s: float) -> float:
+        """How far ahead of the latest sample a trend is extrapolated, s."""
+        ahead = max(0.0, t_s - self._accel[-1][0]) + max(0.0, horizon_s)
+        return min(ahead, self.config.accel_trend_horizon_s)
 
     def steady_turn(self, t_s: float, horizon_s: float, margin: float = 0.0) -> bool:
         """A steady turn (a circle): |a| within ``max_steady_accel_m_s2`` now and over the horizon by the
@@ -248,12 +256,11 @@ class TouchdownGate:
         lim = c.max_steady_accel_m_s2 + margin
         if now > lim:
             return False
-        old = next(((t, x, y) for t, x, y in self._accel if t >= t1 - c.accel_trend_window_s), None)
-        if old is None or t1 - old[0] < 0.5 * c.accel_trend_window_s:
+        old = self._trend_start()
+        if old is None:
             return False
         rate = (now - math.hypot(old[1], old[2])) / (t1 - old[0])
-        h = min(max(0.0, t_s - t1) + max(0.0, horizon_s), c.accel_trend_horizon_s)
-        return now + abs(rate) * h <= lim
+        return now + abs(rate) * self._trend_horizon(t_s, horizon_s) <= lim
 
     def _turning(self, t_s: float, horizon_s: float, limit: float, margin: float = 0.0) -> tuple[bool, float]:
         """(turning, predicted |a|): above ``limit`` by the vector trend, unless a steady turn (its limit

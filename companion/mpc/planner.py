@@ -674,6 +674,7 @@ class _PlannerCore:
         self._v_target = np.zeros(3)
         self._v_target[config.up_axis] = -config.touchdown_vertical_speed_m_s
         self._up = config.up_axis
+        self._horiz = [ax for ax in range(3) if ax != config.up_axis]
         self.last_valid_plan: Plan | None = None
 
     def _qp_set(self, mode: PlannerMode, search: bool) -> list[LandingQp]:
@@ -798,7 +799,7 @@ class _PlannerCore:
                                 jerk_s.T * (length / t3), mode, floor_rel)
         if plan is None:
             return _Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
-        hz = [ax for ax in range(3) if ax != up]
+        hz = self._horiz
         if float(np.max(plan.velocity_m_s[:, hz[0]] ** 2 + plan.velocity_m_s[:, hz[1]] ** 2)) > \
                 cfg.max_speed_m_s ** 2:
             return _Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters)   # faster than the vehicle
