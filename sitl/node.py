@@ -18,9 +18,9 @@ from sitl.mavlink.gimbal_component import GimbalComponent
 from sitl.mavlink.platform_radio import PlatformRadio
 from sitl.mavlink.transport import Transport
 from sitl.scenario import in_window
-from sitl.simulation import Simulation
+from sitl.simulation import PHYSICS_RATE_HZ, Simulation
 
-POLL_EVERY = 5          # MAVLink serviced at 200 Hz (setpoints reach the commander within 5 ms)
+POLL_EVERY = PHYSICS_RATE_HZ // 250   # MAVLink serviced at 250 Hz (setpoints reach the commander within 4 ms)
 HOME = (DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG, DEFAULT_HOME_ALT_M)
 PLATFORM_SYSID = 200
 _make_telemetry = fast_constructor(VehicleTelemetry)     # 200 Hz

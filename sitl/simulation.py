@@ -1,4 +1,4 @@
-"""The SITL world stepped on a fixed 1 kHz grid: physics, contact, sensors, estimator, commander,
+"""The SITL world stepped on a fixed 500 Hz grid: physics, contact, sensors, estimator, commander,
 flight controller, moving platform and its DGPS.
 
 ``Simulation.step()`` advances exactly one physics step. It knows nothing about clocks or sockets:
@@ -37,13 +37,18 @@ from sitl.types import (
     RotorCommand,
 )
 
-PHYSICS_RATE_HZ = 1000
+# 500 Hz: the rate of the Crazyflie's and Paparazzi's INDI loops, and twice PX4's own Gazebo SITL
+# (4 ms physics steps, IMU and rate loop in lockstep with them); the rotor lag (20 ms) and the body's
+# dynamics are resolved tens of times over, and a lockstep landing costs half what it did at 1 kHz
+PHYSICS_RATE_HZ = 500
 DT_S = 1.0 / PHYSICS_RATE_HZ
-GPS_EVERY = 100          # 10 Hz
-SLOW_EVERY = 20          # baro, mag, radar at 50 Hz
-COMMANDER_EVERY = 10     # commander / mode logic at 100 Hz
-GIMBAL_EVERY = 5         # gimbal device at 200 Hz
-CONTACT_CHECK_HEIGHT_M = 3.0   # above ground and roof by more than this, contact is checked at 50 Hz
+GPS_EVERY = PHYSICS_RATE_HZ // 10         # 10 Hz
+SLOW_EVERY = PHYSICS_RATE_HZ // 50        # baro, mag, radar at 50 Hz
+COMMANDER_EVERY = PHYSICS_RATE_HZ // 100  # commander / mode logic at 100 Hz
+GIMBAL_EVERY = 2                          # gimbal device at 250 Hz
+OUTER_DECIMATION = 2                      # INDI outer loop (eq. 16-17) at 250 Hz, the rate loop at 500 Hz
+CONTACT_CHECK_HEIGHT_M = 1.0   # above ground and roof by more than this, contact is checked at 50 Hz
+                               # (the height itself is known every step: only the platform is refreshed late)
 BATTERY_CAPACITY_WH = 60.0
 GYRO_BIAS_RESIDUAL_RAD_S = 2.0e-4   # bias left after the pre-arm calibration, 1-sigma per axis
 BATTERY_FULL_V = 16.8
@@ -85,11 +90,12 @@ class Simulation:
         self.commander = Commander(self.param_store)
         self.commander.set_health(Health(estimator_ok=True, gps_ok=False, detail="waiting for GPS"))
         self.controller_kind = controller or scenario.autopilot.controller
-        self.fc = FlightController(self.params, kind=self.controller_kind)
+        self.fc = FlightController(self.params, kind=self.controller_kind, rate_hz=PHYSICS_RATE_HZ,
+                                   outer_decimation=OUTER_DECIMATION)
         # INDI_* parameters set over MAVLink retune the running controller
         self.param_store.on_change(self._on_param)
         self.sensors = SensorSuite(self.params, self.seed, noise, gps_profile=scenario.sensors.gps)
-        self.estimator = StateEstimator()
+        self.estimator = StateEstimator(imu_rate_hz=PHYSICS_RATE_HZ)
         self.platform_path: PlatformPath | BrakingPath = PlatformPath(scenario.platform)
         fl = scenario.faults
         self.faults = fl
@@ -152,7 +158,7 @@ class Simulation:
         return self.gps is not None
 
     def step(self) -> None:
-        """Advance one physics step (1 ms)."""
+        """Advance one physics step (``DT_S``, 2 ms)."""
         t = self.t_s
         k = self.tick
         estimator, sensors, commander = self.estimator, self.sensors, self.commander

@@ -34,7 +34,7 @@ from sitl.harness.report import build_report
 from sitl.mavlink.transport import MemoryTransport
 from sitl.node import SitlNode
 from sitl.scenario import scenario_from_dict
-from sitl.simulation import Simulation
+from sitl.simulation import PHYSICS_RATE_HZ, Simulation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_service_core import Bench  # noqa: E402
@@ -91,7 +91,7 @@ def test_endpoint_goes_silent_then_restarts_with_fresh_sequence_clock_and_stream
     ack_at: list[float] = []
     while sim.t_s < 5.0:
         node.step()
-        if sim.tick % 10 == 0:
+        if sim.tick % (PHYSICS_RATE_HZ // 100) == 0:
             link.poll(sim.t_s)
             if abs(sim.t_s - 0.5) < 1e-9:
                 link.configure_streams()            # LOCAL_POSITION_NED 50 Hz (PX4 default 30 Hz)

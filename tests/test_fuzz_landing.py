@@ -32,7 +32,9 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from companion.link import px4  # noqa: E402
 from sitl.harness.lockstep import LockstepLanding  # noqa: E402
 from sitl.harness.report import build_report  # noqa: E402
+from sitl.node import POLL_EVERY  # noqa: E402
 from sitl.scenario import load_scenario  # noqa: E402
+from sitl.simulation import PHYSICS_RATE_HZ  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "config/scenarios/sim_a_straight.toml"
@@ -336,7 +338,7 @@ def _fly(fuzz: bool):  # type: ignore[no-untyped-def]
         c_corpus = make_corpus(62, c_real, c_absurd, N_PER_ENDPOINT)
         s_flood = make_corpus(63, s_real, s_absurd, FLOOD_SIZE)
         c_flood = make_corpus(64, c_real, c_absurd, FLOOD_SIZE)
-        sitl_polls = int(EXPECTED_FLIGHT_S * 200)      # the endpoint is serviced at 200 Hz
+        sitl_polls = int(EXPECTED_FLIGHT_S * PHYSICS_RATE_HZ / POLL_EVERY)   # the endpoint's service rate
         comp_polls = int(EXPECTED_FLIGHT_S * L.config.loop_rate_hz)
         probe = MemoryProbe(lambda: L.sim.t_s)
         inj_sitl = Injector(ep.transport, s_corpus, math.ceil(N_PER_ENDPOINT / sitl_polls),

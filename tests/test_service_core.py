@@ -29,11 +29,11 @@ from sitl.harness.lockstep import MergedTransport
 from sitl.mavlink.transport import MemoryTransport
 from sitl.node import SitlNode
 from sitl.scenario import load_scenario
-from sitl.simulation import Simulation
+from sitl.simulation import PHYSICS_RATE_HZ, Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 UNIX0 = 1.7e9
-SERVICE_EVERY = 10  # ticks of 1 ms: the service at 100 Hz
+SERVICE_EVERY = PHYSICS_RATE_HZ // 100  # SITL ticks: the service at 100 Hz
 
 
 class Bench:

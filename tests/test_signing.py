@@ -30,6 +30,7 @@ from sitl.mavlink import codec  # noqa: E402
 from sitl.mavlink.endpoint import Px4Endpoint, VehicleTelemetry  # noqa: E402
 from sitl.mavlink.transport import MemoryTransport  # noqa: E402
 from sitl.scenario import load_scenario  # noqa: E402
+from sitl.simulation import PHYSICS_RATE_HZ  # noqa: E402
 from sitl.types import EstimatedState  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -267,7 +268,7 @@ def test_signed_lockstep_landing_under_attack_both_ways() -> None:
     state = {"n_ap": 0, "n_comp": 0}
 
     def at(period_s: float) -> bool:
-        return sim.tick % int(period_s * 1000) == 0
+        return sim.tick % int(period_s * PHYSICS_RATE_HZ) == 0
 
     def attack_autopilot() -> list[bytes]:
         if not at(0.1):

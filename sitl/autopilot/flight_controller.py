@@ -1,6 +1,6 @@
 """The autopilot's controller: runs the chosen cascade (INDI or PID) at its loop rates.
 
-``FlightController.update`` is called by the simulation at the IMU rate (1 kHz) with the current
+``FlightController.update`` is called by the simulation at the IMU rate (500 Hz in the SITL) with the current
 estimate and IMU sample; the inner loop runs every call, the outer loop every ``outer_decimation``
 calls (200 Hz by default). Disarmed -> all rotors 0 (motors stopped); armed without a setpoint ->
 hold the position/yaw of the moment the setpoint went missing (PX4 failsafe-like "hold").
@@ -25,7 +25,7 @@ from sitl.types import (
 )
 
 STOPPED = RotorCommand((0.0, 0.0, 0.0, 0.0))
-_make_rotor_command = fast_constructor(RotorCommand)    # one per control tick (1 kHz)
+_make_rotor_command = fast_constructor(RotorCommand)    # one per control tick (500 Hz)
 CONTROLLER_KINDS = ("indi", "pid")
 
 

@@ -25,10 +25,10 @@ from sitl.harness.faults import FaultyTransport, LinkFaults
 from sitl.mavlink.transport import MemoryTransport
 from sitl.node import SitlNode
 from sitl.scenario import Scenario, in_window
-from sitl.simulation import Simulation
+from sitl.simulation import PHYSICS_RATE_HZ, Simulation
 from sitl.types import ContactEvent
 
-TRACE_EVERY = 20            # truth trace at 50 Hz
+TRACE_EVERY = PHYSICS_RATE_HZ // 50   # truth trace at 50 Hz
 SETTLE_AFTER_TOUCHDOWN_S = 1.5
 
 
@@ -70,7 +70,8 @@ class LandingRun:
 
 
 def trace_row(sim: Simulation, mode: str) -> TraceRow:
-    st, pl = sim.state, sim.platform_state
+    # the platform now, not its last 50 Hz refresh (the step refreshes it every step only near a surface)
+    st, pl = sim.state, sim.platform_path.state(sim.t_s)
     r, p, y = quat_to_euler(st.attitude_q)
     return TraceRow(sim.t_s, ned_to_enu(st.position_ned_m), ned_to_enu(st.velocity_ned_m_s), math.degrees(r),
                     math.degrees(p), math.degrees(y), ned_to_enu(pl.position_ned_m),
@@ -122,7 +123,7 @@ class LockstepLanding:
             self.vision = False
             self.guidance = Guidance(self.config, self.link, t0_s=0.0)
         self.run_data = LandingRun(scenario, seed, self.guidance, self.sim.controller_kind, sim=self.sim)
-        self._guidance_every = max(1, int(round(1000.0 / self.config.loop_rate_hz)))
+        self._guidance_every = max(1, int(round(PHYSICS_RATE_HZ / self.config.loop_rate_hz)))
 
     def _deliver_frame(self, queue: Any, frame: Any) -> None:
         """Camera faults: no frame in a stall window; a covered lens (dark, noisy) while occluded."""
