@@ -1,6 +1,12 @@
 """Whole-landing benchmarks (lockstep, DGPS only): variable vs fixed sampling time, the MPC against the
 precision-landing baseline, landing time against the time-optimal bound, and the lockstep real-time
-factor of a whole landing."""
+factor of a whole landing.
+
+``{scenario}/variable_vs_fixed_h`` puts the two MPC kinds side by side on Simulations A and B: outcome,
+touchdown error, total planning CPU (the sum of every replan's wall time, T_A searches included), replans
+and their statuses, and the fixed/variable CPU ratio. The fixed-h baseline is ``GuidanceKind.MPC_FIXED_H``
+with ``GuidanceConfig``'s defaults (h = 0.1 s, 200 knots: see ``companion.mpc.planner``).
+"""
 
 from __future__ import annotations
 
@@ -34,8 +40,15 @@ def _row(rep: dict[str, Any]) -> dict[str, Any]:
         "vertical_speed_m_s": td.get("vertical_speed_m_s"),
         "roll_deg": td.get("roll_deg"), "pitch_deg": td.get("pitch_deg"),
         "planning_cpu_s": round(rep["planning_cpu_s"], 4), "solves": rep["mpc"]["solves"],
-        "realtime_factor": rep["realtime_factor"],
+        "statuses": rep["mpc"]["statuses"], "realtime_factor": rep["realtime_factor"],
     }
+
+
+def _side_by_side(var: dict[str, Any], fixed: dict[str, Any]) -> dict[str, Any]:
+    keys = ("outcome", "horizontal_error_m", "planning_cpu_s", "solves", "statuses")
+    cpu_v, cpu_f = var["planning_cpu_s"], fixed["planning_cpu_s"]
+    return {"variable_h": {k: var[k] for k in keys}, "fixed_h": {k: fixed[k] for k in keys},
+            "planning_cpu_fixed_over_variable": round(cpu_f / cpu_v, 2) if cpu_v else None}
 
 
 def run(quick: bool = False) -> dict[str, Any]:
@@ -48,6 +61,8 @@ def run(quick: bool = False) -> dict[str, Any]:
             if kind is GuidanceKind.MPC and rep["time_to_touchdown_s"] and rep["time_optimal_bound_s"]:
                 out[f"{name}/mpc_time_over_bound"] = round(rep["time_to_touchdown_s"]
                                                            / rep["time_optimal_bound_s"], 3)
+        out[f"{name}/variable_vs_fixed_h"] = _side_by_side(out[f"{name}/{GuidanceKind.MPC.value}"],
+                                                           out[f"{name}/{GuidanceKind.MPC_FIXED_H.value}"])
     rtf = [v["realtime_factor"] for k, v in out.items() if k.endswith("/mpc") and isinstance(v, dict)]
     out["lockstep_realtime_factor_min (target >= 20x)"] = min(r for r in rtf if r) if rtf else None
     return out

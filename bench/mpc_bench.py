@@ -5,7 +5,10 @@
 separate vs stacked axes, the full ``plan()`` loop including the T_A search (both modes, with the
 amortised per-replan cost), and the total planning
 CPU of the variable-h planner vs a fixed-h baseline (h = 0.05 s, 160 knots, shrinking horizon) over
-the same T_go schedule.
+the same T_go schedule. The schedule forces T_go off the fixed grid (20 ms replans, 50 ms knots), so the
+baseline's touchdown is re-quantised (``ceil``) at every replan; its last few solves (T_go <= 0.3 s,
+4-6 knots left) can fail, which ``statuses`` lists. The closed-loop comparison (its own T_A search on
+its grid, h = 0.1 s, 200 knots) is ``bench.landing_bench``.
 """
 
 from __future__ import annotations
@@ -54,6 +57,7 @@ def _receding(planner_step, t_go0: float = 8.0, t_go_end: float = 0.2, dt: float
         veh = VehicleKinematics(*last.sample(t))
     out = _stats(times)
     out.update({"n": len(times), "n_solved": sum(s is PlanStatus.SOLVED for s in statuses),
+                "statuses": {st.value: statuses.count(st) for st in PlanStatus if st in statuses},
                 "iter_median": float(np.median(iters)), "iter_max": int(max(iters))})
     return out
 

@@ -29,8 +29,8 @@ cubic, so the altitude floor may be dipped between nodes by at most ``j_max h^3 
 Numerics
 --------
 Horizon-normalised, per-axis length-scaled units: time unit ``theta = N h`` (= T_A; the
-fixed-step baseline uses ``theta = 10 h``), so ``tau = t/theta`` and the QP's ``Ad, Bd =
-discretize(1/N)`` are constants: the constraint matrix never changes. Per axis a length unit
+fixed-step baseline uses its own ``theta = k_f h`` = T_A, see below), so ``tau = t/theta`` and the
+QP's ``Ad, Bd = discretize(1/N)`` are constants: the constraint matrix never changes. Per axis a length unit
 ``L_ax`` = the size of that axis' manoeuvre (``max(|e_p0|, T|e_v0|, T^2(|a0|+|a_p|)/2, T|v_td|)``,
 floored) gives ``p^ = e_p/L``, ``v^ = e_v T/L``, ``a^ = a T^2/L``, ``j^ = j T^3/L``: every row of
 the QP is O(1) over the whole approach, so one absolute/relative OSQP tolerance (1e-3) means the
@@ -97,13 +97,46 @@ terminal velocity with zero acceleration; before ``t0_s`` it returns the first k
 
 Fixed sampling time (baseline)
 ------------------------------
-:class:`FixedStepPlanner` shares the QP core with a constant h and ``n_knots`` knots, shrinking
-horizon: the terminal conditions sit at knot ``k_f = ceil(T_go/h)`` (touchdown quantised up to
-the grid), knots after ``k_f`` carry no cost and zero jerk. If ``T_go > n_knots h`` the terminal
-equality is dropped and replaced by a terminal cost on relative position and velocity
-(``fixed_terminal_weight``), i.e. an honest receding-horizon approach that cannot see touchdown.
-Its weights are physical at its own h (``h_ref = h``) and its QP time unit is ``10 h`` (horizon
-units with 160 knots would make ``Bd ~ 1/(6 n^3)`` and the ADMM stiff).
+:class:`FixedStepPlanner` is the benchmark baseline of issue 3: the same planner with h held
+constant. Same model (exact-ZOH triple integrator relative to the same prediction), constraints
+(a/j limits, descent corridor, speed limit), terminal conditions (relative position 0, touchdown
+speed, LANDING's pinned terminal acceleration), objectives (eq. 11 with r_a, eq. 13 with W_L and
+the settling knots) and T_A criterion and search (:meth:`LandingPlanner.plan` itself: golden
+section, tracking of the committed touchdown, re-search, slips, final approach). The only
+difference is the grid: knots every ``h`` and the touchdown on a knot, ``T_A = k_f h`` with
+``k_f = round(T/h) <= n_knots`` (shrinking horizon; knots after ``k_f`` carry no cost and no jerk).
+
+Choice of h and horizon (``GuidanceConfig.fixed_h_s``/``fixed_h_knots``): **h = 0.1 s and
+200 knots.** h is the replan period (DGPS fixes at 10 Hz trigger the replans), so a committed
+touchdown stays on the grid from one replan to the next; 200 knots make ``n_knots h = 20 s =
+N h_max``, the whole T_A range the variable-h planner searches (Sim A's first T_A is 13.4 s), so
+the fixed-h horizon never has to drop the rendezvous. The variable-h planner covers the same
+range with N = 20 knots, h = 0.67 s at Sim A's first plan down to 0.02 s near touchdown; a fixed h
+cannot be both, so its QP has up to 10x the knots (that is the comparison). A coarser fixed h
+with 20 knots (h = 1 s) would leave a single knot for the last second.
+
+Numerics, the same as the variable-h planner's: the QP time unit is the time-to-go of each
+solve, ``theta = k_f h`` (so ``step = 1/k_f``; the values of ``A`` change with ``k_f``, its
+sparsity does not: one OSQP ``update(Px, Ax)`` per new ``k_f``, and ``k_f`` changes every replan
+on a shrinking horizon anyway); the horizon-unit weights are the variable-h planner's
+(``T_ref = N h_ref``), i.e. the same eq. 11/13 of the trajectory *shape*; the T_A criterion's
+knot sums are normalised to N knots (x ``N/k_f``, both are Riemann sums of the same integral),
+so that J(T) + W_A T^2 trades the same quantities at every T. Each solve runs on the smallest of
+QPs of ``n_knots, n_knots/2, ...`` (down to N) knots that holds ``k_f``.
+
+Why the earlier fixed-h baseline aborted in closed loop (measured, Sim A seed 1): it had no T_A
+choice and committed to ``max(T_12, T*)`` = 20 s (eq. 12 clamped at N h_max) beyond its 15 s
+horizon, so it flew the terminal-cost fallback, which planned 19.6 m/s (INFEASIBLE: above
+``max_speed_m_s``); and its QP time unit was ``10 h`` = 1 s instead of T_A, which made the
+SEARCHING jerk regularisation ``(T/1 s)^6`` = 10^6-10^7 times weaker (T = 10-20 s) than the variable-h one: a
+nearly bang-bang, degenerate QP that ADMM solved only to centimetres (polish failed), so after the
+terminal correction its plans dipped 1-10 mm under the descent corridor (the validation allows
+1 mm) and came back INACCURATE; it also had the terminal acceleration unpinned and W_L capped at 1.
+Five failed replans in a row: ABORT at t = 2.4 s.
+
+``plan(..., t_go_s=T)`` (benchmarks) forces one solve with the touchdown at knot ``ceil(T/h)``;
+beyond ``n_knots`` the terminal equality is replaced by a terminal cost on relative position and
+velocity (``fixed_terminal_weight``), a receding-horizon approach that cannot see touchdown.
 """
 
 from __future__ import annotations
@@ -648,15 +681,25 @@ class _PlannerCore:
     arrays), ``P`` is constant per (mode, terminal knot) (h-free weights, see the module docstring),
     and the returned plan is rebuilt exactly from the QP jerk after a minimum-norm terminal
     correction, so no OSQP polish is needed for exact terminal conditions.
+
+    ``fixed_h_s`` (the fixed-step baseline): the QP time unit is the time-to-go of each solve,
+    ``theta = k_f h`` (horizon-normalised like the variable-h planner's, so ``step = 1/k_f`` and the
+    dynamics values of ``A`` follow ``k_f``: one ``update(Px, Ax)`` whenever ``k_f`` changes), the
+    horizon-unit weights are the variable-h planner's (``T_ref = N h_ref``) and the T_A criterion's
+    knot sums are normalised to N knots (x N/k_f).
     """
 
     def __init__(self, config: MpcConfig, n_knots: int, velocity_rows_every_knot: bool,
-                 weight_h_ref_s: float, time_unit_steps: float | None = None) -> None:
+                 weight_h_ref_s: float, fixed_h_s: float | None = None) -> None:
         self.config = config
         self.n = n = int(n_knots)
-        # QP time unit theta = m h (m = n: horizon-normalised, tau = t / T)
-        self._m = float(n if time_unit_steps is None else time_unit_steps)
+        # QP time unit theta = m h (m = n: horizon-normalised, tau = t / T); fixed h: m = k_f per solve
+        self._m = float(n)
         self._h_ref = float(weight_h_ref_s)
+        self._fixed_h = fixed_h_s
+        # horizon-unit weights' time reference (the variable-h planner's T_ref = N h_ref in both cases)
+        self._t_ref = (config.horizon_steps * self._h_ref if fixed_h_s is not None
+                       else self._m * self._h_ref)
         self._stack = config.stack_axes
         self._vel_every = velocity_rows_every_knot
         self._qps: dict[tuple[PlannerMode, bool], list[LandingQp]] = {}
@@ -715,13 +758,22 @@ class _PlannerCore:
         beyond = k_term > n
         kf = min(k_term, n)
         t_go = k_term * h
-        pp, vp = platform.predict_many(t_s + h * self._steps)
+        if kf < n:
+            # fixed h: the knots after the terminal one carry no cost and no jerk; extrapolate the
+            # prediction at constant velocity there (zero defects) instead of evaluating the predictor
+            pk, vk = platform.predict_many(t_s + h * self._steps[:kf + 1])
+            dt = h * (self._steps[kf + 1:] - kf)
+            pp = np.vstack([pk, pk[-1] + vk[-1] * dt[:, None]])
+            vp = np.vstack([vk, np.repeat(vk[-1:], n - kf, axis=0)])
+        else:
+            pp, vp = platform.predict_many(t_s + h * self._steps)
         if not (np.all(np.isfinite(pp)) and np.all(np.isfinite(vp))):
             return _Candidate(t_go, PlanStatus.INVALID_INPUT, None, _INF, 0)
         a0 = np.clip(vehicle.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2)
         ep0 = vehicle.position_m - pp[0]
         ev0 = vehicle.velocity_m_s - vp[0]
-        big_t = self._m * h      # time unit theta of the QP (the horizon length for m = n)
+        # time unit theta of the QP: the horizon length (fixed h: the time-to-go k_f h)
+        big_t = (float(kf) if self._fixed_h is not None else self._m) * h
         t2, t3 = big_t * big_t, big_t ** 3
         # per-axis length unit: the size of this axis' manoeuvre (P is homogeneous in it)
         length = np.maximum.reduce([np.abs(ep0), big_t * np.abs(ev0),
@@ -774,7 +826,10 @@ class _PlannerCore:
         if self._cost_key.get(key) != ckey:
             w = self._weights(mode, kf, beyond, m_f)
             for i, qp in enumerate(qps):
-                qp.set_cost_diag(w if self._stack else w[i])
+                if self._fixed_h is not None:     # time unit k_f h: step 1/k_f
+                    qp.set_step_and_cost(1.0 / kf, w if self._stack else w[i])
+                else:
+                    qp.set_cost_diag(w if self._stack else w[i])
             self._cost_key[key] = ckey
         j0 = 3 * (n + 1)
         if self._stack:
@@ -854,7 +909,7 @@ class _PlannerCore:
         else:
             # eq. 13 weights, physical at h = h_ref (T_ref = n h_ref); time-scaled with h otherwise,
             # which makes them T-free in these units (see the module docstring).
-            t_ref = self._m * self._h_ref
+            t_ref = self._t_ref
             w[:, pos_idx] = np.array(cfg.q_l_pos_1_m2)[:, None]
             w[:, vel_idx] = np.array(cfg.q_l_vel_s2_m2)[:, None] / t_ref ** 2
             w[:, jerk_idx] = np.array(cfg.r_l_s6_m2)[:, None] / t_ref ** 6
@@ -872,9 +927,10 @@ class _PlannerCore:
                     w[ax, 3 * ks + 1] += cfg.q_l_final_vel_s2_m2 / t_ref ** 2
                     w[ax, 3 * ks + 2] += cfg.q_l_final_acc_s4_m2 / t_ref ** 4
         if beyond:
-            # FixedStepPlanner terminal cost F (|e_p|^2 + 1 s^2 |e_v|^2); its T = n h is constant.
+            # FixedStepPlanner terminal cost F (|e_p|^2 + 1 s^2 |e_v|^2); its time unit n h is constant.
+            theta = n * (self._fixed_h if self._fixed_h is not None else self._h_ref)
             w[:, 3 * kf] += cfg.fixed_terminal_weight
-            w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / (self._m * self._h_ref) ** 2
+            w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / theta ** 2
         w /= float(np.max(w))
         w.setflags(write=False)
         self._w_cache[key] = w
@@ -1005,8 +1061,9 @@ class _PlannerCore:
         ep = plan.position_m - pp[:kf + 1]
         j = plan.jerk_m_s3
         if mode is PlannerMode.SEARCHING:
+            theta = (float(kf) if self._fixed_h is not None else self._m) * h     # the QP's time unit
             val = float(np.sum(ep * ep @ np.array(cfg.q_a_1_m2)))
-            val += cfg.r_a_normalised * (self._m * h) ** 6 * float(np.sum(j * j))
+            val += cfg.r_a_normalised * theta ** 6 * float(np.sum(j * j))
         else:
             ev = plan.velocity_m_s - vp[:kf + 1]
             val = float(np.sum(ep * ep @ np.array(cfg.q_l_pos_1_m2))
@@ -1023,6 +1080,11 @@ class _PlannerCore:
         if beyond:
             e_p, e_v = ep[kf], plan.velocity_m_s[kf] - vp[kf]
             val += cfg.fixed_terminal_weight * float(e_p @ e_p + e_v @ e_v)
+        if self._fixed_h is not None:
+            # a knot sum over k_f + 1 knots is ~k_f/N times the variable-h planner's over N + 1 knots of the
+            # same trajectory (both are Riemann sums of one integral): normalise, so that J(T) + W_A T^2
+            # trades the same quantities at every T
+            val *= cfg.horizon_steps / kf
         return val
 
 
@@ -1050,19 +1112,25 @@ def eq12_time_to_go(rel_pos_m: FloatArray, rel_vel_m_s: FloatArray, config: MpcC
     return min(max(t, config.t_go_min_s), config.t_go_max_s)
 
 
-class _Evaluator:
-    """Search objective ``T -> J(T) + W_A T^2`` (loose-tolerance search QPs), remembering the best."""
+_SolveT = Callable[[float, float, VehicleKinematics, PlatformPrediction, PlannerMode, bool], _Candidate]
 
-    def __init__(self, core: _PlannerCore, t_s: float, vehicle: VehicleKinematics,
-                 platform: PlatformPrediction, mode: PlannerMode, n_knots: int) -> None:
-        self.core, self.t_s, self.vehicle, self.platform = core, t_s, vehicle, platform
-        self.mode, self.n_knots = mode, n_knots
+
+class _Evaluator:
+    """Search objective ``T -> J(T) + W_A T^2`` (loose-tolerance search QPs), remembering the best.
+
+    ``solve(t_s, t_go, vehicle, platform, mode, search)`` is the planner's ``_solve_t`` (variable h:
+    ``h = T/N``; fixed h: T on the grid).
+    """
+
+    def __init__(self, solve: _SolveT, t_s: float, vehicle: VehicleKinematics,
+                 platform: PlatformPrediction, mode: PlannerMode) -> None:
+        self.solve, self.t_s, self.vehicle, self.platform = solve, t_s, vehicle, platform
+        self.mode = mode
         self.best: _Candidate | None = None
         self.n_eval = 0
 
     def __call__(self, t_go: float) -> float:
-        c = self.core.solve(self.t_s, t_go / self.n_knots, self.n_knots, self.vehicle, self.platform,
-                            self.mode, search=True)
+        c = self.solve(self.t_s, t_go, self.vehicle, self.platform, self.mode, True)
         self.n_eval += 1
         if c.status is PlanStatus.SOLVED and (self.best is None or c.objective < self.best.objective):
             self.best = c
@@ -1085,6 +1153,8 @@ class LandingPlanner:
             self._core._qp_set(mode, True)
         self._last_mode: PlannerMode | None = None
         self._replans_since_search = 0
+        self._t_max = config.t_go_max_s          # the T_A search's upper end, s
+        self._t_far_max = config.t_go_far_max_s  # the last-resort ladder's, s
 
     @property
     def last_valid_plan(self) -> Plan | None:
@@ -1112,9 +1182,18 @@ class LandingPlanner:
         t_start = time.perf_counter()
         if not self._inputs_ok(t_s, vehicle, platform) or not (math.isfinite(t_go_s) and t_go_s > 0):
             return self._fail(PlanStatus.INVALID_INPUT, t_start, 0, math.nan)
-        cand = self._core.solve(t_s, t_go_s / self.config.horizon_steps, self.config.horizon_steps,
-                                vehicle, platform, mode)
+        cand = self._solve_t(t_s, t_go_s, vehicle, platform, mode)
         return self._finish(cand, t_start, searched=False, n_solves=1)
+
+    def _solve_t(self, t_s: float, t_go_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
+                 mode: PlannerMode, search: bool = False) -> _Candidate:
+        """One QP (3 axes) at time-to-go ``t_go_s``: here ``h = T/N``, N knots."""
+        n = self.config.horizon_steps
+        return self._core.solve(t_s, t_go_s / n, n, vehicle, platform, mode, search=search)
+
+    def _h_of(self, t_go_s: float) -> float:
+        """The sampling time a plan with time-to-go ``t_go_s`` has, s."""
+        return t_go_s / self.config.horizon_steps
 
     def plan(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
              mode: PlannerMode) -> PlanResult:
@@ -1145,17 +1224,16 @@ class LandingPlanner:
             tracked = last.t_end_s - t_s
             if tracked < cfg.t_go_final_s:
                 return PlanResult(PlanStatus.FINAL_APPROACH, last, time.perf_counter() - t_start, 0,
-                                  tracked, tracked / cfg.horizon_steps)
+                                  tracked, self._h_of(tracked))
         n_solves = 0
         cand: _Candidate | None = None
-        n_knots = cfg.horizon_steps
         if self._last_mode is not mode:
             # mode switch: keep flying the committed touchdown time with the new objective (a re-search
             # here would re-choose T_A under a different J and jump the plan)
             self._replans_since_search = 0
         due = tracked is None or self._replans_since_search + 1 >= cfg.search_every_n_replans
         if tracked is not None and not due:
-            cand = self._core.solve(t_s, tracked / n_knots, n_knots, vehicle, platform, mode)
+            cand = self._solve_t(t_s, tracked, vehicle, platform, mode)
             n_solves = 1
             if cand.status is PlanStatus.SOLVED:
                 self._replans_since_search += 1
@@ -1168,24 +1246,24 @@ class LandingPlanner:
         except TimeOptimalError:
             return self._fail(PlanStatus.SOLVER_ERROR, t_start, 0, math.nan)
         t_lo = max(t_star * (1.0 + cfg.t_go_margin), cfg.t_go_min_s)
-        if t_lo > cfg.t_go_far_max_s:
+        if t_lo > self._t_far_max:
             return self._fail(PlanStatus.INFEASIBLE, t_start, 0, t_star)
         t12 = eq12_time_to_go(rel_p, rel_v, cfg)
-        t_hi = min(cfg.t_go_max_s, cfg.search_upper_factor * max(t12, t_lo))
+        t_hi = min(self._t_max, cfg.search_upper_factor * max(t12, t_lo))
         keep: _Candidate | None = None
-        if tracked is not None and cand is None and tracked <= cfg.t_go_far_max_s:
-            keep = self._core.solve(t_s, tracked / n_knots, n_knots, vehicle, platform, mode)
+        if tracked is not None and cand is None and tracked <= self._t_far_max:
+            keep = self._solve_t(t_s, tracked, vehicle, platform, mode)
             n_solves += 1
             if keep.status is not PlanStatus.SOLVED:
                 keep = None
-        ev = _Evaluator(self._core, t_s, vehicle, platform, mode, n_knots)
+        ev = _Evaluator(self._solve_t, t_s, vehicle, platform, mode)
         best: _Candidate | None
-        if keep is None and tracked is not None and tracked <= cfg.t_go_far_max_s:
+        if keep is None and tracked is not None and tracked <= self._t_far_max:
             # the committed touchdown became infeasible (a lagged state, a new prediction): move it a
             # little later rather than re-choosing T from scratch, which jumps the plan by seconds
             for factor in SLIP_FACTORS:
-                t_slip = min(tracked * factor, cfg.t_go_far_max_s)
-                c = self._core.solve(t_s, t_slip / n_knots, n_knots, vehicle, platform, mode)
+                t_slip = min(tracked * factor, self._t_far_max)
+                c = self._solve_t(t_s, t_slip, vehicle, platform, mode)
                 n_solves += 1
                 if c.status is PlanStatus.SOLVED:
                     self._replans_since_search = 0
@@ -1196,8 +1274,8 @@ class LandingPlanner:
         else:
             best = self._golden(ev, t_lo, max(t_hi, t_lo))
             t_try = max(t_hi, t_lo)
-            while best is None and t_try < cfg.t_go_far_max_s:     # last resort: ladder up to N far_h_max
-                t_try = min(2.0 * t_try, cfg.t_go_far_max_s)
+            while best is None and t_try < self._t_far_max:     # last resort: ladder up to N far_h_max
+                t_try = min(2.0 * t_try, self._t_far_max)
                 ev(t_try)
                 best = ev.best
         n_solves += ev.n_eval
@@ -1216,7 +1294,7 @@ class LandingPlanner:
             if last is not None and tracked is not None and tracked < cfg.late_fallback_t_go_s:
                 # a second or two before touchdown: fly the committed plan out rather than fail
                 return PlanResult(PlanStatus.FINAL_APPROACH, last, time.perf_counter() - t_start, 0,
-                                  tracked, tracked / cfg.horizon_steps, True, n_solves)
+                                  tracked, self._h_of(tracked), True, n_solves)
             status = cand.status if cand is not None else PlanStatus.INFEASIBLE
             return self._fail(status, t_start, 0, t_lo, searched=True, n_solves=n_solves)
         return self._finish(best, t_start, searched=True, n_solves=n_solves)
@@ -1233,13 +1311,13 @@ class LandingPlanner:
         except TimeOptimalError:
             return None, 0
         t_lo = max(t_star * (1.0 + cfg.t_go_margin), cfg.t_go_min_s)
-        if t_lo > cfg.t_go_far_max_s:
+        if t_lo > self._t_far_max:
             return None, 0
-        ev = _Evaluator(self._core, t_s, vehicle, platform, mode, cfg.horizon_steps)
+        ev = _Evaluator(self._solve_t, t_s, vehicle, platform, mode)
         best = self._golden(ev, t_lo, max(t_hi, t_lo))
         t_try = max(t_hi, t_lo)
-        while best is None and t_try < cfg.t_go_far_max_s:
-            t_try = min(2.0 * t_try, cfg.t_go_far_max_s)
+        while best is None and t_try < self._t_far_max:
+            t_try = min(2.0 * t_try, self._t_far_max)
             ev(t_try)
             best = ev.best
         return best, ev.n_eval
@@ -1312,91 +1390,114 @@ class LandingPlanner:
                     and np.all(np.isfinite(vehicle.acceleration_m_s2)) and platform.is_finite())
 
     def _finish(self, cand: _Candidate, t_start: float, searched: bool, n_solves: int) -> PlanResult:
-        n_knots = self.config.horizon_steps
         if cand.status is PlanStatus.SOLVED and cand.plan is not None:
             self._core.last_valid_plan = cand.plan
             self._last_mode = cand.plan.mode
             return PlanResult(PlanStatus.SOLVED, cand.plan, time.perf_counter() - t_start, cand.iterations,
-                              cand.t_go_s, cand.t_go_s / n_knots, searched, n_solves)
+                              cand.t_go_s, self._h_of(cand.t_go_s), searched, n_solves)
         return self._fail(cand.status, t_start, cand.iterations, cand.t_go_s, searched, n_solves)
 
     def _fail(self, status: PlanStatus, t_start: float, iterations: int, t_go: float,
               searched: bool = False, n_solves: int = 0) -> PlanResult:
-        h = t_go / self.config.horizon_steps if math.isfinite(t_go) else math.nan
+        h = self._h_of(t_go) if math.isfinite(t_go) else math.nan
         return PlanResult(status, self._core.last_valid_plan, time.perf_counter() - t_start, iterations,
                           t_go, h, searched, n_solves)
 
 
-class FixedStepPlanner:
-    """Baseline: the same core with a constant sampling time (see the module docstring).
+class FixedStepPlanner(LandingPlanner):
+    """Baseline: the same planner with a constant sampling time (see the module docstring).
+
+    Same model, constraints, terminal conditions, objective and T_A criterion/search as
+    :class:`LandingPlanner`; only the grid differs: knots every ``h_s`` and the touchdown on a grid
+    point, ``T_A = k_f h_s`` with ``k_f <= n_knots`` (shrinking horizon).
 
     Parameters
     ----------
     config : MpcConfig
-        Limits, weights, OSQP settings (``horizon_steps`` is ignored).
+        Limits, weights, T_A range and OSQP settings, as for the variable-h planner
+        (``horizon_steps`` only sets the weights' time reference and the knot-sum normalisation).
     h_s : float
         Fixed sampling time, s, > 0.
     n_knots : int
-        Number of intervals; the horizon covers ``n_knots * h_s``.
+        Number of intervals; the horizon covers ``n_knots * h_s`` (the longest T_A it can choose).
     """
 
     def __init__(self, config: MpcConfig, h_s: float, n_knots: int) -> None:
         if not (math.isfinite(h_s) and h_s > 0 and n_knots >= 2):
             raise MpcConfigError("FixedStepPlanner: h_s > 0 and n_knots >= 2 required")
-        # the baseline keeps the free terminal acceleration and W_L <= 1 s^4/m^2: the LANDING pin and a
-        # strong W_L make its long (up to 160-knot) QP too ill-conditioned for OSQP at eps 1e-3
-        # and it gets the iterations and polish its size needs (4000 iterations left ~25 % of its Sim A
-        # solves inaccurate and the mission aborted): a baseline that fails for lack of budget compares
-        # nothing
-        config = dataclasses.replace(config, landing_terminal_acceleration_pinned=False,
-                                     w_l_s4_m2=(min(config.w_l_s4_m2[0], 1.0),
-                                                min(config.w_l_s4_m2[1], 1.0)),
-                                     osqp=dataclasses.replace(config.osqp, polish=True,
-                                                              max_iter=max(config.osqp.max_iter, 20000)))
         self.config = config
         self.h_s = float(h_s)
         self.n_knots = int(n_knots)
-        # time unit 10 h: horizon-normalised units with 160 knots make Bd ~ 1/(6 n^3) and the QP stiff
-        self._core = _PlannerCore(config, self.n_knots, velocity_rows_every_knot=True,
-                                  weight_h_ref_s=self.h_s, time_unit_steps=min(self.n_knots, 10))
-        self._t_end: float | None = None
+        # shrinking horizon: QPs of n_knots, n_knots/2, ... knots (down to N), each solve on the smallest
+        # that holds its k_f knots (a 200-knot QP with 190 idle knots would cost the baseline for nothing);
+        # the largest core also keeps the last valid plan
+        sizes = [self.n_knots]
+        while (sizes[-1] + 1) // 2 >= max(config.horizon_steps, 2):
+            sizes.append((sizes[-1] + 1) // 2)
+        self._cores = [_PlannerCore(config, m, velocity_rows_every_knot=True,
+                                    weight_h_ref_s=config.weight_reference_h_s, fixed_h_s=self.h_s)
+                       for m in sorted(sizes)]
+        self._core = self._cores[-1]
+        for core in self._cores:
+            for mode in PlannerMode:
+                core._qp_set(mode, True)
+        self._last_mode = None
+        self._replans_since_search = 0
+        horizon = self.n_knots * self.h_s
+        self._t_max = min(config.t_go_max_s, horizon)
+        self._t_far_max = min(config.t_go_far_max_s, horizon)
+        # solves of this replan by (terminal knot, mode, search, vehicle state): the T_A search's
+        # candidates are rounded to the grid, and a knot already solved is not solved again
+        self._memo: dict[tuple[object, ...], _Candidate] = {}
 
-    @property
-    def last_valid_plan(self) -> Plan | None:
-        """The most recent validated plan."""
-        return self._core.last_valid_plan
+    def _knots(self, t_go_s: float) -> int:
+        """The terminal knot of time-to-go ``t_go_s``: the nearest grid point, 1..n_knots."""
+        return min(max(1, int(round(t_go_s / self.h_s))), self.n_knots)
+
+    def _solve_t(self, t_s: float, t_go_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
+                 mode: PlannerMode, search: bool = False) -> _Candidate:
+        """One QP (3 axes) with the touchdown at the grid point nearest ``t_go_s``."""
+        k = self._knots(t_go_s)
+        key = (k, mode, search, vehicle.position_m.tobytes(), vehicle.velocity_m_s.tobytes(),
+               vehicle.acceleration_m_s2.tobytes())
+        hit = self._memo.get(key)
+        if hit is None:
+            core = next(c for c in self._cores if c.n >= k)
+            hit = core.solve(t_s, self.h_s, k, vehicle, platform, mode, search=search)
+            self._memo[key] = hit
+        return hit
+
+    def _h_of(self, t_go_s: float) -> float:
+        return self.h_s
+
+    def reset(self) -> None:
+        """Forget the last plan and the committed touchdown time."""
+        super().reset()
+        self._memo = {}
 
     def plan(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
              mode: PlannerMode, t_go_s: float | None = None) -> PlanResult:
-        """Replan with fixed h. ``t_go_s`` overrides the committed touchdown time.
+        """Replan with fixed h (never raises on bad numbers).
 
-        Without ``t_go_s`` the first call commits to ``t_end = t + max(T_12, ruckig T*)`` and later
-        calls use ``t_end - t``.
+        Without ``t_go_s``: exactly :meth:`LandingPlanner.plan` (T_A search, tracking of the committed
+        touchdown, slips, final approach) with every candidate T on the grid. ``t_go_s`` (benchmarks)
+        forces one solve with the touchdown at knot ``ceil(t_go_s / h)``; beyond ``n_knots`` the terminal
+        equality is replaced by the terminal cost (``fixed_terminal_weight``).
         """
+        self._memo = {}
+        if t_go_s is None:
+            return super().plan(t_s, vehicle, platform, mode)
         t_start = time.perf_counter()
-        cfg = self.config
-        ok = (math.isfinite(t_s) and np.all(np.isfinite(vehicle.position_m))
-              and np.all(np.isfinite(vehicle.velocity_m_s))
-              and np.all(np.isfinite(vehicle.acceleration_m_s2)) and platform.is_finite())
         last = self._core.last_valid_plan
-        if not ok:
+        if not (self._inputs_ok(t_s, vehicle, platform) and math.isfinite(t_go_s)):
             return PlanResult(PlanStatus.INVALID_INPUT, last, time.perf_counter() - t_start, 0, math.nan,
                               self.h_s)
-        if t_go_s is None:
-            if self._t_end is None:
-                rel_p, rel_v, rel_a = _relative_state(vehicle, platform, t_s, cfg.a_max_m_s2)
-                try:
-                    t_star = time_optimal_bound(rel_p, rel_v, rel_a, cfg.a_max_m_s2, cfg.j_max_m_s3)
-                except TimeOptimalError:
-                    return PlanResult(PlanStatus.SOLVER_ERROR, last, time.perf_counter() - t_start, 0,
-                                      math.nan, self.h_s)
-                self._t_end = t_s + max(eq12_time_to_go(rel_p, rel_v, cfg), t_star)
-            t_go_s = self._t_end - t_s
         k_term = int(math.ceil(t_go_s / self.h_s - 1e-9))
         if k_term < 1:
             return PlanResult(PlanStatus.FINAL_APPROACH, last, time.perf_counter() - t_start, 0, t_go_s,
                               self.h_s)
-        cand = self._core.solve(t_s, self.h_s, k_term, vehicle, platform, mode)
+        core = next((c for c in self._cores if c.n >= k_term), self._core)
+        cand = core.solve(t_s, self.h_s, k_term, vehicle, platform, mode)
         if cand.status is PlanStatus.SOLVED and cand.plan is not None:
             self._core.last_valid_plan = cand.plan
             return PlanResult(PlanStatus.SOLVED, cand.plan, time.perf_counter() - t_start, cand.iterations,

@@ -244,8 +244,10 @@ class LandingQp:
         self.settings = settings
         self.step = float(step)
         self._last_px: FloatArray | None = None
-        a_axis = self._axis_constraint_matrix()
-        a_mat = sparse.block_diag([a_axis] * self.n_axes, format="csc")
+        a_mat = self._constraint_matrix(self.step)
+        self._a_indices = a_mat.indices.copy()
+        self._a_indptr = a_mat.indptr.copy()
+        self._a_codes: NDArray[np.intp] | None = None      # set_step_and_cost's layout (lazy)
         nv_tot = self.n_var * self.n_axes
         diag = np.ones(nv_tot)
         p_mat = sparse.csc_matrix((diag, np.arange(nv_tot), np.arange(nv_tot + 1)), shape=(nv_tot, nv_tot))
@@ -279,9 +281,20 @@ class LandingQp:
         """Variable index of the jerk of interval ``k`` in one block."""
         return 3 * (self.n_knots + 1) + k
 
-    def _axis_constraint_matrix(self) -> sparse.csc_matrix:
+    def _constraint_matrix(self, step: float) -> sparse.csc_matrix:
+        """The stacked (block-diagonal) constraint matrix for normalised sampling time ``step``."""
+        a_mat = sparse.block_diag([self._axis_constraint_matrix(step)] * self.n_axes, format="csc")
+        a_mat.sort_indices()        # what OSQP's setup does: ``update(Ax)`` data must follow its order
+        return a_mat
+
+    def _axis_constraint_matrix(self, step: float, coded: bool = False) -> sparse.csc_matrix:
+        """One axis block of ``A``; ``coded``: every entry holds the index of its value in
+        :meth:`_coefficients` instead (the data layout used by :meth:`set_step_and_cost`)."""
         n = self.n_knots
-        ad, bd = discretize(self.step) if self.step != 1.0 else step_normalised_matrices()
+        ad, bd = discretize(step) if step != 1.0 else step_normalised_matrices()
+        one, m_ad, m_bd = 1.0, -ad, -bd[:, 0]
+        if coded:
+            one, m_ad, m_bd = 1.0, 2.0 + np.arange(9.0).reshape(3, 3), 11.0 + np.arange(3.0)
         rows: list[int] = []
         cols: list[int] = []
         vals: list[float] = []
@@ -293,28 +306,28 @@ class LandingQp:
 
         r = 0
         for c in range(3):
-            put(r + c, self.state_index(0, c), 1.0)
+            put(r + c, self.state_index(0, c), one)
         r += 3
         for k in range(n):
             for i in range(3):
-                put(r + i, self.state_index(k + 1, i), 1.0)
+                put(r + i, self.state_index(k + 1, i), one)
                 for c in range(3):
                     if ad[i, c] != 0.0:
-                        put(r + i, self.state_index(k, c), -ad[i, c])
-                put(r + i, self.jerk_index(k), -bd[i, 0])
+                        put(r + i, self.state_index(k, c), m_ad[i, c])
+                put(r + i, self.jerk_index(k), m_bd[i])
             r += 3
         for k in range(1, n + 1):
-            put(r, self.state_index(k, 0), 1.0)
+            put(r, self.state_index(k, 0), one)
             r += 1
         vel_knots = range(1, n + 1) if self.n_vel == n else [n]
         for k in vel_knots:
-            put(r, self.state_index(k, 1), 1.0)
+            put(r, self.state_index(k, 1), one)
             r += 1
         for k in range(1, n + 1):
-            put(r, self.state_index(k, 2), 1.0)
+            put(r, self.state_index(k, 2), one)
             r += 1
         for k in range(n):
-            put(r, self.jerk_index(k), 1.0)
+            put(r, self.jerk_index(k), one)
             r += 1
         assert r == self.n_con
         return sparse.csc_matrix((vals, (rows, cols)), shape=(self.n_con, self.n_var))
@@ -330,6 +343,48 @@ class LandingQp:
         if self._last_px is None or not np.array_equal(px, self._last_px):
             self._solver.update(Px=px)
             self._last_px = px.copy()
+
+    def set_step_and_cost(self, step: float, cost_diag: FloatArray) -> None:
+        """Set the normalised sampling time of the dynamics rows and the diagonal weights together.
+
+        Used by the fixed-step planner, whose QP time unit is its time-to-go (``step = 1 / k_f``, the
+        terminal knot ``k_f`` moves every replan): ``Ad, Bd = discretize(step)`` change the values of
+        ``A`` but never its sparsity (every entry of ``Ad``/``Bd`` is non-zero for ``step > 0``), so
+        one OSQP ``update(Px, Ax)`` (one refactorisation, OSQP re-equilibrates) replaces the matrices
+        in place. Nothing happens when neither changed.
+        """
+        step = float(step)
+        if not (np.isfinite(step) and step > 0.0):
+            raise ValueError(f"step must be finite and > 0, got {step!r}")
+        kw: dict[str, FloatArray] = {}
+        px = 2.0 * np.asarray(cost_diag, dtype=float).ravel()
+        if self._last_px is None or not np.array_equal(px, self._last_px):
+            kw["Px"] = px
+        if step != self.step:
+            kw["Ax"] = self._coefficients(step)[self._codes()]
+        if not kw:
+            return
+        self._solver.update(**kw)
+        self._last_px = px.copy()
+        self.step = step
+
+    @staticmethod
+    def _coefficients(step: float) -> FloatArray:
+        """Values of ``A``'s entries by code (see ``_axis_constraint_matrix(coded=True)``)."""
+        ad, bd = discretize(step)
+        return np.concatenate(([0.0, 1.0], -ad.ravel(), -bd[:, 0]))
+
+    def _codes(self) -> NDArray[np.intp]:
+        """Code of each stored entry of ``A`` in OSQP's (sorted CSC) order, built once."""
+        if self._a_codes is None:
+            coded = sparse.block_diag([self._axis_constraint_matrix(1.0, coded=True)] * self.n_axes,
+                                      format="csc")
+            coded.sort_indices()
+            if not (np.array_equal(coded.indices, self._a_indices)
+                    and np.array_equal(coded.indptr, self._a_indptr)):
+                raise RuntimeError("constraint matrix layout mismatch")      # cannot happen
+            self._a_codes = np.rint(coded.data).astype(np.intp)
+        return self._a_codes
 
     def solve_lu(self, lo: FloatArray, hi: FloatArray, tight: bool = False
                  ) -> tuple[QpStatus, FloatArray | None, int]:
