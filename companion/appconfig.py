@@ -29,6 +29,7 @@ _G = GuidanceConfig()
 _M = _G.mpc
 _MI = _G.mission
 _TG = _G.touchdown_gate
+_TF = _G.touchdown_flare
 
 DEFAULT_SOCKET_NAME = "companion/control.sock"
 
@@ -219,6 +220,26 @@ SCHEMA: Schema = {
                                    doc="descent speed from the hold (ends at the touchdown speed)"),
         "descent_accel_m_s2": Field("float", _TG.descent_accel_m_s2, lo=0.05, hi=10.0, unit="m/s^2",
                                     doc="descent acceleration from the hold"),
+    },
+    "touchdown_flare": {
+        "enabled": Field("bool", _TF.enabled,
+                         doc="cap the thrust tilt for the last fraction of a second before contact (a level "
+                             "touchdown in wind; the drag slows the vehicle a little relative to the roof)"),
+        "max_tilt_deg": Field("float", _TF.max_tilt_deg, lo=1.0, hi=15.0, unit="deg",
+                              doc="tilt of the commanded thrust during the flare"),
+        "duration_s": Field("float", _TF.duration_s, lo=0.1, hi=1.5, unit="s",
+                            doc="start the flare at this predicted time to contact"),
+        "max_height_m": Field("float", _TF.max_height_m, lo=0.05, hi=3.0, unit="m",
+                              doc="and only this close above the touchdown point"),
+        "max_deficit_m_s2": Field("float", _TF.max_deficit_m_s2, lo=0.0, hi=3.0, unit="m/s^2",
+                                  doc="largest horizontal acceleration given up to the drag (bounds the "
+                                      "relative speed and offset at contact)"),
+        "min_descent_speed_m_s": Field("float", _TF.min_descent_speed_m_s, lo=0.01, hi=2.0, unit="m/s",
+                                       doc="floor of the descent speed in the time-to-contact estimate"),
+        "observer_time_constant_s": Field("float", _TF.observer_time_constant_s, lo=0.02, hi=5.0, unit="s",
+                                          doc="low-pass time constant of the drag/wind estimate"),
+        "max_sample_gap_s": Field("float", _TF.max_sample_gap_s, lo=0.01, hi=1.0, unit="s",
+                                  doc="velocity samples further apart restart the drag estimate"),
     },
     "mission": {
         "landing_start_distance_m": Field(
@@ -433,6 +454,7 @@ def default_socket_path(env: dict[str, str] | None = None) -> Path:
 
 def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
     g, m, mi, tg = v["guidance"], v["mpc"], v["mission"], v["touchdown_gate"]
+    flare = dataclasses.replace(_TF, **v["touchdown_flare"])
     if m["h_min_s"] >= m["h_max_s"]:
         raise ConfigError(file, "mpc.h_max_s", f"a number > mpc.h_min_s ({m['h_min_s']:g}) s", m["h_max_s"])
     if sum(m["q_a_1_m2"]) <= 0:
@@ -456,7 +478,7 @@ def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
             file, "mpc" if "Mpc" in type(e).__name__ else "mission", "a consistent table", str(e)
         ) from None
     return dataclasses.replace(_G, kind=GuidanceKind(g.pop("kind")), mpc=mpc, mission=mission,
-                               touchdown_gate=gate, **g)
+                               touchdown_gate=gate, touchdown_flare=flare, **g)
 
 
 def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
@@ -515,7 +537,7 @@ def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
             watchdog_period_s=sv["watchdog_period_s"],
         ),
         guidance=_guidance(file, {k: dict(v[k]) for k in ("guidance", "mpc", "mission", "touchdown_gate",
-                                                          "camera")}),
+                                                          "touchdown_flare", "camera")}),
         raw=v,
     )
 

@@ -36,6 +36,7 @@ from companion.estimation.platform_kf import (
 )
 from companion.frames import Vec3, enu_to_ned, ned_to_enu
 from companion.link.mavlink_link import MavlinkLink
+from companion.mission.flare import DisturbanceObserver, FlareConfig, TouchdownFlare
 from companion.mission.modes import MissionConfig, MissionInputs, MissionMode, MissionStateMachine, Transition
 from companion.mission.touchdown_gate import (
     GateReason,
@@ -98,7 +99,9 @@ class GuidanceConfig:
     abort_climb_m: ABORT climbs this much above the current altitude and holds, m.
     max_setpoint_speed_m_s, max_setpoint_accel_m_s2: a setpoint beyond these is not sent.
     fixed_h_s: sampling time of the fixed-h baseline, s; fixed_h_knots: its knots (the horizon it can see
-        is fixed_h_s * fixed_h_knots; beyond it a terminal cost replaces the rendezvous constraint).
+        is fixed_h_s * fixed_h_knots, the longest T_A it can choose). Defaults: h = 0.1 s, the replan
+        period (DGPS fixes at 10 Hz), and 200 knots, so the horizon covers the variable-h planner's whole
+        T_A search range N h_max = 20 s (see companion.mpc.planner, "Fixed sampling time").
     gear_height_m: height of the vehicle's reference point above the bottom of its landing gear, m.
     replan_from_plan_m: replan from the current plan's position/velocity (instead of the measured ones)
         while the vehicle is within this distance (and twice this in m/s) of it; 0: always measured.
@@ -124,6 +127,9 @@ class GuidanceConfig:
         velocity-matched after the plan's end. False: the last plan is flown open loop.
     touchdown_gate: hold above the roof until the touchdown can meet its limits (platform not turning,
         vehicle tilt low), see companion.mission.touchdown_gate. MPC kinds only.
+    touchdown_flare: cap the commanded thrust tilt for the last fraction of a second before contact and
+        let the drag slow the vehicle relative to the roof meanwhile (a level touchdown in wind), see
+        companion.mission.flare. MPC kinds only.
     """
 
     kind: GuidanceKind = GuidanceKind.MPC
@@ -139,7 +145,7 @@ class GuidanceConfig:
     max_setpoint_speed_m_s: float = 20.0
     max_setpoint_accel_m_s2: float = 8.0
     fixed_h_s: float = 0.1
-    fixed_h_knots: int = 150
+    fixed_h_knots: int = 200
     gear_height_m: float = 0.08
     replan_from_plan_m: float = 2.0
     replan_from_plan_landing_m: float = 2.0
@@ -155,6 +161,7 @@ class GuidanceConfig:
                                                                          landing_exit_distance_m=30.0))
     platform_kf: PlatformKfConfig = field(default_factory=PlatformKfConfig)
     touchdown_gate: TouchdownGateConfig = field(default_factory=TouchdownGateConfig)
+    touchdown_flare: FlareConfig = field(default_factory=FlareConfig)
     baseline: PrecisionLandingConfig = field(default_factory=PrecisionLandingConfig)
 
 
@@ -237,6 +244,11 @@ class Guidance:
         self._gate_descent: tuple[float, float] | None = None    # (since, height above touchdown point)
         self._hold_a: tuple[float, np.ndarray] | None = None      # last hold feed-forward (t, a)
         self._pred_cache: tuple[object, float, PlatformPrediction] | None = None
+        up = config.mpc.up_axis
+        self.flare = TouchdownFlare(config.touchdown_flare, up_axis=up)
+        self.disturbance = DisturbanceObserver(config.touchdown_flare.observer_time_constant_s,
+                                               config.touchdown_flare.max_sample_gap_s, up_axis=up)
+        self._veh: tuple[Vec3, Vec3] | None = None
 
     # ------------------------------------------------------------------ operator commands
     def request_land(self) -> None:
@@ -286,6 +298,10 @@ class Guidance:
         self._fuse_platform(now_s)
         snap = link.snapshot
         veh = self.vehicle_enu()
+        self._veh = veh
+        if veh is not None:
+            # drag/wind estimate for the touchdown flare (a new velocity sample: the observer skips repeats)
+            self.disturbance.update(snap.position_rx_s, veh[1], snap.roll_rad, snap.pitch_rad, snap.yaw_rad)
         est = self.kf.predict(now_s) if self.kf.initialised else None
         dist = height = None
         if veh is not None and est is not None and est.valid:
@@ -380,6 +396,7 @@ class Guidance:
 
     # ------------------------------------------------------------------ modes
     def _on_transition(self, now_s: float, tr: Transition) -> None:
+        self.flare.reset()
         if self.gate.state is not GateState.PENDING:
             if self.gate.state in (GateState.HOLDING, GateState.RELEASING):
                 self._held = None          # no plan after a hold: "carry on" from where the vehicle is
@@ -434,7 +451,8 @@ class Guidance:
             self._baseline_step(now_s, veh)
             return
         if (mode is MissionMode.LANDING and self.config.touchdown_gate.enabled
-                and self.config.kind is GuidanceKind.MPC and self._gate_step(now_s, veh)):
+                and self.config.kind in (GuidanceKind.MPC, GuidanceKind.MPC_FIXED_H)
+                and self._gate_step(now_s, veh)):
             return
         if self._new_platform_info and not self.final_approach:
             if self._replan(now_s, veh) or self._pending is None:
@@ -551,6 +569,7 @@ class Guidance:
             p, v, _ = self.plan.sample(t_sp)
         else:
             p, v = np.array(veh[0], dtype=float), np.array(veh[1], dtype=float)
+        self.flare.reset()
         self._hold_a = (None if self.plan is None
                         else (t_sp, np.asarray(self.plan.sample(t_sp)[2], dtype=float)))
         if target is None:
@@ -805,7 +824,8 @@ class Guidance:
         follow): hold above the roof and wait for a calm moment instead of counting towards ABORT.
         Not for a platform faster than the vehicle (that is unreachable, and aborts)."""
         gc = self.config.touchdown_gate
-        if not (gc.enabled and self.config.kind is GuidanceKind.MPC and self.fsm.mode is MissionMode.LANDING
+        if not (gc.enabled and self.config.kind in (GuidanceKind.MPC, GuidanceKind.MPC_FIXED_H)
+                and self.fsm.mode is MissionMode.LANDING
                 and self.gate.state in (GateState.PENDING, GateState.COMMITTED)):
             return False
         veh = self.vehicle_enu()
@@ -835,10 +855,35 @@ class Guidance:
         self._stream(now_s, (cmd.position_m, cmd.velocity_m_s, cmd.acceleration_m_s2))
 
     # ------------------------------------------------------------------ output
+    def _flared(self, now_s: float, sp: tuple[Vec3, Vec3, Vec3]) -> tuple[Vec3, Vec3, Vec3]:
+        """The touchdown flare's transform of a LANDING setpoint (MPC kinds; see companion.mission.flare)."""
+        fl = self.flare
+        if (not self.config.touchdown_flare.enabled or self.fsm.mode is not MissionMode.LANDING
+                or self.config.kind is GuidanceKind.BASELINE or self._veh is None):
+            return sp
+        pred = self._prediction(now_s)
+        if pred is None:
+            return sp
+        up = self.config.mpc.up_axis
+        pp, vp = pred.predict(now_s)
+        (pv, vv) = self._veh
+        height = float(pv[up] - pp[up])
+        descent = float(vp[up] - vv[up])
+        if fl.active and height > self.config.touchdown_flare.max_height_m + 0.5:
+            fl.reset()                      # went back up (balk, missed approach): start afresh
+        was = fl.active
+        out = fl.apply(now_s, sp[0], sp[1], sp[2], self.disturbance.estimate_m_s2, height, descent)
+        if out.active and not was:
+            d = self.disturbance.estimate_m_s2 or (0.0, 0.0)
+            cap, drag = self.config.touchdown_flare.max_tilt_deg, math.hypot(d[0], d[1])
+            self.log.events.append((now_s, f"touchdown flare: {height:.2f} m above the roof, thrust tilt"
+                                           f" capped at {cap:g} deg (drag {drag:.2f} m/s^2)"))
+        return out.position_m, out.velocity_m_s, out.acceleration_m_s2
+
     def _stream(self, now_s: float, sp: tuple[Vec3, Vec3, Vec3]) -> None:
         if now_s - self._last_sp_s < 1.0 / self.config.setpoint_rate_hz - 1e-9:
             return
-        p, v, a = sp
+        p, v, a = self._flared(now_s, sp)
         c = self.config
         ok = (all(math.isfinite(x) for x in (*p, *v, *a))
               and math.sqrt(sum(x * x for x in v)) <= c.max_setpoint_speed_m_s
