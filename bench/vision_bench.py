@@ -11,11 +11,15 @@ frame-to-setpoint latency and the lockstep real-time factor of a whole vision la
   every frame, the companion's processing latency (wall clock, from the step that takes the frame from
   the capture to the setpoint that step sends, p50/p99; target p99 <= 30 ms) and, on top, the modelled
   camera latency (sim time from the exposure to that step: readout/transfer + waiting for the loop);
-  and the run's real-time factor (sim time / wall time; target >= 5x).
+  and the run's real-time factor (sim time / wall time; target >= 5x). On a shared machine the wall
+  time is whatever the other processes leave; the CPU-bound figure (sim time / the larger of the loop
+  process's and the render process's CPU time) is what two free cores would give. Also the touchdown
+  error and the first marker detection range (target >= 25 m). ``run()`` flies Sim A and Sim B.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any
 
@@ -64,7 +68,16 @@ def landing(scenario: str = "sim_a_straight", seed: int = 1) -> dict[str, Any]:
             pending.clear()
 
     g.step = timed_step  # type: ignore[method-assign]
+    t0 = os.times()
     run = ll.run()
+    t1 = os.times()
+    loop_cpu = (t1.user - t0.user) + (t1.system - t0.system)
+    # the render child is reaped by the rig's close() at the end of run(): its CPU is the children's
+    child_cpu = (t1.children_user - t0.children_user) + (t1.children_system - t0.children_system)
+    from sitl.harness.report import build_report
+    rep = build_report(run)
+    td = rep.get("touchdown") or {}
+    vis = rep.get("vision") or {}
     p = np.percentile
     return {
         f"{scenario}_frames_to_setpoint": len(proc_ms),
@@ -73,6 +86,12 @@ def landing(scenario: str = "sim_a_straight", seed: int = 1) -> dict[str, Any]:
         "exposure_to_setpoint_ms_p50 (incl. camera 33 ms)": float(p(total_ms, 50)) if total_ms else None,
         "exposure_to_setpoint_ms_p99": float(p(total_ms, 99)) if total_ms else None,
         f"{scenario}_vision_lockstep_realtime_factor (target >= 5)": run.end_t_s / run.wall_time_s,
+        f"{scenario}_vision_lockstep_rtf_cpu_bound (sim / max(loop, render) CPU)":
+            run.end_t_s / max(loop_cpu, child_cpu, 1e-9),
+        f"{scenario}_loop_cpu_s / render_cpu_s / wall_s": f"{loop_cpu:.2f} / {child_cpu:.2f} / "
+                                                          f"{run.wall_time_s:.2f}",
+        f"{scenario}_outcome / touchdown_error_m": f"{rep['outcome']} / {td.get('horizontal_error_m')}",
+        f"{scenario}_first_marker_detection_m (target >= 25)": vis.get("first_marker_detection_range_m"),
         f"{scenario}_dgps_only_lockstep_realtime_factor (reference)": _dgps_rtf(scenario, seed),
     }
 
@@ -105,6 +124,8 @@ def run(n_views: int = 30, reps: int = 3, with_landing: bool = True) -> dict[str
         with_prior = [v for v in views if v[1] is not None]
         det_on = MarkerDetector(DetectorConfig(verify=True))
         det_off = MarkerDetector(DetectorConfig(verify=False))
+        det_nogate = MarkerDetector(DetectorConfig(gate=False, retry_gate=False, retry_near_frac=0.0,
+                                                   pyramid_lazy=False))
         ver = default_verifier()
         gray0 = cv2.cvtColor(views[0][0], cv2.COLOR_BGR2GRAY)
         patches = np.stack([rectify(gray0, (320, 240), (20, 15), 0.0)] * 8)
@@ -118,10 +139,10 @@ def run(n_views: int = 30, reps: int = 3, with_landing: bool = True) -> dict[str
         t8 = (time.perf_counter() - t0) / 100
         out: dict[str, Any] = {
             "views": len(views),
-            "full_frame_fps_verifier_on": _fps(lambda v: det_on.detect(v[0]), views, reps),
+            "full_frame_fps_verifier_on (target >= 100)": _fps(lambda v: det_on.detect(v[0]), views, reps),
             "full_frame_fps_verifier_off": _fps(lambda v: det_off.detect(v[0]), views, reps),
-            "prior_roi_fps_verifier_on (target >= 100)": _fps(lambda v: det_on.detect(v[0], v[1]),
-                                                              with_prior, reps),
+            "full_frame_fps_ungated (the old search path)": _fps(lambda v: det_nogate.detect(v[0]), views, 1),
+            "prior_roi_fps_verifier_on": _fps(lambda v: det_on.detect(v[0], v[1]), with_prior, reps),
             "prior_roi_fps_verifier_off": _fps(lambda v: det_off.detect(v[0], v[1]), with_prior, reps),
             "verifier_ms_batch_of_1": 1e3 * t1,
             "verifier_ms_batch_of_8": 1e3 * t8,
@@ -131,6 +152,7 @@ def run(n_views: int = 30, reps: int = 3, with_landing: bool = True) -> dict[str
         cv2.setNumThreads(prev_threads)
     if with_landing:
         out.update(landing())
+        out.update(landing("sim_b_figure_eight"))
     return out
 
 

@@ -391,6 +391,59 @@ def test_rig_delivers_on_a_30fps_grid_after_its_latency_threaded_or_not() -> Non
     assert all(x[0] == y[0] and x[1] == y[1] and np.array_equal(x[2], y[2]) for x, y in zip(a, b))
 
 
+def test_ground_texture_file_cache_returns_the_same_bytes(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    """The ground texture's file cache (each render process would otherwise build it, ~0.4 s): a cached
+    pyramid is byte for byte the one built from scratch; a corrupt or tampered file is rebuilt; "off"
+    writes nothing."""
+    import os
+
+    from sitl.camera import renderer
+
+    build = renderer.ground_texture.__wrapped__          # past the in-process lru cache
+    monkeypatch.setenv("SITL_TEXTURE_CACHE", str(tmp_path))
+    fresh = renderer._ground_texture(0)
+    first = build(0)                                     # builds and writes the file
+    files = sorted(os.listdir(tmp_path))
+    assert len(files) == 2 and files[0].endswith(".npz") and files[1].endswith(".sha256")
+    again = build(0)                                     # from the file
+    for got in (first, again):
+        assert len(got) == len(fresh)
+        assert all(a.dtype == b.dtype and np.array_equal(a, b) for a, b in zip(got, fresh))
+    npz = tmp_path / files[0]
+    data = dict(np.load(npz))
+    data["l1"] = data["l1"].copy()
+    data["l1"][0, 0, 0] ^= 1                              # tampered: the checksum no longer matches
+    with open(npz, "wb") as fh:
+        np.savez(fh, **data)
+    assert renderer._load_levels(str(npz)) is None
+    assert all(np.array_equal(a, b) for a, b in zip(build(0), fresh))       # rebuilt and rewritten
+    npz.write_bytes(b"garbage")
+    assert all(np.array_equal(a, b) for a, b in zip(build(0), fresh))
+    off = tmp_path / "off"
+    monkeypatch.setenv("SITL_TEXTURE_CACHE", "off")
+    assert renderer.texture_cache_dir() is None
+    assert all(np.array_equal(a, b) for a, b in zip(build(0), fresh)) and not off.exists()
+
+
+def test_render_process_rig_survives_close_mid_flight_and_stops_its_child() -> None:
+    """The process rig's child stops when the rig closes, frames still in flight or not."""
+    from sitl.camera.rig import CameraRig
+    got: list = []
+    sim = _FakeSim()
+    rig = CameraRig(got.append, seed=1, worker="process")
+    proc = rig._proc._proc if rig._proc is not None else None
+    assert proc is not None and proc.is_alive()          # started (and warming up) at construction
+    for _ in range(30):
+        sim.step()
+        rig.poll(sim)
+    assert rig._pending                                  # a frame is still being rendered
+    rig.close()
+    proc.join(timeout=5.0)
+    assert not proc.is_alive()
+    assert got and all(f.image_bgr.shape == (480, 640, 3) for f in got)
+    rig.close()                                          # idempotent
+
+
 def test_sitl_camera_stream_serves_the_rig_and_advertises_it_over_mavlink() -> None:
     """``sitl run --camera-port``'s camera: the rig renders the sim's true poses into the MJPEG server
     and a camera component (compid 100) sends HEARTBEAT + VIDEO_STREAM_INFORMATION with the URL."""

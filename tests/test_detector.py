@@ -127,6 +127,29 @@ def test_second_look_is_what_finds_the_hard_views() -> None:
     assert lost == 0 and rescued >= 3, (rescued, lost)
 
 
+def test_activity_gate_loses_no_marker_the_whole_frame_search_finds() -> None:
+    """The full-frame search traces and fits contours only where the frame has strong edges
+    (``activity_mask``, about 1/6 of a frame): every marker the ungated search verifies, the gated one
+    verifies too, and the gate does leave most of the frame out."""
+    from companion.vision.detector import activity_mask, to_gray
+
+    marker, _ = _views()
+    gated = MarkerDetector(DetectorConfig())
+    whole = MarkerDetector(DetectorConfig(gate=False, retry_gate=False), gated.verifier)
+    lost = found = 0
+    fracs = []
+    for img, gt, _, vis, _ in marker[:60]:
+        fracs.append(float(np.mean(activity_mask(to_gray(img), gated.config)[0] > 0)))
+        if not (vis and gt is not None):
+            continue
+        a = any(_correct(d, gt) and d.verified for d in whole.detect(img))
+        b = any(_correct(d, gt) and d.verified for d in gated.detect(img))
+        found += b
+        lost += a and not b
+    assert lost == 0 and found >= 40, (lost, found)
+    assert float(np.median(fracs)) < 0.3, np.median(fracs)
+
+
 def test_verifier_is_what_rejects_the_decoys() -> None:
     on, off = _evaluate(True), _evaluate(False)
     print("verifier on:", on, "off:", off)
@@ -203,21 +226,31 @@ def test_onnx_loads_with_cv2_dnn_and_is_small() -> None:
     assert p.shape == (1,) and 0.0 <= float(p[0]) <= 1.0
 
 
-@pytest.mark.xfail(reason="far stage not yet tuned on the renderer's vehicle (finds ~25 % at 60 m)",
-                   strict=False)
 def test_far_stage_finds_the_vehicle_when_the_marker_is_tiny() -> None:
-    found = n = 0
+    """At 60 m (the marker ~5 px): the far stage alone, as the pipeline runs it beyond the near stage's
+    range (a prior with ``near=False``), finds the vehicle among its few candidates. The renderer's
+    bodies come in any colour: dark blobs alone find 6 of 20 (the old xfail: ~25 %); with the bright ones
+    (a light body, the white board on any roof) and specks below 10 px ignored, 19 of 20."""
+    far_only = TrackPrior((320.0, 240.0), None, 0.0, near=False)
+    on, off = MarkerDetector(), MarkerDetector(DetectorConfig(far_bright=False))
+    found = found_dark = n = 0
     for i in range(20):
         img, truth = renderer.random_view(200 + i, range_m=60.0, occlusion_prob=0.0)
         if truth.marker_centre_px is None:
             continue
         n += 1
         u, v = truth.marker_centre_px
-        far = [d for d in detect(img) if d.stage == "far"]
-        found += any(math.hypot(d.center_px[0] - u, d.center_px[1] - v) < max(8.0, 1.5 * d.axes_px[0])
-                     for d in far)
+
+        def hit(dets: list[Detection], u: float = u, v: float = v) -> bool:
+            far = [d for d in dets if d.stage == "far"]
+            assert len(far) <= DetectorConfig().far_max and not any(d.stage == "near" for d in dets)
+            return any(math.hypot(d.center_px[0] - u, d.center_px[1] - v) < max(8.0, 1.5 * d.axes_px[0])
+                       for d in far)
+        found += hit(on.detect(img, far_only))
+        found_dark += hit(off.detect(img, far_only))
     assert n >= 15
-    assert found >= 0.8 * n, (found, n)
+    assert found >= 0.8 * n, (found, found_dark, n)
+    assert found > found_dark, (found, found_dark, n)
 
 
 def test_detect_files(tmp_path: Path) -> None:

@@ -9,11 +9,19 @@
   verified by the CNN (``companion.vision.verifier``): ``verified = prob >= threshold``; rejected
   candidates are dropped unless ``DetectorConfig.keep_rejected``. With ``verify=False`` every geometric
   candidate is returned with ``verified=False`` (to measure what the verifier buys).
-* **far** stage (the marker too small, the vehicle still visible): the vehicle is a dark, compact,
-  roughly rectangular blob against the ground. A local-contrast map (box-filter background minus image,
-  at half resolution) is thresholded, connected components of plausible size are scored by a cost of
-  size, fill ratio (compactness), aspect ratio and contrast; the best few are "far" detections (box
-  centre, half box size as axes). It runs when the near stage found no (verified) marker.
+* **far** stage (the marker too small, the vehicle still visible): the vehicle is a compact, roughly
+  rectangular blob darker than the ground around it, or brighter (a light-coloured body; the white
+  marker board on any roof: ``far_bright``). Local-contrast maps (box-filter background minus image and
+  image minus background, at half resolution) are thresholded, connected components of plausible size
+  are scored by a cost of size, fill ratio (compactness), aspect ratio and contrast; the best few are
+  "far" detections (box centre, half box size as axes). It runs when the near stage found no
+  (verified) marker.
+
+The full-frame near search looks only where the frame has strong edges (``activity_mask``: the printed
+rings' black/white edges; the ground texture's thousands of low-contrast specks are never traced or
+fitted), verifies the full-resolution candidates before it tries the half-resolution pass for big
+markers, and fits every contour's ellipse residual in one vectorised pass (``ellipse``): ~8 ms a
+640x480 frame on one core instead of ~50.
 
 Detections come best first: near before far, then by score. ``axes_px`` are SEMI-axes (for "near", the
 outer ring's ellipse even when only inner rings were found; for "far", half the box size).
@@ -98,6 +106,7 @@ class DetectorConfig:
     min_rings: int = 2                      # ring boundaries a candidate must explain
     max_verify: int = 8                     # CNN-check at most this many candidates per frame
     pyramid_above_px: float = 60.0          # also search at half resolution (big markers)
+    pyramid_lazy: bool = True               # ... with verify: only when the full resolution verified nothing
     roi_min_half_px: int = 24
     work_outer_px: float = 40.0             # with a size prior, search where the outer semi-axis is ~this
     # second look when nothing verified (``MarkerDetector._second_look``): (threshold window px, dark
@@ -106,22 +115,36 @@ class DetectorConfig:
     retry_settings: tuple[tuple[int, float], ...] = ((15, 1.0), (11, 1.0), (9, 1.0), (15, 1.5))
     retry_max_seeds: int = 6
     retry_max_axis_px: float = 32.0
+    retry_gate: bool = True                 # ... and only where the full-frame search's gate is open
+    retry_near_frac: float = 0.5            # fit only contours within this x the seed's axis (+4 px); 0: all
     # ... and with a size prior (the tracker's or the estimate's ROI in flight) only while the marker is
     # predicted at most this big; 0: never. Off by default: in flight it added two fixes at 20-26 m in
     # Sim A seed 2, which then touched down pitched 8.8 deg (2.1 without): the landing is that sensitive
     # to its acquisition timing, and the ROI search already acquires at 25-26 m (seeds 1-3)
     retry_max_pred_px: float = 0.0
+    # activity gate of the full-frame search (``activity_mask``): contours are traced and fitted only
+    # near strong edges (the printed rings' black/white edges are among the strongest in the frame; the
+    # ground texture's thousands of low-contrast specks are not); False: the whole frame
+    gate: bool = True
+    gate_k: float = 2.5                     # strong: half-res gradient >= gate_k x its 90th percentile
+    gate_min_grad: float = 8.0              # ... and >= this many grey levels
+    gate_min_count: int = 9                 # strong pixels in a 5x5 half-res window to seed activity
+    gate_dilate_px: int = 7                 # active: within this window (half-res px) of a seed
     # far stage
     far: bool = True
     far_scale: float = 0.5                  # work resolution of the far stage
     far_window_px: int = 121                # background window at full resolution, px
     far_contrast: float = 18.0              # grey levels darker than the background
-    far_min_side_px: float = 6.0            # plausible vehicle size at full resolution, px
+    far_min_side_px: float = 10.0           # plausible vehicle size at full resolution, px (~230 m)
     far_max_side_px: float = 240.0
     far_max_aspect: float = 4.0
     far_min_fill: float = 0.45
     far_max: int = 3
     far_min_score: float = 0.25
+    far_bright: bool = True                 # also blobs brighter than the background (light vehicles)
+    # the vehicle's length in marker outer semi-axes (a 4.5 m body, a 0.6 m ring radius): with a size
+    # prior the far stage keeps only boxes 0.4-2.5x that long (texture specks cost a fit each); 0: off
+    far_vehicle_semi_axes: float = 7.5
     marker: MarkerSpec = field(default_factory=load_marker)
 
 
@@ -172,23 +195,59 @@ def contrast_margin(gray: np.ndarray, cfg: DetectorConfig) -> float:
     sample = gray[::8, ::8]
     if not sample.size:
         return float(cfg.c)
-    srt = np.sort(sample, axis=None).astype(np.float64)
+    flat = sample.ravel()
+    n = flat.size
+    ks = sorted({min(int(q * (n - 1)) + d, n - 1) for q in (0.05, 0.95) for d in (0, 1)})
+    srt = np.partition(flat, ks)          # the four order statistics needed, exactly (no full sort)
 
     def pct(q: float) -> float:           # np.percentile's linear interpolation, on the sorted sample
-        x = q * (srt.size - 1)
-        i = min(int(x), srt.size - 1)
-        j = min(i + 1, srt.size - 1)
-        return float(srt[i] + (x - i) * (srt[j] - srt[i]))
+        x = q * (n - 1)
+        i = min(int(x), n - 1)
+        j = min(i + 1, n - 1)
+        return float(float(srt[i]) + (x - i) * (float(srt[j]) - float(srt[i])))
 
     lo_p, hi_p = pct(0.05), pct(0.95)
     return float(np.clip(cfg.c_contrast_frac * (hi_p - lo_p), cfg.c_min, cfg.c))
 
 
+def activity_mask(gray: np.ndarray, cfg: DetectorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(full-resolution mask, half-resolution mask), uint8 0/255: where the full-frame search looks.
+
+    Strong edges are the half-resolution morphological gradient (3x3) above ``gate_k`` times its 90th
+    percentile (adapts to the frame's texture and exposure: the marker's edges were >= 2.8x it on every
+    test view, dim and blurred ones included); a pixel seeds activity when its 5x5 window holds at least
+    ``gate_min_count`` of them (isolated texture spikes do not) and the mask is the seeds dilated by
+    ``gate_dilate_px`` (so every ring boundary and its dark side are inside). About 1/6 of a typical
+    frame is active; the contour tracing and fitting cost scales with it."""
+    h, w = gray.shape
+    half = cv2.pyrDown(gray)
+    grad = cv2.morphologyEx(half, cv2.MORPH_GRADIENT, _K3)
+    sample = grad[::4, ::4].ravel()
+    k = int(0.9 * (sample.size - 1))
+    p90 = float(np.partition(sample, k)[k]) if sample.size else 0.0
+    thr = max(float(cfg.gate_min_grad), cfg.gate_k * p90)
+    _, strong = cv2.threshold(grad, thr - 0.5, 1, cv2.THRESH_BINARY)
+    cnt = cv2.boxFilter(strong, cv2.CV_8U, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    _, seed = cv2.threshold(cnt, cfg.gate_min_count - 0.5, 255, cv2.THRESH_BINARY)
+    d = max(1, int(cfg.gate_dilate_px))
+    m_half = cv2.dilate(seed, cv2.getStructuringElement(cv2.MORPH_RECT, (d, d)))
+    m_full = cv2.resize(m_half, (w, h), interpolation=cv2.INTER_NEAREST)
+    return m_full, np.ascontiguousarray(m_half[: h // 2, : w // 2])
+
+
+_K3 = np.ones((3, 3), np.uint8)
+
+
 def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | None,
                      pol: tuple[bool, ...], groups: list[tuple[float, float, float]] | None = None,
-                     c_eff: float | None = None) -> tuple[list[RingCandidate], bool]:
-    """Candidates from the prior's ROI when it has any, else from the full frame; (cands, from_roi).
-    ``groups`` receives the concentric groups that matched no ring set (``find_ring_candidates``)."""
+                     c_eff: float | None = None, pyramid: bool = True,
+                     masks: list[np.ndarray] | None = None) -> tuple[list[RingCandidate], str]:
+    """Candidates from the prior's ROI when it has any, else from the full frame; (cands, where) with
+    where "roi", "scaled" (a known big marker, the frame at reduced resolution) or "full".
+    ``groups`` receives the concentric groups that matched no ring set (``find_ring_candidates``);
+    ``pyramid=False``: the full-frame search skips its half-resolution pass (``_pyramid_candidates``,
+    run by the caller only when the full resolution verified nothing); ``masks`` receives the activity
+    masks (``activity_mask``) the full-frame search used."""
     ratios = cfg.marker.ring_ratios
     h, w = gray.shape
     if c_eff is None:
@@ -230,7 +289,7 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
             cands = [cd for cd in cands if cd.outer.a >= cfg.min_outer_axis_px
                      and (a_pred is None or 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred)]
             if cands or prior.roi_only:
-                return cands, True
+                return cands, "roi"
         if a_pred is not None and a_pred > 2.0 * cfg.work_outer_px:
             # the marker is known to be big: the full-frame look at reduced resolution only
             sc = a_pred / cfg.work_outer_px
@@ -242,21 +301,31 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
                                          c=cfg.c, min_axis=max(cfg.min_outer_axis_px * 0.3, 0.1 * a_w),
                                          max_axis=2.0 * a_w, min_matched=cfg.min_rings)
             cands = [_rescaled(cd, sx, sy, 0, 0) for cd in cands]
-            return _nms([cd for cd in cands if 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred]), False
+            return _nms([cd for cd in cands if 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred]), "scaled"
+    m_full, m_half = activity_mask(gray, cfg) if cfg.gate else (None, None)
+    if masks is not None and m_full is not None and m_half is not None:
+        masks += [m_full, m_half]
     cands = find_ring_candidates(gray, ratios, pol, block=cfg.block, c=cfg.c,
                                  min_axis=cfg.min_outer_axis_px * 0.3, min_matched=cfg.min_rings,
-                                 groups_out=groups)
+                                 groups_out=groups, mask=m_full)
     cands = [cd for cd in cands if cd.outer.a >= cfg.min_outer_axis_px]
-    if cfg.pyramid_above_px > 0 and min(h, w) >= 64:
-        # big markers: thick rings defeat a small threshold window; search at half resolution too
-        small = cv2.resize(gray, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
-        big = find_ring_candidates(small, ratios, pol, block=cfg.block, c=cfg.c,
-                                   min_axis=cfg.pyramid_above_px * 0.5 * 0.3, min_matched=cfg.min_rings)
-        for cd in big:
-            if cd.outer.a * 2.0 < cfg.pyramid_above_px:
-                continue
-            cands.append(_rescaled(cd, 2.0, 2.0, 0, 0))
-    return _nms(cands), False
+    if pyramid:
+        cands += _pyramid_candidates(gray, cfg, pol, m_half)
+    return _nms(cands), "full"
+
+
+def _pyramid_candidates(gray: np.ndarray, cfg: DetectorConfig, pol: tuple[bool, ...],
+                        m_half: np.ndarray | None) -> list[RingCandidate]:
+    """The full-frame search's half-resolution pass (``cfg.c`` is the frame's margin): big markers' thick
+    rings defeat a small threshold window at full resolution."""
+    h, w = gray.shape
+    if cfg.pyramid_above_px <= 0 or min(h, w) < 64:
+        return []
+    small = cv2.resize(gray, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    big = find_ring_candidates(small, cfg.marker.ring_ratios, pol, block=cfg.block, c=cfg.c,
+                               min_axis=cfg.pyramid_above_px * 0.5 * 0.3, min_matched=cfg.min_rings,
+                               mask=m_half)
+    return [_rescaled(cd, 2.0, 2.0, 0, 0) for cd in big if cd.outer.a * 2.0 >= cfg.pyramid_above_px]
 
 
 def _rescaled(cd: RingCandidate, sx: float, sy: float, x0: float, y0: float) -> RingCandidate:
@@ -309,13 +378,15 @@ def _far_roi(shape: tuple[int, ...], cfg: DetectorConfig, prior: TrackPrior | No
     return x0, y0, x1, y1
 
 
-def far_candidates(gray: np.ndarray, cfg: DetectorConfig, roi: tuple[int, int, int, int] | None = None
-                   ) -> list[Detection]:
-    """Dark compact blobs of plausible vehicle size, best (lowest cost) first, as "far" detections;
-    ``roi`` (x0, y0, x1, y1): search only there (full-frame coordinates out)."""
+def far_candidates(gray: np.ndarray, cfg: DetectorConfig, roi: tuple[int, int, int, int] | None = None,
+                   side_px: tuple[float, float] | None = None) -> list[Detection]:
+    """Compact blobs (darker or brighter than the ground around them) of plausible vehicle size, best
+    (lowest cost) first, as "far" detections; ``roi`` (x0, y0, x1, y1): search only there (full-frame
+    coordinates out); ``side_px``: the plausible box side range (px, full resolution) instead of
+    ``far_min_side_px``-``far_max_side_px`` (``_far_side``: from the prior's predicted marker size)."""
     if roi is not None:
         x0, y0, x1, y1 = roi
-        dets = far_candidates(np.ascontiguousarray(gray[y0:y1, x0:x1]), cfg)
+        dets = far_candidates(np.ascontiguousarray(gray[y0:y1, x0:x1]), cfg, None, side_px)
         return [replace(d, center_px=(d.center_px[0] + x0, d.center_px[1] + y0)) for d in dets]
     h, w = gray.shape
     s = float(cfg.far_scale)
@@ -324,12 +395,37 @@ def far_candidates(gray: np.ndarray, cfg: DetectorConfig, roi: tuple[int, int, i
                        np.uint8)
     k = max(3, int(cfg.far_window_px * s) | 1)
     bg = cv2.blur(small, (k, k), borderType=cv2.BORDER_REFLECT)
-    diff = cv2.subtract(bg, small)                      # saturating: darker than the background
-    raw = (diff > cfg.far_contrast).astype(np.uint8)
-    mask = np.asarray(cv2.morphologyEx(raw, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), np.uint8)
+    out = _far_blobs(cv2.subtract(bg, small), cfg, side_px)     # saturating: darker than the background
+    if cfg.far_bright:
+        out += _far_blobs(cv2.subtract(small, bg), cfg, side_px)  # ... and brighter (a light body)
+    out.sort(key=lambda d: -d.score)
+    return out[: cfg.far_max]
+
+
+def _far_side(cfg: DetectorConfig, prior: TrackPrior | None) -> tuple[float, float] | None:
+    """The box side range (px) a vehicle carrying a marker of the prior's predicted size can have."""
+    if prior is None or prior.outer_axes_px is None or cfg.far_vehicle_semi_axes <= 0.0:
+        return None
+    a = max(prior.outer_axes_px)
+    if not (math.isfinite(a) and a > 0.0):
+        return None
+    length = cfg.far_vehicle_semi_axes * a
+    lo, hi = max(cfg.far_min_side_px, 0.4 * length), min(cfg.far_max_side_px, 2.5 * length)
+    return (lo, hi) if lo < hi else None
+
+
+def _far_blobs(diff: np.ndarray, cfg: DetectorConfig, side_px: tuple[float, float] | None = None
+               ) -> list[Detection]:
+    """``far_candidates``' blobs of one polarity: ``diff`` is how much darker (or brighter) than the
+    background each work-resolution pixel is."""
+    s = float(cfg.far_scale)
+    sh, sw = diff.shape
+    _, raw = cv2.threshold(diff, cfg.far_contrast, 1, cv2.THRESH_BINARY)
+    mask = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, _K3)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     out: list[Detection] = []
-    lo, hi = cfg.far_min_side_px * s, cfg.far_max_side_px * s
+    lo, hi = (side_px if side_px is not None else (cfg.far_min_side_px, cfg.far_max_side_px))
+    lo, hi = lo * s, hi * s
     # the box tests on all components at once (the mask has hundreds of specks of texture and noise)
     st = stats[1:].astype(np.int64)
     bx, by, bws, bhs = st[:, 0], st[:, 1], st[:, 2], st[:, 3]
@@ -337,21 +433,26 @@ def far_candidates(gray: np.ndarray, cfg: DetectorConfig, roi: tuple[int, int, i
     keep = ((sides >= lo) & (sides <= hi) & (shorts >= 0.5 * lo)
             & (bx > 0) & (by > 0) & (bx + bws < sw) & (by + bhs < sh)      # cut by the frame: not whole
             & (sides <= cfg.far_max_aspect * np.maximum(shorts, 1)))
-    for i in (np.flatnonzero(keep) + 1).tolist():
-        x, y, bw, bh, area = (int(v) for v in stats[i])
+    kept = (np.flatnonzero(keep) + 1).tolist()
+    if not kept:
+        return out
+    # every component's summed contrast in one pass (integer sums: exact, as the per-blob mean was)
+    sums = np.bincount(labels.ravel(), weights=diff.ravel(), minlength=n) if len(kept) > 4 else None
+    for i, (x, y, bw, bh, area) in zip(kept, stats[kept].tolist()):
         side = max(bw, bh)
         aspect = side / max(1, min(bw, bh))
         if aspect > cfg.far_max_aspect:
             continue
         # fill of the rotated bounding rectangle (a vehicle seen at any heading is a rectangle)
         sub = labels[y:y + bh, x:x + bw] == i
-        pts = np.column_stack(np.nonzero(sub))[:, ::-1].astype(np.float32)
-        (rcx, rcy), (rw, rh), rang = cv2.minAreaRect(pts)
+        pts = cv2.findNonZero(sub.view(np.uint8))              # (col, row), row-major like np.nonzero
+        (rcx, rcy), (rw, rh), rang = cv2.minAreaRect(pts.astype(np.float32))
         rarea = max(1.0, (rw + 1.0) * (rh + 1.0))
         fill = min(1.0, area / rarea)
         if fill < cfg.far_min_fill:
             continue
-        contrast = float(diff[y:y + bh, x:x + bw][sub].mean())
+        contrast = (float(sums[i]) / area if sums is not None
+                    else float(diff[y:y + bh, x:x + bw][sub].mean()))
         # cost terms in [0, 1]: 0 is best
         c_fill = 1.0 - fill
         elong = max(rw, rh) / max(1.0, min(rw, rh))
@@ -366,8 +467,7 @@ def far_candidates(gray: np.ndarray, cfg: DetectorConfig, roi: tuple[int, int, i
         ang = rang if rw >= rh else rang + 90.0
         out.append(Detection("far", ((x + rcx + 0.5) / s - 0.5, (y + rcy + 0.5) / s - 0.5), (a_, b_),
                              float(ang % 180.0), score, False))
-    out.sort(key=lambda d: -d.score)
-    return out[: cfg.far_max]
+    return out
 
 
 # --------------------------------------------------------------------------------------- detector
@@ -396,8 +496,11 @@ class MarkerDetector:
         look_near = prior is None or prior.near
         retry = do_verify and look_near and bool(cfg.retry_settings)
         groups: list[tuple[float, float, float]] | None = [] if retry else None
-        c_eff = contrast_margin(gray, cfg)
-        cands = _near_candidates(gray, cfg, prior, self._pol, groups, c_eff)[0] if look_near else []
+        c_eff = contrast_margin(gray, cfg) if look_near else float(cfg.c)
+        masks: list[np.ndarray] = []
+        lazy = do_verify and cfg.pyramid_lazy
+        cands, where = (_near_candidates(gray, cfg, prior, self._pol, groups, c_eff, pyramid=not lazy,
+                                         masks=masks) if look_near else ([], ""))
         near: list[Detection] = []
         if cands:
             if do_verify:
@@ -405,14 +508,23 @@ class MarkerDetector:
             else:
                 near = [_near_det(cd, cd.score, False, None) for cd in cands]
         found = any(d.verified for d in near) if do_verify else bool(near)
+        if lazy and where == "full" and not found:
+            # the half-resolution pass (big markers) only when the full resolution verified nothing
+            big = _pyramid_candidates(gray, replace(cfg, c=c_eff), self._pol, masks[1] if masks else None)
+            big = _nms(cands + big)
+            big = [cd for cd in big if not any(cd is k for k in cands)]
+            if big:
+                near += self._verified(gray, big[: cfg.max_verify])
+                found = any(d.verified for d in near)
+            cands = cands + big
         if retry and not found:
             seeds = [(c.outer.cx, c.outer.cy, c.outer.a) for c in cands] + (groups or [])
-            near += self._second_look(gray, prior, seeds, c_eff)
+            near += self._second_look(gray, prior, seeds, c_eff, masks[0] if masks else None)
             found = any(d.verified for d in near)
         near.sort(key=lambda d: (not d.verified, -d.score))
         far: list[Detection] = []
         if cfg.far and not found:
-            far = far_candidates(gray, cfg, _far_roi(gray.shape, cfg, prior))
+            far = far_candidates(gray, cfg, _far_roi(gray.shape, cfg, prior), _far_side(cfg, prior))
         return near + far
 
 
@@ -431,7 +543,8 @@ class MarkerDetector:
         return out
 
     def _second_look(self, gray: np.ndarray, prior: TrackPrior | None,
-                     seeds: list[tuple[float, float, float]], c_eff: float) -> list[Detection]:
+                     seeds: list[tuple[float, float, float]], c_eff: float,
+                     mask: np.ndarray | None = None) -> list[Detection]:
         """Nothing verified: look again around the concentric structures the first pass found (its
         unverified candidates and its unmatched concentric groups), in a small window each, with other
         threshold settings (``retry_settings``). A marker at 15-30 m (outer semi-axis 10-20 px, rings
@@ -464,12 +577,17 @@ class MarkerDetector:
             if x1 - x0 < 16 or y1 - y0 < 16:
                 continue
             roi = gray[y0:y1, x0:x1]
+            near_w = (x - x0, y - y0, cfg.retry_near_frac * a + 4.0) if cfg.retry_near_frac > 0 else None
+            m_roi = np.ascontiguousarray(mask[y0:y1, x0:x1]) if mask is not None and cfg.retry_gate else None
             found: list[RingCandidate] = []
             for block, c_mult in cfg.retry_settings:
                 c = max(cfg.c_min, c_eff * c_mult)
+                # every ring boundary (or a quarter-or-more arc of it) has its bounding box around the
+                # centre: contours away from it are texture, not worth a fit
                 cs = find_ring_candidates(roi, ratios, self._pol, block=block, c=c,
                                           min_axis=cfg.min_outer_axis_px * 0.3, max_axis=2.0 * a + 4.0,
-                                          min_matched=cfg.min_rings, offset=(float(x0), float(y0)))
+                                          min_matched=cfg.min_rings, offset=(float(x0), float(y0)),
+                                          near=near_w, mask=m_roi)
                 found += [cd for cd in cs if cd.outer.a >= cfg.min_outer_axis_px
                           and math.hypot(cd.outer.cx - x, cd.outer.cy - y) <= 0.5 * a + 3.0
                           and (a_pred is None or 0.5 * a_pred <= cd.outer.a <= 2.0 * a_pred)]

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -66,15 +67,19 @@ def binarize(gray: np.ndarray, block: int, c: float) -> np.ndarray:
     return cv2.adaptiveThreshold(gray, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV, block, c)
 
 
-def _fit(pts: np.ndarray, dark_inside: bool = True) -> Ellipse | None:
-    """Fit an ellipse to Nx2 float points; None when degenerate."""
+_Params = tuple[float, float, float, float, float]      # cx, cy, a >= b, angle_deg in [0, 180)
+
+
+def _fit_params(pts: np.ndarray) -> _Params | None:
+    """``cv2.fitEllipse`` of Nx2 float points as (cx, cy, a, b, angle_deg), a the major semi-axis;
+    None when degenerate."""
     if len(pts) < 6:
         return None
     try:
         (cx, cy), (w, h), ang = cv2.fitEllipse(pts.astype(np.float32))
     except cv2.error:
         return None
-    if not (np.isfinite(cx) and np.isfinite(cy) and np.isfinite(w) and np.isfinite(h)):
+    if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(w) and math.isfinite(h)):
         return None
     if w < 1e-3 or h < 1e-3:
         return None
@@ -83,9 +88,39 @@ def _fit(pts: np.ndarray, dark_inside: bool = True) -> Ellipse | None:
         a, b = b, a
         ang += 90.0
     ang = ang % 180.0
-    rho = _norm_radius(pts, cx, cy, a, b, ang)
+    return float(cx), float(cy), float(a), float(b), float(ang)
+
+
+def _fit(pts: np.ndarray, dark_inside: bool = True) -> Ellipse | None:
+    """Fit an ellipse to Nx2 float points; None when degenerate."""
+    p = _fit_params(pts)
+    if p is None:
+        return None
+    rho = _norm_radius(pts, *p)
     res = float(np.sqrt(np.mean((rho - 1.0) ** 2)))
-    return Ellipse(float(cx), float(cy), float(a), float(b), float(ang), res, len(pts), dark_inside)
+    return Ellipse(p[0], p[1], p[2], p[3], p[4], res, len(pts), dark_inside)
+
+
+def _batch_residuals(pts: Sequence[np.ndarray], params: Sequence[_Params]
+                     ) -> tuple[list[float], list[np.ndarray]]:
+    """``_fit``'s residual and normalised radii of many (points, fitted ellipse) pairs in one vectorised
+    pass (the per-fit numpy overhead was most of the contour stage's cost)."""
+    if not pts:
+        return [], []
+    lens = np.fromiter((len(q) for q in pts), np.int64, len(pts))
+    par = np.asarray(params, np.float64)
+    t = np.radians(par[:, 4])
+    rep = np.repeat(np.arange(len(pts)), lens)
+    allp = np.concatenate(pts, axis=0)
+    ct, st = np.cos(t)[rep], np.sin(t)[rep]
+    dx = allp[:, 0] - par[rep, 0]
+    dy = allp[:, 1] - par[rep, 1]
+    x = (dx * ct + dy * st) / par[rep, 2]
+    y = (-dx * st + dy * ct) / par[rep, 3]
+    rho = np.sqrt(x * x + y * y)
+    starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
+    res = np.sqrt(np.add.reduceat((rho - 1.0) ** 2, starts) / lens)
+    return res.tolist(), np.split(rho, starts[1:])
 
 
 def _norm_radius(pts: np.ndarray, cx: float, cy: float, a: float, b: float, ang: float) -> np.ndarray:
@@ -107,7 +142,7 @@ def _polarity(binary: np.ndarray, pts: np.ndarray, e: Ellipse, ox: float, oy: fl
     """Whether the dark side of the boundary ``pts`` faces the ellipse centre (vote of a few samples
     1.5 px inwards of the arc)."""
     h, w = binary.shape
-    idx = np.linspace(0, len(pts) - 1, 7).astype(int)
+    idx = _vote_index(len(pts))
     p = pts[idx]
     d = np.array([e.cx, e.cy]) - p
     nrm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
@@ -115,6 +150,11 @@ def _polarity(binary: np.ndarray, pts: np.ndarray, e: Ellipse, ox: float, oy: fl
     u = np.clip(np.round(q[:, 0] - ox).astype(int), 0, w - 1)
     v = np.clip(np.round(q[:, 1] - oy).astype(int), 0, h - 1)
     return bool((binary[v, u] > 0).sum() * 2 > len(idx))
+
+
+@lru_cache(maxsize=512)
+def _vote_index(n: int) -> np.ndarray:
+    return np.linspace(0, n - 1, 7).astype(int)
 
 
 def _corners(pts: np.ndarray, k: int = 3, turn_deg: float = 50.0) -> np.ndarray:
@@ -191,10 +231,15 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
         out.append(e)
         return True
 
-    for idx, cnt in enumerate(contours):
-        n = len(cnt)
-        if n < min_points:
-            continue
+    # pass 1: the cheap per-contour tests, and the fit of every closed-looking contour (its residual is
+    # computed for all of them at once below); the decisions then follow contour order as before
+    lens = [len(cnt) for cnt in contours]
+    work: list[tuple[int, np.ndarray, bool, bool, int, int, int]] = []   # (idx, pts, dark, closed, n, w, h)
+    fit_pts: list[np.ndarray] = []
+    fit_par: list[_Params] = []
+    for idx in [i for i, n in enumerate(lens) if n >= min_points]:
+        cnt = contours[idx]
+        n = lens[idx]
         bx, by, w, h = cv2.boundingRect(cnt)
         if max(w, h) < min_extent:
             continue
@@ -206,19 +251,28 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
         count += 1
         if count > max_contours:
             break
-        dark = bool(parents[idx] < 0)
         closed_like = 1.2 * (w + h) <= n <= 4.0 * (w + h) + 20 and min(w, h) <= 2.1 * max_axis
         pts = cnt.reshape(-1, 2).astype(np.float64)
-        if closed_like and cv2.contourArea(cnt) >= 0.4 * w * h:
+        closed = closed_like and cv2.contourArea(cnt) >= 0.4 * w * h
+        if closed:
             pts_o = pts + (ox, oy)
-            e = _fit(pts_o, dark)
-            if e is None:
+            par = _fit_params(pts_o)
+            if par is None:
                 continue
+            fit_pts.append(pts_o)
+            fit_par.append(par)
+        work.append((idx, pts, bool(parents[idx] < 0), closed, n, w, h))
+    res_all, rho_all = _batch_residuals(fit_pts, fit_par)
+    k = 0
+    for _idx, pts, dark, closed, n, w, h in work:
+        if closed:
+            pts_o, par, res, rho = fit_pts[k], fit_par[k], res_all[k], rho_all[k]
+            k += 1
+            e = Ellipse(par[0], par[1], par[2], par[3], par[4], res, n, dark)
             if accept(e):
                 continue
             # two concentric boundaries joined by a gap (the notched outer ring): split by radius
             if n >= 24 and e.residual < 0.3:
-                rho = _norm_radius(pts_o, e.cx, e.cy, e.a, e.b, e.angle_deg)
                 # the outer part of a "C" region boundary has the region inside, the inner part not
                 got = False
                 for sel, pol in ((rho >= 1.0, dark), (rho < 1.0, not dark)):
@@ -231,6 +285,8 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
         arc_work.append(pts)
     if not arc_work:
         return out
+    seg_pts: list[np.ndarray] = []
+    seg_par: list[_Params] = []
     for pts, cut in zip(arc_work, _corners_batch(arc_work)):
         n = len(pts)
         if len(cut) < 1:
@@ -240,18 +296,22 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
             if i1 - i0 < min_arc_points:
                 continue
             seg = np.take(pts, np.arange(i0 + 1, i1), axis=0, mode="wrap") + (ox, oy)
-            e = _fit(seg)
-            if e is None or e.a > max_axis or e.b < min_axis:
+            par = _fit_params(seg)
+            if par is None or par[2] > max_axis or par[3] < min_axis:
                 continue
-            if len(seg) < min_arc_coverage * math.pi * (e.a + e.b):
+            if len(seg) < min_arc_coverage * math.pi * (par[2] + par[3]):
                 continue
             span = float(np.max(np.ptp(seg, axis=0)))
-            if e.a > 1.2 * span:                # a flat arc extrapolated to a huge ellipse
+            if par[2] > 1.2 * span:             # a flat arc extrapolated to a huge ellipse
                 continue
-            if not _ok(e, max_residual, min_ratio):
-                continue
-            out.append(Ellipse(e.cx, e.cy, e.a, e.b, e.angle_deg, e.residual, e.n_points,
-                               _polarity(binary, seg, e, ox, oy)))
+            seg_pts.append(seg)
+            seg_par.append(par)
+    for seg, par, res in zip(seg_pts, seg_par, _batch_residuals(seg_pts, seg_par)[0]):
+        e = Ellipse(par[0], par[1], par[2], par[3], par[4], res, len(seg))
+        if not _ok(e, max_residual, min_ratio):
+            continue
+        out.append(Ellipse(e.cx, e.cy, e.a, e.b, e.angle_deg, e.residual, e.n_points,
+                           _polarity(binary, seg, e, ox, oy)))
     return out
 
 
@@ -317,28 +377,34 @@ def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float],
     ratios = np.asarray(ring_ratios, np.float64)
     pol = tuple(polarities) if polarities is not None else ring_polarities(len(ratios))
     axes = np.array([e.a for e in group], np.float64)
+    # the search in plain floats (the groups are a few members: numpy's per-call overhead dominated);
+    # the same IEEE arithmetic, ties to the first ring as argmin
+    ax_l = [float(e.a) for e in group]
+    dk_l = [e.dark_inside for e in group]
+    rt_l = [float(r) for r in ratios]
+    kr = range(len(rt_l))
     best: tuple[int, float, float, list[tuple[int, int]]] | None = None
     for i in range(len(group)):
-        for k in range(len(ratios)):
-            if group[i].dark_inside != pol[k]:
+        for k in kr:
+            if dk_l[i] != pol[k]:
                 continue
-            s = axes[i] / ratios[k]
-            pred = s * ratios
+            s = ax_l[i] / rt_l[k]
+            pred = [s * r for r in rt_l]
             used: set[int] = set()
             pairs: list[tuple[int, int]] = []
             err = 0.0
-            for j in range(len(group)):
-                dev = np.abs(axes[j] - pred)
-                kk = int(np.argmin(dev))
-                if (dev[kk] <= tol * pred[kk] + tol_px and kk not in used
-                        and group[j].dark_inside == pol[kk]):
+            for j, aj in enumerate(ax_l):
+                dev = [abs(aj - p) for p in pred]
+                kk = min(kr, key=dev.__getitem__)
+                lim = tol * pred[kk] + tol_px
+                if dev[kk] <= lim and kk not in used and dk_l[j] == pol[kk]:
                     used.add(kk)
                     pairs.append((j, kk))
-                    err += float(dev[kk] / (tol * pred[kk] + tol_px))
+                    err += dev[kk] / lim
             if len(pairs) < min_matched:
                 continue
-            inside_bad = sum(1 for j in range(len(group))
-                             if all(j != jj for jj, _ in pairs) and axes[j] < 0.97 * s)
+            matched = {jj for jj, _ in pairs}
+            inside_bad = sum(1 for j, aj in enumerate(ax_l) if j not in matched and aj < 0.97 * s)
             cand = (len(pairs) - inside_bad, -err / len(pairs), s, pairs)
             if best is None or (cand[0], cand[1]) > (best[0], best[1]):
                 best = cand
@@ -387,11 +453,16 @@ def find_ring_candidates(gray: np.ndarray, ring_ratios: Sequence[float],
                          c: float = 6.0, min_axis: float = 2.0, max_axis: float = 1e9,
                          min_matched: int = 2, offset: tuple[float, float] = (0.0, 0.0),
                          near: tuple[float, float, float] | None = None,
-                         groups_out: list[tuple[float, float, float]] | None = None) -> list[RingCandidate]:
+                         groups_out: list[tuple[float, float, float]] | None = None,
+                         mask: np.ndarray | None = None) -> list[RingCandidate]:
     """All marker-like concentric groups in ``gray`` (uint8), best geometric score first; ``near``: see
     ``contour_ellipses``. ``groups_out``: receives (cx, cy, largest semi-major axis) of every concentric
-    group of two or more boundaries that did NOT match the rings (where a second look may find them)."""
+    group of two or more boundaries that did NOT match the rings (where a second look may find them).
+    ``mask`` (uint8, ``gray``'s shape, 0 or 255): only pixels where it is set can be dark (the
+    detector's activity gate: flat texture elsewhere gives no contour to trace or fit)."""
     binary = binarize(gray, block, c)
+    if mask is not None:
+        cv2.bitwise_and(binary, mask, dst=binary)
     ells = contour_ellipses(binary, min_axis=min_axis, max_axis=max_axis, offset=offset, near=near)
     out = []
     for g in group_concentric(ells):

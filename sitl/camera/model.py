@@ -118,15 +118,29 @@ class CameraPose:
         velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
     ) -> CameraPose:
         r = np.asarray(r_cam_to_ned, float)
-        if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+        if r.shape != (3, 3):
             raise CameraModelError("rotation_cam_to_ned must be a proper 3x3 rotation matrix")
-        rows = tuple(tuple(float(x) for x in row) for row in r)
+        m = r.tolist()
+        # np.allclose(r r^T, I, atol=1e-6) and det(r) >= 0 in plain floats (twice a frame: numpy's
+        # per-call overhead was most of the pose's cost)
+        for i in range(3):
+            for j in range(i, 3):
+                d = m[i][0] * m[j][0] + m[i][1] * m[j][1] + m[i][2] * m[j][2] - (1.0 if i == j else 0.0)
+                if not abs(d) <= (1e-6 + 1e-5 if i == j else 1e-6):
+                    raise CameraModelError("rotation_cam_to_ned must be a proper 3x3 rotation matrix")
+        det = (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+               - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+               + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+        if not det >= 0:
+            raise CameraModelError("rotation_cam_to_ned must be a proper 3x3 rotation matrix")
+        rows = tuple(tuple(row) for row in m)
+        p, w, v = position_ned_m, angular_velocity_cam_rad_s, velocity_ned_m_s
         return CameraPose(
-            tuple(float(x) for x in position_ned_m),
+            (float(p[0]), float(p[1]), float(p[2])),
             rows,  # type: ignore[arg-type]
-            tuple(float(x) for x in angular_velocity_cam_rad_s),  # type: ignore[arg-type]
-            tuple(float(x) for x in velocity_ned_m_s),
-        )  # type: ignore[arg-type]
+            (float(w[0]), float(w[1]), float(w[2])),
+            (float(v[0]), float(v[1]), float(v[2])),
+        )
 
     @staticmethod
     def from_quaternion(position_ned_m: Vec3, q_cam_to_ned: Quat, **kw: Vec3) -> CameraPose:

@@ -30,7 +30,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import inspect
 import math
+import os
 from dataclasses import dataclass
 
 import cv2
@@ -264,7 +267,91 @@ def _fbm(rng: np.random.Generator, n: int, beta: float) -> np.ndarray:
 
 @functools.lru_cache(maxsize=4)
 def ground_texture(seed: int) -> tuple[np.ndarray, ...]:
-    """Mip pyramid of the periodic ground tile (level 0: GROUND_TILE_PX square, BGR uint8)."""
+    """Mip pyramid of the periodic ground tile (level 0: GROUND_TILE_PX square, BGR uint8).
+
+    Building it takes ~0.4 s (FFT noise on a 1024^2 tile), which every render process (one per
+    lockstep vision landing) paid before its first frame; the arrays are kept in a file cache
+    (``texture_cache_dir``) keyed by everything they depend on, and the cached arrays are the same
+    bytes (checked on load: a mismatching file is rebuilt)."""
+    path = _texture_cache_file(seed)
+    if path is not None:
+        levels = _load_levels(path)
+        if levels is not None:
+            return levels
+    levels = _ground_texture(seed)
+    if path is not None:
+        _save_levels(path, levels)
+    return levels
+
+
+def texture_cache_dir() -> str | None:
+    """Where ``ground_texture`` caches its pyramids: ``$SITL_TEXTURE_CACHE`` ("off": no cache), else
+    ``$XDG_CACHE_HOME/moving-platform-landing`` (``~/.cache/...``)."""
+    env = os.environ.get("SITL_TEXTURE_CACHE")
+    if env is not None:
+        return None if env.strip().lower() in ("", "0", "off", "no", "false") else env
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "moving-platform-landing")
+
+
+def _texture_cache_file(seed: int) -> str | None:
+    d = texture_cache_dir()
+    if d is None:
+        return None
+    try:
+        src = inspect.getsource(_ground_texture) + inspect.getsource(_fbm)
+    except (OSError, TypeError):
+        return None                       # no source to key on: no cache
+    key = repr((src, int(seed), GROUND_TILE_PX, GROUND_RES_M, ROAD_EW_NORTH_M, ROAD_HALF_WIDTH_M,
+                _pyr_wrap_ok(), np.__version__, cv2.__version__))
+    return os.path.join(d, f"ground_{hashlib.sha256(key.encode()).hexdigest()[:24]}.npz")
+
+
+def _load_levels(path: str) -> tuple[np.ndarray, ...] | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            levels = tuple(z[f"l{i}"] for i in range(len(z.files)))
+            digest = hashlib.sha256(b"".join(lv.tobytes() for lv in levels)).hexdigest()
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
+    n = GROUND_TILE_PX
+    if not levels or levels[0].shape != (n, n, 3):
+        return None
+    for i, lv in enumerate(levels):
+        if lv.dtype != np.uint8 or lv.ndim != 3 or lv.shape[2] != 3:
+            return None
+        if i and lv.shape[0] != (levels[i - 1].shape[0] + 1) // 2:
+            return None
+    side = path.rsplit(".", 1)[0] + ".sha256"
+    try:
+        with open(side) as fh:
+            if fh.read().strip() != digest:
+                return None
+    except OSError:
+        return None
+    return levels
+
+
+def _save_levels(path: str, levels: tuple[np.ndarray, ...]) -> None:
+    """Atomically (tmp file + rename, the checksum last); any failure just leaves no cache."""
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "wb") as fh:
+            arrays: dict[str, np.ndarray] = {f"l{i}": lv for i, lv in enumerate(levels)}
+            np.savez(fh, **arrays)  # type: ignore[arg-type]
+        os.replace(tmp, path)
+        digest = hashlib.sha256(b"".join(lv.tobytes() for lv in levels)).hexdigest()
+        side = path.rsplit(".", 1)[0] + ".sha256"
+        with open(f"{side}.{os.getpid()}.tmp", "w") as fh:
+            fh.write(digest)
+        os.replace(f"{side}.{os.getpid()}.tmp", side)
+    except OSError:
+        pass
+
+
+def _ground_texture(seed: int) -> tuple[np.ndarray, ...]:
+    """``ground_texture`` built from scratch."""
     n = GROUND_TILE_PX
     g = np.random.default_rng(seed + 7_919)
     low, mid, fine = _fbm(g, n, 1.6), _fbm(g, n, 1.0), g.standard_normal((n, n)).astype(np.float32)
@@ -777,6 +864,16 @@ def render(
         (float(blur[0]), float(blur[1])),
         level,
     )
+
+
+def warm_caches(intrinsics: CameraIntrinsics, scene: SceneState) -> None:
+    """Build what the first ``render`` of ``scene`` would otherwise build (the ground texture's mip
+    pyramid, ~0.4 s, and the noise bank): a render process calls it as it starts, beside the loop."""
+    ground_texture(scene.ground_seed)
+    _tiled_ground(scene.ground_seed)
+    sq = int(round(scene.noise_sigma))
+    if sq > 0:
+        _noise_bank_split(intrinsics.height_px, intrinsics.width_px, sq)
 
 
 def scene_for_platform(
