@@ -123,6 +123,10 @@ SCHEMA: Schema = {
             unit="Hz",
             doc="SET_POSITION_TARGET_LOCAL_NED rate (PX4 needs > 2 Hz)",
         ),
+        "vehicle_ballistic_coefficient_kg_m2": Field(
+            "float", _G.vehicle_ballistic_coefficient_kg_m2, lo=1.0, hi=1000.0, unit="kg/m^2",
+            doc="horizontal drag model, rho v^2 / (2 BC) (PX4: EKF2_BCOEF_XY): the wind's tilt at touchdown",
+        ),
         "takeoff_altitude_m": Field(
             "float",
             _G.takeoff_altitude_m,
@@ -220,6 +224,11 @@ SCHEMA: Schema = {
                                    doc="descent speed from the hold (ends at the touchdown speed)"),
         "descent_accel_m_s2": Field("float", _TG.descent_accel_m_s2, lo=0.05, hi=10.0, unit="m/s^2",
                                     doc="descent acceleration from the hold"),
+        "hold_in_wind_deg": Field("float", _TG.hold_in_wind_deg, lo=0.0, hi=45.0, unit="deg",
+                                  doc="at the commit, hold when moving with the platform through the air "
+                                      "takes more tilt than this"),
+        "recent_turn_s": Field("float", _TG.recent_turn_s, lo=0.0, hi=30.0, unit="s",
+                               doc="at the commit, hold when the platform turned within this long (0: off)"),
     },
     "touchdown_flare": {
         "enabled": Field("bool", _TF.enabled,

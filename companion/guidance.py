@@ -36,7 +36,7 @@ from companion.estimation.platform_kf import (
 )
 from companion.frames import Vec3, enu_to_ned, ned_to_enu
 from companion.link.mavlink_link import MavlinkLink
-from companion.mission.flare import DisturbanceObserver, FlareConfig, TouchdownFlare
+from companion.mission.flare import DisturbanceObserver, FlareConfig, TouchdownFlare, predicted_drag_tilt_deg
 from companion.mission.modes import MissionConfig, MissionInputs, MissionMode, MissionStateMachine, Transition
 from companion.mission.touchdown_gate import (
     GateReason,
@@ -127,6 +127,9 @@ class GuidanceConfig:
         velocity-matched after the plan's end. False: the last plan is flown open loop.
     touchdown_gate: hold above the roof until the touchdown can meet its limits (platform not turning,
         vehicle tilt low), see companion.mission.touchdown_gate. MPC kinds only.
+    vehicle_ballistic_coefficient_kg_m2: the vehicle's horizontal drag model (PX4: EKF2_BCOEF_XY), drag
+        acceleration rho v^2 / (2 BC), kg/m^2, [1, 1000]; the touchdown gate predicts the wind's tilt at
+        touchdown from it (29.4: the SITL's 0.96 kg vehicle, 0.02 N s^2/m^2).
     touchdown_flare: cap the commanded thrust tilt for the last fraction of a second before contact and
         let the drag slow the vehicle relative to the roof meanwhile (a level touchdown in wind), see
         companion.mission.flare. MPC kinds only.
@@ -162,6 +165,7 @@ class GuidanceConfig:
     platform_kf: PlatformKfConfig = field(default_factory=PlatformKfConfig)
     touchdown_gate: TouchdownGateConfig = field(default_factory=TouchdownGateConfig)
     touchdown_flare: FlareConfig = field(default_factory=FlareConfig)
+    vehicle_ballistic_coefficient_kg_m2: float = 29.4
     baseline: PrecisionLandingConfig = field(default_factory=PrecisionLandingConfig)
 
 
@@ -479,7 +483,7 @@ class Guidance:
         if gate.state is GateState.PENDING and self.plan is not None and self._pending is None:
             t_go = self.plan.t_end_s - now_s
             if t_go <= gc.commit_t_go_s:
-                d = gate.at_commit(now_s, t_go)
+                d = gate.at_commit(now_s, t_go, self._touchdown_drag_tilt(now_s, veh))
                 if not d.go:
                     self._start_hold(now_s, veh)
                     self.log.events.append((now_s, f"touchdown gate: hold {gc.hold_height_m:g} m above the "
@@ -518,6 +522,19 @@ class Guidance:
                 self._stream(now_s, sp)
                 return True
         return False
+
+    def _touchdown_drag_tilt(self, now_s: float, veh: tuple[Vec3, Vec3]) -> float | None:
+        """The tilt (deg) moving with the platform through the air will take at touchdown: the wind from
+        the drag estimated now (``vehicle_ballistic_coefficient_kg_m2``), the airspeed from the platform's
+        velocity (None without a drag estimate or a platform estimate)."""
+        dist = self.disturbance.estimate_m_s2
+        pred = self._prediction(now_s)
+        if dist is None or pred is None:
+            return None
+        h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+        vp = pred.predict(now_s)[1]
+        return predicted_drag_tilt_deg(dist, (veh[1][h[0]], veh[1][h[1]]), (float(vp[h[0]]), float(vp[h[1]])),
+                                       self.config.vehicle_ballistic_coefficient_kg_m2)
 
     def _balk(self, now_s: float, veh: tuple[Vec3, Vec3], where: str) -> None:
         d = self.gate.hold(now_s, GateReason.PLATFORM_TURNING)

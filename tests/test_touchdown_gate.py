@@ -258,3 +258,47 @@ def test_always_hold_holds_a_calm_approach_too() -> None:
     assert not d.go and g.state is GateState.HOLDING
     _feed(g, 2.0, 4.0, (0.05, 0.0), 1.0)
     assert g.in_hold(4.0, 0.05, 0.05).go          # calm, settled, level: descend
+
+
+def test_hold_in_wind_and_after_a_recent_turn() -> None:
+    cfg = TouchdownGateConfig(hold_in_wind_deg=4.0, recent_turn_s=6.0)
+    # calm road, calm air: commit
+    g = TouchdownGate(cfg)
+    _feed(g, 0.0, 8.0, (0.1, 0.0), 2.0)
+    assert g.at_commit(8.0, 2.5, wind_tilt_deg=2.0).go
+    # calm road, but moving with the platform takes 5 deg: the steady descent instead of the braking
+    g = TouchdownGate(cfg)
+    _feed(g, 0.0, 8.0, (0.1, 0.0), 2.0)
+    d = g.at_commit(8.0, 2.5, wind_tilt_deg=5.0)
+    assert not d.go and d.reason is GateReason.WIND and g.state is GateState.HOLDING
+    # a turn 4 s ago (a figure eight's short straight): hold; 7 s ago: commit
+    for turned_until, go in ((4.0, False), (1.0, True)):
+        g = TouchdownGate(cfg)
+        t = _feed(g, 0.0, turned_until, (1.5, 0.0), 2.0)
+        _feed(g, t, 8.0, (0.05, 0.0), 2.0)
+        d = g.at_commit(8.0, 2.5)
+        assert d.go is go and (go or d.reason is GateReason.RECENT_TURN)
+    # both rules off
+    off = TouchdownGate(TouchdownGateConfig(hold_in_wind_deg=45.0, recent_turn_s=0.0))
+    t = _feed(off, 0.0, 4.0, (1.5, 0.0), 2.0)
+    _feed(off, t, 8.0, (0.05, 0.0), 2.0)
+    assert off.at_commit(8.0, 2.5, wind_tilt_deg=10.0).go
+
+
+def test_predicted_drag_tilt_from_the_drag_now() -> None:
+    from companion.mission.flare import AIR_DENSITY_KG_M3, GRAVITY_M_S2, predicted_drag_tilt_deg
+
+    bc = 29.4
+    k = AIR_DENSITY_KG_M3 / (2.0 * bc)
+    wind = (-4.0, 1.0)
+
+    def drag(v: tuple[float, float]) -> tuple[float, float]:
+        ax, ay = v[0] - wind[0], v[1] - wind[1]
+        n = math.hypot(ax, ay)
+        return (-k * n * ax, -k * n * ay)
+
+    v_now, v_plat = (6.0, -2.0), (3.0, 0.5)
+    tilt = predicted_drag_tilt_deg(drag(v_now), v_now, v_plat, bc)
+    air = math.hypot(v_plat[0] - wind[0], v_plat[1] - wind[1])
+    assert tilt == pytest.approx(math.degrees(math.atan2(k * air * air, GRAVITY_M_S2)), rel=1e-9)
+    assert predicted_drag_tilt_deg((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), bc) == 0.0

@@ -34,6 +34,23 @@ import math
 from dataclasses import dataclass
 
 GRAVITY_M_S2 = 9.80665
+AIR_DENSITY_KG_M3 = 1.225
+
+
+def predicted_drag_tilt_deg(disturbance_m_s2: tuple[float, float], vehicle_velocity_m_s: tuple[float, float],
+                            target_velocity_m_s: tuple[float, float], ballistic_coefficient_kg_m2: float
+                            ) -> float:
+    """The tilt (deg) that moving at ``target_velocity_m_s`` (horizontal) will take, from the drag
+    ``disturbance_m_s2`` measured now at ``vehicle_velocity_m_s``: the drag model PX4's EKF2 uses for its
+    wind estimate (``EKF2_BCOEF_XY``), ``a = -rho |v_air| v_air / (2 BC)``, gives the airspeed now, hence
+    the wind ``w = v - v_air``, hence the airspeed ``v_target - w`` and its drag at the target speed."""
+    dn = math.hypot(disturbance_m_s2[0], disturbance_m_s2[1])
+    k = AIR_DENSITY_KG_M3 / (2.0 * ballistic_coefficient_kg_m2)
+    air = math.sqrt(dn / k) if dn > 0.0 else 0.0
+    ux, uy = (-disturbance_m_s2[0] / dn, -disturbance_m_s2[1] / dn) if dn > 0.0 else (0.0, 0.0)
+    wx, wy = vehicle_velocity_m_s[0] - air * ux, vehicle_velocity_m_s[1] - air * uy
+    ax, ay = target_velocity_m_s[0] - wx, target_velocity_m_s[1] - wy
+    return math.degrees(math.atan2(k * (ax * ax + ay * ay), GRAVITY_M_S2))
 
 
 class FlareConfigError(ValueError):

@@ -13,7 +13,13 @@ States (``GateState``):
   ``commit_t_go_s`` the gate decides (``at_commit``): if the platform's horizontal acceleration,
   predicted up to touchdown from its estimate and trend, is within ``max_platform_accel_m_s2`` the
   landing goes on (``COMMITTED``: nothing changes, the gate never acts again in this landing);
-  otherwise ``HOLDING``.
+  otherwise ``HOLDING``. It also holds when moving with the platform through the air will take more
+  than ``hold_in_wind_deg`` of tilt (the caller's wind estimate: the final approach's braking
+  transient would come on top of that trim) and when the platform turned within ``recent_turn_s``
+  (a figure eight's straight is short: the next turn comes during the final approach).
+  campaign_ab seeds 0-399 (with the touchdown flare): 98.5 % within the limits committing whenever
+  the platform is calm, 99.5 % with these two rules (mean time to touchdown 15.8 -> 17.5 s),
+  99.75 % holding always (18.7 s).
 * ``HOLDING``: the caller flies ``hold_height_m`` above the roof, velocity-matched (it streams a
   reference that blends from its plan onto the platform). ``in_hold`` releases the gate when the
   vehicle has settled (``settle_s``), is within ``max_offset_m`` / ``max_relative_speed_m_s`` of the
@@ -62,6 +68,8 @@ class GateReason(enum.Enum):
     SETTLING = "settling"                    # hold entered less than settle_s ago
     TIMEOUT = "timeout"                      # held max_hold_s: land anyway (platform calm, any tilt)
     NO_DATA = "no_data"                      # no platform acceleration or tilt observed yet
+    WIND = "wind"                            # moving with the platform takes more tilt than hold_in_wind_deg
+    RECENT_TURN = "recent_turn"              # the platform turned within recent_turn_s
     PLANNER_FAILED = "planner_failed"        # the landing plan failed near the roof: hold and retry
     GAVE_UP = "gave_up"                      # held give_up_s without a calm moment
 
@@ -107,6 +115,12 @@ class TouchdownGateConfig:
         above balk_accel_m_s2 (m/s^2, >= max_platform_accel_m_s2) with more than balk_min_t_go_s (s) to go,
         or the vehicle still more than balk_min_height_m (m) above the roof on the descent: balk, back
         to HOLDING (a go-around to the hold point; the estimate lags a turn's onset by ~0.5 s).
+    hold_in_wind_deg: at the commit, hold (and land by the steady descent) when moving with the platform
+        through the air takes more than this tilt (the caller's drag estimate), deg, [0, 45]: the final
+        approach's braking transient comes on top of that trim, the hold's steady descent does not.
+    recent_turn_s: at the commit, hold when the platform's acceleration was above
+        max_platform_accel_m_s2 within this long, s, [0, 30] (0: off): on a figure eight's short straight
+        the next turn arrives during the final approach, too late to balk.
     hold_on_failure_distance_m: a failed landing plan within this horizontal distance of the roof holds
         (and retries after a calm moment) instead of counting towards ABORT, m, [0, 100].
     blend_time_constant_s: the hold reference converges onto the roof with this critically damped time
@@ -137,6 +151,8 @@ class TouchdownGateConfig:
     balk_min_t_go_s: float = 0.5
     balk_min_height_m: float = 0.3
     blend_time_constant_s: float = 1.0
+    hold_in_wind_deg: float = 4.0
+    recent_turn_s: float = 6.0
 
     def __post_init__(self) -> None:
         checks = [
@@ -164,6 +180,8 @@ class TouchdownGateConfig:
             (0.0 < self.descent_accel_m_s2 <= 10.0, "descent_accel_m_s2 in (0, 10]"),
             (0.0 <= self.hold_on_failure_distance_m <= 100.0, "hold_on_failure_distance_m in [0, 100]"),
             (0.1 <= self.blend_time_constant_s <= 10.0, "blend_time_constant_s in [0.1, 10]"),
+            (0.0 <= self.hold_in_wind_deg <= 45.0, "hold_in_wind_deg in [0, 45]"),
+            (0.0 <= self.recent_turn_s <= 30.0, "recent_turn_s in [0, 30]"),
         ]
         for ok, what in checks:
             if not ok:
@@ -194,6 +212,7 @@ class TouchdownGate:
         self.last_decision: GateDecision | None = None
         self._accel: deque[tuple[float, float, float]] = deque()
         self._tilt: deque[tuple[float, float]] = deque()
+        self.last_turn_s = -math.inf      # last time the platform's acceleration was above the limit
 
     def reset(self, t_s: float) -> None:
         """A new landing (mode change at ``t_s``): back to PENDING; the hold statistics stay."""
@@ -207,9 +226,12 @@ class TouchdownGate:
     def observe(self, t_s: float, platform_accel_xy_m_s2: tuple[float, float] | None,
                 tilt_deg: float | None) -> None:
         """The platform's estimated horizontal acceleration and the vehicle's tilt at ``t_s``."""
-        keep = max(self.config.accel_trend_window_s, self.config.tilt_window_s) + 0.5
+        c = self.config
+        keep = max(c.accel_trend_window_s, c.tilt_window_s) + 0.5
         if platform_accel_xy_m_s2 is not None and all(math.isfinite(x) for x in platform_accel_xy_m_s2):
             self._accel.append((t_s, float(platform_accel_xy_m_s2[0]), float(platform_accel_xy_m_s2[1])))
+            if math.hypot(platform_accel_xy_m_s2[0], platform_accel_xy_m_s2[1]) > c.max_platform_accel_m_s2:
+                self.last_turn_s = t_s
         if tilt_deg is not None and math.isfinite(tilt_deg):
             self._tilt.append((t_s, float(tilt_deg)))
         while self._accel and self._accel[0][0] < t_s - keep:
@@ -276,8 +298,9 @@ class TouchdownGate:
         return max(xs)
 
     # ------------------------------------------------------------------ decisions
-    def at_commit(self, t_s: float, t_go_s: float) -> GateDecision:
-        """PENDING, committed time-to-go below ``commit_t_go_s``: commit, or hold."""
+    def at_commit(self, t_s: float, t_go_s: float, wind_tilt_deg: float | None = None) -> GateDecision:
+        """PENDING, committed time-to-go below ``commit_t_go_s``: commit, or hold. ``wind_tilt_deg``:
+        the tilt that moving with the platform through the air takes (the caller's drag estimate)."""
         c = self.config
         turning, acc = self._turning(t_s, t_go_s, c.max_platform_accel_m_s2)
         tilt = self.recent_tilt_deg(t_s)
@@ -289,6 +312,12 @@ class TouchdownGate:
             d = GateDecision(t_s, False, GateReason.NO_DATA, acc, tilt)
         elif turning:
             d = GateDecision(t_s, False, GateReason.PLATFORM_TURNING, acc, tilt)
+        elif wind_tilt_deg is not None and wind_tilt_deg > c.hold_in_wind_deg:
+            d = GateDecision(t_s, False, GateReason.WIND, acc, tilt)
+        elif (c.recent_turn_s > 0.0 and t_s - self.last_turn_s <= c.recent_turn_s
+              and math.hypot(self._accel[-1][1], self._accel[-1][2]) <= c.max_platform_accel_m_s2):
+            # calm now, but it turned a moment ago (a straight between turns; a steady circle is never calm)
+            d = GateDecision(t_s, False, GateReason.RECENT_TURN, acc, tilt)
         else:
             d = GateDecision(t_s, True, GateReason.CLEAR, acc, tilt)
         if d.go:
