@@ -58,7 +58,11 @@ class EstimatorGains:
       gps_z_pos_gain, baro_gain, baro_offset_gain: vertical channel (per sample).
       radar_gain, radar_vel_gain_1_s: radar z correction near the ground (per sample; 1/s).
       radar_max_use_m: radar used for z only below this height; radar_gate_m: and only when it agrees
-        with the ground within this.
+        with the ground within this; radar_step_m: a jump of the radar's residual by more than this
+        from one sample to the next is the surface below stepping (the edge of the platform's roof),
+        not the estimate drifting: it is taken into a terrain offset instead of into z (PX4's EKF2
+        likewise keeps the terrain apart from the height). Without it a roof lower than radar_gate_m
+        pulled z by the roof's height while the vehicle held above it (campaign run 761: 0.43 m).
     """
 
     acc_tilt_gain_rad_s: float = 0.5
@@ -78,6 +82,7 @@ class EstimatorGains:
     radar_vel_gain_1_s: float = 0.5
     radar_max_use_m: float = 10.0
     radar_gate_m: float = 0.5
+    radar_step_m: float = 0.1
 
 
 class StateEstimator:
@@ -144,6 +149,8 @@ class StateEstimator:
         self._last_baro_alt = 0.0
         self._height_m = math.nan
         self._height_t = -math.inf
+        self._terrain_offset_m = 0.0                 # surface below above the ground plane (radar steps)
+        self._rng_res_prev: tuple[float, float] | None = None     # (time, residual) of the last sample
         self.imu_count = 0
 
     def _set_mag_ref(self, m_ned: Vec3) -> None:
@@ -356,6 +363,7 @@ class StateEstimator:
         d = r.distance_m
         if not (r.min_distance_m < d < r.max_distance_m) or not math.isfinite(d):
             self._height_m = math.nan
+            self._rng_res_prev = None
             return
         qx, qy = self._qx, self._qy
         r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
@@ -366,7 +374,16 @@ class StateEstimator:
         if h < g.radar_max_use_m:
             z_meas = self.ground_z_ned_m - h
             res = z_meas - self._pz
-            if abs(res) < g.radar_gate_m:
+            prev = self._rng_res_prev
+            if prev is not None and r.time_s - prev[0] <= 0.1:
+                if abs(res - prev[1]) > g.radar_step_m:
+                    self._terrain_offset_m += res - prev[1]      # the surface below stepped
+            else:
+                # (re)start after a gap: the ground if the radar agrees with it, else an unknown surface
+                self._terrain_offset_m = 0.0 if abs(res) < g.radar_step_m else res
+            self._rng_res_prev = (r.time_s, res)
+            res -= self._terrain_offset_m
+            if abs(res) < g.radar_gate_m and abs(self._terrain_offset_m) < g.radar_step_m:
                 k = g.radar_gain
                 self._correct(0.0, 0.0, k * res, 0.0, 0.0, g.radar_vel_gain_1_s * 0.02 * res)
 
