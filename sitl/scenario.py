@@ -54,6 +54,9 @@ SCHEMA: dict[str, Any] = {
     },
     "sensors": {
         "noise": Field("bool", True),
+        "noise_scale": Field("float", 1.0, lo=0.0, hi=10.0,
+                             doc="multiplies every vehicle sensor's noise, bias and drift (IMU, GPS, baro, "
+                                 "mag, radar): a worse or better sensor set"),
         "gps": Field("str", "rtk", choices=("rtk", "standard"),
                      doc="vehicle GPS receiver class: rtk (differential, cm-level) or standard"),
     },
@@ -105,6 +108,8 @@ SCHEMA: dict[str, Any] = {
         "wind_m_s": Field("floats", (), lo=0.0, hi=40.0, unit="m/s", doc="mean wind speed, random direction"),
         "gust_m_s": Field("floats", (), lo=0.0, hi=30.0, unit="m/s", doc="1-sigma gust speed"),
         "dgps_noise_m": Field("floats", (), lo=0.0, hi=10.0, unit="m"),
+        "sensor_noise_scale": Field("floats", (), lo=0.0, hi=10.0,
+                                    doc="[sensors] noise_scale drawn per run"),
     },
     "limits": {
         "horizontal_error_m": Field("float", 0.15, lo=0.0, hi=10.0, unit="m",
@@ -161,6 +166,7 @@ class DisturbanceSpec:
 class SensorSpec:
     noise: bool
     gps: str
+    noise_scale: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -213,7 +219,8 @@ def in_window(window: tuple[float, ...], t_s: float) -> bool:
 
 
 RANGE_KEYS = ("platform_speed_m_s", "platform_heading_deg", "platform_size_m", "roof_height_m",
-              "start_distance_m", "start_height_m", "start_speed_m_s", "wind_m_s", "gust_m_s", "dgps_noise_m")
+              "start_distance_m", "start_height_m", "start_speed_m_s", "wind_m_s", "gust_m_s", "dgps_noise_m",
+              "sensor_noise_scale")
 
 
 @dataclass(frozen=True, slots=True)
@@ -231,6 +238,7 @@ class CampaignSpec:
     wind_m_s: tuple[float, ...] = ()
     gust_m_s: tuple[float, ...] = ()
     dgps_noise_m: tuple[float, ...] = ()
+    sensor_noise_scale: tuple[float, ...] = ()
 
     @staticmethod
     def from_validated(v: dict[str, Any], file: str) -> CampaignSpec:

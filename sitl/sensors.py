@@ -10,6 +10,7 @@ The caller decides when to call each sensor (rates below). Nothing here reads a 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from collections import deque
@@ -149,31 +150,49 @@ class SensorSuite:
     """All on-board sensors of the vehicle.
 
     params: the vehicle (kept for future use by sensors that depend on it, e.g. vibration).
-    seed: determinism; noise: False gives exact values; home_alt_m: home altitude MSL for the baro.
+    seed: determinism; noise: False gives exact values; home_alt_m: home altitude MSL for the baro;
+    noise_scale: multiplies every 1-sigma above (white noise, initial biases, bias random walks, drifts),
+    [0, 10] (the scenario's ``[sensors] noise_scale``: a worse IMU, GPS, baro, radar).
     """
 
     def __init__(self, params: QuadrotorParams, seed: int, noise: bool, home_alt_m: float = 488.0,
-                 gps_profile: str = "standard") -> None:
+                 gps_profile: str = "standard", noise_scale: float = 1.0) -> None:
         self.params = params
         if gps_profile not in GPS_PROFILES:
             raise ValueError(f"gps_profile must be one of {sorted(GPS_PROFILES)}, got {gps_profile!r}")
         self.gps_profile = gp = GPS_PROFILES[gps_profile]
+        if not (math.isfinite(noise_scale) and 0.0 <= noise_scale <= 10.0):
+            raise ValueError(f"noise_scale must be in [0, 10], got {noise_scale!r}")
         self.noise = bool(noise)
+        sc = self.noise_scale = float(noise_scale)
+        # 1-sigmas scaled once (x * 1.0 is exact: the default flies bit-identically)
+        self._accel_noise, self._gyro_noise = ACCEL_NOISE_M_S2 * sc, GYRO_NOISE_RAD_S * sc
+        self._accel_rw = ACCEL_BIAS_RANDOM_WALK_M_S2_SQRT_S * sc
+        self._gyro_rw = GYRO_BIAS_RANDOM_WALK_RAD_S_SQRT_S * sc
+        self._baro_noise, self._mag_noise, self._radar_noise = BARO_NOISE_M * sc, MAG_NOISE_GAUSS * sc, \
+            RADAR_NOISE_M * sc
         self.home_alt_m = float(home_alt_m)
         self._imu_rng = random.Random(f"{seed}:imu")
         self._gps_rng = random.Random(f"{seed}:gps")
         self._baro_rng = random.Random(f"{seed}:baro")
         self._mag_rng = random.Random(f"{seed}:mag")
         self._radar_rng = random.Random(f"{seed}:radar")
-        n = 1.0 if self.noise else 0.0
+        n = sc if self.noise else 0.0
         g = self._imu_rng.gauss
         self.accel_bias_frd_m_s2 = [n * g(0.0, ACCEL_BIAS_INITIAL_M_S2) for _ in range(3)]
         self.gyro_bias_frd_rad_s = [n * g(0.0, GYRO_BIAS_INITIAL_RAD_S) for _ in range(3)]
         self._bias_t: float | None = None
         drift_rng = random.Random(f"{seed}:gps_drift")
-        self._gps_drift = (_GaussMarkov(n * gp.drift_horizontal_m, GPS_DRIFT_TIME_CONSTANT_S, drift_rng),
-                           _GaussMarkov(n * gp.drift_horizontal_m, GPS_DRIFT_TIME_CONSTANT_S, drift_rng),
-                           _GaussMarkov(n * gp.drift_vertical_m, GPS_DRIFT_TIME_CONSTANT_S, drift_rng))
+        gp = dataclasses.replace(gp, noise_horizontal_m=gp.noise_horizontal_m * sc,
+                                 noise_vertical_m=gp.noise_vertical_m * sc,
+                                 drift_horizontal_m=gp.drift_horizontal_m * sc,
+                                 drift_vertical_m=gp.drift_vertical_m * sc,
+                                 velocity_noise_m_s=gp.velocity_noise_m_s * sc)
+        self.gps_profile = gp
+        on = 1.0 if self.noise else 0.0
+        self._gps_drift = (_GaussMarkov(on * gp.drift_horizontal_m, GPS_DRIFT_TIME_CONSTANT_S, drift_rng),
+                           _GaussMarkov(on * gp.drift_horizontal_m, GPS_DRIFT_TIME_CONSTANT_S, drift_rng),
+                           _GaussMarkov(on * gp.drift_vertical_m, GPS_DRIFT_TIME_CONSTANT_S, drift_rng))
         self._baro_drift = _GaussMarkov(n * BARO_DRIFT_M, BARO_DRIFT_TIME_CONSTANT_S,
                                         random.Random(f"{seed}:baro_drift"))
         # (time, position, velocity) of the true state, for the GPS latency
@@ -215,12 +234,12 @@ class SensorSuite:
             self._bias_t = t_s
         elif t_s - self._bias_t >= IMU_BIAS_UPDATE_PERIOD_S:
             sq = math.sqrt(t_s - self._bias_t)
-            sa, sg = ACCEL_BIAS_RANDOM_WALK_M_S2_SQRT_S * sq, GYRO_BIAS_RANDOM_WALK_RAD_S_SQRT_S * sq
+            sa, sg = self._accel_rw * sq, self._gyro_rw * sq
             for k in range(3):
                 ab[k] += g(0.0, sa)
                 gb[k] += g(0.0, sg)
             self._bias_t = t_s
-        na, ng = ACCEL_NOISE_M_S2, GYRO_NOISE_RAD_S
+        na, ng = self._accel_noise, self._gyro_noise
         rng = self._imu_rng
         if _INLINE_GAUSS and rng.gauss_next is None:  # type: ignore[attr-defined]
             # six rng.gauss draws in three Box-Muller pairs, written out (random.gauss's own algorithm
@@ -261,7 +280,7 @@ class SensorSuite:
         """Barometric altitude above home (m, up), ISA pressure (hPa) and temperature (deg C)."""
         alt = -state.position_ned_m[2]
         if self.noise:
-            alt += self._baro_drift.at(t_s) + self._baro_rng.gauss(0.0, BARO_NOISE_M)
+            alt += self._baro_drift.at(t_s) + self._baro_rng.gauss(0.0, self._baro_noise)
         msl = self.home_alt_m + alt
         return BaroSample(t_s, alt, isa_pressure_hpa(msl), isa_temperature_c(msl))
 
@@ -269,7 +288,7 @@ class SensorSuite:
         """Earth magnetic field in body FRD (gauss)."""
         bx, by, bz = quat_rotate_inverse(state.attitude_q, EARTH_FIELD_NED_GAUSS)
         if self.noise:
-            g, sm = self._mag_rng.gauss, MAG_NOISE_GAUSS
+            g, sm = self._mag_rng.gauss, self._mag_noise
             bx, by, bz = bx + g(0.0, sm), by + g(0.0, sm), bz + g(0.0, sm)
         return MagSample(t_s, (bx, by, bz))
 
@@ -288,7 +307,7 @@ class SensorSuite:
             return RangeSample(t_s, math.nan, RADAR_MIN_M, RADAR_MAX_M)
         d = height / cos_tilt
         if self.noise:
-            d += self._radar_rng.gauss(0.0, RADAR_NOISE_M)
+            d += self._radar_rng.gauss(0.0, self._radar_noise)
         if not RADAR_MIN_M <= d <= RADAR_MAX_M:
             d = math.nan
         return RangeSample(t_s, d, RADAR_MIN_M, RADAR_MAX_M)

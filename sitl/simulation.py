@@ -94,7 +94,8 @@ class Simulation:
                                    outer_decimation=OUTER_DECIMATION)
         # INDI_* parameters set over MAVLink retune the running controller
         self.param_store.on_change(self._on_param)
-        self.sensors = SensorSuite(self.params, self.seed, noise, gps_profile=scenario.sensors.gps)
+        self.sensors = SensorSuite(self.params, self.seed, noise, gps_profile=scenario.sensors.gps,
+                                   noise_scale=scenario.sensors.noise_scale)
         self.estimator = StateEstimator(imu_rate_hz=PHYSICS_RATE_HZ)
         self.platform_path: PlatformPath | BrakingPath = PlatformPath(scenario.platform)
         fl = scenario.faults

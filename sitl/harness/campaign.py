@@ -66,6 +66,7 @@ def variant_data(base: dict[str, Any], run_seed: int, scenario: Scenario) -> dic
     v0, v_dir = draw(c.start_speed_m_s), rng.uniform(0.0, 2.0 * math.pi)
     wind, w_dir = draw(c.wind_m_s), rng.uniform(0.0, 2.0 * math.pi)
     gust, dgps = draw(c.gust_m_s), draw(c.dgps_noise_m)
+    sensor_noise = draw(c.sensor_noise_scale)
     if path is not None:
         plat["path"] = path
     if speed is not None:
@@ -92,6 +93,8 @@ def variant_data(base: dict[str, Any], run_seed: int, scenario: Scenario) -> dic
         dist["gust_m_s"] = gust
     if dgps is not None:
         plat["dgps_noise_m"] = dgps
+    if sensor_noise is not None:
+        d.setdefault("sensors", {})["noise_scale"] = sensor_noise
     return d
 
 
@@ -180,6 +183,8 @@ def run_one(scenario_path: str, run_seed: int, vision: bool = False) -> dict[str
         "platform_speed_m_s": sc.platform.speed_m_s,
         "wind_m_s": math.hypot(wind[0], wind[1]),
         "gust_m_s": sc.disturbance.gust_m_s,
+        "sensor_noise_scale": sc.sensors.noise_scale,
+        "dgps_noise_m": sc.platform.dgps_noise_m,
         "sim_s": run.end_t_s,
         "wall_s": time.perf_counter() - t0,
     }
