@@ -11,6 +11,16 @@ state it is combined with (vehicle pose, gimbal attitude, radar, the platform es
 taken from histories AT THE EXPOSURE, and the fix enters the fusion at its exposure time (out-of-order
 replay). New platform information triggers a replan at most every ``REPLAN_PERIOD_S``; the planner and
 the final-approach re-anchoring read the fused filter every step.
+
+Camera faults: the capture's stall detection (no frame for ``stall_periods`` frame periods) is watched
+every step and logged (``camera stalled`` / ``camera frames again``). A marker still not verified
+``marker_loss_s`` after the vehicle came within the DGPS-only landing start distance of the platform in
+SEARCHING (the camera stalled or covered, the marker never seen, or lost in LANDING high above the roof
+and not seen again) switches the mission to the DGPS-only rules for the rest of this landing (``vision
+fallback`` event, ``dgps_fallback_at_s``): LANDING on PLATFORM_IN_RANGE, with its touchdown gate and
+flare, on the fused estimate (vision fixes are still fused when frames come back). Without it the
+SEARCHING approach, whose altitude floor is the roof, flew on down and touched the roof in SEARCHING
+(Sim A, camera dead: pitch 11 deg, no ENDING, never disarmed).
 """
 
 from __future__ import annotations
@@ -20,7 +30,7 @@ import math
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
-from companion.camera.capture import Capture
+from companion.camera.capture import Capture, CaptureStatus
 from companion.estimation.fusion import FusionConfig, PlatformFusion
 from companion.estimation.platform_kf import FusionStatus, PlatformKalmanFilter
 from companion.frames import enu_to_ned, euler_to_quat, ned_to_enu
@@ -54,6 +64,12 @@ class VisionGuidance(Guidance):
         self._last_radar_m = math.nan
         self._last_replan_trigger_s = -math.inf
         self.estimate_errors: list[tuple[float, tuple[float, float, float]]] = []
+        self._vision_mission = self.fsm.config
+        self._dgps_mission = dataclasses.replace(self.fsm.config, use_vision=False)
+        self.dgps_fallback_at_s: float | None = None     # when this landing fell back to the DGPS rules
+        self._in_range_unverified_s: float | None = None
+        self.camera_stalled = False
+        self._camera_stalled_since_s = math.nan
         # real time (``plan_in_thread``): detection on a worker thread; lockstep: inline, deterministic
         self._detect_pool = (ThreadPoolExecutor(1, thread_name_prefix="vision") if config.plan_in_thread
                              else None)
@@ -73,6 +89,8 @@ class VisionGuidance(Guidance):
 
     # the mission logic reads these through MissionInputs
     def mission_extra_inputs(self, now_s: float) -> dict[str, Any]:
+        self._watch_camera(now_s)
+        self._check_dgps_fallback(now_s)
         seen = self.vision.stats.marker_last_seen_s
         if self.fsm.mode is MissionMode.LANDING:
             veh = self.vehicle_enu()
@@ -84,8 +102,52 @@ class VisionGuidance(Guidance):
         return {"marker_verified": self.vision.verified,
                 "marker_last_seen_s": seen if math.isfinite(seen) else None}
 
+    def _watch_camera(self, now_s: float) -> None:
+        """Log the capture's stall detection (transitions both ways)."""
+        stalled = self.capture.status is CaptureStatus.STALLED
+        if stalled == self.camera_stalled:
+            return
+        self.camera_stalled = stalled
+        if stalled:
+            self._camera_stalled_since_s = now_s
+            last = self.capture.stats.last_frame_s
+            age = f"{now_s - last:.2f} s" if math.isfinite(last) else "ever"
+            self.log.events.append((now_s, f"camera stalled: no frame for {age}"))
+        else:
+            dt = now_s - self._camera_stalled_since_s
+            self.log.events.append((now_s, f"camera frames again after {dt:.1f} s stalled"))
+
+    def _check_dgps_fallback(self, now_s: float) -> None:
+        """SEARCHING within the DGPS-only landing start distance without a verified marker: land on the
+        DGPS rules (see the module doc)."""
+        if self.dgps_fallback_at_s is not None:
+            return
+        veh = self.vehicle_enu()
+        est = self.kf.predict(now_s) if self.kf.initialised else None
+        dist = (math.hypot(veh[0][0] - est.position_m[0], veh[0][1] - est.position_m[1])
+                if veh is not None and est is not None and est.valid else math.inf)
+        if (self.fsm.mode is not MissionMode.SEARCHING or self.vision.verified
+                or dist > self._dgps_mission.landing_start_distance_m):
+            self._in_range_unverified_s = None
+            return
+        if self._in_range_unverified_s is None:
+            self._in_range_unverified_s = now_s
+        if now_s - self._in_range_unverified_s <= self._vision_mission.marker_loss_s:
+            return           # the camera's chance to (re-)verify it
+        self.dgps_fallback_at_s = now_s
+        self.fsm.config = self._dgps_mission
+        seen = self.vision.stats.marker_last_seen_s
+        why = ("camera stalled" if self.camera_stalled else
+               f"marker last seen {now_s - seen:.1f} s ago" if math.isfinite(seen) else "marker never seen")
+        self.log.events.append((now_s, f"vision fallback: no verified marker {dist:.1f} m from the platform "
+                                       f"({why}): landing on the DGPS rules"))
+
     def _on_transition(self, now_s: float, tr: Any) -> None:
         super()._on_transition(now_s, tr)
+        if tr.mode in (MissionMode.BEGINNING, MissionMode.IDLE) and self.dgps_fallback_at_s is not None:
+            self.dgps_fallback_at_s = None           # a new landing: on the camera again
+            self._in_range_unverified_s = None
+            self.fsm.config = self._vision_mission
         if tr.mode is MissionMode.SEARCHING and tr.from_mode is MissionMode.LANDING:
             # LANDING again only on a fresh confirmation; a confirmation made while taking off / waiting
             # for OFFBOARD stands (resetting it there cost Sim B 0.1 s and its touchdown attitude)

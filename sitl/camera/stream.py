@@ -396,14 +396,22 @@ class StreamingRig(CameraRig):
 class SitlCameraStream:
     """The SITL camera in real time: a ``CameraRig`` rendering the true poses into an ``MjpegServer``
     (frame strip on: the companion's ``sitl://`` source reads the exposure times from it), attached to
-    ``node``, and a ``CameraComponent`` advertising ``url`` on the node's API link. ``close()`` stops it."""
+    ``node``, and a ``CameraComponent`` advertising ``url`` on the node's API link. The scenario's camera
+    faults (``[faults] camera_stall_s``, ``marker_occluded_s``) are applied to the stream as lockstep applies
+    them (``sitl.camera.faults``; ``faults`` counts them). ``close()`` stops it."""
 
     def __init__(self, node: Any, host: str = "127.0.0.1", port: int = 0, seed: int = 0,
                  jpeg_quality: int = 85, signing: Any = None) -> None:
         import dataclasses
 
+        from sitl.camera.faults import FaultyFrameSink, has_camera_faults
+
         self.server = MjpegServer(host, port, jpeg_quality=jpeg_quality)
-        self.rig = StreamingRig(self.server.publish, seed=seed)
+        # the scenario's camera faults (camera_stall_s, marker_occluded_s), as lockstep applies them
+        faults = getattr(getattr(getattr(node, "sim", None), "scenario", None), "faults", None)
+        self.faults: FaultyFrameSink | None = (FaultyFrameSink(self.server.publish, faults)
+                                               if faults is not None and has_camera_faults(faults) else None)
+        self.rig = StreamingRig(self.faults or self.server.publish, seed=seed)
         self.component: CameraComponent | None = None
         if node.endpoints:
             uri_host = "127.0.0.1" if host in ("", "0.0.0.0") else host
