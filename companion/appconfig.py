@@ -224,6 +224,9 @@ SCHEMA: Schema = {
                                    doc="descent speed from the hold (ends at the touchdown speed)"),
         "descent_accel_m_s2": Field("float", _TG.descent_accel_m_s2, lo=0.05, hi=10.0, unit="m/s^2",
                                     doc="descent acceleration from the hold"),
+        "flared_max_tilt_deg": Field("float", _TG.flared_max_tilt_deg, lo=0.5, hi=45.0, unit="deg",
+                                     doc="tilt allowed while holding before the descent when the touchdown "
+                                         "is flared ([touchdown_flare] enabled): the wind's steady trim"),
         "hold_in_wind_deg": Field("float", _TG.hold_in_wind_deg, lo=0.0, hi=45.0, unit="deg",
                                   doc="at the commit, hold when moving with the platform through the air "
                                       "takes more tilt than this"),

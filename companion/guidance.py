@@ -37,7 +37,15 @@ from companion.estimation.platform_kf import (
 from companion.frames import Vec3, enu_to_ned, ned_to_enu
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.flare import DisturbanceObserver, FlareConfig, TouchdownFlare, predicted_drag_tilt_deg
-from companion.mission.modes import MissionConfig, MissionInputs, MissionMode, MissionStateMachine, Transition
+from companion.mission.modes import (
+    MissionConfig,
+    MissionInputs,
+    MissionMode,
+    MissionStateMachine,
+    Reason,
+    Transition,
+)
+from companion.mission.safe_climb import SafeClimb, SafeClimbConfig
 from companion.mission.touchdown_gate import (
     GateReason,
     GateState,
@@ -96,7 +104,29 @@ class GuidanceConfig:
         time: ``sitl fly --realtime``, ``companion run``); False solves inline (lockstep: deterministic).
     offboard_warmup_s: setpoints streamed before requesting OFFBOARD, s (PX4: > 1 s).
     takeoff_altitude_m: ground start: AUTO.TAKEOFF to this height above home, m.
-    abort_climb_m: ABORT climbs this much above the current altitude and holds, m.
+    abort_climb_m: ABORT climbs this much above the current altitude and holds, m: on ``safe_climb``, a
+        reference that brakes and climbs from the vehicle's own state (not a step: see
+        companion.mission.safe_climb).
+    safe_climb: limits of that brake-and-climb reference (ABORT, and SEARCHING without a usable plan).
+    recovery_height_m: back in SEARCHING from LANDING (the platform got away, e.g. out of range after a
+        hold it could not keep up with), the landing plan is dropped (its end has passed: flown on, its
+        extrapolation led metres below the roof, into the ground: envelope campaign, 7 crashes) and the
+        vehicle brakes and climbs to at least this height above the roof until a new plan, m, [0, 50];
+        the same when a SEARCHING plan runs out.
+    max_landing_exits: the platform got away (LANDING -> SEARCHING) this many times in one mission: it is
+        out of reach (ABORT, platform unreachable) instead of chasing it around its path until the mission
+        times out (envelope campaign seed 71: a figure eight at 8.9 m/s, five landings in 90 s), [1, 100].
+    strain_tilt_deg, strain_height_m, strain_distance_m, max_strain_s: SEARCHING / LANDING, the vehicle
+        tilted at least strain_tilt_deg (deg; the autopilot's limit is 35) below strain_height_m above
+        the roof (m) farther than strain_distance_m from it (m) for max_strain_s in all (s) in a mission:
+        it cannot follow the platform, which is out of reach (ABORT). Such flight left no thrust margin
+        for the height (envelope campaign: figure eights at 6-8 m/s chased 1-2 m above the roof's level at
+        35-70 deg of tilt); campaign_ab seeds 0-99: at most 0.8 s (a braking burst in the approach).
+    off_roof_floor_m, off_roof_floor_radius_m: SEARCHING / LANDING setpoints (MPC kinds) never go lower
+        than off_roof_floor_m above the touchdown point while the vehicle is farther than
+        off_roof_floor_radius_m[1] from the roof centre horizontally (linearly less from
+        off_roof_floor_radius_m[0]): below the roof's level beside the platform is its side or the
+        ground. m, [0, 10]; m, 0 <= r0 < r1. A plan never needs it (campaign_ab: never active).
     max_setpoint_speed_m_s, max_setpoint_accel_m_s2: a setpoint beyond these is not sent.
     fixed_h_s: sampling time of the fixed-h baseline, s; fixed_h_knots: its knots (the horizon it can see
         is fixed_h_s * fixed_h_knots, the longest T_A it can choose). Defaults: h = 0.1 s, the replan
@@ -145,6 +175,15 @@ class GuidanceConfig:
     offboard_warmup_s: float = 1.2
     takeoff_altitude_m: float = 5.0
     abort_climb_m: float = 5.0
+    safe_climb: SafeClimbConfig = field(default_factory=SafeClimbConfig)
+    recovery_height_m: float = 3.0
+    max_landing_exits: int = 3
+    strain_tilt_deg: float = 30.0
+    strain_height_m: float = 3.0
+    strain_distance_m: float = 3.0
+    max_strain_s: float = 4.0
+    off_roof_floor_m: float = 0.5
+    off_roof_floor_radius_m: tuple[float, float] = (2.0, 4.0)
     max_setpoint_speed_m_s: float = 20.0
     max_setpoint_accel_m_s2: float = 8.0
     fixed_h_s: float = 0.1
@@ -219,6 +258,7 @@ class Guidance:
         self.final_approach = False
         self.planner_failures = 0
         self.platform_reachable = True
+        self.out_of_reach = False       # sticky (this mission): the hold or the chase showed it cannot follow
         self._land_requested = False
         self._abort_requested = False
         self._reset_requested = False
@@ -253,6 +293,11 @@ class Guidance:
         self.disturbance = DisturbanceObserver(config.touchdown_flare.observer_time_constant_s,
                                                config.touchdown_flare.max_sample_gap_s, up_axis=up)
         self._veh: tuple[Vec3, Vec3] | None = None
+        self._climb: SafeClimb | None = None          # brake-and-climb reference (ABORT, recovery)
+        self.landing_exits = 0                          # LANDING -> SEARCHING in this mission
+        self.strain_s = 0.0                             # time at the tilt limit low beside the roof
+        self._strain_at_s: float | None = None
+        self.floor_active_s: list[float] = []           # when the off-roof floor lifted a setpoint
 
     # ------------------------------------------------------------------ operator commands
     def request_land(self) -> None:
@@ -316,6 +361,7 @@ class Guidance:
                           if est is not None and est.valid else None,
                           _tilt_deg(snap.roll_rad, snap.pitch_rad))
         mode = self.fsm.mode
+        self._watch_strain(now_s, mode, dist, height, _tilt_deg(snap.roll_rad, snap.pitch_rad))
         offboard = snap.flight_mode == "OFFBOARD"
         ready = snap.armed and offboard
         inputs = MissionInputs(
@@ -331,7 +377,8 @@ class Guidance:
                                 and dist <= self.config.touchdown_max_offset_m),
             landed_off_platform=self._landed_off_platform(now_s, mode, dist),
             tilt_deg=_tilt_deg(snap.roll_rad, snap.pitch_rad),
-            consecutive_planner_failures=self.planner_failures, platform_reachable=self.platform_reachable,
+            consecutive_planner_failures=self.planner_failures,
+            platform_reachable=self.platform_reachable and not self.out_of_reach,
             touchdown_gate_expired=self.gate.state is GateState.EXPIRED,
             offboard_active=offboard, **self.mission_extra_inputs(now_s))
         self._land_requested = self._abort_requested = self._reset_requested = False
@@ -341,6 +388,25 @@ class Guidance:
             self.log.events.append((now_s, f"{tr.mode.name}: {tr.reason.name}"))
             self._on_transition(now_s, tr)
         self._act(now_s, veh)
+
+    def _watch_strain(self, now_s: float, mode: MissionMode, dist: float | None, height: float | None,
+                      tilt: float | None) -> None:
+        """The vehicle at its tilt limit, low, beside the platform: the guidance asks more than it can
+        give (it cannot follow the platform), and at the limit the autopilot has no margin left for the
+        height. ``max_strain_s`` of it in a mission: the platform is out of reach (ABORT, with a climb)."""
+        c = self.config
+        strained = (mode in (MissionMode.SEARCHING, MissionMode.LANDING)
+                    and c.kind is not GuidanceKind.BASELINE and tilt is not None
+                    and tilt >= c.strain_tilt_deg and height is not None and height < c.strain_height_m
+                    and dist is not None and dist > c.strain_distance_m)
+        if strained and self._strain_at_s is not None:
+            self.strain_s += max(0.0, now_s - self._strain_at_s)
+            if self.strain_s >= c.max_strain_s and not self.out_of_reach:
+                self.out_of_reach = True
+                self.log.events.append((now_s, f"platform out of reach: {self.strain_s:.1f} s at "
+                                               f"{c.strain_tilt_deg:g}+ deg of tilt below "
+                                               f"{c.strain_height_m:g} m, {dist:.1f} m from the roof"))
+        self._strain_at_s = now_s if strained else None
 
     def _landed_off_platform(self, now_s: float, mode: MissionMode, dist: float | None) -> bool:
         """The autopilot has said "landed" for LANDED_OFF_PLATFORM_S while we are not over the roof."""
@@ -401,6 +467,7 @@ class Guidance:
     # ------------------------------------------------------------------ modes
     def _on_transition(self, now_s: float, tr: Transition) -> None:
         self.flare.reset()
+        gate_was = self.gate.state
         if self.gate.state is not GateState.PENDING:
             if self.gate.state in (GateState.HOLDING, GateState.RELEASING):
                 self._held = None          # no plan after a hold: "carry on" from where the vehicle is
@@ -420,13 +487,64 @@ class Guidance:
             self.baseline.reset()
             if hasattr(self.planner, "reset"):
                 self.planner.reset()
+            self._climb = None
+            self.landing_exits = 0
+            self.out_of_reach = False
+            self.strain_s = 0.0
         elif tr.mode is MissionMode.ABORT:
             veh = self.vehicle_enu()
             if veh is not None:
                 p = veh[0]
                 self._hold = ((p[0], p[1], p[2] + self.config.abort_climb_m), now_s)
+                self._start_climb(now_s, veh, p[2] + self.config.abort_climb_m)
         elif tr.mode is MissionMode.LANDING:
             self._new_platform_info = True      # replan at once with the landing objective
+        elif tr.mode is MissionMode.SEARCHING and tr.from_mode is MissionMode.LANDING:
+            # after a hold (or a flown-out final approach) the landing plan and the planner's committed
+            # touchdown time are in the past: flown on in SEARCHING, the plan's extrapolation led below the
+            # roof. Drop them, brake and climb until a new plan (a fresh plan is kept, as before)
+            t_sp = now_s + self.config.setpoint_lead_s
+            if (gate_was not in (GateState.PENDING, GateState.COMMITTED) or self.final_approach
+                    or self.plan is None or t_sp >= self.plan.t_end_s):
+                self._recover(now_s, f"back to SEARCHING ({tr.reason.value})")
+            if tr.reason is Reason.PLATFORM_OUT_OF_RANGE:
+                self.landing_exits += 1
+                if self.landing_exits >= self.config.max_landing_exits:
+                    self.out_of_reach = True
+                    self.log.events.append((now_s, f"platform out of reach: it got away {self.landing_exits}"
+                                                   f" times (LANDING -> SEARCHING)"))
+
+    def _start_climb(self, now_s: float, veh: tuple[Vec3, Vec3], height_m: float) -> None:
+        """Start the brake-and-climb reference from the vehicle's state (and the last setpoint's
+        acceleration) to ``height_m`` (the up coordinate), or above where the vehicle is."""
+        up = self.config.mpc.up_axis
+        a0 = self._last_sp[2] if self._last_sp is not None else (0.0, 0.0, 0.0)
+        self._climb = SafeClimb(now_s + self.config.setpoint_lead_s, veh[0], veh[1],
+                                max(height_m, veh[0][up]), a0, self.config.safe_climb, up,
+                                self.config.mpc.a_max_m_s2)
+
+    def _recover(self, now_s: float, why: str) -> None:
+        """No usable plan in SEARCHING: forget the plan and the committed touchdown time, brake and climb
+        to at least ``recovery_height_m`` above the roof, replan at once."""
+        veh = self._veh if self._veh is not None else self.vehicle_enu()
+        if self._pending is not None:
+            self._pending[4].result()      # real time: let the solve finish before the planner is reset,
+            self._pending = None           # and drop it (it tracked the old touchdown time)
+        self.plan = None
+        self._plan_prediction = None
+        self.final_approach = False
+        self._new_platform_info = True
+        if hasattr(self.planner, "reset"):
+            self.planner.reset()
+        if veh is None:
+            return
+        up = self.config.mpc.up_axis
+        pred = self._prediction(now_s)
+        roof = pred.roof_height_m if pred is not None else veh[0][up]
+        self._start_climb(now_s, veh, roof + self.config.recovery_height_m)
+        self.log.events.append((now_s, f"recovery: {why}, landing plan dropped; brake and climb to "
+                                       f"{self._climb.target_height_m - roof:.1f} m above the roof"
+                                       if self._climb is not None else f"recovery: {why}"))
 
     def _act(self, now_s: float, veh: tuple[Vec3, Vec3] | None) -> None:
         mode = self.fsm.mode
@@ -444,7 +562,10 @@ class Guidance:
         if mode is MissionMode.ABORT:
             if self._hold is None:
                 self._hold = ((veh[0][0], veh[0][1], veh[0][2] + self.config.abort_climb_m), now_s)
-            self._stream(now_s, (self._hold[0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+            if self._climb is None:
+                self._start_climb(now_s, veh, self._hold[0][self.config.mpc.up_axis])
+            assert self._climb is not None
+            self._stream(now_s, self._climb.sample(now_s + self.config.setpoint_lead_s))
             if snap.flight_mode == "OFFBOARD" and now_s - self._hold[1] > 5.0 and \
                     now_s - self._last_mode_request_s > 1.0:
                 self._last_mode_request_s = now_s
@@ -458,14 +579,22 @@ class Guidance:
                 and self.config.kind in (GuidanceKind.MPC, GuidanceKind.MPC_FIXED_H)
                 and self._gate_step(now_s, veh)):
             return
+        if (mode is MissionMode.SEARCHING and self.plan is not None
+                and now_s + self.config.setpoint_lead_s > self.plan.t_end_s):
+            # a SEARCHING plan flown past its end extrapolates its touchdown state (descending, at the
+            # platform's old velocity): not a reference to fly; replan from scratch
+            self._recover(now_s, "the plan ran out before LANDING")
         if self._new_platform_info and not self.final_approach:
             if self._replan(now_s, veh) or self._pending is None:
                 self._new_platform_info = False
         else:
             self._new_platform_info = False
         if self.plan is None:
-            self._stream(now_s, self._held_reference(now_s, veh))
-        else:
+            if self._climb is not None:
+                self._stream(now_s, self._climb.sample(now_s + self.config.setpoint_lead_s))
+            else:
+                self._stream(now_s, self._held_reference(now_s, veh))
+        elif self._setpoint_due(now_s):
             # a setpoint is used until the next one replaces it, a transport and a control tick later:
             # sample the plan that far ahead, or a moving target is chased v * age behind
             t_sp = now_s + self.config.setpoint_lead_s
@@ -505,8 +634,15 @@ class Guidance:
                 off = math.hypot(veh[0][h[0]] - pp[h[0]], veh[0][h[1]] - pp[h[1]])
                 rel_v = math.hypot(veh[1][h[0]] - vp[h[0]], veh[1][h[1]] - vp[h[1]])
                 since = gate.hold_since_s if gate.hold_since_s is not None else now_s
-                d = gate.in_hold(now_s, off, rel_v)
-                if gate.state is GateState.EXPIRED:
+                d = gate.in_hold(now_s, off, rel_v, flared=self.config.touchdown_flare.enabled)
+                if gate.state is GateState.EXPIRED and d.reason is GateReason.OUT_OF_REACH:
+                    # the hold cannot keep station: the platform outruns (out-turns) the vehicle
+                    self.out_of_reach = True
+                    self.log.events.append((now_s, f"touchdown gate: platform out of reach "
+                                            f"({gate.lost_s:.1f} s more than {gc.lost_offset_m:g} m off the "
+                                            f"roof while holding, offset {off:.1f} m, platform accel "
+                                            f"{d.predicted_accel_m_s2:.2f} m/s^2)"))
+                elif gate.state is GateState.EXPIRED:
                     self.log.events.append((now_s, f"touchdown gate: no calm moment in "
                                             f"{gc.give_up_s:g} s (platform accel {d.predicted_accel_m_s2:.2f}"
                                             f" m/s^2)"))
@@ -517,6 +653,8 @@ class Guidance:
                     self._start_descent(now_s)
         if gate.state in (GateState.HOLDING, GateState.RELEASING, GateState.EXPIRED):
             self._new_platform_info = False
+            if not self._setpoint_due(now_s):
+                return True                 # the hold streams at the setpoint rate: nothing to compute
             sp = self._hold_reference(now_s)
             if sp is not None:
                 self._stream(now_s, sp)
@@ -637,7 +775,10 @@ class Guidance:
         # turn (10 Hz); fed raw, the attitude loop chased the steps and the vehicle rocked +-50 deg at
         # 1.3 m above the roof (campaign seed 725, figure eight at 4.1 m/s)
         prev = self._hold_a
-        if prev is not None and t_sp > prev[0]:
+        if prev is not None and t_sp >= prev[0]:
+            # from the hold's first step on (dt = 0 then: it starts at the plan's acceleration; a '>' here
+            # let the first step jump to the blend's full acceleration, 0.7 -> 5 m/s^2 in one setpoint,
+            # and the rotors saturated into a tumble: campaign run 611)
             step = self.config.mpc.j_max_m_s3 * (t_sp - prev[0])
             a = prev[1] + np.clip(a - prev[1], -step, step)
         self._hold_a = (t_sp, a.copy())
@@ -821,6 +962,8 @@ class Guidance:
             self._plan_prediction = pred
             self.planner_failures = 0
             self.platform_reachable = True
+            if self.fsm.mode is not MissionMode.ABORT:
+                self._climb = None
         elif status is PlanStatus.FINAL_APPROACH:
             self.final_approach = True
         elif self._hold_on_failure(now_s, pred, status):
@@ -897,10 +1040,44 @@ class Guidance:
                                            f" capped at {cap:g} deg (drag {drag:.2f} m/s^2)"))
         return out.position_m, out.velocity_m_s, out.acceleration_m_s2
 
+    def _off_roof_floor(self, now_s: float, sp: tuple[Vec3, Vec3, Vec3]) -> tuple[Vec3, Vec3, Vec3]:
+        """SEARCHING / LANDING (MPC kinds): lift a setpoint below ``off_roof_floor_m`` above the touchdown
+        point while the vehicle is away from the roof (``off_roof_floor_radius_m``); no descent there."""
+        c = self.config
+        if (c.off_roof_floor_m <= 0.0 or c.kind is GuidanceKind.BASELINE or self._veh is None
+                or self.fsm.mode not in (MissionMode.SEARCHING, MissionMode.LANDING)):
+            return sp
+        pred = self._prediction(now_s)
+        if pred is None:
+            return sp
+        up = c.mpc.up_axis
+        h = [ax for ax in range(3) if ax != up]
+        pp, _ = pred.predict(now_s)
+        pv = self._veh[0]
+        d = math.hypot(pv[h[0]] - pp[h[0]], pv[h[1]] - pp[h[1]])
+        r0, r1 = c.off_roof_floor_radius_m
+        w = min(1.0, max(0.0, (d - r0) / (r1 - r0)))
+        floor = float(pp[up]) + w * c.off_roof_floor_m
+        p, v, a = sp
+        if w <= 0.0 or not (p[up] < floor):
+            return sp
+        p, v, a = list(p), list(v), list(a)
+        p[up], v[up], a[up] = floor, max(v[up], 0.0), max(a[up], 0.0)
+        if not self.floor_active_s or now_s - self.floor_active_s[-1] > 1.0:
+            lift = w * c.off_roof_floor_m
+            self.log.events.append((now_s, f"off-roof floor: setpoint lifted to {lift:.2f} m above the roof "
+                                           f"({d:.1f} m off it)"))
+        self.floor_active_s.append(now_s)
+        return (p[0], p[1], p[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2])
+
+    def _setpoint_due(self, now_s: float) -> bool:
+        """A setpoint is due at ``now_s`` (the loop runs faster than the setpoint stream)."""
+        return now_s - self._last_sp_s >= 1.0 / self.config.setpoint_rate_hz - 1e-9
+
     def _stream(self, now_s: float, sp: tuple[Vec3, Vec3, Vec3]) -> None:
-        if now_s - self._last_sp_s < 1.0 / self.config.setpoint_rate_hz - 1e-9:
+        if not self._setpoint_due(now_s):
             return
-        p, v, a = self._flared(now_s, sp)
+        p, v, a = self._off_roof_floor(now_s, self._flared(now_s, sp))
         c = self.config
         ok = (all(math.isfinite(x) for x in (*p, *v, *a))
               and math.sqrt(sum(x * x for x in v)) <= c.max_setpoint_speed_m_s

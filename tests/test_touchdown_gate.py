@@ -115,6 +115,37 @@ def test_timeout_drops_tilt_but_never_the_platform_condition() -> None:
     assert g.state is GateState.EXPIRED
 
 
+def test_a_hold_that_cannot_keep_station_is_out_of_reach() -> None:
+    """A platform turning harder than the vehicle can follow: the hold is metres off the roof, turn after
+    turn. Lost time (beyond lost_offset_m, after settling) adds up over the landing's holds; at max_lost_s
+    the gate expires with OUT_OF_REACH (the caller aborts: the platform is out of reach)."""
+    cfg = TouchdownGateConfig(lost_offset_m=5.0, max_lost_s=4.0)
+    g = _holding(cfg)                                  # hold entered at t = 1.0
+    t = 1.0
+    while t < 2.5 - 1e-9:                              # far off while settling in: not counted
+        assert g.in_hold(t, 12.0, 8.0).reason is GateReason.SETTLING
+        t += 0.1
+    assert g.lost_s == 0.0
+    # caught up (1 m off) and lost again (9 m off), 1 s each: only the lost seconds count
+    for k in range(6):
+        off = 9.0 if k % 2 == 0 else 1.0
+        for _ in range(10):
+            g.observe(t, (8.0, 0.0), 35.0)
+            d = g.in_hold(t, off, 6.0)
+            t += 0.1
+        assert g.state is GateState.HOLDING and d.reason is GateReason.PLATFORM_TURNING
+    assert g.lost_s == pytest.approx(2.7, abs=0.05)
+    g.reset(t)                                         # a new landing starts afresh
+    assert g.lost_s == 0.0
+    g = _holding(cfg)
+    t = 2.5
+    while g.state is GateState.HOLDING and t < 20.0:
+        d = g.in_hold(t, 9.0, 6.0)
+        t += 0.1
+    assert g.state is GateState.EXPIRED and d.reason is GateReason.OUT_OF_REACH
+    assert t == pytest.approx(2.5 + 4.1, abs=0.15)
+
+
 def test_balk_when_a_turn_starts_after_commit() -> None:
     g = TouchdownGate(TouchdownGateConfig())
     _feed(g, 0.0, 2.0, (0.05, 0.0), 1.0)
@@ -149,7 +180,7 @@ def test_nonfinite_observations_are_ignored() -> None:
 @pytest.mark.parametrize("bad", [
     {"commit_t_go_s": 0.1}, {"hold_height_m": 0.0}, {"max_platform_accel_m_s2": -1.0},
     {"max_hold_s": 30.0, "give_up_s": 20.0}, {"balk_accel_m_s2": 0.1}, {"descent_speed_m_s": 0.0},
-    {"max_offset_m": 0.0},
+    {"max_offset_m": 0.0}, {"lost_offset_m": 0.1}, {"max_lost_s": 0.0},
 ])
 def test_config_is_validated(bad: dict[str, float]) -> None:
     with pytest.raises(ValueError, match="expected"):

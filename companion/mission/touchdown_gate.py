@@ -28,7 +28,12 @@ States (``GateState``):
   (``descent_time_s``). After ``max_hold_s`` the tilt limit is relaxed to ``timeout_max_tilt_deg``
   (``TIMEOUT``: a steady wind needs that tilt; land as well as it can); the platform and offset
   conditions never are: landing on a turning roof is what the gate exists to avoid. After
-  ``give_up_s`` without a calm moment: ``EXPIRED`` (the caller aborts). The caller also enters
+  ``give_up_s`` without a calm moment: ``EXPIRED`` (the caller aborts). Sooner, ``EXPIRED`` with
+  ``OUT_OF_REACH`` when the hold cannot keep station: over this landing's holds the vehicle has been more
+  than ``lost_offset_m`` from the roof for ``max_lost_s`` (a platform turning harder than the vehicle
+  can follow leaves it tilted at its limit, metres beside the roof, turn after turn: envelope campaign,
+  figure eights at 6.6-9.9 m/s held 1.3 m above the roof for 10-30 s at 35 deg of tilt; the caller
+  aborts, the platform is out of reach). The caller also enters
   HOLDING (``hold``) when the landing planner fails close to the roof (a platform turning harder
   than the vehicle can follow).
 * ``COMMITTED`` and ``RELEASING`` balk back to ``HOLDING`` when the platform starts turning while
@@ -72,6 +77,7 @@ class GateReason(enum.Enum):
     RECENT_TURN = "recent_turn"              # the platform turned within recent_turn_s
     PLANNER_FAILED = "planner_failed"        # the landing plan failed near the roof: hold and retry
     GAVE_UP = "gave_up"                      # held give_up_s without a calm moment
+    OUT_OF_REACH = "out_of_reach"            # the hold cannot keep station: the platform outruns the vehicle
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,6 +113,10 @@ class TouchdownGateConfig:
         catching up after a turn it could not follow is tilted too, and not over the roof).
     timeout_max_tilt_deg: tilt allowed after max_hold_s, deg, [max_tilt_deg, 45].
     give_up_s: no calm moment in this long: EXPIRED (the caller aborts), s, > max_hold_s.
+    lost_offset_m, max_lost_s: holding, the vehicle farther than lost_offset_m (m, > max_offset_m) from the
+        roof centre has lost the platform; lost for max_lost_s in all (s, (0, 600], counted over the
+        landing's holds, from settle_s into each) it is EXPIRED (OUT_OF_REACH: the caller aborts, the
+        platform is out of reach). campaign_ab's holds (platform <= 5 m/s) stay within ~2 m of the roof.
     descent_time_s: the platform must be predicted calm this long after a release, s, [0.5, 10].
     descent_speed_m_s, descent_accel_m_s2: the descent from the hold (RELEASING), m/s, (0, 5], m/s^2,
         (0, 10]; it ends at the touchdown speed given to ``descent_profile``.
@@ -118,6 +128,10 @@ class TouchdownGateConfig:
     hold_in_wind_deg: at the commit, hold (and land by the steady descent) when moving with the platform
         through the air takes more than this tilt (the caller's drag estimate), deg, [0, 45]: the final
         approach's braking transient comes on top of that trim, the hold's steady descent does not.
+    flared_max_tilt_deg: the tilt allowed while holding before the descent when the caller flares the
+        touchdown (``in_hold(..., flared=True)``; companion.mission.flare caps the touchdown's tilt), deg,
+        [max_tilt_deg, 45]: in wind the hold's tilt is the wind's trim, steady, and waiting for it to fall
+        below max_tilt_deg only ran into max_hold_s (campaign runs 611, 713, 761: 15-20 s holds).
     recent_turn_s: at the commit, hold when the platform's acceleration was above
         max_platform_accel_m_s2 within this long, s, [0, 30] (0: off): on a figure eight's short straight
         the next turn arrives during the final approach, too late to balk.
@@ -142,6 +156,8 @@ class TouchdownGateConfig:
     max_hold_s: float = 20.0
     timeout_max_tilt_deg: float = 12.0
     give_up_s: float = 60.0
+    lost_offset_m: float = 5.0
+    max_lost_s: float = 4.0
     descent_time_s: float = 2.5
     descent_speed_m_s: float = 1.0
     descent_accel_m_s2: float = 2.0
@@ -152,6 +168,7 @@ class TouchdownGateConfig:
     balk_min_height_m: float = 0.3
     blend_time_constant_s: float = 1.0
     hold_in_wind_deg: float = 4.0
+    flared_max_tilt_deg: float = 9.0
     recent_turn_s: float = 6.0
 
     def __post_init__(self) -> None:
@@ -168,6 +185,8 @@ class TouchdownGateConfig:
             (0.0 <= self.settle_s <= 30.0, "settle_s in [0, 30]"),
             (0.0 <= self.max_hold_s <= 600.0, "max_hold_s in [0, 600]"),
             (self.max_hold_s < self.give_up_s <= 3600.0, "give_up_s in (max_hold_s, 3600]"),
+            (self.lost_offset_m > self.max_offset_m, "lost_offset_m > max_offset_m"),
+            (0.0 < self.max_lost_s <= 600.0, "max_lost_s in (0, 600]"),
             (self.max_tilt_deg <= self.timeout_max_tilt_deg <= 45.0,
              "timeout_max_tilt_deg in [max_tilt_deg, 45]"),
             (0.5 <= self.descent_time_s <= 10.0, "descent_time_s in [0.5, 10]"),
@@ -181,6 +200,8 @@ class TouchdownGateConfig:
             (0.0 <= self.hold_on_failure_distance_m <= 100.0, "hold_on_failure_distance_m in [0, 100]"),
             (0.1 <= self.blend_time_constant_s <= 10.0, "blend_time_constant_s in [0.1, 10]"),
             (0.0 <= self.hold_in_wind_deg <= 45.0, "hold_in_wind_deg in [0, 45]"),
+            (self.max_tilt_deg <= self.flared_max_tilt_deg <= 45.0,
+             "flared_max_tilt_deg in [max_tilt_deg, 45]"),
             (0.0 <= self.recent_turn_s <= 30.0, "recent_turn_s in [0, 30]"),
         ]
         for ok, what in checks:
@@ -213,6 +234,8 @@ class TouchdownGate:
         self._accel: deque[tuple[float, float, float]] = deque()
         self._tilt: deque[tuple[float, float]] = deque()
         self.last_turn_s = -math.inf      # last time the platform's acceleration was above the limit
+        self.lost_s = 0.0                 # time held more than lost_offset_m off the roof, this landing
+        self._lost_at_s: float | None = None
 
     def reset(self, t_s: float) -> None:
         """A new landing (mode change at ``t_s``): back to PENDING; the hold statistics stay."""
@@ -221,6 +244,8 @@ class TouchdownGate:
         self.state = GateState.PENDING
         self.hold_since_s = None
         self.first_hold_s = None
+        self.lost_s = 0.0
+        self._lost_at_s = None
 
     # ------------------------------------------------------------------ observations
     def observe(self, t_s: float, platform_accel_xy_m_s2: tuple[float, float] | None,
@@ -330,6 +355,7 @@ class TouchdownGate:
     def _enter_hold(self, t_s: float) -> None:
         self.state = GateState.HOLDING
         self.hold_since_s = t_s
+        self._lost_at_s = None
         if self.first_hold_s is None:
             self.first_hold_s = t_s
         self.holds += 1
@@ -355,17 +381,25 @@ class TouchdownGate:
         margin = c.balk_accel_m_s2 - c.max_platform_accel_m_s2
         return self._turning(t_s, max(0.0, t_go_s), c.balk_accel_m_s2, margin)[0]
 
-    def in_hold(self, t_s: float, offset_m: float, relative_speed_m_s: float) -> GateDecision:
+    def in_hold(self, t_s: float, offset_m: float, relative_speed_m_s: float,
+                flared: bool = False) -> GateDecision:
         """HOLDING: release (-> RELEASING) when every condition holds (after max_hold_s: the platform
-        condition only); EXPIRED after give_up_s."""
+        condition only); EXPIRED after give_up_s, or once lost (``lost_offset_m``) for ``max_lost_s``."""
         c = self.config
         since = self.hold_since_s if self.hold_since_s is not None else t_s
         held = t_s - since
         first = self.first_hold_s if self.first_hold_s is not None else since
         turning, acc = self._turning(t_s, c.descent_time_s, c.max_platform_accel_m_s2)
         tilt = self.recent_tilt_deg(t_s)
+        # station keeping: time spent farther than lost_offset_m from the roof (after settling in)
+        lost = held >= c.settle_s and not (offset_m <= c.lost_offset_m)
+        if lost and self._lost_at_s is not None:
+            self.lost_s += max(0.0, t_s - self._lost_at_s)
+        self._lost_at_s = t_s if lost else None
         reason = GateReason.CLEAR
-        if t_s - first >= c.give_up_s:
+        if self.lost_s >= c.max_lost_s:
+            reason = GateReason.OUT_OF_REACH
+        elif t_s - first >= c.give_up_s:
             reason = GateReason.GAVE_UP
         elif held < c.settle_s:
             reason = GateReason.SETTLING
@@ -377,11 +411,11 @@ class TouchdownGate:
             reason = GateReason.OFFSET
         elif held >= c.max_hold_s and tilt <= c.timeout_max_tilt_deg:
             reason = GateReason.TIMEOUT
-        elif not (tilt <= c.max_tilt_deg):
+        elif not (tilt <= (c.flared_max_tilt_deg if flared else c.max_tilt_deg)):
             reason = GateReason.TILT
         go = reason in (GateReason.CLEAR, GateReason.TIMEOUT)
         d = GateDecision(t_s, go, reason, acc, tilt)
-        if go or reason is GateReason.GAVE_UP:
+        if go or reason in (GateReason.GAVE_UP, GateReason.OUT_OF_REACH):
             self.state = GateState.RELEASING if go else GateState.EXPIRED
             self.held_s += held
             self.hold_since_s = None
