@@ -6,6 +6,7 @@ Real MAVLink bytes pass through in-memory datagram transports; the same ``SitlNo
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import random
@@ -142,6 +143,16 @@ class LockstepLanding:
 
     def run(self) -> LandingRun:
         import time as _time
+        # objects alive before the landing (earlier runs' traces and reports in a bench or a campaign
+        # worker) are moved out of the cyclic collector's view for the run: its full passes otherwise
+        # scan them over and over, and a landing flown after others ran up to 1.5x slower
+        gc.freeze()
+        try:
+            return self._run(_time)
+        finally:
+            gc.unfreeze()
+
+    def _run(self, _time: Any) -> LandingRun:
         wall0 = _time.perf_counter()
         sim, g = self.sim, self.guidance
         duration = self.run_data.scenario.duration_s
