@@ -289,6 +289,7 @@ class Guidance:
         self._hold_a: tuple[float, np.ndarray] | None = None      # last hold feed-forward (t, a)
         self._pred_cache: tuple[object, float, PlatformPrediction] | None = None
         up = config.mpc.up_axis
+        self._h_axes = [ax for ax in range(3) if ax != up]   # the horizontal axes (a list: numpy indexing)
         self.flare = TouchdownFlare(config.touchdown_flare, up_axis=up)
         self.disturbance = DisturbanceObserver(config.touchdown_flare.observer_time_constant_s,
                                                config.touchdown_flare.max_sample_gap_s, up_axis=up)
@@ -629,7 +630,7 @@ class Guidance:
         if gate.state is GateState.HOLDING:
             pred = self._prediction(now_s)
             if pred is not None:
-                h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+                h = self._h_axes
                 pp, vp = pred.predict(now_s)
                 off = math.hypot(veh[0][h[0]] - pp[h[0]], veh[0][h[1]] - pp[h[1]])
                 rel_v = math.hypot(veh[1][h[0]] - vp[h[0]], veh[1][h[1]] - vp[h[1]])
@@ -669,7 +670,7 @@ class Guidance:
         pred = self._prediction(now_s)
         if dist is None or pred is None:
             return None
-        h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+        h = self._h_axes
         vp = pred.predict(now_s)[1]
         return predicted_drag_tilt_deg(dist, (veh[1][h[0]], veh[1][h[1]]), (float(vp[h[0]]), float(vp[h[1]])),
                                        self.config.vehicle_ballistic_coefficient_kg_m2)
@@ -766,7 +767,7 @@ class Guidance:
         # a platform turning harder than a_max (figure eight at 5 m/s: 6 m/s^2) is followed at a_max:
         # the vehicle lags in the turn and catches up after it (horizontal norm, not per axis)
         a_max = self.config.mpc.a_max_m_s2
-        h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+        h = self._h_axes
         norm = math.hypot(a[h[0]], a[h[1]])
         if norm > a_max:
             a[h] *= a_max / norm
@@ -815,7 +816,7 @@ class Guidance:
         if not (np.all(np.isfinite(pn)) and np.all(np.isfinite(vn)) and np.all(np.isfinite(po))
                 and np.all(np.isfinite(vo))):
             return p, v, a
-        h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+        h = self._h_axes
         p, v, a = np.array(p, dtype=float), np.array(v, dtype=float), np.array(a, dtype=float)
         if t_sp > t_q and self.plan is not None:
             # past the plan's end (touchdown late, e.g. a height bias): follow the platform at the plan's
@@ -949,7 +950,7 @@ class Guidance:
         status = res.status
         vmax = self.config.max_vehicle_speed_m_s
         if status is PlanStatus.SOLVED and res.plan is not None:
-            h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+            h = self._h_axes
             v_h = np.hypot(res.plan.velocity_m_s[:, h[0]], res.plan.velocity_m_s[:, h[1]])
             p_speed = math.hypot(pred.velocity_m_s[h[0]], pred.velocity_m_s[h[1]])
             if float(np.max(v_h)) > vmax or p_speed > vmax:
@@ -989,7 +990,7 @@ class Guidance:
                 and self.gate.state in (GateState.PENDING, GateState.COMMITTED)):
             return False
         veh = self.vehicle_enu()
-        h = [ax for ax in range(3) if ax != self.config.mpc.up_axis]
+        h = self._h_axes
         p_speed = math.hypot(pred.velocity_m_s[h[0]], pred.velocity_m_s[h[1]])
         if veh is None or p_speed > 0.8 * self.config.max_vehicle_speed_m_s:
             return False
@@ -1051,7 +1052,7 @@ class Guidance:
         if pred is None:
             return sp
         up = c.mpc.up_axis
-        h = [ax for ax in range(3) if ax != up]
+        h = self._h_axes
         pp, _ = pred.predict(now_s)
         pv = self._veh[0]
         d = math.hypot(pv[h[0]] - pp[h[0]], pv[h[1]] - pp[h[1]])

@@ -117,6 +117,8 @@ class DisturbanceObserver:
 
     def __init__(self, time_constant_s: float = 0.3, max_sample_gap_s: float = 0.2,
                  up_axis: int = 2) -> None:
+        if up_axis != 2:
+            raise ValueError(f"DisturbanceObserver works in ENU (up_axis 2), got up_axis={up_axis!r}")
         self.tau_s = float(time_constant_s)
         self.max_gap_s = float(max_sample_gap_s)
         self.up = int(up_axis)
@@ -155,8 +157,6 @@ class DisturbanceObserver:
         if c < 0.5:                          # beyond 60 deg: no useful thrust estimate
             return self._d
         axis = thrust_axis_up(roll_rad, pitch_rad, yaw_rad)
-        if self.up != 2:                     # the thrust axis above is ENU (x east, y north, z up)
-            return self._d
         f = (GRAVITY_M_S2 + acc[self.up]) / c
         d = (acc[self.h[0]] - f * axis[self.h[0]], acc[self.h[1]] - f * axis[self.h[1]])
         self.samples += 1
