@@ -350,18 +350,30 @@ def test_many_connections_at_once_and_silent_clients(served: Served) -> None:
     assert _ask(served.path, b'{"command": "status"}')["ok"] is True
 
 
-def test_a_connection_flood_is_capped(served: Served) -> None:
+def test_a_connection_flood_is_capped_and_queued_not_reset(served: Served) -> None:
     from companion.link.control import MAX_CLIENTS
     flood = []
     for _ in range(MAX_CLIENTS + 10):
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.connect(str(served.path))
+        s.connect(str(served.path))                   # blocking: waits while the queue is full
+        s.settimeout(5.0)
         flood.append(s)
     end = time.monotonic() + 5.0
-    while served.server.refused < 10 and time.monotonic() < end:
+    while served.server.deferred == 0 and time.monotonic() < end:
         time.sleep(0.01)
-    assert served.server.refused >= 10                # beyond MAX_CLIENTS: closed unanswered
-    served.now += CLIENT_TIMEOUT_S + 1.0
+    assert served.server.deferred > 0
+    assert len(served.server._clients) == MAX_CLIENTS  # held; the other 10 wait in the listen queue
+    answer: list[dict] = []
+    asker = threading.Thread(target=lambda: answer.append(_ask(served.path, b'{"command": "status"}')))
+    asker.start()                                     # queued behind the flood, not refused
+    time.sleep(0.2)
+    assert not answer
+    served.now += CLIENT_TIMEOUT_S + 1.0              # the flood times out; the queue drains
+    asker.join(timeout=5.0)
+    assert answer and answer[0]["ok"] is True
+    time.sleep(0.1)
+    served.now += CLIENT_TIMEOUT_S + 1.0              # ...and the ten it queued time out in turn
     for s in flood:
+        assert s.recv(10) == b""                      # every flood connection closed, none answered
         s.close()
     assert _ask(served.path, b'{"command": "status"}')["ok"] is True

@@ -7,9 +7,10 @@ file from a killed service is replaced, a live one (another service answering) i
 ``request(path, line)`` is the client side.
 
 Hostile or broken clients cannot stop the service: a request line is cut at MAX_REQUEST_BYTES, a
-client that does not finish its line within CLIENT_TIMEOUT_S is dropped, at most MAX_CLIENTS wait at
-once (more are closed unanswered), and a handler that raises answers ``{"ok": false, ...}`` instead of
-taking the service loop down.
+client that does not finish its line within CLIENT_TIMEOUT_S is dropped, at most MAX_CLIENTS are held
+at once (more wait in the kernel's listen queue, and a client finding that full retries until its own
+timeout, so a burst of CLI calls is served late rather than reset), and a handler that raises answers
+``{"ok": false, ...}`` instead of taking the service loop down.
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ class ControlServer:
         self.sock.listen(MAX_CLIENTS)     # a burst of CLI calls queues instead of failing with EAGAIN
         self.sock.setblocking(False)
         self._clients: list[tuple[socket.socket, bytearray, float]] = []
-        self.refused = 0            # connections closed unanswered because MAX_CLIENTS were waiting
+        self.deferred = 0           # polls that left connections queued because MAX_CLIENTS were held
         self.handler_errors = 0
 
     def poll(self, handler: Callable[[bytes], bytes], now_s: float) -> int:
@@ -84,16 +85,17 @@ class ControlServer:
                 keep_waiting.append((c, buf, t0))
         self._clients = keep_waiting
         while True:
+            if len(self._clients) >= MAX_CLIENTS:
+                # A flood (or a burst) waits in the listen queue: memory stays bounded, and nobody who
+                # is merely early gets a reset (accepting and closing did that to honest CLI calls).
+                self.deferred += 1
+                break
             try:
                 c, _ = self.sock.accept()
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 break
-            if len(self._clients) >= MAX_CLIENTS:   # a connection flood: refuse, keep serving the rest
-                c.close()
-                self.refused += 1
-                continue
             c.setblocking(False)
             self._clients.append((c, bytearray(), now_s))
         handled = 0
