@@ -197,3 +197,44 @@ def test_indi_rejects_constant_moment_disturbance():
     assert r.finite
     assert r.position_rms_after_m < 0.01
     assert r.position_rms_m < 0.02
+
+
+# ---------------------------------------------------------------------------- saturation
+def _roll_step(thrust_n: float, roll_deg: float = 20.0) -> tuple[float, ...]:
+    """The first inner-loop command from hover for a rolled attitude setpoint and ``thrust_n``."""
+    inner = IndiInnerLoop(P, IndiGains())
+    sp = AttitudeThrustSetpoint(euler_to_quat(math.radians(roll_deg), 0.0, 0.0), thrust_n)
+    return inner.update((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), sp)
+
+
+def _roll_torque_w2(cmd: tuple[float, ...]) -> float:
+    return cmd[3] ** 2 - cmd[1] ** 2          # '+' layout: rotors 3 and 1 make the roll torque
+
+
+def test_full_thrust_gives_up_thrust_not_roll_torque() -> None:
+    """PX4's mixer priorities: a thrust demand at the rotor limit is reduced so the roll torque survives
+    (clipping each rotor instead lost the torque in a saturated turn: campaign_ab #1942 hit the roof)."""
+    kf, wmax = P.thrust_coeff_n_s2, P.rotor_speed_max_rad_s
+    hover = _roll_step(P.mass_kg * 9.80665, 2.0)       # within the rotor range at hover
+    full = _roll_step(4.0 * kf * wmax * wmax, 2.0)
+    assert max(full) == pytest.approx(wmax)
+    assert _roll_torque_w2(full) == pytest.approx(_roll_torque_w2(hover), rel=1e-9)
+    assert kf * sum(w * w for w in full) < 4.0 * kf * wmax * wmax   # the thrust gave way
+
+
+def test_thrust_is_never_raised_to_lift_a_rotor_off_its_minimum() -> None:
+    """At a low thrust demand the roll increment is scaled down (same sign), never bought with thrust
+    (that would stop a descent): the collective stays at the demand."""
+    kf, wmin = P.thrust_coeff_n_s2, P.rotor_speed_min_rad_s
+    demand = 4.0 * kf * (1.2 * wmin) ** 2
+    low = _roll_step(demand, 40.0)
+    assert min(low) == pytest.approx(wmin)
+    assert kf * sum(w * w for w in low) == pytest.approx(demand, rel=1e-9)
+    assert 0.0 < _roll_torque_w2(low) < _roll_torque_w2(_roll_step(P.mass_kg * 9.80665, 40.0))
+
+
+def test_saturated_commands_stay_within_the_rotor_limits() -> None:
+    for thrust in (0.0, 2.0, 30.0, 1e3):
+        for roll in (-170.0, -60.0, 0.0, 45.0, 179.0):
+            for w in _roll_step(thrust, roll):
+                assert P.rotor_speed_min_rad_s <= w <= P.rotor_speed_max_rad_s

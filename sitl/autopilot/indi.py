@@ -303,39 +303,21 @@ def inverse_mixer(params: QuadrotorParams) -> list[list[float]]:
             [t, r, 0.0, -y]]
 
 
-def allocate_increment(base: tuple[float, ...], d_w: list[float], d_w_yaw: list[float], w_min: float,
-                       w_max: float) -> tuple[float, float, float, float]:
-    """base + d_w + s d_w_yaw within [w_min, w_max], attitude first (PX4's mixer priorities).
-
-    Saturation is resolved by shifting all four rotors by the same amount (a pure thrust change: the
-    roll/pitch torques are kept), and only if the roll/pitch spread itself exceeds the range by scaling
-    it down; yaw gets what is left (the largest s in [0, 1]). Clipping each rotor on its own instead
-    turns a thrust demand beyond the limits into a torque error: a hard climb command flipped the
-    vehicle (ABORT from a fast descent, seen under link faults)."""
-    u = [base[i] + d_w[i] for i in range(4)]
-    hi, lo = max(u), min(u)
-    span = w_max - w_min
-    if hi - lo > span:                       # roll/pitch alone need more than the range: scale about the mean
-        m = 0.25 * (u[0] + u[1] + u[2] + u[3])
-        k = span / (hi - lo)
-        u = [m + k * (x - m) for x in u]
-        hi, lo = max(u), min(u)
-    if hi > w_max:                           # less thrust, same torques
-        u = [x - (hi - w_max) for x in u]
-    elif lo < w_min:                         # more thrust, same torques
-        u = [x + (w_min - lo) for x in u]
-    s = 1.0
-    for i in range(4):
-        y = d_w_yaw[i]
-        if y > 0.0 and u[i] + y > w_max:
-            s = min(s, max(0.0, (w_max - u[i]) / y))
-        elif y < 0.0 and u[i] + y < w_min:
-            s = min(s, max(0.0, (w_min - u[i]) / y))
-    out = [0.0, 0.0, 0.0, 0.0]
-    for i in range(4):
-        x = u[i] + s * d_w_yaw[i]
-        out[i] = w_min if x < w_min else (w_max if x > w_max else x)
-    return out[0], out[1], out[2], out[3]
+def _pair_scale(c_a: float, t: float, c_b: float, lo: float, hi: float) -> float:
+    """Largest k in [0, 1] with c_a + k t and c_b - k t both in [lo, hi] (one axis of the '+' layout:
+    the rotor pair that makes its torque, in w^2); 0 when even k = 0 is outside (clipping decides)."""
+    k = 1.0
+    if t > 0.0:
+        if c_a + t > hi:
+            k = min(k, (hi - c_a) / t)
+        if c_b - t < lo:
+            k = min(k, (c_b - lo) / t)
+    elif t < 0.0:
+        if c_a + t < lo:
+            k = min(k, (lo - c_a) / t)
+        if c_b - t > hi:
+            k = min(k, (c_b - hi) / t)
+    return k if k > 0.0 else 0.0
 
 
 def _butter3(f: Butterworth2, x0: float, x1: float, x2: float) -> None:
@@ -543,6 +525,36 @@ class IndiInnerLoop:
         b1 = f1 + r1[0] * dt_ + r1[1] * dmx
         b2 = f2 + r2[0] * dt_ + r2[2] * dmy
         b3 = f3 + r3[0] * dt_ + r3[1] * dmx
+        # Attitude first, PX4's mixer order without airmode (MultirotorMixer::mix_airmode_disabled):
+        # (1) thrust is only ever reduced, by what the rotor furthest above its maximum needs, and when
+        # rotors are out at both ends by just enough to share the excess between the ends (thrust is
+        # never raised to lift a rotor off its minimum: that would stop a descent); (2) roll/pitch
+        # increments still out of range are scaled down per axis; (3) yaw gets what is left. Clipping
+        # rotors one by one instead lost the roll/pitch torque at full thrust: a hold in a 4.5 m/s
+        # figure-eight turn at the tilt limit diverged to 36 deg and hit the roof (campaign_ab #1942).
+        hi = b0 if b0 > b1 else b1
+        hi = hi if hi > b2 else b2
+        hi = hi if hi > b3 else b3
+        if hi > wmax2:
+            lo = b0 if b0 < b1 else b1
+            lo = lo if lo < b2 else b2
+            lo = lo if lo < b3 else b3
+            over = hi - wmax2
+            under = wmin2 - lo if lo < wmin2 else 0.0
+            if under < over:
+                d = over - under if under == 0.0 else 0.5 * (over - under)
+                b0 -= d
+                b1 -= d
+                b2 -= d
+                b3 -= d
+        if b0 < wmin2 or b1 < wmin2 or b2 < wmin2 or b3 < wmin2 or b0 > wmax2 or b2 > wmax2 \
+                or b1 > wmax2 or b3 > wmax2:
+            tp = r0[2] * dmy                              # pitch: rotor 0 +tp, rotor 2 -tp
+            tr = r3[1] * dmx                              # roll: rotor 3 +tr, rotor 1 -tr
+            kp_ = _pair_scale(b0 - tp, tp, b2 + tp, wmin2, wmax2)
+            kr_ = _pair_scale(b3 - tr, tr, b1 + tr, wmin2, wmax2)
+            b0, b2 = b0 - (1.0 - kp_) * tp, b2 + (1.0 - kp_) * tp
+            b3, b1 = b3 - (1.0 - kr_) * tr, b1 + (1.0 - kr_) * tr
         y0 = r0[3] * dmz                                  # '+' layout: yaw +, -, +, -
         y1 = -y0
         s = 1.0
