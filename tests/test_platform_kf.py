@@ -304,3 +304,39 @@ def test_negative_horizon_raises() -> None:
     kf.update(PlatformMeasurement(0.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)))
     with pytest.raises(PlatformKfError):
         kf.predict_state(0.0, -1.0)
+
+
+def _tight(t: float) -> tuple[Vec, Vec, Vec]:
+    """4.5 m/s on a 4.2 m radius: 4.8 m/s^2, its vector turning at 1.07 rad/s (jerk 5.2 m/s^3), the
+    hardest turn of a 5 m/s figure eight in the campaign."""
+    return circle(t, radius_m=4.2, speed_m_s=4.5)
+
+
+def _fuse_all(kf: PlatformKalmanFilter, ms: list[tuple[float, PlatformMeasurement]]) -> list[FusionStatus]:
+    return [kf.update(m) for _, m in ms]
+
+
+def test_a_hard_turn_is_tracked_not_gated() -> None:
+    """The turn's jerk enters the process noise: every fix is fused. Without it (turn_jerk_time_s = 0)
+    the constant-acceleration filter is overconfident, gates true fixes out and re-initialises (each
+    re-initialisation stepped the hold point by up to 0.7 m/s: campaign_ab #1942)."""
+    ms = measurements(_tight, 11, duration_s=20.0)
+    kf = PlatformKalmanFilter()
+    assert set(_fuse_all(kf, ms)[1:]) == {FusionStatus.FUSED}
+    t = ms[-1][1].measured_at_s
+    est, (_, v, _) = kf.predict(t), _tight(t)
+    assert np.linalg.norm(np.subtract(est.velocity_m_s, v)) < 0.15
+    off = PlatformKalmanFilter(PlatformKfConfig(turn_jerk_time_s=0.0))
+    _fuse_all(off, ms)
+    assert off.stats.rejected_outlier > 0 and off.stats.reinitialisations > 0
+
+
+def test_a_jump_in_a_hard_turn_is_still_gated() -> None:
+    kf = PlatformKalmanFilter()
+    ms = measurements(_tight, 12, duration_s=8.0)
+    _fuse_all(kf, ms[:50])
+    m = ms[50][1]
+    jump = PlatformMeasurement(m.measured_at_s, (m.position_m[0] + 1.0, m.position_m[1], m.position_m[2]),
+                               m.velocity_m_s)
+    assert kf.update(jump) is FusionStatus.REJECTED_OUTLIER
+    assert set(_fuse_all(kf, ms[51:])) == {FusionStatus.FUSED}

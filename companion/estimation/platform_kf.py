@@ -8,7 +8,8 @@ Model
 -----
 Per axis (3 independent axes, frame-agnostic; the caller uses scenario/ENU: x east, y north, z up)
 the state is ``[p, v, a]`` (m, m/s, m/s^2) with a constant-acceleration model driven by white jerk
-of power spectral density ``q`` (m^2/s^5; one value for x and y, a smaller one for z)::
+of power spectral density ``q`` (m^2/s^5; one value for x and y, a smaller one for z; in a turn the
+horizontal q is at least what the jerk of the rotating acceleration needs, ``turn_jerk_time_s``)::
 
     F(dt) = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]]
     Q(dt) = q * [[dt^5/20, dt^4/8, dt^3/6], [dt^4/8, dt^3/3, dt^2/2], [dt^3/6, dt^2/2, dt]]
@@ -106,6 +107,10 @@ class PlatformKfConfig:
         (speed-changing) acceleration (CTRA); False (default) holds the speed constant (CTRV), which
         is more robust over seconds because the estimated tangential acceleration is mostly noise
         for a vehicle cruising along a curve.
+    turn_jerk_time_s: in a turn the horizontal jerk PSD is at least ``turn_jerk_time_s (w |a|)^2`` (w the
+        estimated turn rate, |a| the acceleration: the jerk of the acceleration vector rotating with
+        the turn), s, [0, 10]; 0: off. It changes nothing on a straight road or in a gentle turn (3 m/s
+        on a 10 m radius: 0.036 < jerk_psd_m2_s5), only in the hard ones.
     """
 
     jerk_psd_m2_s5: float = 0.05
@@ -119,6 +124,7 @@ class PlatformKfConfig:
     min_turn_speed_m_s: float = 0.5
     max_turn_rate_rad_s: float = 1.5
     turn_uses_tangential_acceleration: bool = False
+    turn_jerk_time_s: float = 0.5
 
     def __post_init__(self) -> None:
         positive = {
@@ -135,6 +141,9 @@ class PlatformKfConfig:
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
                 raise PlatformKfError(f"PlatformKfConfig.{name} must be finite and > 0, got {value!r}")
+        if not (math.isfinite(self.turn_jerk_time_s) and 0.0 <= self.turn_jerk_time_s <= 10.0):
+            raise PlatformKfError(f"PlatformKfConfig.turn_jerk_time_s must be in [0, 10] s, "
+                                  f"got {self.turn_jerk_time_s!r}")
         if self.max_consecutive_rejections < 1:
             raise PlatformKfError("PlatformKfConfig.max_consecutive_rejections must be >= 1, "
                                   f"got {self.max_consecutive_rejections}")
@@ -401,9 +410,28 @@ class PlatformKalmanFilter:
         d2, d3 = d * d, d * d * d
         d4, d5 = d3 * d, d3 * d2
         m = ((d5 / 20.0, d4 / 8.0, d3 / 6.0), (d4 / 8.0, d3 / 3.0, d2 / 2.0), (d3 / 6.0, d2 / 2.0, d))
-        jh, jv = self.config.jerk_psd_m2_s5, self.config.vertical_jerk_psd_m2_s5
+        jh, jv = max(self.config.jerk_psd_m2_s5, self._turn_jerk_psd()), self.config.vertical_jerk_psd_m2_s5
         qh = [[jh * e for e in row] for row in m]
         return np.array([qh, qh, [[jv * e for e in row] for row in m]])
+
+    def _turn_jerk_psd(self) -> float:
+        """The horizontal jerk PSD a turn needs (m^2/s^5; the filter uses at least this): in a turn at
+        rate w the acceleration vector rotates, a jerk of w |a| the constant-acceleration model does not
+        have; as white jerk over ``turn_jerk_time_s`` that is ``turn_jerk_time_s (w |a|)^2``. Without it
+        the filter was overconfident in a figure eight's turns (4.5 m/s on a 20 m eight: 5 m/s^3 of
+        jerk against the 0.3 m/s^3 of ``jerk_psd_m2_s5``): it gated out four true fixes in a row and
+        re-initialised, and each re-initialisation stepped the prediction by up to 0.7 m/s
+        (campaign_ab #1942, #725)."""
+        c = self.config
+        if c.turn_jerk_time_s <= 0.0 or self._t_s is None:
+            return 0.0
+        vx, vy, ax, ay = self._x[0, 1], self._x[1, 1], self._x[0, 2], self._x[1, 2]
+        v2 = vx * vx + vy * vy
+        if not v2 >= c.min_turn_speed_m_s * c.min_turn_speed_m_s:
+            return 0.0
+        w = min(abs(vx * ay - vy * ax) / v2, c.max_turn_rate_rad_s)
+        j = w * math.hypot(ax, ay)
+        return c.turn_jerk_time_s * j * j if math.isfinite(j) else 0.0
 
     # -- prediction ----------------------------------------------------------------------------
     def predict(self, t_s: float) -> PlatformEstimate:
