@@ -116,6 +116,10 @@ class GuidanceConfig:
     max_landing_exits: the platform got away (LANDING -> SEARCHING) this many times in one mission: it is
         out of reach (ABORT, platform unreachable) instead of chasing it around its path until the mission
         times out (envelope campaign seed 71: a figure eight at 8.9 m/s, five landings in 90 s), [1, 100].
+    max_recapture_s: the platform got away (LANDING -> SEARCHING) and is not back in landing range within
+        this long: it is out of reach (ABORT, platform unreachable), s, > 0 (envelope campaign seed 14: a
+        figure eight at 9.9 m/s in 9.9 m/s of wind, chased 36 s in SEARCHING before it came back in
+        range; a platform the vehicle can catch is back in range within seconds).
     strain_tilt_deg, strain_height_m, strain_distance_m, max_strain_s: SEARCHING / LANDING, the vehicle
         tilted at least strain_tilt_deg (deg; the autopilot's limit is 35) below strain_height_m above
         the roof (m) farther than strain_distance_m from it (m) for max_strain_s in all (s) in a mission:
@@ -178,6 +182,7 @@ class GuidanceConfig:
     safe_climb: SafeClimbConfig = field(default_factory=SafeClimbConfig)
     recovery_height_m: float = 3.0
     max_landing_exits: int = 3
+    max_recapture_s: float = 20.0
     strain_tilt_deg: float = 30.0
     strain_height_m: float = 3.0
     strain_distance_m: float = 3.0
@@ -296,6 +301,7 @@ class Guidance:
         self._veh: tuple[Vec3, Vec3] | None = None
         self._climb: SafeClimb | None = None          # brake-and-climb reference (ABORT, recovery)
         self.landing_exits = 0                          # LANDING -> SEARCHING in this mission
+        self._got_away_s: float | None = None           # when the platform last got away (LANDING exit)
         self.strain_s = 0.0                             # time at the tilt limit low beside the roof
         self._strain_at_s: float | None = None
         self.floor_active_s: list[float] = []           # when the off-roof floor lifted a setpoint
@@ -363,6 +369,11 @@ class Guidance:
                           _tilt_deg(snap.roll_rad, snap.pitch_rad))
         mode = self.fsm.mode
         self._watch_strain(now_s, mode, dist, height, _tilt_deg(snap.roll_rad, snap.pitch_rad))
+        if (mode is MissionMode.SEARCHING and self._got_away_s is not None and not self.out_of_reach
+                and now_s - self._got_away_s >= self.config.max_recapture_s):
+            self.out_of_reach = True
+            self.log.events.append((now_s, f"platform out of reach: it got away and is not back in range "
+                                           f"after {now_s - self._got_away_s:.0f} s"))
         offboard = snap.flight_mode == "OFFBOARD"
         ready = snap.armed and offboard
         inputs = MissionInputs(
@@ -490,6 +501,7 @@ class Guidance:
                 self.planner.reset()
             self._climb = None
             self.landing_exits = 0
+            self._got_away_s = None
             self.out_of_reach = False
             self.strain_s = 0.0
         elif tr.mode is MissionMode.ABORT:
@@ -500,6 +512,7 @@ class Guidance:
                 self._start_climb(now_s, veh, p[2] + self.config.abort_climb_m)
         elif tr.mode is MissionMode.LANDING:
             self._new_platform_info = True      # replan at once with the landing objective
+            self._got_away_s = None
         elif tr.mode is MissionMode.SEARCHING and tr.from_mode is MissionMode.LANDING:
             # after a hold (or a flown-out final approach) the landing plan and the planner's committed
             # touchdown time are in the past: flown on in SEARCHING, the plan's extrapolation led below the
@@ -509,6 +522,7 @@ class Guidance:
                     or self.plan is None or t_sp >= self.plan.t_end_s):
                 self._recover(now_s, f"back to SEARCHING ({tr.reason.value})")
             if tr.reason is Reason.PLATFORM_OUT_OF_RANGE:
+                self._got_away_s = now_s
                 self.landing_exits += 1
                 if self.landing_exits >= self.config.max_landing_exits:
                     self.out_of_reach = True
@@ -1021,6 +1035,12 @@ class Guidance:
         fl = self.flare
         if (not self.config.touchdown_flare.enabled or self.fsm.mode is not MissionMode.LANDING
                 or self.config.kind is GuidanceKind.BASELINE or self._veh is None):
+            return sp
+        if self.gate.state in (GateState.HOLDING, GateState.EXPIRED):
+            # holding means "not now": a hold low over the roof after a balk is no touchdown to flare
+            # (capped at 3.5 deg in a 0.9 m/s^2 turn, the vehicle drifted 0.5 m off the roof and touched
+            # down there on the next descent: campaign_ab #724, #130)
+            fl.reset()
             return sp
         pred = self._prediction(now_s)
         if pred is None:

@@ -333,3 +333,25 @@ def test_predicted_drag_tilt_from_the_drag_now() -> None:
     air = math.hypot(v_plat[0] - wind[0], v_plat[1] - wind[1])
     assert tilt == pytest.approx(math.degrees(math.atan2(k * air * air, GRAVITY_M_S2)), rel=1e-9)
     assert predicted_drag_tilt_deg((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), bc) == 0.0
+
+
+def test_a_hold_in_a_hard_turn_lands() -> None:
+    """campaign_ab #1942: a 4.5 m/s figure eight in 2.5 m/s of wind, the hold in a 2.7 m/s^2 turn near
+    the tilt limit. The platform filter gated out true fixes in the turn and re-initialised, stepping
+    the hold point by up to 0.7 m/s; the autopilot's mixer clipped saturated rotors one by one and lost
+    the attitude torque; the vehicle rocked to 56 deg and hit the roof. Now: no re-initialisation (the
+    turn's jerk is in the filter's process noise), thrust gives way before torque, tilt stays < 40 deg."""
+    from sitl.harness.campaign import variant
+    from sitl.harness.lockstep import LockstepLanding
+    from sitl.harness.report import build_report
+
+    seed = 1942
+    ll = LockstepLanding(variant("config/scenarios/campaign_ab.toml", seed), seed=seed)
+    run = ll.run()
+    rep = build_report(run)
+    assert any(e.startswith("touchdown gate: hold") for _, e in run.guidance.log.events)
+    assert run.guidance.kf.stats.reinitialisations == 0
+    cos = [math.cos(math.radians(r.roll_deg)) * math.cos(math.radians(r.pitch_deg)) for r in run.trace]
+    tilt = math.degrees(math.acos(min(cos)))
+    assert tilt < 40.0, tilt
+    assert rep["outcome"] == "landed" and rep["success"], (rep["outcome"], rep["touchdown"])
