@@ -120,6 +120,9 @@ class GuidanceConfig:
         this long: it is out of reach (ABORT, platform unreachable), s, > 0 (envelope campaign seed 14: a
         figure eight at 9.9 m/s in 9.9 m/s of wind, chased 36 s in SEARCHING before it came back in
         range; a platform the vehicle can catch is back in range within seconds).
+    max_search_s: SEARCHING for this long in one go without reaching landing range: out of reach (ABORT,
+        platform unreachable), s, > 0 (envelope campaign: figure eights at 11.6-13.7 m/s chased for the
+        whole 90 s of the run; campaign_ab's longest landing, hold included, took 38 s).
     strain_tilt_deg, strain_height_m, strain_distance_m, max_strain_s: SEARCHING / LANDING, the vehicle
         tilted at least strain_tilt_deg (deg; the autopilot's limit is 35) below strain_height_m above
         the roof (m) farther than strain_distance_m from it (m) for max_strain_s in all (s) in a mission:
@@ -183,6 +186,7 @@ class GuidanceConfig:
     recovery_height_m: float = 3.0
     max_landing_exits: int = 3
     max_recapture_s: float = 20.0
+    max_search_s: float = 45.0
     strain_tilt_deg: float = 30.0
     strain_height_m: float = 3.0
     strain_distance_m: float = 3.0
@@ -302,6 +306,7 @@ class Guidance:
         self._climb: SafeClimb | None = None          # brake-and-climb reference (ABORT, recovery)
         self.landing_exits = 0                          # LANDING -> SEARCHING in this mission
         self._got_away_s: float | None = None           # when the platform last got away (LANDING exit)
+        self._searching_since_s: float | None = None    # when SEARCHING was entered (None: not in it)
         self.strain_s = 0.0                             # time at the tilt limit low beside the roof
         self._strain_at_s: float | None = None
         self.floor_active_s: list[float] = []           # when the off-roof floor lifted a setpoint
@@ -374,6 +379,11 @@ class Guidance:
             self.out_of_reach = True
             self.log.events.append((now_s, f"platform out of reach: it got away and is not back in range "
                                            f"after {now_s - self._got_away_s:.0f} s"))
+        if (mode is MissionMode.SEARCHING and self._searching_since_s is not None and not self.out_of_reach
+                and now_s - self._searching_since_s >= self.config.max_search_s):
+            self.out_of_reach = True
+            self.log.events.append((now_s, f"platform out of reach: {now_s - self._searching_since_s:.0f} s "
+                                           f"in SEARCHING without reaching landing range"))
         offboard = snap.flight_mode == "OFFBOARD"
         ready = snap.armed and offboard
         inputs = MissionInputs(
@@ -479,6 +489,7 @@ class Guidance:
     # ------------------------------------------------------------------ modes
     def _on_transition(self, now_s: float, tr: Transition) -> None:
         self.flare.reset()
+        self._searching_since_s = now_s if tr.mode is MissionMode.SEARCHING else None
         gate_was = self.gate.state
         if self.gate.state is not GateState.PENDING:
             if self.gate.state in (GateState.HOLDING, GateState.RELEASING):

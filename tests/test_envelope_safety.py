@@ -128,3 +128,16 @@ def test_safe_climb_brakes_and_climbs_within_its_limits() -> None:
     assert math.hypot(v[0], v[1]) < 0.05 and abs(v[2]) < 0.05
     # it stopped within the braking distance of 12.4 m/s at 3 m/s^2 (plus the ramps)
     assert 20.0 < math.hypot(p[0], p[1]) < 40.0
+
+
+def test_a_platform_never_in_reach_ends_the_search_with_a_climb() -> None:
+    """A figure eight at 13.1 m/s (seed 201) never comes within landing range: after max_search_s in
+    SEARCHING the mission says the platform is out of reach and aborts with a climb (it used to chase
+    until the run's 90 s ran out)."""
+    rep, run = _fly(201)
+    _assert_safe(rep, run)
+    _assert_aborted_with_a_climb(rep, run, ("platform_unreachable",))
+    assert [m["mode"] for m in rep["modes"]] == ["beginning", "searching", "abort"]
+    t_search = rep["modes"][1]["t_s"]
+    assert rep["modes"][2]["t_s"] == pytest.approx(t_search + run.guidance.config.max_search_s, abs=0.1)
+    assert any("in SEARCHING without reaching landing range" in e for _, e in run.guidance.log.events)
