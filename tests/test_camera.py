@@ -484,3 +484,60 @@ def test_sitl_camera_stream_serves_the_rig_and_advertises_it_over_mavlink() -> N
     finally:
         cam.close()
         node.close()
+
+
+def test_marker_pass_is_the_full_roi_blend() -> None:
+    """The marker pass warps the grey board as one channel, copies it where the outline covers a pixel
+    fully and blends only the outline's partly covered pixels: pixel for pixel what warping the BGR board
+    and blending the whole ROI by the outline's coverage gives (a board filling the frame at 2 m, a
+    board cut by the frame's edge, an oblique far board)."""
+    import cv2
+
+    from sitl.camera import renderer as r
+
+    def reference(img: np.ndarray, pr: r._Projector, ps: PlatformState, spec) -> None:  # noqa: ANN001
+        fwd, right = r._platform_axes(ps.heading_rad)
+        left = -right
+        centre = np.asarray(ps.position_ned_m, float)
+        hb = spec.board_size_m / 2.0
+        quad = np.array([centre + sx * hb * fwd + sy * hb * left
+                         for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
+        poly = pr.clipped_px(quad)
+        if poly.shape[0] < 3:
+            return
+        w, h = pr.intr.width_px, pr.intr.height_px
+        x0, y0 = max(0, int(math.floor(poly[:, 0].min())) - 1), max(0, int(math.floor(poly[:, 1].min())) - 1)
+        x1, y1 = min(w, int(math.ceil(poly[:, 0].max())) + 2), min(h, int(math.ceil(poly[:, 1].max())) + 2)
+        if x1 <= x0 or y1 <= y0:
+            return
+        depth = max(r.NEAR_M, float(clip_polygon_camera(pr.to_cam(quad), pr.planes)[:, 2].min()))
+        ppm = next((p for p in r.MARKER_PPM_LEVELS if p >= pr.intr.fx_px / depth), r.MARKER_PPM_LEVELS[-1])
+        tex = r.marker_texture(spec, ppm)
+        n = tex.shape[0]
+        c0 = (n - 1) / 2.0
+        s = spec.board_size_m / n
+        a_tex = np.stack([fwd * s, -left * s, centre - c0 * s * fwd + c0 * s * left], axis=1)
+        hom = pr.plane_homography(a_tex)
+        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+        warped = cv2.warpPerspective(tex, shift @ hom, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REPLICATE)
+        mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        r._fill(mask, poly - np.array([x0, y0]), 255)
+        roi = img[y0:y1, x0:x1]
+        w1 = mask.astype(np.float32) * (1.0 / 255.0)
+        roi[:] = cv2.blendLinear(warped, roi, w1, 1.0 - w1)
+
+    spec = load_marker()
+    ps = _platform(heading=0.6)
+    c = np.asarray(ps.position_ned_m)
+    cams = [(c[0] + 0.2, c[1] - 0.1, c[2] - 2.0), (c[0] + 0.9, c[1] + 0.7, c[2] - 1.5),
+            (c[0] - 24.0, c[1] + 3.0, c[2] - 7.0)]
+    for cam in cams:
+        pose = CameraPose.from_matrix(cam, look_at_rotation(cam, tuple(c + (0.5, 0.4, 0.0))))
+        pr = r._Projector(pose, INTR)
+        base = np.random.default_rng(3).integers(0, 255, (INTR.height_px, INTR.width_px, 3)).astype(np.uint8)
+        got, want = base.copy(), base.copy()
+        r._render_marker(got, pr, ps, spec)
+        reference(want, pr, ps, spec)
+        assert not np.array_equal(got, base), cam           # the board is in view
+        assert np.array_equal(got, want), (cam, int(np.abs(got.astype(int) - want).max()))

@@ -193,6 +193,114 @@ def test_prior_roi_scales_big_markers_down() -> None:
         assert any(_correct(d, gt) and d.verified for d in dets), (gt, dets[:2])
 
 
+def _far_oblique_views():
+    """Marker views like Simulation A's approach at 26-28 m: 70-74 deg off nadir, so the outer ring's
+    semi-minor axis is 3.3-4.5 px and its rings are thinner than a pixel across it; each with a prior as
+    the platform estimate gives it (centre 2.5 px off, the size from the range, the estimate's search
+    radius)."""
+    out = []
+    for i in range(24):
+        rm = 26.0 + (i % 3)
+        img, truth = renderer.random_view(4200 + i, range_m=rm, off_nadir_deg=70.0 + (i % 5),
+                                          occlusion_prob=0.0, centre_jitter=0.3)
+        e = truth.outer_ellipse
+        if e is None or not truth.marker_visible:
+            continue
+        a_est = 0.5 * truth.intrinsics.fx_px * 1.2 / rm
+        prior = TrackPrior((e.centre_px[0] + 2.0, e.centre_px[1] - 1.5), (a_est, a_est), 30.0, roi_only=True)
+        out.append((img, e, prior))
+    return out
+
+
+def test_board_stage_finds_far_oblique_markers() -> None:
+    """Beyond ~25 m in an oblique view the rings merge across the minor axis and the ring search finds
+    none of these; the board stage (the white board's moments give the rings' ellipse, its grey profile
+    shows the rings, the CNN verifies) finds most, centred within a pixel and sized within 6 %."""
+    views = _far_oblique_views()
+    on = MarkerDetector(DetectorConfig())
+    off = MarkerDetector(DetectorConfig(board=False), on.verifier)
+
+    def ok(det: MarkerDetector, img: np.ndarray, e, prior: TrackPrior) -> bool:  # noqa: ANN001
+        return any(d.verified and d.stage == "near"
+                   and math.hypot(d.center_px[0] - e.centre_px[0], d.center_px[1] - e.centre_px[1]) <= 1.0
+                   and abs(d.axes_px[0] / e.semi_major_px - 1.0) <= 0.06 for d in det.detect(img, prior))
+    n = len(views)
+    found_on = sum(ok(on, *v) for v in views)
+    found_off = sum(ok(off, *v) for v in views)
+    assert n >= 20
+    assert found_on >= 0.75 * n, (found_on, found_off, n)     # measured 20 of 24
+    assert found_off <= 0.1 * n, (found_on, found_off, n)     # measured 0
+
+
+def test_board_ellipse_is_the_rings_ellipse() -> None:
+    """The board stage's ellipse (before the CNN) against the true outer ring on views at 12-45 m, 0-78 deg
+    off nadir: centre to a fraction of a pixel, size unbiased to ~1 % (``BOARD_EDGE_BIAS_PX``)."""
+    from companion.vision.detector import _board_candidates, contrast_margin, to_gray
+
+    cfg = DetectorConfig()
+    pol = MarkerDetector(cfg)._pol
+    dc, ratio = [], []
+    for i in range(120):
+        g = np.random.default_rng(i)
+        img, truth = renderer.random_view(900_000 + i, range_m=float(g.uniform(12, 45)),
+                                          off_nadir_deg=float(g.uniform(0, 78)), occlusion_prob=0.0)
+        e = truth.outer_ellipse
+        if e is None or not truth.marker_visible:
+            continue
+        gray = to_gray(img)
+        prior = TrackPrior((e.centre_px[0] + 2.0, e.centre_px[1] - 1.0), (e.semi_major_px,) * 2, 20.0)
+        for cd in _board_candidates(gray, cfg, prior, contrast_margin(gray, cfg), pol):
+            d = math.hypot(cd.outer.cx - e.centre_px[0], cd.outer.cy - e.centre_px[1])
+            if d < 2.0:
+                dc.append(d)
+                ratio.append(cd.outer.a / e.semi_major_px)
+                break
+    assert len(dc) >= 60, len(dc)
+    assert float(np.median(dc)) <= 0.4, np.median(dc)
+    assert abs(float(np.mean(ratio)) - 1.0) <= 0.015, np.mean(ratio)
+    assert float(np.std(ratio)) <= 0.04, np.std(ratio)
+
+
+def test_board_stage_verifies_no_decoy() -> None:
+    """Priors centred on decoys (sized as the decoy and as the marker would be at that range, near and far
+    off): the board stage may propose a bright region with dark inside, never one the CNN and the ring
+    profile let through."""
+    f = 554.256
+    det = MarkerDetector(DetectorConfig())
+    n = fp = 0
+    for i in range(120):
+        far_m = None if i % 2 else 30.0 + 20.0 * ((i * 7919) % 100) / 100.0    # every other one 30-50 m off
+        img, truth = renderer.random_decoy_view(60_000 + i, vehicle_prob=0.7, range_m=far_m)
+        for d in truth.decoys[:3]:
+            for a_pred in (d.semi_major_px, 0.5 * f * 1.2 / truth.range_m):
+                if not 4.0 <= a_pred <= 80.0:
+                    continue
+                prior = TrackPrior((d.centre_px[0] + 2.0, d.centre_px[1] - 1.0), (a_pred, a_pred), 30.0,
+                                   roi_only=True)
+                n += 1
+                fp += sum(1 for x in det.detect(img, prior) if x.stage == "near" and x.verified)
+    assert n >= 300, n
+    assert fp == 0, (fp, n)
+
+
+def test_area_shrink_keeps_the_pixel_geometry() -> None:
+    """``area_shrink`` (a whole factor first, then the rest): every output pixel is the mean over its box, at
+    the scale it reports (a ramp comes out as the ramp sampled at the box centres)."""
+    from companion.vision.detector import area_shrink
+
+    ramp = np.tile(np.arange(256, dtype=np.uint8), (200, 1))
+    for size in ((40, 31), (97, 76), (128, 100), (60, 47)):
+        out, sx, sy = area_shrink(ramp, size)
+        assert out.shape == (size[1], size[0])
+        x = np.arange(size[0])
+        err = out[size[1] // 2].astype(float) - ((x + 0.5) * sx - 0.5)
+        # two uint8 roundings (OpenCV's area average rounds halves up): within ~1 grey level, and no
+        # drift along the row (a wrong scale or offset would grow with x)
+        assert np.max(np.abs(err)) <= 1.25 and abs(float(np.mean(err))) <= 0.75, (size, err)
+        assert abs(float(np.polyfit(x, err, 1)[0])) * size[0] <= 0.5, (size, err)
+        assert sx * size[0] <= 256 and 256 - sx * size[0] < sx * 2 + 1
+
+
 @pytest.mark.parametrize("bad", [
     np.zeros((0, 0), np.uint8), np.zeros((0, 5, 3), np.uint8), np.zeros((1, 1), np.uint8),
     np.zeros((480, 640, 3), np.uint8), np.full((480, 640), np.nan, np.float32),

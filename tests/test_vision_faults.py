@@ -3,9 +3,10 @@ frames; ``camera_stall_s``: no frames), lockstep Sim A seed 1 on the camera: eve
 
 Safe, as in tests/test_faults.py: touched down on the roof within the limits (on the marker again, or on
 the DGPS fallback), or aborted (climb and hold); never a crash, never on the ground beside the platform,
-never a refused setpoint. The nominal run (seed 1): first detection ~25 m at t ~10.5 s, LANDING on the
-verified marker at 10.9 s, 3 m above the roof (marker loss no longer leaves LANDING) at ~12.6 s, touchdown
-15.4 s. The real-time camera (``sitl run --camera-port``'s MJPEG stream) applies the same two keys.
+never a refused setpoint. The nominal run (seed 1): first detection ~37 m at t ~9.1 s (the board stage;
+~25 m at 10.5 s before it), LANDING on the verified marker at 9.4 s, 3 m above the roof (marker loss no
+longer leaves LANDING) at ~12.6 s, touchdown 15.3 s. The real-time camera (``sitl run --camera-port``'s
+MJPEG stream) applies the same two keys.
 """
 
 from __future__ import annotations
@@ -129,10 +130,11 @@ def test_sitl_camera_stream_applies_the_scenario_camera_faults() -> None:
 
 @pytest.mark.slow
 def test_marker_covered_while_searching_delays_landing_until_it_is_seen() -> None:
-    rep = _fly((("marker_occluded_s", (9.5, 11.5)),))
+    # covered from 46 m on (before the near stage's first look finds it, ~37 m at 9.1 s nominally)
+    rep = _fly((("marker_occluded_s", (8.0, 11.5)),))
     _assert_safe_landing(rep)
     t_landing = _mode_t(rep, "landing", "marker_verified")
-    assert len(t_landing) == 1 and t_landing[0] >= 11.5       # only once the lens is clear (nominal 10.9 s)
+    assert len(t_landing) == 1 and t_landing[0] >= 11.5       # only once the lens is clear (nominal 9.4 s)
     assert rep["vision"]["first_marker_detection_range_m"] < 20.0
     assert rep["_fallback_s"] is None and rep["_stalls"] == 0  # frames kept coming: not a stall
 

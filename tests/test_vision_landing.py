@@ -34,10 +34,12 @@ def test_sim_a_with_vision_detects_the_marker_and_lands_within_limits() -> None:
     v = rep["vision"]
     assert v["frames"] > 400                      # 30 fps over the flight
     assert v["detections_near"] > 60
-    assert v["first_marker_detection_range_m"] >= 20.0
+    # the board stage finds the marker far off (measured 37.1 m; seeds 2, 3: 42.8, 41.6 m); the ring
+    # search alone first verified it at 25.2 m (22.7, 26.4)
+    assert v["first_marker_detection_range_m"] >= 30.0
     assert ("landing", "marker_verified") in [(m["mode"], m["reason"]) for m in rep["modes"]]
     _within_limits(rep, sc.limits)
-    # measured 0.017 m (seeds 2, 3: 0.046, 0.024): vision must not be worse than the DGPS-only landing
+    # measured 0.006 m (seeds 2, 3: 0.040, 0.007): vision must not be worse than the DGPS-only landing
     assert rep["touchdown"]["horizontal_error_m"] <= 0.10
     assert v["estimate_error_rms_m"] is not None and v["estimate_error_rms_m"] < 0.10
 

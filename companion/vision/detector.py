@@ -9,6 +9,11 @@
   verified by the CNN (``companion.vision.verifier``): ``verified = prob >= threshold``; rejected
   candidates are dropped unless ``DetectorConfig.keep_rejected``. With ``verify=False`` every geometric
   candidate is returned with ``verified=False`` (to measure what the verifier buys).
+* **board** stage (far off with a size prior, when the ring search verified nothing; ``_board_candidates``):
+  beyond ~25 m in an oblique view the rings are thinner than a pixel across the minor axis and merge, but
+  the white board around them is still a clean parallelogram against the roof; its second moments are
+  the rings' ellipse up to a known scale (a square's moments are isotropic), a grey profile along the
+  major axis must show the rings, and the CNN verifies it like any other candidate.
 * **far** stage (the marker too small, the vehicle still visible): the vehicle is a compact, roughly
   rectangular blob darker than the ground around it, or brighter (a light-coloured body; the white
   marker board on any roof: ``far_bright``). Local-contrast maps (box-filter background minus image and
@@ -145,6 +150,17 @@ class DetectorConfig:
     # the vehicle's length in marker outer semi-axes (a 4.5 m body, a 0.6 m ring radius): with a size
     # prior the far stage keeps only boxes 0.4-2.5x that long (texture specks cost a fit each); 0: off
     far_vehicle_semi_axes: float = 7.5
+    # board stage (``_board_candidates``): with a size prior, when the ROI's ring search verified nothing
+    # (far off, the rings thinner than a pixel on the minor axis), the marker's white board as the
+    # candidate: its second moments give the ring's ellipse; False: off
+    board: bool = True
+    board_size_tol: float = 0.3             # the ring's semi-major axis within this fraction of the prior's
+    board_max_cands: int = 4                # CNN-check at most this many board candidates
+    board_levels: tuple[float, ...] = (0.3, 0.5, 0.7)   # fixed levels (fractions from the ROI's median up)
+    # ring boundaries the grey profile across a board candidate must show, the outer ring's edge among
+    # them (on the renderer's marker views at 12-45 m: 95 % show the outer three or more; decoys rarely
+    # two, the outer edge and one more)
+    board_min_rings: int = 3
     marker: MarkerSpec = field(default_factory=load_marker)
 
 
@@ -269,9 +285,10 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
                 # (cost ~ 1 / scale^2; at 2 m the ring is ~300 px and the ROI the whole frame)
                 sc = max(1.0, a_pred / cfg.work_outer_px)
                 if sc > 1.0:
-                    roi = cv2.resize(roi, (max(16, int(round((x1 - x0) / sc))),
-                                           max(16, int(round((y1 - y0) / sc)))), interpolation=cv2.INTER_AREA)
-                sx, sy = (x1 - x0) / roi.shape[1], (y1 - y0) / roi.shape[0]
+                    roi, sx, sy = area_shrink(roi, (max(16, int(round((x1 - x0) / sc))),
+                                                    max(16, int(round((y1 - y0) / sc)))))
+                else:
+                    sx = sy = 1.0
                 a_w = a_pred / sx
                 block = int(np.clip(0.5 * a_w, 11, 61)) | 1
                 lo, hi = max(cfg.min_outer_axis_px * 0.3, 0.1 * a_w), 2.0 * a_w
@@ -293,9 +310,7 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
         if a_pred is not None and a_pred > 2.0 * cfg.work_outer_px:
             # the marker is known to be big: the full-frame look at reduced resolution only
             sc = a_pred / cfg.work_outer_px
-            small = cv2.resize(gray, (max(16, int(round(w / sc))), max(16, int(round(h / sc)))),
-                               interpolation=cv2.INTER_AREA)
-            sx, sy = w / small.shape[1], h / small.shape[0]
+            small, sx, sy = area_shrink(gray, (max(16, int(round(w / sc))), max(16, int(round(h / sc)))))
             a_w = a_pred / sx
             cands = find_ring_candidates(small, ratios, pol, block=int(np.clip(0.5 * a_w, 11, 61)) | 1,
                                          c=cfg.c, min_axis=max(cfg.min_outer_axis_px * 0.3, 0.1 * a_w),
@@ -314,6 +329,24 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
     return _nms(cands), "full"
 
 
+def area_shrink(img: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, float, float]:
+    """``img`` area-averaged down to ``size`` (w, h), and the scale (sx, sy) from the result's pixels to
+    ``img``'s (pixel-centre convention: x_img = (x + 0.5) sx - 0.5, from ``img``'s origin). By a whole
+    factor first (OpenCV's fast box average; a non-integer INTER_AREA of a frame-sized ROI cost ~1 ms,
+    the fast one ~0.2), then the remaining factor (< 2) on the small image; the few rows and columns
+    beyond the last whole box are left out (the scale says so)."""
+    w_out, h_out = size
+    h, w = img.shape[:2]
+    k = int(min(w / w_out, h / h_out))
+    if k >= 2:
+        wk, hk = w // k, h // k
+        img = cv2.resize(img[: hk * k, : wk * k], (wk, hk), interpolation=cv2.INTER_AREA)
+        w, h = wk * k, hk * k
+    out = img if img.shape[1] == w_out and img.shape[0] == h_out else \
+        cv2.resize(img, (w_out, h_out), interpolation=cv2.INTER_AREA)
+    return out, w / w_out, h / h_out
+
+
 def _pyramid_candidates(gray: np.ndarray, cfg: DetectorConfig, pol: tuple[bool, ...],
                         m_half: np.ndarray | None) -> list[RingCandidate]:
     """The full-frame search's half-resolution pass (``cfg.c`` is the frame's margin): big markers' thick
@@ -326,6 +359,234 @@ def _pyramid_candidates(gray: np.ndarray, cfg: DetectorConfig, pol: tuple[bool, 
                                min_axis=cfg.pyramid_above_px * 0.5 * 0.3, min_matched=cfg.min_rings,
                                mask=m_half)
     return [_rescaled(cd, 2.0, 2.0, 0, 0) for cd in big if cd.outer.a * 2.0 >= cfg.pyramid_above_px]
+
+
+# The white board (a square of side ``board_size_m`` around the rings) seen from far off: a
+# parallelogram (the view of a 1.4 m board is affine to a fraction of a percent beyond ~10 m), whose second
+# moments are the affine image of a square's, which are isotropic: they are the rings' ellipse up to a
+# known scale (outer semi-axes = sqrt(3) r_outer / (board side / 2) x the board's standard deviations
+# along its principal axes). Its edge against the roof is a strong step on every side even where the
+# rings are thinner than a pixel (the minor axis of an oblique view at 25-40 m), so the ellipse comes
+# out to ~0.3 px in the centre and a few % in size, which the CNN then verifies as it does any ring fit.
+# The bright region comes out this much beyond the board's edge on every side (px; the renderer's
+# anti-aliased board outline and the blur; measured on its views at 12-40 m, 0-78 deg off nadir, with the
+# threshold at the midpoint between the board's white and the roof around it):
+BOARD_EDGE_BIAS_PX = 1.05
+
+
+def _board_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | None, c_eff: float,
+                      pol: tuple[bool, ...]) -> list[RingCandidate]:
+    """Marker candidates from the white board in the prior's ROI (``_near_candidates``' window), for a
+    prior with a size (the tracker's or the estimate's): bright connected regions of the board's size
+    near the predicted centre; each region's convex hull re-thresholded at the midpoint between its
+    white and the surroundings, the hull's moments -> the outer ring's ellipse (``BOARD_EDGE_BIAS_PX``
+    corrected); kept when its semi-major axis is within ``board_size_tol`` of the prior's and the grey
+    profile across it (``_ring_profile``) shows the outer ring's edge and at least ``board_min_rings``
+    (and ``min_rings``) ring boundaries of the right polarity in all. Best (most boundaries, nearest the
+    prior) first, at most ``board_max_cands``."""
+    spec = cfg.marker
+    if (prior is None or prior.outer_axes_px is None or len(spec.ring_diameters_m) < 2
+            or not all(math.isfinite(v) for v in prior.center_px)
+            or not all(math.isfinite(v) and v > 0 for v in prior.outer_axes_px)):
+        return []
+    r_out, hb = spec.ring_diameters_m[0] / 2.0, spec.board_size_m / 2.0
+    if not hb > r_out > 0.0:
+        return []
+    a_full = float(max(prior.outer_axes_px))
+    r_full = float(prior.search_radius_px) if math.isfinite(prior.search_radius_px) else 40.0
+    h, w = gray.shape
+    # the window holds the whole board (its corners are sqrt(2) hb / r_out semi-axes out) anywhere in the
+    # search disc; a region cut by the window's edge is no board
+    half = int(max(cfg.roi_min_half_px, r_full + math.sqrt(2.0) * (hb / r_out) * a_full + 4))
+    u, v = prior.center_px
+    x0, y0 = max(0, int(u) - half), max(0, int(v) - half)
+    x1, y1 = min(w, int(u) + half + 1), min(h, int(v) + half + 1)
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return []
+    roi = gray[y0:y1, x0:x1]
+    # at the ring search's work scale: a big marker needs no full resolution (cost ~ 1 / scale^2)
+    sc = max(1.0, a_full / cfg.work_outer_px)
+    if sc > 1.0:
+        roi, sx, sy = area_shrink(roi, (max(16, int(round((x1 - x0) / sc))),
+                                        max(16, int(round((y1 - y0) / sc)))))
+    else:
+        sx = sy = 1.0
+    s_w = 0.5 * (sx + sy)
+    a_pred, r = a_full / s_w, r_full / s_w
+    rh, rw = roi.shape
+    k_axes = math.sqrt(3.0) * r_out / hb
+    # the board's bounding box: at least its inscribed circle's, at most its diagonal (+ blur)
+    lo_side = 1.65 * (hb / r_out) * (1.0 - cfg.board_size_tol) * a_pred
+    hi_side = 2.0 * math.sqrt(2.0) * (hb / r_out) * (1.0 + cfg.board_size_tol) * a_pred + 4.0
+    uc, vc = (u - x0 + 0.5) / sx - 0.5, (v - y0 + 0.5) / sy - 0.5
+    reach = r + 2.0 * a_pred
+    # a board seen at b/a >= 0.25 covers >= 1.36 a^2 px, >= half of it bright (the rings, the blur)
+    min_area = 0.68 * (1.0 - cfg.board_size_tol) ** 2 * a_pred * a_pred
+    # bright regions: against the local mean over a window a few boards wide; when that gives no
+    # candidate, above a few fixed levels between the ROI's median and the brightest around the
+    # predicted centre (a light roof or bright ground next to the board joins it in the first; one of
+    # the levels cuts them apart)
+    q = int(reach)
+    out: list[tuple[int, float, RingCandidate]] = []
+    seen: list[tuple[int, int, int, int]] = []
+    for level in (None, *cfg.board_levels):
+        if out:
+            break
+        if level is None:
+            bright = cv2.adaptiveThreshold(roi, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY,
+                                           int(np.clip(4.0 * a_pred, 11, 255)) | 1, -c_eff)
+        else:
+            if level == cfg.board_levels[0]:
+                core = roi[max(0, int(vc) - q):int(vc) + q + 1, max(0, int(uc) - q):int(uc) + q + 1]
+                lo_l = _order_stat(roi[::2, ::2].ravel(), 0.5)
+                hi_l = _order_stat(core.ravel(), 0.99) if core.size else lo_l
+            if hi_l - lo_l < 2.0 * c_eff:
+                break
+            bright = cv2.threshold(roi, lo_l + level * (hi_l - lo_l), 255, cv2.THRESH_BINARY)[1]
+        n, lab, st, _ = cv2.connectedComponentsWithStats(bright, connectivity=8)
+        comps = []
+        for i, (bx, by, bw, bh, area) in enumerate(st[1:].tolist(), start=1):
+            side = max(bw, bh)
+            if (not lo_side <= side <= hi_side or area < min_area
+                    or bx == 0 or by == 0 or bx + bw == rw or by + bh == rh):
+                continue
+            d = math.hypot(bx + 0.5 * bw - uc, by + 0.5 * bh - vc)
+            if d <= reach and not any(max(abs(bx - o[0]), abs(by - o[1]), abs(bw - o[2]), abs(bh - o[3])) <= 1
+                                      for o in seen):
+                comps.append((d, i, bx, by, bw, bh))
+                seen.append((bx, by, bw, bh))      # the same region from another mask: fitted once
+        comps.sort()
+        for d, i, bx, by, bw, bh in comps[: 2 * cfg.board_max_cands]:
+            e = _board_ellipse(roi, lab, i, (bx, by, bw, bh), c_eff, k_axes)
+            if e is None:
+                continue
+            # full-resolution px, the board's edge bias removed
+            cx, cy, ang = (e[0] + 0.5) * sx - 0.5 + x0, (e[1] + 0.5) * sy - 0.5 + y0, e[4]
+            a = e[2] * s_w - BOARD_EDGE_BIAS_PX * r_out / hb
+            b = e[3] * s_w - BOARD_EDGE_BIAS_PX * r_out / hb
+            if not (abs(a / a_full - 1.0) <= cfg.board_size_tol and b >= 0.25 * a
+                    and math.hypot(cx - u, cy - v) <= r_full + 2.0):
+                continue
+            if any(abs(cx - o.outer.cx) <= 1.0 and abs(cy - o.outer.cy) <= 1.0
+                   and abs(a / o.outer.a - 1.0) <= 0.1 for _, _, o in out):
+                continue                    # the same board from another mask
+            ell = Ellipse(cx, cy, a, b, ang, 0.0, int(st[i, 4]))
+            # the grey profile in the work image (the same ellipse there)
+            ell_w = Ellipse((cx - x0 + 0.5) / sx - 0.5, (cy - y0 + 0.5) / sy - 0.5, a / s_w, b / s_w, ang,
+                            0.0, 0)
+            prof = _ring_profile(roi, ell_w, cfg.marker.ring_ratios, pol, hb / r_out, c_eff)
+            nb = sum(prof)
+            if not prof or not prof[0] or nb < max(cfg.min_rings, cfg.board_min_rings):
+                continue
+            out.append((nb, d, RingCandidate(ell, (), nb, 0.0, nb / len(spec.ring_diameters_m), ell)))
+    out.sort(key=lambda t: (-t[0], t[1]))
+    return [cd for _, _, cd in out[: cfg.board_max_cands]]
+
+
+def _board_ellipse(roi: np.ndarray, lab: np.ndarray, i: int, box: tuple[int, int, int, int], c_eff: float,
+                   k_axes: float) -> tuple[float, float, float, float, float] | None:
+    """The outer ring's ellipse (cx, cy, a, b, angle_deg; ``roi`` px, the board's edge bias not yet
+    removed) from bright component ``i`` of ``lab`` taken as the board, or None: the component's convex
+    hull, re-thresholded at the midpoint between its white (90th percentile inside) and the
+    surroundings (median of a 2 px band outside), filled again as a hull; its raster moments (+ 1/12
+    px^2, the pixel's own extent) x ``k_axes``."""
+    bx, by, bw, bh = box
+    hh, ww = roi.shape
+    wx0, wy0 = max(0, bx - 3), max(0, by - 3)
+    wx1, wy1 = min(ww, bx + bw + 3), min(hh, by + bh + 3)
+    win = roi[wy0:wy1, wx0:wx1]
+    sub = (lab[by:by + bh, bx:bx + bw] == i).view(np.uint8)
+    pts = cv2.findNonZero(sub)
+    if pts is None or len(pts) < 6:
+        return None
+    hull = cv2.convexHull(pts + np.array([[bx - wx0, by - wy0]], np.int32))
+    mask = np.zeros(win.shape, np.uint8)
+    cv2.fillConvexPoly(mask, hull, 1)
+    grown = cv2.dilate(mask, _K5)
+    inside, outside = win[mask > 0], win[(grown > 0) & (mask == 0)]
+    if inside.size < 6 or outside.size < 6:
+        return None
+    white = _order_stat(inside, 0.9)
+    bg = _order_stat(outside, 0.5)
+    if white - bg < 2.0 * c_eff:
+        return None
+    sel = ((win > 0.5 * (white + bg)) & (cv2.dilate(mask, _K3) > 0)).view(np.uint8)
+    pts = cv2.findNonZero(sel)
+    if pts is None or len(pts) < 6:
+        return None
+    mask[:] = 0
+    cv2.fillConvexPoly(mask, cv2.convexHull(pts), 1)
+    m = cv2.moments(mask, binaryImage=True)
+    if m["m00"] < 6:
+        return None
+    cxx = m["mu20"] / m["m00"] + 1.0 / 12.0
+    cyy = m["mu02"] / m["m00"] + 1.0 / 12.0
+    cxy = m["mu11"] / m["m00"]
+    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+    disc = math.sqrt(max(0.0, 0.25 * tr * tr - det))
+    l1, l2 = 0.5 * tr + disc, 0.5 * tr - disc
+    if l2 <= 0.0:
+        return None
+    a = k_axes * math.sqrt(l1)
+    b = k_axes * math.sqrt(l2)
+    ang = 0.5 * math.degrees(math.atan2(2.0 * cxy, cxx - cyy)) % 180.0
+    return m["m10"] / m["m00"] + wx0, m["m01"] / m["m00"] + wy0, a, b, ang
+
+
+_K5 = np.ones((5, 5), np.uint8)
+
+
+def _order_stat(x: np.ndarray, q: float) -> float:
+    """The ``q`` quantile of ``x`` (non-empty) as its nearest order statistic (np.percentile's cost was
+    most of the board fit's)."""
+    k = min(x.size - 1, max(0, int(round(q * (x.size - 1)))))
+    return float(np.partition(x, k)[k])
+
+
+def _ring_profile(gray: np.ndarray, e: Ellipse, ratios: tuple[float, ...] | list[float],
+                  pol: tuple[bool, ...], board_ratio: float, c_eff: float,
+                  sector_deg: float = 35.0) -> tuple[bool, ...]:
+    """How many of the marker's ring boundaries the grey levels across ellipse ``e`` (the outer ring)
+    show with the right polarity: the pixels within ``sector_deg`` of its major axis (where the rings are
+    widest in the image) binned by normalised radius into the bands between the boundaries (each band
+    shrunk by half a pixel at both ends, for the blur), from the board's margin in; a boundary counts
+    when the band inside it is darker (dark-inside boundaries) or lighter than the one outside by at
+    least max(``c_eff``, 20 % of the bands' range)."""
+    h, w = gray.shape
+    big = board_ratio * 1.05
+    t = math.radians(e.angle_deg)
+    ct, st = math.cos(t), math.sin(t)
+    ex, ey = big * math.hypot(e.a * ct, e.b * st) + 2.0, big * math.hypot(e.a * st, e.b * ct) + 2.0
+    x0, x1 = max(0, int(e.cx - ex)), min(w, int(e.cx + ex) + 2)
+    y0, y1 = max(0, int(e.cy - ey)), min(h, int(e.cy + ey) + 2)
+    if x1 - x0 < 3 or y1 - y0 < 3:
+        return ()
+    dx = np.arange(x0, x1, dtype=np.float32)[None, :] - np.float32(e.cx)
+    dy = np.arange(y0, y1, dtype=np.float32)[:, None] - np.float32(e.cy)
+    pu = (dx * ct + dy * st) / e.a
+    pv = (dy * ct - dx * st) / e.b
+    rho = np.sqrt(pu * pu + pv * pv)
+    sel = (np.abs(pu) >= math.cos(math.radians(sector_deg)) * rho) & (rho <= big)
+    vals = gray[y0:y1, x0:x1][sel].astype(np.float32)
+    rr = rho[sel]
+    edges = [board_ratio, *[float(x) for x in ratios], 0.0]
+    sh = 0.5 / e.a
+    means: list[float] = []
+    for k in range(len(edges) - 1):
+        hi = edges[k] - sh
+        lo = edges[k + 1] + (sh if k + 2 < len(edges) else 0.0)
+        m = (rr < hi) & (rr >= lo)
+        means.append(float(vals[m].mean()) if int(m.sum()) >= 2 else math.nan)
+    fin = [x for x in means if math.isfinite(x)]
+    if len(fin) < 2:
+        return ()
+    need = max(float(c_eff), 0.2 * (max(fin) - min(fin)))
+    out: list[bool] = []
+    for k in range(min(len(pol), len(means) - 1)):
+        out_m, in_m = means[k], means[k + 1]
+        out.append(math.isfinite(out_m) and math.isfinite(in_m)
+                   and ((out_m - in_m) if pol[k] else (in_m - out_m)) >= need)
+    return tuple(out)
 
 
 def _rescaled(cd: RingCandidate, sx: float, sy: float, x0: float, y0: float) -> RingCandidate:
@@ -508,6 +769,13 @@ class MarkerDetector:
             else:
                 near = [_near_det(cd, cd.score, False, None) for cd in cands]
         found = any(d.verified for d in near) if do_verify else bool(near)
+        if cfg.board and look_near and not found:
+            # a small marker (the rings merged on the minor axis) with a size prior: its white board
+            board = _board_candidates(gray, cfg, prior, c_eff, self._pol)
+            if board:
+                near += (self._verified(gray, board) if do_verify
+                         else [_near_det(cd, cd.score, False, None) for cd in board])
+                found = any(d.verified for d in near) if do_verify else bool(near)
         if lazy and where == "full" and not found:
             # the half-resolution pass (big markers) only when the full resolution verified nothing
             big = _pyramid_candidates(gray, replace(cfg, c=c_eff), self._pol, masks[1] if masks else None)

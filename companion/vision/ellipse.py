@@ -118,9 +118,10 @@ def _batch_residuals(pts: Sequence[np.ndarray], params: Sequence[_Params]
     x = (dx * ct + dy * st) / par[rep, 2]
     y = (-dx * st + dy * ct) / par[rep, 3]
     rho = np.sqrt(x * x + y * y)
-    starts = np.concatenate(([0], np.cumsum(lens)[:-1]))
+    ends = np.cumsum(lens)
+    starts = ends - lens
     res = np.sqrt(np.add.reduceat((rho - 1.0) ** 2, starts) / lens)
-    return res.tolist(), np.split(rho, starts[1:])
+    return res.tolist(), [rho[a:b] for a, b in zip(starts.tolist(), ends.tolist())]
 
 
 def _norm_radius(pts: np.ndarray, cx: float, cy: float, a: float, b: float, ang: float) -> np.ndarray:
@@ -147,9 +148,10 @@ def _polarity(binary: np.ndarray, pts: np.ndarray, e: Ellipse, ox: float, oy: fl
     d = np.array([e.cx, e.cy]) - p
     nrm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
     q = p + 1.5 * d / nrm[:, None]
-    u = np.clip(np.round(q[:, 0] - ox).astype(int), 0, w - 1)
-    v = np.clip(np.round(q[:, 1] - oy).astype(int), 0, h - 1)
-    return bool((binary[v, u] > 0).sum() * 2 > len(idx))
+    q -= (ox, oy)
+    uv = np.round(q).astype(int)               # (u, v) per sample, clipped to the image below
+    np.clip(uv, 0, (w - 1, h - 1), out=uv)
+    return bool(np.count_nonzero(binary[uv[:, 1], uv[:, 0]]) * 2 > len(idx))
 
 
 @lru_cache(maxsize=512)
@@ -189,15 +191,22 @@ def _corners_batch(contours: Sequence[np.ndarray], k: int = 3, turn_deg: float =
     a2 = np.arctan2(fwd[:, 1], fwd[:, 0])
     turn = np.abs((a2 - a1 + np.pi) % (2 * np.pi) - np.pi)
     sharp = turn > math.radians(turn_deg)
-    prev = np.where(local == 0, False, np.roll(sharp, 1))
-    nxt = np.where(local == n_rep - 1, False, np.roll(sharp, -1))
+    # run starts/ends: a sharp point whose predecessor/successor (within its contour) is not sharp
+    prev = np.empty_like(sharp)
+    prev[0] = False
+    prev[1:] = sharp[:-1]
+    prev[local == 0] = False
+    nxt = np.empty_like(sharp)
+    nxt[-1] = False
+    nxt[:-1] = sharp[1:]
+    nxt[local == n_rep - 1] = False
     b = np.flatnonzero(sharp & ~prev)
     e = np.flatnonzero(sharp & ~nxt)
     mids = (b + e) // 2                          # runs never cross contours (prev/next reset there)
     owner = np.searchsorted(starts, mids, side="right") - 1
     loc = mids - starts[owner]
-    counts = np.bincount(owner, minlength=len(contours))
-    return np.split(loc, np.cumsum(counts)[:-1])
+    ends = np.cumsum(np.bincount(owner, minlength=len(contours))).tolist()
+    return [loc[a:z] for a, z in zip([0, *ends[:-1]], ends)]
 
 
 def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float = 2.0,
@@ -383,6 +392,11 @@ def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float],
     dk_l = [e.dark_inside for e in group]
     rt_l = [float(r) for r in ratios]
     kr = range(len(rt_l))
+    nk = len(rt_l)
+    # the marker's ratios come outermost first (strictly decreasing): the nearest predicted ring of an
+    # axis is then one of the two around it, found by a scan instead of all the deviations (the same
+    # choice, ties to the first ring; ~25 % of this search's time)
+    decreasing = all(rt_l[q] > rt_l[q + 1] for q in range(nk - 1))
     best: tuple[int, float, float, list[tuple[int, int]]] | None = None
     for i in range(len(group)):
         for k in kr:
@@ -394,13 +408,26 @@ def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float],
             pairs: list[tuple[int, int]] = []
             err = 0.0
             for j, aj in enumerate(ax_l):
-                dev = [abs(aj - p) for p in pred]
-                kk = min(kr, key=dev.__getitem__)
+                if decreasing and s > 0.0:
+                    q = 0
+                    while q < nk and pred[q] > aj:
+                        q += 1
+                    if q == 0:
+                        kk, dv = 0, abs(aj - pred[0])
+                    elif q == nk:
+                        kk, dv = nk - 1, abs(aj - pred[nk - 1])
+                    else:
+                        d0, d1 = abs(aj - pred[q - 1]), abs(aj - pred[q])
+                        kk, dv = (q - 1, d0) if d0 <= d1 else (q, d1)
+                else:
+                    dev = [abs(aj - p) for p in pred]
+                    kk = min(kr, key=dev.__getitem__)
+                    dv = dev[kk]
                 lim = tol * pred[kk] + tol_px
-                if dev[kk] <= lim and kk not in used and dk_l[j] == pol[kk]:
+                if dv <= lim and kk not in used and dk_l[j] == pol[kk]:
                     used.add(kk)
                     pairs.append((j, kk))
-                    err += dev[kk] / lim
+                    err += dv / lim
             if len(pairs) < min_matched:
                 continue
             matched = {jj for jj, _ in pairs}

@@ -54,6 +54,9 @@ def rectify(gray: np.ndarray, center: tuple[float, float], axes: tuple[float, fl
         x1, y1 = min(gray.shape[1], int(cx) + half + 1), min(gray.shape[0], int(cy) + half + 1)
         win = gray[y0:y1, x0:x1]
         if f > 1 and win.shape[0] >= f and win.shape[1] >= f:
+            # whole f x f boxes only (the window's last few rows/columns beyond them are margin): an
+            # exact integer factor is OpenCV's fast area average (a non-integer one cost ~0.5 ms)
+            win = win[: win.shape[0] // f * f, : win.shape[1] // f * f]
             src_img = cv2.resize(win, (win.shape[1] // f, win.shape[0] // f), interpolation=cv2.INTER_AREA)
             fx = win.shape[1] / src_img.shape[1]
             fy = win.shape[0] / src_img.shape[0]

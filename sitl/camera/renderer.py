@@ -415,6 +415,12 @@ def marker_texture(spec: MarkerSpec, px_per_m: float) -> np.ndarray:
     return cv2.cvtColor(draw_marker(spec, px_per_m), cv2.COLOR_GRAY2BGR)
 
 
+@functools.lru_cache(maxsize=32)
+def _marker_texture_gray(spec: MarkerSpec, px_per_m: float) -> np.ndarray:
+    """``marker_texture`` as one grey channel (what the renderer warps)."""
+    return draw_marker(spec, px_per_m)
+
+
 @functools.lru_cache(maxsize=8)
 def _noise_bank(h: int, w: int, sigma_q: int) -> np.ndarray:
     """Gaussian noise (h + 64, w + 64, 3) int16 of 1-sigma ``sigma_q`` gray levels, fixed seed."""
@@ -740,7 +746,7 @@ def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: Mar
     depth = max(NEAR_M, float(clip_polygon_camera(pr.to_cam(quad), pr.planes)[:, 2].min()))
     img_ppm = pr.intr.fx_px / depth
     ppm = next((p for p in MARKER_PPM_LEVELS if p >= img_ppm), MARKER_PPM_LEVELS[-1])
-    tex = marker_texture(spec, ppm)
+    tex = _marker_texture_gray(spec, ppm)
     n = tex.shape[0]
     c0 = (n - 1) / 2.0
     s = spec.board_size_m / n  # metres per texel (draw_marker rounds the size)
@@ -749,16 +755,26 @@ def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: Mar
     hom = pr.plane_homography(a_tex)
     shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
     roi_w, roi_h = x1 - x0, y1 - y0
+    # the board is grey: warped as one channel (the same bilinear arithmetic per channel as the BGR
+    # texture's, a third of the work)
     warped = cv2.warpPerspective(
         tex, shift @ hom, (roi_w, roi_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
     )
     mask = np.zeros((roi_h, roi_w), np.uint8)
     _fill(mask, poly - np.array([x0, y0]), 255)
     roi = img[y0:y1, x0:x1]
-    # anti-aliased edge: blend by the (AA-filled) outline's coverage, in OpenCV (a numpy float blend of
-    # a frame-filling board cost ~1 ms)
-    w1 = mask.astype(np.float32) * (1.0 / 255.0)
-    roi[:] = cv2.blendLinear(warped, roi, w1, 1.0 - w1)
+    # anti-aliased edge: blend by the (AA-filled) outline's coverage. Inside the outline (coverage 1)
+    # the blend is the board itself and outside it (0) the image: copied; ``cv2.blendLinear`` runs on
+    # the partly covered outline pixels only (the whole ROI's blend and its float weights were most of
+    # the pass's cost for a frame-filling board), the same values
+    cv2.copyTo(cv2.merge((warped, warped, warped)), cv2.compare(mask, 255, cv2.CMP_EQ), roi)
+    pts = cv2.findNonZero(cv2.inRange(mask, 1, 254))
+    if pts is not None:
+        pts = pts.reshape(-1, 2)
+        edge = (pts[:, 1], pts[:, 0])
+        w1 = mask[edge].astype(np.float32)[:, None] * (1.0 / 255.0)
+        src = np.repeat(warped[edge][:, None, None], 3, axis=2)
+        roi[edge] = cv2.blendLinear(src, roi[edge][:, None, :], w1, 1.0 - w1).reshape(-1, 3)
 
 
 def _motion_blur_vector(pose: CameraPose, intr: CameraIntrinsics) -> tuple[float, float]:
