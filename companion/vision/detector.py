@@ -283,12 +283,7 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
             if a_pred:
                 # a big marker needs no full resolution: work where its outer ring is ~work_outer_px
                 # (cost ~ 1 / scale^2; at 2 m the ring is ~300 px and the ROI the whole frame)
-                sc = max(1.0, a_pred / cfg.work_outer_px)
-                if sc > 1.0:
-                    roi, sx, sy = area_shrink(roi, (max(16, int(round((x1 - x0) / sc))),
-                                                    max(16, int(round((y1 - y0) / sc)))))
-                else:
-                    sx = sy = 1.0
+                roi, sx, sy = _work_scaled(roi, a_pred, cfg)
                 a_w = a_pred / sx
                 block = int(np.clip(0.5 * a_w, 11, 61)) | 1
                 lo, hi = max(cfg.min_outer_axis_px * 0.3, 0.1 * a_w), 2.0 * a_w
@@ -327,6 +322,16 @@ def _near_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior | 
     if pyramid:
         cands += _pyramid_candidates(gray, cfg, pol, m_half)
     return _nms(cands), "full"
+
+
+def _work_scaled(roi: np.ndarray, a_px: float, cfg: DetectorConfig) -> tuple[np.ndarray, float, float]:
+    """``roi`` shrunk so that an outer semi-axis of ``a_px`` becomes ~``cfg.work_outer_px`` (never
+    enlarged): (image, sx, sy), the full-resolution pixels per work pixel along x and y."""
+    sc = max(1.0, a_px / cfg.work_outer_px)
+    if sc <= 1.0:
+        return roi, 1.0, 1.0
+    rh, rw = roi.shape[:2]
+    return area_shrink(roi, (max(16, int(round(rw / sc))), max(16, int(round(rh / sc)))))
 
 
 def area_shrink(img: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, float, float]:
@@ -405,12 +410,7 @@ def _board_candidates(gray: np.ndarray, cfg: DetectorConfig, prior: TrackPrior |
         return []
     roi = gray[y0:y1, x0:x1]
     # at the ring search's work scale: a big marker needs no full resolution (cost ~ 1 / scale^2)
-    sc = max(1.0, a_full / cfg.work_outer_px)
-    if sc > 1.0:
-        roi, sx, sy = area_shrink(roi, (max(16, int(round((x1 - x0) / sc))),
-                                        max(16, int(round((y1 - y0) / sc)))))
-    else:
-        sx = sy = 1.0
+    roi, sx, sy = _work_scaled(roi, a_full, cfg)
     s_w = 0.5 * (sx + sy)
     a_pred, r = a_full / s_w, r_full / s_w
     rh, rw = roi.shape
