@@ -96,13 +96,14 @@ class Rig:
         self.client = Client(b)
         self.vehicle = PointMass()
         self.t = t0
+        self.range_age_s = 0.0
 
     def tel(self) -> VehicleTelemetry:
         e = self.vehicle.est(self.t)
         return VehicleTelemetry(
             est=e, imu=ImuSample(self.t, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0)),
             gps=GpsSample(self.t, e.position_ned_m, e.velocity_ned_m_s),
-            range=RangeSample(self.t, max(e.height_above_surface_m, 0.05)),
+            range=RangeSample(self.t - self.range_age_s, max(e.height_above_surface_m, 0.05)),
             home_lat_deg=HOME[0], home_lon_deg=HOME[1], home_alt_m=HOME[2])
 
     def step(self, duration: float = 0.01, dt: float = 0.01,
@@ -299,6 +300,16 @@ def test_timestamps_follow_given_time() -> None:
     assert r.client.of("HIGHRES_IMU")[0].time_usec == 5_250_000
     assert r.client.of("LOCAL_POSITION_NED")[0].time_boot_ms == 5250
     assert r.client.of("DISTANCE_SENSOR")[0].time_boot_ms == 5250
+
+
+def test_distance_sensor_is_stamped_with_its_sample_time() -> None:
+    # PX4 stamps DISTANCE_SENSOR with the sample (distance_sensor.timestamp); the logs' contact instant
+    # relies on it
+    r = Rig(boot_time_s=100.0, t0=105.25)
+    r.range_age_s = 0.04
+    r.step(0.01)
+    assert r.client.of("DISTANCE_SENSOR")[0].time_boot_ms == 5210
+    assert r.client.of("LOCAL_POSITION_NED")[0].time_boot_ms == 5250
 
 
 def test_telemetry_content() -> None:

@@ -147,3 +147,18 @@ def test_report_of_a_killed_flight_and_of_nothing(tmp_path: Path) -> None:
         timeout=60,
     )
     assert out.returncode == 4 and "no such log directory" in out.stderr
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_the_contact_instant_holds_across_seeds(tmp_path: Path, seed: int) -> None:
+    """Seed 3 put the logs' contact 0.21 s early while the bias was fitted together with a radar lag (on a
+    steady descent the two trade off freely); the bias alone puts it within tens of ms."""
+    b = Bench(tmp_path, seed=seed)
+    assert b.run(3.0, lambda b: b.svc.link_up(b.clock.now()))
+    assert b.cmd("land")["ok"]
+    assert b.run(40.0, lambda b: b.svc.guidance.mode is MissionMode.ENDING)
+    assert b.run(10.0, lambda b: b.svc.state is ServiceState.IDLE)
+    ev = next(e for e in b.sim.contact.events if e.kind == "roof")
+    td = build_log_report(load_flight(b.cfg.service.log_dir))["touchdown"]
+    assert td["detected_by"] == "position+radar"
+    assert_matches_truth(td, truth_figures(ev))

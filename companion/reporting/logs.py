@@ -29,9 +29,10 @@ from companion.reporting.report import TouchdownState
 from companion.service.flightlog import read_flight_log
 
 CONTACT_MARGIN_M = 0.015  # radar within this of the gear height: on the roof (1 cm resolution + noise)
-FIT_WINDOW_S = 3.0  # radar samples before contact that calibrate the position's height bias
+FIT_WINDOW_S = 3.0  # position samples before contact searched for the crossing
+BIAS_WINDOW_S = 1.0  # radar samples before contact that calibrate the position's height bias (the last
+#                      second: an estimator lag shows as a bias proportional to the descent rate)
 RADAR_GATE_M = 0.3             # a radar sample agrees with the position's height above the roof this well
-MAX_RADAR_LAG_S = 0.15  # DISTANCE_SENSOR delay searched (sample to time_boot_ms stamp)
 MAX_CONTACT_OFFSET_M = 1.5  # contact only counts over the roof (horizontal distance to its centre)
 
 
@@ -165,7 +166,6 @@ class FlightData:
     land_t_s: float
     last_t_s: float
     touchdown_method: str = "none"
-    radar_lag_s: float = math.nan
     _td: TouchdownState | None = None
     _td_done: bool = False
 
@@ -226,25 +226,21 @@ class FlightData:
         on = [i for i in np.nonzero(rh <= gear + CONTACT_MARGIN_M)[0] if self._over_roof(float(rt[i]))]
         if on:
             t_on = float(rt[on[0]])
-            w = (rt >= t_on - FIT_WINDOW_S) & (rt < t_on) & (rh > gear + CONTACT_MARGIN_M)
+            w = (rt >= t_on - BIAS_WINDOW_S) & (rt < t_on) & (rh > gear + CONTACT_MARGIN_M)
             # only samples that see the roof (beside it the radar measures down to the ground)
             w &= np.array([abs(self._height_above_roof(float(t)) - h) < RADAR_GATE_M for t, h in zip(rt, rh)],
                           dtype=bool)
             self.touchdown_method = "radar"
             if w.sum() < 3:
                 return t_on
-            # the radar's distance is stamped when it is sent, not when it was sampled: find that delay
-            # (and the position's height bias) as the one that makes the two heights differ by a constant
-            best: tuple[float, float, float] | None = None
-            for lag in np.arange(0.0, MAX_RADAR_LAG_S + 1e-9, 0.005):
-                res = np.array([self._height_above_roof(float(t) - lag) - h for t, h in zip(rt[w], rh[w])])
-                res = res[np.isfinite(res)]
-                if res.size >= 3 and (best is None or float(np.std(res)) < best[0]):
-                    best = (float(np.std(res)), float(lag), float(np.median(res)))
-            if best is None:
+            # the position's height bias, as the median gap to the radar over the last seconds of descent;
+            # no lag is fitted: on a steady descent a lag and a bias are the same thing, and a fitted lag
+            # wandered by up to 0.15 s in real-time runs (DISTANCE_SENSOR is stamped with its sample time)
+            res = np.array([self._height_above_roof(float(t)) - h for t, h in zip(rt[w], rh[w])])
+            res = res[np.isfinite(res)]
+            if res.size < 3:
                 return t_on
-            b = best[2]
-            self.radar_lag_s = best[1]
+            b = float(np.median(res))
             self.touchdown_method = "position+radar"
             sel = (tel.pos_t >= t_on - FIT_WINDOW_S) & (tel.pos_t <= t_on + 0.3)
             ts = tel.pos_t[sel]
