@@ -36,8 +36,6 @@ import math
 import random
 from dataclasses import dataclass
 
-import numpy as np
-
 from companion.frames import Quat, Vec3, quat_rotate, quat_rotate_inverse, quat_to_euler, wrap_pi
 from sitl.camera.model import (
     DEFAULT_MOUNT,
@@ -288,10 +286,10 @@ class GimbalDevice:
         lp, ly = self._last_earth
         prate, yrate = ((pitch_e - lp) / dt_s, wrap_pi(yaw_e - ly) / dt_s) if dt_s > 0 else (0.0, 0.0)
         self._last_earth = (pitch_e, yaw_e)
-        fa = np.array(quat_rotate(q_pod, (1.0, 0.0, 0.0)))
+        fa = quat_rotate(q_pod, (1.0, 0.0, 0.0))
         cpr = math.cos(rp)
-        fr = np.array([cpr * math.cos(ry), cpr * math.sin(ry), -math.sin(rp)])
-        err = math.acos(_clamp(float(fa @ fr), -1.0, 1.0))
+        dot = fa[0] * cpr * math.cos(ry) + fa[1] * cpr * math.sin(ry) - fa[2] * math.sin(rp)
+        err = math.acos(_clamp(dot, -1.0, 1.0))
 
         g = self._rng.gauss
         enc_y = self._yaw_j + g(0.0, p.encoder_noise_rad)

@@ -335,6 +335,33 @@ def test_ground_level_roof_renders_a_flat_platform() -> None:
     assert math.hypot(got[0] - expect[0], got[1] - expect[1]) < 1.0, (got, expect)
 
 
+def test_motion_blur_by_layer_the_chased_roof_stays_sharp() -> None:
+    """Flying with the vehicle at 5 m/s, 6 m above its roof: the ground streaks (~5 px over the 8 ms
+    exposure), the roof and its marker hardly move in the image and stay sharp; the ground is blurred
+    alike whether the vehicle is chased or parked (it depends on the camera's motion only)."""
+    import cv2
+
+    def sharpness(img: np.ndarray, box: tuple[int, int, int, int]) -> float:
+        x0, y0, x1, y1 = box
+        g = cv2.cvtColor(img[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
+        return float(cv2.Laplacian(g, cv2.CV_64F).var())
+
+    v = (5.0, 0.0, 0.0)
+    frames = {}
+    for name, pv, scale in (("chased", v, 2), ("parked", (0.0, 0.0, 0.0), 2), ("chased_full", v, 1)):
+        ps = PlatformState(0.0, (7.0, 50.0, -2.0), pv, (0.0, 0.0, 0.0), 0.0)
+        cam = (7.0, 50.0, -8.0)
+        pose = CameraPose.from_matrix(cam, look_at_rotation(cam, (7.0, 50.0, 0.0)), velocity_ned_m_s=v)
+        scene = _clean_scene(platform=ps, motion_blur=True, ground_scale=scale)
+        frames[name] = render(0.0, pose, INTR, scene, rng_seed=0).image_bgr
+    marker = (250, 170, 390, 310)          # inside the 1.2 m rings' image (111 px across)
+    ground = (0, 100, 150, 380)            # beside the vehicle (its box spans u 200-440)
+    for chased in ("chased", "chased_full"):
+        assert sharpness(frames[chased], marker) > 3.0 * sharpness(frames["parked"], marker)
+    ratio = sharpness(frames["chased"], ground) / sharpness(frames["parked"], ground)
+    assert 0.8 < ratio < 1.25
+
+
 def test_coarse_ground_is_the_same_scene_smoother() -> None:
     ps = _platform()
     pose = _nadir_pose((ps.position_ned_m[0] + 3.0, ps.position_ned_m[1] - 2.0, -14.0))

@@ -340,3 +340,16 @@ def test_a_jump_in_a_hard_turn_is_still_gated() -> None:
                                m.velocity_m_s)
     assert kf.update(jump) is FusionStatus.REJECTED_OUTLIER
     assert set(_fuse_all(kf, ms[51:])) == {FusionStatus.FUSED}
+
+
+def test_a_copy_is_independent_of_the_original() -> None:
+    kf = PlatformKalmanFilter()
+    kf.update(PlatformMeasurement(0.0, (1.0, 2.0, 0.0), (3.0, 0.0, 0.0)))
+    kf.update(PlatformMeasurement(0.1, (1.3, 2.0, 0.0), (3.0, 0.0, 0.0)))
+    snap = kf.copy()
+    before = snap.predict(0.5)
+    assert kf.update(PlatformMeasurement(0.2, (1.62, 2.02, 0.0), (3.1, 0.1, 0.0))) is FusionStatus.FUSED
+    assert snap.state_time_s == pytest.approx(0.1) and snap.stats.fused == kf.stats.fused - 1
+    assert snap.predict(0.5) == before != kf.predict(0.5)
+    snap.reset()
+    assert kf.initialised and not snap.initialised

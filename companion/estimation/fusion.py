@@ -23,7 +23,6 @@ when a fix leaves the replay window and reported as committed + in-window.
 from __future__ import annotations
 
 import bisect
-import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -201,7 +200,7 @@ class PlatformFusion:
             if state_t is not None and t_s < state_t:   # only when the window is empty
                 cnt.too_old += 1
                 return FusionStatus.REJECTED_OUT_OF_ORDER
-            entry = _Entry(key[0], key[2], source, p3, q3, copy.deepcopy(self.kf))
+            entry = _Entry(key[0], key[2], source, p3, q3, self.kf.copy())
             entry.status = self._apply(entry)
             self._window.append(entry)
             self._keys.append(key)
@@ -212,15 +211,15 @@ class PlatformFusion:
             return FusionStatus.REJECTED_OUT_OF_ORDER
         # late fix inside the window: rewind and replay
         i = bisect.bisect_right(self._keys, key)
-        self.kf = copy.deepcopy(self._window[i].before)
-        entry = _Entry(key[0], key[2], source, p3, q3, copy.deepcopy(self.kf))
+        self.kf = self._window[i].before.copy()
+        entry = _Entry(key[0], key[2], source, p3, q3, self.kf.copy())
         self._window.insert(i, entry)
         self._keys.insert(i, key)
         self._replays += 1
         for j in range(i, len(self._window)):
             e = self._window[j]
             if j > i:
-                e.before = copy.deepcopy(self.kf)
+                e.before = self.kf.copy()
             e.status = self._apply(e)
         return entry.status
 
@@ -253,8 +252,16 @@ class PlatformFusion:
 
     def vision_active(self, t_s: float) -> bool:
         """True while the newest accepted vision fix is at most ``vision_timeout_s`` old at ``t_s``."""
-        last = self.stats.vision.last_fused_s
+        last = self._last_fused_s(Source.VISION)
         return math.isfinite(last) and t_s - last <= self.config.vision_timeout_s
+
+    def _last_fused_s(self, source: Source) -> float:
+        """``stats``' last_fused_s of one source, without building the stats (called every loop step)."""
+        last = self._committed[source].last_fused_s
+        for e in self._window:
+            if e.source is source and e.status in _FUSED_LIKE and not (math.isfinite(last) and last >= e.t_s):
+                last = e.t_s
+        return last
 
     @property
     def stats(self) -> FusionStats:

@@ -255,7 +255,18 @@ class PlatformKalmanFilter:
         self._rej_outlier = 0
         self._reinit = 0
         self._consecutive = 0
-        self._predict_cache: tuple[tuple[float, float | None, bytes, bytes], PlatformEstimate] | None = None
+        # predict()'s answers for the current state: (state key, {query time: estimate})
+        self._predict_cache: tuple[tuple[float | None, bytes, bytes], dict[float, PlatformEstimate]] | None = None
+
+    def copy(self) -> PlatformKalmanFilter:
+        """An independent copy (state, covariance, counters; the frozen config is shared). What the fusion's
+        replay window snapshots before each fix: ``copy.deepcopy`` of the filter cost ~0.3 ms a fix."""
+        new = type(self).__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        new._x = self._x.copy()
+        new._p = self._p.copy()
+        new._predict_cache = None
+        return new
 
     # -- queries -------------------------------------------------------------------------------
     @property
@@ -443,11 +454,15 @@ class PlatformKalmanFilter:
         if self._t_s is None or not math.isfinite(t_s):
             z = (0.0, 0.0, 0.0)
             return PlatformEstimate(float(t_s), z, z, z, (math.inf, math.inf, math.inf), False)
-        # guidance asks for the same instant several times per step: a one-entry cache keyed by the
-        # query time and the filter's state bytes (so any update invalidates it)
-        key = (float(t_s), self._t_s, self._x.tobytes(), self._p.tobytes())
-        if self._predict_cache is not None and self._predict_cache[0] == key:
-            return self._predict_cache[1]
+        # guidance asks for the same few instants (now, the telemetry's time, the exposure) several times
+        # per step: a small cache per filter state, keyed by the state's bytes (any update invalidates it)
+        skey = (self._t_s, self._x.tobytes(), self._p.tobytes())
+        cache = self._predict_cache
+        if cache is None or cache[0] != skey:
+            cache = self._predict_cache = (skey, {})
+        hit = cache[1].get(float(t_s))
+        if hit is not None:
+            return hit
         dt = t_s - self._t_s
         x, p = self._propagate(dt)
         std = np.sqrt(np.maximum(p[:, 0, 0], 0.0)).tolist()
@@ -455,7 +470,9 @@ class PlatformKalmanFilter:
         xp, xv, xa = x.T.tolist()               # Python floats, as _vec3 gives them (one conversion)
         est = PlatformEstimate(float(t_s), (xp[0], xp[1], xp[2]), (xv[0], xv[1], xv[2]),
                                (xa[0], xa[1], xa[2]), (std[0], std[1], std[2]), valid)
-        self._predict_cache = (key, est)
+        if len(cache[1]) >= 8:
+            cache[1].clear()
+        cache[1][float(t_s)] = est
         return est
 
     def predict_state(self, t_s: float, horizon_s: float,

@@ -526,6 +526,9 @@ def _fill(img: np.ndarray, px: np.ndarray, color: tuple[int, ...] | int) -> None
     cv2.fillPoly(img, [pts], color, cv2.LINE_AA, 4)
 
 
+_fill_px = _fill
+
+
 def _clip_rect_halfplane(w: int, h: int, a: float, b: float, c: float) -> np.ndarray:
     """Image rectangle (with a 1 px margin) clipped to a u + b v + c >= 0; (K, 2) polygon."""
     poly = [(-1.0, -1.0), (w, -1.0), (w, h), (-1.0, h)]
@@ -557,7 +560,11 @@ def _platform_axes(heading_rad: float) -> tuple[np.ndarray, np.ndarray]:
 # -- rendering passes ------------------------------------------------------------------------------
 
 
-def _render_ground(img: np.ndarray, pr: _Projector, seed: int, ground_scale: int = 1) -> int:
+def _render_ground(img: np.ndarray, pr: _Projector, seed: int, ground_scale: int = 1,
+                   blur_px: tuple[float, float] | None = None) -> int:
+    """The textured ground plane and the sky into ``img``; returns the mip level used. ``blur_px``: the
+    ground's motion blur, applied to the coarse warp before its upscale (``ground_scale`` > 1 only: a
+    quarter of the pixels at 2), not to the sky."""
     intr = pr.intr
     w, h = intr.width_px, intr.height_px
     r2 = pr.R[2]
@@ -605,6 +612,8 @@ def _render_ground(img: np.ndarray, pr: _Projector, seed: int, ground_scale: int
         a_c = np.array([[0.0, r, n0], [r, 0.0, e0], [0.0, 0.0, 0.0]])
         small = cv2.warpPerspective(tiled[lvl], down @ pr.plane_homography(a_c), (sw, sh),
                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        if blur_px is not None:
+            small = _apply_blur(small, (blur_px[0] / k, blur_px[1] / k))
         cv2.resize(small, (w, h), dst=img, interpolation=cv2.INTER_LINEAR)
     else:
         res = GROUND_RES_M * (1 << level)
@@ -644,10 +653,19 @@ def _render_decoys(img: np.ndarray, pr: _Projector, decoys: tuple[Decoy, ...]) -
             _fill(img, pr.clipped_px(_ellipse_ring(c, ax1 * frac, ax2 * frac, n)), (gray, gray, gray))
 
 
-def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState) -> bool:
-    """Draw the box, its ground shadow and wheels; True when the roof faces the camera."""
+def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState,
+                    bbox: list[float] | None = None) -> bool:
+    """Draw the box, its ground shadow and wheels; True when the roof faces the camera. ``bbox``
+    ([u0, v0, u1, v1], px) grows to cover every polygon drawn."""
     ps = scene.platform
     assert ps is not None
+
+    def _fill(img: np.ndarray, px: np.ndarray, color: tuple[int, ...] | int) -> None:
+        if bbox is not None and px.shape[0] >= 3:
+            lo, hi = px.min(axis=0), px.max(axis=0)
+            bbox[:] = [min(bbox[0], lo[0]), min(bbox[1], lo[1]), max(bbox[2], hi[0]), max(bbox[3], hi[1])]
+        _fill_px(img, px, color)
+
     fwd, right = _platform_axes(ps.heading_rad)
     down = np.array([0.0, 0.0, 1.0])
     centre = np.asarray(ps.position_ned_m, float)
@@ -777,14 +795,19 @@ def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: Mar
         roi[edge] = cv2.blendLinear(src, roi[edge][:, None, :], w1, 1.0 - w1).reshape(-1, 3)
 
 
-def _motion_blur_vector(pose: CameraPose, intr: CameraIntrinsics) -> tuple[float, float]:
-    """Image-plane displacement (du, dv) px of the image centre during the exposure."""
+def _motion_blur_vector(pose: CameraPose, intr: CameraIntrinsics, surface_z_ned_m: float = 0.0,
+                        surface_velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+                        ) -> tuple[float, float]:
+    """Image-plane displacement (du, dv) px, over the exposure, of a horizontal surface at height
+    ``-surface_z_ned_m`` moving at ``surface_velocity_ned_m_s`` (default: the ground), seen at the image
+    centre: the camera's rotation plus its translation relative to the surface at the surface's depth."""
     wx, wy, _ = pose.angular_velocity_cam_rad_s
     du, dv = -intr.fx_px * wy, intr.fy_px * wx
     axis = pose.R[:, 2]
-    if axis[2] > 1e-3 and pose.position_ned_m[2] < 0.0:
-        depth = max(0.5, -pose.position_ned_m[2] / axis[2])
-        vc = pose.R.T @ np.asarray(pose.velocity_ned_m_s, float)
+    height = surface_z_ned_m - pose.position_ned_m[2]
+    if axis[2] > 1e-3 and height > 0.0:
+        depth = max(0.5, height / axis[2])
+        vc = pose.R.T @ (np.asarray(pose.velocity_ned_m_s, float) - np.asarray(surface_velocity_ned_m_s, float))
         du -= intr.fx_px * vc[0] / depth
         dv -= intr.fy_px * vc[1] / depth
     return du * intr.exposure_s, dv * intr.exposure_s
@@ -894,21 +917,43 @@ def render(
     w, h = intrinsics.width_px, intrinsics.height_px
     pr = _Projector(pose, intrinsics)
     img = np.empty((h, w, 3), np.uint8)
-    level = _render_ground(img, pr, scene.ground_seed, scene.ground_scale)
+    ps = scene.platform
+    blur = _motion_blur_vector(pose, intrinsics) if scene.motion_blur else (0.0, 0.0)
+    # Motion blur by layer: the ground smears with the camera's motion over the ground, the vehicle and
+    # its marker with the motion relative to the vehicle (chasing it, the roof barely moves in the image
+    # while the ground streaks). The ground is blurred on its coarse warp (ground_scale > 1: a quarter
+    # of the pixels), the vehicle in its own bounding box. A static vehicle with a full-resolution
+    # ground (the detector's synthetic views) keeps the one blur of the whole frame.
+    blur_v = blur
+    if scene.motion_blur and ps is not None:
+        blur_v = _motion_blur_vector(pose, intrinsics, ps.position_ned_m[2], ps.velocity_ned_m_s)
+    coarse = scene.motion_blur and scene.ground_scale > 1 and not scene.decoys
+    layered = coarse or math.hypot(blur_v[0] - blur[0], blur_v[1] - blur[1]) > 0.25
+    level = _render_ground(img, pr, scene.ground_seed, scene.ground_scale, blur if coarse else None)
     _render_decoys(img, pr, scene.decoys)
+    if layered and not coarse:
+        img = _apply_blur(img, blur)
     marker_px: tuple[float, float] | None = None
-    if scene.platform is not None:
-        roof_visible = _render_vehicle(img, pr, scene)
+    bbox = [math.inf, math.inf, -math.inf, -math.inf]
+    if ps is not None:
+        roof_visible = _render_vehicle(img, pr, scene, bbox)
         if scene.marker is not None:
             if roof_visible:
-                _render_marker(img, pr, scene.platform, scene.marker)
-            uv, z = project_with_depth(intrinsics, pose, np.asarray([scene.platform.position_ned_m]))
+                _render_marker(img, pr, ps, scene.marker)
+            uv, z = project_with_depth(intrinsics, pose, np.asarray([ps.position_ned_m]))
             if np.isfinite(uv[0, 0]):
                 marker_px = (float(uv[0, 0]), float(uv[0, 1]))
     for occ in scene.occluders:
         _fill(img, np.asarray(occ.vertices_px, float), occ.color_bgr)
-    blur = _motion_blur_vector(pose, intrinsics) if scene.motion_blur else (0.0, 0.0)
-    img = _apply_blur(img, blur)
+    if not layered:
+        img = _apply_blur(img, blur)
+    elif math.isfinite(bbox[0]) and math.hypot(*blur_v) >= 0.75:
+        # the vehicle's box, grown by the blur (its edges smear over the ground around it)
+        m = int(math.ceil(math.hypot(*blur_v))) + 2
+        x0, y0 = max(0, int(math.floor(bbox[0])) - m), max(0, int(math.floor(bbox[1])) - m)
+        x1, y1 = min(w, int(math.ceil(bbox[2])) + m + 1), min(h, int(math.ceil(bbox[3])) + m + 1)
+        if x1 - x0 >= 2 and y1 - y0 >= 2:
+            img[y0:y1, x0:x1] = _apply_blur(img[y0:y1, x0:x1], blur_v)
     img = _apply_lighting(img, scene)
     img = _apply_noise(img, scene.noise_sigma, np.random.default_rng(rng_seed))
     return RenderedFrame(
