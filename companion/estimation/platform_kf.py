@@ -234,6 +234,9 @@ def _finite(values: Sequence[float]) -> bool:
     return all(math.isfinite(float(x)) for x in values)
 
 
+_PredictCache = tuple[tuple[float | None, bytes, bytes], dict[float, "PlatformEstimate"]]
+
+
 class PlatformKalmanFilter:
     """Constant-acceleration Kalman filter of the platform, fed with delayed DGPS fixes.
 
@@ -256,7 +259,7 @@ class PlatformKalmanFilter:
         self._reinit = 0
         self._consecutive = 0
         # predict()'s answers for the current state: (state key, {query time: estimate})
-        self._predict_cache: tuple[tuple[float | None, bytes, bytes], dict[float, PlatformEstimate]] | None = None
+        self._predict_cache: _PredictCache | None = None
 
     def copy(self) -> PlatformKalmanFilter:
         """An independent copy (state, covariance, counters; the frozen config is shared). What the fusion's

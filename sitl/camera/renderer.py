@@ -807,7 +807,8 @@ def _motion_blur_vector(pose: CameraPose, intr: CameraIntrinsics, surface_z_ned_
     height = surface_z_ned_m - pose.position_ned_m[2]
     if axis[2] > 1e-3 and height > 0.0:
         depth = max(0.5, height / axis[2])
-        vc = pose.R.T @ (np.asarray(pose.velocity_ned_m_s, float) - np.asarray(surface_velocity_ned_m_s, float))
+        v_rel = np.asarray(pose.velocity_ned_m_s, float) - np.asarray(surface_velocity_ned_m_s, float)
+        vc = pose.R.T @ v_rel
         du -= intr.fx_px * vc[0] / depth
         dv -= intr.fy_px * vc[1] / depth
     return du * intr.exposure_s, dv * intr.exposure_s
