@@ -79,7 +79,7 @@ def landing(scenario: str = "sim_a_straight", seed: int = 1) -> dict[str, Any]:
     td = rep.get("touchdown") or {}
     vis = rep.get("vision") or {}
     p = np.percentile
-    return {
+    out: dict[str, Any] = {
         f"{scenario}_frames_to_setpoint": len(proc_ms),
         "frame_to_setpoint_ms_p50 (frame taken -> setpoint)": float(p(proc_ms, 50)) if proc_ms else None,
         "frame_to_setpoint_ms_p99 (target <= 30)": float(p(proc_ms, 99)) if proc_ms else None,
@@ -92,8 +92,12 @@ def landing(scenario: str = "sim_a_straight", seed: int = 1) -> dict[str, Any]:
                                                           f"{run.wall_time_s:.2f}",
         f"{scenario}_outcome / touchdown_error_m": f"{rep['outcome']} / {td.get('horizontal_error_m')}",
         f"{scenario}_first_marker_detection_m (target >= 25)": vis.get("first_marker_detection_range_m"),
-        f"{scenario}_dgps_only_lockstep_realtime_factor (reference)": _dgps_rtf(scenario, seed),
     }
+    # the same landing DGPS-only, in the same run: the ratio is what a noisy or slowed machine keeps
+    dgps = _dgps_rtf(scenario, seed)
+    out[f"{scenario}_dgps_only_lockstep_realtime_factor (reference)"] = dgps
+    out[f"{scenario}_vision_over_dgps_only_rtf"] = (run.end_t_s / run.wall_time_s) / dgps
+    return out
 
 
 def _dgps_rtf(scenario: str, seed: int) -> float:
