@@ -270,12 +270,10 @@ class PlatformFusion:
     def _source_stats(self, source: Source) -> SourceStats:
         cnt = self._committed[source]
         by = dict(cnt.by_status)
-        last_fused = cnt.last_fused_s
         for e in self._window:
             if e.source is source:
                 by[e.status] = by.get(e.status, 0) + 1
-                if e.status in _FUSED_LIKE and not (math.isfinite(last_fused) and last_fused >= e.t_s):
-                    last_fused = e.t_s
+        last_fused = self._last_fused_s(source)
         g = by.get
         return SourceStats(
             received=cnt.received,

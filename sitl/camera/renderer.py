@@ -519,14 +519,17 @@ class _Projector:
         return self.K @ m
 
 
-def _fill(img: np.ndarray, px: np.ndarray, color: tuple[int, ...] | int) -> None:
+def _fill(img: np.ndarray, px: np.ndarray, color: tuple[int, ...] | int,
+          bbox: list[float] | None = None) -> None:
+    """Fill the (K, 2) pixel polygon ``px`` (anti-aliased); ``bbox`` ([u0, v0, u1, v1], px) grows to
+    cover it."""
     if px.shape[0] < 3:
         return
+    if bbox is not None:
+        lo, hi = px.min(axis=0), px.max(axis=0)
+        bbox[:] = [min(bbox[0], lo[0]), min(bbox[1], lo[1]), max(bbox[2], hi[0]), max(bbox[3], hi[1])]
     pts = np.round(px * 16.0).astype(np.int32).reshape(-1, 1, 2)
     cv2.fillPoly(img, [pts], color, cv2.LINE_AA, 4)
-
-
-_fill_px = _fill
 
 
 def _clip_rect_halfplane(w: int, h: int, a: float, b: float, c: float) -> np.ndarray:
@@ -659,13 +662,6 @@ def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState,
     ([u0, v0, u1, v1], px) grows to cover every polygon drawn."""
     ps = scene.platform
     assert ps is not None
-
-    def _fill(img: np.ndarray, px: np.ndarray, color: tuple[int, ...] | int) -> None:
-        if bbox is not None and px.shape[0] >= 3:
-            lo, hi = px.min(axis=0), px.max(axis=0)
-            bbox[:] = [min(bbox[0], lo[0]), min(bbox[1], lo[1]), max(bbox[2], hi[0]), max(bbox[3], hi[1])]
-        _fill_px(img, px, color)
-
     fwd, right = _platform_axes(ps.heading_rad)
     down = np.array([0.0, 0.0, 1.0])
     centre = np.asarray(ps.position_ned_m, float)
@@ -677,7 +673,7 @@ def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState,
         base + sx * (hl + 0.3) * fwd + sy * (hw + 0.3) * right
         for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))
     ]
-    _fill(img, pr.clipped_px(np.array(sh)), (28, 34, 30))
+    _fill(img, pr.clipped_px(np.array(sh)), (28, 34, 30), bbox)
     z_top, z_bot = roof_z, -scene.body_clearance_m
     if z_top > 1e-6:
         raise RenderError(f"roof height {-roof_z} m is below the ground")
@@ -689,7 +685,7 @@ def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState,
         if pr.c[2] >= z_top:
             return False
         col = tuple(min(255, int(x * 1.15)) for x in scene.body_color_bgr)
-        _fill(img, pr.clipped_px(np.array(top)), _shade(-down, col))  # type: ignore[arg-type]
+        _fill(img, pr.clipped_px(np.array(top)), _shade(-down, col), bbox)  # type: ignore[arg-type]
         return True
 
     def corner(sx: float, sy: float, z: float) -> np.ndarray:
@@ -727,7 +723,7 @@ def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState,
             if name != "top"
             else tuple(min(255, int(x * 1.15)) for x in scene.body_color_bgr)
         )
-        _fill(img, pr.clipped_px(pts_a), _shade(normal, col))  # type: ignore[arg-type]
+        _fill(img, pr.clipped_px(pts_a), _shade(normal, col), bbox)  # type: ignore[arg-type]
         roof_visible |= name == "top"
     # wheels (vertical discs just outside the body sides) on the sides facing the camera, drawn over
     # the side face: tyre + hub, elliptical in the image, not the marker
@@ -738,9 +734,10 @@ def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState,
             wc = base + ax * fwd + side * (hw + 0.02) * right + (-wheel_r) * down
             if (wc - pr.c) @ normal >= 0.0:
                 continue
-            _fill(img, pr.clipped_px(_ellipse_ring(wc, fwd * wheel_r, down * wheel_r, 20)), (22, 22, 24))
+            tyre = _ellipse_ring(wc, fwd * wheel_r, down * wheel_r, 20)
+            _fill(img, pr.clipped_px(tyre), (22, 22, 24), bbox)
             hub = _ellipse_ring(wc + side * 0.01 * right, fwd * wheel_r * 0.45, down * wheel_r * 0.45, 12)
-            _fill(img, pr.clipped_px(hub), (120, 120, 125))
+            _fill(img, pr.clipped_px(hub), (120, 120, 125), bbox)
     return roof_visible
 
 

@@ -580,9 +580,10 @@ class Px4Endpoint:
             return None
         cur = r.distance_m if _fin(r.distance_m) else r.max_distance_m + 0.01
         # stamped with the sample's time, as PX4 stamps it (distance_sensor.timestamp), not the send time
+        now_ms = self._boot_ms()
         sample_ms = int(round((r.time_s - self.boot_time_s) * 1000.0)) if _fin(r.time_s) else -1
         return M.MAVLink_distance_sensor_message(
-            sample_ms & 0xFFFFFFFF if 0 <= sample_ms <= self._boot_ms() else self._boot_ms(),
+            sample_ms if 0 <= sample_ms <= now_ms else now_ms,
             _u16(r.min_distance_m * 100.0),
             _u16(r.max_distance_m * 100.0),
             _u16(cur * 100.0),
