@@ -41,7 +41,13 @@ import numpy as np
 
 from companion.frames import Vec3
 from companion.vision.marker import MarkerSpec, draw_marker, load_marker
-from sitl.camera.model import CameraIntrinsics, CameraPose, look_at_rotation, project_with_depth
+from sitl.camera.model import (
+    MIN_DEPTH_M,
+    CameraIntrinsics,
+    CameraPose,
+    look_at_rotation,
+    project_with_depth,
+)
 from sitl.types import PlatformState
 
 GROUND_RES_M = 0.05  # metres per ground texel (mip level 0)
@@ -440,11 +446,13 @@ def _noise_bank_split(h: int, w: int, sigma_q: int) -> tuple[np.ndarray, np.ndar
 # -- geometry helpers ------------------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=16)
 def _frustum_planes(intr: CameraIntrinsics) -> np.ndarray:
+    """Clip half-spaces of ``intr`` (read-only: cached)."""
     tx = FRUSTUM_MARGIN * (intr.width_px / 2.0) / intr.fx_px
     ty = FRUSTUM_MARGIN * (intr.height_px / 2.0) / intr.fy_px
     # rows (a, b, c, d): inside when a x + b y + c z + d >= 0 (camera coordinates)
-    return np.array(
+    planes = np.array(
         [
             [0.0, 0.0, 1.0, -NEAR_M],
             [-1.0, 0.0, tx, 0.0],
@@ -453,33 +461,59 @@ def _frustum_planes(intr: CameraIntrinsics) -> np.ndarray:
             [0.0, 1.0, ty, 0.0],
         ]
     )
+    planes.flags.writeable = False
+    return planes
+
+
+@functools.lru_cache(maxsize=16)
+def _intr_consts(
+    intr: CameraIntrinsics,
+) -> tuple[float, float, float, float, np.ndarray, np.ndarray, np.ndarray]:
+    """(fx, fy, cx, cy, K, (fx, fy), (cx, cy)) of ``intr`` (the properties recompute a tan per call);
+    arrays read-only: cached."""
+    fx, fy, cx, cy = intr.fx_px, intr.fy_px, intr.cx_px, intr.cy_px
+    arrs = (intr.K, np.array([fx, fy]), np.array([cx, cy]))
+    for a in arrs:
+        a.flags.writeable = False
+    return (fx, fy, cx, cy, *arrs)
+
+
+def _plane_distances(pc: np.ndarray, planes: np.ndarray) -> np.ndarray:
+    """(N, M) signed distances of points ``pc`` (N, 3) to ``planes`` (M, 4), element by element (as
+    ``to_cam``: the same for a point whatever batch it is in)."""
+    return pc[:, 0:1] * planes[:, 0] + pc[:, 1:2] * planes[:, 1] + pc[:, 2:3] * planes[:, 2] + planes[:, 3]
 
 
 def clip_polygon_camera(pc: np.ndarray, planes: np.ndarray) -> np.ndarray:
     """Sutherland-Hodgman clip of a convex-or-not planar polygon ((N, 3) camera coordinates) against
     half-spaces ``planes`` (M, 4); returns the (K, 3) clipped polygon (K may be 0)."""
-    d = pc @ planes[:, :3].T + planes[:, 3]
-    if np.all(d >= 0.0):
+    d = _plane_distances(pc, planes)
+    if (d >= 0.0).all():
         return pc
-    if np.any(np.all(d < 0.0, axis=0)):
+    if (d < 0.0).all(axis=0).any():
         return pc[:0]
     poly = pc
     for pl in planes:
         if poly.shape[0] == 0:
             break
         dist = poly @ pl[:3] + pl[3]
-        if np.all(dist >= 0.0):
+        if (dist >= 0.0).all():
             continue
+        # the edge loop in plain floats (numpy's per-call cost on 3-vectors dominated); the same
+        # arithmetic a + (b - a) * (da / (da - db)), element by element
+        pts, ds = poly.tolist(), dist.tolist()
         out = []
-        n = poly.shape[0]
+        n = len(pts)
         for i in range(n):
-            a, b = poly[i], poly[(i + 1) % n]
-            da, db = dist[i], dist[(i + 1) % n]
+            j = (i + 1) % n
+            pa, da, db = pts[i], ds[i], ds[j]
             if da >= 0.0:
-                out.append(a)
+                out.append(pa)
             if (da >= 0.0) != (db >= 0.0):
-                out.append(a + (b - a) * (da / (da - db)))
-        poly = np.array(out) if out else poly[:0]
+                pb, t = pts[j], da / (da - db)
+                out.append([pa[0] + (pb[0] - pa[0]) * t, pa[1] + (pb[1] - pa[1]) * t,
+                            pa[2] + (pb[2] - pa[2]) * t])
+        poly = np.array(out, float) if out else poly[:0]
     return poly
 
 
@@ -489,22 +523,22 @@ class _Projector:
     def __init__(self, pose: CameraPose, intr: CameraIntrinsics) -> None:
         self.intr = intr
         self.R = pose.R
+        self._r0, self._r1, self._r2 = self.R[0], self.R[1], self.R[2]
         self.c = np.asarray(pose.position_ned_m, float)
-        self.K = intr.K
+        self.fx, self.fy, self.cx, self.cy, self.K, self.f2, self.c2 = _intr_consts(intr)
         self.planes = _frustum_planes(intr)
 
     def to_cam(self, p_ned: np.ndarray) -> np.ndarray:
-        return (np.asarray(p_ned, float).reshape(-1, 3) - self.c) @ self.R
+        # column by column, not a matrix product: each point's result is then the same whatever else is
+        # transformed with it (a BLAS kernel may round differently for another batch size), which the
+        # batched vehicle pass relies on to draw exactly what one polygon at a time draws
+        d = np.asarray(p_ned, float).reshape(-1, 3) - self.c
+        x, y, z = d[:, 0:1], d[:, 1:2], d[:, 2:3]
+        return x * self._r0 + y * self._r1 + z * self._r2
 
     def to_px(self, pc: np.ndarray) -> np.ndarray:
-        z = pc[:, 2]
-        return np.stack(
-            [
-                self.intr.fx_px * pc[:, 0] / z + self.intr.cx_px,
-                self.intr.fy_px * pc[:, 1] / z + self.intr.cy_px,
-            ],
-            axis=1,
-        )
+        # (f x) / z + c per axis, as two column expressions would give, in one broadcast
+        return pc[:, :2] * self.f2 / pc[:, 2:3] + self.c2
 
     def clipped_px(self, p_ned: np.ndarray) -> np.ndarray:
         """World polygon -> clipped, projected (K, 2) pixel polygon (K = 0: invisible)."""
@@ -547,10 +581,12 @@ def _clip_rect_halfplane(w: int, h: int, a: float, b: float, c: float) -> np.nda
     return np.array(out, float).reshape(-1, 2)
 
 
+_SUN_UNIT = np.asarray(SUN_DIR_NED, float) / np.linalg.norm(np.asarray(SUN_DIR_NED, float))
+_SUN_UNIT.flags.writeable = False
+
+
 def _shade(normal_ned: np.ndarray, color: tuple[int, int, int]) -> tuple[int, int, int]:
-    s = np.asarray(SUN_DIR_NED, float)
-    s /= np.linalg.norm(s)
-    k = 0.45 + 0.55 * max(0.0, float(normal_ned @ s))
+    k = 0.45 + 0.55 * max(0.0, float(normal_ned @ _SUN_UNIT))
     return (int(color[0] * k), int(color[1] * k), int(color[2] * k))
 
 
@@ -564,18 +600,20 @@ def _platform_axes(heading_rad: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _render_ground(img: np.ndarray, pr: _Projector, seed: int, ground_scale: int = 1,
-                   blur_px: tuple[float, float] | None = None) -> int:
+                   blur_px: tuple[float, float] | None = None, hidden: bool = False) -> int:
     """The textured ground plane and the sky into ``img``; returns the mip level used. ``blur_px``: the
     ground's motion blur, applied to the coarse warp before its upscale (``ground_scale`` > 1 only: a
-    quarter of the pixels at 2), not to the sky."""
+    quarter of the pixels at 2), not to the sky. ``hidden``: a later pass paints over every pixel
+    (``_vehicle_hides_frame``): only the level is computed, ``img`` is zeroed."""
     intr = pr.intr
     w, h = intr.width_px, intr.height_px
-    r2 = pr.R[2]
+    r20, r21, r22 = pr.R[2].tolist()
+    cam_n, cam_e, cam_d = pr.c.tolist()
     # ray z-component (NED down) of pixel (u, v): a u + b v + c, with the camera-frame ray (x, y, 1)
-    a, b = r2[0] / intr.fx_px, r2[1] / intr.fy_px
-    c = r2[2] - a * intr.cx_px - b * intr.cy_px
+    a, b = r20 / pr.fx, r21 / pr.fy
+    c = r22 - a * pr.cx - b * pr.cy
     eps = math.sin(HORIZON_MARGIN_RAD)
-    if pr.c[2] >= -1e-3:  # at or below the ground plane: nothing but a dark view
+    if cam_d >= -1e-3:  # at or below the ground plane: nothing but a dark view
         img[:] = 30
         return -1
     ground = _clip_rect_halfplane(w, h, a, b, c - eps)
@@ -587,15 +625,17 @@ def _render_ground(img: np.ndarray, pr: _Projector, seed: int, ground_scale: int
     tile_m = GROUND_TILE_PX * GROUND_RES_M
     # texel footprint at a representative ground pixel (centroid of the visible ground) -> mip level
     uc, vc = ground.mean(axis=0)
-    ray = pr.R @ np.array([(uc - intr.cx_px) / intr.fx_px, (vc - intr.cy_px) / intr.fy_px, 1.0])
-    dist = -pr.c[2] / max(ray[2], eps) * np.linalg.norm(ray)
+    ray = pr.R @ np.array([(uc - pr.cx) / pr.fx, (vc - pr.cy) / pr.fy, 1.0])
+    ray_len = float(np.linalg.norm(ray))
+    ray_n, ray_e, ray_d = ray.tolist()
+    dist = -cam_d / max(ray_d, eps) * ray_len
     # texture origin: whole tiles (the texture is periodic: the same image) such that the visible ground
     # falls inside the tiled level, where the warp runs its fast path (a warp that wraps around a small
     # tile for every pixel cost 1.5-2 ms of the frame's ~6 ms)
-    g_n = pr.c[0] + ray[0] * (-pr.c[2] / max(ray[2], eps))
-    g_e = pr.c[1] + ray[1] * (-pr.c[2] / max(ray[2], eps))
-    cos_inc = max(ray[2] / np.linalg.norm(ray), 0.05)
-    gsd_m = dist / (intr.fx_px * math.sqrt(cos_inc))
+    g_n = cam_n + ray_n * (-cam_d / max(ray_d, eps))
+    g_e = cam_e + ray_e * (-cam_d / max(ray_d, eps))
+    cos_inc = max(ray_d / ray_len, 0.05)
+    gsd_m = dist / (pr.fx * math.sqrt(cos_inc))
     level = int(min(len(levels) - 1, max(0, math.floor(math.log2(max(gsd_m / GROUND_RES_M, 1.0)) + 0.25))))
 
     def origin(lvl: int) -> tuple[float, float]:
@@ -603,6 +643,9 @@ def _render_ground(img: np.ndarray, pr: _Projector, seed: int, ground_scale: int
         return ((math.floor(g_n / tile_m + 0.5) - half) * tile_m,
                 (math.floor(g_e / tile_m + 0.5) - half) * tile_m)
 
+    if hidden:
+        img[:] = 0
+        return level
     if ground_scale > 1:
         # coarse ground: warp at 1/ground_scale resolution one mip level up, then upscale (the wrapped
         # perspective warp is memory bound: 2-7 ms at full resolution, ~1/4 of it here)
@@ -611,7 +654,7 @@ def _render_ground(img: np.ndarray, pr: _Projector, seed: int, ground_scale: int
         r = GROUND_RES_M * (1 << lvl)
         n0, e0 = origin(lvl)
         sw, sh = (w + k - 1) // k, (h + k - 1) // k
-        down = np.array([[1.0 / k, 0.0, 0.5 / k - 0.5], [0.0, 1.0 / k, 0.5 / k - 0.5], [0.0, 0.0, 1.0]])
+        down = _downscale_matrix(k)
         a_c = np.array([[0.0, r, n0], [r, 0.0, e0], [0.0, 0.0, 0.0]])
         small = cv2.warpPerspective(tiled[lvl], down @ pr.plane_homography(a_c), (sw, sh),
                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
@@ -631,9 +674,26 @@ def _render_ground(img: np.ndarray, pr: _Projector, seed: int, ground_scale: int
     return level
 
 
-def _ellipse_ring(centre: np.ndarray, ax1: np.ndarray, ax2: np.ndarray, n: int) -> np.ndarray:
+@functools.lru_cache(maxsize=8)
+def _downscale_matrix(k: int) -> np.ndarray:
+    """Pixel (u, v) -> the 1/k image's pixel, centres aligned (read-only: cached)."""
+    m = np.array([[1.0 / k, 0.0, 0.5 / k - 0.5], [0.0, 1.0 / k, 0.5 / k - 0.5], [0.0, 0.0, 1.0]])
+    m.flags.writeable = False
+    return m
+
+
+@functools.lru_cache(maxsize=64)
+def _ring_cos_sin(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 1) cos and sin of n angles evenly spaced from 0 (read-only: cached)."""
     th = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
-    return centre + np.cos(th)[:, None] * ax1 + np.sin(th)[:, None] * ax2
+    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+    c.flags.writeable = s.flags.writeable = False
+    return c, s
+
+
+def _ellipse_ring(centre: np.ndarray, ax1: np.ndarray, ax2: np.ndarray, n: int) -> np.ndarray:
+    c, s = _ring_cos_sin(n)
+    return centre + c * ax1 + s * ax2
 
 
 def _n_segments(pr: _Projector, centre: np.ndarray, radius: float) -> int:
@@ -656,89 +716,208 @@ def _render_decoys(img: np.ndarray, pr: _Projector, decoys: tuple[Decoy, ...]) -
             _fill(img, pr.clipped_px(_ellipse_ring(c, ax1 * frac, ax2 * frac, n)), (gray, gray, gray))
 
 
+def _fill_batch(img: np.ndarray, pr: _Projector, pc: np.ndarray,
+                polys: list[tuple[slice | np.ndarray, tuple[int, ...]]], bbox: list[float] | None) -> None:
+    """``_fill`` of each polygon ``pc[rows]`` ((N, 3) camera coordinates of all polygons' vertices) in
+    order, each clipped (``clipped_px``) and bbox-grown as ``_fill`` would; the frustum test and the
+    projection run once for all the vertices, the clip only for polygons not entirely inside."""
+    if not polys:
+        return
+    planes = pr.planes
+    inside = (_plane_distances(pc, planes) >= 0.0).all(axis=1)
+    # inside vertices have z >= NEAR_M: the clamp only spares the others a division by ~0
+    px = pc[:, :2] * pr.f2 / np.maximum(pc[:, 2:3], NEAR_M) + pr.c2
+    if inside.all() or all(inside[rows].all() for rows, _ in polys):
+        pts = np.round(px * 16.0).astype(np.int32)
+        drawn = np.zeros(px.shape[0], bool)
+        for rows, color in polys:
+            cv2.fillPoly(img, [pts[rows].reshape(-1, 1, 2)], color, cv2.LINE_AA, 4)
+            drawn[rows] = True
+        if bbox is not None:
+            sel = px[drawn]
+            (u0, v0), (u1, v1) = sel.min(axis=0).tolist(), sel.max(axis=0).tolist()
+            bbox[:] = [min(bbox[0], u0), min(bbox[1], v0), max(bbox[2], u1), max(bbox[3], v1)]
+        return
+    for rows, color in polys:
+        if inside[rows].all():
+            _fill(img, px[rows], color, bbox)
+        else:
+            cl = clip_polygon_camera(pc[rows], planes)
+            if cl.shape[0] >= 3:
+                _fill(img, pr.to_px(cl), color, bbox)
+
+
+# box corners (forward sign, right sign, top = 0 / bottom = 1) and the faces' corner indices (the
+# draw order and vertex order of the per-face polygons)
+_BOX_CORNERS = ((1, -1, 0), (1, 1, 0), (-1, 1, 0), (-1, -1, 0),
+                (1, -1, 1), (1, 1, 1), (-1, 1, 1), (-1, -1, 1))
+_BOX_FACES = np.array([[0, 1, 2, 3], [0, 1, 5, 4], [3, 2, 6, 7], [1, 2, 6, 5], [0, 3, 7, 4]])
+_SHADOW_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+_WHEEL_SIDES = np.array([1.0, 1.0, -1.0, -1.0])  # per wheel: side, then the axle sign
+_WHEEL_AXLES = np.array([1.0, -1.0, 1.0, -1.0])
+_DOWN = np.array([0.0, 0.0, 1.0])
+for _a in (_BOX_FACES, _SHADOW_SIGNS, _WHEEL_SIDES, _WHEEL_AXLES, _DOWN):
+    _a.flags.writeable = False
+# vertex rows of the batch: shadow 0-3, box corners 4-11, tyres 12-91 (4 x 20), hubs 92-139 (4 x 12),
+# wheel centres 140-143 (culling only)
+_TYRE_ROWS = tuple(slice(12 + 20 * i, 32 + 20 * i) for i in range(4))
+_HUB_ROWS = tuple(slice(92 + 12 * i, 104 + 12 * i) for i in range(4))
+_FACE_ROWS = tuple(np.ascontiguousarray(f + 4) for f in _BOX_FACES)
+
+
+@dataclass(frozen=True)
+class _VehicleTemplate:
+    """What the vehicle's geometry depends on besides its position (cached per heading and body).
+
+    ``terms`` (T, N, 3): vertex v = (...((base + terms[0, v]) + terms[1, v]) + ...), the same sums in
+    the same order as the per-polygon expressions (padding terms are -0.0, the exact identity of
+    IEEE addition); ``face_normals`` (5, 3), ``wheel_normals`` (4, 3): outward normals (culling);
+    ``face_colors``: the shaded colours (only the roof's for a flat bed)."""
+
+    terms: np.ndarray
+    face_normals: np.ndarray
+    wheel_normals: np.ndarray
+    face_colors: tuple[tuple[int, int, int], ...]
+
+
+@functools.lru_cache(maxsize=16)
+def _vehicle_template(heading_rad: float, hl: float, hw: float, z_top: float, z_bot: float,
+                      clearance_m: float, color: tuple[int, int, int]) -> _VehicleTemplate:
+    fwd, right = _platform_axes(heading_rad)
+    down = _DOWN
+    flat = z_top >= z_bot
+    n = 8 if flat else 144
+    terms = np.full((3 if flat else 6, n, 3), -0.0)
+    # soft ground shadow
+    terms[0, 0:4] = (_SHADOW_SIGNS[:, :1] * (hl + 0.3)) * fwd
+    terms[1, 0:4] = (_SHADOW_SIGNS[:, 1:] * (hw + 0.3)) * right
+    corners = np.array(_BOX_CORNERS[:4] if flat else _BOX_CORNERS, float)
+    terms[0, 4:4 + len(corners)] = (corners[:, :1] * hl) * fwd
+    terms[1, 4:4 + len(corners)] = (corners[:, 1:2] * hw) * right
+    terms[2, 4:4 + len(corners)] = np.where(corners[:, 2:] == 0.0, z_top, z_bot) * down
+    normals = np.array([-down, fwd, -fwd, right, -right])
+    top_col = tuple(min(255, int(x * 1.15)) for x in color)
+    cols = tuple(_shade(normals[f], top_col if f == 0 else color)  # type: ignore[arg-type]
+                 for f in range(1 if flat else 5))
+    if not flat:
+        # wheel centre (base + ax fwd + side (hw + 0.02) right - r down), tyre and hub rings around it
+        wheel_r = min(0.38, clearance_m + 0.1)
+        f_r, d_r = fwd * wheel_r, down * wheel_r
+        c20, s20 = _ring_cos_sin(20)
+        c12, s12 = _ring_cos_sin(12)
+        t1 = (_WHEEL_AXLES * (hl - 0.9))[:, None] * fwd
+        t2 = (_WHEEL_SIDES * (hw + 0.02))[:, None] * right
+        t3 = (-wheel_r) * down
+        for rows, reps in ((slice(12, 92), 20), (slice(92, 140), 12), (slice(140, 144), 1)):
+            terms[0, rows] = np.repeat(t1, reps, axis=0)
+            terms[1, rows] = np.repeat(t2, reps, axis=0)
+            terms[2, rows] = t3
+        terms[3, 12:92] = np.tile(c20 * f_r, (4, 1))
+        terms[4, 12:92] = np.tile(s20 * d_r, (4, 1))
+        terms[3, 92:140] = np.repeat((_WHEEL_SIDES * 0.01)[:, None] * right, 12, axis=0)
+        terms[4, 92:140] = np.tile(c12 * (f_r * 0.45), (4, 1))
+        terms[5, 92:140] = np.tile(s12 * (d_r * 0.45), (4, 1))
+    terms.flags.writeable = False
+    wheel_normals = _WHEEL_SIDES[:, None] * right
+    for arr in (normals, wheel_normals):
+        arr.flags.writeable = False
+    return _VehicleTemplate(terms, normals, wheel_normals, cols)
+
+
+FILL_INTERIOR_MARGIN_PX = 3.0  # an AA fill sets pixels this far inside its outline to exactly its colour
+
+
+def _vehicle_hides_frame(pr: _Projector, scene: SceneState) -> bool:
+    """True when the vehicle's ground shadow, as ``_render_vehicle`` will fill it (clipped, 1/16 px
+    vertices), covers every pixel with at least ``FILL_INTERIOR_MARGIN_PX`` to spare: the fill then
+    sets each pixel to its colour whatever lay beneath, so the ground under it needs no drawing (a
+    camera low over the platform bed: the warp, its blur and upscale were ~1 ms of the frame)."""
+    ps = scene.platform
+    assert ps is not None
+    # quick reject: the rays through both ends of the middle row (angle 2 atan(cx / fx) apart) meet the
+    # ground at least 2 H sin(atan(cx / fx)) apart, H the camera's height; both inside the shadow
+    # needs that <= its diameter d (checked with a factor 2 to spare)
+    d = math.hypot(scene.body_length_m + 0.6, scene.body_width_m + 0.6)
+    t = pr.cx / pr.fx
+    if -float(pr.c[2]) * t / math.sqrt(1.0 + t * t) > d:
+        return False
+    cn, ce, roof_z = (float(x) for x in ps.position_ned_m)
+    tpl = _vehicle_template(float(ps.heading_rad), scene.body_length_m / 2.0, scene.body_width_m / 2.0,
+                            roof_z, -scene.body_clearance_m, scene.body_clearance_m,
+                            tuple(scene.body_color_bgr))
+    quad = (np.array([cn, ce, 0.0]) + tpl.terms[0, :4]) + tpl.terms[1, :4]
+    cl = clip_polygon_camera(pr.to_cam(quad), pr.planes)
+    if cl.shape[0] < 3:
+        return False
+    # the clipped quad is convex: the frame is inside when its corner pixels are, m px inside every edge
+    poly = (np.round(pr.to_px(cl) * 16.0) / 16.0).tolist()
+    m = FILL_INTERIOR_MARGIN_PX
+    w, h = pr.intr.width_px - 1.0, pr.intr.height_px - 1.0  # the outermost pixel centres
+    corners = ((0.0, 0.0), (w, 0.0), (w, h), (0.0, h))
+    area2 = sum(poly[i - 1][0] * poly[i][1] - poly[i][0] * poly[i - 1][1] for i in range(len(poly)))
+    if abs(area2) < 1.0:
+        return False
+    sgn = 1.0 if area2 > 0 else -1.0
+    for i in range(len(poly)):
+        (x0, y0), (x1, y1) = poly[i - 1], poly[i]
+        ex, ey = x1 - x0, y1 - y0
+        elen = math.hypot(ex, ey)
+        if elen == 0.0:
+            continue
+        for qx, qy in corners:
+            if sgn * (ex * (qy - y0) - ey * (qx - x0)) < m * elen:
+                return False
+    return True
+
+
 def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState,
                     bbox: list[float] | None = None) -> bool:
     """Draw the box, its ground shadow and wheels; True when the roof faces the camera. ``bbox``
-    ([u0, v0, u1, v1], px) grows to cover every polygon drawn."""
+    ([u0, v0, u1, v1], px) grows to cover every polygon drawn.
+
+    All vertices are built (the same arithmetic per vertex as one polygon at a time, from a cached
+    template) and taken to camera coordinates in one batch; back faces and hidden wheels are culled
+    before drawing."""
     ps = scene.platform
     assert ps is not None
-    fwd, right = _platform_axes(ps.heading_rad)
-    down = np.array([0.0, 0.0, 1.0])
-    centre = np.asarray(ps.position_ned_m, float)
-    roof_z = centre[2]
-    hl, hw = scene.body_length_m / 2.0, scene.body_width_m / 2.0
-    base = np.array([centre[0], centre[1], 0.0])
-    # soft ground shadow
-    sh = [
-        base + sx * (hl + 0.3) * fwd + sy * (hw + 0.3) * right
-        for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))
-    ]
-    _fill(img, pr.clipped_px(np.array(sh)), (28, 34, 30), bbox)
+    cn, ce, roof_z = (float(x) for x in ps.position_ned_m)
     z_top, z_bot = roof_z, -scene.body_clearance_m
     if z_top > 1e-6:
         raise RenderError(f"roof height {-roof_z} m is below the ground")
+    tpl = _vehicle_template(float(ps.heading_rad), scene.body_length_m / 2.0, scene.body_width_m / 2.0,
+                            z_top, z_bot, scene.body_clearance_m, tuple(scene.body_color_bgr))
+    verts = np.array([cn, ce, 0.0]) + tpl.terms[0]
+    for t in tpl.terms[1:]:
+        verts += t
+    polys: list[tuple[slice | np.ndarray, tuple[int, ...]]] = [(slice(0, 4), (28, 34, 30))]
     if z_top >= z_bot:
         # a roof at (or just above) ground level (the paper's Simulation B: h_p = 0): a flat, dark
         # platform bed lying on the ground, no sides and no wheels
-        top = [base + sx * hl * fwd + sy * hw * right + z_top * down
-               for sx, sy in ((1, -1), (1, 1), (-1, 1), (-1, -1))]
         if pr.c[2] >= z_top:
+            _fill_batch(img, pr, pr.to_cam(verts[:4]), polys, bbox)
             return False
-        col = tuple(min(255, int(x * 1.15)) for x in scene.body_color_bgr)
-        _fill(img, pr.clipped_px(np.array(top)), _shade(-down, col), bbox)  # type: ignore[arg-type]
+        polys.append((slice(4, 8), tpl.face_colors[0]))
+        _fill_batch(img, pr, pr.to_cam(verts), polys, bbox)
         return True
-
-    def corner(sx: float, sy: float, z: float) -> np.ndarray:
-        return base + sx * hl * fwd + sy * hw * right + z * down
-
-    faces = {
-        "top": (
-            [corner(1, -1, z_top), corner(1, 1, z_top), corner(-1, 1, z_top), corner(-1, -1, z_top)],
-            -down,
-        ),
-        "front": (
-            [corner(1, -1, z_top), corner(1, 1, z_top), corner(1, 1, z_bot), corner(1, -1, z_bot)],
-            fwd,
-        ),
-        "back": (
-            [corner(-1, -1, z_top), corner(-1, 1, z_top), corner(-1, 1, z_bot), corner(-1, -1, z_bot)],
-            -fwd,
-        ),
-        "right": (
-            [corner(1, 1, z_top), corner(-1, 1, z_top), corner(-1, 1, z_bot), corner(1, 1, z_bot)],
-            right,
-        ),
-        "left": (
-            [corner(1, -1, z_top), corner(-1, -1, z_top), corner(-1, -1, z_bot), corner(1, -1, z_bot)],
-            -right,
-        ),
-    }
-    roof_visible = False
-    for name, (pts, normal) in faces.items():
-        pts_a = np.array(pts)
-        if (pts_a.mean(axis=0) - pr.c) @ normal >= 0.0:
-            continue
-        col = (
-            scene.body_color_bgr
-            if name != "top"
-            else tuple(min(255, int(x * 1.15)) for x in scene.body_color_bgr)
-        )
-        _fill(img, pr.clipped_px(pts_a), _shade(normal, col), bbox)  # type: ignore[arg-type]
-        roof_visible |= name == "top"
+    # np.mean's arithmetic (sum, then / count)
+    means = np.add.reduce(verts[4:12][_BOX_FACES], axis=1) / 4
+    facing = (((means - pr.c) * tpl.face_normals).sum(axis=1) < 0.0).tolist()
+    for f in range(5):
+        if facing[f]:
+            polys.append((_FACE_ROWS[f], tpl.face_colors[f]))
     # wheels (vertical discs just outside the body sides) on the sides facing the camera, drawn over
     # the side face: tyre + hub, elliptical in the image, not the marker
-    wheel_r = min(0.38, scene.body_clearance_m + 0.1)
-    for side in (1.0, -1.0):
-        normal = side * right
-        for ax in (hl - 0.9, -(hl - 0.9)):
-            wc = base + ax * fwd + side * (hw + 0.02) * right + (-wheel_r) * down
-            if (wc - pr.c) @ normal >= 0.0:
-                continue
-            tyre = _ellipse_ring(wc, fwd * wheel_r, down * wheel_r, 20)
-            _fill(img, pr.clipped_px(tyre), (22, 22, 24), bbox)
-            hub = _ellipse_ring(wc + side * 0.01 * right, fwd * wheel_r * 0.45, down * wheel_r * 0.45, 12)
-            _fill(img, pr.clipped_px(hub), (120, 120, 125), bbox)
-    return roof_visible
+    seen = (((verts[140:144] - pr.c) * tpl.wheel_normals).sum(axis=1) < 0.0).tolist()
+    for i in range(4):
+        if seen[i]:
+            polys.append((_TYRE_ROWS[i], (22, 22, 24)))
+            polys.append((_HUB_ROWS[i], (120, 120, 125)))
+    _fill_batch(img, pr, pr.to_cam(verts[:140]), polys, bbox)
+    return bool(facing[0])
+
+
+_QUAD_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+_QUAD_SIGNS.flags.writeable = False
 
 
 def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: MarkerSpec) -> None:
@@ -746,27 +925,28 @@ def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: Mar
     left = -right
     centre = np.asarray(ps.position_ned_m, float)
     hb = spec.board_size_m / 2.0
-    quad = np.array(
-        [centre + sx * hb * fwd + sy * hb * left for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
-    )
-    poly = pr.clipped_px(quad)
-    if poly.shape[0] < 3:
+    quad = (centre + (_QUAD_SIGNS[:, :1] * hb) * fwd) + (_QUAD_SIGNS[:, 1:] * hb) * left
+    clipped = clip_polygon_camera(pr.to_cam(quad), pr.planes)
+    if clipped.shape[0] < 3:
         return
+    poly = pr.to_px(clipped)
     w, h = pr.intr.width_px, pr.intr.height_px
-    x0, y0 = max(0, int(math.floor(poly[:, 0].min())) - 1), max(0, int(math.floor(poly[:, 1].min())) - 1)
-    x1, y1 = min(w, int(math.ceil(poly[:, 0].max())) + 2), min(h, int(math.ceil(poly[:, 1].max())) + 2)
+    (u_lo, v_lo), (u_hi, v_hi) = poly.min(axis=0).tolist(), poly.max(axis=0).tolist()
+    x0, y0 = max(0, int(math.floor(u_lo)) - 1), max(0, int(math.floor(v_lo)) - 1)
+    x1, y1 = min(w, int(math.ceil(u_hi)) + 2), min(h, int(math.ceil(v_hi)) + 2)
     if x1 <= x0 or y1 <= y0:
         return
     # texture resolution: about one texel per pixel at the nearest visible part of the board
-    depth = max(NEAR_M, float(clip_polygon_camera(pr.to_cam(quad), pr.planes)[:, 2].min()))
-    img_ppm = pr.intr.fx_px / depth
+    depth = max(NEAR_M, float(clipped[:, 2].min()))
+    img_ppm = pr.fx / depth
     ppm = next((p for p in MARKER_PPM_LEVELS if p >= img_ppm), MARKER_PPM_LEVELS[-1])
     tex = _marker_texture_gray(spec, ppm)
     n = tex.shape[0]
     c0 = (n - 1) / 2.0
     s = spec.board_size_m / n  # metres per texel (draw_marker rounds the size)
     # texel (col, row): marker x = (col - c0) s (forward), marker y = (c0 - row) s (left)
-    a_tex = np.stack([fwd * s, -left * s, centre - c0 * s * fwd + c0 * s * left], axis=1)
+    a_tex = np.empty((3, 3))
+    a_tex[:, 0], a_tex[:, 1], a_tex[:, 2] = fwd * s, -left * s, centre - c0 * s * fwd + c0 * s * left
     hom = pr.plane_homography(a_tex)
     shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
     roi_w, roi_h = x1 - x0, y1 - y0
@@ -782,14 +962,22 @@ def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: Mar
     # the blend is the board itself and outside it (0) the image: copied; ``cv2.blendLinear`` runs on
     # the partly covered outline pixels only (the whole ROI's blend and its float weights were most of
     # the pass's cost for a frame-filling board), the same values
-    cv2.copyTo(cv2.merge((warped, warped, warped)), cv2.compare(mask, 255, cv2.CMP_EQ), roi)
+    board = cv2.cvtColor(warped, cv2.COLOR_GRAY2BGR)
+    cv2.copyTo(board, cv2.compare(mask, 255, cv2.CMP_EQ), roi)
     pts = cv2.findNonZero(cv2.inRange(mask, 1, 254))
     if pts is not None:
         pts = pts.reshape(-1, 2)
-        edge = (pts[:, 1], pts[:, 0])
-        w1 = mask[edge].astype(np.float32)[:, None] * (1.0 / 255.0)
-        src = np.repeat(warped[edge][:, None, None], 3, axis=2)
-        roi[edge] = cv2.blendLinear(src, roi[edge][:, None, :], w1, 1.0 - w1).reshape(-1, 3)
+        # gathers by flat index (take) where the layouts allow: cheaper than 2-D fancy indexing
+        flat = np.asarray(pts[:, 1] * roi_w + pts[:, 0], np.intp)
+        w1 = mask.ravel().take(flat).astype(np.float32)[:, None] * (1.0 / 255.0)
+        src = board.reshape(-1, 3).take(flat, axis=0)[:, None, :]
+        if img.flags.c_contiguous:
+            gi = np.asarray((pts[:, 1] + y0) * img.shape[1] + (pts[:, 0] + x0), np.intp)
+            dst = img.reshape(-1, 3)
+            dst[gi] = cv2.blendLinear(src, dst.take(gi, axis=0)[:, None, :], w1, 1.0 - w1).reshape(-1, 3)
+        else:
+            edge = (pts[:, 1], pts[:, 0])
+            roi[edge] = cv2.blendLinear(src, roi[edge][:, None, :], w1, 1.0 - w1).reshape(-1, 3)
 
 
 def _motion_blur_vector(pose: CameraPose, intr: CameraIntrinsics, surface_z_ned_m: float = 0.0,
@@ -823,14 +1011,21 @@ def _apply_blur(img: np.ndarray, b: tuple[float, float]) -> np.ndarray:
     k = 2 * int(math.ceil(length / 2.0)) + 1
     if k >= LONG_BLUR_KERNEL_PX:
         return _long_blur(img, b)
-    ker = np.zeros((k, k), np.uint8)
     c = (k - 1) / 2.0
     p0 = (int(round((c - b[0] / 2) * 16)), int(round((c - b[1] / 2) * 16)))
     p1 = (int(round((c + b[0] / 2) * 16)), int(round((c + b[1] / 2) * 16)))
+    return cv2.filter2D(img, -1, _line_kernel(k, p0, p1), borderType=cv2.BORDER_REFLECT)
+
+
+@functools.lru_cache(maxsize=256)
+def _line_kernel(k: int, p0: tuple[int, int], p1: tuple[int, int]) -> np.ndarray:
+    """Normalised k x k anti-aliased line kernel from p0 to p1 (1/16 px); read-only: cached."""
+    ker = np.zeros((k, k), np.uint8)
     cv2.line(ker, p0, p1, 255, 1, cv2.LINE_AA, 4)
     kf = ker.astype(np.float32)
     kf /= kf.sum()
-    return cv2.filter2D(img, -1, kf, borderType=cv2.BORDER_REFLECT)
+    kf.flags.writeable = False
+    return kf
 
 
 def _long_blur(img: np.ndarray, b: tuple[float, float]) -> np.ndarray:
@@ -887,7 +1082,10 @@ def _apply_lighting(img: np.ndarray, scene: SceneState) -> np.ndarray:
     return cv2.multiply(img, cv2.merge([gmap, gmap, gmap]), scale=1.0 / 64.0)
 
 
-def _apply_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+def _apply_noise(img: np.ndarray, sigma: float, rng: np.random.Generator,
+                 inplace: bool = False) -> np.ndarray:
+    """``img`` plus the noise bank at a random offset; ``inplace``: into ``img`` when it is a
+    contiguous 3-channel frame (the caller owns it), saving a frame's allocation."""
     sq = int(round(sigma))
     if sq <= 0:
         return img
@@ -896,7 +1094,10 @@ def _apply_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.
     oy, ox = int(rng.integers(0, 64)), int(rng.integers(0, 64))
     if img.ndim != 3 or img.shape[2] != 3:
         return cv2.add(img, _noise_bank(h, w, sq)[oy : oy + h, ox : ox + w], dtype=cv2.CV_8U)
-    out = cv2.add(img, pos[oy : oy + h, ox : ox + w])
+    if inplace and img.flags.c_contiguous and img.flags.writeable:
+        out = cv2.add(img, pos[oy : oy + h, ox : ox + w], dst=img)
+    else:
+        out = cv2.add(img, pos[oy : oy + h, ox : ox + w])
     return cv2.subtract(out, neg[oy : oy + h, ox : ox + w], dst=out)
 
 
@@ -927,7 +1128,9 @@ def render(
         blur_v = _motion_blur_vector(pose, intrinsics, ps.position_ned_m[2], ps.velocity_ned_m_s)
     coarse = scene.motion_blur and scene.ground_scale > 1 and not scene.decoys
     layered = coarse or math.hypot(blur_v[0] - blur[0], blur_v[1] - blur[1]) > 0.25
-    level = _render_ground(img, pr, scene.ground_seed, scene.ground_scale, blur if coarse else None)
+    # the vehicle's shadow paints over every pixel (low over the platform): no ground to draw
+    hidden = ps is not None and _vehicle_hides_frame(pr, scene)
+    level = _render_ground(img, pr, scene.ground_seed, scene.ground_scale, blur if coarse else None, hidden)
     _render_decoys(img, pr, scene.decoys)
     if layered and not coarse:
         img = _apply_blur(img, blur)
@@ -938,9 +1141,10 @@ def render(
         if scene.marker is not None:
             if roof_visible:
                 _render_marker(img, pr, ps, scene.marker)
-            uv, z = project_with_depth(intrinsics, pose, np.asarray([ps.position_ned_m]))
-            if np.isfinite(uv[0, 0]):
-                marker_px = (float(uv[0, 0]), float(uv[0, 1]))
+            # project_with_depth's arithmetic on the one point
+            x, y, z = pr.to_cam(np.asarray([ps.position_ned_m]))[0].tolist()
+            if z > MIN_DEPTH_M:
+                marker_px = (pr.fx * x / z + pr.cx, pr.fy * y / z + pr.cy)
     for occ in scene.occluders:
         _fill(img, np.asarray(occ.vertices_px, float), occ.color_bgr)
     if not layered:
@@ -953,7 +1157,8 @@ def render(
         if x1 - x0 >= 2 and y1 - y0 >= 2:
             img[y0:y1, x0:x1] = _apply_blur(img[y0:y1, x0:x1], blur_v)
     img = _apply_lighting(img, scene)
-    img = _apply_noise(img, scene.noise_sigma, np.random.default_rng(rng_seed))
+    # in place: every frame buffer here is this call's own (the warp's, a blur's or lighting's output)
+    img = _apply_noise(img, scene.noise_sigma, np.random.default_rng(rng_seed), inplace=True)
     return RenderedFrame(
         img,
         int(frame_id),
