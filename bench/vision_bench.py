@@ -6,7 +6,8 @@ frame-to-setpoint latency and the lockstep real-time factor of a whole vision la
 * frames per second of the full-frame search and of the prior-ROI fast path (marker views from
   ``sitl.camera.renderer`` at 5-30 m), with and without the verifier (OpenCV pinned to one thread);
   the verifier's cost per candidate batch and per patch, and the ONNX size;
-* ``landing(...)``: one lockstep Sim A landing with vision (seed 1), through the real code path (camera
+* ``landing(...)``: lockstep Sim A landings with vision (seed 1; three: the latency from the first, the
+  real-time factor the median over all), through the real code path (camera
   rig -> ``Capture`` -> ``VisionPipeline`` -> ``PlatformFusion`` -> planner -> SET_POSITION_TARGET): for
   every frame, the companion's processing latency (wall clock, from the step that takes the frame from
   the capture to the setpoint that step sends, p50/p99; target p99 <= 30 ms) and, on top, the modelled
@@ -15,6 +16,16 @@ frame-to-setpoint latency and the lockstep real-time factor of a whole vision la
   time is whatever the other processes leave; the CPU-bound figure (sim time / the larger of the loop
   process's and the render process's CPU time) is what two free cores would give. Also the touchdown
   error and the first marker detection range (target >= 25 m). ``run()`` flies Sim A and Sim B.
+
+Speed targets against a baseline in the same run. The VM's speed varies 1.5-3x from run to run (and
+by tens of % within one), so every speed figure is also given *at the reference speed*: that of a
+machine on which the whole DGPS-only landing runs at ``REFERENCE_DGPS_RTF`` = 20x real time (issue 3's
+target for it). The yardstick is that DGPS-only landing (the SITL, the estimator and the planner, all
+Python/numpy, one process), flown in the same run right before and right after each measurement (three
+of each, medians); a figure at the reference speed is the measured one x 20 / the yardstick's RTF. It is a
+same-run ratio, not a second measurement: "at the reference speed" says what the figure would be on a
+machine that meets the DGPS-only target, if both slow down alike (the vision landing is more OpenCV,
+the yardstick more Python).
 """
 
 from __future__ import annotations
@@ -25,6 +36,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+REFERENCE_DGPS_RTF = 20.0        # the DGPS-only landing's lockstep RTF target (issue 3): the yardstick
 
 
 def _fps(fn: Any, items: list[Any], reps: int) -> float:
@@ -37,8 +50,34 @@ def _fps(fn: Any, items: list[Any], reps: int) -> float:
     return reps * len(items) / (time.perf_counter() - t0)
 
 
-def landing(scenario: str = "sim_a_straight", seed: int = 1) -> dict[str, Any]:
-    """Latency and real-time factor of one lockstep vision landing (see the module docstring)."""
+def landing(scenario: str = "sim_a_straight", seed: int = 1, reps: int = 3) -> dict[str, Any]:
+    """Latency (the first of ``reps`` lockstep vision landings) and real-time factor (all of them, each
+    against the DGPS-only yardstick flown right before and right after it; median and range)."""
+    out: dict[str, Any] = {}
+    yard = [_dgps_rtf(scenario, seed)]        # before the vision landing's render process starts
+    rtfs: list[float] = []
+    ratios: list[float] = []
+    for r in range(max(1, reps)):
+        res, rtf = _vision_landing(scenario, seed, timed=r == 0)
+        if r == 0:
+            out.update(res)
+        yard.append(_dgps_rtf(scenario, seed))
+        rtfs.append(rtf)
+        ratios.append(rtf / (0.5 * (yard[-2] + yard[-1])))
+    med = float(np.median(ratios))
+    out[f"{scenario}_vision_lockstep_realtime_factor (target >= 5), median of {len(rtfs)}"] = \
+        float(np.median(rtfs))
+    out[f"{scenario}_dgps_only_lockstep_realtime_factor (yardstick, same run)"] = \
+        " / ".join(f"{y:.2f}" for y in yard)
+    out[f"{scenario}_vision_over_dgps_only_rtf, median (range)"] = \
+        f"{med:.3f} ({min(ratios):.3f}-{max(ratios):.3f})"
+    out[f"{scenario}_vision_rtf_at_reference_speed (target >= 5)"] = med * REFERENCE_DGPS_RTF
+    return out
+
+
+def _vision_landing(scenario: str, seed: int, timed: bool) -> tuple[dict[str, Any], float]:
+    """One lockstep vision landing: (its figures, its real-time factor); ``timed``: with the per-frame
+    frame-to-setpoint latency."""
     from companion.vision_guidance import VisionGuidance
     from sitl.harness.lockstep import LockstepLanding
     from sitl.scenario import load_scenario
@@ -67,10 +106,14 @@ def landing(scenario: str = "sim_a_straight", seed: int = 1) -> dict[str, Any]:
                 total_ms.append(1e3 * (t_f - exp + lat))
             pending.clear()
 
-    g.step = timed_step  # type: ignore[method-assign]
+    if timed:
+        g.step = timed_step  # type: ignore[method-assign]
     t0 = os.times()
     run = ll.run()
     t1 = os.times()
+    rtf = run.end_t_s / run.wall_time_s
+    if not timed:
+        return {}, rtf
     loop_cpu = (t1.user - t0.user) + (t1.system - t0.system)
     # the render child is reaped by the rig's close() at the end of run(): its CPU is the children's
     child_cpu = (t1.children_user - t0.children_user) + (t1.children_system - t0.children_system)
@@ -85,7 +128,6 @@ def landing(scenario: str = "sim_a_straight", seed: int = 1) -> dict[str, Any]:
         "frame_to_setpoint_ms_p99 (target <= 30)": float(p(proc_ms, 99)) if proc_ms else None,
         "exposure_to_setpoint_ms_p50 (incl. camera 33 ms)": float(p(total_ms, 50)) if total_ms else None,
         "exposure_to_setpoint_ms_p99": float(p(total_ms, 99)) if total_ms else None,
-        f"{scenario}_vision_lockstep_realtime_factor (target >= 5)": run.end_t_s / run.wall_time_s,
         f"{scenario}_vision_lockstep_rtf_cpu_bound (sim / max(loop, render) CPU)":
             run.end_t_s / max(loop_cpu, child_cpu, 1e-9),
         f"{scenario}_loop_cpu_s / render_cpu_s / wall_s": f"{loop_cpu:.2f} / {child_cpu:.2f} / "
@@ -93,14 +135,11 @@ def landing(scenario: str = "sim_a_straight", seed: int = 1) -> dict[str, Any]:
         f"{scenario}_outcome / touchdown_error_m": f"{rep['outcome']} / {td.get('horizontal_error_m')}",
         f"{scenario}_first_marker_detection_m (target >= 25)": vis.get("first_marker_detection_range_m"),
     }
-    # the same landing DGPS-only, in the same run: the ratio is what a noisy or slowed machine keeps
-    dgps = _dgps_rtf(scenario, seed)
-    out[f"{scenario}_dgps_only_lockstep_realtime_factor (reference)"] = dgps
-    out[f"{scenario}_vision_over_dgps_only_rtf"] = (run.end_t_s / run.wall_time_s) / dgps
-    return out
+    return out, rtf
 
 
-def _dgps_rtf(scenario: str, seed: int) -> float:
+def _dgps_rtf(scenario: str = "sim_a_straight", seed: int = 1) -> float:
+    """The yardstick: the lockstep real-time factor of a whole DGPS-only landing."""
     from sitl.harness.lockstep import LockstepLanding
     from sitl.scenario import load_scenario
     run = LockstepLanding(load_scenario(scenario), seed=seed, vision=False).run()
@@ -141,9 +180,21 @@ def run(n_views: int = 30, reps: int = 3, with_landing: bool = True) -> dict[str
         for _ in range(100):
             ver.probs(patches)
         t8 = (time.perf_counter() - t0) / 100
+        # three measurements, each between two flights of the yardstick: the speed of this machine, now,
+        # over the reference's (a fps at the reference speed = fps / speed); medians
+        yard = [_dgps_rtf()]
+        fps_runs: list[float] = []
+        at_ref: list[float] = []
+        for _ in range(3):
+            fps_runs.append(_fps(lambda v: det_on.detect(v[0]), views, reps))
+            yard.append(_dgps_rtf())
+            at_ref.append(fps_runs[-1] * REFERENCE_DGPS_RTF / (0.5 * (yard[-2] + yard[-1])))
         out: dict[str, Any] = {
             "views": len(views),
-            "full_frame_fps_verifier_on (target >= 100)": _fps(lambda v: det_on.detect(v[0]), views, reps),
+            "full_frame_fps_verifier_on (target >= 100), median of 3": float(np.median(fps_runs)),
+            "yardstick: DGPS-only landing RTF around them": " / ".join(f"{y:.2f}" for y in yard),
+            "full_frame_fps_at_reference_speed (target >= 100)":
+                f"{np.median(at_ref):.1f} ({min(at_ref):.1f}-{max(at_ref):.1f})",
             "full_frame_fps_verifier_off": _fps(lambda v: det_off.detect(v[0]), views, reps),
             "full_frame_fps_ungated (the old search path)": _fps(lambda v: det_nogate.detect(v[0]), views, 1),
             "prior_roi_fps_verifier_on": _fps(lambda v: det_on.detect(v[0], v[1]), with_prior, reps),
