@@ -113,7 +113,9 @@ class DetectorConfig:
     pyramid_above_px: float = 60.0          # also search at half resolution (big markers)
     pyramid_lazy: bool = True               # ... with verify: only when the full resolution verified nothing
     roi_min_half_px: int = 24
-    work_outer_px: float = 40.0             # with a size prior, search where the outer semi-axis is ~this
+    work_outer_px: float = 32.0             # with a size prior, search where the outer semi-axis is ~this
+    # (px; 40 before: the Sim A / B flights' recorded frames cost 15 / 20 % less at 32, the same frames
+    # verified within one, and the vision landings of seeds 1-3 touched down as close, 0.003-0.035 m)
     # second look when nothing verified (``MarkerDetector._second_look``): (threshold window px, dark
     # margin x the frame's) tried in a window around each of at most retry_max_seeds concentric structures
     # with an outer semi-axis up to retry_max_axis_px; () turns it off
