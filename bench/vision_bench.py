@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -54,16 +55,14 @@ def landing(scenario: str = "sim_a_straight", seed: int = 1, reps: int = 3) -> d
     """Latency (the first of ``reps`` lockstep vision landings) and real-time factor (all of them, each
     against the DGPS-only yardstick flown right before and right after it; median and range)."""
     out: dict[str, Any] = {}
-    yard = [_dgps_rtf(scenario, seed)]        # before the vision landing's render process starts
-    rtfs: list[float] = []
-    ratios: list[float] = []
-    for r in range(max(1, reps)):
+
+    def fly(r: int) -> float:
         res, rtf = _vision_landing(scenario, seed, timed=r == 0)
-        if r == 0:
-            out.update(res)
-        yard.append(_dgps_rtf(scenario, seed))
-        rtfs.append(rtf)
-        ratios.append(rtf / (0.5 * (yard[-2] + yard[-1])))
+        out.update(res)
+        return rtf
+
+    # each yardstick flown before the next vision landing's render process starts
+    rtfs, yard, ratios = _against_yardstick(fly, max(1, reps), scenario, seed)
     med = float(np.median(ratios))
     out[f"{scenario}_vision_lockstep_realtime_factor (target >= 5), median of {len(rtfs)}"] = \
         float(np.median(rtfs))
@@ -138,6 +137,20 @@ def _vision_landing(scenario: str, seed: int, timed: bool) -> tuple[dict[str, An
     return out, rtf
 
 
+def _against_yardstick(measure: Callable[[int], float], n: int, scenario: str = "sim_a_straight",
+                       seed: int = 1) -> tuple[list[float], list[float], list[float]]:
+    """``measure(i)`` for i < n, each between two flights of the yardstick: (the n values, the n + 1
+    yardstick RTFs, each value over the mean of the two yardstick RTFs around it)."""
+    yard = [_dgps_rtf(scenario, seed)]
+    vals: list[float] = []
+    ratios: list[float] = []
+    for i in range(n):
+        vals.append(measure(i))
+        yard.append(_dgps_rtf(scenario, seed))
+        ratios.append(vals[-1] / (0.5 * (yard[-2] + yard[-1])))
+    return vals, yard, ratios
+
+
 def _dgps_rtf(scenario: str = "sim_a_straight", seed: int = 1) -> float:
     """The yardstick: the lockstep real-time factor of a whole DGPS-only landing."""
     from sitl.harness.lockstep import LockstepLanding
@@ -180,15 +193,13 @@ def run(n_views: int = 30, reps: int = 3, with_landing: bool = True) -> dict[str
         for _ in range(100):
             ver.probs(patches)
         t8 = (time.perf_counter() - t0) / 100
-        # three measurements, each between two flights of the yardstick: the speed of this machine, now,
-        # over the reference's (a fps at the reference speed = fps / speed); medians
-        yard = [_dgps_rtf()]
-        fps_runs: list[float] = []
-        at_ref: list[float] = []
-        for _ in range(3):
-            fps_runs.append(_fps(lambda v: det_on.detect(v[0]), views, reps))
-            yard.append(_dgps_rtf())
-            at_ref.append(fps_runs[-1] * REFERENCE_DGPS_RTF / (0.5 * (yard[-2] + yard[-1])))
+        # three measurements, each between two flights of the yardstick (a fps at the reference speed =
+        # fps x 20 / the yardstick's RTF around it); medians
+        def full_frame_fps(_: int) -> float:
+            return _fps(lambda v: det_on.detect(v[0]), views, reps)
+
+        fps_runs, yard, per_yard = _against_yardstick(full_frame_fps, 3)
+        at_ref = [x * REFERENCE_DGPS_RTF for x in per_yard]
         out: dict[str, Any] = {
             "views": len(views),
             "full_frame_fps_verifier_on (target >= 100), median of 3": float(np.median(fps_runs)),

@@ -418,7 +418,7 @@ def _pyr_wrap_ok() -> bool:
 @functools.lru_cache(maxsize=32)
 def marker_texture(spec: MarkerSpec, px_per_m: float) -> np.ndarray:
     """The marker board (BGR uint8) at ``px_per_m``."""
-    return cv2.cvtColor(draw_marker(spec, px_per_m), cv2.COLOR_GRAY2BGR)
+    return cv2.cvtColor(_marker_texture_gray(spec, px_per_m), cv2.COLOR_GRAY2BGR)
 
 
 @functools.lru_cache(maxsize=32)
@@ -752,11 +752,11 @@ def _fill_batch(img: np.ndarray, pr: _Projector, pc: np.ndarray,
 _BOX_CORNERS = ((1, -1, 0), (1, 1, 0), (-1, 1, 0), (-1, -1, 0),
                 (1, -1, 1), (1, 1, 1), (-1, 1, 1), (-1, -1, 1))
 _BOX_FACES = np.array([[0, 1, 2, 3], [0, 1, 5, 4], [3, 2, 6, 7], [1, 2, 6, 5], [0, 3, 7, 4]])
-_SHADOW_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+_QUAD_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
 _WHEEL_SIDES = np.array([1.0, 1.0, -1.0, -1.0])  # per wheel: side, then the axle sign
 _WHEEL_AXLES = np.array([1.0, -1.0, 1.0, -1.0])
 _DOWN = np.array([0.0, 0.0, 1.0])
-for _a in (_BOX_FACES, _SHADOW_SIGNS, _WHEEL_SIDES, _WHEEL_AXLES, _DOWN):
+for _a in (_BOX_FACES, _QUAD_SIGNS, _WHEEL_SIDES, _WHEEL_AXLES, _DOWN):
     _a.flags.writeable = False
 # vertex rows of the batch: shadow 0-3, box corners 4-11, tyres 12-91 (4 x 20), hubs 92-139 (4 x 12),
 # wheel centres 140-143 (culling only)
@@ -789,8 +789,8 @@ def _vehicle_template(heading_rad: float, hl: float, hw: float, z_top: float, z_
     n = 8 if flat else 144
     terms = np.full((3 if flat else 6, n, 3), -0.0)
     # soft ground shadow
-    terms[0, 0:4] = (_SHADOW_SIGNS[:, :1] * (hl + 0.3)) * fwd
-    terms[1, 0:4] = (_SHADOW_SIGNS[:, 1:] * (hw + 0.3)) * right
+    terms[0, 0:4] = (_QUAD_SIGNS[:, :1] * (hl + 0.3)) * fwd
+    terms[1, 0:4] = (_QUAD_SIGNS[:, 1:] * (hw + 0.3)) * right
     corners = np.array(_BOX_CORNERS[:4] if flat else _BOX_CORNERS, float)
     terms[0, 4:4 + len(corners)] = (corners[:, :1] * hl) * fwd
     terms[1, 4:4 + len(corners)] = (corners[:, 1:2] * hw) * right
@@ -916,11 +916,8 @@ def _render_vehicle(img: np.ndarray, pr: _Projector, scene: SceneState,
     return bool(facing[0])
 
 
-_QUAD_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
-_QUAD_SIGNS.flags.writeable = False
-
-
 def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: MarkerSpec) -> None:
+    """The marker board on the roof into ``img`` (BGR frame)."""
     fwd, right = _platform_axes(ps.heading_rad)
     left = -right
     centre = np.asarray(ps.position_ned_m, float)
@@ -971,11 +968,11 @@ def _render_marker(img: np.ndarray, pr: _Projector, ps: PlatformState, spec: Mar
         flat = np.asarray(pts[:, 1] * roi_w + pts[:, 0], np.intp)
         w1 = mask.ravel().take(flat).astype(np.float32)[:, None] * (1.0 / 255.0)
         src = board.reshape(-1, 3).take(flat, axis=0)[:, None, :]
-        if img.flags.c_contiguous:
+        if img.flags.c_contiguous:    # a flat view of the frame
             gi = np.asarray((pts[:, 1] + y0) * img.shape[1] + (pts[:, 0] + x0), np.intp)
             dst = img.reshape(-1, 3)
             dst[gi] = cv2.blendLinear(src, dst.take(gi, axis=0)[:, None, :], w1, 1.0 - w1).reshape(-1, 3)
-        else:
+        else:                         # a view into a padded blur canvas (strided rows): 2-D indexing
             edge = (pts[:, 1], pts[:, 0])
             roi[edge] = cv2.blendLinear(src, roi[edge][:, None, :], w1, 1.0 - w1).reshape(-1, 3)
 
@@ -1141,10 +1138,11 @@ def render(
         if scene.marker is not None:
             if roof_visible:
                 _render_marker(img, pr, ps, scene.marker)
-            # project_with_depth's arithmetic on the one point
-            x, y, z = pr.to_cam(np.asarray([ps.position_ned_m]))[0].tolist()
-            if z > MIN_DEPTH_M:
-                marker_px = (pr.fx * x / z + pr.cx, pr.fy * y / z + pr.cy)
+            # project_with_depth's arithmetic, on the one point and without its NaN array
+            pc = pr.to_cam(np.asarray([ps.position_ned_m]))
+            if pc[0, 2] > MIN_DEPTH_M:
+                u, v = pr.to_px(pc)[0].tolist()
+                marker_px = (u, v)
     for occ in scene.occluders:
         _fill(img, np.asarray(occ.vertices_px, float), occ.color_bgr)
     if not layered:
