@@ -227,20 +227,18 @@ class FlightData:
         if on:
             t_on = float(rt[on[0]])
             w = (rt >= t_on - BIAS_WINDOW_S) & (rt < t_on) & (rh > gear + CONTACT_MARGIN_M)
-            # only samples that see the roof (beside it the radar measures down to the ground)
-            w &= np.array([abs(self._height_above_roof(float(t)) - h) < RADAR_GATE_M for t, h in zip(rt, rh)],
-                          dtype=bool)
+            # the position's height above the roof minus the radar's, in the window (computed once)
+            gap = np.array([self._height_above_roof(float(t)) - h for t, h in zip(rt[w], rh[w])])
+            # only samples that see the roof (beside it the radar measures down to the ground; NaN: no
+            # position then, also out)
+            gap = gap[np.abs(gap) < RADAR_GATE_M]
             self.touchdown_method = "radar"
-            if w.sum() < 3:
+            if gap.size < 3:
                 return t_on
             # the position's height bias, as the median gap to the radar over the last seconds of descent;
             # no lag is fitted: on a steady descent a lag and a bias are the same thing, and a fitted lag
             # wandered by up to 0.15 s in real-time runs (DISTANCE_SENSOR is stamped with its sample time)
-            res = np.array([self._height_above_roof(float(t)) - h for t, h in zip(rt[w], rh[w])])
-            res = res[np.isfinite(res)]
-            if res.size < 3:
-                return t_on
-            b = float(np.median(res))
+            b = float(np.median(gap))
             self.touchdown_method = "position+radar"
             sel = (tel.pos_t >= t_on - FIT_WINDOW_S) & (tel.pos_t <= t_on + 0.3)
             ts = tel.pos_t[sel]
