@@ -21,7 +21,7 @@ def _median_ms(fn, n: int) -> tuple[float, float]:  # noqa: ANN001
 def run(frames: int = 60) -> dict:
     import cv2
 
-    from companion.vision.marker import load_marker
+    from companion.common.marker import load_marker
     from sitl.camera.model import CameraIntrinsics, CameraPose, look_at_rotation
     from sitl.camera.renderer import SceneState, ShadowBand, random_view, render, scatter_decoys
     from sitl.camera.stream import encode_frame_strip

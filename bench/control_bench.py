@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from companion.frames import Vec3
+from companion.common.frames import Vec3
 from sitl.autopilot.estimator import StateEstimator
 from sitl.autopilot.flight_controller import FlightController
 from sitl.autopilot.indi import IndiGains

@@ -1,6 +1,6 @@
 """The companion service's configuration (``config/companion.toml``), validated once at load.
 
-``load_app_config(path)`` checks the file against ``SCHEMA`` (``companion.configio``: an unknown key, a
+``load_app_config(path)`` checks the file against ``SCHEMA`` (``companion.common.configio``: an unknown key, a
 wrong type or an out-of-range value is a ``ConfigError`` naming the file, the dotted key and what was
 expected) and returns a frozen ``AppConfig``. The guidance tuning keys default to the dataclass defaults
 of ``GuidanceConfig`` / ``MpcConfig`` / ``MissionConfig`` (what ``sitl fly`` flies), so a file that leaves
@@ -18,9 +18,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.configio import ConfigError, Field, Schema, load_toml, validate
+from companion.common.configio import ConfigError, Field, Schema, load_toml, validate
+from companion.common.signing_key import SigningKeyError, load_key
 from companion.guidance import GuidanceConfig, GuidanceKind
-from companion.link.signing import SigningKeyError, load_key
 from companion.link.transport import LinkUrlError, parse_url
 from companion.mission.modes import MissionModeError
 from companion.mpc import MpcConfig

@@ -10,11 +10,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from companion.configio import ConfigError
+from companion.common.configio import ConfigError
 
 
 def _marker(args: argparse.Namespace) -> int:
-    from companion.vision.marker import load_marker, save_marker
+    from companion.common.marker import load_marker, save_marker
 
     spec = load_marker(args.config)
     out = save_marker(spec, args.out, dpi=args.dpi)

@@ -7,7 +7,7 @@ platform's DGPS, steps the mission state machine, replans whenever new platform 
 ``setpoint_rate_hz`` with position, velocity and acceleration sampled from the current plan.
 
 Frames: planning, estimation and the mission logic work in the scenario/ENU frame (z up); the link
-speaks the autopilot's local NED. The only conversions are ``companion.frames.enu_to_ned`` /
+speaks the autopilot's local NED. The only conversions are ``companion.common.frames.enu_to_ned`` /
 ``ned_to_enu`` calls at this boundary.
 
 Safety: every setpoint is finite and within the configured limits or it is not sent (the last good
@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.baseline import PrecisionLandingBaseline, PrecisionLandingConfig
+from companion.common.frames import Vec3, enu_to_ned, ned_to_enu
 from companion.estimation.platform_kf import (
     FusionStatus,
     PlatformKalmanFilter,
@@ -34,7 +35,6 @@ from companion.estimation.platform_kf import (
     PredictionModel,
     predict_constant_turn,
 )
-from companion.frames import Vec3, enu_to_ned, ned_to_enu
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.flare import DisturbanceObserver, FlareConfig, TouchdownFlare, predicted_drag_tilt_deg
 from companion.mission.modes import (

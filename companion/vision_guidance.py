@@ -31,9 +31,9 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 from companion.camera.capture import Capture, CaptureStatus
+from companion.common.frames import enu_to_ned, euler_to_quat, ned_to_enu
 from companion.estimation.fusion import FusionConfig, PlatformFusion
 from companion.estimation.platform_kf import FusionStatus, PlatformKalmanFilter
-from companion.frames import enu_to_ned, euler_to_quat, ned_to_enu
 from companion.guidance import Guidance, GuidanceConfig
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from companion.configio import ConfigError
+from companion.common.configio import ConfigError
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -15,7 +15,7 @@ def _run(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     key = None
     if args.signing_key:
-        from companion.link.signing import load_key
+        from companion.common.signing_key import load_key
         key = load_key(args.signing_key)        # SigningKeyError is a ConfigError: exit 2, one line
     ports = UdpPorts(host=args.host, api_bind_port=args.api_bind_port, api_port=args.api_port,
                      gcs_bind_port=args.gcs_bind_port, gcs_port=args.gcs_port,
@@ -142,7 +142,7 @@ def _progress_on_tty():  # type: ignore[no-untyped-def]
     drawn after each guidance step. Returns (on_step callback or None, done)."""
     import math
 
-    from companion.reporting.progress import ProgressLine, progress_text
+    from companion.common.progress import ProgressLine, progress_text
 
     line = ProgressLine(sys.stderr)
     if not line.enabled:

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.clock import WallClock
+from companion.common.clock import WallClock
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.transport import connect
 
@@ -370,7 +370,7 @@ def wait_for_flight_end(
 
 def truth_touchdown(truth: dict[str, Any]) -> dict[str, Any] | None:
     """The SITL's first roof contact in the report's terms (scenario frame), or None."""
-    from companion.frames import ned_to_enu, quat_to_euler
+    from companion.common.frames import ned_to_enu, quat_to_euler
 
     ev = next((e for e in truth.get("contact_events", []) if e["kind"] == "roof"), None) or next(
         iter(truth.get("contact_events", [])), None
@@ -424,7 +424,7 @@ def service_landing(
     progress: bool = True,
 ) -> dict[str, Any]:
     """The demo proper: SITL + service processes, land via the CLI, report from the logs."""
-    from companion.reporting.progress import ProgressLine, progress_text
+    from companion.common.progress import ProgressLine, progress_text
 
     workdir.mkdir(parents=True, exist_ok=True)
     truth_file = workdir / "truth.json"

@@ -36,7 +36,7 @@ import math
 import random
 from dataclasses import dataclass
 
-from companion.frames import Quat, Vec3, quat_rotate, quat_rotate_inverse, quat_to_euler, wrap_pi
+from companion.common.frames import Quat, Vec3, quat_rotate, quat_rotate_inverse, quat_to_euler, wrap_pi
 from sitl.camera.model import (
     DEFAULT_MOUNT,
     POD_FROM_CV,

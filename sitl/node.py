@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from companion.frames import DEFAULT_HOME_ALT_M, DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG
+from companion.common.frames import DEFAULT_HOME_ALT_M, DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG
 from sitl.camera.rig import CameraRig
 from sitl.dynamics.frozen import fast_constructor
 from sitl.mavlink.codec import SigningConfig

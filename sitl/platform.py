@@ -1,7 +1,7 @@
 """The moving ground vehicle carrying the landing roof: paths (pure functions of time) and its DGPS.
 
 Paths are defined in the scenario frame (ENU, x east, y north, z up) exactly as the scenario file
-states them, and handed out in NED through ``companion.frames.enu_to_ned``. The state is that of the
+states them, and handed out in NED through ``companion.common.frames.enu_to_ned``. The state is that of the
 roof centre; roof height h_p = the scenario's initial z, so NED z = -h_p.
 """
 
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import Vec3, enu_to_ned
+from companion.common.frames import Vec3, enu_to_ned
 from sitl.scenario import PATHS, PlatformSpec
 from sitl.types import PlatformState
 

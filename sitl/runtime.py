@@ -14,13 +14,14 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from companion.clock import Clock, WallClock
-from sitl.harness.lockstep import TraceRow, trace_row
+from companion.common.clock import Clock, WallClock
+from companion.common.trace import TraceRow
 from sitl.mavlink.codec import SigningConfig
 from sitl.mavlink.transport import UdpTransport
 from sitl.node import SitlNode
 from sitl.scenario import Scenario
 from sitl.simulation import Simulation
+from sitl.truth import trace_row
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,7 +1,7 @@
 """Scenario files (config/scenarios/*.toml): schema, typed value objects, loader.
 
 The scenario frame is x, y horizontal, z up (ENU: x east, y north), metres. Conversions to the
-autopilot's NED frame live in ``companion.frames``. Unknown keys and out-of-range values raise
+autopilot's NED frame live in ``companion.common.frames``. Unknown keys and out-of-range values raise
 ``ConfigError`` naming the file, the key and what was expected.
 """
 
@@ -11,8 +11,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.configio import ConfigError, Field, load_toml, validate
-from companion.frames import Vec3
+from companion.common.configio import ConfigError, Field, load_toml, validate
+from companion.common.frames import Vec3
 
 PATHS = ("straight", "figure_eight", "circle", "stationary")
 

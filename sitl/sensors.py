@@ -16,7 +16,7 @@ import random
 from collections import deque
 from dataclasses import dataclass
 
-from companion.frames import Vec3, quat_rotate_inverse
+from companion.common.frames import Vec3, quat_rotate_inverse
 from sitl.dynamics.frozen import fast_constructor
 from sitl.types import (
     BaroSample,

@@ -13,7 +13,7 @@ import math
 import random
 from dataclasses import dataclass
 
-from companion.frames import enu_to_ned, quat_to_euler
+from companion.common.frames import enu_to_ned, quat_to_euler
 from sitl.autopilot.commander import Commander, Health
 from sitl.autopilot.estimator import StateEstimator
 from sitl.autopilot.flight_controller import FlightController
@@ -265,7 +265,7 @@ class Simulation:
         return 0.0
 
     def _support_specific_force(self, state: RigidBodyState, plat: PlatformState):
-        from companion.frames import quat_rotate_inverse
+        from companion.common.frames import quat_rotate_inverse
         g = 9.80665
         on_roof = self.contact_status is ContactStatus.ON_ROOF
         a = plat.acceleration_ned_m_s2 if on_roof else (0.0, 0.0, 0.0)

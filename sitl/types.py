@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from companion.frames import Quat, Vec3
+from companion.common.frames import Quat, Vec3
 
 GRAVITY_M_S2 = 9.80665
 NAN3: Vec3 = (math.nan, math.nan, math.nan)

@@ -24,7 +24,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.configio import ConfigError, load_toml
+from companion.common.configio import ConfigError, load_toml
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode
 from companion.service.core import ServiceState

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from companion.appconfig import load_app_config
-from companion.configio import ConfigError
+from companion.common.configio import ConfigError
 from companion.link.control import CLIENT_TIMEOUT_S, ControlServer, request
 from companion.service.protocol import ProtocolError, encode_response, error, ok, parse_request
 from sitl.scenario import load_scenario

@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from companion.frames import euler_to_quat
-from companion.vision.marker import load_marker
+from companion.common.frames import euler_to_quat
+from companion.common.marker import load_marker
 from sitl.camera.model import (
     CameraIntrinsics,
     CameraModelError,

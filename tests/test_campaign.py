@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.configio import ConfigError
+from companion.common.configio import ConfigError
 from sitl.harness.campaign import (
     CampaignError,
     load_base,

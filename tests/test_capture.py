@@ -11,7 +11,7 @@ import pytest
 
 from companion.camera import Capture, CaptureStatus, FrameQueueSource, SourceOpenError, open_source
 from companion.camera.capture import sitl_to_http
-from companion.clock import SimClock
+from companion.common.clock import SimClock
 
 
 def _video(tmp_path: Path, n: int = 12, fps: float = 50.0) -> Path:

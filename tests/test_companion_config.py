@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from companion.appconfig import SCHEMA, default_socket_path, load_app_config, parse_app_config, schema_keys
-from companion.configio import ConfigError
+from companion.common.configio import ConfigError
 from companion.guidance import GuidanceConfig, GuidanceKind
 
 ROOT = Path(__file__).resolve().parents[1]

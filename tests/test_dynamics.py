@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import pytest
 
-from companion.frames import euler_to_quat, quat_rotate, quat_to_euler
+from companion.common.frames import euler_to_quat, quat_rotate, quat_to_euler
 from sitl.dynamics.contact import GEAR_HEIGHT_M, ContactModel, ContactStatus
 from sitl.dynamics.disturbance import (
     DisturbanceError,

@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from companion.configio import load_toml
+from companion.common.configio import load_toml
 from companion.mission.safe_climb import SafeClimb
 from sitl.harness.campaign import variant
 from sitl.harness.lockstep import LockstepLanding

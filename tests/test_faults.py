@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from companion.configio import ConfigError, load_toml
+from companion.common.configio import ConfigError, load_toml
 from sitl.harness.faults import FaultyTransport, LinkFaults
 from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report

@@ -9,7 +9,7 @@ import math
 import pytest
 
 from companion.appconfig import load_app_config
-from companion.configio import ConfigError
+from companion.common.configio import ConfigError
 from companion.guidance import GuidanceConfig
 from companion.mission.flare import (
     GRAVITY_M_S2,

@@ -1,4 +1,4 @@
-"""Frame conversions (companion/frames.py) and the clock."""
+"""Frame conversions (companion/common/frames.py) and the clock."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import random
 import numpy as np
 import pytest
 
-from companion.clock import SimClock, WallClock
-from companion.frames import (
+from companion.common.clock import SimClock, WallClock
+from companion.common.frames import (
     enu_to_ned,
     euler_to_quat,
     geodetic_to_ned,

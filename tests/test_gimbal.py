@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from companion.frames import euler_to_quat, quat_rotate, wrap_pi
+from companion.common.frames import euler_to_quat, quat_rotate, wrap_pi
 from sitl.camera.model import pointing_vector_ned
 from sitl.gimbal import (
     GimbalCommand,

@@ -11,7 +11,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.control_bench import hover_reference, simulate, straight_reference  # noqa: E402
-from companion.frames import euler_to_quat  # noqa: E402
+from companion.common.frames import euler_to_quat  # noqa: E402
 from sitl.autopilot.flight_controller import FlightController  # noqa: E402
 from sitl.autopilot.indi import (  # noqa: E402
     INDI_PARAM_FIELDS,

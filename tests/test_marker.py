@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from companion.cli import main
-from companion.configio import ConfigError
-from companion.vision.marker import draw_marker, load_marker, marker_from_dict
+from companion.common.configio import ConfigError
+from companion.common.marker import draw_marker, load_marker, marker_from_dict
 
 
 def test_default_marker_and_ratios() -> None:

@@ -12,7 +12,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from companion.frames import ned_to_geodetic  # noqa: E402
+from companion.common.frames import ned_to_geodetic  # noqa: E402
 from sitl.autopilot.commander import Commander, FlightMode  # noqa: E402
 from sitl.autopilot.params import ParamStore, int_to_wire, wire_to_int  # noqa: E402
 from sitl.mavlink.endpoint import CAPABILITIES, Px4Endpoint, VehicleTelemetry  # noqa: E402
@@ -621,7 +621,7 @@ def test_long_statustext_is_chunked() -> None:
 def _udp_pair():
     import socket
 
-    from companion.clock import SimClock
+    from companion.common.clock import SimClock
     from sitl.mavlink.transport import UdpTransport
 
     peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -686,7 +686,7 @@ def _send_and_poll(t, s, data: bytes) -> list[bytes]:
 def test_udp_transport_non_localhost_partner_latches_after_3_s() -> None:
     import socket
 
-    from companion.clock import SimClock
+    from companion.common.clock import SimClock
     from sitl.mavlink.transport import UdpTransport
 
     clock = SimClock()

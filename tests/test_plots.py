@@ -9,10 +9,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from companion.common.trace import TraceRow
 from companion.guidance import GuidanceLog, PlanRecord, SetpointRecord
 from companion.mission.modes import MissionMode, Reason, Transition
 from companion.mpc import Plan, PlannerMode
-from sitl.harness.lockstep import TraceRow
 from sitl.harness.plots import FIGURES, write_plots
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from companion.vision.marker import load_marker
+from companion.common.marker import load_marker
 from sitl.camera import renderer as r
 from sitl.camera.model import CameraIntrinsics, CameraPose, look_at_rotation
 from sitl.types import PlatformState

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.frames import ned_to_enu, quat_to_euler
+from companion.common.frames import ned_to_enu, quat_to_euler
 from companion.mission.modes import MissionMode
 from companion.reporting.logs import NoFlightError, load_flight
 from companion.reporting.plots import FIGURES

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.configio import ConfigError
+from companion.common.configio import ConfigError
 from sitl.scenario import load_scenario, scenario_dir
 
 SHIPPED = sorted(scenario_dir().glob("*.toml"))

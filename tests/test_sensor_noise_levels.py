@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.configio import ConfigError, load_toml
+from companion.common.configio import ConfigError, load_toml
 from sitl.harness.campaign import variant_data
 from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report

@@ -7,7 +7,7 @@ import statistics
 
 import pytest
 
-from companion.frames import euler_to_quat
+from companion.common.frames import euler_to_quat
 from sitl import sensors as sn
 from sitl.dynamics.quadrotor import initial_state, step
 from sitl.sensors import SensorSuite, isa_pressure_hpa

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from companion.appconfig import load_app_config
-from companion.clock import SimClock
+from companion.common.clock import SimClock
 from companion.link.mavlink_link import MavlinkLink, mavlink
 from companion.link.tlog import TlogTransport
 from companion.mission.modes import MissionMode

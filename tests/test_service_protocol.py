@@ -146,7 +146,7 @@ class FakeTty:
 def test_progress_line_only_on_a_terminal() -> None:
     import io
 
-    from companion.reporting.progress import ProgressLine, progress_text
+    from companion.common.progress import ProgressLine, progress_text
 
     tty = FakeTty()
     p = ProgressLine(tty, min_period_s=0.2)  # type: ignore[arg-type]

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.configio import load_toml
+from companion.common.configio import load_toml
 from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report
 from sitl.scenario import load_scenario, scenario_from_dict

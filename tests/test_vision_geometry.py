@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from companion.frames import euler_to_quat, quat_rotate
+from companion.common.frames import euler_to_quat, quat_rotate
 from companion.vision.geometry import (
     CameraIntrinsics,
     GeometryConfig,

@@ -7,7 +7,7 @@
 * an ``rtsp://``, ``http(s)://``, ``udp://`` URL (OpenCV/FFmpeg with open and read timeouts);
 * ``sitl://host:port/path``: the SITL camera's MJPEG-over-HTTP stream (same VideoCapture path as
   ``http://host:port/path``), whose frames carry their exposure time in the frame strip
-  (``companion.camera.strip``): ``Frame.source_time_s`` is that time on the SITL's clock (the autopilot's
+  (``companion.common.strip``): ``Frame.source_time_s`` is that time on the SITL's clock (the autopilot's
   boot clock; the guidance maps it to its own clock like any autopilot timestamp) and the strip rows
   are blanked before the frame is handed on.
 
@@ -40,8 +40,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.camera.strip import blank_strip, decode_frame_strip
-from companion.clock import Clock, WallClock
+from companion.common.clock import Clock, WallClock
+from companion.common.strip import blank_strip, decode_frame_strip
 
 Image = NDArray[np.uint8]
 

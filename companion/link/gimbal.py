@@ -24,7 +24,7 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from companion.frames import Quat, Vec3, quat_rotate_inverse, quat_to_euler, wrap_pi  # noqa: E402
+from companion.common.frames import Quat, Vec3, quat_rotate_inverse, quat_to_euler, wrap_pi  # noqa: E402
 
 MAV_COMP_ID_GIMBAL = 154
 FLAG_ROLL_LOCK = mavlink.GIMBAL_MANAGER_FLAGS_ROLL_LOCK          # 4
@@ -119,7 +119,7 @@ def gimbal_device_attitude_status(time_boot_ms: int, roll_rad: float, pitch_rad:
                                   delta_yaw_rad: float = math.nan, device_id: int = 0
                                   ) -> mavlink.MAVLink_gimbal_device_attitude_status_message:
     """The message a gimbal device sends (for tests and the SITL): ZYX Euler angles -> quaternion."""
-    from companion.frames import euler_to_quat
+    from companion.common.frames import euler_to_quat
     flags = mavlink.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | mavlink.GIMBAL_DEVICE_FLAGS_PITCH_LOCK
     flags |= (mavlink.GIMBAL_DEVICE_FLAGS_YAW_LOCK | mavlink.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME) \
         if yaw_in_earth else mavlink.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME

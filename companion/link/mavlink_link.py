@@ -3,7 +3,7 @@ commands and SET_POSITION_TARGET_LOCAL_NED out.
 
 Non-blocking: ``poll(now_s)`` drains the transport, updates the typed snapshot and sends the 1 Hz
 heartbeat. Everything in and out of here is in the autopilot's local NED frame; conversions to the
-scenario/ENU frame are ``companion.frames``'. Garbage input is counted, never raised: each datagram is
+scenario/ENU frame are ``companion.common.frames``'. Garbage input is counted, never raised: each datagram is
 parsed on its own (a truncated frame never swallows the next datagram), and values no autopilot or
 platform radio can send (positions beyond 10 km, speeds beyond 100 m/s, latitudes beyond ±90°, remote
 clocks jumping ahead, undefined PX4 modes) are dropped and counted as ``rx_implausible``.
@@ -25,8 +25,9 @@ from dataclasses import dataclass, field, fields
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from companion.frames import Vec3, geodetic_to_ned  # noqa: E402
-from companion.link import fastcodec, gimbal, px4  # noqa: E402
+from companion.common import fastcodec
+from companion.common.frames import Vec3, geodetic_to_ned  # noqa: E402
+from companion.link import gimbal, px4  # noqa: E402
 from companion.link.signing import SigningConfig, SigningGuard  # noqa: E402
 from companion.link.transport import DatagramTransport  # noqa: E402
 

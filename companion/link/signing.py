@@ -1,8 +1,6 @@
-"""MAVLink 2 message signing for the companion's links: the key file and a hardened receive check.
+"""MAVLink 2 message signing for the companion's links: a hardened receive check.
 
-Key file: exactly 32 raw bytes, or 64 hexadecimal characters (optionally followed by a newline), in a
-file readable by its owner only (``chmod 600``; group/other permission bits set = refused with a
-``SigningKeyError`` naming the file). Create one with ``head -c 32 /dev/urandom > key && chmod 600 key``.
+The key file format is ``companion.common.signing_key``'s (shared with the SITL).
 
 ``SigningGuard.install(mav)`` arms a pymavlink ``MAVLink`` object: outgoing packets are signed (the
 48-bit timestamp is 10 µs units since 2015-01-01, kept at least at calendar time), incoming packets
@@ -18,59 +16,20 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import stat
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.clock import unix_time_s
-from companion.configio import ConfigError
+from companion.common.clock import unix_time_s
+from companion.common.signing_key import KEY_BYTES, load_key
 
-KEY_BYTES = 32
 SIGNING_EPOCH_UNIX_S = 1420070400.0        # 2015-01-01T00:00:00Z, the MAVLink signing epoch
 TICKS_PER_S = 100_000                      # signing timestamp unit: 10 µs
 NEW_STREAM_TOLERANCE_TICKS = 60 * TICKS_PER_S   # a new stream may be up to 1 min behind our clock
 MAX_STREAMS = 1024
 RADIO_STATUS_ID = 109
-
-
-class SigningKeyError(ConfigError):
-    """The key file is missing, unreadable, readable by others or not a 32-byte key."""
-
-    def __init__(self, file: str, expected: str, got: Any = None) -> None:
-        super().__init__(file, "(signing key)", expected, got)
-
-
-def load_key(path: str | Path) -> bytes:
-    """The 32-byte secret from ``path`` (32 raw bytes or 64 hex characters); owner-only file required."""
-    p = Path(path).expanduser()
-    try:
-        st = p.stat()
-    except FileNotFoundError:
-        raise SigningKeyError(str(p), "an existing key file", "no such file") from None
-    except OSError as e:
-        raise SigningKeyError(str(p), "a readable key file", e.strerror) from None
-    if not stat.S_ISREG(st.st_mode):
-        raise SigningKeyError(str(p), "a regular file", "not a regular file")
-    if st.st_mode & 0o077:
-        raise SigningKeyError(str(p), "a file readable only by its owner (chmod 600)",
-                              f"mode {stat.S_IMODE(st.st_mode):04o}")
-    try:
-        with p.open("rb") as fh:
-            data = fh.read(1024)
-    except OSError as e:
-        raise SigningKeyError(str(p), "a readable key file", e.strerror) from None
-    if len(data) == KEY_BYTES:
-        return data
-    text = data.strip()
-    if len(text) == 2 * KEY_BYTES:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    raise SigningKeyError(str(p), "32 raw bytes or 64 hexadecimal characters", f"{len(data)} bytes")
 
 
 def signing_timestamp(unix_s: float) -> int:
@@ -173,5 +132,4 @@ class SigningGuard:
         return False
 
 
-__all__ = ["KEY_BYTES", "SigningConfig", "SigningGuard", "SigningKeyError", "SigningStats", "load_key",
-           "signing_timestamp"]
+__all__ = ["SigningConfig", "SigningGuard", "SigningStats", "signing_timestamp"]

@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from companion.clock import unix_time_s
+from companion.common.clock import unix_time_s
 from companion.link.transport import DatagramTransport
 
 MAVLINK_V1_STX = 0xFE

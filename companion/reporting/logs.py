@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.frames import geodetic_to_ned, ned_to_enu
+from companion.common.frames import geodetic_to_ned, ned_to_enu
+from companion.common.trace import TraceRow
 from companion.guidance import GuidanceLog, PlanRecord, SetpointRecord
 from companion.mission.modes import MissionMode, Reason, Transition
 from companion.reporting.report import TouchdownState
@@ -47,22 +48,6 @@ class LoggedPlan:
     t0_s: float
     h_s: float
     position_m: np.ndarray
-
-
-@dataclass(frozen=True, slots=True)
-class TraceRow:
-    """The vehicle and the platform at one instant, scenario frame: the companion's view from its logs
-    here, the SITL's truth in ``sitl.harness.lockstep`` (the same type, so reports and plots take either)."""
-
-    t_s: float
-    vehicle_position_m: tuple[float, float, float]
-    vehicle_velocity_m_s: tuple[float, float, float]
-    roll_deg: float
-    pitch_deg: float
-    yaw_deg: float
-    platform_position_m: tuple[float, float, float]
-    platform_velocity_m_s: tuple[float, float, float]
-    mode: str
 
 
 def _arr(rows: list[Any], n: int) -> np.ndarray:

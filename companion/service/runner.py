@@ -16,7 +16,7 @@ from collections.abc import Callable
 from typing import Any
 
 from companion.appconfig import AppConfig
-from companion.clock import WallClock, unix_time_s
+from companion.common.clock import WallClock, unix_time_s
 from companion.guidance import Guidance
 from companion.link import sdnotify
 from companion.link.control import ControlServer, ControlSocketError

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from companion.frames import ned_to_enu
+from companion.common.frames import ned_to_enu
 
 
 @dataclass(frozen=True, slots=True)

@@ -52,8 +52,8 @@ from typing import Any, Literal, TextIO
 import cv2
 import numpy as np
 
+from companion.common.marker import MarkerSpec, load_marker
 from companion.vision.ellipse import Ellipse, RingCandidate, find_ring_candidates, ring_polarities
-from companion.vision.marker import MarkerSpec, load_marker
 from companion.vision.verifier import Verifier, default_verifier
 
 Stage = Literal["far", "near"]

@@ -15,7 +15,7 @@ Both are combined by inverse variance (after a consistency check), which automat
 steep and (b) shallow. The fix is the vector from the **vehicle reference point** to the marker centre
 in NED, accounting for the camera's offset on the vehicle (body FRD, rotated by the vehicle attitude).
 
-Frames (see ``companion.frames``): camera = OpenCV (x right, y down, z optical axis); gimbal = FRD
+Frames (see ``companion.common.frames``): camera = OpenCV (x right, y down, z optical axis); gimbal = FRD
 with x along the optical axis, so camera ``(x, y, z)`` is gimbal FRD ``(z, x, y)``; the gimbal's attitude
 is the ZYX Euler (roll, pitch, yaw) of that FRD frame in NED (yaw from north, pitch negative = down).
 
@@ -42,7 +42,15 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.frames import Quat, Vec3, euler_to_quat, ned_to_enu, quat_rotate, quat_rotate_inverse, wrap_pi
+from companion.common.frames import (
+    Quat,
+    Vec3,
+    euler_to_quat,
+    ned_to_enu,
+    quat_rotate,
+    quat_rotate_inverse,
+    wrap_pi,
+)
 
 FloatArray = NDArray[np.float64]
 

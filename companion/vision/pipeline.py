@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.frames import Vec3, quat_rotate, quat_to_euler
+from companion.common.frames import Vec3, quat_rotate, quat_to_euler
 from companion.vision.detector import Detection, DetectorConfig, MarkerDetector
 from companion.vision.detector import TrackPrior as DetectorPrior
 from companion.vision.geometry import (

@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 
-from companion.frames import Vec3, wrap_pi
+from companion.common.frames import Vec3, wrap_pi
 from companion.vision.geometry import (
     CameraIntrinsics,
     DetectionLike,

@@ -23,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum, IntEnum
 
-from companion.frames import Vec3, quat_to_euler
+from companion.common.frames import Vec3, quat_to_euler
 from sitl.autopilot.land_detector import LandDetector
 from sitl.autopilot.params import ParamStore
 from sitl.types import EstimatedState, TrajectorySetpoint

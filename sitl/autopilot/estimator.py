@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.frames import Quat, Vec3
+from companion.common.frames import Quat, Vec3
 from sitl.dynamics.frozen import fast_constructor
 from sitl.types import (
     GRAVITY_M_S2,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from companion.frames import quat_to_euler
+from companion.common.frames import quat_to_euler
 from sitl.autopilot.indi import IndiGains, IndiInnerLoop, IndiOuterLoop, validate_gains
 from sitl.autopilot.pid import PidGains, PidInnerLoop, PidOuterLoop
 from sitl.dynamics.frozen import fast_constructor

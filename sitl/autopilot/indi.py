@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from companion.frames import Quat, Vec3, euler_to_quat, quat_rotate, quat_to_euler
+from companion.common.frames import Quat, Vec3, euler_to_quat, quat_rotate, quat_to_euler
 from sitl.autopilot.filters import Butterworth2, FirstOrderLag
 from sitl.types import (
     GRAVITY_M_S2,

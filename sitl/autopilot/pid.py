@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.frames import Quat, Vec3, quat_to_euler
+from companion.common.frames import Quat, Vec3, quat_to_euler
 from sitl.autopilot.filters import Butterworth2
 from sitl.autopilot.indi import (
     IndiGains,

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import Quat, Vec3, euler_to_quat, quat_rotate, quat_rotate_inverse, quat_to_euler
+from companion.common.frames import Quat, Vec3, euler_to_quat, quat_rotate, quat_rotate_inverse, quat_to_euler
 
 # columns: the OpenCV camera axes expressed in the pod FRD frame
 POD_FROM_CV = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])

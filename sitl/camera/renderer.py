@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from companion.frames import Vec3
-from companion.vision.marker import MarkerSpec, draw_marker, load_marker
+from companion.common.frames import Vec3
+from companion.common.marker import MarkerSpec, draw_marker, load_marker
 from sitl.camera.model import (
     MIN_DEPTH_M,
     CameraIntrinsics,

@@ -33,7 +33,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from companion.vision.marker import load_marker
+from companion.common.marker import load_marker
 from sitl.camera.model import CameraIntrinsics
 from sitl.camera.renderer import RenderedFrame, render, scene_for_platform, warm_caches
 from sitl.gimbal import camera_pose_for

@@ -9,7 +9,7 @@ with opencv-python-headless; the first ``read()`` after opening sometimes return
 get the headers and the lowest latency, with ``MjpegReader``.
 
 Frame strip (cv2.VideoCapture can't see part headers): the top 8 image rows carry the frame id and the
-exposure time (``companion.camera.strip`` has the layout and ``decode_frame_strip``; the companion's
+exposure time (``companion.common.strip`` has the layout and ``decode_frame_strip``; the companion's
 ``sitl://`` capture source reads it). ``SitlCameraStream`` runs all of it in ``sitl run --camera-port``:
 the camera rig renders into the server, and a MAVLink camera component (compid 100) advertises the
 stream with VIDEO_STREAM_INFORMATION.
@@ -28,7 +28,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from companion.camera.strip import (
+from companion.common.strip import (
     STRIP_BLOCKS,
     STRIP_ROWS,
     StripError,

@@ -24,7 +24,7 @@ import enum
 import math
 from dataclasses import dataclass, field
 
-from companion.frames import Vec3, euler_to_quat, quat_rotate, quat_to_euler, wrap_pi
+from companion.common.frames import Vec3, euler_to_quat, quat_rotate, quat_to_euler, wrap_pi
 from sitl.dynamics.quadrotor import rotor_wrench
 from sitl.platform import heading_rate_rad_s
 from sitl.types import GRAVITY_M_S2, ContactEvent, PlatformState, QuadrotorParams, RigidBodyState

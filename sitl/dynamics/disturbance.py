@@ -10,7 +10,7 @@ import math
 import random
 from collections.abc import Callable
 
-from companion.frames import Vec3, enu_to_ned
+from companion.common.frames import Vec3, enu_to_ned
 from sitl.scenario import DisturbanceSpec
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.frames import Vec3, euler_to_quat
+from companion.common.frames import Vec3, euler_to_quat
 from sitl.dynamics.frozen import fast_constructor
 from sitl.types import GRAVITY_M_S2, QuadrotorParams, RigidBodyState, RotorCommand
 

@@ -26,9 +26,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.clock import WallClock
-from companion.configio import ConfigError, load_toml
-from companion.frames import enu_to_ned
+from companion.common.clock import WallClock
+from companion.common.configio import ConfigError, load_toml
+from companion.common.frames import enu_to_ned
 from sitl.scenario import PATHS, Scenario, load_scenario, resolve_scenario_path, scenario_from_dict
 from sitl.simulation import vehicle_params
 from sitl.types import GRAVITY_M_S2

@@ -15,18 +15,18 @@ from typing import Any
 
 import numpy as np
 
-from companion.clock import SimClock
-from companion.frames import ned_to_enu, quat_to_euler
+from companion.common.clock import SimClock
+from companion.common.trace import TraceRow
 from companion.guidance import Guidance, GuidanceConfig
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode
-from companion.reporting.logs import TraceRow  # one row type: SITL truth here, the companion's view there
 from sitl.dynamics.contact import ContactStatus
 from sitl.harness.faults import FaultyTransport, LinkFaults
 from sitl.mavlink.transport import MemoryTransport
 from sitl.node import SitlNode
 from sitl.scenario import Scenario, in_window
 from sitl.simulation import PHYSICS_RATE_HZ, Simulation
+from sitl.truth import trace_row
 from sitl.types import ContactEvent
 
 TRACE_EVERY = PHYSICS_RATE_HZ // 50   # truth trace at 50 Hz
@@ -68,15 +68,6 @@ class LandingRun:
     @property
     def first_roof_event(self) -> ContactEvent | None:
         return next((e for e in self.contact_events if e.kind == "roof"), None)
-
-
-def trace_row(sim: Simulation, mode: str) -> TraceRow:
-    # the platform now, not its last 50 Hz refresh (the step refreshes it every step only near a surface)
-    st, pl = sim.state, sim.platform_path.state(sim.t_s)
-    r, p, y = quat_to_euler(st.attitude_q)
-    return TraceRow(sim.t_s, ned_to_enu(st.position_ned_m), ned_to_enu(st.velocity_ned_m_s), math.degrees(r),
-                    math.degrees(p), math.degrees(y), ned_to_enu(pl.position_ned_m),
-                    ned_to_enu(pl.velocity_ned_m_s), mode)
 
 
 class LockstepLanding:

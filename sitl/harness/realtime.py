@@ -16,13 +16,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from companion.clock import WallClock
+from companion.common.clock import WallClock
+from companion.common.trace import TraceRow
 from companion.guidance import Guidance, GuidanceConfig
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.transport import connect
 from companion.mission.modes import MissionMode
 from sitl.demo import free_udp_port, start_sitl, stop_process
-from sitl.harness.lockstep import LandingRun, TraceRow
+from sitl.harness.lockstep import LandingRun
 from sitl.harness.report import build_report
 from sitl.node import PLATFORM_SYSID
 from sitl.scenario import Scenario

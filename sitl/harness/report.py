@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.frames import ned_to_enu, quat_to_euler
+from companion.common.frames import ned_to_enu, quat_to_euler
 from companion.reporting.report import (
     Limits,
     TouchdownState,

@@ -28,8 +28,8 @@ from typing import Any  # noqa: E402
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-import companion.link.fastcodec as fastcodec  # noqa: E402  (shared wire-format fast path)
-from companion.clock import unix_time_s  # noqa: E402
+import companion.common.fastcodec as fastcodec  # noqa: E402  (shared wire-format fast path)
+from companion.common.clock import unix_time_s  # noqa: E402
 
 MAVLinkMessage = mavlink.MAVLink_message
 

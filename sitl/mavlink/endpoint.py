@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from companion.frames import (
+from companion.common.frames import (
     DEFAULT_HOME_ALT_M,
     DEFAULT_HOME_LAT_DEG,
     DEFAULT_HOME_LON_DEG,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from companion.frames import Quat, Vec3, quat_rotate, quat_to_euler
+from companion.common.frames import Quat, Vec3, quat_rotate, quat_to_euler
 from sitl.gimbal import (
     FLAG_NEUTRAL,
     FLAG_PITCH_LOCK,

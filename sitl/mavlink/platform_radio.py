@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.frames import Vec3, ned_to_geodetic
+from companion.common.frames import Vec3, ned_to_geodetic
 from sitl.mavlink.codec import MavCodec, mavlink
 from sitl.mavlink.transport import Transport
 

@@ -15,7 +15,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
-from companion.clock import Clock, WallClock
+from companion.common.clock import Clock, WallClock
 
 LATCH_DELAY_S = 3.0
 MAX_DATAGRAM = 65535

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.configio import ConfigError, Field, load_toml, validate
+from companion.common.configio import ConfigError, Field, load_toml, validate
 
 SCHEMA: dict[str, Any] = {
     "name": Field("str", "concentric_rings_v1"),
