@@ -5,6 +5,8 @@ A restructuring that must not change behaviour (issue 13) is checked with it:
     python tools/behaviour_invariant.py record before.json        # on the old code
     python tools/behaviour_invariant.py record after.json         # on the new code
     python tools/behaviour_invariant.py compare before.json after.json
+    python tools/behaviour_invariant.py record part.json --only sim_a_straight --campaign-runs 0
+    python tools/behaviour_invariant.py compare before.json part.json --subset
 
 The cases: Sim A and Sim B, seeds 1-3, DGPS only and with vision; the fault scenarios the tests fly
 (``tests/test_faults.py``, ``tests/test_vision_faults.py``); and the 100 runs of
@@ -188,9 +190,11 @@ def _diff(a: Any, b: Any, path: str = "") -> list[str]:
     return [] if a == b else [f"{path}: {a!r} -> {b!r}"]
 
 
-def compare(before: Path, after: Path) -> int:
+def compare(before: Path, after: Path, subset: bool = False) -> int:
     a = json.loads(before.read_text())["cases"]
     b = json.loads(after.read_text())["cases"]
+    if subset:                      # a partial record (``record --only``): only the cases it holds
+        a = {k: v for k, v in a.items() if k in b}
     bad = 0
     for cid in sorted(set(a) | set(b)):
         if cid not in a or cid not in b:
@@ -220,10 +224,11 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("compare", help="compare two records; exit 1 on any difference")
     c.add_argument("before", type=Path)
     c.add_argument("after", type=Path)
+    c.add_argument("--subset", action="store_true", help="compare only the cases the second record holds")
     args = ap.parse_args(argv)
     if args.cmd == "record":
         return record(args.out, args.workers, args.campaign_runs, args.only)
-    return compare(args.before, args.after)
+    return compare(args.before, args.after, args.subset)
 
 
 if __name__ == "__main__":
