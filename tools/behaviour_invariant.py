@@ -8,7 +8,8 @@ A restructuring that must not change behaviour (issue 13) is checked with it:
     python tools/behaviour_invariant.py record part.json --only sim_a_straight --campaign-runs 0
     python tools/behaviour_invariant.py compare before.json part.json --subset
 
-The cases: Sim A and Sim B, seeds 1-3, DGPS only and with vision; the fault scenarios the tests fly
+The cases: Sim A and Sim B, seeds 1-3, DGPS only and with vision; both with the fixed-h planner and the
+precision-landing baseline (seed 1); the fault scenarios the tests fly
 (``tests/test_faults.py``, ``tests/test_vision_faults.py``); and the 100 runs of
 ``sitl campaign campaign_ab --runs 100 --seed 0``. For each case the record holds the landing report
 (wall-clock figures removed) and SHA-256 digests of the full-precision data behind it: the SITL's truth
@@ -64,6 +65,10 @@ def cases(campaign_runs: int) -> list[dict[str, Any]]:
             for vision in (False, True):
                 out.append({"id": f"{scen}/seed{seed}/{'vision' if vision else 'dgps'}", "kind": "scenario",
                             "scenario": scen, "seed": seed, "vision": vision})
+    for kind in ("mpc_fixed_h", "baseline"):
+        for scen in ("sim_a_straight", "sim_b_figure_eight"):
+            out.append({"id": f"guidance_{kind}/{scen}/seed1", "kind": "scenario", "scenario": scen, "seed": 1,
+                        "vision": False, "guidance": kind})
     for name, changes, vision in FAULT_CASES:
         out.append({"id": f"fault/{name}", "kind": "fault", "changes": changes, "seed": 1, "vision": vision})
     for i in range(campaign_runs):
@@ -159,7 +164,11 @@ def fly(case: dict[str, Any]) -> tuple[str, dict[str, Any]]:
     else:
         from sitl.harness.campaign import variant
         sc = variant(case["scenario"], case["seed"])
-    run = LockstepLanding(sc, seed=case["seed"], vision=case["vision"]).run()
+    config = None
+    if "guidance" in case:
+        from companion.guidance import GuidanceConfig, GuidanceKind
+        config = GuidanceConfig(kind=GuidanceKind(case["guidance"]))
+    run = LockstepLanding(sc, seed=case["seed"], config=config, vision=case["vision"]).run()
     return case["id"], fingerprint(run, build_report(run))
 
 
