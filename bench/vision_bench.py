@@ -77,25 +77,26 @@ def landing(scenario: str = "sim_a_straight", seed: int = 1, reps: int = 3) -> d
 def _vision_landing(scenario: str, seed: int, timed: bool) -> tuple[dict[str, Any], float]:
     """One lockstep vision landing: (its figures, its real-time factor); ``timed``: with the per-frame
     frame-to-setpoint latency."""
-    from companion.vision_guidance import VisionGuidance
+    from companion.guidance.vision_source import VisionSource
     from sitl.harness.lockstep import LockstepLanding
     from sitl.scenario import load_scenario
 
     ll = LockstepLanding(load_scenario(scenario), seed=seed, vision=True)
     g = ll.guidance
-    assert isinstance(g, VisionGuidance)
+    src = g.source
+    assert isinstance(src, VisionSource)
     proc_ms: list[float] = []
     total_ms: list[float] = []
     step = g.step
     pending: list[tuple[float, float, float]] = []      # (exposure, step time, wall of that step)
 
     def timed_step(now_s: float) -> None:
-        n0, sp0 = g.capture.stats.delivered, len(g.log.setpoints)
+        n0, sp0 = src.capture.stats.delivered, len(g.log.setpoints)
         t0 = time.perf_counter()
         step(now_s)
         dt = time.perf_counter() - t0
-        if g.capture.stats.delivered > n0:
-            pending.append((g.last_frame_exposure_s, now_s, dt))
+        if src.capture.stats.delivered > n0:
+            pending.append((src.last_frame_exposure_s, now_s, dt))
         if len(g.log.setpoints) > sp0:
             # the first setpoint after the frame was fused: loop pacing (sim time between the two steps,
             # what it is in real time too) + the processing of the frame's step (+ this step's, if later)

@@ -19,7 +19,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,56 +31,13 @@ from typing import Any
 from companion.common.clock import WallClock
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.transport import connect
+from sitl.harness.processes import start_sitl, stop_process
 
 SETPOINT_RATE_HZ = 50.0
 
 
 class DemoError(RuntimeError):
     pass
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def start_sitl(
-    scenario: str = "hover", seed: int = 0, extra: list[str] | None = None, timeout_s: float = 30.0
-) -> tuple[subprocess.Popen[str], dict[str, int]]:
-    """Start ``sitl run`` on free ports; returns the process and its ports once it says 'SITL ready'."""
-    ports = {
-        "api_bind_port": free_udp_port(),
-        "api_port": free_udp_port(),
-        "gcs_bind_port": free_udp_port(),
-        "gcs_port": free_udp_port(),
-    }
-    cmd = [sys.executable, "-m", "sitl", "run", scenario, "--seed", str(seed)]
-    for k, v in ports.items():
-        cmd += ["--" + k.replace("_", "-"), str(v)]
-    cmd += extra or []
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
-    assert proc.stdout is not None
-    while time.monotonic() - t0 < timeout_s:
-        line = proc.stdout.readline()
-        if line.startswith("SITL ready"):
-            return proc, ports
-        if proc.poll() is not None:
-            err = proc.stderr.read() if proc.stderr else ""
-            raise DemoError(f"sitl exited with {proc.returncode}: {err.strip()}")
-    proc.kill()
-    raise DemoError("sitl did not become ready")
-
-
-def stop_process(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def min_jerk(

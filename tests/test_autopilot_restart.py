@@ -24,6 +24,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.runloop import FlightEnd
 from companion.common.configio import ConfigError, load_toml
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode
@@ -141,7 +142,7 @@ def test_sitl_fly_guidance_aborts_on_its_watchdog_while_the_autopilot_holds() ->
     assert hold and hold[0].mode.px4_name == "AUTO.LOITER" and hold[0].failsafe
     assert w0 + loss_t - 0.01 <= hold[0].t_s <= w0 + loss_t + 0.05
     assert all(m.mode.px4_name != "OFFBOARD" for m in changes if m.t_s > w0)
-    assert rep["outcome"] == "aborted" and run.end_reason == "aborted"
+    assert rep["outcome"] == "aborted" and run.end is FlightEnd.ABORTED
     assert lock.sim.contact_status is ContactStatus.AIRBORNE
     roof = lock.sim.scenario.platform.roof_height_m
     assert min(r.vehicle_position_m[2] for r in run.trace if r.t_s >= w0) > roof + 1.0

@@ -11,7 +11,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from companion.guidance import Guidance, GuidanceConfig  # noqa: E402
+from companion.guidance import GuidanceConfig, make_guidance  # noqa: E402
 from companion.link import px4  # noqa: E402
 from companion.link.mavlink_link import MavlinkLink  # noqa: E402
 from companion.link.transport import LinkUrlError, parse_url  # noqa: E402
@@ -120,7 +120,7 @@ def test_non_finite_or_absurd_setpoints_are_never_sent() -> None:
 def test_guidance_never_streams_a_bad_plan_sample() -> None:
     t = Loop()
     link = MavlinkLink(t)
-    g = Guidance(GuidanceConfig(), link)
+    g = make_guidance(GuidanceConfig(), link)
     g._stream(0.0, ((1.0, 2.0, 3.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
     g._stream(1.0, ((math.nan, 2.0, 3.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
     g._stream(2.0, ((1.0, 2.0, 3.0), (99.0, 0.0, 0.0), (0.0, 0.0, 0.0)))

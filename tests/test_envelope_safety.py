@@ -18,6 +18,7 @@ from typing import Any
 
 import pytest
 
+from companion.runloop import FlightEnd
 from companion.common.configio import load_toml
 from companion.mission.safe_climb import SafeClimb
 from sitl.harness.campaign import variant
@@ -37,7 +38,7 @@ def _fly(seed: int) -> tuple[dict[str, Any], Any]:
 
 
 def _assert_safe(rep: dict[str, Any], run: Any) -> None:
-    assert run.end_reason not in ("crashed", "landed_on_ground"), (run.end_reason, rep["modes"])
+    assert run.end not in (FlightEnd.CRASHED, FlightEnd.LANDED_OFF_ROOF), (run.end, rep["modes"])
     assert rep["outcome"] in ("landed", "aborted"), (rep["outcome"], rep["modes"])
     if rep["outcome"] == "landed":
         assert rep["success"], rep["touchdown"]

@@ -30,7 +30,7 @@ def _fly(changes: dict[str, dict[str, Any]], seed: int = 1) -> tuple[dict[str, A
         d.setdefault(table, {}).update(kv)
     lock = LockstepLanding(scenario_from_dict(d, "fault-test"), seed=seed)
     run = lock.run()
-    return build_report(run) | {"_events": run.guidance.log.events, "_end": run.end_reason}, lock
+    return build_report(run) | {"_events": run.guidance.log.events, "_end": run.end.value}, lock
 
 
 def _assert_safe(rep: dict[str, Any]) -> None:

@@ -29,6 +29,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from companion.runloop import FlightEnd
 from companion.link import px4  # noqa: E402
 from sitl.harness.lockstep import LockstepLanding  # noqa: E402
 from sitl.harness.report import build_report  # noqa: E402
@@ -357,7 +358,7 @@ def _fly(fuzz: bool):  # type: ignore[no-untyped-def]
 
 def test_fuzz_both_endpoints_during_a_landing() -> None:
     clean, clean_run, _, _, _ = _fly(fuzz=False)
-    assert clean_run.end_reason == "touchdown"
+    assert clean_run.end is FlightEnd.TOUCHDOWN
     L, run, probe, inj_sitl, inj_comp = _fly(fuzz=True)
     rep = build_report(run)
     ep, link = L.node.endpoints[0], L.link
@@ -368,7 +369,7 @@ def test_fuzz_both_endpoints_during_a_landing() -> None:
           f"rejected {st.setpoints_rejected} {st.reject_reasons}, empty {st.setpoints_empty}, commands "
           f"{st.commands} (unsupported {st.commands_unsupported}), params rejected {st.params_rejected}, "
           f"handler errors {st.handler_errors}; companion bad {ls.rx_bad}, implausible {ls.rx_implausible}, "
-          f"messages {ls.rx_messages}; landing {run.end_reason} at {run.end_t_s:.2f} s (clean "
+          f"messages {ls.rx_messages}; landing {run.end} at {run.end_t_s:.2f} s (clean "
           f"{clean_run.end_t_s:.2f} s), success {rep['success']}; tracemalloc peak "
           f"{probe.trace_peak / 2**20:.2f} MiB in "
           f"{TRACE_WINDOW_S} s (flood at {inj_sitl.flood_t}), RSS growth "
@@ -377,7 +378,7 @@ def test_fuzz_both_endpoints_during_a_landing() -> None:
     assert inj_sitl.injected >= N_PER_ENDPOINT and inj_comp.injected >= N_PER_ENDPOINT
     assert inj_sitl.floods == FLOODS and inj_comp.floods == FLOODS
     # the landing still succeeds, within the scenario's limits
-    assert run.end_reason == "touchdown" and rep["success"], rep.get("failures")
+    assert run.end is FlightEnd.TOUCHDOWN and rep["success"], rep.get("failures")
     assert run.end_t_s == clean_run.end_t_s          # the fuzz changed nothing of the flight
     # garbage was seen and counted; nothing reached the handlers as an exception
     assert st.rx_malformed > 10_000 and st.setpoints_rejected > 1000 and st.commands_unsupported > 100

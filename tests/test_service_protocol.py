@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from companion.guidance import Guidance, GuidanceConfig
+from companion.guidance import GuidanceConfig, make_guidance
 from companion.link.mavlink_link import MavlinkLink
 from companion.service.protocol import (
     ProtocolError,
@@ -72,7 +72,7 @@ def test_responses() -> None:
 
 
 def test_status_of_an_idle_guidance_without_telemetry() -> None:
-    g = Guidance(GuidanceConfig(), MavlinkLink(NullTransport()), t0_s=0.0)
+    g = make_guidance(GuidanceConfig(), MavlinkLink(NullTransport()), 0.0)
     info = ServiceInfo("idle", 0.0, 123, "c.toml", "udpin:0.0.0.0:14540", False, 0)
     st = build_status(5.0, info, g)
     json.dumps(st, allow_nan=False)  # JSON-clean (no NaN)
@@ -100,7 +100,7 @@ def test_status_with_a_plan_and_an_estimate() -> None:
     from companion.estimation.platform_kf import PlatformMeasurement
     from companion.guidance import PlanRecord
 
-    g = Guidance(GuidanceConfig(), MavlinkLink(NullTransport()), t0_s=0.0)
+    g = make_guidance(GuidanceConfig(), MavlinkLink(NullTransport()), 0.0)
     g.kf.update(PlatformMeasurement(1.0, (10.0, 5.0, 2.0), (3.0, 0.0, 0.0)))
     g.log.platform_updates_s.append(1.0)
     g.log.plans.append(PlanRecord(1.0, "solved", 0.002, 0.25, 5.0, "searching", None))
@@ -173,7 +173,7 @@ def test_sitl_fly_realtime_progress_hook(monkeypatch: pytest.MonkeyPatch) -> Non
     monkeypatch.setattr(sys, "stderr", FakeTty())
     on_step, done = _progress_on_tty()
     assert on_step is not None                  # a terminal: fly_realtime gets the callback
-    g = Guidance(GuidanceConfig(), MavlinkLink(NullTransport()), t0_s=0.0)
+    g = make_guidance(GuidanceConfig(), MavlinkLink(NullTransport()), 0.0)
     g.step(0.5)
     on_step(g, 0.5)
     done()

@@ -17,6 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from companion.runloop import FlightEnd
 from companion.appconfig import load_app_config  # noqa: E402
 from companion.common.configio import ConfigError  # noqa: E402
 from companion.common.signing_key import SigningKeyError, load_key  # noqa: E402
@@ -319,7 +320,7 @@ def test_signed_lockstep_landing_under_attack_both_ways() -> None:
 
     run = L.run()
     rep = build_report(run)
-    assert run.end_reason == "touchdown" and rep["success"], (run.end_reason, rep.get("failures"))
+    assert run.end is FlightEnd.TOUCHDOWN and rep["success"], (run.end, rep.get("failures"))
     st, cs = ep.stats, L.link.stats
     n = state["n_ap"] // 6
     assert st.rx_unsigned_rejected == 3 * n and st.rx_bad_signature == 3 * n

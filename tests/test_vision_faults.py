@@ -34,8 +34,8 @@ def _fly(faults: tuple[tuple[str, tuple[float, float]], ...], seed: int = 1) -> 
     d["faults"] = {k: list(v) for k, v in faults}
     run = LockstepLanding(scenario_from_dict(d, "vision-fault-test"), seed=seed, vision=True).run()
     g = run.guidance
-    return build_report(run) | {"_end": run.end_reason, "_events": list(g.log.events),
-                                "_stalls": g.capture.stats.stalls, "_fallback_s": g.dgps_fallback_at_s,
+    return build_report(run) | {"_end": run.end.value, "_events": list(g.log.events),
+                                "_stalls": g.source.capture.stats.stalls, "_fallback_s": g.source.dgps_fallback_at_s,
                                 "_trace": run.trace}
 
 

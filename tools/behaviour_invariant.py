@@ -119,13 +119,18 @@ def _plan_rows(plans: Iterable[Any]) -> Iterable[tuple[Any, ...]]:
         yield (p.t_s, p.status, p.h_s, p.t_go_s, p.mode, knots)
 
 
+def _end_reason(run: Any) -> str:
+    end = getattr(run, "end", None)            # a FlightEnd (since issue 13), or the older string field
+    return str(end.value) if end is not None else str(getattr(run, "end_reason", ""))
+
+
 def fingerprint(run: Any, report: dict[str, Any]) -> dict[str, Any]:
     g = run.guidance
     log = g.log
     rep = _strip_wall(report)
     return {
         "report": rep,
-        "end_reason": run.end_reason,
+        "end_reason": _end_reason(run),
         "end_t_s": run.end_t_s,
         "digests": {
             "trace": _digest((r.t_s, r.vehicle_position_m, r.vehicle_velocity_m_s, r.roll_deg, r.pitch_deg,

@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from companion.common import fastcodec
 from companion.common.frames import Vec3, geodetic_to_ned  # noqa: E402
 from companion.link import gimbal, px4  # noqa: E402
+from companion.link.protocol import PlatformFix, VehicleSnapshot  # noqa: E402
 from companion.link.signing import SigningConfig, SigningGuard  # noqa: E402
 from companion.link.transport import DatagramTransport  # noqa: E402
 
@@ -64,41 +65,6 @@ STREAMS_HZ = {
 
 class LinkError(RuntimeError):
     pass
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleSnapshot:
-    """What the autopilot told us last (NED, SI). ``*_rx_s`` are local receive times (NaN: never)."""
-
-    heartbeat_rx_s: float = math.nan
-    armed: bool = False
-    flight_mode: str = "UNKNOWN"
-    system_status: int = 0
-    landed_state: int = 0
-    position_ned_m: Vec3 = (math.nan, math.nan, math.nan)
-    velocity_ned_m_s: Vec3 = (math.nan, math.nan, math.nan)
-    position_rx_s: float = math.nan
-    roll_rad: float = math.nan
-    pitch_rad: float = math.nan
-    yaw_rad: float = math.nan
-    attitude_rx_s: float = math.nan
-    distance_bottom_m: float = math.nan
-    home: tuple[float, float, float] | None = None
-    time_boot_ms: int = 0
-
-
-@dataclass(frozen=True, slots=True)
-class PlatformFix:
-    """A platform DGPS fix from FOLLOW_TARGET, in the autopilot's local NED.
-
-    measured_at_s: when it was measured, on the local clock (remote timestamp mapped with the
-    estimated offset); received_s: when it arrived.
-    """
-
-    measured_at_s: float
-    received_s: float
-    position_ned_m: Vec3
-    velocity_ned_m_s: Vec3
 
 
 @dataclass(frozen=True, slots=True)

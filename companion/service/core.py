@@ -33,10 +33,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.appconfig import AppConfig
-from companion.guidance import Guidance
+from companion.guidance import ABORT_LOITER_AFTER_S, Guidance, make_guidance
 from companion.link.mavlink_link import IncomingCommand, MavlinkLink
 from companion.link.tlog import TlogTransport
 from companion.mission.modes import MissionMode
+from companion.runloop import FlightEnd
 from companion.service.flightlog import FlightLog
 from companion.service.protocol import Request, error, ok
 from companion.service.status import ServiceInfo, build_status
@@ -48,7 +49,6 @@ MAV_CMD_DO_GO_AROUND = 191  # abort the landing (climb and hold)
 MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 1, 2, 3
 MAVLINK_COMMANDS = {MAV_CMD_NAV_LAND: "land", MAV_CMD_NAV_LOITER_UNLIM: "hold", MAV_CMD_DO_GO_AROUND: "abort"}
 
-ABORT_SELF_LOITER_S = 5.0  # Guidance's ABORT asks for AUTO.LOITER itself after this
 MODE_REQUEST_PERIOD_S = 0.5
 ACTIVE = (MissionMode.BEGINNING, MissionMode.SEARCHING, MissionMode.LANDING)
 
@@ -121,7 +121,7 @@ class CompanionService:
         self.config = config
         self._link_factory = link_factory
         self._guidance_factory: GuidanceFactory = guidance_factory or (
-            lambda link, t: Guidance(config.guidance, link, t0_s=t)
+            lambda link, t: make_guidance(config.guidance, link, t)
         )
         self._gcs_factory = gcs_factory
         self._log = log
@@ -156,7 +156,7 @@ class CompanionService:
     def _replace_guidance(self, link: MavlinkLink, now_s: float) -> None:
         """A fresh Guidance for a new mission or link; the old one's planner thread is stopped."""
         old = getattr(self, "guidance", None)
-        if old is not None and hasattr(old, "close"):
+        if old is not None:
             old.close()
         self.guidance = self._guidance_factory(link, now_s)
 
@@ -279,12 +279,12 @@ class CompanionService:
         self.state = ServiceState.FLYING
         self.event(now_s, f"landing commanded: flight {name}, logs in {d}")
 
-    def _end_flight(self, now_s: float, outcome: str, reason: str = "") -> None:
+    def _end_flight(self, now_s: float, outcome: FlightEnd, reason: str = "") -> None:
         if self.guidance is not None and self.flight_log is not None:
             self.flight_log.sync(self.guidance, now_s)
-        self.event(now_s, f"flight {self.flight} ended: {outcome}{(' (' + reason + ')') if reason else ''}")
+        self.event(now_s, f"flight {self.flight} ended: {outcome.value}{(' (' + reason + ')') if reason else ''}")
         if self.flight_log is not None:
-            self.flight_log.close(now_s, outcome, reason)
+            self.flight_log.close(now_s, outcome.value, reason)
         if self.tlog is not None:
             self.tlog.stop()
         self.flight_log = None
@@ -332,7 +332,7 @@ class CompanionService:
             self.event(now_s, f"hold {res}: autopilot mode {s.flight_mode}")
         self.hold = None
         if self.flight is not None:
-            self._end_flight(now_s, "held", res)
+            self._end_flight(now_s, FlightEnd.HELD, res)
         if self.state is ServiceState.STOPPING:
             self.state = ServiceState.STOPPED
         else:
@@ -418,7 +418,7 @@ class CompanionService:
                 self.start_hold(now_s, "service stopping")
             return
         if self.flight is not None:
-            self._end_flight(now_s, "interrupted", "service stopped")
+            self._end_flight(now_s, FlightEnd.INTERRUPTED, "service stopped")
         self.state = ServiceState.STOPPED
 
     @property
@@ -427,8 +427,8 @@ class CompanionService:
 
     def close(self, now_s: float) -> None:
         if self.flight is not None:
-            self._end_flight(now_s, "interrupted", "service stopped")
-        if self.guidance is not None and hasattr(self.guidance, "close"):
+            self._end_flight(now_s, FlightEnd.INTERRUPTED, "service stopped")
+        if self.guidance is not None:
             self.guidance.close()
         for lk in (self.link, self.gcs):
             if lk is not None:
@@ -469,17 +469,17 @@ class CompanionService:
         up = self.link_up(now_s)
         if g.mode is MissionMode.ENDING:
             if t_mode >= wait and (not s.armed or not up or t_mode >= wait + 10.0):
-                self._end_flight(now_s, "landed", "touchdown")
+                self._end_flight(now_s, FlightEnd.TOUCHDOWN)
         elif g.mode is MissionMode.ABORT:
             reason = g.history[-1].reason.value if g.history else ""
             if not up and t_mode >= wait:
-                self._end_flight(now_s, "aborted", reason + ", link lost")
+                self._end_flight(now_s, FlightEnd.ABORTED, reason + ", link lost")
             elif s.flight_mode != "OFFBOARD" and t_mode >= wait:
-                self._end_flight(now_s, "aborted", reason)
-            elif t_mode >= ABORT_SELF_LOITER_S + self.config.service.hold_confirm_timeout_s:
+                self._end_flight(now_s, FlightEnd.ABORTED, reason)
+            elif t_mode >= ABORT_LOITER_AFTER_S + self.config.service.hold_confirm_timeout_s:
                 self.start_hold(now_s, "abort: the vehicle is still in OFFBOARD")
         elif g.mode is MissionMode.IDLE and g.history:  # (a fresh flight is IDLE until its first step)
-            self._end_flight(now_s, "reset")
+            self._end_flight(now_s, FlightEnd.RESET)
 
     # ------------------------------------------------------------------ status
     def status(self, now_s: float) -> dict[str, Any]:

@@ -17,13 +17,14 @@ from typing import Any
 
 from companion.appconfig import AppConfig
 from companion.common.clock import WallClock, unix_time_s
-from companion.guidance import Guidance
+from companion.guidance import Guidance, make_guidance
 from companion.link import sdnotify
 from companion.link.control import ControlServer, ControlSocketError
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.signing import SigningConfig
 from companion.link.tlog import TlogTransport
 from companion.link.transport import connect
+from companion.runloop import Every, WallPacer, run_loop
 from companion.service.core import CompanionService
 from companion.service.protocol import ProtocolError, encode_response, error, parse_request
 
@@ -71,16 +72,14 @@ def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[Ma
     """DGPS-only ``Guidance``, or ``VisionGuidance`` on the configured camera (opened once, shared)."""
     import dataclasses
 
-    # real time: replans run in a worker thread so a slow search never stalls the setpoint stream
-    gcfg = dataclasses.replace(cfg.guidance, plan_in_thread=True)
+    gcfg = cfg.guidance
     if not cfg.camera.enabled:
-        return lambda link, t: Guidance(gcfg, link, t0_s=t)
+        return lambda link, t: make_guidance(gcfg, link, t, realtime=True)
 
     from companion.camera.capture import Capture, open_source
     from companion.vision.geometry import CameraIntrinsics
     from companion.vision.pipeline import VisionConfig
     from companion.vision.tracker import GimbalTrackerConfig
-    from companion.vision_guidance import VisionGuidance
 
     cam, gm = cfg.camera, cfg.gimbal
     capture = Capture(open_source(cam.source), stall_periods=cam.stall_periods, latency_s=cam.latency_s)
@@ -94,7 +93,7 @@ def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[Ma
         ),
     )
     log(f"camera {cam.source}: open ({cam.width_px}x{cam.height_px}, hfov {cam.hfov_deg:g} deg)")
-    return lambda link, t: VisionGuidance(gcfg, link, capture, t0_s=t, vision=vis)
+    return lambda link, t: make_guidance(gcfg, link, t, capture=capture, vision=vis, realtime=True)
 
 
 def _log(text: str) -> None:
@@ -139,11 +138,9 @@ def run_service(cfg: AppConfig, log: Callable[[str], None] = _log) -> int:
     )
     sdnotify.notify("READY=1\nSTATUS=idle")
     wd = sdnotify.watchdog_period_s() or cfg.service.watchdog_period_s
-    period = 1.0 / cfg.guidance.loop_rate_hz
-    next_t = now
-    last_wd = last_status = -math.inf
-    last_mode = ""
-    handled_signals = 0
+    last = {"watchdog": -math.inf, "status": -math.inf}
+    last_mode = [""]
+    handled_signals = [0]
 
     def handle_line(line: bytes) -> bytes:
         try:
@@ -152,30 +149,28 @@ def run_service(cfg: AppConfig, log: Callable[[str], None] = _log) -> int:
             return encode_response(error(None, str(e)))
         return encode_response(svc.handle(req, clock.now()))
 
+    def signals(now: float) -> None:
+        while handled_signals[0] < len(stop_requests):
+            handled_signals[0] += 1
+            if handled_signals[0] == 1:
+                sdnotify.notify("STOPPING=1")
+            svc.request_shutdown(now)
+
+    def notify(now: float) -> None:
+        if now - last["watchdog"] >= wd:
+            last["watchdog"] = now
+            sdnotify.notify("WATCHDOG=1")
+        mode = svc.guidance.mode.value if svc.guidance is not None else "-"
+        if mode != last_mode[0] or now - last["status"] >= 10 * STATUS_PERIOD_S:
+            last_mode[0], last["status"] = mode, now
+            sdnotify.notify(f"STATUS=service {svc.state.value}, mission {mode}, link "
+                            f"{'up' if svc.link_up(now) else 'down'}")
+
+    tasks = [Every(1, signals), Every(1, svc.step), Every(1, lambda now: server.poll(handle_line, now)),
+             Every(1, notify)]
     try:
-        while not svc.finished:
-            now = clock.now()
-            while handled_signals < len(stop_requests):
-                handled_signals += 1
-                if handled_signals == 1:
-                    sdnotify.notify("STOPPING=1")
-                svc.request_shutdown(now)
-            svc.step(now)
-            server.poll(handle_line, now)
-            if now - last_wd >= wd:
-                last_wd = now
-                sdnotify.notify("WATCHDOG=1")
-            mode = svc.guidance.mode.value if svc.guidance is not None else "-"
-            if mode != last_mode or now - last_status >= 10 * STATUS_PERIOD_S:
-                last_mode, last_status = mode, now
-                sdnotify.notify(
-                    f"STATUS=service {svc.state.value}, mission {mode}, link "
-                    f"{'up' if svc.link_up(now) else 'down'}"
-                )
-            next_t += period
-            if next_t < now - 0.5:  # fell far behind (suspended?): don't try to catch up
-                next_t = now
-            clock.sleep_until(next_t)
+        run_loop(WallPacer(clock, 1.0 / cfg.guidance.loop_rate_hz), tasks,
+                 lambda tick: True if svc.finished else None)
     finally:
         svc.close(clock.now())
         server.close()

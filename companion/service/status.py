@@ -111,13 +111,13 @@ def plan_block(now_s: float, guidance: Any) -> dict[str, Any] | None:
         "h_s": _num(p.h_s, 4),
         "t_go_s": _num(p.t_go_s, 3),
         "solve_time_ms": _num(1e3 * p.solve_time_s, 2),
-        "final_approach": bool(getattr(guidance, "final_approach", False)),
+        "final_approach": bool(guidance is not None and guidance.replanner.final_approach),
         "replans": len(plans),
     }
 
 
 def vision_block(guidance: Any, camera_enabled: bool) -> str | dict[str, Any]:
-    vision = getattr(guidance, "vision", None)
+    vision = guidance.source.vision if guidance is not None else None
     if not camera_enabled or vision is None:
         return "disabled"
     st = vision.stats

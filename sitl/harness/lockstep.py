@@ -1,7 +1,8 @@
 """Lockstep: the SITL and the companion's guidance on one simulated clock, in one process.
 
-Real MAVLink bytes pass through in-memory datagram transports; the same ``SitlNode`` and
-``Guidance`` code runs over UDP in real time. Deterministic for a given scenario and seed.
+Real MAVLink bytes pass through in-memory datagram transports; the same ``SitlNode`` and ``Guidance``
+code runs over UDP in real time, on the same run loop (``companion.runloop``): here its pacer steps the
+simulation one physics tick. Deterministic for a given scenario and seed.
 """
 
 from __future__ import annotations
@@ -17,9 +18,10 @@ import numpy as np
 
 from companion.common.clock import SimClock
 from companion.common.trace import TraceRow
-from companion.guidance import Guidance, GuidanceConfig
+from companion.guidance import Guidance, GuidanceConfig, make_guidance
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode
+from companion.runloop import Every, FlightEnd, Tick, mission_end, run_loop
 from sitl.dynamics.contact import ContactStatus
 from sitl.harness.faults import FaultyTransport, LinkFaults
 from sitl.mavlink.transport import MemoryTransport
@@ -60,7 +62,7 @@ class LandingRun:
     controller_kind: str
     contact_events: list[ContactEvent] = field(default_factory=list)
     trace: list[TraceRow] = field(default_factory=list)
-    end_reason: str = ""
+    end: FlightEnd | None = None
     end_t_s: float = math.nan
     wall_time_s: float = math.nan
     sim: Simulation | None = None
@@ -102,7 +104,6 @@ class LockstepLanding:
         self.vision = bool(vision) and scenario.mission.vision
         if self.vision and self.sim.has_camera:
             from companion.camera.capture import Capture, FrameQueueSource
-            from companion.vision_guidance import VisionGuidance
             from sitl.camera.rig import CameraRig
             queue = FrameQueueSource()
             self.capture = Capture(queue, clock=self.clock)
@@ -110,10 +111,10 @@ class LockstepLanding:
             worker = "process" if (os.cpu_count() or 1) > 1 else "thread"
             self.node.attach_camera(CameraRig(lambda f: self._deliver_frame(queue, f), seed=seed,
                                               worker=worker))
-            self.guidance: Guidance = VisionGuidance(self.config, self.link, self.capture, t0_s=0.0)
+            self.guidance: Guidance = make_guidance(self.config, self.link, 0.0, capture=self.capture)
         else:
             self.vision = False
-            self.guidance = Guidance(self.config, self.link, t0_s=0.0)
+            self.guidance = make_guidance(self.config, self.link, 0.0)
         self.run_data = LandingRun(scenario, seed, self.guidance, self.sim.controller_kind, sim=self.sim)
         self._guidance_every = max(1, int(round(PHYSICS_RATE_HZ / self.config.loop_rate_hz)))
 
@@ -143,48 +144,47 @@ class LockstepLanding:
         finally:
             gc.unfreeze()
 
+    def next_tick(self) -> Tick:
+        """The run loop's pacer: one physics tick of the SITL, and the clock set to its time."""
+        self.node.step()
+        self.clock.set(self.sim.t_s)
+        return Tick(self.sim.tick, self.clock.now())
+
+    def _end(self, tick: Tick) -> FlightEnd | None:
+        """The flight's end from the SITL's truth (contact), the mission's abort, or the duration."""
+        sim, g = self.sim, self.guidance
+        cs = sim.contact_status
+        if cs is ContactStatus.AIRBORNE and not self._was_airborne and sim.state.position_ned_m[2] < -0.5:
+            self._was_airborne = True          # a ground start counts as flying once 0.5 m up
+        if cs is ContactStatus.CRASHED:
+            return FlightEnd.CRASHED
+        if cs is ContactStatus.ON_ROOF and self._touchdown_t is None:
+            self._touchdown_t = sim.t_s
+        if cs is ContactStatus.ON_GROUND and self._was_airborne:
+            return FlightEnd.LANDED_OFF_ROOF
+        if self._touchdown_t is not None and (sim.t_s - self._touchdown_t >= SETTLE_AFTER_TOUCHDOWN_S
+                                              or (g.mode is MissionMode.ENDING and not sim.commander.armed)):
+            return FlightEnd.TOUCHDOWN
+        if mission_end(g.mode, g.fsm.time_in_mode_s(sim.t_s)) is FlightEnd.ABORTED:
+            return FlightEnd.ABORTED
+        if sim.t_s >= self.run_data.scenario.duration_s:
+            return FlightEnd.TIMEOUT
+        return None
+
     def _run(self, _time: Any) -> LandingRun:
         wall0 = _time.perf_counter()
         sim, g = self.sim, self.guidance
-        duration = self.run_data.scenario.duration_s
         g.request_land()
-        touchdown_t: float | None = None
-        was_airborne = sim.scenario.vehicle.airborne_start
-        end = ""
-        while True:
-            self.node.step()
-            self.clock.set(sim.t_s)
-            if sim.tick % self._guidance_every == 0:
-                g.step(self.clock.now())
-            if sim.tick % TRACE_EVERY == 0:
-                self._trace()
-            cs = sim.contact_status
-            if cs is ContactStatus.AIRBORNE and not was_airborne and sim.state.position_ned_m[2] < -0.5:
-                was_airborne = True          # a ground start counts as flying once 0.5 m up
-            if cs is ContactStatus.CRASHED:
-                end = "crashed"
-                break
-            if cs is ContactStatus.ON_ROOF and touchdown_t is None:
-                touchdown_t = sim.t_s
-            if cs is ContactStatus.ON_GROUND and was_airborne:
-                end = "landed_on_ground"
-                break
-            if touchdown_t is not None and (sim.t_s - touchdown_t >= SETTLE_AFTER_TOUCHDOWN_S
-                                            or (g.mode is MissionMode.ENDING and not sim.commander.armed)):
-                end = "touchdown"
-                break
-            if g.mode is MissionMode.ABORT and sim.t_s - g.fsm.entered_at_s > 5.0:
-                end = "aborted"
-                break
-            if sim.t_s >= duration:
-                end = "timeout"
-                break
+        self._touchdown_t: float | None = None
+        self._was_airborne = sim.scenario.vehicle.airborne_start
+        end = run_loop(self, [Every(self._guidance_every, g.step), Every(TRACE_EVERY, lambda t: self._trace())],
+                       self._end)
         self._trace()
         cam = getattr(self.node, "camera", None)
         if cam is not None:
             cam.close()              # its render thread or process
         self.run_data.contact_events = list(sim.contact.events)
-        self.run_data.end_reason = end
+        self.run_data.end = end
         self.run_data.end_t_s = sim.t_s
         self.run_data.wall_time_s = _time.perf_counter() - wall0
         return self.run_data

@@ -7,7 +7,6 @@ the report from the SITL's ground truth and the companion's own log.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import tempfile
@@ -18,29 +17,25 @@ from typing import Any
 
 from companion.common.clock import WallClock
 from companion.common.trace import TraceRow
-from companion.guidance import Guidance, GuidanceConfig
+from companion.guidance import Guidance, GuidanceConfig, make_guidance
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.transport import connect
 from companion.mission.modes import MissionMode
-from sitl.demo import free_udp_port, start_sitl, stop_process
+from companion.runloop import Every, FlightEnd, Tick, WallPacer, mission_end, run_loop
 from sitl.harness.lockstep import LandingRun
+from sitl.harness.processes import free_tcp_port, free_udp_port, start_sitl, stop_process
 from sitl.harness.report import build_report
 from sitl.node import PLATFORM_SYSID
 from sitl.scenario import Scenario
 from sitl.types import ContactEvent
+
+REALTIME_GRACE_S = 5.0      # a real-time run may last this much longer than the scenario before it times out
 
 
 def _event(d: dict[str, Any]) -> ContactEvent:
     return ContactEvent(d["time_s"], d["kind"], tuple(d["relative_position_ned_m"]),  # type: ignore[arg-type]
                         tuple(d["relative_velocity_ned_m_s"]), tuple(d["attitude_q"]),  # type: ignore[arg-type]
                         dict(d.get("extra", {})))
-
-
-def _free_tcp_port() -> int:
-    import socket
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _start_link_proxy(scenario: Scenario, seed: int, listen_port: int, upstream_port: int,
@@ -128,7 +123,7 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
     if controller:
         extra += ["--controller", controller]
     vision = bool(vision) and scenario.mission.vision
-    camera_port = _free_tcp_port() if vision else None
+    camera_port = free_tcp_port() if vision else None
     if camera_port is not None:
         extra += ["--camera-port", str(camera_port)]
     src = scenario.source if scenario.source != "<memory>" else scenario.name
@@ -147,11 +142,9 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
         link_url = f"udpout:127.0.0.1:{proxy_ports[0]}"
     clock = WallClock()
     link = MavlinkLink(connect(link_url), platform_sysid=PLATFORM_SYSID)
-    rt_config = dataclasses.replace(config, plan_in_thread=True)
     capture = None
     if camera_port is not None:
         from companion.camera.capture import Capture, SourceOpenError, open_source
-        from companion.vision_guidance import VisionGuidance
         try:
             capture = Capture(open_source(f"sitl://127.0.0.1:{camera_port}/stream.mjpg", timeout_s=10.0))
         except SourceOpenError:
@@ -159,34 +152,31 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
             if proxy is not None:
                 _stop_link_proxy(proxy)
             raise
-        g: Guidance = VisionGuidance(rt_config, link, capture, t0_s=clock.now())
-    else:
-        g = Guidance(rt_config, link, t0_s=clock.now())
+    g = make_guidance(config, link, clock.now(), capture=capture, realtime=True)
     wall0 = time.perf_counter()
     t_start = clock.now()
-    end = "timeout"
-    ended_at: float | None = None
+    ended: list[tuple[float, FlightEnd]] = []
+
+    def end(tick: Tick) -> FlightEnd | None:
+        now = tick.now_s
+        if not ended:
+            e = mission_end(g.mode, g.fsm.time_in_mode_s(now))
+            if e is not None:
+                ended.append((now, e))
+        elif now - ended[0][0] >= settle_s:
+            return ended[0][1]
+        if proc.poll() is not None:
+            return FlightEnd.SITL_EXITED
+        if now - t_start >= scenario.duration_s + REALTIME_GRACE_S:
+            return ended[0][1] if ended else FlightEnd.TIMEOUT
+        return None
+
+    tasks = [Every(1, g.step)]
+    if on_step is not None:
+        tasks.append(Every(1, lambda now: on_step(g, now)))
     try:
         g.request_land()
-        period = 1.0 / config.loop_rate_hz
-        next_t = clock.now()
-        while clock.now() - t_start < scenario.duration_s + 5.0:
-            now = clock.now()
-            g.step(now)
-            if on_step is not None:
-                on_step(g, now)
-            if ended_at is None:
-                if g.mode is MissionMode.ENDING:
-                    ended_at, end = now, "touchdown"
-                elif g.mode is MissionMode.ABORT and now - g.fsm.entered_at_s > 5.0:
-                    ended_at, end = now, "aborted"
-            elif now - ended_at >= settle_s:
-                break
-            if proc.poll() is not None:
-                end = "sitl_exited"
-                break
-            next_t += period
-            clock.sleep_until(next_t)
+        end_of_flight = run_loop(WallPacer(clock, 1.0 / config.loop_rate_hz, max_lag_s=math.inf), tasks, end)
     finally:
         g.close()
         if capture is not None:
@@ -199,12 +189,12 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
     events = [_event(e) for e in truth.get("contact_events", [])]
     status = truth.get("contact_status", "")
     if status == "crashed":
-        end = "crashed"
+        end_of_flight = FlightEnd.CRASHED
     elif status == "on_ground" and not any(e.kind == "roof" for e in events) and events:
-        end = "landed_on_ground"
+        end_of_flight = FlightEnd.LANDED_OFF_ROOF
     trace = [TraceRow(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in r.items()})
              for r in truth.get("trace", [])]
-    run = LandingRun(scenario, seed, g, str(truth.get("controller", controller or "")), events, trace, end,
+    run = LandingRun(scenario, seed, g, str(truth.get("controller", controller or "")), events, trace, end_of_flight,
                      float(truth.get("end_t_s", math.nan)), wall)
     rep = build_report(run)
     rep["mode"] = "realtime_udp"

@@ -21,6 +21,8 @@ from companion.reporting.report import (
     touchdown_block,
     within_limits,
 )
+from companion.guidance import Guidance
+from companion.runloop import FlightEnd
 from sitl.dynamics.contact import GEAR_HEIGHT_M
 from sitl.harness.lockstep import LandingRun
 from sitl.types import ContactEvent
@@ -52,11 +54,9 @@ def truth_touchdown(ev: ContactEvent) -> TouchdownState:
                           ned_to_enu(ev.relative_velocity_ned_m_s), roll, pitch)
 
 
-def touchdown_gate_block(g: Any) -> dict[str, Any] | None:
+def touchdown_gate_block(g: Guidance) -> dict[str, Any]:
     """The touchdown gate's part of the landing: holds, time held above the roof, its events."""
-    gate = getattr(g, "gate", None)
-    if gate is None:
-        return None
+    gate = g.touchdown.gate
     held = gate.held_s
     if gate.hold_since_s is not None and g.log.setpoints:
         held += max(0.0, g.log.setpoints[-1].t_s - gate.hold_since_s)
@@ -78,13 +78,13 @@ def build_report(run: LandingRun) -> dict[str, Any]:
     crash = next((e for e in events if e.kind != "roof" or e.extra.get("crashed")), None)
     touchdown: dict[str, Any] | None = None
     success = False
-    if run.end_reason == "crashed":
+    if run.end is FlightEnd.CRASHED:
         outcome = "crashed"
     elif ev is not None:
         outcome = "landed"
-    elif run.end_reason == "landed_on_ground":
+    elif run.end is FlightEnd.LANDED_OFF_ROOF:
         outcome = "missed"
-    elif run.end_reason == "aborted":
+    elif run.end is FlightEnd.ABORTED:
         outcome = "aborted"
     else:
         outcome = "timeout"
@@ -109,7 +109,7 @@ def build_report(run: LandingRun) -> dict[str, Any]:
         "controller": run.controller_kind,
         "outcome": outcome,
         "success": bool(success),
-        "end_reason": run.end_reason,
+        "end_reason": run.end.value if run.end is not None else "",
         "crash": None if crash is None or outcome != "crashed" else {
             "kind": crash.kind, "t_s": _r(crash.time_s, 3),
             "relative_position_m": [_r(c) for c in ned_to_enu(crash.relative_position_ned_m)]},
@@ -127,7 +127,7 @@ def build_report(run: LandingRun) -> dict[str, Any]:
         "wall_time_s": _r(run.wall_time_s, 3),
         "realtime_factor": _r(run.end_t_s / run.wall_time_s, 2) if run.wall_time_s > 0 else None,
     }
-    vision = getattr(g, "vision", None)
+    vision = g.source.vision
     if vision is not None:
         rep["vision"] = vision_block(run, vision.stats)
     return rep

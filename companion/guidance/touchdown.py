@@ -1,0 +1,314 @@
+"""The touchdown phase of LANDING: the gate's decision, the station above the roof, the descent, the balk, and
+the flare's transform of the last setpoints (MPC kinds only).
+
+The gate (``companion.mission.touchdown_gate``) decides; this part turns its state into a reference: while
+the gate holds, the vehicle keeps station ``hold_height_m`` above the roof, reached by a critically damped
+blend from where the plan was (position, velocity and acceleration continuous); released, it descends on
+``descent_profile``; a balk returns it to the station. The flare (``companion.mission.flare``) caps the thrust
+tilt for the last fraction of a second before contact.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.guidance.config import GuidanceConfig
+from companion.guidance.planning import Replanner
+from companion.guidance.records import GuidanceLog, Setpoint
+from companion.guidance.vehicle import VehicleState
+from companion.mission.flare import DisturbanceObserver, TouchdownFlare, predicted_drag_tilt_deg
+from companion.mission.modes import MissionMode
+from companion.mission.touchdown_gate import GateReason, GateState, TouchdownGate, descent_profile
+from companion.mpc import PlanStatus, PlatformPrediction
+
+Prediction = Callable[[float], PlatformPrediction | None]
+
+
+@dataclass(frozen=True, slots=True)
+class TouchdownStep:
+    """What a LANDING step of the touchdown phase decided.
+
+    holding: the gate holds (or descends, or gave up): no replans. handled: the step is done (the station
+    reference is ``setpoint``, or no setpoint is due); False: fly the plan. out_of_reach: the station cannot
+    be kept (the platform outruns the vehicle)."""
+
+    holding: bool = False
+    handled: bool = False
+    setpoint: Setpoint | None = None
+    out_of_reach: bool = False
+
+
+class TouchdownPhase:
+    def __init__(self, config: GuidanceConfig, log: GuidanceLog, replanner: Replanner,
+                 prediction: Prediction, disturbance: DisturbanceObserver) -> None:
+        self.config = config
+        self.log = log
+        self._rp = replanner
+        self._prediction = prediction
+        self._disturbance = disturbance
+        self.gate = TouchdownGate(config.touchdown_gate)
+        self.flare = TouchdownFlare(config.touchdown_flare, up_axis=config.mpc.up_axis)
+        self._h = config.horizontal_axes
+        self._blend_from: tuple[float, np.ndarray, np.ndarray] | None = None   # (since, position, velocity error)
+        self._descent_from: tuple[float, float] | None = None     # (since, height above the touchdown point)
+        self._station_accel: tuple[float, np.ndarray] | None = None   # last station feed-forward (t, a)
+
+    @property
+    def enabled(self) -> bool:
+        return self.config.touchdown_gate.enabled and self.config.kind.plans
+
+    # ------------------------------------------------------------------ transitions
+    def on_transition(self, now_s: float) -> tuple[GateState, bool]:
+        """A mode change: the flare and the gate start afresh. Returns the gate's state before, and whether
+        it was holding the vehicle (the caller's before-a-plan reference restarts from the vehicle then)."""
+        self.flare.reset()
+        was = self.gate.state
+        held = was in (GateState.HOLDING, GateState.RELEASING)
+        if was is not GateState.PENDING:
+            self.gate.reset(now_s)
+            self._blend_from = None
+            self._descent_from = None
+        return was, held
+
+    # ------------------------------------------------------------------ LANDING step
+    def step(self, now_s: float, veh: VehicleState, last_setpoint: Setpoint | None, due: bool) -> TouchdownStep:
+        gate = self.gate
+        gc = self.config.touchdown_gate
+        plan = self._rp.plan
+        out_of_reach = False
+        if gate.state is GateState.PENDING and plan is not None and not self._rp.busy:
+            t_go = plan.t_end_s - now_s
+            if t_go <= gc.commit_t_go_s:
+                d = gate.at_commit(now_s, t_go, self._touchdown_drag_tilt(now_s, veh))
+                if not d.go:
+                    self.start_hold(now_s, veh)
+                    self.log.event(now_s, f"touchdown gate: hold {gc.hold_height_m:g} m above the roof "
+                                          f"({d.reason.value}: platform accel {d.predicted_accel_m_s2:.2f} m/s^2)")
+        plan = self._rp.plan
+        if gate.state is GateState.COMMITTED and plan is not None:
+            t_go = plan.t_end_s - now_s
+            if gate.should_balk(now_s, t_go, math.inf):
+                self._balk(now_s, veh, last_setpoint, f"{t_go:.1f} s before touchdown")
+        elif gate.state is GateState.RELEASING and self._descent_from is not None:
+            height = self._descent(now_s + self.config.setpoint_lead_s)[0]
+            if gate.should_balk(now_s, gc.descent_time_s, height):
+                self._balk(now_s, veh, last_setpoint, f"{height:.1f} m above the roof")
+        if gate.state is GateState.HOLDING:
+            out_of_reach = self._keep_station(now_s, veh)
+        if gate.state in (GateState.HOLDING, GateState.RELEASING, GateState.EXPIRED):
+            if not due:
+                return TouchdownStep(holding=True, handled=True, out_of_reach=out_of_reach)
+            sp = self._station_reference(now_s)
+            return TouchdownStep(holding=True, handled=sp is not None, setpoint=sp, out_of_reach=out_of_reach)
+        return TouchdownStep(out_of_reach=out_of_reach)
+
+    def _keep_station(self, now_s: float, veh: VehicleState) -> bool:
+        """The gate's decision while holding; True when the station cannot be kept."""
+        gate, gc = self.gate, self.config.touchdown_gate
+        pred = self._prediction(now_s)
+        if pred is None:
+            return False
+        h = self._h
+        pp, vp = pred.predict(now_s)
+        off = math.hypot(veh[0][h[0]] - pp[h[0]], veh[0][h[1]] - pp[h[1]])
+        rel_v = math.hypot(veh[1][h[0]] - vp[h[0]], veh[1][h[1]] - vp[h[1]])
+        since = gate.hold_since_s if gate.hold_since_s is not None else now_s
+        d = gate.in_hold(now_s, off, rel_v, flared=self.config.touchdown_flare.enabled)
+        out_of_reach = False
+        if gate.state is GateState.EXPIRED and d.reason is GateReason.OUT_OF_REACH:
+            out_of_reach = True
+            self.log.event(now_s, f"touchdown gate: platform out of reach ({gate.lost_s:.1f} s more than "
+                                  f"{gc.lost_offset_m:g} m off the roof while holding, offset {off:.1f} m, "
+                                  f"platform accel {d.predicted_accel_m_s2:.2f} m/s^2)")
+        elif gate.state is GateState.EXPIRED:
+            self.log.event(now_s, f"touchdown gate: no calm moment in {gc.give_up_s:g} s (platform accel "
+                                  f"{d.predicted_accel_m_s2:.2f} m/s^2)")
+        if d.go:
+            self.log.event(now_s, f"touchdown gate: descend after {now_s - since:.1f} s ({d.reason.value}: "
+                                  f"platform accel {d.predicted_accel_m_s2:.2f} m/s^2, tilt {d.tilt_deg:.1f} deg, "
+                                  f"offset {off:.2f} m)")
+            self._start_descent(now_s)
+        return out_of_reach
+
+    def hold_on_failure(self, now_s: float, pred: PlatformPrediction, status: PlanStatus, mode: MissionMode,
+                        vehicle: Callable[[], VehicleState | None]) -> bool:
+        """A landing plan failed close to the roof (e.g. the platform turns harder than the vehicle can
+        follow): hold above the roof and wait for a calm moment instead of counting towards ABORT.
+        Not for a platform faster than the vehicle (that is unreachable, and aborts)."""
+        gc = self.config.touchdown_gate
+        if not (self.enabled and mode is MissionMode.LANDING
+                and self.gate.state in (GateState.PENDING, GateState.COMMITTED)):
+            return False
+        veh = vehicle()
+        h = self._h
+        p_speed = math.hypot(pred.velocity_m_s[h[0]], pred.velocity_m_s[h[1]])
+        if veh is None or p_speed > 0.8 * self.config.max_vehicle_speed_m_s:
+            return False
+        pp, _ = pred.predict(now_s)
+        if math.hypot(veh[0][h[0]] - pp[h[0]], veh[0][h[1]] - pp[h[1]]) > gc.hold_on_failure_distance_m:
+            return False
+        self.gate.hold(now_s)
+        self.start_hold(now_s, veh)
+        self.log.event(now_s, f"touchdown gate: hold {gc.hold_height_m:g} m above the roof "
+                              f"(landing plan {status.value})")
+        return True
+
+    def _touchdown_drag_tilt(self, now_s: float, veh: VehicleState) -> float | None:
+        """The tilt (deg) moving with the platform through the air will take at touchdown: the wind from the
+        drag estimated now, the airspeed from the platform's velocity (None without either estimate)."""
+        dist = self._disturbance.estimate_m_s2
+        pred = self._prediction(now_s)
+        if dist is None or pred is None:
+            return None
+        h = self._h
+        vp = pred.predict(now_s)[1]
+        return predicted_drag_tilt_deg(dist, (veh[1][h[0]], veh[1][h[1]]), (float(vp[h[0]]), float(vp[h[1]])),
+                                       self.config.vehicle_ballistic_coefficient_kg_m2)
+
+    def _balk(self, now_s: float, veh: VehicleState, last_setpoint: Setpoint | None, where: str) -> None:
+        d = self.gate.hold(now_s, GateReason.PLATFORM_TURNING)
+        sp = last_setpoint
+        descending = sp is not None and self._descent_from is not None
+        self.start_hold(now_s, veh, (sp[0], sp[1]) if sp is not None and descending else None)
+        self._descent_from = None
+        self.log.event(now_s, f"touchdown gate: balk {where}, back to the hold (platform accel "
+                              f"{d.predicted_accel_m_s2:.2f} m/s^2)")
+
+    def _start_descent(self, now_s: float) -> None:
+        """Leave the station: the descent starts from the station reference's current height (the hold
+        height plus what is left of the blend)."""
+        t_sp = now_s + self.config.setpoint_lead_s
+        h0 = self.config.touchdown_gate.hold_height_m
+        if self._blend_from is not None:
+            h0 += float(self._blend(t_sp)[0][self.config.mpc.up_axis])
+        self._descent_from = (t_sp, h0)
+
+    def _descent(self, t_sp: float) -> tuple[float, float, float]:
+        """The descent profile at ``t_sp``: height above the touchdown point, its rate and acceleration."""
+        assert self._descent_from is not None
+        t_d, h0 = self._descent_from
+        gc = self.config.touchdown_gate
+        return descent_profile(h0, t_sp - t_d, gc.descent_speed_m_s, gc.descent_accel_m_s2,
+                               self.config.mpc.touchdown_vertical_speed_m_s)
+
+    def _blend(self, t_sp: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The station reference's offset from the station point at ``t_sp`` (position, velocity,
+        acceleration): err(s) = (e0 + (e0' + e0/tau) s) exp(-s/tau), critically damped from where the plan
+        was."""
+        assert self._blend_from is not None
+        t0, e0, ed0 = self._blend_from
+        tau = self.config.touchdown_gate.blend_time_constant_s
+        s = max(0.0, t_sp - t0)
+        c1 = ed0 + e0 / tau
+        ex = math.exp(-s / tau)
+        return ((e0 + c1 * s) * ex, (ed0 - c1 * s / tau) * ex,
+                (-(c1 + ed0) / tau + c1 * s / (tau * tau)) * ex)
+
+    def start_hold(self, now_s: float, veh: VehicleState, reference: tuple[tuple[float, float, float],
+                   tuple[float, float, float]] | None = None) -> None:
+        """Blend from ``reference`` (position, velocity), else the current plan, else the vehicle, onto the
+        station point above the roof; the final approach (if any) is over."""
+        t_sp = now_s + self.config.setpoint_lead_s
+        target = self._station_point(now_s, t_sp)
+        plan = self._rp.plan
+        if reference is not None:
+            p, v = np.array(reference[0], dtype=float), np.array(reference[1], dtype=float)
+        elif plan is not None:
+            p, v, _ = plan.sample(t_sp)
+        else:
+            p, v = np.array(veh[0], dtype=float), np.array(veh[1], dtype=float)
+        self.flare.reset()
+        self._station_accel = None if plan is None else (t_sp, np.asarray(plan.sample(t_sp)[2], dtype=float))
+        if target is None:
+            self._blend_from = (t_sp, np.zeros(3), np.zeros(3))
+        else:
+            self._blend_from = (t_sp, np.asarray(p, dtype=float) - target[0],
+                                np.asarray(v, dtype=float) - target[1])
+        self._rp.final_approach = False
+
+    def _station_point(self, now_s: float, t_sp: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The station point (hold_height_m above the touchdown point) at ``t_sp``: position, velocity and
+        horizontal acceleration of the platform's current prediction."""
+        pred = self._prediction(now_s)
+        if pred is None:
+            return None
+        d = 0.01
+        pn, vn = pred.predict_many(np.array([t_sp - d, t_sp, t_sp + d]))
+        if not (np.all(np.isfinite(pn)) and np.all(np.isfinite(vn))):
+            return None
+        up = self.config.mpc.up_axis
+        p = np.array(pn[1], dtype=float)
+        p[up] += self.config.touchdown_gate.hold_height_m
+        v = np.array(vn[1], dtype=float)
+        v[up] = 0.0
+        a = (vn[2] - vn[0]) / (2.0 * d)
+        a[up] = 0.0
+        return p, v, a
+
+    def _station_reference(self, now_s: float) -> Setpoint | None:
+        """The station point plus the blend from where the plan was when the hold began, so position,
+        velocity and acceleration stay consistent and continuous with the plan; during the descent
+        (RELEASING) the vertical follows ``descent_profile`` instead. Acceleration within a_max."""
+        t_sp = now_s + self.config.setpoint_lead_s
+        tgt = self._station_point(now_s, t_sp)
+        if tgt is None or self._blend_from is None:
+            return None
+        ep, ev, ea = self._blend(t_sp)
+        p, v, a = tgt[0] + ep, tgt[1] + ev, tgt[2] + ea
+        # a platform turning harder than a_max is followed at a_max: the vehicle lags in the turn and
+        # catches up after it (horizontal norm, not per axis)
+        a_max = self.config.mpc.a_max_m_s2
+        h = self._h
+        norm = math.hypot(a[h[0]], a[h[1]])
+        if norm > a_max:
+            a[h] *= a_max / norm
+        a = np.clip(a, -a_max, a_max)
+        # jerk-limited feed-forward: the prediction's acceleration steps with every DGPS fix in a hard turn;
+        # fed raw, the attitude loop chases the steps and the vehicle rocks
+        prev = self._station_accel
+        if prev is not None and t_sp >= prev[0]:
+            # from the hold's first step on (dt = 0: it starts at the plan's acceleration, no jump)
+            step = self.config.mpc.j_max_m_s3 * (t_sp - prev[0])
+            a = prev[1] + np.clip(a - prev[1], -step, step)
+        self._station_accel = (t_sp, a.copy())
+        if self.gate.state is GateState.RELEASING and self._descent_from is not None:
+            up = self.config.mpc.up_axis
+            z, zd, zdd = self._descent(t_sp)
+            p[up] = tgt[0][up] - self.config.touchdown_gate.hold_height_m + z
+            v[up], a[up] = zd, zdd
+        return ((float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2])),
+                (float(a[0]), float(a[1]), float(a[2])))
+
+    # ------------------------------------------------------------------ flare
+    def flared(self, now_s: float, sp: Setpoint, mode: MissionMode, veh: VehicleState | None) -> Setpoint:
+        """The flare's transform of a LANDING setpoint (see companion.mission.flare)."""
+        fl = self.flare
+        if (not self.config.touchdown_flare.enabled or mode is not MissionMode.LANDING
+                or not self.config.kind.plans or veh is None):
+            return sp
+        if self.gate.state in (GateState.HOLDING, GateState.EXPIRED):
+            # holding means "not now": a hold low over the roof after a balk is no touchdown to flare
+            fl.reset()
+            return sp
+        pred = self._prediction(now_s)
+        if pred is None:
+            return sp
+        up = self.config.mpc.up_axis
+        pp, vp = pred.predict(now_s)
+        (pv, vv) = veh
+        height = float(pv[up] - pp[up])
+        descent = float(vp[up] - vv[up])
+        if fl.active and height > self.config.touchdown_flare.max_height_m + 0.5:
+            fl.reset()                      # went back up (balk, missed approach): start afresh
+        was = fl.active
+        out = fl.apply(now_s, sp[0], sp[1], sp[2], self._disturbance.estimate_m_s2, height, descent)
+        if out.active and not was:
+            d = self._disturbance.estimate_m_s2 or (0.0, 0.0)
+            cap, drag = self.config.touchdown_flare.max_tilt_deg, math.hypot(d[0], d[1])
+            self.log.event(now_s, f"touchdown flare: {height:.2f} m above the roof, thrust tilt capped at "
+                                  f"{cap:g} deg (drag {drag:.2f} m/s^2)")
+        return out.position_m, out.velocity_m_s, out.acceleration_m_s2
