@@ -1,4 +1,4 @@
-"""Simulated 2-axis (yaw-pitch) stabilised gimbal device, plus thin MAVLink gimbal-v2 helpers.
+"""Simulated 2-axis (yaw-pitch) stabilised gimbal device, plus the MAVLink gimbal-v2 flag constants.
 
 Dynamics (``GimbalDevice``, pure apart from its own state and seeded noise)
 --------------------------------------------------------------------------
@@ -10,9 +10,10 @@ integrates the target; otherwise the target is held. Every ``step``:
 1. target: the command, pitch clamped to [pitch_cmd_min, pitch_cmd_max] (default -90..+30 deg);
 2. reference = first-order lag of the target (``time_constant_s``, 30 ms) whose slew is limited to
    ``max_slew_rate_rad_s`` (180 deg/s) per axis, yaw difference wrapped;
-3. inverse kinematics (``sitl.camera.model.gimbal_joint_angles``, the solution nearest the current
-   joints) gives the joint angles that hold the reference with the current vehicle attitude (this is the
-   earth-frame stabilisation: vehicle rotations are cancelled by the joints);
+3. inverse kinematics (``sitl.camera.model.gimbal_joint_angles``; of its two solutions the one nearest
+   the current joints, preferring one inside the joint limits) gives the joint angles that hold the
+   reference with the current vehicle attitude (this is the earth-frame stabilisation: vehicle
+   rotations are cancelled by the joints);
 4. the joints move towards them at most ``max_joint_rate_rad_s`` (360 deg/s), inside the joint limits
    (pitch joint -120..+45 deg by default: beyond -90 so that nadir can be held while the vehicle is
    pitched nose-up; yaw joint continuous (slip ring) or within +-``yaw_joint_limit_rad``);
@@ -22,8 +23,8 @@ integrates the target; otherwise the target is held. Every ``step``:
 Measured values: encoder joint angles with gaussian noise ``encoder_noise_rad`` and the pod gyro (pod
 FRD axes) with ``gyro_noise_rad_s``; seeded.
 
-MAVLink (module-level functions at the end; the only part that touches pymavlink)
---------------------------------------------------------------------------------
+MAVLink (the messages are built in ``sitl.mavlink.gimbal_messages``, the only part that touches pymavlink)
+-------------------------------------------------------------------------------------------------------
 GIMBAL_DEVICE_ATTITUDE_STATUS: ``q`` = pod FRD -> NED (earth frame, yaw absolute; flag
 YAW_IN_EARTH_FRAME, plus ROLL_LOCK | PITCH_LOCK and YAW_LOCK when yaw is held in the earth frame),
 built from the ENCODERS and the vehicle attitude; angular velocity = gyro rates rotated into NED (same
@@ -339,9 +340,9 @@ def camera_pose_for(
     """TRUE camera pose (for the renderer) from a gimbal state and the vehicle's true pose.
 
     Orientation: the pod's earth-frame attitude of the state (``q_pod_to_ned``), held between device
-    steps (200 Hz) as the stabilisation loop does; composing the state's joints with a NEWER vehicle
-    attitude would turn the view by the vehicle's rotation since the step (up to 4 ms of it), an error
-    the companion cannot know about. Position: the mount on the vehicle's current pose."""
+    steps (250 Hz in ``sitl.simulation``) as the stabilisation loop does; composing the state's joints with
+    a NEWER vehicle attitude would turn the view by the vehicle's rotation since the step (up to 4 ms of
+    it), an error the companion cannot know about. Position: the mount on the vehicle's current pose."""
     pose = camera_pose_from_joints(
         vehicle_position_ned_m,
         vehicle_q,

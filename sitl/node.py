@@ -2,7 +2,7 @@
 
 ``step()`` advances the simulation one physics tick and services MAVLink every ``POLL_EVERY`` ticks.
 Transports are injected: UDP in real time (``sitl.runtime``), in-memory in lockstep
-(``sitl.lockstep``). Nothing here knows which.
+(``sitl.harness.lockstep``). Nothing here knows which.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from sitl.simulation import PHYSICS_RATE_HZ, Simulation
 POLL_EVERY = PHYSICS_RATE_HZ // 250   # MAVLink serviced at 250 Hz (setpoints reach the commander within 4 ms)
 HOME = (DEFAULT_HOME_LAT_DEG, DEFAULT_HOME_LON_DEG, DEFAULT_HOME_ALT_M)
 PLATFORM_SYSID = 200
-_make_telemetry = fast_constructor(VehicleTelemetry)     # 200 Hz
+_make_telemetry = fast_constructor(VehicleTelemetry)     # every poll (250 Hz)
 
 
 def _link(signing: SigningConfig, link_id: int) -> SigningConfig:

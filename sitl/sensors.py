@@ -28,7 +28,8 @@ from sitl.types import (
     RigidBodyState,
 )
 
-IMU_RATE_HZ = 1000.0
+# the rates sitl.simulation calls the sensors at (the caller decides; nothing here reads them)
+IMU_RATE_HZ = 500.0
 GPS_RATE_HZ = 10.0
 BARO_RATE_HZ = 50.0
 MAG_RATE_HZ = 50.0
@@ -41,7 +42,7 @@ ACCEL_BIAS_RANDOM_WALK_M_S2_SQRT_S = 0.002
 GYRO_NOISE_RAD_S = 0.003
 GYRO_BIAS_INITIAL_RAD_S = 0.002
 GYRO_BIAS_RANDOM_WALK_RAD_S_SQRT_S = 5.0e-5
-IMU_BIAS_UPDATE_PERIOD_S = 0.1      # biases random-walk at 10 Hz: cheap at a 1 kHz call rate
+IMU_BIAS_UPDATE_PERIOD_S = 0.1      # biases random-walk at 10 Hz: cheap at the IMU call rate
 
 # GPS
 GPS_LATENCY_S = 0.1
@@ -243,7 +244,7 @@ class SensorSuite:
         rng = self._imu_rng
         if _INLINE_GAUSS and rng.gauss_next is None:  # type: ignore[attr-defined]
             # six rng.gauss draws in three Box-Muller pairs, written out (random.gauss's own algorithm
-            # and operations, so the values are bit-identical; the 1 kHz loop saves the six calls)
+            # and operations, so the values are bit-identical; the IMU-rate loop saves the six calls)
             rnd = rng.random
             x2pi = rnd() * _TWOPI
             g2rad = _sqrt(-2.0 * _log(1.0 - rnd()))

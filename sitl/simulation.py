@@ -13,7 +13,7 @@ import math
 import random
 from dataclasses import dataclass
 
-from companion.common.frames import enu_to_ned, quat_to_euler
+from companion.common.frames import Vec3, enu_to_ned, quat_to_euler
 from sitl.autopilot.commander import Commander, Health
 from sitl.autopilot.estimator import StateEstimator
 from sitl.autopilot.flight_controller import FlightController
@@ -35,11 +35,12 @@ from sitl.types import (
     RangeSample,
     RigidBodyState,
     RotorCommand,
+    TrajectorySetpoint,
 )
 
 # 500 Hz: the rate of the Crazyflie's and Paparazzi's INDI loops, and twice PX4's own Gazebo SITL
 # (4 ms physics steps, IMU and rate loop in lockstep with them); the rotor lag (20 ms) and the body's
-# dynamics are resolved tens of times over, and a lockstep landing costs half what it did at 1 kHz
+# dynamics are resolved tens of times over, with half the steps of a 1 kHz grid
 PHYSICS_RATE_HZ = 500
 DT_S = 1.0 / PHYSICS_RATE_HZ
 GPS_EVERY = PHYSICS_RATE_HZ // 10         # 10 Hz
@@ -47,8 +48,8 @@ SLOW_EVERY = PHYSICS_RATE_HZ // 50        # baro, mag, radar at 50 Hz
 COMMANDER_EVERY = PHYSICS_RATE_HZ // 100  # commander / mode logic at 100 Hz
 GIMBAL_EVERY = 2                          # gimbal device at 250 Hz
 OUTER_DECIMATION = 2                      # INDI outer loop (eq. 16-17) at 250 Hz, the rate loop at 500 Hz
-CONTACT_CHECK_HEIGHT_M = 1.0   # above ground and roof by more than this, contact is checked at 50 Hz
-                               # (the height itself is known every step: only the platform is refreshed late)
+CONTACT_CHECK_HEIGHT_M = 1.0   # within this of the ground or the roof the contact model runs every step;
+                               # higher, no contact is possible and the platform state is refreshed at 50 Hz
 BATTERY_CAPACITY_WH = 60.0
 GYRO_BIAS_RESIDUAL_RAD_S = 2.0e-4   # bias left after the pre-arm calibration, 1-sigma per axis
 BATTERY_FULL_V = 16.8
@@ -131,7 +132,7 @@ class Simulation:
         self.tick = 0
         self.t_s = 0.0
         self.rotor_cmd = RotorCommand((0.0, 0.0, 0.0, 0.0))
-        self.setpoint = None
+        self.setpoint: TrajectorySetpoint | None = None
         self.imu: ImuSample | None = None
         self.gps: GpsSample | None = None
         self.baro: BaroSample | None = None
@@ -173,7 +174,7 @@ class Simulation:
 
         status = self.contact_status
         params = self.params
-        # quadrotor.advance = quadrotor.step without building an Environment every millisecond
+        # quadrotor.advance = quadrotor.step without building an Environment every step
         state, sf = advance(self.state, self.rotor_cmd.rotor_speed_rad_s, DT_S, params,
                             self._moment(t, params.inertia_kg_m2) if status is _AIRBORNE else _ZERO3,
                             self.wind.wind_ned_m_s(t), _ZERO3)
@@ -264,7 +265,7 @@ class Simulation:
             return self.roof_height_m
         return 0.0
 
-    def _support_specific_force(self, state: RigidBodyState, plat: PlatformState):
+    def _support_specific_force(self, state: RigidBodyState, plat: PlatformState) -> Vec3:
         from companion.common.frames import quat_rotate_inverse
         g = 9.80665
         on_roof = self.contact_status is ContactStatus.ON_ROOF

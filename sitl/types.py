@@ -24,8 +24,8 @@ class QuadrotorParams:
     Thrust T_i = k_f w_i^2 along body -z. Moments (FRD): Mx = l (T3 - T1), My = l (T0 - T2),
     Mz = k_m (w0^2 + w2^2 - w1^2 - w3^2): rotors 0 and 2 spin counter-clockwise seen from above,
     so their reaction torque turns the body clockwise (+z in FRD); rotors 1 and 3 the opposite.
-    Gyroscopic moment of the rotors: -Omega x (J_r * sum_i s_i w_i) e_z with s = (+1, -1, +1, -1)
-    being each rotor's spin sign about body -z... see sitl/dynamics for the exact expression.
+    Gyroscopic moment of the rotors: -Omega x h_r with h_r = -J_r (sum_i s_i w_i) e_z (FRD), s = (+1, -1,
+    +1, -1) each rotor's spin sign about body -z (``sitl.dynamics.quadrotor.ROTOR_SPIN_SIGN``).
     """
 
     mass_kg: float = 0.96

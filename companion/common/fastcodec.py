@@ -213,7 +213,7 @@ def _fast_pack(mav: Any, msg: Any, plan: list[tuple[str, int]]) -> bytes:
 
 
 def pack(mav: Any, msg: Any) -> bytes:
-    """``bytes(msg.pack(mav))``, faster for unsigned links and messages without arrays."""
+    """``bytes(msg.pack(mav))``, faster for unsigned links and messages without string fields."""
     if _WIRE_V2 and not mav.signing.sign_outgoing:
         plan = _tx_plan_of(mav, msg)
         if plan is not None:

@@ -9,7 +9,7 @@ Frame: the caller's (scenario/ENU). The estimate is referenced to the vehicle's 
 which is what the planner needs: a vision fix is ``vehicle position + relative``, so it carries the
 vehicle's GPS error *coherently with the vehicle*; the DGPS fix is absolute, so relative to the vehicle it
 is off by that error. ``dgps_position_std_m`` is therefore "2 cm + the vehicle GPS error" (default
-0.3 m horizontally), and vision dominates at close range.
+0.3 m per axis), and vision dominates at close range.
 
 Out of order: the two sources have different latencies (vision one frame, DGPS ~50 ms + radio), so a
 fix may arrive measured *before* the state time. Every fused fix is kept for ``replay_window_s`` with a

@@ -96,7 +96,8 @@ class PlatformKfConfig:
     velocity_noise_std_m_s: DGPS velocity noise, 1-sigma per axis (m/s), > 0.
     initial_acceleration_std_m_s2: prior 1-sigma of the unobserved acceleration at (re)initialisation
         (m/s^2), > 0.
-    gate_chi2: innovation gate on the squared Mahalanobis distance (6 dof), > 0; 22.46 = 99.9 %.
+    gate_chi2: innovation gate on the squared Mahalanobis distance (6 dof), > 0; the default
+        ``CHI2_6DOF_P9999`` = 27.86 is the 99.99 % quantile (``CHI2_6DOF_P999`` = 22.46: 99.9 %).
     max_consecutive_rejections: consecutive gate rejections that trigger re-initialisation, >= 1.
     max_extrapolation_s: an estimate predicted more than this beyond the last fused measurement is
         reported ``valid=False`` (s), > 0.
@@ -223,11 +224,12 @@ def process_noise(dt_s: float, jerk_psd_m2_s5: float) -> FloatArray:
     d = dt_s
     d2, d3 = d * d, d * d * d
     d4, d5 = d3 * d, d3 * d2
-    return jerk_psd_m2_s5 * np.array([
+    q: FloatArray = jerk_psd_m2_s5 * np.array([
         [d5 / 20.0, d4 / 8.0, d3 / 6.0],
         [d4 / 8.0, d3 / 3.0, d2 / 2.0],
         [d3 / 6.0, d2 / 2.0, d],
     ])
+    return q
 
 
 def _finite(values: Sequence[float]) -> bool:
@@ -263,7 +265,7 @@ class PlatformKalmanFilter:
 
     def copy(self) -> PlatformKalmanFilter:
         """An independent copy (state, covariance, counters; the frozen config is shared). What the fusion's
-        replay window snapshots before each fix: ``copy.deepcopy`` of the filter cost ~0.3 ms a fix."""
+        replay window snapshots before each fix: far cheaper than ``copy.deepcopy`` of the filter."""
         new = type(self).__new__(type(self))
         new.__dict__.update(self.__dict__)
         new._x = self._x.copy()
@@ -432,10 +434,9 @@ class PlatformKalmanFilter:
         """The horizontal jerk PSD a turn needs (m^2/s^5; the filter uses at least this): in a turn at
         rate w the acceleration vector rotates, a jerk of w |a| the constant-acceleration model does not
         have; as white jerk over ``turn_jerk_time_s`` that is ``turn_jerk_time_s (w |a|)^2``. Without it
-        the filter was overconfident in a figure eight's turns (4.5 m/s on a 20 m eight: 5 m/s^3 of
-        jerk against the 0.3 m/s^3 of ``jerk_psd_m2_s5``): it gated out four true fixes in a row and
-        re-initialised, and each re-initialisation stepped the prediction by up to 0.7 m/s
-        (campaign_ab #1942, #725)."""
+        the filter is overconfident in hard turns (a figure eight's jerk is far above what
+        ``jerk_psd_m2_s5`` allows for): it gates out true fixes, re-initialises, and each
+        re-initialisation steps the prediction."""
         c = self.config
         if c.turn_jerk_time_s <= 0.0 or self._t_s is None:
             return 0.0

@@ -8,8 +8,9 @@ command) and ABORT (climb and hold; the guidance layer produces the setpoint).
     IDLE --LAND_COMMANDED--> BEGINNING --MODULES_READY--> SEARCHING --PLATFORM_IN_RANGE /
                                                                      MARKER_VERIFIED--> LANDING
     LANDING --TOUCHDOWN--> ENDING (guidance disarms)
+    SEARCHING, LANDING --LANDED_OFF_PLATFORM--> ENDING
     LANDING --MARKER_LOST / PLATFORM_OUT_OF_RANGE--> SEARCHING
-    BEGINNING, SEARCHING, LANDING --(watchdog or abort command)--> ABORT
+    BEGINNING, SEARCHING, LANDING --(watchdog, abort command, missed approach)--> ABORT
     ABORT, ENDING --RESET--> IDLE
 
 ``next_mode`` evaluates, for the current mode, an ordered rule list; the first rule that fires gives
@@ -21,13 +22,18 @@ the transition. Rules, highest priority first (only those that apply to the mode
                       because touchdown is read from telemetry
 3. TOUCHDOWN          touchdown detected and (if known) height above roof <= ``touchdown_max_height_m``
                       (LANDING)
-4. OFFBOARD_LOST      the autopilot left OFFBOARD (SEARCHING, LANDING)
-5. PLATFORM_DATA_TIMEOUT  platform state older than ``platform_timeout_s`` (SEARCHING, LANDING)
-6. MISSION_TIMEOUT    time since the land command > ``mission_timeout_s`` (BEGINNING, SEARCHING, LANDING)
-7. MODULES_TIMEOUT    BEGINNING lasted longer than ``beginning_timeout_s``
-8. PLANNER_FAILED     ``consecutive_planner_failures >= max_planner_failures`` (SEARCHING, LANDING)
-9. PLATFORM_UNREACHABLE  the planner reports no feasible rendezvous (SEARCHING, LANDING)
-10. progress / fallback rules of the mode (MODULES_READY, PLATFORM_IN_RANGE or MARKER_VERIFIED,
+4. LANDED_OFF_PLATFORM  the autopilot reports the vehicle landed away from the roof: ENDING
+                      (SEARCHING, LANDING)
+5. MISSED_APPROACH    low above the roof's level but not over the roof, or steeply tilted just above it
+                      (``missed_approach_*``; LANDING)
+6. OFFBOARD_LOST      the autopilot left OFFBOARD (SEARCHING, LANDING)
+7. PLATFORM_DATA_TIMEOUT  platform state older than ``platform_timeout_s`` (SEARCHING, LANDING)
+8. MISSION_TIMEOUT    time since the land command > ``mission_timeout_s`` (BEGINNING, SEARCHING, LANDING)
+9. MODULES_TIMEOUT    BEGINNING lasted longer than ``beginning_timeout_s``
+10. PLANNER_FAILED    ``consecutive_planner_failures >= max_planner_failures`` (SEARCHING, LANDING)
+11. PLATFORM_UNREACHABLE  the planner reports no feasible rendezvous (SEARCHING, LANDING)
+12. TOUCHDOWN_GATE_EXPIRED  the touchdown gate held above the roof without a calm moment (LANDING)
+13. progress / fallback rules of the mode (MODULES_READY, PLATFORM_IN_RANGE or MARKER_VERIFIED,
     MARKER_LOST or PLATFORM_OUT_OF_RANGE, LAND_COMMANDED, RESET)
 
 Each input has a named watchdog; an input never received (``None``) counts as received when the

@@ -1,17 +1,16 @@
 """Brake-and-climb reference: the setpoint stream of an abort, or of a recovery without a plan.
 
-Why not a step: ABORT used to stream one fixed point (5 m above the vehicle, zero velocity). From a
-chase at 10-14 m/s that is a position error of tens of metres: the autopilot's horizontal demand
-saturates its tilt (35 deg) for seconds, and with the horizontal channel saturated its vertical control
-is gone too (envelope campaign seed 14: climbed 8 m/s through the hold point, 12 m past it, then fell
-11 m at 10 m/s; from a lower start that is a crash into the ground). This reference starts at the
-vehicle's own state and stays within what it can fly: horizontally it brakes (deceleration
-``brake_accel_m_s2`` at most, ``brake_rate_1_s`` times the speed near the end: no step at rest);
-vertically it goes to ``target_height_m`` at up to ``climb_speed_m_s`` with ``climb_accel_m_s2`` (an
-initial descent is stopped first, at once: a missed approach aborts half a metre above the roof's level,
-beside it); the acceleration is jerk-limited (``jerk_m_s3`` horizontally, ``climb_jerk_m_s3``
-vertically). Position, velocity and acceleration are one integrated trajectory (consistent), so the
-vehicle tracks it closely and keeps its thrust margin for the climb.
+Why not a step: one fixed point to stream (5 m above the vehicle, zero velocity) is, from a chase at
+10-14 m/s, a position error of tens of metres: the autopilot's horizontal demand saturates its tilt
+(35 deg) for seconds, and with the horizontal channel saturated its vertical control is gone too (it
+overshoots the hold point upwards, then falls back through it; from a low start, into the ground).
+This reference starts at the vehicle's own state and stays within what it can fly: horizontally it
+brakes (deceleration ``brake_accel_m_s2`` at most, ``brake_rate_1_s`` times the speed near the end: no
+step at rest); vertically it goes to ``target_height_m`` at up to ``climb_speed_m_s`` with
+``climb_accel_m_s2`` (an initial descent is stopped first, at once: a missed approach aborts half a
+metre above the roof's level, beside it); the acceleration is jerk-limited (``jerk_m_s3``
+horizontally, ``climb_jerk_m_s3`` vertically). Position, velocity and acceleration are one integrated
+trajectory (consistent), so the vehicle tracks it closely and keeps its thrust margin for the climb.
 
 Pure: time comes in as an argument; the state is integrated in steps of at most ``max_step_s``.
 """

@@ -16,10 +16,8 @@ States (``GateState``):
   otherwise ``HOLDING``. It also holds when moving with the platform through the air will take more
   than ``hold_in_wind_deg`` of tilt (the caller's wind estimate: the final approach's braking
   transient would come on top of that trim) and when the platform turned within ``recent_turn_s``
-  (a figure eight's straight is short: the next turn comes during the final approach).
-  campaign_ab seeds 0-399 (with the touchdown flare): 98.5 % within the limits committing whenever
-  the platform is calm, 99.5 % with these two rules (mean time to touchdown 15.8 -> 17.5 s),
-  99.75 % holding always (18.7 s).
+  (a figure eight's straight is short: the next turn comes during the final approach). These two
+  rules hold where committing is likely to fail, without the time cost of holding always.
 * ``HOLDING``: the caller flies ``hold_height_m`` above the roof, velocity-matched (it streams a
   reference that blends from its plan onto the platform). ``in_hold`` releases the gate when the
   vehicle has settled (``settle_s``), is within ``max_offset_m`` / ``max_relative_speed_m_s`` of the
@@ -31,8 +29,7 @@ States (``GateState``):
   ``give_up_s`` without a calm moment: ``EXPIRED`` (the caller aborts). Sooner, ``EXPIRED`` with
   ``OUT_OF_REACH`` when the hold cannot keep station: over this landing's holds the vehicle has been more
   than ``lost_offset_m`` from the roof for ``max_lost_s`` (a platform turning harder than the vehicle
-  can follow leaves it tilted at its limit, metres beside the roof, turn after turn: envelope campaign,
-  figure eights at 6.6-9.9 m/s held 1.3 m above the roof for 10-30 s at 35 deg of tilt; the caller
+  can follow leaves it tilted at its limit, metres beside the roof, turn after turn; the caller
   aborts, the platform is out of reach). The caller also enters
   HOLDING (``hold``) when the landing planner fails close to the roof (a platform turning harder
   than the vehicle can follow).
@@ -42,8 +39,8 @@ States (``GateState``):
   comes down on ``descent_profile`` (accelerate at ``descent_accel_m_s2`` to ``descent_speed_m_s``,
   brake to the touchdown speed at the roof), ~1.6 s from 1.3 m. Not an MPC replan: from a
   velocity-matched hold the manoeuvre is vertical, and the landing QP's descent corridor makes the
-  plan from just above the roof slow (0.4 m/s: 3.3 s, longer than a figure eight's calm stretch at
-  5 m/s) and badly conditioned (OSQP at its iteration cap for most T from 0.6-1 m).
+  plan from just above the roof slow (longer than a figure eight's calm stretch) and badly
+  conditioned.
 
 Pure logic: time and measurements are arguments; no I/O. Units: s, m, m/s, m/s^2, deg; horizontal
 vectors are (x, y) in any fixed frame (the companion uses ENU).
@@ -87,9 +84,8 @@ class TouchdownGateConfig:
     enabled: False: the gate always commits (the landing is flown as planned).
     always_hold: True: every landing goes through the hold and its steady descent (the MPC flies the
         approach to the hold point; the gate releases when the vehicle is settled, level and the platform
-        calm). Trade-off measured on campaign_ab seeds 0-199: 96.5 % within the limits instead of 93 %
-        (the wind's trim without the final approach's braking transient on top), at the cost of the
-        settle time (Sim A: see README).
+        calm). Trade-off: more touchdowns within the limits (the wind's trim without the final
+        approach's braking transient on top), at the cost of the settle time (Sim A: see README).
     commit_t_go_s: decide when the committed time-to-go falls below this, s, [0.5, 10]. On the descent
         corridor the vehicle is then at its cap height (MpcConfig.descent_corridor_height_m) above the
         roof, so holding there needs no climb.
@@ -101,8 +97,8 @@ class TouchdownGateConfig:
         (0.9 m/s^2: ~5.2 deg).
     accel_trend_window_s: the acceleration's trend is taken over this window, s, [0.1, 5]; and
         extrapolated at most accel_trend_horizon_s ahead, s, [0, 10]. The filter's acceleration is noisy
-        (straight road, Sim A: |a| <= 0.18 m/s^2, but a 0.5 s trend extrapolated 2.5 s reached 1.6 m/s^2;
-        1.5 s over at most 1.5 s stays below ~0.4) while a turn builds up over seconds.
+        (a short trend extrapolated far turns that noise into a turn on a straight road) while a turn
+        builds up over seconds.
     max_tilt_deg: tilt (from roll and pitch) allowed while holding before the descent, deg, [0.5, 45].
     tilt_window_s: the tilt must have stayed below max_tilt_deg this long, s, [0, 5].
     max_offset_m, max_relative_speed_m_s: horizontal offset from the roof centre and relative speed
@@ -116,7 +112,7 @@ class TouchdownGateConfig:
     lost_offset_m, max_lost_s: holding, the vehicle farther than lost_offset_m (m, > max_offset_m) from the
         roof centre has lost the platform; lost for max_lost_s in all (s, (0, 600], counted over the
         landing's holds, from settle_s into each) it is EXPIRED (OUT_OF_REACH: the caller aborts, the
-        platform is out of reach). campaign_ab's holds (platform <= 5 m/s) stay within ~2 m of the roof.
+        platform is out of reach). A hold that keeps station stays well inside lost_offset_m.
     descent_time_s: the platform must be predicted calm this long after a release, s, [0.5, 10].
     descent_speed_m_s, descent_accel_m_s2: the descent from the hold (RELEASING), m/s, (0, 5], m/s^2,
         (0, 10]; it ends at the touchdown speed given to ``descent_profile``.
@@ -131,7 +127,7 @@ class TouchdownGateConfig:
     flared_max_tilt_deg: the tilt allowed while holding before the descent when the caller flares the
         touchdown (``in_hold(..., flared=True)``; companion.mission.flare caps the touchdown's tilt), deg,
         [max_tilt_deg, 45]: in wind the hold's tilt is the wind's trim, steady, and waiting for it to fall
-        below max_tilt_deg only ran into max_hold_s (campaign runs 611, 713, 761: 15-20 s holds).
+        below max_tilt_deg only runs into max_hold_s.
     recent_turn_s: at the commit, hold when the platform's acceleration was above
         max_platform_accel_m_s2 within this long, s, [0, 30] (0: off): on a figure eight's short straight
         the next turn arrives during the final approach, too late to balk.

@@ -4,7 +4,7 @@ Pure logic: every method takes the time ``now_s`` (seconds, sim or wall, monoton
 are no sockets and no clocks. ``update(now_s, est)`` returns the ``TrajectorySetpoint`` the flight
 controller should track in the current mode (``None`` when disarmed).
 
-Behaviour (PX4 semantics where PX4 has them, see /work/shared/reference/mavlink-px4-conventions.md):
+Behaviour (PX4 semantics where PX4 has them):
 
 * OFFBOARD can be entered (or armed in) only while a setpoint stream runs at > 2 Hz for > 1 s.
 * In OFFBOARD, no setpoint for COM_OF_LOSS_T -> failsafe COM_OBL_RC_ACT (default 5 Hold). In that failsafe

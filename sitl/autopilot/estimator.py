@@ -12,7 +12,7 @@
   and radar (only near a flat ground at ``ground_z_ned_m`` and when consistent with it) correct z.
 * Radar gives ``height_above_surface_m`` (slant range times the cosine of the tilt).
 
-Cost: ~8-10 us per ``update_imu`` in CPython (plain floats, no numpy).
+Plain floats, no numpy: ``update_imu`` runs once per IMU sample.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from sitl.types import (
     RangeSample,
 )
 
-_make_estimate = fast_constructor(EstimatedState)   # called at >= 1 kHz
+_make_estimate = fast_constructor(EstimatedState)   # every physics step, and for telemetry
 MAG_LEARN_SAMPLES = 50      # mag samples averaged to learn the reference heading (1 s at 50 Hz)
 
 
@@ -62,7 +62,7 @@ class EstimatorGains:
         from one sample to the next is the surface below stepping (the edge of the platform's roof),
         not the estimate drifting: it is taken into a terrain offset instead of into z (PX4's EKF2
         likewise keeps the terrain apart from the height). Without it a roof lower than radar_gate_m
-        pulled z by the roof's height while the vehicle held above it (campaign run 761: 0.43 m).
+        would pull z by the roof's height while the vehicle holds above it.
     """
 
     acc_tilt_gain_rad_s: float = 0.5

@@ -1,4 +1,4 @@
-"""Cheap discrete filters for the 1 kHz autopilot loops (plain Python floats, no numpy).
+"""Cheap discrete filters for the IMU-rate autopilot loops (plain Python floats, no numpy).
 
 * ``Butterworth2``: 2nd-order Butterworth low-pass on ``n`` channels (bilinear transform with
   pre-warping, direct form II transposed). Paparazzi/Crazyflie INDI filter the gyro, the NED

@@ -2,8 +2,9 @@
 
 ``FlightController.update`` is called by the simulation at the IMU rate (500 Hz in the SITL) with the current
 estimate and IMU sample; the inner loop runs every call, the outer loop every ``outer_decimation``
-calls (200 Hz by default). Disarmed -> all rotors 0 (motors stopped); armed without a setpoint ->
-hold the position/yaw of the moment the setpoint went missing (PX4 failsafe-like "hold").
+calls (250 Hz in the SITL, ``sitl.simulation.OUTER_DECIMATION``; the defaults 1000 Hz / 5 give 200 Hz).
+Disarmed -> all rotors 0 (motors stopped); armed without a setpoint -> hold the position/yaw of the
+moment the setpoint went missing (PX4 failsafe-like "hold").
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ class FlightController:
         self.rate_hz = float(rate_hz)
         self.outer_decimation = int(outer_decimation)
         outer_hz = self.rate_hz / self.outer_decimation
+        self._outer: IndiOuterLoop | PidOuterLoop
+        self._inner: IndiInnerLoop | PidInnerLoop
         if kind == "indi":
             self._outer = IndiOuterLoop(params, self.gains, self.rate_hz, uf_source)
             self._inner = IndiInnerLoop(params, self.gains, self.rate_hz)
@@ -68,12 +71,13 @@ class FlightController:
         """Apply new gains (from the parameter protocol) without resetting the loops."""
         validate_gains(gains)
         self.gains = gains
-        if isinstance(self._outer, IndiOuterLoop):
-            self._outer.set_gains(gains)
-            self._inner.set_gains(gains)       # type: ignore[union-attr]
+        outer, inner = self._outer, self._inner
+        if isinstance(outer, IndiOuterLoop) and isinstance(inner, IndiInnerLoop):
+            outer.set_gains(gains)
+            inner.set_gains(gains)
         else:
-            self._outer.gains = gains
-            self._inner.gains = gains
+            outer.gains = gains
+            inner.gains = gains
 
     def reset(self, airborne: bool = True, est: EstimatedState | None = None) -> None:
         """Reset filters/integrators; ``airborne``: actuator model at hover speed, else at idle."""
@@ -85,13 +89,14 @@ class FlightController:
         if est is not None:
             roll, pitch, _ = quat_to_euler(est.attitude_q)
             rate = est.angular_velocity_frd_rad_s
-        if isinstance(self._outer, IndiOuterLoop):
-            self._outer.reset(roll, pitch, thrust,
-                              (0.0, 0.0, 0.0) if airborne else (0.0, 0.0, 0.0))
-            self._inner.reset(w, rate)          # type: ignore[call-arg]
-        else:
-            self._outer.reset()
-            self._inner.reset(rate)             # type: ignore[call-arg]
+        outer, inner = self._outer, self._inner
+        if isinstance(outer, IndiOuterLoop) and isinstance(inner, IndiInnerLoop):
+            outer.reset(roll, pitch, thrust,
+                        (0.0, 0.0, 0.0) if airborne else (0.0, 0.0, 0.0))
+            inner.reset(w, rate)
+        elif isinstance(outer, PidOuterLoop) and isinstance(inner, PidInnerLoop):
+            outer.reset()
+            inner.reset(rate)
         self._tick = 0
         self._att_sp: AttitudeThrustSetpoint | None = None
         self._hold_sp: TrajectorySetpoint | None = None
@@ -136,6 +141,7 @@ class FlightController:
             ae = 2.0 * (x * y + w * z) * fx + (1.0 - 2.0 * (x * x + z * z)) * fy + 2.0 * (y * z - w * x) * fz
             ad = 2.0 * (x * z - w * y) * fx + 2.0 * (y * z + w * x) * fy \
                 + (1.0 - 2.0 * (x * x + y * y)) * fz + GRAVITY_M_S2
+            # the INDI pair (``_indi``): a flag rather than isinstance on the IMU-rate path
             outer.sample3(an, ae, ad, roll, pitch)   # type: ignore[union-attr]
         if self._tick % self.outer_decimation == 0 or self._att_sp is None:
             self._att_sp = outer.update(est, setpoint)

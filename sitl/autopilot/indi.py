@@ -1,6 +1,7 @@
-"""Cascaded INDI (paper §4.4, eq. 16-18; Smeur et al. 2018), plain floats for the 1 kHz loop.
+"""Cascaded INDI (paper §4.4, eq. 16-18; Smeur et al. 2018), plain floats for the IMU-rate loop.
 
-Outer loop (eq. 16-17), at ``outer_rate_hz`` (200 Hz by default)::
+Outer loop (eq. 16-17), ``IndiOuterLoop.update`` at the caller's outer rate (``FlightController``: every
+``outer_decimation`` IMU samples, 250 Hz in the SITL); its filters are fed at the IMU rate::
 
     vel_sp = V_d + INDI_POS_KP (P_d - P)            (PX4-style P on position, V_d feed-forward)
     v_t    = a_ff + INDI_VEL_KP (vel_sp - V)         (= a_ff + K_p (P_d - P) + K_d (V_d - V))
@@ -11,26 +12,29 @@ accelerometer (+ gravity) and ``u_f`` passed through the *same* 2nd-order Butter
 rate (delay matching). By default ``u_f`` is the filtered *measured* attitude and, for T, the
 first-order motor-lag model of the *commanded* thrust (Paparazzi ``guidance_indi_filter_thrust``):
 the thrust channel then integrates out any bias between the commanded and the delivered thrust (the
-inner loop's linearisation delivers a few mN more than asked while it rejects eq. 19, which gave a
-steady 0.8 mm altitude offset with the inner actuator model's thrust). ``uf_source="command"``
-filters the previous roll/pitch command too (an integrator at the IMU rate: diverges on this vehicle,
-kept for experiments only).
+inner loop's linearisation delivers a few mN more than asked while it rejects eq. 19; the inner actuator
+model's thrust would leave a steady altitude offset). ``uf_source="command"`` filters the previous
+roll/pitch command too (an integrator at the IMU rate: diverges on this vehicle, kept for experiments
+only).
 G1 = d a / d[phi, theta, T] of ``a = g e_z - (T/m) R(phi, theta, psi) e_z`` (includes 1/m).
 
 Inner loop (eq. 18), at the IMU rate::
 
-    rate_sp = INDI_ATT_KP * 2 vec(q^-1 q_d)    (yaw: INDI_YAW_KP)
-    v_r     = INDI_RATE_KP (rate_sp - Omega)   (yaw: INDI_YAW_RATE_KP)
+    rate_sp = INDI_ATT_KP e                    (yaw: INDI_YAW_KP e_z + yaw-rate feed-forward)
+    v_r     = INDI_RATE_KP (rate_sp - Omega)   (yaw: INDI_YAWR_KP)
     u_r^2   = (w^2)_f + A^-1 [T_d - T_f ; I (v_r - dOmega_f)]
 
-where ``(w^2)_f`` is the square of the rotor command through the first-order actuator model (tau =
-the motor's 20 ms), then the same Butterworth as the gyro, ``T_f = k_f sum (w^2)_f``, ``dOmega_f``
-the finite difference of the filtered gyro and ``A = mixer_matrix`` (``[T, M] = A w^2``; the inertia
-is applied on the left). The increment is taken in w^2, where the mixer is linear, so filtering w^2
-keeps the gyro and actuator paths exactly delay-matched and the increment has no linearisation
-error (the w-domain form ``G2 = A diag(2 w_f)`` had both). Yaw is desaturated first when a rotor
-would saturate. No G2 rotor spin-up term: the physics (sitl/dynamics/quadrotor.py) models rotor
-gyroscopics but no spin-up reaction torque, so it would be model error here.
+with ``e`` the tilt-prioritised attitude error (``tilt_prioritized_error_frd``: the thrust direction
+first, ``YAW_WEIGHT`` of the yaw) and ``rate_sp`` clipped to INDI_RATE_MAX. ``(w^2)_f`` is the square of
+the rotor command through the first-order actuator model (tau = the motor's 20 ms), then the same
+Butterworth as the gyro, ``T_f = k_f sum (w^2)_f``, ``dOmega_f`` the finite difference of the filtered
+gyro and ``A = mixer_matrix`` (``[T, M] = A w^2``; the inertia is applied on the left). The increment is
+taken in w^2, where the mixer is linear, so filtering w^2 keeps the gyro and actuator paths exactly
+delay-matched and the increment has no linearisation error (the w-domain form ``G2 = A diag(2 w_f)``
+has both). When rotors would saturate, the increment is mixed in PX4's order without airmode (thrust
+reduced, roll/pitch scaled, yaw gets what is left; see ``IndiInnerLoop.update``). No G2 rotor spin-up
+term: the physics (sitl/dynamics/quadrotor.py) models rotor gyroscopics but no spin-up reaction
+torque, so it would be model error here.
 """
 
 from __future__ import annotations
@@ -67,10 +71,10 @@ class IndiGains:
     rate_max_dps  INDI_RATE_MAX  deg/s  [10, 720]  limit of the roll/pitch/yaw rate setpoint.
     """
 
-    # bandwidths: outer wn ~1.7 rad/s (zeta ~1.15), attitude ~10 rad/s, rate ~40 rad/s. Raised from
-    # (1.2, 3, 6, 25) so that 5 m/s^2 / 10 m/s^3 plans are tracked within a few cm (a 15 m minimum-jerk leg in
-    # 4 s: 0.32 m -> 0.08 m max error with the true state; 14/50 was faster still but went unstable on
-    # a 3.6 m step combined with a 90 deg yaw step); both INDI and PID share them.
+    # bandwidths: position loop s^2 + VEL_KP s + VEL_KP POS_KP (wn ~3.5 rad/s, zeta ~0.58), attitude
+    # ~10 rad/s, rate ~40 rad/s: the planner's 5 m/s^2 / 10 m/s^3 plans are tracked within a few cm, and
+    # faster attitude/rate gains go unstable on a large position step combined with a yaw step; both INDI
+    # and PID share them.
     pos_kp: float = 3.0
     vel_kp: float = 4.0
     att_kp: float = 10.0
@@ -184,7 +188,8 @@ def attitude_with_yaw(roll: float, pitch: float, yaw_now: float, yaw_d: float) -
 
 
 def clamp_thrust(t_n: float, p: QuadrotorParams) -> float:
-    """Collective thrust (N) within what the rotors give between their minimum and 90 % of maximum speed."""
+    """Collective thrust (N) between what the rotors give at their minimum speed and 90 % of their maximum
+    thrust."""
     kf = p.thrust_coeff_n_s2
     t_min = 4.0 * kf * p.rotor_speed_min_rad_s ** 2
     t_max = 0.9 * 4.0 * kf * p.rotor_speed_max_rad_s ** 2
@@ -214,7 +219,7 @@ def tilt_prioritized_error_frd(q: Quat, q_d: Quat, yaw_weight: float = YAW_WEIGH
     """Attitude error (rad, body FRD) that corrects the thrust direction first and only a fraction of
     the yaw error (PX4's AttitudeControl, after Brescianini & D'Andrea): with a full quaternion error a
     large yaw step would rotate the tilt error through the body axes and destabilise the attitude."""
-    # 1 kHz hot path: the quaternion products (_qmul) and attitude_error_frd are written out inline,
+    # IMU-rate hot path: the quaternion products (_qmul) and attitude_error_frd are written out inline,
     # term for term in the same order, so the result is bit-identical to the composed form
     w, x, y, z = q
     # body z axes (world) of q and q_d
@@ -321,7 +326,7 @@ def _pair_scale(c_a: float, t: float, c_b: float, lo: float, hi: float) -> float
 
 
 def _butter3(f: Butterworth2, x0: float, x1: float, x2: float) -> None:
-    """``f.update3(x0, x1, x2)`` without building the returned tuple (the 1 kHz sample path)."""
+    """``f.update3(x0, x1, x2)`` without building the returned tuple (the IMU-rate sample path)."""
     b0, b1, b2, a1, a2 = f._b0, f._b1, f._b2, f._a1, f._a2
     z1, z2, yv = f._z1, f._z2, f._y
     y = b0 * x0 + z1[0]
@@ -397,7 +402,7 @@ class IndiOuterLoop:
             self._u_f.update3(c[0], c[1], c[2])
 
     def sample3(self, an: float, ae: float, ad: float, roll_rad: float, pitch_rad: float) -> None:
-        """``sample`` with the acceleration as three floats (the 1 kHz call, no tuple to build)."""
+        """``sample`` with the acceleration as three floats (the IMU-rate call, no tuple to build)."""
         _butter3(self._acc_f, an, ae, ad)
         th = self._thrust_act + self._thrust_alpha * (self._cmd[2] - self._thrust_act)
         self._thrust_act = th
@@ -479,7 +484,7 @@ class IndiInnerLoop:
     def update(self, attitude_q: Quat, angular_velocity_frd_rad_s: Vec3,
                sp: AttitudeThrustSetpoint) -> tuple[float, float, float, float]:
         """One inner-loop step: rotor speed commands, rad/s (already clamped to the rotor limits)."""
-        # 1 kHz hot path: the 4-channel actuator lag and Butterworth are unrolled here (same arithmetic,
+        # IMU-rate hot path: the 4-channel actuator lag and Butterworth are unrolled here (same arithmetic,
         # same order as FirstOrderLag.update / Butterworth2.update, so the results are bit-identical)
         g = self.gains
         p = self.params
@@ -530,8 +535,8 @@ class IndiInnerLoop:
         # rotors are out at both ends by just enough to share the excess between the ends (thrust is
         # never raised to lift a rotor off its minimum: that would stop a descent); (2) roll/pitch
         # increments still out of range are scaled down per axis; (3) yaw gets what is left. Clipping
-        # rotors one by one instead lost the roll/pitch torque at full thrust: a hold in a 4.5 m/s
-        # figure-eight turn at the tilt limit diverged to 36 deg and hit the roof (campaign_ab #1942).
+        # rotors one by one would lose the roll/pitch torque at full thrust (a hold at the tilt limit in a
+        # hard turn diverges).
         hi = b0 if b0 > b1 else b1
         hi = hi if hi > b2 else b2
         hi = hi if hi > b3 else b3

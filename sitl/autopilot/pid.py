@@ -48,13 +48,11 @@ class PidGains:
     rate_d: rate derivative gain, dimensionless (angular accel per angular accel), on -Omega_f.
     d_filt_hz: low-pass on the gyro for the D term, Hz.
 
-    Defaults are the best of a sweep (rate_i 20..2500, vel_i_xy 0.5..8, vel_i_z 1..4, yaw_rate_i
-    10..40, rate_d 0..0.05) on the noise-free eq. 19 hover + 3 m/s track, subject to a rate-loop
-    phase margin >= 30 deg (linear model: (RATE_KP + rate_i/s)(1 + ATT_KP/s) e^(-1.5 ms s) /
-    (s (1 + 20 ms s)), i.e. at the shared ATT_KP 6 / RATE_KP 25): the baseline is tuned, not detuned.
-    The rate integrator is what rejects eq. 19 in the PID, and more of it keeps helping the noise-free
-    numbers until the loop is nearly unstable: rate_i 150 / 200 / 400 / 600 give PM 34 / 30 / 16 / 6
-    deg and hover RMS 2.8 / 2.2 / 1.2 / 0.8 mm (1000: limit cycle). 200 is the PM >= 30 deg bound.
+    The defaults are tuned, not detuned: the best of a sweep on the noise-free eq. 19 hover + 3 m/s
+    track, subject to a rate-loop phase margin of about 30 deg (linear model: (RATE_KP + rate_i/s)
+    (1 + ATT_KP/s) e^(-1.5 ms s) / (s (1 + 20 ms s))). The rate integrator is what rejects eq. 19 in
+    the PID, and more of it keeps helping the noise-free numbers until the loop is nearly unstable,
+    so the phase margin bounds rate_i.
     """
 
     vel_i_xy: float = 3.0

@@ -5,10 +5,12 @@ Geometry: the vehicle's landing gear bottom is ``GEAR_HEIGHT_M`` below its refer
 a box from the ground up to its roof (NED z = platform z), with the roof footprint (length along
 its heading x width) centred on the roof centre.
 
-The simulation loop calls ``update`` after every dynamics step. While the result carries a
+The simulation loop calls ``update`` after each dynamics step near a surface (``sitl.simulation``: within
+``CONTACT_CHECK_HEIGHT_M`` of the ground or the roof, or while in contact). While the result carries a
 ``forced_state`` (latched on the roof, resting on the ground), the loop replaces the integrated state
-with it, and feeds ``reaction_force_ned_n`` to the next step as ``Environment.external_force_ned_n``
-so the accelerometer feels the support.
+with it. ``reaction_force_ned_n`` is the support force, for a loop that integrates it in the next step
+(``Environment.external_force_ned_n``); ``sitl.simulation`` instead gives the accelerometer the
+support's specific force directly.
 
 Outcomes:
 * roof touch with the centre inside the footprint: ON_ROOF (magnets latch) unless violent (vertical

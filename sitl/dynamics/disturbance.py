@@ -58,7 +58,7 @@ class WindModel:
     ``gust_m_s`` and correlation time ``time_constant_s`` (default: length scale / reference
     speed, the Dryden relation tau = L / V with V = max(|mean wind|, 5 m/s)). It is advanced with the
     exact discretisation at ``update_rate_hz`` and held between updates (zero-order hold), so a
-    1 kHz caller costs a comparison most of the time.
+    caller at the physics rate costs a comparison most of the time.
     """
 
     def __init__(self, mean_wind_ned_m_s: Vec3 = ZERO3, gust_m_s: float = 0.0, seed: int = 0,

@@ -1,4 +1,4 @@
-"""Fast constructors for the frozen, slotted value types the 1 kHz loop builds every step.
+"""Fast constructors for the frozen, slotted value types the physics loop builds every step.
 
 A frozen dataclass's generated ``__init__`` sets each field through ``object.__setattr__``, which costs
 about twice as much as writing the slots through their descriptors. ``fast_constructor(cls)`` returns a

@@ -2,9 +2,9 @@
 
 Frames: world NED (gravity +z), body FRD, attitude quaternion (w, x, y, z) body -> world.
 
-The hot path (``step``) is called at 1 kHz by the lockstep simulation, so it is written with plain
-floats and the ``math`` module only: one call costs a few microseconds in CPython, where numpy's
-per-call overhead alone would exceed the budget.
+The hot path (``advance``, the body of ``step``) runs every physics step (500 Hz in ``sitl.simulation``),
+so it is written with plain floats and the ``math`` module only: numpy's per-call overhead alone would
+exceed the budget of one step.
 
 Integration per step (fixed ``dt_s``):
 
@@ -94,7 +94,8 @@ def advance(state: RigidBodyState, rotor_cmd_rad_s: tuple[float, float, float, f
             params: QuadrotorParams, disturbance_moment_frd_nm: Vec3, wind_ned_m_s: Vec3,
             external_force_ned_n: Vec3) -> tuple[RigidBodyState, Vec3]:
     """``step`` without the checks and the ``Environment``/``RotorCommand`` wrappers (``dt_s`` must be
-    > 0): what the 1 kHz simulation calls, so that it builds no value objects it does not need."""
+    > 0): what ``sitl.simulation`` calls every physics step, so that it builds no value objects it does not
+    need."""
     m = params.mass_kg
     ix, iy, iz = params.inertia_kg_m2
     kf = params.thrust_coeff_n_s2
