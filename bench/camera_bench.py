@@ -23,9 +23,11 @@ def run(frames: int = 60) -> dict:
 
     from companion.common.marker import load_marker
     from sitl.camera.model import CameraIntrinsics, CameraPose, look_at_rotation
-    from sitl.camera.renderer import SceneState, ShadowBand, random_view, render, scatter_decoys
+    from sitl.camera.render.scene import SceneState, ShadowBand, scatter_decoys
+    from sitl.camera.renderer import render
     from sitl.camera.stream import encode_frame_strip
     from sitl.types import PlatformState
+    from tools.training_views import random_view
 
     intr = CameraIntrinsics()
     ps = PlatformState(0.0, (7.0, 50.0, -2.0), (0.0, 3.0, 0.0), (0.0, 0.0, 0.0), math.radians(90.0))

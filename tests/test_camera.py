@@ -22,16 +22,12 @@ from sitl.camera.model import (
     project,
     project_with_depth,
 )
-from sitl.camera.renderer import (
-    SKY_BGR,
-    SceneState,
-    clip_polygon_camera,
-    random_decoy_view,
-    random_view,
-    render,
-    scatter_decoys,
-)
+from sitl.camera.render.ground import SKY_BGR
+from sitl.camera.render.projection import clip_polygon_camera, frustum_planes
+from sitl.camera.render.scene import SceneState, scatter_decoys
+from sitl.camera.renderer import render
 from sitl.types import PlatformState
+from tools.training_views import random_decoy_view, random_view
 
 INTR = CameraIntrinsics()
 
@@ -163,9 +159,7 @@ def test_clipping_behind_camera_does_not_mirror() -> None:
     assert left < right
     # polygon crossing the camera plane: the clipped polygon keeps z >= near, no vertex behind
     square = np.array([[-1.0, -1.0, -2.0], [1.0, -1.0, -2.0], [1.0, 1.0, 4.0], [-1.0, 1.0, 4.0]])
-    from sitl.camera.renderer import _frustum_planes
-
-    clipped = clip_polygon_camera(square, _frustum_planes(INTR))
+    clipped = clip_polygon_camera(square, frustum_planes(INTR))
     assert clipped.shape[0] >= 3 and clipped[:, 2].min() >= 0.03 - 1e-9
 
 
@@ -418,17 +412,20 @@ def test_rig_delivers_on_a_30fps_grid_after_its_latency_threaded_or_not() -> Non
     assert all(x[0] == y[0] and x[1] == y[1] and np.array_equal(x[2], y[2]) for x, y in zip(a, b))
 
 
-def test_ground_texture_file_cache_returns_the_same_bytes(tmp_path, monkeypatch) -> None:  # noqa: ANN001
-    """The ground texture's file cache (each render process would otherwise build it, ~0.4 s): a cached
-    pyramid is byte for byte the one built from scratch; a corrupt or tampered file is rebuilt; "off"
-    writes nothing."""
+def test_ground_texture_file_cache_returns_the_same_bytes(tmp_path) -> None:  # noqa: ANN001
+    """The ground texture's file store (each render process would otherwise build it): a stored
+    pyramid is byte for byte the one built from scratch; a corrupt or tampered file is rebuilt."""
     import os
 
-    from sitl.camera import renderer
+    from sitl.camera.render.texture_store import DiskTextureStore
+    from sitl.camera.render.textures import GroundTextures, build_ground_pyramid, ground_texture_key
 
-    build = renderer.ground_texture.__wrapped__          # past the in-process lru cache
-    monkeypatch.setenv("SITL_TEXTURE_CACHE", str(tmp_path))
-    fresh = renderer._ground_texture(0)
+    store = DiskTextureStore(str(tmp_path))
+
+    def build(seed: int) -> tuple[np.ndarray, ...]:
+        return GroundTextures(store).pyramid(seed)        # a fresh process: nothing memoised
+
+    fresh = build_ground_pyramid(0)
     first = build(0)                                     # builds and writes the file
     files = sorted(os.listdir(tmp_path))
     assert len(files) == 2 and files[0].endswith(".npz") and files[1].endswith(".sha256")
@@ -442,14 +439,55 @@ def test_ground_texture_file_cache_returns_the_same_bytes(tmp_path, monkeypatch)
     data["l1"][0, 0, 0] ^= 1                              # tampered: the checksum no longer matches
     with open(npz, "wb") as fh:
         np.savez(fh, **data)
-    assert renderer._load_levels(str(npz)) is None
+    key = ground_texture_key(0)
+    assert key is not None and store.get(key) is None
     assert all(np.array_equal(a, b) for a, b in zip(build(0), fresh))       # rebuilt and rewritten
+    assert store.get(key) is not None
     npz.write_bytes(b"garbage")
     assert all(np.array_equal(a, b) for a, b in zip(build(0), fresh))
-    off = tmp_path / "off"
-    monkeypatch.setenv("SITL_TEXTURE_CACHE", "off")
-    assert renderer.texture_cache_dir() is None
-    assert all(np.array_equal(a, b) for a, b in zip(build(0), fresh)) and not off.exists()
+
+
+def test_texture_store_is_chosen_from_the_environment_once(tmp_path) -> None:  # noqa: ANN001
+    """``SITL_TEXTURE_CACHE`` names the store's directory or turns it off; otherwise the XDG cache."""
+    from sitl.camera.render.texture_store import (
+        DiskTextureStore,
+        NullTextureStore,
+        store_for_environment,
+        texture_cache_dir,
+    )
+
+    for off in ("off", "0", "", " No ", "false"):
+        assert texture_cache_dir({"SITL_TEXTURE_CACHE": off}) is None
+        assert isinstance(store_for_environment({"SITL_TEXTURE_CACHE": off}), NullTextureStore)
+    assert texture_cache_dir({"SITL_TEXTURE_CACHE": str(tmp_path)}) == str(tmp_path)
+    assert texture_cache_dir({"XDG_CACHE_HOME": "/x"}) == "/x/moving-platform-landing"
+    disk = store_for_environment({"XDG_CACHE_HOME": str(tmp_path)})
+    assert isinstance(disk, DiskTextureStore) and disk.directory == str(tmp_path / "moving-platform-landing")
+
+
+def test_ground_textures_use_the_injected_store(monkeypatch) -> None:  # noqa: ANN001
+    """A ``GroundTextures`` reads and writes only its store; a valid stored pyramid is used as is and
+    one of the wrong shape is rebuilt. The key changes with the seed and with the generating code."""
+    from sitl.camera.render import textures as tx
+    from sitl.camera.render.texture_store import MemoryTextureStore
+    from sitl.camera.render.textures import GroundTextures, build_ground_pyramid, ground_texture_key
+
+    store = MemoryTextureStore()
+    key = ground_texture_key(1)
+    assert key is not None and key != ground_texture_key(2)
+    source = tx.inspect.getsource
+    monkeypatch.setattr(tx.inspect, "getsource", lambda f: source(f) + "# edited\n")
+    assert ground_texture_key(1) not in (None, key)
+    monkeypatch.undo()
+    assert ground_texture_key(1) == key
+    built = GroundTextures(store).pyramid(1)
+    assert store.get(key) is built
+    assert GroundTextures(store).pyramid(1) is built      # from the store, not rebuilt
+    store.put(key, (np.zeros((8, 8, 3), np.uint8),))      # not a ground pyramid: rebuilt
+    again = GroundTextures(store).pyramid(1)
+    assert again is not built and all(np.array_equal(a, b) for a, b in zip(again, build_ground_pyramid(1)))
+    tiled = GroundTextures(store).tiled(1)
+    assert all(t.shape[0] >= 1024 and t.shape[0] % lv.shape[0] == 0 for t, lv in zip(tiled, again))
 
 
 def test_render_process_rig_survives_close_mid_flight_and_stops_its_child() -> None:
@@ -520,10 +558,12 @@ def test_marker_pass_is_the_full_roi_blend() -> None:
     board cut by the frame's edge, an oblique far board)."""
     import cv2
 
-    from sitl.camera import renderer as r
+    from sitl.camera.render import marker as mk
+    from sitl.camera.render import projection as pj
+    from sitl.camera.render import textures as tx
 
-    def reference(img: np.ndarray, pr: r._Projector, ps: PlatformState, spec) -> None:  # noqa: ANN001
-        fwd, right = r._platform_axes(ps.heading_rad)
+    def reference(img: np.ndarray, pr: pj.Projector, ps: PlatformState, spec) -> None:  # noqa: ANN001
+        fwd, right = pj.platform_axes(ps.heading_rad)
         left = -right
         centre = np.asarray(ps.position_ned_m, float)
         hb = spec.board_size_m / 2.0
@@ -537,9 +577,9 @@ def test_marker_pass_is_the_full_roi_blend() -> None:
         x1, y1 = min(w, int(math.ceil(poly[:, 0].max())) + 2), min(h, int(math.ceil(poly[:, 1].max())) + 2)
         if x1 <= x0 or y1 <= y0:
             return
-        depth = max(r.NEAR_M, float(clip_polygon_camera(pr.to_cam(quad), pr.planes)[:, 2].min()))
-        ppm = next((p for p in r.MARKER_PPM_LEVELS if p >= pr.intr.fx_px / depth), r.MARKER_PPM_LEVELS[-1])
-        tex = r.marker_texture(spec, ppm)
+        depth = max(pj.NEAR_M, float(clip_polygon_camera(pr.to_cam(quad), pr.planes)[:, 2].min()))
+        ppm = next((p for p in mk.MARKER_PPM_LEVELS if p >= pr.intr.fx_px / depth), mk.MARKER_PPM_LEVELS[-1])
+        tex = tx.marker_texture(spec, ppm)
         n = tex.shape[0]
         c0 = (n - 1) / 2.0
         s = spec.board_size_m / n
@@ -549,7 +589,7 @@ def test_marker_pass_is_the_full_roi_blend() -> None:
         warped = cv2.warpPerspective(tex, shift @ hom, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
                                      borderMode=cv2.BORDER_REPLICATE)
         mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
-        r._fill(mask, poly - np.array([x0, y0]), 255)
+        pj.fill_polygon(mask, poly - np.array([x0, y0]), 255)
         roi = img[y0:y1, x0:x1]
         w1 = mask.astype(np.float32) * (1.0 / 255.0)
         roi[:] = cv2.blendLinear(warped, roi, w1, 1.0 - w1)
@@ -561,10 +601,10 @@ def test_marker_pass_is_the_full_roi_blend() -> None:
             (c[0] - 24.0, c[1] + 3.0, c[2] - 7.0)]
     for cam in cams:
         pose = CameraPose.from_matrix(cam, look_at_rotation(cam, tuple(c + (0.5, 0.4, 0.0))))
-        pr = r._Projector(pose, INTR)
+        pr = pj.Projector(pose, INTR)
         base = np.random.default_rng(3).integers(0, 255, (INTR.height_px, INTR.width_px, 3)).astype(np.uint8)
         got, want = base.copy(), base.copy()
-        r._render_marker(got, pr, ps, spec)
+        mk.render_marker(got, pr, ps, spec)
         reference(want, pr, ps, spec)
         assert not np.array_equal(got, base), cam           # the board is in view
         assert np.array_equal(got, want), (cam, int(np.abs(got.astype(int) - want).max()))

@@ -136,8 +136,8 @@ def test_sitl_source_reads_exposure_times_from_the_frame_strip() -> None:
     time on the SITL's clock and its frame id (from the strip), and the strip rows are blanked."""
     import time
 
-    from sitl.camera.renderer import random_view
     from sitl.camera.stream import MjpegServer
+    from tools.training_views import random_view
 
     img, _ = random_view(5)
     stop = threading.Event()

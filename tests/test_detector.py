@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 cv2 = pytest.importorskip("cv2")
-renderer = pytest.importorskip("sitl.camera.renderer")
+renderer = pytest.importorskip("tools.training_views")
 
 from companion.vision.detector import (  # noqa: E402
     Detection,

@@ -50,7 +50,7 @@ def test_marker_and_detect(tmp_path: Path) -> None:
     assert pdf.read_bytes().startswith(b"%PDF")
     import cv2
 
-    from sitl.camera.renderer import random_view
+    from tools.training_views import random_view
     img, _truth = random_view(1, 12.0)   # a view the detector finds (seeded)
     frame = tmp_path / "frame.png"
     cv2.imwrite(str(frame), img)

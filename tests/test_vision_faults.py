@@ -68,13 +68,13 @@ def test_camera_faults_have_the_same_semantics_in_real_time() -> None:
     import dataclasses
 
     from sitl.camera.faults import FaultyFrameSink, apply_camera_faults, covered_lens_image
-    from sitl.camera.renderer import random_view
     from sitl.scenario import FaultSpec
+    from tools.training_views import random_view
 
     img, _ = random_view(5, range_m=10.0, occlusion_prob=0.0)
     fl = FaultSpec(camera_stall_s=(1.0, 2.0), marker_occluded_s=(3.0, 4.0))
 
-    from sitl.camera.renderer import RenderedFrame
+    from sitl.camera.render.scene import RenderedFrame
     fr = RenderedFrame(img, 0, 0.5, 0.01, None, None, (320.0, 240.0), (0.0, 0.0), 0)  # type: ignore[arg-type]
     assert apply_camera_faults(fl, fr) is fr
     assert apply_camera_faults(fl, dataclasses.replace(fr, exposure_mid_s=1.5)) is None

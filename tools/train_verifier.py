@@ -11,7 +11,7 @@ Writes ``verifier.onnx`` (opset 13, legacy TorchScript exporter, ~90 kB) and ``v
 Reproducible: every random choice derives from ``--seed`` (numpy generators, ``torch.manual_seed``,
 single-threaded torch); the same seed and versions give the same weights.
 
-Data (all images from the ONE SITL camera renderer, ``sitl.camera.renderer``; the test set in
+Data (all images from the ONE SITL camera renderer, through ``tools.training_views``; the test set in
 tests/test_detector.py uses seeds < 100000, training uses seeds from ``100000 + seed * 1000000``):
 
 * positives: for marker views at 5-35 m (random view angle, blur, lighting, clutter, partial
@@ -92,8 +92,8 @@ def _wrong_ratio_rings(rng: np.random.Generator, good: tuple[float, ...]) -> np.
     for i, ri in enumerate(r):
         cv2.circle(img, (int(round(c * 16)), int(round(c * 16))), int(round(ri * rr * 16)),
                    first if i % 2 == 0 else other, -1, cv2.LINE_AA, 4)
-    img = cv2.resize(img, (PATCH, PATCH), interpolation=cv2.INTER_AREA)
-    return _augment_patch(rng, img)
+    small = cv2.resize(img, (PATCH, PATCH), interpolation=cv2.INTER_AREA)
+    return _augment_patch(rng, small)
 
 
 def _augment_patch(rng: np.random.Generator, p: np.ndarray) -> np.ndarray:
@@ -125,7 +125,7 @@ def _rot_jitter(rng: np.random.Generator, gray: np.ndarray, gt_e: tuple[Any, Any
     return np.ascontiguousarray(p)
 
 
-def build_dataset(n_views: int, seed: int, log: bool = True, renderer_module: str = "sitl.camera.renderer"
+def build_dataset(n_views: int, seed: int, log: bool = True, renderer_module: str = "tools.training_views"
                   ) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
     import importlib
 
@@ -297,12 +297,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--views", type=int, default=1200, help="marker views (and as many decoy views)")
     ap.add_argument("--epochs", type=int, default=12)
-    ap.add_argument("--renderer", default="sitl.camera.renderer",
+    ap.add_argument("--renderer", default="tools.training_views",
                     help="module providing random_view / random_decoy_view")
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
-    print(f"building the dataset from sitl.camera.renderer ({args.views} + {args.views} views)", flush=True)
+    print(f"building the dataset from {args.renderer} ({args.views} + {args.views} views)", flush=True)
     X, y, counts = build_dataset(args.views, args.seed, renderer_module=args.renderer)
     print(f"  {len(y)} patches ({int(y.sum())} positive), {time.perf_counter() - t0:.0f} s: {counts}",
           flush=True)

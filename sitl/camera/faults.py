@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from sitl.camera.renderer import RenderedFrame
+from sitl.camera.render.scene import RenderedFrame
 from sitl.scenario import in_window
 
 

@@ -121,8 +121,8 @@ class CameraPose:
         if r.shape != (3, 3):
             raise CameraModelError("rotation_cam_to_ned must be a proper 3x3 rotation matrix")
         m = r.tolist()
-        # np.allclose(r r^T, I, atol=1e-6) and det(r) >= 0 in plain floats (twice a frame: numpy's
-        # per-call overhead was most of the pose's cost)
+        # np.allclose(r r^T, I, atol=1e-6) and det(r) >= 0 in plain floats (twice a frame: on a 3x3
+        # matrix numpy's per-call overhead dominates)
         for i in range(3):
             for j in range(i, 3):
                 d = m[i][0] * m[j][0] + m[i][1] * m[j][1] + m[i][2] * m[j][2] - (1.0 if i == j else 0.0)
@@ -162,7 +162,7 @@ def quat_to_matrix(q: Quat) -> np.ndarray:
     n = math.sqrt(sum(c * c for c in q))
     if n < 1e-9:
         raise CameraModelError("zero quaternion")
-    qn = tuple(c / n for c in q)
+    qn = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
     return np.array([quat_rotate(qn, e) for e in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))]).T
 
 

@@ -9,12 +9,12 @@ companion carry on: the frame is rendered from poses captured at the exposure (d
 loop waits for it only when its delivery time comes. ``threaded=False`` renders inline (same frames).
 ``worker="process"`` renders in a child process instead of a thread: ``render`` is a pure function of
 its arguments (poses, scene, per-frame seed), so the frames are the same, and on two cores the render
-(~5 ms a frame, numpy/OpenCV plus Python that holds the GIL) no longer competes with the simulation
-and the companion for the interpreter. The child (``_RenderProcess``) is one forked process on a plain
-pipe: the poses go down pickled (a few kB), the image comes back through a shared-memory slot (the
-0.9 MB BGR frame pickled through a ``ProcessPoolExecutor``'s queues, and its helper threads taking the
-GIL from the loop, cost the lockstep loop about as much as the render saved); the loop copies the slot
-out when the frame is due.
+(numpy/OpenCV plus Python that holds the GIL) no longer competes with the simulation and the companion
+for the interpreter. The child (``_RenderProcess``) is one forked process on a plain pipe: the poses go
+down pickled (a few kB), the image comes back through a shared-memory slot (pickling the 0.9 MB BGR
+frame through a ``ProcessPoolExecutor``'s queues, whose helper threads take the GIL from the loop,
+would cost the lockstep loop about as much as the render saves); the loop copies the slot out when the
+frame is due.
 """
 
 from __future__ import annotations
@@ -35,10 +35,11 @@ import numpy as np
 
 from companion.common.marker import load_marker
 from sitl.camera.model import CameraIntrinsics
-from sitl.camera.renderer import RenderedFrame, render, scene_for_platform, warm_caches
+from sitl.camera.render.scene import RenderedFrame, scene_for_platform
+from sitl.camera.renderer import render, warm_caches
 from sitl.gimbal import camera_pose_for
 
-FrameSink = Callable[[RenderedFrame], None]
+FrameSink = Callable[[RenderedFrame], object]  # what a sink returns is ignored
 
 _NO_IMAGE = np.zeros((0, 0, 3), np.uint8)
 
@@ -156,7 +157,7 @@ class CameraRig:
         self.seed = seed
         self.frame_id = 0
         self._next_s: float | None = None
-        self._marker = load_marker()        # read once: the config file per frame cost 0.7 ms
+        self._marker = load_marker()        # read once, not per frame: it parses a config file
         self._threaded = bool(threaded)
         self._pool: Executor | None = None
         self._proc: _RenderProcess | None = None
@@ -184,7 +185,7 @@ class CameraRig:
         if gs is None or (self._next_s is not None and t + 1e-9 < self._next_s):
             return
         # a fixed 1/fps grid (catching up after a gap), not "now + period": on the 5 ms poll grid that
-        # drifted to 28.6 fps
+        # drifts below the frame rate
         nxt = (self._next_s if self._next_s is not None else t) + self.period_s
         self._next_s = nxt if nxt > t else t + self.period_s
         st = sim.state  # type: ignore[attr-defined]

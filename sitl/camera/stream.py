@@ -37,7 +37,7 @@ from companion.common.strip import (
     strip_bits,
 )
 from sitl.camera.model import CameraIntrinsics
-from sitl.camera.renderer import RenderedFrame
+from sitl.camera.render.scene import RenderedFrame
 from sitl.camera.rig import CameraRig
 
 __all__ = ["STRIP_ROWS", "StripInfo", "decode_frame_strip", "encode_frame_strip", "MjpegServer",
@@ -224,7 +224,8 @@ class MjpegServer:
 
     @property
     def url(self) -> str:
-        return f"http://{self._httpd.server_address[0]}:{self.port}/stream.mjpg"
+        host = self._httpd.server_address[0]
+        return f"http://{host if isinstance(host, str) else host.decode()}:{self.port}/stream.mjpg"
 
     def publish(self, frame: RenderedFrame) -> int:
         """Encode and offer ``frame`` to all clients; returns the JPEG size in bytes."""
