@@ -1,7 +1,7 @@
 """Sparse OSQP core of the landing MPC, built once, updated per replan (paper eq. 14).
 
 Variables (per axis, time-normalised (``step`` = h / time unit) and length-scaled, see
-:mod:`companion.mpc.planner`)::
+docs/planner.md, "Numerics")::
 
     z = [x~_0, ..., x~_N, u~_0, ..., u~_{N-1}],   x~_k = [e~_p, e~_v, a~]_k,   n = 3 (N+1) + N
 

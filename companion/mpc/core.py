@@ -1,0 +1,482 @@
+"""The landing QP core: OSQP instances per mode, the per-solve bounds, the exact plan reconstruction.
+
+One :meth:`PlannerCore.solve` is one candidate time-to-go: the QP of eq. 14 with the eq. 11/13 objective
+at a given sampling time and terminal knot, rebuilt into an exact ZOH plan and scored with the T_A
+criterion. Formulation, units and why no polish: docs/planner.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.mpc.config import MpcConfig
+from companion.mpc.qp import OSQP_INFTY, LandingQp, QpStatus
+from companion.mpc.types import (
+    FloatArray,
+    Plan,
+    PlannerMode,
+    PlanStatus,
+    PlanValidationError,
+    PlatformPrediction,
+    VehicleKinematics,
+)
+
+_INF = math.inf
+
+_QP_TO_PLAN = {
+    QpStatus.SOLVED: PlanStatus.SOLVED,
+    QpStatus.SOLVED_INACCURATE: PlanStatus.INACCURATE,
+    QpStatus.MAX_ITER: PlanStatus.MAX_ITER,
+    QpStatus.PRIMAL_INFEASIBLE: PlanStatus.INFEASIBLE,
+    QpStatus.DUAL_INFEASIBLE: PlanStatus.SOLVER_ERROR,
+    QpStatus.TIME_LIMIT: PlanStatus.MAX_ITER,
+    QpStatus.NON_CONVEX: PlanStatus.SOLVER_ERROR,
+    QpStatus.UNSOLVED: PlanStatus.SOLVER_ERROR,
+    QpStatus.ERROR: PlanStatus.SOLVER_ERROR,
+}
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One solved (or failed) candidate time-to-go: its status, plan and T_A criterion."""
+
+    t_go_s: float
+    status: PlanStatus
+    plan: Plan | None
+    objective: float      # J(T) + W_A T^2 in physical units, inf if infeasible
+    iterations: int
+
+
+class PlannerCore:
+    """The landing QP of one knot count: OSQP instances per mode, bound templates, plan reconstruction.
+
+    Per solve only the bound arrays ``l``/``u`` are rewritten in place, ``P`` is constant per (mode,
+    terminal knot) (h-free weights) and the returned plan is rebuilt exactly from the QP jerk after a
+    minimum-norm terminal correction, so no OSQP polish is needed for exact terminal conditions
+    (docs/planner.md, "Numerics").
+
+    Parameters
+    ----------
+    config : MpcConfig
+    n_knots : int
+        Number of intervals of the QP (the variable-h planner: N).
+    velocity_rows_every_knot : bool
+        Relative-velocity rows at every knot (the fixed-h grid, whose touchdown knot moves) or only at N.
+    weight_h_ref_s : float
+        Sampling time at which the eq. 13 weights are physical, s.
+    fixed_h_s : float, optional
+        The fixed-step baseline's sampling time, s: the QP time unit is then the time-to-go of each
+        solve, ``theta = k_f h`` (one ``update(Px, Ax)`` whenever ``k_f`` changes), the horizon-unit
+        weights are the variable-h planner's (``T_ref = N h_ref``) and the T_A criterion's knot sums are
+        normalised to N knots (x N/k_f).
+    """
+
+    def __init__(self, config: MpcConfig, n_knots: int, velocity_rows_every_knot: bool,
+                 weight_h_ref_s: float, fixed_h_s: float | None = None) -> None:
+        self.config = config
+        self.n_knots = n = int(n_knots)
+        # QP time unit theta = m h (m = n: horizon-normalised, tau = t / T); fixed h: m = k_f per solve
+        self._m = float(n)
+        self._h_ref = float(weight_h_ref_s)
+        self._fixed_h = fixed_h_s
+        # horizon-unit weights' time reference (the variable-h planner's T_ref = N h_ref in both cases)
+        self._t_ref = (config.horizon_steps * self._h_ref if fixed_h_s is not None
+                       else self._m * self._h_ref)
+        self._stack = config.stack_axes
+        self._vel_every = velocity_rows_every_knot
+        self._qps: dict[tuple[PlannerMode, bool], list[LandingQp]] = {}
+        self._cost_key: dict[tuple[PlannerMode, bool], tuple[int, bool, int]] = {}
+        q0 = self._qp_set(PlannerMode.SEARCHING, False)[0]
+        self.n_vel = q0.n_vel
+        self.n_var = q0.n_var
+        self.n_con = q0.n_con
+        self._off = (q0.off_init, q0.off_dyn, q0.off_pos, q0.off_vel, q0.off_acc, q0.off_jerk)
+        self._lo = np.zeros((3, self.n_con))
+        self._hi = np.zeros((3, self.n_con))
+        self._steps = np.arange(n + 1, dtype=float)
+        self._w_cache: dict[tuple[PlannerMode, int, bool, int], FloatArray] = {}
+        self._proj_cache: dict[tuple[int, bool], FloatArray] = {}
+        self._v_target = np.zeros(3)
+        self._v_target[config.up_axis] = -config.touchdown_vertical_speed_m_s
+        self._up = config.up_axis
+        self._horiz = [ax for ax in range(3) if ax != config.up_axis]
+
+    def build_search_instances(self) -> None:
+        """Build the T_A search's OSQP instances of every mode now, not inside the first search."""
+        for mode in PlannerMode:
+            self._qp_set(mode, True)
+
+    def _qp_set(self, mode: PlannerMode, search: bool) -> list[LandingQp]:
+        """The OSQP instances of a mode; ``search`` instances use the loose ``eps_search``."""
+        key = (mode, search)
+        qps = self._qps.get(key)
+        if qps is None:
+            s = self.config.osqp
+            if search:
+                s = dataclasses.replace(s, eps_abs=s.eps_search, eps_rel=s.eps_search)
+            step = 1.0 / self._m      # tau = t / theta, theta = m h
+            if self._stack:
+                qps = [LandingQp(self.n_knots, 3, self._vel_every, s, step)]
+            else:
+                qps = [LandingQp(self.n_knots, 1, self._vel_every, s, step) for _ in range(3)]
+            self._qps[key] = qps
+        return qps
+
+    # ------------------------------------------------------------------ problem assembly
+    def solve(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
+              platform: PlatformPrediction, mode: PlannerMode, search: bool = False) -> Candidate:
+        """One candidate: the QP at sampling time ``h_s`` with the touchdown at knot ``k_term``.
+
+        ``k_term`` in 1..n_knots; beyond ``n_knots`` the terminal equality becomes a terminal cost.
+        ``search`` uses the loose-tolerance search instances (their own warm starts). On an
+        inaccurate/unvalidated result the QP is retried once at ``eps = osqp.eps_retry`` (warm).
+        """
+        cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False, search=search)
+        if cand.status in (PlanStatus.INACCURATE, PlanStatus.MAX_ITER):
+            retry = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=True, search=search)
+            return Candidate(retry.t_go_s, retry.status, retry.plan, retry.objective,
+                             cand.iterations + retry.iterations)
+        return cand
+
+    def _solve_once(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
+                    platform: PlatformPrediction, mode: PlannerMode, tight: bool, search: bool) -> Candidate:
+        """Solve the QP with sampling time ``h_s``, terminal conditions at knot ``k_term``.
+
+        ``k_term`` in 1..n; ``k_term > n`` means "beyond the horizon": terminal cost instead.
+        """
+        cfg, n, up = self.config, self.n_knots, self._up
+        h = float(h_s)
+        beyond = k_term > n
+        kf = min(k_term, n)
+        t_go = k_term * h
+        if kf < n:
+            # fixed h: the knots after the terminal one carry no cost and no jerk; extrapolate the
+            # prediction at constant velocity there (zero defects) instead of evaluating the predictor
+            pk, vk = platform.predict_many(t_s + h * self._steps[:kf + 1])
+            dt = h * (self._steps[kf + 1:] - kf)
+            pp = np.vstack([pk, pk[-1] + vk[-1] * dt[:, None]])
+            vp = np.vstack([vk, np.repeat(vk[-1:], n - kf, axis=0)])
+        else:
+            pp, vp = platform.predict_many(t_s + h * self._steps)
+        if not (np.all(np.isfinite(pp)) and np.all(np.isfinite(vp))):
+            return Candidate(t_go, PlanStatus.INVALID_INPUT, None, _INF, 0)
+        a0 = np.clip(vehicle.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2)
+        ep0 = vehicle.position_m - pp[0]
+        ev0 = vehicle.velocity_m_s - vp[0]
+        # time unit theta of the QP: the horizon length (fixed h: the time-to-go k_f h)
+        big_t = (float(kf) if self._fixed_h is not None else self._m) * h
+        t2, t3 = big_t * big_t, big_t ** 3
+        # per-axis length unit: the size of this axis' manoeuvre (P is homogeneous in it)
+        length = np.maximum.reduce([np.abs(ep0), big_t * np.abs(ev0),
+                                    0.5 * t2 * (np.abs(a0) + np.abs(platform.acceleration_m_s2)),
+                                    big_t * np.abs(self._v_target), np.full(3, 1e-4 * cfg.a_max_m_s2 * t2)])
+        inv_l = 1.0 / length
+        lo, hi = self._lo, self._hi
+        o_init, o_dyn, o_pos, o_vel, o_acc, o_jerk = self._off
+        # init + dynamics rows (equalities)
+        lo[:, o_init] = ep0 * inv_l
+        lo[:, o_init + 1] = ev0 * (big_t * inv_l)
+        lo[:, o_init + 2] = a0 * (t2 * inv_l)
+        lo[:, o_dyn:o_pos:3] = ((pp[:-1] + h * vp[:-1] - pp[1:]) * inv_l).T
+        lo[:, o_dyn + 1:o_pos:3] = ((vp[:-1] - vp[1:]) * big_t).T * inv_l[:, None]
+        lo[:, o_dyn + 2:o_pos:3] = 0.0
+        hi[:, :o_pos] = lo[:, :o_pos]
+        # position rows: altitude floor at k = 1..kf-1, terminal equality at kf
+        lo[:, o_pos:o_vel] = -OSQP_INFTY
+        hi[:, o_pos:o_vel] = OSQP_INFTY
+        floor_rel = self._floor(h, kf, k_term, float(ep0[up]), float(ev0[up]))
+        lo[up, o_pos:o_pos + kf - 1] = floor_rel * inv_l[up]
+        lo[:, o_vel:o_acc] = -OSQP_INFTY
+        hi[:, o_vel:o_acc] = OSQP_INFTY
+        if not beyond:
+            lo[:, o_pos + kf - 1] = 0.0
+            hi[:, o_pos + kf - 1] = 0.0
+            vi = o_vel + (kf - 1 if self.n_vel == n else 0)
+            lo[:, vi] = self._v_target * (big_t * inv_l)
+            hi[:, vi] = lo[:, vi]
+        a_lim = (cfg.a_max_m_s2 * (1.0 - cfg.bound_margin) * t2) * inv_l
+        j_lim = (cfg.j_max_m_s3 * (1.0 - cfg.bound_margin) * t3) * inv_l
+        lo[:, o_acc:o_jerk] = -a_lim[:, None]
+        hi[:, o_acc:o_jerk] = a_lim[:, None]
+        a_pin = not beyond and (not cfg.terminal_acceleration_free or (
+            mode is PlannerMode.LANDING and cfg.landing_terminal_acceleration_pinned))
+        a_term = self._terminal_acceleration(platform, t_s + kf * h, vp[kf], mode) if a_pin else None
+        if a_term is not None:
+            lo[:, o_acc + kf - 1] = np.clip(a_term * (t2 * inv_l), -a_lim, a_lim)
+            hi[:, o_acc + kf - 1] = lo[:, o_acc + kf - 1]
+        lo[:, o_jerk:] = -j_lim[:, None]
+        hi[:, o_jerk:] = j_lim[:, None]
+        if kf < n:
+            lo[:, o_jerk + kf:] = 0.0
+            hi[:, o_jerk + kf:] = 0.0
+        # solve (P constant per (mode, kf, beyond): update(Px) only when that changes)
+        qps = self._qp_set(mode, search)
+        key = (mode, search)
+        m_f = self._final_knots(mode, h, kf, beyond)
+        ckey = (kf, beyond, m_f)
+        if self._cost_key.get(key) != ckey:
+            w = self._weights(mode, kf, beyond, m_f)
+            for i, qp in enumerate(qps):
+                if self._fixed_h is not None:     # time unit k_f h: step 1/k_f
+                    qp.set_step_and_cost(1.0 / kf, w if self._stack else w[i])
+                else:
+                    qp.set_cost_diag(w if self._stack else w[i])
+            self._cost_key[key] = ckey
+        j0 = 3 * (n + 1)
+        if self._stack:
+            status, x, iters = qps[0].solve_lu(lo.reshape(-1), hi.reshape(-1), tight)
+            jerk_s = None if x is None else x.reshape(3, self.n_var)[:, j0:j0 + kf]
+        else:
+            status, iters = QpStatus.SOLVED, 0
+            jerk_s = np.empty((3, kf))
+            for ax in range(3):
+                st, x, it = qps[ax].solve_lu(lo[ax], hi[ax], tight)
+                iters += it
+                if st is not QpStatus.SOLVED and status is QpStatus.SOLVED:
+                    status = st
+                if x is None:
+                    jerk_s = None
+                    break
+                jerk_s[ax] = x[j0:j0 + kf]
+        pstatus = _QP_TO_PLAN[status]
+        if pstatus is not PlanStatus.SOLVED or jerk_s is None:
+            return Candidate(t_go, pstatus, None, _INF, iters)
+        plan = self._build_plan(t_s, h, kf, beyond, a_term, vehicle, a0, pp, vp,
+                                jerk_s.T * (length / t3), mode, floor_rel)
+        if plan is None:
+            return Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
+        hz = self._horiz
+        if float(np.max(plan.velocity_m_s[:, hz[0]] ** 2 + plan.velocity_m_s[:, hz[1]] ** 2)) > \
+                cfg.max_speed_m_s ** 2:
+            return Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters)   # faster than the vehicle
+        objective = self._objective(plan, pp, vp, h, kf, beyond, mode, m_f) + cfg.w_a_1_s2 * t_go * t_go
+        return Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
+
+    def _floor(self, h: float, kf: int, k_term: int, height0: float, vz0: float = 0.0) -> FloatArray:
+        """Altitude floor (height above the predicted touchdown point) at knots 1..kf-1, m.
+
+        Descent corridor ``min(c_max, v_d tau_k)`` with ``tau_k = (k_term - k) h``; where the vehicle
+        is already near or below it, its current height less ``descent_corridor_slack_m`` and half a
+        second of its descent ``vz0`` (m/s, up positive), never below 0 (the roof level). Without
+        the slack a vehicle on or just below the corridor (holding above the roof, a late replan)
+        makes the floor active at knot 1 with zero margin: nearly degenerate or infeasible QPs that
+        run OSQP into its iteration cap.
+        """
+        cfg = self.config
+        if k_term > self.n_knots:     # FixedStepPlanner beyond the horizon: touchdown not in view, floor 0
+            return np.zeros(max(kf - 1, 0))
+        tau = (k_term - self._steps[1:kf]) * h
+        slope = min(cfg.descent_corridor_speed_m_s, cfg.touchdown_vertical_speed_m_s)
+        corridor = np.minimum(cfg.descent_corridor_height_m, slope * tau)
+        slack = cfg.descent_corridor_slack_m + 0.5 * max(0.0, -vz0)
+        return np.minimum(corridor, max(height0 - slack, 0.0))
+
+    def _final_knots(self, mode: PlannerMode, h: float, kf: int, beyond: bool) -> int:
+        """LANDING: number of knots before the terminal one that carry the settling weights."""
+        cfg = self.config
+        if mode is not PlannerMode.LANDING or beyond:
+            return 0
+        m = cfg.landing_final_knots
+        if cfg.landing_settle_s > 0.0 and (cfg.q_l_final_vel_s2_m2 > 0 or cfg.q_l_final_acc_s4_m2 > 0):
+            m = max(m, int(math.floor(cfg.landing_settle_s / h + 1e-9)))
+        return max(0, min(m, kf - 1))
+
+    def _weights(self, mode: PlannerMode, kf: int, beyond: bool, m_f: int = 0) -> FloatArray:
+        """h-free diagonal weights (3, n_var) of the scaled QP, normalised to max 1 (cached)."""
+        key = (mode, kf, beyond, m_f)
+        w = self._w_cache.get(key)
+        if w is not None:
+            return w
+        cfg, n = self.config, self.n_knots
+        w = np.zeros((3, self.n_var))
+        pos_idx = np.arange(0, 3 * (kf + 1), 3)
+        vel_idx = pos_idx + 1
+        jerk_idx = 3 * (n + 1) + np.arange(kf)
+        # horizon-normalised units (x L^-2): e_p = L p^, e_v = L v^/T, a = L a^/T^2, j = L j^/T^3
+        if mode is PlannerMode.SEARCHING:
+            w[:, pos_idx] = np.array(cfg.q_a_1_m2)[:, None]
+            w[:, jerk_idx] = cfg.r_a_normalised       # r_a (j T^3)^2 = r_a L^2 j^^2
+        else:
+            # eq. 13 weights, physical at h = h_ref (T_ref = n h_ref); time-scaled with h otherwise,
+            # which makes them T-free in these units (docs/planner.md, "Constant P").
+            t_ref = self._t_ref
+            w[:, pos_idx] = np.array(cfg.q_l_pos_1_m2)[:, None]
+            w[:, vel_idx] = np.array(cfg.q_l_vel_s2_m2)[:, None] / t_ref ** 2
+            w[:, jerk_idx] = np.array(cfg.r_l_s6_m2)[:, None] / t_ref ** 6
+            horiz = [ax for ax in range(3) if ax != cfg.up_axis]
+            pinned = not beyond and (not cfg.terminal_acceleration_free
+                                     or cfg.landing_terminal_acceleration_pinned)
+            # a pinned a(N) is a constant (its weight would only skew the scaling); beyond the horizon
+            # the last knot is no touchdown, so W_L does not apply either
+            if not pinned and not beyond:
+                for i, ax in enumerate(horiz):
+                    w[ax, 3 * kf + 2] += cfg.w_l_s4_m2[i] / t_ref ** 4
+            if m_f > 0 and not beyond:
+                ks = np.arange(kf - m_f, kf)
+                for ax in horiz:
+                    w[ax, 3 * ks + 1] += cfg.q_l_final_vel_s2_m2 / t_ref ** 2
+                    w[ax, 3 * ks + 2] += cfg.q_l_final_acc_s4_m2 / t_ref ** 4
+        if beyond:
+            # FixedStepPlanner terminal cost F (|e_p|^2 + 1 s^2 |e_v|^2); its time unit n h is constant.
+            theta = n * (self._fixed_h if self._fixed_h is not None else self._h_ref)
+            w[:, 3 * kf] += cfg.fixed_terminal_weight
+            w[:, 3 * kf + 1] += cfg.fixed_terminal_weight / theta ** 2
+        w /= float(np.max(w))
+        w.setflags(write=False)
+        self._w_cache[key] = w
+        return w
+
+    def _projector(self, kf: int, a_pin: bool) -> FloatArray:
+        """Terminal sensitivities G (r, kf) of ``[p/h^3, v/h^2(, a/h)]`` at knot kf to the jerk (cached)."""
+        key = (kf, a_pin)
+        hit = self._proj_cache.get(key)
+        if hit is not None:
+            return hit
+        m = (kf - 1 - np.arange(kf)).astype(float)       # steps from interval k to knot kf
+        rows = [1.0 / 6.0 + m / 2.0 + m * m / 2.0, 0.5 + m]
+        if a_pin:
+            rows.append(np.ones(kf))
+        g = np.array(rows)
+        g.setflags(write=False)
+        self._proj_cache[key] = g
+        return g
+
+    def _terminal_acceleration(self, platform: PlatformPrediction, t_end_s: float, v_end: FloatArray,
+                               mode: PlannerMode) -> FloatArray:
+        """Pinned terminal acceleration: the platform's predicted at ``t_end_s`` (backward difference
+        of the prediction), within a_max; in LANDING its horizontal norm capped at
+        ``landing_terminal_accel_max_m_s2``."""
+        cfg = self.config
+        d = 1e-2
+        _, v_before = platform.predict(t_end_s - d)
+        acc: FloatArray = (np.asarray(v_end, dtype=float) - v_before) / d
+        if not np.all(np.isfinite(acc)):
+            acc = np.array(platform.acceleration_m_s2, dtype=float)
+        acc = np.clip(acc, -cfg.a_max_m_s2, cfg.a_max_m_s2)
+        if mode is PlannerMode.LANDING:
+            horiz = [ax for ax in range(3) if ax != cfg.up_axis]
+            norm = float(np.hypot(acc[horiz[0]], acc[horiz[1]]))
+            cap = cfg.landing_terminal_accel_max_m_s2
+            if norm > cap:
+                acc[horiz] *= cap / norm
+        return acc
+
+    def _build_plan(self, t_s: float, h: float, kf: int, beyond: bool, a_term: FloatArray | None,
+                    vehicle: VehicleKinematics, a0: FloatArray,
+                    pp: FloatArray, vp: FloatArray, jerk: FloatArray, mode: PlannerMode,
+                    floor_rel: FloatArray) -> Plan | None:
+        """Exact ZOH plan (knots 0..kf) from the true initial state and the QP jerk (kf, 3).
+
+        The terminal residual of the (tolerance-limited) QP solution is removed by the minimum-norm
+        jerk correction, then the jerk is clipped to j_max and the result validated cheaply.
+        """
+        cfg = self.config
+        if not np.all(np.isfinite(jerk)):
+            return None
+        p0, v0 = vehicle.position_m, vehicle.velocity_m_s
+        j_max = cfg.j_max_m_s3
+        g = target = np.zeros((0, 0))
+        if not beyond:
+            g = self._projector(kf, a_term is not None)
+            tt = kf * h
+            # terminal targets minus the jerk-free part, in units of the sensitivities g
+            tgt = [(pp[kf] - p0 - tt * v0 - (0.5 * tt * tt) * a0) / h ** 3,
+                   (vp[kf] + self._v_target - v0 - tt * a0) / (h * h)]
+            if a_term is not None:
+                tgt.append((a_term - a0) / h)
+            target = np.array(tgt)                      # (r, 3)
+        a_cap = cfg.a_max_m_s2 * (1.0 - 0.5 * cfg.bound_margin)
+        jerk = np.clip(jerk, -j_max, j_max)
+        for _ in range(8):      # alternating projections: terminal set (jerk box) / acceleration box
+            if not beyond:
+                corrected = self._terminal_correction(jerk, g, target, j_max, kf)
+                if corrected is None:
+                    return None
+                jerk = corrected
+            # acceleration repair (ADMM tolerance): clip the knot accelerations, re-derive the jerk
+            acc_k = a0 + h * np.cumsum(jerk, axis=0)
+            if np.max(np.abs(acc_k)) <= cfg.a_max_m_s2 * (1.0 + 1e-9):
+                break
+            acc_k = np.clip(acc_k, -a_cap, a_cap)
+            jerk = np.clip(np.diff(np.vstack([a0, acc_k]), axis=0) / h, -j_max, j_max)
+        j = np.clip(jerk, -j_max, j_max)
+        acc = np.empty((kf + 1, 3))
+        vel = np.empty((kf + 1, 3))
+        pos = np.empty((kf + 1, 3))
+        acc[0], vel[0], pos[0] = a0, v0, p0
+        np.cumsum(h * j, axis=0, out=acc[1:])
+        acc[1:] += a0
+        np.cumsum(h * acc[:-1] + (0.5 * h * h) * j, axis=0, out=vel[1:])
+        vel[1:] += v0
+        np.cumsum(h * vel[:-1] + (0.5 * h * h) * acc[:-1] + (h ** 3 / 6.0) * j, axis=0, out=pos[1:])
+        pos[1:] += p0
+        # cheap validation (finite, limits, floor, terminal)
+        if not (np.isfinite(pos[kf]).all() and np.isfinite(vel[kf]).all()):
+            return None
+        if np.max(np.abs(acc[1:])) > cfg.a_max_m_s2 * (1.0 + 1e-6):
+            return None
+        up, tol = self._up, cfg.terminal_tolerance_m
+        if kf > 1 and np.min(pos[1:kf, up] - pp[1:kf, up] - floor_rel) < -tol:
+            return None
+        if not beyond and (np.max(np.abs(pos[kf] - pp[kf])) > tol
+                           or np.max(np.abs(vel[kf] - vp[kf] - self._v_target)) > tol):
+            return None
+        try:
+            return Plan(t_s, h, pos, vel, acc, j, mode)
+        except PlanValidationError:
+            return None
+
+    @staticmethod
+    def _terminal_correction(jerk: FloatArray, g: FloatArray, target: FloatArray, j_max: float,
+                             kf: int) -> FloatArray | None:
+        """Minimum slack-weighted-norm jerk change reaching ``g @ jerk = target`` (saturated
+        intervals do not move), iterated with clipping to ``j_max``."""
+        for _ in range(3):
+            res = target - g @ jerk                 # (r, 3)
+            if np.max(np.abs(res)) < 1e-9 * j_max * kf:
+                break
+            s_w = np.maximum(j_max - np.abs(jerk), 0.0) + 1e-12 * j_max   # (kf, 3)
+            gram = np.einsum("ik,jk,ka->aij", g, g, s_w)                   # (3, r, r)
+            try:
+                lam = np.linalg.solve(gram, res.T[:, :, None])[:, :, 0]    # (3, r)
+            except np.linalg.LinAlgError:
+                return None
+            jerk = np.clip(jerk + s_w * (g.T @ lam.T), -j_max, j_max)
+        return jerk
+
+    def _objective(self, plan: Plan, pp: FloatArray, vp: FloatArray, h: float, kf: int, beyond: bool,
+                   mode: PlannerMode, m_f: int = 0) -> float:
+        """J(T) of the plan in physical units: eq. 11 (SEARCHING) or eq. 13 at the configured weights."""
+        cfg = self.config
+        ep = plan.position_m - pp[:kf + 1]
+        j = plan.jerk_m_s3
+        if mode is PlannerMode.SEARCHING:
+            theta = (float(kf) if self._fixed_h is not None else self._m) * h     # the QP's time unit
+            val = float(np.sum(ep * ep @ np.array(cfg.q_a_1_m2)))
+            val += cfg.r_a_normalised * theta ** 6 * float(np.sum(j * j))
+        else:
+            ev = plan.velocity_m_s - vp[:kf + 1]
+            val = float(np.sum(ep * ep @ np.array(cfg.q_l_pos_1_m2))
+                        + np.sum(ev * ev @ np.array(cfg.q_l_vel_s2_m2))
+                        + np.sum(j * j @ np.array(cfg.r_l_s6_m2)))
+            a_end = plan.acceleration_m_s2[kf]
+            horiz = [ax for ax in range(3) if ax != cfg.up_axis]
+            val += sum(cfg.w_l_s4_m2[i] * float(a_end[ax]) ** 2 for i, ax in enumerate(horiz))
+            if m_f > 0 and not beyond:
+                ev_f = ev[kf - m_f:kf][:, horiz]
+                a_f = plan.acceleration_m_s2[kf - m_f:kf][:, horiz]
+                val += (cfg.q_l_final_vel_s2_m2 * float(np.sum(ev_f * ev_f))
+                        + cfg.q_l_final_acc_s4_m2 * float(np.sum(a_f * a_f)))
+        if beyond:
+            e_p, e_v = ep[kf], plan.velocity_m_s[kf] - vp[kf]
+            val += cfg.fixed_terminal_weight * float(e_p @ e_p + e_v @ e_v)
+        if self._fixed_h is not None:
+            # a knot sum over k_f + 1 knots is ~k_f/N times the variable-h planner's over N + 1 knots of the
+            # same trajectory (both are Riemann sums of one integral): normalise, so that J(T) + W_A T^2
+            # trades the same quantities at every T
+            val *= cfg.horizon_steps / kf
+        return val
