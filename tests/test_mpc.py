@@ -1,4 +1,5 @@
-"""Landing MPC: discretisation, QP vs an independent solver, constraints, T_A choice, interpolation."""
+"""Landing MPC: discretisation, QP vs an independent solver, constraints, T_A choice, interpolation; the
+QP core, the time grids and the T_A search as components."""
 
 from __future__ import annotations
 
@@ -29,7 +30,17 @@ from companion.mpc import (
     map_osqp_status,
     time_optimal_bound,
 )
+from companion.mpc.core import Candidate, PlannerCore
+from companion.mpc.grid import FixedStepGrid, VariableStepGrid
 from companion.mpc.qp import QpBounds
+from companion.mpc.search import (
+    SLIP_FACTORS,
+    Evaluator,
+    TouchdownSearch,
+    golden_section,
+    golden_then_ladder,
+    shorten,
+)
 
 
 def _platform(pos=(0.0, 0.0, 2.0), vel=(3.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), t=0.0, roof=2.0, predictor=None):
@@ -429,3 +440,143 @@ def test_landing_settling_weights_keep_plans_valid(kw) -> None:
         p, v, a = r.plan.sample(t)
         veh = VehicleKinematics(p, v, a)
     assert len(plans) > 5
+
+
+# ---------------------------------------------------------------- the QP core and the grids as components
+def test_core_solve_one_candidate() -> None:
+    """``PlannerCore.solve``: one QP at (h, terminal knot), an exact plan on the terminal conditions and
+    its T_A criterion; the loose search instances solve the same candidate within their tolerance."""
+    cfg = MpcConfig()
+    core = PlannerCore(cfg, cfg.horizon_steps, velocity_rows_every_knot=False,
+                       weight_h_ref_s=cfg.weight_reference_h_s)
+    core.build_search_instances()
+    assert core.n_knots == cfg.horizon_steps
+    plat = _platform()
+    veh = VehicleKinematics((-20.0, 8.0, 12.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    t_go = 10.0
+    for mode in PlannerMode:
+        c = core.solve(0.0, t_go / cfg.horizon_steps, cfg.horizon_steps, veh, plat, mode)
+        assert c.status is PlanStatus.SOLVED and c.plan is not None and c.plan.mode is mode
+        assert c.t_go_s == pytest.approx(t_go) and c.plan.n_intervals == cfg.horizon_steps
+        assert c.iterations > 0 and math.isfinite(c.objective)
+        assert c.objective >= cfg.w_a_1_s2 * t_go ** 2       # J(T) >= 0 on top of W_A T^2
+        _check_plan(c.plan, plat, cfg, mode)
+        s = core.solve(0.0, t_go / cfg.horizon_steps, cfg.horizon_steps, veh, plat, mode, search=True)
+        assert s.status is PlanStatus.SOLVED
+        assert s.objective == pytest.approx(c.objective, rel=0.05)
+    bad = _platform(predictor=lambda t: ((math.nan, 0.0, 2.0), (3.0, 0.0, 0.0)))
+    c = core.solve(0.0, 0.5, cfg.horizon_steps, veh, bad, PlannerMode.LANDING)
+    assert c.status is PlanStatus.INVALID_INPUT and c.plan is None and c.objective == math.inf
+
+
+def test_core_beyond_the_horizon_uses_the_terminal_cost() -> None:
+    """A fixed-h core asked for a touchdown beyond its knots plans all of them (terminal cost)."""
+    cfg = MpcConfig()
+    core = PlannerCore(cfg, 60, velocity_rows_every_knot=True, weight_h_ref_s=cfg.weight_reference_h_s,
+                       fixed_h_s=0.1)
+    veh = VehicleKinematics((-10.0, 5.0, 8.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    inside = core.solve(0.0, 0.1, 50, veh, _platform(), PlannerMode.LANDING)
+    assert inside.status is PlanStatus.SOLVED and inside.plan.n_intervals == 50
+    _check_plan(inside.plan, _platform(), cfg, PlannerMode.LANDING)
+    beyond = core.solve(0.0, 0.1, 80, veh, _platform(), PlannerMode.LANDING)
+    assert beyond.status is PlanStatus.SOLVED and beyond.plan.n_intervals == 60
+    assert beyond.t_go_s == pytest.approx(8.0)
+
+
+def test_grids_map_time_to_go_to_knots() -> None:
+    cfg = MpcConfig()
+    var = VariableStepGrid(cfg)
+    assert var.h_of(8.0) == 8.0 / cfg.horizon_steps
+    assert (var.t_max_s, var.t_far_max_s) == (cfg.t_go_max_s, cfg.t_go_far_max_s)
+    fixed = FixedStepGrid(cfg, 0.1, 200)
+    assert fixed.h_of(8.0) == 0.1 and fixed.t_max_s == pytest.approx(20.0)
+    assert [fixed.knot_of(t) for t in (0.0, 0.04, 0.26, 13.44, 99.0)] == [1, 1, 3, 134, 200]
+    veh = VehicleKinematics((-10.0, 5.0, 8.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    plat = _platform()
+    a = fixed.solve(0.0, 5.02, veh, plat, PlannerMode.LANDING, True)
+    assert a.status is PlanStatus.SOLVED and a.plan.n_intervals == 50 and a.plan.h_s == 0.1
+    assert fixed.solve(0.0, 4.98, veh, plat, PlannerMode.LANDING, True) is a      # same knot: memoised
+    fixed.clear_memo()
+    assert fixed.solve(0.0, 4.98, veh, plat, PlannerMode.LANDING, True) is not a
+    k = fixed.solve_knot(0.0, 50, veh, plat, PlannerMode.LANDING)
+    assert k.status is PlanStatus.SOLVED and k.plan.n_intervals == 50
+    with pytest.raises(MpcConfigError):
+        FixedStepGrid(cfg, math.inf, 200)
+
+
+# ---------------------------------------------------------------- the T_A search as a component
+class _FakeGrid:
+    """A grid whose criterion is analytic: ``(T - t_best)^2 + 1``, infeasible below ``t_min``."""
+
+    def __init__(self, t_best: float, t_min: float = 0.0, t_max: float = 20.0, t_far_max: float = 40.0):
+        self.t_best, self.t_min = t_best, t_min
+        self.t_max_s, self.t_far_max_s = t_max, t_far_max
+        self.calls: list[tuple[float, bool]] = []
+
+    def solve(self, t_s, t_go_s, vehicle, platform, mode, search=False) -> Candidate:
+        self.calls.append((t_go_s, search))
+        if t_go_s < self.t_min:
+            return Candidate(t_go_s, PlanStatus.INFEASIBLE, None, math.inf, 0)
+        return Candidate(t_go_s, PlanStatus.SOLVED, None, (t_go_s - self.t_best) ** 2 + 1.0, 1)
+
+    def h_of(self, t_go_s: float) -> float:
+        return t_go_s / 20
+
+
+def _evaluator(grid: _FakeGrid) -> Evaluator:
+    veh = VehicleKinematics((-20.0, 0.0, 10.0), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    return Evaluator(grid, 0.0, veh, _platform(), PlannerMode.SEARCHING)
+
+
+def test_golden_section_finds_the_minimum_within_its_budget() -> None:
+    grid = _FakeGrid(t_best=7.0)
+    ev = _evaluator(grid)
+    best = golden_section(ev, 2.0, 16.0, max_evaluations=12)
+    assert ev.n_eval == 12 and len(grid.calls) == 12 and all(search for _, search in grid.calls)
+    assert best is not None and abs(best.t_go_s - 7.0) < 0.1
+    ev = _evaluator(_FakeGrid(t_best=7.0))
+    assert golden_section(ev, 3.0, 3.0, max_evaluations=6).t_go_s == 3.0 and ev.n_eval == 1
+
+
+def test_golden_then_ladder_climbs_past_an_infeasible_bracket() -> None:
+    grid = _FakeGrid(t_best=30.0, t_min=25.0)
+    ev = _evaluator(grid)
+    best = golden_then_ladder(ev, 2.0, 8.0, t_far_max_s=40.0, max_evaluations=6)
+    assert best is not None and best.t_go_s == 32.0          # 8 -> 16 -> 32
+    assert [t for t, _ in grid.calls[-2:]] == [16.0, 32.0]
+    assert golden_then_ladder(_evaluator(_FakeGrid(30.0, t_min=45.0)), 2.0, 8.0, 40.0, 6) is None
+
+
+def test_shorten_keeps_the_committed_time_unless_shorter_is_better() -> None:
+    cfg = MpcConfig()
+    flat = _FakeGrid(t_best=10.0)
+    keep = flat.solve(0.0, 10.0, None, None, PlannerMode.SEARCHING)
+    ev = _evaluator(flat)
+    assert shorten(ev, keep, 2.0, cfg) is keep and ev.n_eval == 1        # uphill: one probe only
+    downhill = _FakeGrid(t_best=6.0)
+    ev = _evaluator(downhill)
+    best = shorten(ev, downhill.solve(0.0, 10.0, None, None, PlannerMode.SEARCHING), 2.0, cfg)
+    assert best.t_go_s < 10.0 and ev.n_eval <= cfg.search_evaluations
+    assert best.objective < (10.0 - 6.0) ** 2 + 1.0
+
+
+def test_touchdown_search_stages() -> None:
+    """``TouchdownSearch.run``: slips first when the committed time is infeasible, a fresh search
+    without a committed time, no search when the bound is out of reach."""
+    cfg = MpcConfig()
+    veh = VehicleKinematics((-20.0, 0.0, 10.0), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    plat = _platform()
+    grid = _FakeGrid(t_best=9.0, t_min=8.5)
+    out = TouchdownSearch(cfg, grid).run(0.0, veh, plat, PlannerMode.SEARCHING, 8.0, None)
+    # the committed 8 s re-solved, then the first slips until one is feasible
+    assert [t for t, _ in grid.calls] == pytest.approx([8.0] + [8.0 * f for f in SLIP_FACTORS[:2]])
+    assert out.searched and out.best is not None and out.best.t_go_s == pytest.approx(8.0 * SLIP_FACTORS[1])
+    assert out.n_solves == 3 and out.status is PlanStatus.SOLVED
+    grid = _FakeGrid(t_best=9.0)
+    out = TouchdownSearch(cfg, grid).run(0.0, veh, plat, PlannerMode.SEARCHING, None, None)
+    assert out.searched and out.n_solves == cfg.search_evaluations == len(grid.calls)
+    assert all(search for _, search in grid.calls)
+    far = _FakeGrid(t_best=9.0, t_far_max=0.5)
+    out = TouchdownSearch(cfg, far).run(0.0, veh, plat, PlannerMode.SEARCHING, None, None)
+    assert not out.searched and out.best is None and out.status is PlanStatus.INFEASIBLE and not far.calls
+
