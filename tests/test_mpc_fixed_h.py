@@ -112,7 +112,7 @@ def test_fixed_h_baseline_lands_sim_a_in_lockstep(monkeypatch: pytest.MonkeyPatc
     run = LockstepLanding(load_scenario("sim_a_straight"), seed=1, config=cfg, vision=False).run()
     rep = build_report(run)
     log = run.guidance.log
-    assert isinstance(run.guidance.planner, FixedStepPlanner)
+    assert isinstance(run.guidance.replanner.planner, FixedStepPlanner)
     assert rep["outcome"] == "landed" and rep["success"], rep["touchdown"]
     assert rep["touchdown"]["horizontal_error_m"] <= 0.10
     assert len(returned) == len(log.plans) > 50

@@ -5,7 +5,8 @@ from __future__ import annotations
 import socket
 import subprocess
 import sys
-import time
+
+from companion.common.clock import WallClock
 
 
 class ProcessError(RuntimeError):
@@ -39,9 +40,10 @@ def start_sitl(
         cmd += ["--" + k.replace("_", "-"), str(v)]
     cmd += extra or []
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
+    clock = WallClock()
+    t0 = clock.now()
     assert proc.stdout is not None
-    while time.monotonic() - t0 < timeout_s:
+    while clock.now() - t0 < timeout_s:
         line = proc.stdout.readline()
         if line.startswith("SITL ready"):
             return proc, ports
