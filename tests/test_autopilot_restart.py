@@ -17,7 +17,6 @@ new land command ending safely.
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -36,8 +35,7 @@ from sitl.node import SitlNode
 from sitl.scenario import scenario_from_dict
 from sitl.simulation import PHYSICS_RATE_HZ, Simulation
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_service_core import Bench  # noqa: E402
+from helpers import Bench
 
 ROOT = Path(__file__).resolve().parent.parent
 SIM_A = ROOT / "config/scenarios/sim_a_straight.toml"

@@ -3,29 +3,25 @@
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from bench.control_bench import hover_reference, simulate, straight_reference  # noqa: E402
-from companion.common.frames import euler_to_quat  # noqa: E402
-from sitl.autopilot.flight_controller import FlightController  # noqa: E402
-from sitl.autopilot.indi import (  # noqa: E402
+from bench.control_bench import hover_reference, simulate, straight_reference
+from companion.common.frames import euler_to_quat
+from sitl.autopilot.flight_controller import FlightController
+from sitl.autopilot.indi import (
     INDI_PARAM_FIELDS,
     IndiGains,
     IndiInnerLoop,
     attitude_error_frd,
     desired_acceleration_ned,
-    inverse_mixer,  # noqa: E402
+    inverse_mixer,
     limit_tilt,
     solve3,
     validate_gains,
 )
-from sitl.dynamics.quadrotor import mixer_matrix  # noqa: E402
-from sitl.types import (  # noqa: E402
+from sitl.dynamics.quadrotor import mixer_matrix
+from sitl.types import (
     AttitudeThrustSetpoint,
     EstimatedState,
     ImuSample,

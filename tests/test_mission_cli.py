@@ -9,7 +9,6 @@ import signal
 import socket
 import stat
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,9 +16,7 @@ from pathlib import Path
 import pytest
 
 from companion.link.control import request
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from sitl.demo import cli, free_udp_port  # noqa: E402
+from sitl.demo import cli, free_udp_port
 
 
 def companion(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess[str]:

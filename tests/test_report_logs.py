@@ -20,22 +20,7 @@ from companion.reporting.plots import FIGURES
 from companion.reporting.report import build_log_report
 from companion.service.core import ServiceState
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_service_core import Bench  # noqa: E402
-
-# How close the companion's own touchdown figures (its telemetry: the autopilot's EKF and the platform's
-# DGPS) come to the SITL's truth. Measured over lockstep and real-time flights: 1-3 cm, <= 0.05 m/s,
-# 10-50 ms; roll/pitch 0.05-0.4 deg, up to ~3.7 deg when the vehicle still rotates fast at contact (the
-# contact instant is only known to a few tens of ms from 50 Hz position + 10 Hz radar telemetry).
-TOL = {
-    "horizontal_error_m": 0.05,
-    "relative_position_m": 0.06,
-    "horizontal_relative_speed_m_s": 0.1,
-    "vertical_speed_m_s": 0.15,
-    "roll_deg": 5.0,
-    "pitch_deg": 5.0,
-    "time_s": 0.1,
-}
+from helpers import TOL, Bench
 
 
 def truth_figures(ev) -> dict:

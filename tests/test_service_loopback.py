@@ -19,7 +19,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -27,12 +26,7 @@ from typing import Any
 
 import pytest
 
-REALTIME_TOUCHDOWN_TIME_TOL_S = 0.25
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_report_logs import TOL  # noqa: E402
-
-from sitl.demo import (  # noqa: E402
+from sitl.demo import (
     CompanionProcess,
     DemoError,
     cli,
@@ -43,6 +37,10 @@ from sitl.demo import (  # noqa: E402
     wait_for_flight_end,
     write_companion_config,
 )
+
+from helpers import TOL
+
+REALTIME_TOUCHDOWN_TIME_TOL_S = 0.25
 
 pytestmark = pytest.mark.realtime
 os.environ.setdefault("MAVLINK20", "1")
