@@ -497,14 +497,14 @@ def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
     """Validate parsed TOML ``data`` (from ``file``, for messages and relative paths)."""
     v = validate(data, SCHEMA, file)
     lk = v["link"]
-    for key in ("autopilot_url", "gcs_url"):
-        if key == "gcs_url" and not lk[key].strip():
+    for url_key in ("autopilot_url", "gcs_url"):
+        if url_key == "gcs_url" and not lk[url_key].strip():
             continue
         try:
-            parse_url(lk[key])
+            parse_url(lk[url_key])
         except LinkUrlError:
             raise ConfigError(
-                file, f"link.{key}", "a MAVLink URL udpin:HOST:PORT or udpout:HOST:PORT", lk[key]
+                file, f"link.{url_key}", "a MAVLink URL udpin:HOST:PORT or udpout:HOST:PORT", lk[url_key]
             ) from None
     base = Path(file).resolve().parent if file and not file.startswith("<") else Path.cwd()
     key_file: Path | None = None

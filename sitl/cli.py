@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from companion.common.configio import ConfigError
+
+if TYPE_CHECKING:
+    from companion.guidance import Guidance
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -137,7 +142,7 @@ def _address(text: str) -> tuple[str, int]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def _progress_on_tty():  # type: ignore[no-untyped-def]
+def _progress_on_tty() -> tuple[Callable[[Guidance, float], None] | None, Callable[[], None]]:
     """`sitl fly --realtime` on a terminal: one progress line (mode, distance to the platform) on stderr,
     drawn after each guidance step. Returns (on_step callback or None, done)."""
     import math
@@ -148,7 +153,7 @@ def _progress_on_tty():  # type: ignore[no-untyped-def]
     if not line.enabled:
         return None, line.done
 
-    def on_step(g, now_s: float) -> None:  # type: ignore[no-untyped-def]
+    def on_step(g: Guidance, now_s: float) -> None:
         est = g.log.platform_estimates[-1] if g.log.platform_estimates else None
         veh = g.vehicle_enu()
         d = h = None

@@ -201,6 +201,9 @@ def fly_square(
     corner_err: list[float] = []
 
     def send(now: float) -> None:
+        p: tuple[float, ...]
+        v: tuple[float, ...]
+        a: tuple[float, ...]
         leg = state["leg"]
         if leg < 0:
             p, v, a = corners[0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
@@ -307,7 +310,7 @@ class CompanionProcess:
         out = self.mission("status", "--json")
         if out.returncode != 0:
             return None
-        return json.loads(out.stdout)  # type: ignore[no-any-return]
+        return json.loads(out.stdout)
 
     def output(self) -> str:
         try:

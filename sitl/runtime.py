@@ -103,8 +103,8 @@ def serve(scenario: Scenario, seed: int, ports: UdpPorts, controller: str | None
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
-    api = node.api.local_address if node.api is not None else ("-", 0)
-    gcs = node.gcs.local_address if node.gcs is not None else ("-", 0)
+    api = node.api.local_address if isinstance(node.api, UdpTransport) else ("-", 0)
+    gcs = node.gcs.local_address if isinstance(node.gcs, UdpTransport) else ("-", 0)
     print(f"SITL ready: scenario {scenario.name} seed {seed} controller {sim.controller_kind}; "
           f"API link udp {api[0]}:{api[1]} -> {ports.remote_host}:{ports.api_port} (MAVSDK: udpin://0.0.0.0:"
           f"{ports.api_port}); GCS link udp {gcs[0]}:{gcs[1]} -> {ports.remote_host}:{ports.gcs_port} "

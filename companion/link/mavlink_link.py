@@ -322,15 +322,15 @@ class MavlinkLink:
         assert clock.offset_s is not None
         return remote_s + clock.offset_s
 
-    def _handle(self, now_s: float, m: object) -> None:
-        src = m.get_srcSystem()  # type: ignore[attr-defined]
-        comp = m.get_srcComponent()  # type: ignore[attr-defined]
-        t = m.get_type()  # type: ignore[attr-defined]
+    def _handle(self, now_s: float, m: mavlink.MAVLink_message) -> None:
+        src = m.get_srcSystem()
+        comp = m.get_srcComponent()
+        t = m.get_type()
         s = self.snapshot
         if t == "COMMAND_LONG" and m.target_system == self.mav.srcSystem \
                 and m.target_component == self.mav.srcComponent:
-            p = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
-            self.incoming_commands.append(IncomingCommand(now_s, src, comp, int(m.command), p,
+            params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
+            self.incoming_commands.append(IncomingCommand(now_s, src, comp, int(m.command), params,
                                                           int(m.confirmation)))
             return
         if src == self.platform_sysid:
@@ -389,11 +389,11 @@ class MavlinkLink:
         elif t == "STATUSTEXT":
             self.statustexts.append((now_s, str(m.text).rstrip("\x00")))
 
-    def _platform_fix(self, now_s: float, m: object) -> None:
+    def _platform_fix(self, now_s: float, m: mavlink.MAVLink_message) -> None:
         home = self.snapshot.home
         assert home is not None
-        lat, lon, alt = m.lat / 1e7, m.lon / 1e7, float(m.alt)  # type: ignore[attr-defined]
-        vel = tuple(float(c) for c in m.vel)  # type: ignore[attr-defined]
+        lat, lon, alt = m.lat / 1e7, m.lon / 1e7, float(m.alt)
+        vel = tuple(float(c) for c in m.vel)
         if not all(math.isfinite(c) for c in (lat, lon, alt, *vel)):
             self.stats.rx_bad += 1
             return
@@ -404,8 +404,7 @@ class MavlinkLink:
         if not _bounded(pos, MAX_POSITION_ABS_M):
             self.stats.rx_implausible += 1
             return
-        measured = self._remote_time_to_local(now_s, m.timestamp / 1000.0,  # type: ignore[attr-defined]
-                                              platform=True)
+        measured = self._remote_time_to_local(now_s, m.timestamp / 1000.0, platform=True)
         if measured is None:
             return
         if now_s - measured > MAX_FIX_AGE_S:

@@ -48,7 +48,7 @@ class UdpLink:
 
     @property
     def local_address(self) -> tuple[str, int]:
-        return self.sock.getsockname()  # type: ignore[no-any-return]
+        return self.sock.getsockname()
 
     def send(self, data: bytes) -> None:
         for addr in self.remotes:

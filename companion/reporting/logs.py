@@ -283,9 +283,9 @@ class FlightData:
         if pl is None:
             return None
         i = _before(tb, tel.pos_t)
-        rp = np.array(ned_to_enu(tuple(float(c) for c in tel.pos[i] - pl[0])))  # type: ignore[arg-type]
+        rp: np.ndarray = np.array(ned_to_enu(tuple(float(c) for c in tel.pos[i] - pl[0])))  # type: ignore[arg-type]
         rp[2] -= float(self.header.get("gear_height_m", 0.08))
-        rv = np.array(ned_to_enu(tuple(float(c) for c in tel.vel[i] - pl[1])))  # type: ignore[arg-type]
+        rv: np.ndarray = np.array(ned_to_enu(tuple(float(c) for c in tel.vel[i] - pl[1])))  # type: ignore[arg-type]
         return rp, rv
 
     # -- summaries
@@ -330,7 +330,7 @@ class FlightData:
                 TraceRow(
                     t,
                     ned_to_enu(tuple(tel.pos[k])),
-                    ned_to_enu(tuple(tel.vel[k])),  # type: ignore[arg-type]
+                    ned_to_enu(tuple(tel.vel[k])),
                     math.degrees(a[0]),
                     math.degrees(a[1]),
                     math.degrees(a[2]),
@@ -338,7 +338,7 @@ class FlightData:
                     pv,
                     mode,
                 )
-            )  # type: ignore[arg-type]
+            )
         return rows
 
     def as_run(self) -> SimpleNamespace:
@@ -400,7 +400,7 @@ def load_flight(log_dir: str | Path, flight: str | None = None) -> FlightData:
     last_t = float(h.get("t", 0.0))
     for rec in recs[1:]:
         k = rec.get("k")
-        t = rec.get("t")
+        t: Any = rec.get("t")
         if isinstance(t, (int, float)):
             last_t = max(last_t, float(t))
         if k == "mode":
@@ -429,9 +429,9 @@ def load_flight(log_dir: str | Path, flight: str | None = None) -> FlightData:
                     float(rec["h_s"]) if rec.get("h_s") is not None else nan,
                     float(rec["t_go_s"]) if rec.get("t_go_s") is not None else nan,
                     rec.get("mode", ""),
-                    plan,
+                    plan,  # type: ignore[arg-type]  # a LoggedPlan: the fields of a Plan that reports read
                 )
-            )  # type: ignore[arg-type]
+            )
         elif k == "sp":
             log.setpoints.append(SetpointRecord(float(t), tuple(rec["p"]), tuple(rec["v"]), tuple(rec["a"])))
         elif k == "est":

@@ -327,7 +327,7 @@ def _fig05(fig: Any, d: _Data) -> None:
     ax.legend(handles=handles + extra, loc="upper left", fontsize=8)
 
 
-def _xyz(fig: Any, d: _Data, veh: np.ndarray, plat: np.ndarray, sp: np.ndarray, unit: str,
+def _xyz(fig: Any, d: _Data, veh: np.ndarray, plat: np.ndarray | None, sp: np.ndarray, unit: str,
          limit: float | None = None, veh_label: str = "quadrotor", veh_t: np.ndarray | None = None) -> None:
     axes = fig.subplots(3, 1, sharex=True)
     vt = d.t if veh_t is None else veh_t

@@ -113,7 +113,10 @@ def plan_extremes_block(max_accels: Iterable[float], max_jerks: Iterable[float])
 
 
 def time_optimal_bound_s(
-    relative_position_m: Sequence[float], relative_velocity_m_s: Sequence[float], a_max: float, j_max: float
+    relative_position_m: Sequence[float] | np.ndarray,
+    relative_velocity_m_s: Sequence[float] | np.ndarray,
+    a_max: float,
+    j_max: float,
 ) -> float:
     """Ruckig's jerk-limited minimum time from a relative state (gear to roof), s; NaN if it fails."""
     try:
