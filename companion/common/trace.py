@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 
 @dataclass(frozen=True, slots=True)
@@ -19,3 +21,13 @@ class TraceRow:
     platform_position_m: tuple[float, float, float]
     platform_velocity_m_s: tuple[float, float, float]
     mode: str
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TraceRow:
+        """A row from its JSON form (``dataclasses.asdict``: vectors as lists)."""
+        def v3(key: str) -> tuple[float, float, float]:
+            x = d[key]
+            return float(x[0]), float(x[1]), float(x[2])
+        return cls(float(d["t_s"]), v3("vehicle_position_m"), v3("vehicle_velocity_m_s"), float(d["roll_deg"]),
+                   float(d["pitch_deg"]), float(d["yaw_deg"]), v3("platform_position_m"),
+                   v3("platform_velocity_m_s"), str(d["mode"]))

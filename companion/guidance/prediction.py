@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from companion.common.frames import Vec3
 from companion.estimation.platform_kf import PlatformKalmanFilter, PredictionModel, predict_constant_turn
 from companion.guidance.config import GuidanceConfig
@@ -36,8 +38,10 @@ class PlatformPredictor:
                 return predict_constant_turn(p, v, a, max(0.0, t_s - now_s),
                                              min_speed_m_s=kc.min_turn_speed_m_s,
                                              max_turn_rate_rad_s=kc.max_turn_rate_rad_s)
-            pred = PlatformPrediction(now_s, p, v, a, roof_height_m=p[2], predictor=predictor)
+            pred = PlatformPrediction(now_s, np.asarray(p, dtype=float), np.asarray(v, dtype=float),
+                                      np.asarray(a, dtype=float), roof_height_m=p[2], predictor=predictor)
         else:
-            pred = PlatformPrediction(now_s, p, v, a, roof_height_m=p[2])
+            pred = PlatformPrediction(now_s, np.asarray(p, dtype=float), np.asarray(v, dtype=float),
+                                      np.asarray(a, dtype=float), roof_height_m=p[2])
         self._cache = (est, now_s, pred)
         return pred

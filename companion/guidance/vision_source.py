@@ -220,11 +220,11 @@ class VisionSource:
         if self._detect_job is None and self._detect_pool is not None:
             frame = self.capture.latest()
             if frame is not None:
-                job = self._prepare(frame, link)
-                if isinstance(job, VisionResult):
-                    result = result or job
+                prepared = self._prepare(frame, link)
+                if isinstance(prepared, VisionResult):
+                    result = result or prepared
                 else:
-                    self._detect_job = (job, self._detect_pool.submit(job.detect))
+                    self._detect_job = (prepared, self._detect_pool.submit(prepared.detect))
         return result
 
     def _exposure_time(self, frame: Any, link: GuidanceLink) -> float:

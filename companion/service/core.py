@@ -275,6 +275,7 @@ class CompanionService:
         self._replace_guidance(self.link, now_s)
         self._history_seen = 0
         self.reason = None
+        assert self.guidance is not None
         self.guidance.request_land()
         self.state = ServiceState.FLYING
         self.event(now_s, f"landing commanded: flight {name}, logs in {d}")

@@ -117,6 +117,8 @@ class LockstepLanding:
             self.guidance = make_guidance(self.config, self.link, 0.0)
         self.run_data = LandingRun(scenario, seed, self.guidance, self.sim.controller_kind, sim=self.sim)
         self._guidance_every = max(1, int(round(PHYSICS_RATE_HZ / self.config.loop_rate_hz)))
+        self._touchdown_t: float | None = None          # the first roof contact (truth)
+        self._was_airborne = scenario.vehicle.airborne_start
 
     def _deliver_frame(self, queue: Any, frame: Any) -> None:
         """Camera faults: no frame in a stall window; a covered lens (dark, noisy) while occluded."""
@@ -175,8 +177,6 @@ class LockstepLanding:
         wall0 = _time.perf_counter()
         sim, g = self.sim, self.guidance
         g.request_land()
-        self._touchdown_t: float | None = None
-        self._was_airborne = sim.scenario.vehicle.airborne_start
         end = run_loop(self, [Every(self._guidance_every, g.step), Every(TRACE_EVERY, lambda t: self._trace())],
                        self._end)
         self._trace()

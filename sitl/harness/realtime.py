@@ -33,9 +33,8 @@ REALTIME_GRACE_S = 5.0      # a real-time run may last this much longer than the
 
 
 def _event(d: dict[str, Any]) -> ContactEvent:
-    return ContactEvent(d["time_s"], d["kind"], tuple(d["relative_position_ned_m"]),  # type: ignore[arg-type]
-                        tuple(d["relative_velocity_ned_m_s"]), tuple(d["attitude_q"]),  # type: ignore[arg-type]
-                        dict(d.get("extra", {})))
+    return ContactEvent(d["time_s"], d["kind"], tuple(d["relative_position_ned_m"]),
+                        tuple(d["relative_velocity_ned_m_s"]), tuple(d["attitude_q"]), dict(d.get("extra", {})))
 
 
 def _start_link_proxy(scenario: Scenario, seed: int, listen_port: int, upstream_port: int,
@@ -192,10 +191,9 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
         end_of_flight = FlightEnd.CRASHED
     elif status == "on_ground" and not any(e.kind == "roof" for e in events) and events:
         end_of_flight = FlightEnd.LANDED_OFF_ROOF
-    trace = [TraceRow(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in r.items()})
-             for r in truth.get("trace", [])]
-    run = LandingRun(scenario, seed, g, str(truth.get("controller", controller or "")), events, trace, end_of_flight,
-                     float(truth.get("end_t_s", math.nan)), wall)
+    trace = [TraceRow.from_dict(r) for r in truth.get("trace", [])]
+    run = LandingRun(scenario, seed, g, str(truth.get("controller", controller or "")), events, trace,
+                     end_of_flight, float(truth.get("end_t_s", math.nan)), wall)
     rep = build_report(run)
     rep["mode"] = "realtime_udp"
     if capture is not None and "vision" in rep:
