@@ -13,9 +13,10 @@ from companion.common.frames import DEFAULT_HOME_ALT_M, DEFAULT_HOME_LAT_DEG, DE
 from sitl.camera.rig import CameraRig
 from sitl.dynamics.frozen import fast_constructor
 from sitl.mavlink.codec import SigningConfig
-from sitl.mavlink.endpoint import Px4Endpoint, VehicleTelemetry
+from sitl.mavlink.endpoint import Px4Endpoint
 from sitl.mavlink.gimbal_component import GimbalComponent
 from sitl.mavlink.platform_radio import PlatformRadio
+from sitl.mavlink.telemetry import VehicleTelemetry
 from sitl.mavlink.transport import Transport
 from sitl.scenario import in_window
 from sitl.simulation import PHYSICS_RATE_HZ, Simulation

@@ -15,8 +15,9 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from companion.common.frames import ned_to_geodetic  # noqa: E402
 from sitl.autopilot.commander import Commander, FlightMode  # noqa: E402
 from sitl.autopilot.params import ParamStore, int_to_wire, wire_to_int  # noqa: E402
-from sitl.mavlink.endpoint import CAPABILITIES, Px4Endpoint, VehicleTelemetry  # noqa: E402
+from sitl.mavlink.endpoint import Px4Endpoint  # noqa: E402
 from sitl.mavlink.platform_radio import PlatformRadio  # noqa: E402
+from sitl.mavlink.telemetry import CAPABILITIES, VehicleTelemetry  # noqa: E402
 from sitl.mavlink.transport import MemoryTransport  # noqa: E402
 from sitl.types import EstimatedState, GpsSample, ImuSample, RangeSample, TrajectorySetpoint  # noqa: E402
 

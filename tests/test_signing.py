@@ -28,7 +28,8 @@ from sitl.autopilot.params import ParamStore  # noqa: E402
 from sitl.harness.lockstep import LockstepLanding  # noqa: E402
 from sitl.harness.report import build_report  # noqa: E402
 from sitl.mavlink import codec  # noqa: E402
-from sitl.mavlink.endpoint import Px4Endpoint, VehicleTelemetry  # noqa: E402
+from sitl.mavlink.endpoint import Px4Endpoint  # noqa: E402
+from sitl.mavlink.telemetry import VehicleTelemetry  # noqa: E402
 from sitl.mavlink.transport import MemoryTransport  # noqa: E402
 from sitl.scenario import load_scenario  # noqa: E402
 from sitl.simulation import PHYSICS_RATE_HZ  # noqa: E402

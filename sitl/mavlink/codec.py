@@ -24,14 +24,14 @@ import struct
 os.environ.setdefault("MAVLINK20", "1")
 
 from dataclasses import dataclass, field  # noqa: E402
-from typing import Any  # noqa: E402
+from typing import Any, TypeAlias  # noqa: E402
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 import companion.common.fastcodec as fastcodec  # noqa: E402  (shared wire-format fast path)
 from companion.common.clock import unix_time_s  # noqa: E402
 
-MAVLinkMessage = mavlink.MAVLink_message
+MAVLinkMessage: TypeAlias = mavlink.MAVLink_message
 
 
 class _NullFile:

@@ -10,8 +10,9 @@ from __future__ import annotations
 import logging
 
 from sitl.gimbal import GimbalDevice, GimbalError, GimbalState
-from sitl.mavlink.codec import MavCodec
-from sitl.mavlink.endpoint import M, Px4Endpoint
+from sitl.mavlink.codec import MavCodec, MAVLinkMessage
+from sitl.mavlink.codec import mavlink as M
+from sitl.mavlink.endpoint import Px4Endpoint
 from sitl.mavlink.gimbal_messages import (
     attitude_status_message,
     command_from_message,
@@ -38,10 +39,10 @@ class GimbalComponent:
         for t in ("GIMBAL_MANAGER_SET_PITCHYAW", "GIMBAL_DEVICE_SET_ATTITUDE"):
             endpoint.extra_handlers[t] = self._on_command
 
-    def _send(self, msg: object) -> None:
-        self.endpoint.transport.send(self.codec.encode(msg))  # type: ignore[arg-type]
+    def _send(self, msg: MAVLinkMessage) -> None:
+        self.endpoint.transport.send(self.codec.encode(msg))
 
-    def _on_command(self, msg: object) -> None:
+    def _on_command(self, msg: MAVLinkMessage) -> None:
         dev_id = int(getattr(msg, "gimbal_device_id", 0))
         if dev_id not in ACCEPTED_DEVICE_IDS:
             self.rejected += 1
