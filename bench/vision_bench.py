@@ -160,7 +160,8 @@ def _dgps_rtf(scenario: str = "sim_a_straight", seed: int = 1) -> float:
 
 
 def run(n_views: int = 30, reps: int = 3, with_landing: bool = True) -> dict[str, Any]:
-    from companion.vision.detector import DetectorConfig, MarkerDetector, TrackPrior
+    from companion.vision.detection import DetectorConfig, TrackPrior
+    from companion.vision.detector import MarkerDetector
     from companion.vision.verifier import DEFAULT_MODEL, default_verifier, rectify
     from sitl.camera import renderer
 

@@ -26,7 +26,7 @@ def _marker(args: argparse.Namespace) -> int:
 
 
 def _detect(args: argparse.Namespace) -> int:
-    from companion.vision.detector import detect_files
+    from companion.vision.detect_cli import detect_files
 
     return int(detect_files(args.images, json=args.json))
 

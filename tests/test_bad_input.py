@@ -147,7 +147,7 @@ def _png(width: int, height: int, payload: bytes = b"") -> bytes:
 def test_detect_reports_corrupt_images_and_goes_on(tmp_path: Path) -> None:
     import cv2
 
-    from companion.vision.detector import detect_files
+    from companion.vision.detect_cli import detect_files
     img = np.full((120, 160, 3), 200, np.uint8)
     ok_png, ok_jpg = cv2.imencode(".png", img)[1].tobytes(), cv2.imencode(".jpg", img)[1].tobytes()
     files = {
@@ -172,7 +172,7 @@ def test_detect_reports_corrupt_images_and_goes_on(tmp_path: Path) -> None:
 
 
 def test_detect_reports_an_image_header_with_huge_dimensions(tmp_path: Path) -> None:
-    from companion.vision.detector import detect_files
+    from companion.vision.detect_cli import detect_files
     p = tmp_path / "huge.png"
     p.write_bytes(_png(100_000, 100_000))          # header claims 10^10 pixels
     out = io.StringIO()

@@ -1,4 +1,4 @@
-"""Two-stage detector with CNN verification (companion/vision/detector.py).
+"""Two-stage detector with CNN verification (companion/vision/detector.py and its stages).
 
 The test set is generated here from the ONE SITL camera renderer (``sitl.camera.renderer``), seeded,
 with seeds disjoint from the verifier's training seeds (tools/train_verifier.py uses >= 100000):
@@ -25,14 +25,9 @@ import pytest
 cv2 = pytest.importorskip("cv2")
 renderer = pytest.importorskip("sitl.camera.renderer")
 
-from companion.vision.detector import (  # noqa: E402
-    Detection,
-    DetectorConfig,
-    MarkerDetector,
-    TrackPrior,
-    detect,
-    detect_files,
-)
+from companion.vision.detect_cli import detect_files  # noqa: E402
+from companion.vision.detection import Detection, DetectorConfig, TrackPrior  # noqa: E402
+from companion.vision.detector import MarkerDetector, detect  # noqa: E402
 from companion.vision.verifier import DEFAULT_MODEL, default_verifier, rectify  # noqa: E402
 
 N_MARKER = 150
@@ -131,7 +126,8 @@ def test_activity_gate_loses_no_marker_the_whole_frame_search_finds() -> None:
     """The full-frame search traces and fits contours only where the frame has strong edges
     (``activity_mask``, about 1/6 of a frame): every marker the ungated search verifies, the gated one
     verifies too, and the gate does leave most of the frame out."""
-    from companion.vision.detector import activity_mask, to_gray
+    from companion.vision.detector import to_gray
+    from companion.vision.near_stage import activity_mask
 
     marker, _ = _views()
     gated = MarkerDetector(DetectorConfig())
@@ -235,7 +231,9 @@ def test_board_stage_finds_far_oblique_markers() -> None:
 def test_board_ellipse_is_the_rings_ellipse() -> None:
     """The board stage's ellipse (before the CNN) against the true outer ring on views at 12-45 m, 0-78 deg
     off nadir: centre to a fraction of a pixel, size unbiased to ~1 % (``BOARD_EDGE_BIAS_PX``)."""
-    from companion.vision.detector import _board_candidates, contrast_margin, to_gray
+    from companion.vision.board_stage import board_candidates
+    from companion.vision.detector import to_gray
+    from companion.vision.near_stage import contrast_margin
 
     cfg = DetectorConfig()
     pol = MarkerDetector(cfg)._pol
@@ -249,7 +247,7 @@ def test_board_ellipse_is_the_rings_ellipse() -> None:
             continue
         gray = to_gray(img)
         prior = TrackPrior((e.centre_px[0] + 2.0, e.centre_px[1] - 1.0), (e.semi_major_px,) * 2, 20.0)
-        for cd in _board_candidates(gray, cfg, prior, contrast_margin(gray, cfg), pol):
+        for cd in board_candidates(gray, cfg, prior, contrast_margin(gray, cfg), pol):
             d = math.hypot(cd.outer.cx - e.centre_px[0], cd.outer.cy - e.centre_px[1])
             if d < 2.0:
                 dc.append(d)
@@ -286,7 +284,7 @@ def test_board_stage_verifies_no_decoy() -> None:
 def test_area_shrink_keeps_the_pixel_geometry() -> None:
     """``area_shrink`` (a whole factor first, then the rest): every output pixel is the mean over its box, at
     the scale it reports (a ramp comes out as the ramp sampled at the box centres)."""
-    from companion.vision.detector import area_shrink
+    from companion.vision.near_stage import area_shrink
 
     ramp = np.tile(np.arange(256, dtype=np.uint8), (200, 1))
     for size in ((40, 31), (97, 76), (128, 100), (60, 47)):
@@ -378,3 +376,20 @@ def test_detect_files(tmp_path: Path) -> None:
     assert rc == 0
     res = json.loads(out.getvalue())
     assert res[0]["detections"][0]["stage"] == "near" and res[0]["detections"][0]["verified"] is True
+
+
+def test_companion_detect_cli_is_detect_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``companion detect IMAGE... [--json]`` prints what ``detect_files`` prints, with its exit code."""
+    from companion.cli import main
+
+    marker, _ = _views()
+    img = next(v for v in marker if v[3] and v[2] < 10)[0]
+    good = tmp_path / "good.png"
+    cv2.imwrite(str(good), img)
+    paths = [str(good), str(tmp_path / "missing.png")]
+    for flags in ([], ["--json"]):
+        out, err = io.StringIO(), io.StringIO()
+        rc = detect_files(paths, json=bool(flags), out=out, err=err)
+        assert main(["detect", *paths, *flags]) == rc == 1
+        cap = capsys.readouterr()
+        assert (cap.out, cap.err) == (out.getvalue(), err.getvalue())

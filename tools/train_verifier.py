@@ -44,7 +44,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from companion.common.marker import load_marker  # noqa: E402
-from companion.vision.detector import DetectorConfig, MarkerDetector, to_gray  # noqa: E402
+from companion.vision.detection import DetectorConfig  # noqa: E402
+from companion.vision.detector import MarkerDetector, to_gray  # noqa: E402
 from companion.vision.verifier import OUTER_RADIUS, PATCH, normalise, rectify  # noqa: E402
 
 TRAIN_SEED_BASE = 100_000

@@ -222,7 +222,7 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
 
     ``near`` (u, v, r), in ``binary``'s own pixels: only contours whose bounding box comes within r of
     (u, v) are fitted (a tracked marker's rings surround its predicted centre; the ground texture's many
-    small contours elsewhere in the ROI cost a fit each, 3-4 ms per 110 px ROI without this)."""
+    small contours elsewhere in the ROI cost a fit each)."""
     # two-level hierarchy: top level = outer boundaries of dark regions, second level = their holes
     contours, hier = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     if hier is None:
@@ -241,7 +241,7 @@ def contour_ellipses(binary: np.ndarray, *, min_points: int = 8, min_axis: float
         return True
 
     # pass 1: the cheap per-contour tests, and the fit of every closed-looking contour (its residual is
-    # computed for all of them at once below); the decisions then follow contour order as before
+    # computed for all of them at once below); the decisions then follow contour order
     lens = [len(cnt) for cnt in contours]
     work: list[tuple[int, np.ndarray, bool, bool, int, int, int]] = []   # (idx, pts, dark, closed, n, w, h)
     fit_pts: list[np.ndarray] = []
@@ -395,7 +395,7 @@ def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float],
     nk = len(rt_l)
     # the marker's ratios come outermost first (strictly decreasing): the nearest predicted ring of an
     # axis is then one of the two around it, found by a scan instead of all the deviations (the same
-    # choice, ties to the first ring; ~25 % of this search's time)
+    # choice, ties to the first ring, at a fraction of the cost)
     decreasing = all(rt_l[q] > rt_l[q + 1] for q in range(nk - 1))
     best: tuple[int, float, float, list[tuple[int, int]]] | None = None
     for i in range(len(group)):
@@ -440,8 +440,8 @@ def match_rings(group: Sequence[Ellipse], ring_ratios: Sequence[float],
     net, neg_err, _, pairs = best
     nm = len(pairs)
     # refine the scale by least squares over the matched pairs, hole boundaries corrected for their
-    # contour bias (see HOLE_AXIS_BIAS_PX): an uncorrected outer axis was 0.5 px (2-4 % at 15-30 m) too
-    # long, which put every size-ranged fix that much too close
+    # contour bias (see HOLE_AXIS_BIAS_PX): uncorrected, the outer axis comes out too long and every
+    # size-ranged fix too close
     corr = [hole_bias_px if not group[j].dark_inside else 0.0 for j, _ in pairs]
     num = sum((axes[j] - cj) * ratios[k] for (j, k), cj in zip(pairs, corr))
     den = sum(ratios[k] ** 2 for _, k in pairs)

@@ -260,7 +260,7 @@ class RelativeFix:
 
 
 class DetectionLike(Protocol):
-    """What geometry needs from ``companion.vision.detector.Detection``."""
+    """What geometry needs from ``companion.vision.detection.Detection``."""
 
     @property
     def stage(self) -> str: ...
@@ -368,7 +368,7 @@ class VehiclePose:
 
 
 def _slerp(q0: Quat, q1: Quat, s: float) -> Quat:
-    # plain floats: called per frame, and numpy's per-call overhead on 4-vectors was ~1 ms under load
+    # plain floats: called per frame, where numpy's per-call overhead on 4-vectors dominates
     a = tuple(float(x) for x in q0)
     b = tuple(float(x) for x in q1)
     dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]

@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 
 from companion.common.frames import Vec3, quat_rotate, quat_to_euler
-from companion.vision.detector import Detection, DetectorConfig, MarkerDetector
-from companion.vision.detector import TrackPrior as DetectorPrior
+from companion.vision.detection import Detection, DetectorConfig
+from companion.vision.detection import TrackPrior as DetectorPrior
+from companion.vision.detector import MarkerDetector
 from companion.vision.geometry import (
     DEFAULT_CAMERA_OFFSET_FRD_M,
     CameraIntrinsics,
@@ -51,8 +52,8 @@ class VisionConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     # axis noise: sd 0.6-0.9 % on the renderer's still views at 3-30 m after the hole-bias correction, but
     # in flight 1 frame in 3-5 is 5-7 % off (blur, a ring lost at 20 m): 3 % keeps the height in charge;
-    # centre 1-2 px and gimbal pairing ~0.1 deg rms in flight (below 4 m the fixes scattered 3-5x their
-    # claimed std with 1 px / 0.002 rad, and the filter's acceleration followed the noise)
+    # centre 1-2 px and gimbal pairing ~0.1 deg rms in flight (claiming less lets the filter's
+    # acceleration follow the fixes' noise near the roof)
     geometry: GeometryConfig = field(default_factory=lambda: GeometryConfig(
         axes_are_full_lengths=False, axis_std_px=0.5, axis_rel_std=0.03, pixel_std_px=1.5,
         gimbal_angle_std_rad=0.003))
@@ -207,8 +208,8 @@ class VisionPipeline:
         vehicle's height above it is taken from the pose at the exposure), or ``height_above_roof_m``
         directly (m, the vehicle reference point's height; None: unknown); the radar (``add_radar``
         history at the exposure, or ``radar_distance_m`` as measured then) replaces it when the two agree
-        (the radar is precise but may be looking at the ground beside the platform). Pairing the frame
-        with the height NOW instead put fixes 2 % too close at 20 m with a 33 ms frame latency.
+        (the radar is precise but may be looking at the ground beside the platform). The height at
+        arrival instead would bias every fix by the height change over the frame latency.
 
         ``prepare`` + ``FrameJob.detect`` + ``finish`` are the same in three steps, for a caller that
         runs the detection (the pure, costly part) on a worker thread."""
