@@ -13,7 +13,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-LINT_PATHS := companion sitl tests bench
+LINT_PATHS := companion sitl tests bench tools
 
 .PHONY: venv demo test test-quick bench lint typecheck clean
 

@@ -23,10 +23,10 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.runloop import FlightEnd
 from companion.common.configio import ConfigError, load_toml
 from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode
+from companion.runloop import FlightEnd
 from companion.service.core import ServiceState
 from sitl.dynamics.contact import ContactStatus
 from sitl.harness.lockstep import LockstepLanding

@@ -18,9 +18,9 @@ from typing import Any
 
 import pytest
 
-from companion.runloop import FlightEnd
 from companion.common.configio import load_toml
 from companion.mission.safe_climb import SafeClimb
+from companion.runloop import FlightEnd
 from sitl.harness.campaign import variant
 from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report

@@ -29,8 +29,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from companion.runloop import FlightEnd
 from companion.link import px4  # noqa: E402
+from companion.runloop import FlightEnd
 from sitl.harness.lockstep import LockstepLanding  # noqa: E402
 from sitl.harness.report import build_report  # noqa: E402
 from sitl.node import POLL_EVERY  # noqa: E402

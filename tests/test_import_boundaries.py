@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parent.parent
 IO_MODULES = {"socket", "pymavlink", "subprocess", "http"}
 ALLOWED_IO = {
     "companion/link", "sitl/mavlink", "sitl/runtime.py", "sitl/demo.py", "sitl/harness/realtime.py",
-    "companion/cli.py", "sitl/cli.py", "companion/camera", "sitl/camera/stream.py", "sitl/harness/processes.py",
+    "companion/cli.py", "sitl/cli.py", "companion/camera", "sitl/camera/stream.py",
+    "sitl/harness/processes.py",
     "companion/common/fastcodec.py",        # pymavlink's wire format (shared with the SITL's codec)
 }
 # cv2 is the image-processing library of the vision cores; only its capture API is I/O

@@ -17,13 +17,13 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from companion.runloop import FlightEnd
 from companion.appconfig import load_app_config  # noqa: E402
 from companion.common.configio import ConfigError  # noqa: E402
 from companion.common.signing_key import SigningKeyError, load_key  # noqa: E402
 from companion.link import px4  # noqa: E402
 from companion.link.mavlink_link import MavlinkLink  # noqa: E402
 from companion.link.signing import SigningConfig  # noqa: E402
+from companion.runloop import FlightEnd
 from sitl.autopilot.commander import Commander, FlightMode  # noqa: E402
 from sitl.autopilot.params import ParamStore  # noqa: E402
 from sitl.harness.lockstep import LockstepLanding  # noqa: E402

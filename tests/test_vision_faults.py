@@ -35,7 +35,8 @@ def _fly(faults: tuple[tuple[str, tuple[float, float]], ...], seed: int = 1) -> 
     run = LockstepLanding(scenario_from_dict(d, "vision-fault-test"), seed=seed, vision=True).run()
     g = run.guidance
     return build_report(run) | {"_end": run.end.value, "_events": list(g.log.events),
-                                "_stalls": g.source.capture.stats.stalls, "_fallback_s": g.source.dgps_fallback_at_s,
+                                "_stalls": g.source.capture.stats.stalls,
+                                "_fallback_s": g.source.dgps_fallback_at_s,
                                 "_trace": run.trace}
 
 

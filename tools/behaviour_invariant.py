@@ -67,8 +67,8 @@ def cases(campaign_runs: int) -> list[dict[str, Any]]:
                             "scenario": scen, "seed": seed, "vision": vision})
     for kind in ("mpc_fixed_h", "baseline"):
         for scen in ("sim_a_straight", "sim_b_figure_eight"):
-            out.append({"id": f"guidance_{kind}/{scen}/seed1", "kind": "scenario", "scenario": scen, "seed": 1,
-                        "vision": False, "guidance": kind})
+            out.append({"id": f"guidance_{kind}/{scen}/seed1", "kind": "scenario", "scenario": scen,
+                        "seed": 1, "vision": False, "guidance": kind})
     for name, changes, vision in FAULT_CASES:
         out.append({"id": f"fault/{name}", "kind": "fault", "changes": changes, "seed": 1, "vision": vision})
     for i in range(campaign_runs):

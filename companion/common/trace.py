@@ -28,6 +28,6 @@ class TraceRow:
         def v3(key: str) -> tuple[float, float, float]:
             x = d[key]
             return float(x[0]), float(x[1]), float(x[2])
-        return cls(float(d["t_s"]), v3("vehicle_position_m"), v3("vehicle_velocity_m_s"), float(d["roll_deg"]),
-                   float(d["pitch_deg"]), float(d["yaw_deg"]), v3("platform_position_m"),
-                   v3("platform_velocity_m_s"), str(d["mode"]))
+        return cls(float(d["t_s"]), v3("vehicle_position_m"), v3("vehicle_velocity_m_s"),
+                   float(d["roll_deg"]), float(d["pitch_deg"]), float(d["yaw_deg"]),
+                   v3("platform_position_m"), v3("platform_velocity_m_s"), str(d["mode"]))

@@ -1,23 +1,18 @@
-"""The guidance loop: its parts stepped in a fixed order on a given clock.
+"""The guidance loop: its parts stepped in a fixed order (``Guidance.step(now_s)``, at ``loop_rate_hz``).
 
-``Guidance.step(now_s)``, at ``loop_rate_hz``: the link is polled; the platform source takes what arrived;
-the vehicle's state, the reach watchdogs and the touchdown gate's observations make the mission inputs; the
-mode machine steps; then the mode's action: BEGINNING / ABORT / ENDING procedures, or in SEARCHING / LANDING
-the touchdown phase, the replan schedule and the plan's reference, shaped and streamed as
-SET_POSITION_TARGET_LOCAL_NED. Planning works in the scenario/ENU frame; the link speaks NED (the
-conversions are ``companion.common.frames``').
-
-Safety: every setpoint is finite and within the configured limits or it is not sent (the last good one is
-held); a failed solve keeps the last valid plan; ABORT climbs and holds.
+Poll the link; the platform source takes what arrived; the vehicle's state, the reach watchdogs and the
+touchdown gate's observations make the mission inputs; the mode machine steps; then the mode's action: the
+BEGINNING / ABORT / ENDING procedures, or in SEARCHING / LANDING the touchdown phase, the replan schedule and
+the plan's reference, shaped and streamed. Planning is in ENU; the link speaks NED
+(``companion.common.frames``).
 """
 
 from __future__ import annotations
 
-import math
-
 from companion.baseline import PrecisionLandingBaseline
 from companion.estimation.platform_kf import PlatformKalmanFilter
 from companion.guidance.config import GuidanceConfig
+from companion.guidance.inputs import OperatorRequests, mission_inputs, relative_geometry
 from companion.guidance.planning import Replanner, Solve
 from companion.guidance.prediction import PlatformPredictor
 from companion.guidance.procedures import Procedures
@@ -29,7 +24,7 @@ from companion.guidance.touchdown import TouchdownPhase
 from companion.guidance.vehicle import MAV_LANDED_STATE_ON_GROUND, VehicleState, tilt_deg, vehicle_enu
 from companion.link.protocol import GuidanceLink
 from companion.mission.flare import DisturbanceObserver
-from companion.mission.modes import MissionInputs, MissionMode, MissionStateMachine, Transition
+from companion.mission.modes import MissionMode, MissionStateMachine, Transition
 from companion.mission.touchdown_gate import GateState
 from companion.mpc import PlanStatus, PlatformPrediction
 
@@ -52,17 +47,17 @@ class Guidance:
         self.reach = ReachWatch(config, log)
         self.baseline = PrecisionLandingBaseline(config.baseline)
         self._veh: VehicleState | None = None
-        self._land_requested = self._abort_requested = self._reset_requested = False
+        self.requests = OperatorRequests()
 
     # ------------------------------------------------------------------ operator commands and views
     def request_land(self) -> None:
-        self._land_requested = True
+        self.requests.land = True
 
     def request_abort(self) -> None:
-        self._abort_requested = True
+        self.requests.abort = True
 
     def request_reset(self) -> None:
-        self._reset_requested = True
+        self.requests.reset = True
 
     @property
     def mode(self) -> MissionMode:
@@ -89,19 +84,17 @@ class Guidance:
 
     # ------------------------------------------------------------------ the loop
     def step(self, now_s: float) -> None:
-        link = self.link
+        link, rp = self.link, self.replanner
         link.poll(now_s)
         if self.source.ingest(now_s, link, self.fsm.mode):
-            self.replanner.wanted = True
+            rp.wanted = True
         snap = link.snapshot
         veh = self._veh = self.vehicle_enu()
         if veh is not None:      # the drag estimate (a new velocity sample: the observer skips repeats)
             self.disturbance.update(snap.position_rx_s, veh[1], snap.roll_rad, snap.pitch_rad, snap.yaw_rad)
         est = self.kf.predict(now_s) if self.kf.initialised else None
-        dist = height = None
-        if veh is not None and est is not None and est.valid:
-            dist = math.hypot(veh[0][0] - est.position_m[0], veh[0][1] - est.position_m[1])
-            height = veh[0][2] - est.position_m[2]
+        dist, height = relative_geometry(veh, est)
+        if dist is not None and est is not None:
             self.log.platform_estimates.append((now_s, est.position_m, est.velocity_m_s))
         tilt = tilt_deg(snap.roll_rad, snap.pitch_rad)
         self.touchdown.gate.observe(now_s, (est.acceleration_m_s2[0], est.acceleration_m_s2[1])
@@ -109,23 +102,14 @@ class Guidance:
         mode = self.fsm.mode
         self.reach.watch(now_s, mode, dist, height, tilt)
         landed = snap.landed_state == MAV_LANDED_STATE_ON_GROUND
-        rp = self.replanner
-        inputs = MissionInputs(
-            now_s=now_s, land_requested=self._land_requested, abort_requested=self._abort_requested,
-            reset_requested=self._reset_requested, modules_ready=snap.armed and snap.flight_mode == "OFFBOARD",
+        inputs = mission_inputs(
+            now_s, snap, mode, self.requests.take(), distance_m=dist, height_m=height, tilt_deg=tilt,
             last_platform_update_s=self.source.last_update_s,
-            last_telemetry_s=snap.position_rx_s if math.isfinite(snap.position_rx_s) else None,
-            distance_to_platform_m=dist, height_above_roof_m=height,
-            # the autopilot's land detector cannot tell a roof at ground level from the ground: accept its
-            # "landed" only when our own relative estimate puts us over the roof
-            touchdown_detected=(landed and mode is MissionMode.LANDING and dist is not None
-                                and dist <= self.config.touchdown_max_offset_m),
-            landed_off_platform=self.reach.landed_off_platform(now_s, mode, landed, dist), tilt_deg=tilt,
-            consecutive_planner_failures=rp.failures,
-            platform_reachable=rp.reachable and not self.reach.out_of_reach,
-            touchdown_gate_expired=self.touchdown.gate.state is GateState.EXPIRED,
-            offboard_active=snap.flight_mode == "OFFBOARD", **self.source.mission_inputs(now_s, link, mode))
-        self._land_requested = self._abort_requested = self._reset_requested = False
+            landed_off_platform=self.reach.landed_off_platform(now_s, mode, landed, dist),
+            planner_failures=rp.failures, platform_reachable=rp.reachable and not self.reach.out_of_reach,
+            gate_expired=self.touchdown.gate.state is GateState.EXPIRED,
+            touchdown_max_offset_m=self.config.touchdown_max_offset_m,
+            extra=self.source.mission_inputs(now_s, link, mode))
         solve = rp.collect()
         if solve is not None:
             self._apply(solve)
@@ -143,9 +127,8 @@ class Guidance:
         rp, pr = self.replanner, self.procedures
         if tr.mode is MissionMode.BEGINNING:
             rp.reset()
-            pr.stream_since_s = None
+            pr.new_mission()
             self.baseline.reset()
-            pr.climb = None
         elif tr.mode is MissionMode.ABORT:
             pr.enter_abort(now_s, self.vehicle_enu(), self.shaper.last)
         elif tr.mode is MissionMode.LANDING:
@@ -153,46 +136,26 @@ class Guidance:
         elif tr.mode is MissionMode.SEARCHING and tr.from_mode is MissionMode.LANDING:
             # after a hold (or a flown-out final approach) the landing plan and its committed touchdown time
             # are in the past: flown on in SEARCHING, its extrapolation leads below the roof
-            t_sp = now_s + self.config.setpoint_lead_s
-            if (gate_was not in (GateState.PENDING, GateState.COMMITTED) or rp.final_approach
-                    or rp.plan is None or t_sp >= rp.plan.t_end_s):
+            if gate_was not in (GateState.PENDING, GateState.COMMITTED) or \
+                    rp.spent(now_s + self.config.setpoint_lead_s):
                 self._recover(now_s, f"back to SEARCHING ({tr.reason.value})")
         self.reach.on_transition(now_s, tr)
         self.source.on_transition(now_s, tr)
 
     def _recover(self, now_s: float, why: str) -> None:
-        """No usable plan in SEARCHING: forget the plan and the committed touchdown time, brake and climb to
-        at least ``recovery_height_m`` above the roof, replan at once."""
+        """No usable plan in SEARCHING: forget it and its touchdown time, brake and climb, replan at once."""
         veh = self._veh if self._veh is not None else self.vehicle_enu()
         self.replanner.drop()
-        if veh is None:
-            return
-        pred = self.prediction(now_s)
-        roof = pred.roof_height_m if pred is not None else veh[0][self.config.mpc.up_axis]
-        pr = self.procedures
-        pr.start_climb(now_s, veh, roof + self.config.recovery_height_m, self.shaper.last)
-        assert pr.climb is not None
-        self.log.event(now_s, f"recovery: {why}, landing plan dropped; brake and climb to "
-                              f"{pr.climb.target_height_m - roof:.1f} m above the roof")
+        if veh is not None:
+            pred = self.prediction(now_s)
+            self.procedures.recover(now_s, why, veh, None if pred is None else pred.roof_height_m,
+                                    self.shaper.last, self.log)
 
     def _apply(self, solve: Solve) -> None:
         def excuse(pred: PlatformPrediction, status: PlanStatus) -> bool:
             return self.touchdown.hold_on_failure(solve.t_s, pred, status, self.fsm.mode, self.vehicle_enu)
         if self.replanner.apply(solve, excuse) and self.fsm.mode is not MissionMode.ABORT:
             self.procedures.climb = None
-
-    def _replan(self, now_s: float, veh: VehicleState) -> bool:
-        """Start a replan; False if none could start (no prediction, or the planner thread is busy)."""
-        rp = self.replanner
-        if rp.busy:
-            return False
-        pred = self.prediction(now_s)
-        if pred is None:
-            return False
-        solve = rp.start(now_s, veh, pred, self.fsm.mode is MissionMode.LANDING, self.link.position_time_s())
-        if solve is not None:
-            self._apply(solve)
-        return True
 
     def _stream(self, now_s: float, sp: Setpoint) -> None:
         sh = self.shaper
@@ -235,12 +198,19 @@ class Guidance:
             # a SEARCHING plan flown past its end extrapolates its touchdown state: replan from scratch
             self._recover(now_s, "the plan ran out before LANDING")
         if rp.wanted and not rp.final_approach:
-            if self._replan(now_s, veh) or not rp.busy:
+            # a replan starts unless there is no prediction (dropped) or the planner thread is busy (kept)
+            pred = None if rp.busy else self.prediction(now_s)
+            if pred is not None:
+                solve = rp.start(now_s, veh, pred, mode is MissionMode.LANDING, self.link.position_time_s())
+                if solve is not None:
+                    self._apply(solve)
+            if pred is not None or not rp.busy:
                 rp.wanted = False
         else:
             rp.wanted = False
         if rp.plan is None:
-            self._stream(now_s, pr.climb_reference(now_s) if pr.climb is not None else pr.carry_on(now_s, veh))
+            self._stream(now_s, pr.climb_reference(now_s) if pr.climb is not None
+                         else pr.carry_on(now_s, veh))
         elif self.shaper.due(now_s):
-            latest = (lambda: self.prediction(now_s) if self.kf.initialised else None)
-            self._stream(now_s, rp.reference(now_s, latest))
+            self._stream(now_s, rp.reference(now_s, lambda: self.prediction(now_s) if self.kf.initialised
+                                             else None))

@@ -30,6 +30,7 @@ from companion.mpc import (
     VehicleKinematics,
 )
 
+_Pending = tuple[float, PlatformPrediction, PlannerMode, int, "Future[tuple[PlanResult, float]]"]
 MAX_TELEMETRY_AGE_S = 0.2      # the vehicle's state is propagated over at most this much telemetry age
 
 
@@ -55,7 +56,8 @@ def replan_start(veh: VehicleState, plan: Plan | None, now_s: float, age_s: floa
         p_pl, v_pl, a_pl = plan.sample(now_s)
         p_then, v_then, _ = plan.sample(now_s - age_s)
         acc = np.asarray(a_pl, dtype=float)
-        if tol_m > 0 and np.linalg.norm(pos - p_then) <= tol_m and np.linalg.norm(vel - v_then) <= 2.0 * tol_m:
+        if tol_m > 0 and np.linalg.norm(pos - p_then) <= tol_m and \
+                np.linalg.norm(vel - v_then) <= 2.0 * tol_m:
             pos, vel = np.asarray(p_pl, dtype=float), np.asarray(v_pl, dtype=float)
         else:
             pos = pos + vel * age_s + 0.5 * acc * age_s * age_s
@@ -89,8 +91,7 @@ class Replanner:
             self.planner = LandingPlanner(config.mpc)
         self._executor = (ThreadPoolExecutor(1, thread_name_prefix="planner") if config.plan_in_thread
                           else None)
-        self._pending: tuple[float, PlatformPrediction, PlannerMode, int, Future[tuple[PlanResult, float]]] | None
-        self._pending = None
+        self._pending: _Pending | None = None
         self._generation = 0
         self._h = config.horizontal_axes
         self.plan: Plan | None = None
@@ -180,6 +181,10 @@ class Replanner:
                                          res.plan if status is PlanStatus.SOLVED else None))
         return accepted
 
+    def spent(self, t_s: float) -> bool:
+        """No plan to fly on at ``t_s``: none, the final approach flown out, or past its end."""
+        return self.final_approach or self.plan is None or t_s >= self.plan.t_end_s
+
     def _wait_pending(self) -> None:
         if self._pending is not None:
             self._pending[4].result()  # let it finish before the planner is reset under it
@@ -227,7 +232,8 @@ class Replanner:
         return (tuple(map(float, p)), tuple(map(float, v)), tuple(map(float, a)))  # type: ignore[return-value]
 
     def _reanchored(self, t_sp: float, p: np.ndarray, v: np.ndarray, a: np.ndarray,
-                    latest: Callable[[], PlatformPrediction | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    latest: Callable[[], PlatformPrediction | None]
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The plan's setpoint at ``t_sp`` moved (horizontally) with the platform's current prediction.
 
         The plan is a trajectory relative to the platform's prediction at plan time; flying it relative to
@@ -255,7 +261,7 @@ class Replanner:
         if t_sp > t_q and self.plan is not None:
             # past the plan's end (touchdown late, e.g. a height bias): follow the platform at the plan's
             # terminal relative state, with the horizontal acceleration capped at the touchdown tilt budget;
-            # the relative drift this leaves is planned (p, v, a consistent), so the autopilot does not fight it
+            # the relative drift this leaves is planned (p, v, a consistent): the autopilot doesn't fight it
             p_e, v_e, a_e = self.plan.sample(t_q)
             rel_p, rel_v = p_e - po[1], v_e - vo[1]
             dt = t_sp - t_q

@@ -9,7 +9,7 @@ import math
 from collections.abc import Callable
 
 from companion.guidance.config import GuidanceConfig
-from companion.guidance.records import Setpoint
+from companion.guidance.records import GuidanceLog, Setpoint
 from companion.guidance.vehicle import MAV_LANDED_STATE_ON_GROUND, VehicleState
 from companion.link.protocol import GuidanceLink
 from companion.mission.safe_climb import SafeClimb
@@ -65,6 +65,19 @@ class Procedures:
         self.climb = SafeClimb(now_s + self.config.setpoint_lead_s, veh[0], veh[1], max(height_m, veh[0][up]),
                                a0, self.config.safe_climb, up, self.config.mpc.a_max_m_s2)
 
+    def recover(self, now_s: float, why: str, veh: VehicleState, roof_height_m: float | None,
+                last: Setpoint | None, log: GuidanceLog) -> None:
+        """Brake and climb to at least ``recovery_height_m`` above the roof (no usable plan in SEARCHING)."""
+        roof = roof_height_m if roof_height_m is not None else veh[0][self.config.mpc.up_axis]
+        self.start_climb(now_s, veh, roof + self.config.recovery_height_m, last)
+        assert self.climb is not None
+        log.event(now_s, f"recovery: {why}, landing plan dropped; brake and climb to "
+                         f"{self.climb.target_height_m - roof:.1f} m above the roof")
+
+    def new_mission(self) -> None:
+        self.stream_since_s = None
+        self.climb = None
+
     def climb_reference(self, now_s: float) -> Setpoint:
         assert self.climb is not None
         return self.climb.sample(now_s + self.config.setpoint_lead_s)
@@ -80,7 +93,8 @@ class Procedures:
             self._streams_configured_s = now_s
             link.configure_streams()
         if not snap.armed:
-            if snap.landed_state == MAV_LANDED_STATE_ON_GROUND and now_s - self._last_arm_request_s > ARM_RETRY_S:
+            if snap.landed_state == MAV_LANDED_STATE_ON_GROUND and \
+                    now_s - self._last_arm_request_s > ARM_RETRY_S:
                 self._last_arm_request_s = now_s
                 link.arm()
             return

@@ -25,7 +25,8 @@ def strained(config: GuidanceConfig, mode: MissionMode, tilt_deg: float | None, 
             and distance_m is not None and distance_m > c.strain_distance_m)
 
 
-def on_ground_off_roof(config: GuidanceConfig, mode: MissionMode, landed: bool, distance_m: float | None) -> bool:
+def on_ground_off_roof(config: GuidanceConfig, mode: MissionMode, landed: bool,
+                       distance_m: float | None) -> bool:
     """The autopilot says "landed" in SEARCHING / LANDING while our estimate puts us away from the roof."""
     return (landed and mode in (MissionMode.SEARCHING, MissionMode.LANDING)
             and (distance_m is None or distance_m > config.touchdown_max_offset_m))
@@ -60,13 +61,15 @@ class ReachWatch:
         if mode is not MissionMode.SEARCHING or self.out_of_reach:
             return
         if self._got_away_s is not None and now_s - self._got_away_s >= c.max_recapture_s:
-            self._give_up(now_s, f"it got away and is not back in range after {now_s - self._got_away_s:.0f} s")
+            self._give_up(now_s, f"it got away and is not back in range after "
+                                 f"{now_s - self._got_away_s:.0f} s")
         if (self._searching_since_s is not None and not self.out_of_reach
                 and now_s - self._searching_since_s >= c.max_search_s):
             self._give_up(now_s, f"{now_s - self._searching_since_s:.0f} s in SEARCHING without reaching "
                                  f"landing range")
 
-    def landed_off_platform(self, now_s: float, mode: MissionMode, landed: bool, distance_m: float | None) -> bool:
+    def landed_off_platform(self, now_s: float, mode: MissionMode, landed: bool,
+                            distance_m: float | None) -> bool:
         """The autopilot has said "landed" for LANDED_OFF_PLATFORM_S while we are not over the roof."""
         if not on_ground_off_roof(self.config, mode, landed, distance_m):
             self._off_roof_since_s = None

@@ -53,7 +53,8 @@ class TouchdownPhase:
         self.gate = TouchdownGate(config.touchdown_gate)
         self.flare = TouchdownFlare(config.touchdown_flare, up_axis=config.mpc.up_axis)
         self._h = config.horizontal_axes
-        self._blend_from: tuple[float, np.ndarray, np.ndarray] | None = None   # (since, position, velocity error)
+        # the station's blend: (since, position error, velocity error) of the plan against the station point
+        self._blend_from: tuple[float, np.ndarray, np.ndarray] | None = None
         self._descent_from: tuple[float, float] | None = None     # (since, height above the touchdown point)
         self._station_accel: tuple[float, np.ndarray] | None = None   # last station feed-forward (t, a)
 
@@ -75,7 +76,8 @@ class TouchdownPhase:
         return was, held
 
     # ------------------------------------------------------------------ LANDING step
-    def step(self, now_s: float, veh: VehicleState, last_setpoint: Setpoint | None, due: bool) -> TouchdownStep:
+    def step(self, now_s: float, veh: VehicleState, last_setpoint: Setpoint | None,
+             due: bool) -> TouchdownStep:
         gate = self.gate
         gc = self.config.touchdown_gate
         plan = self._rp.plan
@@ -87,7 +89,8 @@ class TouchdownPhase:
                 if not d.go:
                     self.start_hold(now_s, veh)
                     self.log.event(now_s, f"touchdown gate: hold {gc.hold_height_m:g} m above the roof "
-                                          f"({d.reason.value}: platform accel {d.predicted_accel_m_s2:.2f} m/s^2)")
+                                          f"({d.reason.value}: platform accel "
+                                          f"{d.predicted_accel_m_s2:.2f} m/s^2)")
         plan = self._rp.plan
         if gate.state is GateState.COMMITTED and plan is not None:
             t_go = plan.t_end_s - now_s
@@ -129,8 +132,8 @@ class TouchdownPhase:
                                   f"{d.predicted_accel_m_s2:.2f} m/s^2)")
         if d.go:
             self.log.event(now_s, f"touchdown gate: descend after {now_s - since:.1f} s ({d.reason.value}: "
-                                  f"platform accel {d.predicted_accel_m_s2:.2f} m/s^2, tilt {d.tilt_deg:.1f} deg, "
-                                  f"offset {off:.2f} m)")
+                                  f"platform accel {d.predicted_accel_m_s2:.2f} m/s^2, "
+                                  f"tilt {d.tilt_deg:.1f} deg, offset {off:.2f} m)")
             self._start_descent(now_s)
         return out_of_reach
 

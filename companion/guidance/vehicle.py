@@ -21,7 +21,8 @@ def tilt_deg(roll_rad: float, pitch_rad: float) -> float | None:
     return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll_rad) * math.cos(pitch_rad)))))
 
 
-def vehicle_enu(snap: VehicleSnapshot, kf: PlatformKalmanFilter, config: GuidanceConfig) -> VehicleState | None:
+def vehicle_enu(snap: VehicleSnapshot, kf: PlatformKalmanFilter,
+                config: GuidanceConfig) -> VehicleState | None:
     """The vehicle's position and velocity (ENU); None until the autopilot reports them.
 
     Over the roof, the height comes from the millimetre-wave radar (DISTANCE_SENSOR, 0.01 m) on top of the

@@ -109,7 +109,8 @@ class VisionSource:
             age = f"{now_s - last:.2f} s" if math.isfinite(last) else "ever"
             self.log.event(now_s, f"camera stalled: no frame for {age}")
         else:
-            self.log.event(now_s, f"camera frames again after {now_s - self._camera_stalled_since_s:.1f} s stalled")
+            dt = now_s - self._camera_stalled_since_s
+            self.log.event(now_s, f"camera frames again after {dt:.1f} s stalled")
 
     def _check_dgps_fallback(self, now_s: float, link: GuidanceLink, mode: MissionMode) -> None:
         """SEARCHING within the DGPS-only landing start distance without a verified marker: land on the DGPS

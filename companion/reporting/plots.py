@@ -141,7 +141,8 @@ def _extract(run: Any) -> _Data:
     if seed is not None:
         bits.append(f"seed {seed}")
     end_ = getattr(run, "end", None)         # a FlightEnd (SITL run), or a flight log's end_reason string
-    end, end_t = getattr(end_, "value", None) or getattr(run, "end_reason", ""), _f(getattr(run, "end_t_s", math.nan))
+    end = getattr(end_, "value", None) or getattr(run, "end_reason", "")
+    end_t = _f(getattr(run, "end_t_s", math.nan))
     if end:
         bits.append(f"{end} at {end_t:.1f} s" if math.isfinite(end_t) else str(end))
     subtitle = ", ".join(bits)

@@ -283,7 +283,8 @@ class CompanionService:
     def _end_flight(self, now_s: float, outcome: FlightEnd, reason: str = "") -> None:
         if self.guidance is not None and self.flight_log is not None:
             self.flight_log.sync(self.guidance, now_s)
-        self.event(now_s, f"flight {self.flight} ended: {outcome.value}{(' (' + reason + ')') if reason else ''}")
+        why = f" ({reason})" if reason else ""
+        self.event(now_s, f"flight {self.flight} ended: {outcome.value}{why}")
         if self.flight_log is not None:
             self.flight_log.close(now_s, outcome.value, reason)
         if self.tlog is not None:

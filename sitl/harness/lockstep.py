@@ -177,8 +177,8 @@ class LockstepLanding:
         wall0 = _time.perf_counter()
         sim, g = self.sim, self.guidance
         g.request_land()
-        end = run_loop(self, [Every(self._guidance_every, g.step), Every(TRACE_EVERY, lambda t: self._trace())],
-                       self._end)
+        tasks = [Every(self._guidance_every, g.step), Every(TRACE_EVERY, lambda t: self._trace())]
+        end = run_loop(self, tasks, self._end)
         self._trace()
         cam = getattr(self.node, "camera", None)
         if cam is not None:

@@ -34,7 +34,8 @@ REALTIME_GRACE_S = 5.0      # a real-time run may last this much longer than the
 
 def _event(d: dict[str, Any]) -> ContactEvent:
     return ContactEvent(d["time_s"], d["kind"], tuple(d["relative_position_ned_m"]),
-                        tuple(d["relative_velocity_ned_m_s"]), tuple(d["attitude_q"]), dict(d.get("extra", {})))
+                        tuple(d["relative_velocity_ned_m_s"]), tuple(d["attitude_q"]),
+                        dict(d.get("extra", {})))
 
 
 def _start_link_proxy(scenario: Scenario, seed: int, listen_port: int, upstream_port: int,

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from companion.common.frames import ned_to_enu, quat_to_euler
+from companion.guidance import Guidance
 from companion.reporting.report import (
     Limits,
     TouchdownState,
@@ -21,7 +22,6 @@ from companion.reporting.report import (
     touchdown_block,
     within_limits,
 )
-from companion.guidance import Guidance
 from companion.runloop import FlightEnd
 from sitl.dynamics.contact import GEAR_HEIGHT_M
 from sitl.harness.lockstep import LandingRun
