@@ -23,7 +23,6 @@ from companion.guidance.sources import PlatformSource
 from companion.guidance.touchdown import TouchdownPhase
 from companion.guidance.vehicle import MAV_LANDED_STATE_ON_GROUND, VehicleState, tilt_deg, vehicle_enu
 from companion.link.protocol import GuidanceLink
-from companion.mission.flare import DisturbanceObserver
 from companion.mission.modes import MissionMode, MissionStateMachine, Transition
 from companion.mission.touchdown_gate import GateState
 from companion.mpc import PlanStatus, PlatformPrediction
@@ -37,11 +36,8 @@ class Guidance:
         self.config, self.link, self.source, self.log = config, link, source, log
         self.fsm = MissionStateMachine(config.mission, t0_s)
         self._predictor = PlatformPredictor(config)
-        fl = config.touchdown_flare
-        self.disturbance = DisturbanceObserver(fl.observer_time_constant_s, fl.max_sample_gap_s,
-                                               up_axis=config.mpc.up_axis)
         self.replanner = Replanner(config, log)
-        self.touchdown = TouchdownPhase(config, log, self.replanner, self.prediction, self.disturbance)
+        self.touchdown = TouchdownPhase(config, log, self.replanner, self.prediction)
         self.shaper = SetpointShaper(config, log)
         self.procedures = Procedures(config)
         self.reach = ReachWatch(config, log)
@@ -77,8 +73,7 @@ class Guidance:
     def prediction(self, now_s: float) -> PlatformPrediction | None:
         return self._predictor.predict(self.kf, now_s)
 
-    def close(self) -> None:
-        """Stop the worker threads (real time); idempotent."""
+    def close(self) -> None:          # the worker threads (real time); idempotent
         self.source.close()
         self.replanner.close()
 
@@ -91,7 +86,8 @@ class Guidance:
         snap = link.snapshot
         veh = self._veh = self.vehicle_enu()
         if veh is not None:      # the drag estimate (a new velocity sample: the observer skips repeats)
-            self.disturbance.update(snap.position_rx_s, veh[1], snap.roll_rad, snap.pitch_rad, snap.yaw_rad)
+            self.touchdown.disturbance.update(snap.position_rx_s, veh[1], snap.roll_rad, snap.pitch_rad,
+                                              snap.yaw_rad)
         est = self.kf.predict(now_s) if self.kf.initialised else None
         dist, height = relative_geometry(veh, est)
         if dist is not None and est is not None:
@@ -158,26 +154,13 @@ class Guidance:
             self.procedures.climb = None
 
     def _stream(self, now_s: float, sp: Setpoint) -> None:
-        sh = self.shaper
-        if not sh.due(now_s):
-            return
-        mode = self.fsm.mode
-        sp = sh.off_roof_floor(now_s, self.touchdown.flared(now_s, sp, mode, self._veh), mode, self._veh,
-                               self.prediction)
-        sh.send(now_s, sp, self.link)
+        self.shaper.stream(now_s, sp, self.link, self.fsm.mode, self._veh, self.prediction,
+                           self.touchdown.flared)
 
     def _act(self, now_s: float, veh: VehicleState | None) -> None:
         mode, pr, rp = self.fsm.mode, self.procedures, self.replanner
-        if mode is MissionMode.IDLE or veh is None:
-            return
-        if mode is MissionMode.ENDING:
-            pr.end(now_s, self.link)
-            return
-        if mode is MissionMode.BEGINNING:
-            pr.begin(now_s, veh, self.link, self._stream)
-            return
-        if mode is MissionMode.ABORT:
-            pr.abort(now_s, veh, self.link, self._stream, self.shaper.last)
+        if mode is MissionMode.IDLE or veh is None or pr.act(now_s, mode, veh, self.link, self._stream,
+                                                             self.shaper.last):
             return
         if not self.config.kind.plans:
             cmd = self.baseline.update(now_s, veh[0], veh[1], self.kf.predict(now_s))

@@ -12,6 +12,7 @@ from companion.guidance.config import GuidanceConfig
 from companion.guidance.records import GuidanceLog, Setpoint
 from companion.guidance.vehicle import MAV_LANDED_STATE_ON_GROUND, VehicleState
 from companion.link.protocol import GuidanceLink
+from companion.mission.modes import MissionMode
 from companion.mission.safe_climb import SafeClimb
 
 # ABORT: after climbing this long the guidance hands the vehicle to PX4's Hold (AUTO.LOITER); a run ends
@@ -83,6 +84,19 @@ class Procedures:
         return self.climb.sample(now_s + self.config.setpoint_lead_s)
 
     # ------------------------------------------------------------------ modes
+    def act(self, now_s: float, mode: MissionMode, veh: VehicleState, link: GuidanceLink, stream: Stream,
+            last: Setpoint | None) -> bool:
+        """The mode's procedure (BEGINNING, ABORT, ENDING); False in the other modes."""
+        if mode is MissionMode.ENDING:
+            self.end(now_s, link)
+        elif mode is MissionMode.BEGINNING:
+            self.begin(now_s, veh, link, stream)
+        elif mode is MissionMode.ABORT:
+            self.abort(now_s, veh, link, stream, last)
+        else:
+            return False
+        return True
+
     def begin(self, now_s: float, veh: VehicleState, link: GuidanceLink, stream: Stream) -> None:
         """BEGINNING: configure the telemetry streams; on the ground arm and take off; airborne, stream the
         carry-on reference, then ask for OFFBOARD."""

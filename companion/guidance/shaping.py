@@ -14,6 +14,7 @@ from companion.link.protocol import GuidanceLink
 from companion.mission.modes import MissionMode
 from companion.mpc import PlatformPrediction
 
+Flare = Callable[[float, Setpoint, MissionMode, "VehicleState | None"], Setpoint]
 FLOOR_EVENT_GAP_S = 1.0     # the off-roof floor's event is logged again after this long inactive
 
 
@@ -66,6 +67,14 @@ class SetpointShaper:
                                   f"the roof ({d:.1f} m off it)")
         self.floor_active_s.append(now_s)
         return (p[0], p[1], p[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2])
+
+    def stream(self, now_s: float, sp: Setpoint, link: GuidanceLink, mode: MissionMode,
+               veh: VehicleState | None, prediction: Callable[[float], PlatformPrediction | None],
+               flare: Flare) -> None:
+        """When a setpoint is due: the flare's transform (LANDING), the off-roof floor, then ``send``."""
+        if self.due(now_s):
+            sp = self.off_roof_floor(now_s, flare(now_s, sp, mode, veh), mode, veh, prediction)
+            self.send(now_s, sp, link)
 
     def send(self, now_s: float, sp: Setpoint, link: GuidanceLink) -> None:
         """Send ``sp`` (ENU) as the autopilot's NED setpoint; one that is non-finite or out of limits is not

@@ -44,12 +44,15 @@ class TouchdownStep:
 
 class TouchdownPhase:
     def __init__(self, config: GuidanceConfig, log: GuidanceLog, replanner: Replanner,
-                 prediction: Prediction, disturbance: DisturbanceObserver) -> None:
+                 prediction: Prediction) -> None:
         self.config = config
         self.log = log
         self._rp = replanner
         self._prediction = prediction
-        self._disturbance = disturbance
+        fl = config.touchdown_flare
+        # the wind's drag, from the vehicle's tilt and velocity: the flare's and the gate's wind estimate
+        self.disturbance = DisturbanceObserver(fl.observer_time_constant_s, fl.max_sample_gap_s,
+                                               up_axis=config.mpc.up_axis)
         self.gate = TouchdownGate(config.touchdown_gate)
         self.flare = TouchdownFlare(config.touchdown_flare, up_axis=config.mpc.up_axis)
         self._h = config.horizontal_axes
@@ -163,7 +166,7 @@ class TouchdownPhase:
     def _touchdown_drag_tilt(self, now_s: float, veh: VehicleState) -> float | None:
         """The tilt (deg) moving with the platform through the air will take at touchdown: the wind from the
         drag estimated now, the airspeed from the platform's velocity (None without either estimate)."""
-        dist = self._disturbance.estimate_m_s2
+        dist = self.disturbance.estimate_m_s2
         pred = self._prediction(now_s)
         if dist is None or pred is None:
             return None
@@ -308,9 +311,9 @@ class TouchdownPhase:
         if fl.active and height > self.config.touchdown_flare.max_height_m + 0.5:
             fl.reset()                      # went back up (balk, missed approach): start afresh
         was = fl.active
-        out = fl.apply(now_s, sp[0], sp[1], sp[2], self._disturbance.estimate_m_s2, height, descent)
+        out = fl.apply(now_s, sp[0], sp[1], sp[2], self.disturbance.estimate_m_s2, height, descent)
         if out.active and not was:
-            d = self._disturbance.estimate_m_s2 or (0.0, 0.0)
+            d = self.disturbance.estimate_m_s2 or (0.0, 0.0)
             cap, drag = self.config.touchdown_flare.max_tilt_deg, math.hypot(d[0], d[1])
             self.log.event(now_s, f"touchdown flare: {height:.2f} m above the roof, thrust tilt capped at "
                                   f"{cap:g} deg (drag {drag:.2f} m/s^2)")
