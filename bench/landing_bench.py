@@ -5,7 +5,7 @@ factor of a whole landing.
 ``{scenario}/variable_vs_fixed_h`` puts the two MPC kinds side by side on Simulations A and B: outcome,
 touchdown error, total planning CPU (the sum of every replan's wall time, T_A searches included), replans
 and their statuses, and the fixed/variable CPU ratio. The fixed-h baseline is ``GuidanceKind.MPC_FIXED_H``
-with ``GuidanceConfig``'s defaults (h = 0.1 s, 200 knots: see ``companion.mpc.planner``).
+with ``GuidanceConfig``'s defaults (h = 0.1 s, 200 knots: see docs/planner.md).
 """
 
 from __future__ import annotations

@@ -61,7 +61,7 @@ def _fly(args: argparse.Namespace) -> int:
         if run is None:
             print("sitl: --plots is only available in lockstep runs", file=sys.stderr)
         else:
-            from sitl.harness.plots import write_plots
+            from companion.reporting.plots import write_plots
             files = write_plots(run, args.plots)
             print(f"plots: {len(files)} figures in {args.plots}", file=sys.stderr)
     return 0 if report.get("success") else 3

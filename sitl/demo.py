@@ -22,7 +22,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,9 +30,11 @@ from typing import Any
 from companion.common.clock import WallClock
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.transport import connect
+from companion.runloop import Every, Tick, WallPacer, run_loop
 from sitl.harness.processes import start_sitl, stop_process
 
 SETPOINT_RATE_HZ = 50.0
+POLL_PERIOD_S = 0.002
 
 
 class DemoError(RuntimeError):
@@ -60,16 +61,16 @@ class Pilot:
     clock: WallClock = field(default_factory=WallClock)
     log: Callable[[str], None] = print
 
+    def _run(self, end: Callable[[Tick], float | None], each: Callable[[float], None] | None) -> float:
+        """Poll the link (and call ``each`` at the setpoint rate) on the run loop until ``end`` answers."""
+        tasks = [Every(1, self.link.poll)]
+        if each is not None:
+            tasks.append(Every(max(1, round(1.0 / (SETPOINT_RATE_HZ * POLL_PERIOD_S))), each))
+        return run_loop(WallPacer(self.clock, POLL_PERIOD_S), tasks, end)
+
     def spin(self, duration_s: float, each: Callable[[float], None] | None = None) -> None:
         t_end = self.clock.now() + duration_s
-        next_sp = self.clock.now()
-        while self.clock.now() < t_end:
-            now = self.clock.now()
-            self.link.poll(now)
-            if each is not None and now >= next_sp:
-                each(now)
-                next_sp += 1.0 / SETPOINT_RATE_HZ
-            time.sleep(0.002)
+        self._run(lambda tick: tick.now_s if tick.now_s >= t_end else None, each)
 
     def command(self, what: str, send: Callable[[], None], command_id: int, retries: int = 3) -> None:
         """Send a command until COMMAND_ACK ACCEPTED (0.5 s timeout, ``retries`` tries, like MAVSDK)."""
@@ -100,18 +101,18 @@ class Pilot:
         timeout_s: float,
         each: Callable[[float], None] | None = None,
     ) -> float:
+        """Seconds until ``cond()`` holds; DemoError after ``timeout_s``."""
         t0 = self.clock.now()
-        next_sp = t0
-        while self.clock.now() - t0 < timeout_s:
-            now = self.clock.now()
-            self.link.poll(now)
+
+        def end(tick: Tick) -> float | None:
             if cond():
-                return now - t0
-            if each is not None and now >= next_sp:
-                each(now)
-                next_sp += 1.0 / SETPOINT_RATE_HZ
-            time.sleep(0.002)
-        raise DemoError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+                return tick.now_s - t0
+            return math.inf if tick.now_s - t0 >= timeout_s else None
+
+        waited = self._run(end, each)
+        if math.isinf(waited):
+            raise DemoError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+        return waited
 
 
 def fly_square(
@@ -241,17 +242,21 @@ class CompanionProcess:
             stderr=subprocess.STDOUT,
             cwd=ROOT,
         )
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < ready_timeout_s:
-            if self.proc.poll() is not None:
-                raise DemoError(f"companion exited with {self.proc.returncode}:\n{self.output()[-2000:]}")
+        proc, clock = self.proc, WallClock()
+        t0 = clock.now()
+
+        def connected(tick: Tick) -> bool | None:
+            if proc.poll() is not None:
+                raise DemoError(f"companion exited with {proc.returncode}:\n{self.output()[-2000:]}")
             st = self.status()
             if st is not None and st["link"]["connected"]:
-                return self
-            time.sleep(0.2)
-        raise DemoError(
-            f"companion not connected to the autopilot after {ready_timeout_s:g} s:\n{self.output()[-2000:]}"
-        )
+                return True
+            return False if tick.now_s - t0 >= ready_timeout_s else None
+
+        if not run_loop(WallPacer(clock, 0.2), [], connected):
+            raise DemoError(f"companion not connected to the autopilot after {ready_timeout_s:g} s:\n"
+                            f"{self.output()[-2000:]}")
+        return self
 
     def mission(self, action: str, *extra: str, timeout_s: float = 10.0) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
@@ -310,21 +315,26 @@ def wait_for_flight_end(
     poll_s: float = 0.25,
 ) -> dict[str, Any]:
     """Poll the service's status until its flight has ended and it is idle again; returns the last status."""
-    t0 = time.monotonic()
-    seen_flight = False
-    while time.monotonic() - t0 < timeout_s:
+    clock = WallClock()
+    t0 = clock.now()
+    seen_flight = [False]
+
+    def ended(tick: Tick) -> dict[str, Any] | None:
         st = comp.status()
         if st is not None:
             if on_status is not None:
-                on_status(time.monotonic() - t0, st)
+                on_status(tick.now_s - t0, st)
             if st["service"]["flight"]:
-                seen_flight = True
-            elif seen_flight and st["service"]["state"] == "idle":
+                seen_flight[0] = True
+            elif seen_flight[0] and st["service"]["state"] == "idle":
                 return st
         elif comp.proc is not None and comp.proc.poll() is not None:
             raise DemoError(f"companion exited with {comp.proc.returncode}:\n{comp.output()[-2000:]}")
-        time.sleep(poll_s)
-    raise DemoError(f"the landing did not end within {timeout_s:g} s")
+        if tick.now_s - t0 >= timeout_s:
+            raise DemoError(f"the landing did not end within {timeout_s:g} s")
+        return None
+
+    return run_loop(WallPacer(clock, poll_s), [], ended)
 
 
 def truth_touchdown(truth: dict[str, Any]) -> dict[str, Any] | None:

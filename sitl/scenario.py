@@ -13,6 +13,7 @@ from typing import Any
 
 from companion.common.configio import ConfigError, Field, load_toml, validate
 from companion.common.frames import Vec3
+from companion.common.paths import shipped_config_dir
 
 PATHS = ("straight", "figure_eight", "circle", "stationary")
 
@@ -302,7 +303,7 @@ def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario
 
 
 def scenario_dir() -> Path:
-    return Path(__file__).resolve().parent.parent / "config" / "scenarios"
+    return shipped_config_dir() / "scenarios"
 
 
 def resolve_scenario_path(name_or_path: str) -> Path:

@@ -30,8 +30,6 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 RUN_LANGS = {"sh", "bash"}
 OTHER_LANGS = {"text", "toml", "python", "json"}
 NOT_RUN = re.compile(r"^<!--\s*not run:\s*(\S.*?)\s*-->$")
-# pages linked before they exist: docs/planner.md is written alongside the MPC planner's split
-PENDING_PAGES = {"docs/planner.md"}
 README_MAX_LINES = 300
 
 
@@ -315,8 +313,7 @@ def test_links_between_the_pages_resolve() -> None:
             dest = (page.parent / file).resolve() if file else page
             rel = dest.relative_to(ROOT).as_posix() if dest.is_relative_to(ROOT) else str(dest)
             if not dest.exists():
-                if rel not in PENDING_PAGES:
-                    broken.append((page.name, target))
+                broken.append((page.name, rel))
             elif frag and dest.suffix == ".md" and frag not in _anchors(dest):
                 broken.append((page.name, target))
     assert not broken, broken

@@ -133,6 +133,5 @@ def test_wall_clock_read_only_in_clock_module() -> None:
             if rel == "companion/common/clock.py":
                 continue
             if "time.time()" in src or "time.monotonic()" in src:
-                if rel not in ("sitl/demo.py",):
-                    bad.append(rel)
+                bad.append(rel)
     assert not bad, bad

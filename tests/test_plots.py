@@ -1,4 +1,4 @@
-"""Paper-style figures (sitl.harness.plots): every PNG written, valid, non-trivial; robust to empty runs."""
+"""Paper-style figures (companion.reporting.plots): every PNG written, valid, non-trivial; empty runs too."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from companion.common.trace import TraceRow
 from companion.guidance import GuidanceLog, PlanRecord, SetpointRecord
 from companion.mission.modes import MissionMode, Reason, Transition
 from companion.mpc import Plan, PlannerMode
-from sitl.harness.plots import FIGURES, write_plots
+from companion.reporting.plots import FIGURES, write_plots
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

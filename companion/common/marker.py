@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from companion.common.configio import ConfigError, Field, load_toml, validate
+from companion.common.paths import shipped_config_dir
 
 SCHEMA: dict[str, Any] = {
     "name": Field("str", "concentric_rings_v1"),
@@ -55,7 +56,7 @@ def marker_from_dict(data: dict[str, Any], file: str = "<memory>") -> MarkerSpec
 
 
 def default_marker_path() -> Path:
-    return Path(__file__).resolve().parents[2] / "config" / "marker.toml"
+    return shipped_config_dir() / "marker.toml"
 
 
 def load_marker(path: str | Path | None = None) -> MarkerSpec:
