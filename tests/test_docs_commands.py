@@ -112,6 +112,7 @@ MISSION_HOW = ("against `companion run` with a config of its own (free port, soc
 CAMPAIGN_HOW = "the same command with --runs 1 (a 1000-run campaign takes minutes of CPU)"
 FLY = f"{RX}::test_sitl_fly_lockstep"
 AS_DOCUMENTED = "as documented"
+INVARIANT = "tests/test_behaviour_invariant.py::test_record_twice_is_identical_and_compare_finds_a_change"
 
 # Normalised documented command -> the test that runs it. Tests in test_readme_examples.py that say
 # "as documented" run the very string, through bash, in a scratch directory with the repo's config/.
@@ -206,6 +207,13 @@ COVERAGE: dict[str, Cover] = {
                                                            "as documented, on two rendered views"),
     # security
     "head -c 32 /dev/urandom > key && chmod 600 key": Cover(f"{RX}::test_signing_key_recipe", AS_DOCUMENTED),
+    # restructuring without changing behaviour
+    "python tools/behaviour_invariant.py record before.json": Cover(
+        INVARIANT, "one case (--only sim_a_straight/seed1/dgps --campaign-runs 0) instead of all 132: the "
+                   "full record flies every case for minutes"),
+    "python tools/behaviour_invariant.py record after.json": Cover(INVARIANT, "as for before.json"),
+    "python tools/behaviour_invariant.py compare before.json after.json": Cover(
+        INVARIANT, "on those one-case records, identical and then with a tampered digest"),
 }
 
 

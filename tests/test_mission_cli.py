@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 
 from companion.link.control import request
-from sitl.demo import cli, free_udp_port
+from sitl.demo import cli
+from sitl.harness.processes import free_udp_port
 
 
 def companion(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess[str]:

@@ -30,13 +30,11 @@ from sitl.demo import (
     CompanionProcess,
     DemoError,
     cli,
-    free_udp_port,
-    start_sitl,
-    stop_process,
     truth_touchdown,
     wait_for_flight_end,
     write_companion_config,
 )
+from sitl.harness.processes import free_udp_port, start_sitl, stop_process
 
 from helpers import TOL
 

@@ -7,6 +7,8 @@ A restructuring that must not change behaviour (issue 13) is checked with it:
     python tools/behaviour_invariant.py compare before.json after.json
     python tools/behaviour_invariant.py record part.json --only sim_a_straight --campaign-runs 0
     python tools/behaviour_invariant.py compare before.json part.json --subset
+    sitl campaign campaign_ab --runs 100 --seed 0 --out A     # on each code, then:
+    python tools/behaviour_invariant.py compare-campaign A B
 
 The cases: Sim A and Sim B, seeds 1-3, DGPS only and with vision; both with the fixed-h planner and the
 precision-landing baseline (seed 1); the fault scenarios the tests fly
@@ -227,6 +229,35 @@ def compare(before: Path, after: Path, subset: bool = False) -> int:
     return 0 if bad == 0 else 1
 
 
+def compare_campaigns(before: Path, after: Path) -> int:
+    """Two ``sitl campaign`` output directories: every run's row (``runs.jsonl``) and the summary, wall-clock
+    figures removed, must be equal."""
+    def rows(d: Path) -> dict[int, Any]:
+        out = {}
+        for line in (d / "runs.jsonl").read_text().splitlines():
+            if line.strip():
+                r = _strip_wall(json.loads(line))
+                out[int(r["run_seed"])] = r
+        return out
+    a, b = rows(before), rows(after)
+    bad = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    for k in bad[:12]:
+        print(f"run {k}: DIFFERENT")
+        for line in _diff(a.get(k), b.get(k))[:6]:
+            print(f"    {line}")
+    sa = _strip_wall(json.loads((before / "summary.json").read_text()))
+    sb = _strip_wall(json.loads((after / "summary.json").read_text()))
+    for k in ("scenario_file", "out_dir"):          # where each ran, not what it flew
+        sa.pop(k, None)
+        sb.pop(k, None)
+    summary = _diff(sa, sb)
+    for line in summary[:12]:
+        print(f"summary{line}")
+    print(f"{len(set(a) & set(b)) - len(bad)} of {len(set(a) | set(b))} campaign runs identical; summary "
+          f"{'identical' if not summary else 'DIFFERENT'} (wall-clock figures removed)")
+    return 0 if not bad and not summary else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -239,7 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("before", type=Path)
     c.add_argument("after", type=Path)
     c.add_argument("--subset", action="store_true", help="compare only the cases the second record holds")
+    cc = sub.add_parser("compare-campaign", help="compare two `sitl campaign` output directories")
+    cc.add_argument("before", type=Path)
+    cc.add_argument("after", type=Path)
     args = ap.parse_args(argv)
+    if args.cmd == "compare-campaign":
+        return compare_campaigns(args.before, args.after)
     if args.cmd == "record":
         return record(args.out, args.workers, args.campaign_runs, args.only)
     return compare(args.before, args.after, args.subset)
