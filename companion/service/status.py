@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.common.frames import ned_to_enu
+
+if TYPE_CHECKING:
+    from companion.guidance import Guidance
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +55,7 @@ def _age(now_s: float, t: float | None) -> float | None:
 
 
 def link_block(now_s: float, info: ServiceInfo, link: Any) -> dict[str, Any]:
+    """``link``: the MAVLink link (None before the first connection)."""
     snap = getattr(link, "snapshot", None)
     stats = getattr(link, "stats", None)
     return {
@@ -69,8 +73,8 @@ def link_block(now_s: float, info: ServiceInfo, link: Any) -> dict[str, Any]:
     }
 
 
-def estimator_block(now_s: float, guidance: Any) -> dict[str, Any]:
-    kf = getattr(guidance, "kf", None)
+def estimator_block(now_s: float, guidance: Guidance | None) -> dict[str, Any]:
+    kf = guidance.kf if guidance is not None else None
     out: dict[str, Any] = {
         "initialised": bool(getattr(kf, "initialised", False)),
         "valid": False,
@@ -80,15 +84,15 @@ def estimator_block(now_s: float, guidance: Any) -> dict[str, Any]:
         "distance_to_platform_m": None,
         "height_above_roof_m": None,
     }
-    if kf is None or not out["initialised"]:
+    if guidance is None or kf is None or not out["initialised"]:
         return out
     est = kf.predict(now_s)
     out["valid"] = bool(est.valid)
     out["platform_position_m"] = _vec(est.position_m)
     out["platform_velocity_m_s"] = _vec(est.velocity_m_s)
-    ups = getattr(getattr(guidance, "log", None), "platform_updates_s", None) or []
+    ups = guidance.log.platform_updates_s
     out["last_update_age_s"] = _age(now_s, ups[-1] if ups else None)
-    veh = guidance.vehicle_enu() if hasattr(guidance, "vehicle_enu") else None
+    veh = guidance.vehicle_enu()
     if veh is not None and est.valid:
         p = veh[0]
         out["distance_to_platform_m"] = _num(
@@ -98,9 +102,9 @@ def estimator_block(now_s: float, guidance: Any) -> dict[str, Any]:
     return out
 
 
-def plan_block(now_s: float, guidance: Any) -> dict[str, Any] | None:
-    plans = getattr(getattr(guidance, "log", None), "plans", None) or []
-    if not plans:
+def plan_block(now_s: float, guidance: Guidance | None) -> dict[str, Any] | None:
+    plans = guidance.log.plans if guidance is not None else []
+    if guidance is None or not plans:
         return None
     p = plans[-1]
     return {
@@ -111,18 +115,18 @@ def plan_block(now_s: float, guidance: Any) -> dict[str, Any] | None:
         "h_s": _num(p.h_s, 4),
         "t_go_s": _num(p.t_go_s, 3),
         "solve_time_ms": _num(1e3 * p.solve_time_s, 2),
-        "final_approach": bool(guidance is not None and guidance.replanner.final_approach),
+        "final_approach": guidance.replanner.final_approach,
         "replans": len(plans),
     }
 
 
-def vision_block(guidance: Any, camera_enabled: bool) -> str | dict[str, Any]:
+def vision_block(guidance: Guidance | None, camera_enabled: bool) -> str | dict[str, Any]:
     vision = guidance.source.vision if guidance is not None else None
     if not camera_enabled or vision is None:
         return "disabled"
     st = vision.stats
     return {
-        "verified": bool(getattr(vision, "verified", False)),
+        "verified": bool(vision.verified),
         "frames": st.frames,
         "detections_far": st.detections_far,
         "detections_near": st.detections_near,
@@ -132,14 +136,13 @@ def vision_block(guidance: Any, camera_enabled: bool) -> str | dict[str, Any]:
 
 
 def build_status(
-    now_s: float, info: ServiceInfo, guidance: Any, camera_enabled: bool = False
+    now_s: float, info: ServiceInfo, guidance: Guidance | None, camera_enabled: bool = False
 ) -> dict[str, Any]:
     """The whole status object (see ``companion.service.protocol.format_status`` for the text form)."""
-    fsm = getattr(guidance, "fsm", None)
-    history = list(getattr(fsm, "history", ()) or ())
+    history = guidance.history if guidance is not None else []
     mode = guidance.mode.value if guidance is not None else "idle"
     reason = info.reason or (history[-1].reason.value if history else None)
-    entered = getattr(fsm, "entered_at_s", None)
+    entered = guidance.fsm.entered_at_s if guidance is not None else None
     return {
         "mode": mode,
         "reason": reason,
@@ -153,7 +156,7 @@ def build_status(
             "log_dir": info.log_dir,
             "last_event": info.last_event,
         },
-        "link": link_block(now_s, info, getattr(guidance, "link", None)),
+        "link": link_block(now_s, info, guidance.link if guidance is not None else None),
         "estimator": estimator_block(now_s, guidance),
         "plan": plan_block(now_s, guidance),
         "vision": vision_block(guidance, camera_enabled),
