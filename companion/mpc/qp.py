@@ -29,8 +29,9 @@ from __future__ import annotations
 
 import enum
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import osqp
@@ -213,8 +214,15 @@ class QpSolution:
     solve_time_s: float
 
 
+QpObserver = Callable[["LandingQp", FloatArray, FloatArray, QpStatus, "FloatArray | None", int, float], None]
+
+
 class LandingQp:
     """One OSQP instance for ``n_axes`` stacked identical axis blocks, built once.
+
+    ``LandingQp.observers`` (benchmarks only): callables ``(qp, l, u, status, x, iterations, solve_s)`` run
+    after every :meth:`solve_lu`, to record the QPs the planner really solves (``qp.p_diag`` and
+    ``qp.a_matrix`` are the problem's current ``P`` diagonal and ``A``).
 
     Parameters
     ----------
@@ -232,6 +240,8 @@ class LandingQp:
         the planner).
     """
 
+    observers: ClassVar[list[QpObserver]] = []
+
     def __init__(self, n_knots: int, n_axes: int, velocity_rows_every_knot: bool,
                  settings: OsqpSettings, step: float = 1.0) -> None:
         if n_knots < 2 or n_axes < 1:
@@ -245,6 +255,7 @@ class LandingQp:
         self.step = float(step)
         self._last_px: FloatArray | None = None
         a_mat = self._constraint_matrix(self.step)
+        self.a_matrix = a_mat
         self._a_indices = a_mat.indices.copy()
         self._a_indptr = a_mat.indptr.copy()
         self._a_codes: NDArray[np.intp] | None = None      # set_step_and_cost's layout (lazy)
@@ -364,6 +375,9 @@ class LandingQp:
             kw["Ax"] = self._coefficients(step)[self._codes()]
         if not kw:
             return
+        if "Ax" in kw:
+            self.a_matrix = sparse.csc_matrix((kw["Ax"], self._a_indices, self._a_indptr),
+                                              shape=self.a_matrix.shape)
         self._solver.update(**kw)
         self._last_px = px.copy()
         self.step = step
@@ -386,6 +400,12 @@ class LandingQp:
             self._a_codes = np.rint(coded.data).astype(np.intp)
         return self._a_codes
 
+    @property
+    def p_diag(self) -> FloatArray:
+        """The current diagonal of ``P`` (``2 w``)."""
+        assert self._last_px is not None
+        return self._last_px
+
     def solve_lu(self, lo: FloatArray, hi: FloatArray, tight: bool = False
                  ) -> tuple[QpStatus, FloatArray | None, int]:
         """Update ``l``/``u`` in place in the solver and warm-solve (no allocation, no polish unless set).
@@ -402,6 +422,7 @@ class LandingQp:
         (status, x, iterations)
             ``x`` is OSQP's primal solution (a view, valid until the next solve), None without one.
         """
+        t0 = time.perf_counter() if self.observers else 0.0
         self._model.update_bounds(lo, hi)
         if tight:
             self._solver.update_settings(eps_abs=self.settings.eps_retry, eps_rel=self.settings.eps_retry,
@@ -414,7 +435,9 @@ class LandingQp:
         status = _OSQP_STATUS.get(int(res.info.status_val), QpStatus.ERROR)
         x = res.x
         if status not in (QpStatus.SOLVED, QpStatus.SOLVED_INACCURATE, QpStatus.MAX_ITER) or x is None:
-            return status, None, int(res.info.iter)
+            x = None
+        for obs in self.observers:
+            obs(self, lo, hi, status, x, int(res.info.iter), time.perf_counter() - t0)
         return status, x, int(res.info.iter)
 
     def solve(self, b: QpBounds, tight: bool = False) -> QpSolution:
