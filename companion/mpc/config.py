@@ -94,9 +94,16 @@ class MpcConfig:
     fixed_terminal_weight : float
         FixedStepPlanner: terminal cost weight (1/m^2, s^2/m^2) when touchdown is beyond the horizon.
     weight_reference_h_s : float
-        LANDING: sampling time at which Q_L, R_L, W_L are the physical eq. 13 weights, s, (0, 2]. At
-        other h the QP uses the time-scaled weights ``Q_L,vel (h/h_ref)^2``, ``R_L (h/h_ref)^6``,
-        ``W_L (h/h_ref)^4`` (h-free in step-normalised units, so P never changes; docs/planner.md).
+        LANDING: sampling time at which Q_L, R_L, W_L are the physical eq. 13 weights on a grid of
+        ``weight_reference_knots`` knots, s, (0, 2]. At other h the QP uses the time-scaled weights
+        ``Q_L,vel (h/h_ref)^2``, ``R_L (h/h_ref)^6``, ``W_L (h/h_ref)^4`` (h-free in horizon-normalised
+        units, so P never changes; docs/planner.md).
+    weight_reference_knots : int
+        The knot count the per-knot weights (eq. 11, 13) and ``landing_final_knots`` are given for (the
+        paper's N = 20), [4, 200]. A QP of N knots is the same continuous problem: its knot sums are
+        normalised to this many knots, its time reference is ``weight_reference_knots * h_ref`` (not
+        ``N h_ref``, which would weaken the jerk weight as N^6 and leave OSQP a degenerate QP at large N)
+        and its settling window spans ``landing_final_knots N / weight_reference_knots`` knots.
     final_approach_t_go_s : float
         Once the committed (tracked) time-to-go falls below ``max(N h_min, final_approach_t_go_s)`` the
         planner stops replanning (``FINAL_APPROACH``) and the caller flies out the last plan, s, [0, 5].
@@ -173,6 +180,7 @@ class MpcConfig:
     terminal_tolerance_m: float = 1e-3
     fixed_terminal_weight: float = 100.0
     weight_reference_h_s: float = 0.05
+    weight_reference_knots: int = 20
     final_approach_t_go_s: float = 0.4
     descent_corridor_speed_m_s: float = 0.3
     descent_corridor_height_m: float = 1.0
@@ -219,6 +227,7 @@ class MpcConfig:
             (self.terminal_tolerance_m > 0, "terminal_tolerance_m > 0"),
             (self.fixed_terminal_weight > 0, "fixed_terminal_weight > 0"),
             (0 < self.weight_reference_h_s <= 2, "weight_reference_h_s in (0, 2]"),
+            (4 <= self.weight_reference_knots <= 200, "weight_reference_knots in [4, 200]"),
             (0 <= self.final_approach_t_go_s <= 5, "final_approach_t_go_s in [0, 5]"),
             (0 <= self.late_fallback_t_go_s <= 10, "late_fallback_t_go_s in [0, 10]"),
             (0 <= self.descent_corridor_speed_m_s <= 10, "descent_corridor_speed_m_s in [0, 10]"),

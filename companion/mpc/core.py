@@ -83,9 +83,10 @@ class PlannerCore:
         self._m = float(n)
         self._h_ref = float(weight_h_ref_s)
         self._fixed_h = fixed_h_s
-        # horizon-unit weights' time reference (the variable-h planner's T_ref = N h_ref in both cases)
-        self._t_ref = (config.horizon_steps * self._h_ref if fixed_h_s is not None
-                       else self._m * self._h_ref)
+        # horizon-unit weights' time reference: T_ref = N_ref h_ref, whatever the knot count
+        self._t_ref = config.weight_reference_knots * self._h_ref
+        # the variable-h grid's knot sums over N knots, normalised to N_ref (the weights' reference grid)
+        self._knot_norm = 1.0 if fixed_h_s is not None else config.weight_reference_knots / float(n)
         self._stack = config.stack_axes
         self._vel_every = velocity_rows_every_knot
         self._qps: dict[tuple[PlannerMode, bool], list[LandingQp]] = {}
@@ -281,6 +282,9 @@ class PlannerCore:
         if mode is not PlannerMode.LANDING or beyond:
             return 0
         m = cfg.landing_final_knots
+        if self._fixed_h is None and self.n_knots != cfg.weight_reference_knots:
+            # the same share of the horizon on a finer or coarser grid
+            m = int(round(m * self.n_knots / cfg.weight_reference_knots))
         if cfg.landing_settle_s > 0.0 and (cfg.q_l_final_vel_s2_m2 > 0 or cfg.q_l_final_acc_s4_m2 > 0):
             m = max(m, int(math.floor(cfg.landing_settle_s / h + 1e-9)))
         return max(0, min(m, kf - 1))
@@ -475,8 +479,10 @@ class PlannerCore:
             e_p, e_v = ep[kf], plan.velocity_m_s[kf] - vp[kf]
             val += cfg.fixed_terminal_weight * float(e_p @ e_p + e_v @ e_v)
         if self._fixed_h is not None:
-            # a knot sum over k_f + 1 knots is ~k_f/N times the variable-h planner's over N + 1 knots of the
-            # same trajectory (both are Riemann sums of one integral): normalise, so that J(T) + W_A T^2
-            # trades the same quantities at every T
-            val *= cfg.horizon_steps / kf
+            # a knot sum over k_f + 1 knots is ~k_f/N_ref times the variable-h planner's over N_ref + 1 knots
+            # of the same trajectory (both are Riemann sums of one integral): normalise, so that
+            # J(T) + W_A T^2 trades the same quantities at every T
+            val *= cfg.weight_reference_knots / kf
+        elif self._knot_norm != 1.0:
+            val *= self._knot_norm       # N knots: the same criterion as on the reference grid
         return val
