@@ -44,7 +44,13 @@ class MpcConfig:
     q_a_1_m2 : 3-tuple of float
         Diagonal of Q_A (eq. 11) on the relative position, 1/m^2, >= 0, not all 0.
     w_a_1_s2 : float
-        W_A (eq. 11), weight of T_A^2, 1/s^2, >= 0.
+        W_A, the weight of T_A^2 in the T_A criterion ``W_A T^2 + E(T)``, 1/s^2, >= 0: the knob that trades
+        time against effort (E, the plan's acceleration effort, falls with T). Larger: sooner, harder
+        touchdowns. With ``time_criterion = "paper"`` it is eq. 11's W_A (criterion ``J(T) + W_A T^2``).
+    time_criterion : str
+        How T_A is chosen: ``"effort"`` (default) minimises ``W_A T^2 + E(T)``; ``"paper"`` minimises eq.
+        11's (or eq. 13's) ``J(T) + W_A T^2`` — J, a knot sum of the relative position, grows with T on
+        every approach flown, so that minimum sits at the shortest feasible T whatever W_A is.
     r_a_normalised : float
         SEARCHING only: regularisation weight on the horizon-normalised jerk ``(j T^3 / L)^2``
         (dimensionless, relative to Q_A on ``(e_p / L)^2``; [0, 10]). Not in eq. 11: it makes the
@@ -156,7 +162,8 @@ class MpcConfig:
     a_max_m_s2: float = 5.0
     j_max_m_s3: float = 10.0
     q_a_1_m2: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    w_a_1_s2: float = 20.0
+    w_a_1_s2: float = 0.1
+    time_criterion: str = "effort"
     r_a_normalised: float = 1e-2
     q_l_pos_1_m2: tuple[float, float, float] = (1.0, 1.0, 1.0)
     q_l_vel_s2_m2: tuple[float, float, float] = (0.1, 0.1, 0.1)
@@ -209,6 +216,7 @@ class MpcConfig:
             (0 < self.j_max_m_s3 <= 500, "j_max_m_s3 in (0, 500]"),
             (all(q >= 0 for q in self.q_a_1_m2) and sum(self.q_a_1_m2) > 0, "q_a_1_m2 >= 0, not all 0"),
             (self.w_a_1_s2 >= 0, "w_a_1_s2 >= 0"),
+            (self.time_criterion in ("effort", "paper"), "time_criterion in {effort, paper}"),
             (0 <= self.r_a_normalised <= 10, "r_a_normalised in [0, 10]"),
             (all(q >= 0 for q in self.q_l_pos_1_m2 + self.q_l_vel_s2_m2), "q_l_* >= 0"),
             (all(r > 0 for r in self.r_l_s6_m2), "r_l_s6_m2 > 0"),

@@ -118,7 +118,8 @@ class PlannerCore:
         if qps is None:
             s = self.config.osqp
             if search:
-                s = dataclasses.replace(s, eps_abs=s.eps_search, eps_rel=s.eps_search)
+                s = dataclasses.replace(s, eps_abs=s.eps_search, eps_rel=s.eps_search,
+                                        max_iter=s.max_iter_search)
             step = 1.0 / self._m      # tau = t / theta, theta = m h
             if self._stack:
                 qps = [LandingQp(self.n_knots, 3, self._vel_every, s, step)]
@@ -133,11 +134,12 @@ class PlannerCore:
         """One candidate: the QP at sampling time ``h_s`` with the touchdown at knot ``k_term``.
 
         ``k_term`` in 1..n_knots; beyond ``n_knots`` the terminal equality becomes a terminal cost.
-        ``search`` uses the loose-tolerance search instances (their own warm starts). On an
-        inaccurate/unvalidated result the QP is retried once at ``eps = osqp.eps_retry`` (warm).
+        ``search`` uses the loose-tolerance search instances (their own warm starts, a low iteration cap,
+        no retry: a candidate that does not converge is a bad candidate). Otherwise an inaccurate or
+        unvalidated result is retried once at ``eps = osqp.eps_retry`` (warm).
         """
         cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False, search=search)
-        if cand.status in (PlanStatus.INACCURATE, PlanStatus.MAX_ITER):
+        if not search and cand.status in (PlanStatus.INACCURATE, PlanStatus.MAX_ITER):
             retry = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=True, search=search)
             return Candidate(retry.t_go_s, retry.status, retry.plan, retry.objective,
                              cand.iterations + retry.iterations)
@@ -193,6 +195,13 @@ class PlannerCore:
         lo[up, o_pos:o_pos + kf - 1] = floor_rel * inv_l[up]
         lo[:, o_vel:o_acc] = -OSQP_INFTY
         hi[:, o_vel:o_acc] = OSQP_INFTY
+        if self.n_vel == n:
+            # the vehicle's top speed, per horizontal axis, at knots 1..kf-1 (relative to the platform's)
+            v_lim = cfg.max_speed_m_s * (1.0 - cfg.bound_margin)
+            for ax in self._horiz:
+                s_v = big_t * inv_l[ax]
+                lo[ax, o_vel:o_vel + kf - 1] = (-v_lim - vp[1:kf, ax]) * s_v
+                hi[ax, o_vel:o_vel + kf - 1] = (v_lim - vp[1:kf, ax]) * s_v
         if not beyond:
             lo[:, o_pos + kf - 1] = 0.0
             hi[:, o_pos + kf - 1] = 0.0
@@ -227,22 +236,7 @@ class PlannerCore:
                 else:
                     qp.set_cost_diag(w if self._stack else w[i])
             self._cost_key[key] = ckey
-        j0 = 3 * (n + 1)
-        if self._stack:
-            status, x, iters = qps[0].solve_lu(lo.reshape(-1), hi.reshape(-1), tight)
-            jerk_s = None if x is None else x.reshape(3, self.n_var)[:, j0:j0 + kf]
-        else:
-            status, iters = QpStatus.SOLVED, 0
-            jerk_s = np.empty((3, kf))
-            for ax in range(3):
-                st, x, it = qps[ax].solve_lu(lo[ax], hi[ax], tight)
-                iters += it
-                if st is not QpStatus.SOLVED and status is QpStatus.SOLVED:
-                    status = st
-                if x is None:
-                    jerk_s = None
-                    break
-                jerk_s[ax] = x[j0:j0 + kf]
+        status, jerk_s, iters = self._run_qps(qps, lo, hi, kf, tight)
         pstatus = _QP_TO_PLAN[status]
         if pstatus is not PlanStatus.SOLVED or jerk_s is None:
             return Candidate(t_go, pstatus, None, _INF, iters)
@@ -250,12 +244,37 @@ class PlannerCore:
                                 jerk_s.T * (length / t3), mode, floor_rel)
         if plan is None:
             return Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
-        hz = self._horiz
-        if float(np.max(plan.velocity_m_s[:, hz[0]] ** 2 + plan.velocity_m_s[:, hz[1]] ** 2)) > \
-                cfg.max_speed_m_s ** 2:
-            return Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters)   # faster than the vehicle
-        objective = self._objective(plan, pp, vp, h, kf, beyond, mode, m_f) + cfg.w_a_1_s2 * t_go * t_go
+        if self._too_fast(plan):      # the per-axis boxes let a diagonal exceed the top speed
+            return Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters)
+        if cfg.time_criterion == "paper":
+            objective = self._objective(plan, pp, vp, h, kf, beyond, mode, m_f) + cfg.w_a_1_s2 * t_go * t_go
+        else:
+            objective = self._effort(plan, kf) + cfg.w_a_1_s2 * t_go * t_go
         return Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
+
+    def _run_qps(self, qps: list[LandingQp], lo: FloatArray, hi: FloatArray, kf: int, tight: bool
+                 ) -> tuple[QpStatus, FloatArray | None, int]:
+        """Solve the axes' QPs (or the stacked one): (the worst status, scaled jerk (3, kf), iterations)."""
+        j0 = 3 * (self.n_knots + 1)
+        if self._stack:
+            status, x, iters = qps[0].solve_lu(lo.reshape(-1), hi.reshape(-1), tight)
+            return status, None if x is None else x.reshape(3, self.n_var)[:, j0:j0 + kf], iters
+        status, iters = QpStatus.SOLVED, 0
+        jerk_s = np.empty((3, kf))
+        for ax in range(3):
+            st, x, it = qps[ax].solve_lu(lo[ax], hi[ax], tight)
+            iters += it
+            if st is not QpStatus.SOLVED and status is QpStatus.SOLVED:
+                status = st
+            if x is None:
+                return status, None, iters
+            jerk_s[ax] = x[j0:j0 + kf]
+        return status, jerk_s, iters
+
+    def _too_fast(self, plan: Plan) -> bool:
+        hz = self._horiz
+        v2 = plan.velocity_m_s[:, hz[0]] ** 2 + plan.velocity_m_s[:, hz[1]] ** 2
+        return bool(float(np.max(v2)) > self.config.max_speed_m_s ** 2)
 
     def _floor(self, h: float, kf: int, k_term: int, height0: float, vz0: float = 0.0) -> FloatArray:
         """Altitude floor (height above the predicted touchdown point) at knots 1..kf-1, m.
@@ -451,6 +470,14 @@ class PlannerCore:
                 return None
             jerk = np.clip(jerk + s_w * (g.T @ lam.T), -j_max, j_max)
         return jerk
+
+    def _effort(self, plan: Plan, kf: int) -> float:
+        """E(T): the plan's acceleration effort, ``sum_k |a_k / a_max|^2`` over its knots, normalised to the
+        reference grid's ``weight_reference_knots`` knots (a Riemann sum of ``(N_ref / T) int |a / a_max|^2
+        dt``, so every grid and every T measures the same thing). It falls with T (~1/T^4 for a given
+        manoeuvre): the T_A criterion ``W_A T^2 + E(T)`` has an interior minimum that W_A moves."""
+        a = plan.acceleration_m_s2[:kf + 1] / self.config.a_max_m_s2
+        return float(np.sum(a * a)) * self.config.weight_reference_knots / float(kf)
 
     def _objective(self, plan: Plan, pp: FloatArray, vp: FloatArray, h: float, kf: int, beyond: bool,
                    mode: PlannerMode, m_f: int = 0) -> float:

@@ -36,7 +36,7 @@ class VariableStepGrid:
 
     def __init__(self, config: MpcConfig) -> None:
         self.config = config
-        self.core = PlannerCore(config, config.horizon_steps, velocity_rows_every_knot=False,
+        self.core = PlannerCore(config, config.horizon_steps, velocity_rows_every_knot=True,
                                 weight_h_ref_s=config.weight_reference_h_s)
         self.core.build_search_instances()
         self.t_max_s = config.t_go_max_s

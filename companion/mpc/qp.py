@@ -94,6 +94,10 @@ class OsqpSettings:
         Tolerance (abs and rel) of the T_A-search solves (own OSQP instances), (0, 1e-1].
     max_iter : int
         ADMM iteration cap, >= 10.
+    max_iter_search : int
+        The cap of the T_A search's candidate solves, >= 10: a candidate that has not converged by then
+        is taken as infeasible (near the feasibility edge ADMM crawls for thousands of iterations before
+        it can tell; the search only needs to know the candidate is not a good one).
     polish : bool
         Solution polishing (active-set refinement; makes active bounds and equalities exact).
     rho, sigma, alpha : float
@@ -118,6 +122,7 @@ class OsqpSettings:
     eps_retry: float = 1e-4
     eps_search: float = 1e-3
     max_iter: int = 4000
+    max_iter_search: int = 300
     polish: bool = False
     rho: float = 0.1
     sigma: float = 1e-6
@@ -133,7 +138,8 @@ class OsqpSettings:
         if not (0.0 < self.eps_abs <= 1e-2 and 0.0 < self.eps_rel <= 1e-2 and 0.0 < self.eps_retry <= 1e-2
                 and 0.0 < self.eps_search <= 1e-1):
             raise ValueError("OSQP eps_abs/eps_rel must be in (0, 1e-2]")
-        if self.max_iter < 10 or not (0 <= self.scaling <= 100) or self.check_termination < 1:
+        if self.max_iter < 10 or self.max_iter_search < 10 or not (0 <= self.scaling <= 100) \
+                or self.check_termination < 1:
             raise ValueError("OSQP max_iter >= 10, 0 <= scaling <= 100, check_termination >= 1")
         if not (self.rho > 0 and self.sigma > 0 and 0 < self.alpha < 2):
             raise ValueError("OSQP rho, sigma > 0 and 0 < alpha < 2")

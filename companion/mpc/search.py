@@ -57,15 +57,24 @@ def eq12_time_to_go(rel_pos_m: FloatArray, rel_vel_m_s: FloatArray, config: MpcC
 
 
 def search_lower_bound(rel_p: FloatArray, rel_v: FloatArray, rel_a: FloatArray,
-                       config: MpcConfig) -> tuple[float, float]:
+                       config: MpcConfig, platform_velocity_m_s: FloatArray | None = None
+                       ) -> tuple[float, float]:
     """``(T*, T_lo)`` from the relative state: the jerk-limited time-optimal bound to the touchdown
-    state and the search's lower end ``T_lo = max((1 + t_go_margin) T*, N h_min)``.
+    state (with the platform's velocity given: the vehicle's top speed per horizontal axis too) and the
+    search's lower end ``T_lo = max((1 + t_go_margin) T*, N h_min)``.
 
     Raises ``TimeOptimalError`` if ruckig fails.
     """
     v_target = np.zeros(3)
     v_target[config.up_axis] = -config.touchdown_vertical_speed_m_s
-    t_star = time_optimal_bound(rel_p, rel_v, rel_a, config.a_max_m_s2, config.j_max_m_s3, v_target)
+    vel_range = None
+    if platform_velocity_m_s is not None:
+        v_lim = np.full(3, 1.0e4)
+        v_lim[[ax for ax in range(3) if ax != config.up_axis]] = config.max_speed_m_s
+        vp = np.asarray(platform_velocity_m_s, dtype=float)
+        vel_range = (-v_lim - vp, v_lim - vp)
+    t_star = time_optimal_bound(rel_p, rel_v, rel_a, config.a_max_m_s2, config.j_max_m_s3, v_target,
+                                vel_range)
     return t_star, max(t_star * (1.0 + config.t_go_margin), config.t_go_min_s)
 
 
@@ -213,7 +222,7 @@ class TouchdownSearch:
         tracked = tracked_t_go_s
         rel_p, rel_v, rel_a = relative_state(vehicle, platform, t_s, cfg.a_max_m_s2)
         try:
-            t_star, t_lo = search_lower_bound(rel_p, rel_v, rel_a, cfg)
+            t_star, t_lo = search_lower_bound(rel_p, rel_v, rel_a, cfg, platform.predict(t_s)[1])
         except TimeOptimalError:
             return SearchOutcome(None, 0, False, PlanStatus.SOLVER_ERROR, math.nan)
         if t_lo > grid.t_far_max_s:
@@ -281,7 +290,7 @@ class TouchdownSearch:
         """Golden-section search on ``[T_lo(vehicle), t_hi]`` then the ladder up to ``t_far_max_s``."""
         rel_p, rel_v, rel_a = relative_state(vehicle, platform, t_s, self.config.a_max_m_s2)
         try:
-            _, t_lo = search_lower_bound(rel_p, rel_v, rel_a, self.config)
+            _, t_lo = search_lower_bound(rel_p, rel_v, rel_a, self.config, platform.predict(t_s)[1])
         except TimeOptimalError:
             return None, 0
         if t_lo > self._grid.t_far_max_s:

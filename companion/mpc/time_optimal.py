@@ -3,9 +3,9 @@
 With a constant-velocity platform the relative state ``[P_r, V_r, A_r]`` (vehicle minus platform)
 obeys the same per-axis triple integrator as the vehicle. The shortest time in which the vehicle
 can bring all three axes to the target relative state simultaneously, under ``|a| <= a_max`` and
-``|j| <= j_max`` per axis and no velocity limit, is Ruckig's ``Synchronization.Time`` duration
-``T*`` (the maximum over the per-axis optima, accounting for blocked intervals). The landing QP's
-feasibility limit sits 0.1-0.2 % above ``T*`` (ZOH discretisation with N = 20 knots).
+``|j| <= j_max`` per axis (and, given, a per-axis range of the relative velocity: the vehicle's top
+speed less the platform's velocity), is Ruckig's ``Synchronization.Time`` duration ``T*`` (the maximum
+over the per-axis optima, accounting for blocked intervals).
 
 Ruckig ignores the altitude floor, so ``T*`` is a lower bound, not a guarantee of feasibility.
 """
@@ -27,7 +27,8 @@ class TimeOptimalError(RuntimeError):
 
 def time_optimal_bound(rel_pos: Sequence[float] | np.ndarray, rel_vel: Sequence[float] | np.ndarray,
                        rel_acc: Sequence[float] | np.ndarray, a_max: float, j_max: float,
-                       target_rel_vel: Sequence[float] | np.ndarray | None = None) -> float:
+                       target_rel_vel: Sequence[float] | np.ndarray | None = None,
+                       rel_vel_range: tuple[np.ndarray, np.ndarray] | None = None) -> float:
     """Shortest time (s) to drive the relative state to the target under acc/jerk limits.
 
     Parameters
@@ -46,6 +47,10 @@ def time_optimal_bound(rel_pos: Sequence[float] | np.ndarray, rel_vel: Sequence[
     target_rel_vel : array_like, shape (3,), optional
         Target relative velocity, m/s (e.g. ``-touchdown_speed`` on the up axis). Default zero.
         Target relative position and acceleration are zero.
+    rel_vel_range : (lo, hi) arrays, shape (3,), optional
+        Per-axis range of the relative velocity, m/s (lo < 0 < hi); default unlimited. The current and
+        target relative velocities are kept inside it (a state already beyond it is not the bound's
+        business: the range is widened to hold it).
 
     Returns
     -------
@@ -74,7 +79,15 @@ def time_optimal_bound(rel_pos: Sequence[float] | np.ndarray, rel_vel: Sequence[
     inp.target_position = [0.0, 0.0, 0.0]
     inp.target_velocity = vt.tolist()
     inp.target_acceleration = [0.0, 0.0, 0.0]
-    inp.max_velocity = [_V_MAX_UNLIMITED_M_S] * 3
+    if rel_vel_range is None:
+        inp.max_velocity = [_V_MAX_UNLIMITED_M_S] * 3
+    else:
+        lo = np.minimum(np.minimum(np.asarray(rel_vel_range[0], dtype=float), v), vt)
+        hi = np.maximum(np.maximum(np.asarray(rel_vel_range[1], dtype=float), v), vt)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+            raise TimeOptimalError("relative velocity range must be finite with lo < hi")
+        inp.max_velocity = hi.tolist()
+        inp.min_velocity = lo.tolist()
     inp.max_acceleration = [float(a_max)] * 3
     inp.max_jerk = [float(j_max)] * 3
     inp.synchronization = Synchronization.Time
