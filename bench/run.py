@@ -69,6 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as e:
         print(f"vision benches unavailable: {e}")
     try:
+        from bench import lens_bench
+        ok &= section("lens distortion (sim_a_wide_lens): calibrated vs pinhole assumed; render, undistort",
+                      lambda: lens_bench.run((1,) if args.quick else (1, 2, 3)), results)
+    except ImportError as e:
+        print(f"lens bench unavailable: {e}")
+    try:
         from bench import campaign_bench
         ok &= section("Monte Carlo campaign throughput (campaign_ab): local workers vs Ray",
                       lambda: campaign_bench.run(args.quick), results)

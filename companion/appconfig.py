@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.common.configio import ConfigError, Field, Schema, load_toml, validate
+from companion.common.lens import CameraIntrinsics
 from companion.common.signing_key import SigningKeyError, load_key
 from companion.guidance import GuidanceConfig, GuidanceKind
 from companion.link.transport import LinkUrlError, parse_url
@@ -90,7 +91,17 @@ SCHEMA: Schema = {
         ),
         "width_px": Field("int", 640, lo=16, hi=8192, unit="px", doc="image width"),
         "height_px": Field("int", 480, lo=16, hi=8192, unit="px", doc="image height"),
-        "hfov_deg": Field("float", 60.0, lo=1.0, hi=179.0, unit="deg", doc="horizontal field of view"),
+        "hfov_deg": Field("float", 60.0, lo=1.0, hi=179.0, unit="deg",
+                          doc="horizontal field of view of an ideal pinhole (not used with "
+                              "calibration_file)"),
+        "calibration_file": Field(
+            "str",
+            "",
+            doc="camera calibration: OpenCV FileStorage YAML (camera_matrix, distortion_coefficients, "
+            "image_width, image_height) or ROS camera_info YAML; replaces hfov_deg (detections are "
+            "undistorted with it); its image size must be width_px x height_px; relative paths: to the "
+            "config file; '' = an ideal pinhole of hfov_deg",
+        ),
         "latency_s": Field("float", 0.0, lo=0.0, hi=1.0, unit="s", doc="exposure-to-delivery latency"),
         "stall_periods": Field(
             "float", 5.0, lo=1.0, hi=100.0, doc="no frame for this many frame periods: capture STALLED"
@@ -398,7 +409,8 @@ class LinkSettings:
 
 @dataclass(frozen=True, slots=True)
 class CameraSettings:
-    """source '' = vision disabled."""
+    """source '' = vision disabled. calibration: the model read from ``calibration_file`` at load (None:
+    the ideal pinhole of ``hfov_deg``)."""
 
     source: str
     width_px: int
@@ -406,10 +418,51 @@ class CameraSettings:
     hfov_deg: float
     latency_s: float
     stall_periods: float
+    calibration_file: Path | None = None
+    calibration: CameraIntrinsics | None = None
 
     @property
     def enabled(self) -> bool:
         return bool(self.source.strip())
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """The camera model the vision uses: the calibration, else the pinhole of ``hfov_deg``."""
+        if self.calibration is not None:
+            return self.calibration
+        return CameraIntrinsics.from_hfov(self.width_px, self.height_px, math.radians(self.hfov_deg))
+
+    def describe_intrinsics(self) -> str:
+        """Which camera model, in one line (``companion config check``)."""
+        from companion.camera.calibration import describe
+
+        if self.calibration is not None:
+            return f"calibration {self.calibration_file} ({describe(self.calibration)}; hfov_deg not used)"
+        return f"pinhole of hfov_deg {self.hfov_deg:g} ({describe(self.intrinsics)})"
+
+
+def _camera(file: str, base: Path, cam: dict[str, Any]) -> CameraSettings:
+    """``[camera]`` with its calibration file read and checked against width_px x height_px."""
+    from companion.camera.calibration import load_calibration
+
+    name = cam.pop("calibration_file").strip()
+    if not name:
+        return CameraSettings(**cam)
+    path = Path(os.path.expandvars(os.path.expanduser(name)))
+    if not path.is_absolute():
+        path = base / path
+    try:
+        model = load_calibration(path)
+    except ConfigError as e:
+        raise ConfigError(file, "camera.calibration_file", "a valid camera calibration file",
+                          f"{e.file}: key '{e.key}': expected {e.expected}"
+                          + (f", got {e.got!r}" if e.got is not None else "")) from None
+    if (model.width_px, model.height_px) != (cam["width_px"], cam["height_px"]):
+        raise ConfigError(file, "camera.calibration_file",
+                          f"a calibration of the {cam['width_px']}x{cam['height_px']} image of "
+                          "camera.width_px x camera.height_px",
+                          f"{path}: image_width {model.width_px}, image_height {model.height_px}")
+    return CameraSettings(**cam, calibration_file=path, calibration=model)
 
 
 @dataclass(frozen=True, slots=True)
@@ -537,7 +590,7 @@ def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
     return AppConfig(
         source=file,
         link=LinkSettings(**{**lk, "signing_key_file": key_file, "signing_key": key}),
-        camera=CameraSettings(**v["camera"]),
+        camera=_camera(file, base, dict(v["camera"])),
         gimbal=GimbalSettings(**gm),
         limits=TouchdownLimitsSettings(**v["limits"]),
         service=ServiceSettings(

@@ -1,5 +1,5 @@
 """``companion`` command line: the service (``run``), the mission CLI (``mission``), config checking,
-flight reports from the logs, marker printing and offline detection.
+flight reports from the logs, marker printing, offline detection and camera calibration (``camera``).
 
 Exit codes: 0 ok; 1 the service refused the command (or an I/O error); 2 a config or usage error;
 3 no service reachable on the control socket; 4 (``report``) the logs hold no usable flight.
@@ -32,6 +32,38 @@ def _detect(args: argparse.Namespace) -> int:
 
 
 EXIT_REFUSED, EXIT_CONFIG, EXIT_NO_SERVICE, EXIT_NO_FLIGHT = 1, 2, 3, 4
+
+
+def _camera_check(args: argparse.Namespace) -> int:
+    from companion.camera.calibration import describe, load_calibration
+
+    print(f"{args.file}: ok ({describe(load_calibration(args.file))})")
+    return 0
+
+
+def _camera_calibrate(args: argparse.Namespace) -> int:
+    import cv2
+
+    from companion.camera.calibrate import CalibrateError, calibrate, parse_board
+    from companion.camera.calibration import describe, write_calibration
+
+    try:
+        board = parse_board(args.board)
+    except ValueError as e:
+        print(f"companion: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    views = [(path, cv2.imread(path, cv2.IMREAD_COLOR)) for path in args.images]
+    try:
+        res = calibrate(views, board, args.square_m, args.model)
+    except CalibrateError as e:
+        print(f"companion: calibration failed: {e}", file=sys.stderr)
+        return EXIT_REFUSED
+    for name, why in res.views_rejected:
+        print(f"{name}: not used ({why})", file=sys.stderr)
+    out = write_calibration(args.out, res.intrinsics, args.format)
+    print(f"wrote {out}: {describe(res.intrinsics)}; rms reprojection error {res.rms_reprojection_px:.3f} px "
+          f"over {len(res.views_used)} views")
+    return 0
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -95,6 +127,7 @@ def _config_check(args: argparse.Namespace) -> int:
         f"{cfg.camera.source or 'disabled'}, control socket {cfg.service.control_socket}, logs "
         f"{cfg.service.log_dir})"
     )
+    print(f"camera model: {cfg.camera.describe_intrinsics()}")
     return 0
 
 
@@ -146,6 +179,33 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("images", nargs="+", help="image files (anything cv2.imread reads)")
     d.add_argument("--json", action="store_true", help="one JSON object per image")
     d.set_defaults(func=_detect)
+
+    cam = sub.add_parser("camera",
+                         help="camera calibration files: check one, or calibrate from chessboard views")
+    camsub = cam.add_subparsers(dest="camera_cmd", required=True)
+    cchk = camsub.add_parser(
+        "check", help="validate a calibration file (OpenCV or ROS YAML) and print its camera model",
+        description="Read a camera calibration file as [camera] calibration_file does and print the model "
+        "(exit 0), or the file, the key and what was expected (exit 2).")
+    cchk.add_argument("file")
+    cchk.set_defaults(func=_camera_check)
+    ccal = camsub.add_parser(
+        "calibrate", help="calibrate the camera from chessboard images (cv2.calibrateCamera)",
+        description="Find a chessboard in each image (cv2.findChessboardCorners, sub-pixel refined), fit the "
+        "pinhole and the lens distortion (cv2.calibrateCamera) and write the calibration file for [camera] "
+        "calibration_file. Images without the board are listed and skipped; at least 3 usable views are "
+        "needed (10-20 views covering the image corners give a calibration that holds at the edges). "
+        "Exit 0 written, 1 too few usable views, 2 usage error.")
+    ccal.add_argument("images", nargs="+", help="chessboard images (anything cv2.imread reads), one size")
+    ccal.add_argument("--board", default="9x6",
+                      help="INNER corners COLSxROWS (default 9x6: a 10x7 squares board)")
+    ccal.add_argument("--square-m", type=float, default=0.025, help="square size, m (default 0.025)")
+    ccal.add_argument("--model", choices=("plumb_bob", "rational_polynomial"), default="plumb_bob",
+                      help="plumb_bob: k1 k2 p1 p2 k3 (default); rational_polynomial: also k4 k5 k6")
+    ccal.add_argument("--format", choices=("opencv", "ros"), default="opencv",
+                      help="output file: OpenCV FileStorage YAML (default) or ROS camera_info YAML")
+    ccal.add_argument("--out", required=True, help="the calibration file to write")
+    ccal.set_defaults(func=_camera_calibrate)
 
     r = sub.add_parser(
         "run",

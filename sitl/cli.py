@@ -10,7 +10,9 @@ from typing import TYPE_CHECKING
 from companion.common.configio import ConfigError
 
 if TYPE_CHECKING:
+    from companion.common.lens import CameraIntrinsics as CameraModel
     from companion.guidance import Guidance
+    from sitl.scenario import Scenario
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -37,12 +39,13 @@ def _fly(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.scenario)
     cfg = GuidanceConfig(kind=GuidanceKind(args.guidance))
+    camera = _companion_camera(args.camera_calibration, sc) if args.camera_calibration else None
     if args.realtime:
         from sitl.harness.realtime import fly_realtime
         on_step, done = _progress_on_tty()
         try:
             report = fly_realtime(sc, args.seed, cfg, controller=args.controller, on_step=on_step,
-                                  vision=bool(args.vision))
+                                  vision=bool(args.vision), camera=camera)
         finally:
             done()
         run = None
@@ -50,7 +53,7 @@ def _fly(args: argparse.Namespace) -> int:
         from sitl.harness.lockstep import LockstepLanding
         from sitl.harness.report import build_report
         run = LockstepLanding(sc, seed=args.seed, config=cfg, controller=args.controller,
-                              vision=args.vision).run()
+                              vision=args.vision, camera=camera).run()
         report = build_report(run)
     text = json.dumps(report, indent=2)
     if args.report:
@@ -65,6 +68,28 @@ def _fly(args: argparse.Namespace) -> int:
             files = write_plots(run, args.plots)
             print(f"plots: {len(files)} figures in {args.plots}", file=sys.stderr)
     return 0 if report.get("success") else 3
+
+
+def _companion_camera(path: str, sc: Scenario) -> CameraModel:
+    """The companion's camera from a calibration file, for the scenario's camera (same image size)."""
+    from companion.camera.calibration import load_calibration
+
+    cam = load_calibration(path)
+    if (cam.width_px, cam.height_px) != (sc.camera.width_px, sc.camera.height_px):
+        raise ConfigError(path, "image_width", f"the scenario camera's image size {sc.camera.width_px}x"
+                          f"{sc.camera.height_px} ({sc.source} [camera])", f"{cam.width_px}x{cam.height_px}")
+    return cam
+
+
+def _camera_calibration(args: argparse.Namespace) -> int:
+    from companion.camera.calibration import describe, write_calibration
+    from sitl.scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    cam = sc.camera.lens()
+    out = write_calibration(args.out, cam, args.format, camera_name=f"sitl_{sc.name}")
+    print(f"wrote {out}: {args.format} calibration of {sc.name}'s camera ({describe(cam)})")
+    return 0
 
 
 def _campaign(args: argparse.Namespace) -> int:
@@ -224,7 +249,23 @@ def build_parser() -> argparse.ArgumentParser:
                          "reads it with cv2.VideoCapture)")
     vg.add_argument("--dgps-only", dest="vision", action="store_const", const=False,
                     help="fly on the platform's DGPS only (the landing-guidance issue's setting)")
+    f.add_argument("--camera-calibration", metavar="FILE", default=None,
+                   help="give the companion this camera calibration (OpenCV or ROS YAML, e.g. from "
+                        "`sitl camera-calibration`); default: the nominal pinhole of the scenario's "
+                        "[camera] (width, height, hfov), no distortion")
     f.set_defaults(func=_fly)
+
+    cc = sub.add_parser(
+        "camera-calibration", help="write the scenario camera's true calibration (OpenCV or ROS YAML)",
+        description="Write the calibration of the scenario's simulated camera ([camera]: size, focal "
+                    "length, principal point, lens distortion) as the file a real calibration would give "
+                    "the companion: OpenCV FileStorage YAML (default) or ROS camera_info YAML. Use it as "
+                    "`sitl fly --camera-calibration FILE` or the companion's [camera] calibration_file.")
+    cc.add_argument("scenario", help="scenario file or name in config/scenarios (e.g. sim_a_wide_lens)")
+    cc.add_argument("--out", required=True, metavar="FILE", help="the calibration file to write")
+    cc.add_argument("--format", choices=("opencv", "ros"), default="opencv",
+                    help="opencv: %%YAML:1.0 with !!opencv-matrix (default); ros: camera_info YAML")
+    cc.set_defaults(func=_camera_calibration)
 
     x = sub.add_parser(
         "proxy", help="UDP fault proxy between the companion and the autopilot (real-time link faults)",

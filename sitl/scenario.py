@@ -7,12 +7,14 @@ autopilot's NED frame live in ``companion.common.frames``. Unknown keys and out-
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from companion.common.configio import ConfigError, Field, load_toml, validate
 from companion.common.frames import Vec3
+from companion.common.lens import DISTORTION_LENGTHS, CameraIntrinsics, LensError
 from companion.common.paths import shipped_config_dir
 
 PATHS = ("straight", "figure_eight", "circle", "stationary")
@@ -63,6 +65,21 @@ SCHEMA: dict[str, Any] = {
     },
     "autopilot": {
         "controller": Field("str", "indi", choices=("indi", "pid")),
+    },
+    # the gimbal camera as the renderer draws it; with a distortion (or focal_px / principal_point_px)
+    # the companion needs the matching calibration (`sitl camera-calibration SCENARIO --out FILE`)
+    "camera": {
+        "width_px": Field("int", 640, lo=64, hi=4096, unit="px", doc="image width"),
+        "height_px": Field("int", 480, lo=48, hi=4096, unit="px", doc="image height"),
+        "hfov_deg": Field("float", 60.0, lo=1.0, hi=170.0, unit="deg",
+                          doc="horizontal field of view of the pinhole (unused when focal_px is set)"),
+        "focal_px": Field("floats", (), lo=1.0, hi=1e5, unit="px",
+                          doc="[fx, fy]; [] = from hfov_deg, square pixels"),
+        "principal_point_px": Field("floats", (), lo=-1e4, hi=1e4, unit="px",
+                                    doc="[cx, cy]; [] = the image centre ((W - 1) / 2, (H - 1) / 2)"),
+        "distortion": Field("floats", (), lo=-100.0, hi=100.0,
+                            doc="lens distortion, OpenCV order [k1, k2, p1, p2] or [.., k3] or "
+                                "[.., k3, k4, k5, k6]; [] = none"),
     },
     "mission": {
         "vision": Field("bool", True, doc="false: the platform is known from its DGPS only"),
@@ -180,6 +197,49 @@ class MissionSpec:
     vision: bool
 
 
+@dataclass(frozen=True, slots=True)
+class CameraSpec:
+    """The simulated gimbal camera (``sitl.camera.model.CameraIntrinsics.from_spec`` builds it).
+
+    ``focal_px`` (fx, fy) and ``principal_point_px`` (cx, cy), px: () = from ``hfov_deg`` and the image
+    centre; ``distortion``: OpenCV order, () = an ideal pinhole."""
+
+    width_px: int = 640
+    height_px: int = 480
+    hfov_deg: float = 60.0
+    focal_px: tuple[float, ...] = ()
+    principal_point_px: tuple[float, ...] = ()
+    distortion: tuple[float, ...] = ()
+
+    @staticmethod
+    def from_validated(v: dict[str, Any], file: str) -> CameraSpec:
+        for k in ("focal_px", "principal_point_px"):
+            if v[k] and len(v[k]) != 2:
+                raise ConfigError(file, f"camera.{k}", "[x, y] (2 numbers) or absent", list(v[k]))
+        if len(v["distortion"]) not in DISTORTION_LENGTHS:
+            raise ConfigError(file, "camera.distortion", "4, 5 or 8 coefficients (k1 k2 p1 p2 [k3 [k4 k5 "
+                              "k6]]) or absent", list(v["distortion"]))
+        spec = CameraSpec(**v)
+        try:
+            spec.lens()
+        except LensError as e:
+            raise ConfigError(file, "camera.distortion" if spec.distortion else "camera.principal_point_px",
+                              "a lens model invertible over the image", str(e)) from None
+        return spec
+
+    def lens(self) -> CameraIntrinsics:
+        """The camera model (K, distortion, size); ``LensError`` when it cannot be inverted."""
+        nominal = CameraIntrinsics.from_hfov(self.width_px, self.height_px, math.radians(self.hfov_deg))
+        fx, fy = self.focal_px or (nominal.fx_px, nominal.fy_px)
+        cx, cy = self.principal_point_px or (nominal.cx_px, nominal.cy_px)
+        return CameraIntrinsics(self.width_px, self.height_px, fx, fy, cx, cy, self.distortion)
+
+    @property
+    def nominal(self) -> CameraIntrinsics:
+        """What a companion without the calibration assumes: the pinhole of ``hfov_deg``, centred."""
+        return CameraIntrinsics.from_hfov(self.width_px, self.height_px, math.radians(self.hfov_deg))
+
+
 WINDOW_KEYS = ("dgps_dropout_s", "dgps_jump_s", "marker_occluded_s", "camera_stall_s",
                "autopilot_link_restart_s")
 
@@ -281,6 +341,7 @@ class Scenario:
     source: str = "<memory>"
     campaign: CampaignSpec = CampaignSpec()
     faults: FaultSpec = FaultSpec()
+    camera: CameraSpec = CameraSpec()
 
 
 def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario:
@@ -299,6 +360,7 @@ def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario
         source=file,
         campaign=CampaignSpec.from_validated(v["campaign"], file),
         faults=FaultSpec.from_validated(v["faults"], file),
+        camera=CameraSpec.from_validated(v["camera"], file),
     )
 
 

@@ -77,14 +77,13 @@ def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[Ma
         return lambda link, t: make_guidance(gcfg, link, t, realtime=True)
 
     from companion.camera.capture import Capture, open_source
-    from companion.vision.geometry import CameraIntrinsics
     from companion.vision.pipeline import VisionConfig
     from companion.vision.tracker import GimbalTrackerConfig
 
     cam, gm = cfg.camera, cfg.gimbal
     capture = Capture(open_source(cam.source), stall_periods=cam.stall_periods, latency_s=cam.latency_s)
     vis = VisionConfig(
-        intrinsics=CameraIntrinsics.from_hfov(cam.width_px, cam.height_px, math.radians(cam.hfov_deg)),
+        intrinsics=cam.intrinsics,          # the calibration (lens distortion included) or hfov's pinhole
         tracker=dataclasses.replace(
             GimbalTrackerConfig(),
             pitch_min_rad=math.radians(gm.pitch_min_deg),
@@ -92,7 +91,7 @@ def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[Ma
             max_rate_rad_s=math.radians(gm.max_rate_deg_s),
         ),
     )
-    log(f"camera {cam.source}: open ({cam.width_px}x{cam.height_px}, hfov {cam.hfov_deg:g} deg)")
+    log(f"camera {cam.source}: open ({cam.describe_intrinsics()})")
     return lambda link, t: make_guidance(gcfg, link, t, capture=capture, vision=vis, realtime=True)
 
 

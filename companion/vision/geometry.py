@@ -27,12 +27,18 @@ centre (~(a/f)^2: sub-pixel at 10-30 m, 10-30 px below 2 m), so ``circle_centre_
 image of the centre from the ring's conic and the roof plane's orientation (pole of the vanishing line);
 the pipeline uses it whenever the detector hands over the conic.
 
-Known approximations: no lens distortion; the roof is level.
+Lens distortion: ``CameraIntrinsics`` (``companion.common.lens``) maps RAW pixels, undistorting in
+``pixel_to_ray_cam`` and distorting in ``project_cam``; ``undistort_detection`` moves a detection (its centre,
+its ellipse and its ring conic, as points on their boundaries) into the ideal pixels of
+``intrinsics.pinhole``, where the conic geometry above is exact. The detector itself runs on the raw image.
+
+Known approximation: the roof is level.
 """
 
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -51,6 +57,11 @@ from companion.common.frames import (
     quat_rotate_inverse,
     wrap_pi,
 )
+
+# the camera model lives in the shared package (the SITL's renderer distorts with the same arithmetic)
+from companion.common.lens import CameraIntrinsics as CameraIntrinsics
+from companion.common.lens import LensError as LensError
+from companion.vision.detection import Detection
 
 FloatArray = NDArray[np.float64]
 
@@ -73,48 +84,6 @@ class RangeMethod(Enum):
     HEIGHT = "height"
     SIZE = "size"
     HEIGHT_AND_SIZE = "height+size"
-
-
-@dataclass(frozen=True, slots=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics (px). ``from_hfov`` builds square pixels with the principal point at the
-    image centre (``(width - 1)/2, (height - 1)/2``: pixel centres at integer coordinates, the convention
-    of OpenCV's contour points and of the SITL renderer)."""
-
-    width_px: int
-    height_px: int
-    fx_px: float
-    fy_px: float
-    cx_px: float
-    cy_px: float
-
-    def __post_init__(self) -> None:
-        if self.width_px <= 0 or self.height_px <= 0 or not (self.fx_px > 0 and self.fy_px > 0):
-            raise GeometryError(f"invalid intrinsics {self!r}")
-
-    @classmethod
-    def from_hfov(cls, width_px: int = 640, height_px: int = 480,
-                  hfov_rad: float = math.radians(60.0)) -> CameraIntrinsics:
-        if not (0.0 < hfov_rad < math.pi):
-            raise GeometryError(f"hfov_rad must be in (0, pi), got {hfov_rad!r}")
-        f = (width_px / 2.0) / math.tan(hfov_rad / 2.0)
-        # pixel centres at integer coordinates (OpenCV's contours and ellipse fits use them): the image
-        # centre is ((W - 1) / 2, (H - 1) / 2); W / 2 was half a pixel off (0.9 mrad at 640 px, 60 deg)
-        return cls(width_px, height_px, f, f, (width_px - 1) / 2.0, (height_px - 1) / 2.0)
-
-    def pixel_to_ray_cam(self, u_px: float, v_px: float) -> Vec3:
-        """Unit ray (camera frame) through pixel (u right, v down)."""
-        x = (u_px - self.cx_px) / self.fx_px
-        y = (v_px - self.cy_px) / self.fy_px
-        n = math.sqrt(x * x + y * y + 1.0)
-        return (x / n, y / n, 1.0 / n)
-
-    def project_cam(self, v_cam: Sequence[float]) -> tuple[float, float] | None:
-        """Pixel (u, v) of a camera-frame point/direction; None if behind the camera."""
-        x, y, z = (float(c) for c in v_cam)
-        if z <= 1e-9:
-            return None
-        return (self.cx_px + self.fx_px * x / z, self.cy_px + self.fy_px * y / z)
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,6 +167,20 @@ def circle_centre_px(conic: Sequence[float], plane_normal_cam: Sequence[float],
     if float(d @ m @ d) >= 1.0 or not all(math.isfinite(v) for v in p):
         return None
     return p
+
+
+def undistort_detection(detection: Detection, intrinsics: CameraIntrinsics) -> Detection:
+    """``detection`` (raw pixels) in the ideal pixels of ``intrinsics.pinhole``: the centre undistorted as a
+    point, the ellipse and the ring conic refitted through their undistorted boundaries. The same object
+    when the camera has no distortion; a degenerate ellipse keeps its axes (only its centre moves)."""
+    if not intrinsics.has_distortion:
+        return detection
+    c = intrinsics.undistort_px(np.asarray([detection.center_px], float))[0]
+    centre = (float(c[0]), float(c[1]))
+    e = intrinsics.undistort_ellipse((*detection.center_px, *detection.axes_px, detection.angle_deg))
+    conic = intrinsics.undistort_ellipse(detection.conic) if detection.conic is not None else None
+    axes, angle = ((e[2], e[3]), e[4]) if e is not None else (detection.axes_px, detection.angle_deg)
+    return dataclasses.replace(detection, center_px=centre, axes_px=axes, angle_deg=angle, conic=conic)
 
 
 def height_from_distance_sensor(distance_m: float, roll_rad: float, pitch_rad: float) -> float:

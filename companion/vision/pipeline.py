@@ -35,13 +35,15 @@ from companion.vision.geometry import (
     height_from_distance_sensor,
     ned_to_camera,
     platform_position_enu,
+    undistort_detection,
 )
 from companion.vision.tracker import GimbalCommand, GimbalTracker, GimbalTrackerConfig, predict_track_prior
 
 
 @dataclass(frozen=True)
 class VisionConfig:
-    """intrinsics: the camera (must match the real one); confirm_frames: consecutive verified frames
+    """intrinsics: the camera (must match the real one: its calibration, lens distortion included, or the
+    nominal pinhole); confirm_frames: consecutive verified frames
     before the marker counts as verified; max_height_for_radar_m: above this the radar's distance is not
     trusted as height above the roof (m); radar_gate_m: the radar must agree with the estimate's roof
     height within this (m) to be used (it may be seeing the ground beside the platform);
@@ -267,14 +269,19 @@ class VisionPipeline:
                     and radar_distance_m < c.max_height_for_radar_m
                     and abs(radar_distance_m - h) < c.radar_gate_m):
                 h = radar_distance_m
+            # the geometry in the pinhole's ideal pixels: the detection undistorted (as points on its
+            # boundaries; the same object for a camera without distortion)
+            pinhole = c.intrinsics.pinhole
+            ideal = undistort_detection(marker, c.intrinsics)
             # the marker centre's image from the ring's conic and the (level) roof plane's orientation,
             # exact under perspective: the ellipse centre is 10-30 px off below 2 m
-            if marker.conic is not None:
-                ctr = circle_centre_px(marker.conic, ned_to_camera((0.0, 0.0, 1.0), g), c.intrinsics)
+            if ideal.conic is not None:
+                ctr = circle_centre_px(ideal.conic, ned_to_camera((0.0, 0.0, 1.0), g), pinhole)
                 if ctr is not None:
-                    marker = dataclasses.replace(marker, center_px=ctr)
+                    ideal = dataclasses.replace(ideal, center_px=ctr)
+                    marker = dataclasses.replace(marker, center_px=c.intrinsics.distort_px(ctr))
             try:
-                rel = fix_from_detection(exposure_s, marker, g, pose.attitude_q, c.intrinsics,
+                rel = fix_from_detection(exposure_s, ideal, g, pose.attitude_q, pinhole,
                                          height_above_roof_m=h, config=c.geometry)
                 fix = platform_position_enu(rel, pose.position_ned_m)
                 rng = rel.range_m

@@ -9,7 +9,9 @@ Frames
   = ``R_pod_to_ned @ POD_FROM_CV`` (cv x = pod y, cv y = pod z, cv z = pod x).
 
 Pixels: (u, v) = (column, row), pixel centres at integer coordinates, so the principal point of a
-W x H image is ((W - 1) / 2, (H - 1) / 2). No distortion. fx = fy = ((W / 2) / tan(hfov / 2)).
+W x H image is ((W - 1) / 2, (H - 1) / 2) and fx = fy = ((W / 2) / tan(hfov / 2)) unless the camera is
+``CameraIntrinsics.calibrated``; with a lens distortion, ``project`` and ``pixel_ray`` map raw (distorted)
+pixels, as the rendered image shows them (``companion.common.lens``: OpenCV's model).
 
 Gimbal kinematics (a yaw-pitch pod, the paper's "two-axis stabilised gimbal")
 --------------------------------------------------------------------------
@@ -30,12 +32,18 @@ the current joints to pick the solution closest to them.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from companion.common import lens
 from companion.common.frames import Quat, Vec3, euler_to_quat, quat_rotate, quat_rotate_inverse, quat_to_euler
+
+if TYPE_CHECKING:
+    from sitl.scenario import CameraSpec
 
 # columns: the OpenCV camera axes expressed in the pod FRD frame
 POD_FROM_CV = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -48,10 +56,14 @@ class CameraModelError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class CameraIntrinsics:
-    """Ideal pinhole camera: square pixels, centred principal point, no distortion.
+    """The simulated camera: an ideal pinhole by default (square pixels, centred principal point, no
+    distortion), or a calibrated one with lens distortion (``calibrated``).
 
     ``hfov_deg``: horizontal field of view (deg); ``fps``: frame rate (Hz); ``exposure_s``: shutter
-    time (s), used for motion blur and the exposure mid-time.
+    time (s), used for motion blur and the exposure mid-time. ``focal_px`` (fx, fy) and
+    ``principal_point_px`` (cx, cy), px: None = from ``hfov_deg`` (square pixels) and the image centre;
+    ``hfov_deg`` must then agree with fx. ``distortion``: OpenCV order (k1, k2, p1, p2[, k3[, k4, k5,
+    k6]]), ``()`` = none; the renderer draws it (``sitl.camera.render.lens``), ``lens`` is the model.
     """
 
     width_px: int = 640
@@ -59,6 +71,9 @@ class CameraIntrinsics:
     hfov_deg: float = 60.0
     fps: float = 30.0
     exposure_s: float = 0.008
+    focal_px: tuple[float, float] | None = None
+    principal_point_px: tuple[float, float] | None = None
+    distortion: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if self.width_px < 8 or self.height_px < 8:
@@ -69,22 +84,66 @@ class CameraIntrinsics:
             raise CameraModelError(
                 f"need fps > 0 and 0 <= exposure_s <= 1/fps, got {self.fps}, {self.exposure_s}"
             )
+        if self.focal_px is not None:
+            hfov = math.degrees(2.0 * math.atan(0.5 * self.width_px / self.focal_px[0])) \
+                if self.focal_px[0] > 0 else math.nan
+            if not abs(hfov - self.hfov_deg) <= 1e-6:
+                raise CameraModelError(f"hfov_deg {self.hfov_deg} contradicts focal_px {self.focal_px} "
+                                       f"({hfov:.6f} deg): use CameraIntrinsics.calibrated")
+        if self.focal_px is not None or self.principal_point_px is not None or self.distortion:
+            try:
+                lens_model(self)
+            except lens.LensError as e:
+                raise CameraModelError(str(e)) from None
+
+    @classmethod
+    def calibrated(cls, width_px: int, height_px: int, fx_px: float, fy_px: float, cx_px: float,
+                   cy_px: float, distortion: tuple[float, ...] = (), fps: float = 30.0,
+                   exposure_s: float = 0.008) -> CameraIntrinsics:
+        """A camera from its calibration (``hfov_deg`` follows from fx)."""
+        if not fx_px > 0:
+            raise CameraModelError(f"fx_px must be > 0, got {fx_px}")
+        hfov = math.degrees(2.0 * math.atan(0.5 * width_px / fx_px))
+        return cls(width_px, height_px, hfov, fps, exposure_s, (float(fx_px), float(fy_px)),
+                   (float(cx_px), float(cy_px)), tuple(float(c) for c in distortion))
+
+    @classmethod
+    def from_spec(cls, spec: CameraSpec) -> CameraIntrinsics:
+        """The camera of a scenario's ``[camera]`` table (``sitl.scenario.CameraSpec``)."""
+        if not (spec.focal_px or spec.principal_point_px or spec.distortion):
+            return cls(spec.width_px, spec.height_px, spec.hfov_deg)
+        lm = spec.lens()
+        return cls.calibrated(lm.width_px, lm.height_px, lm.fx_px, lm.fy_px, lm.cx_px, lm.cy_px,
+                              lm.distortion)
 
     @property
     def fx_px(self) -> float:
+        if self.focal_px is not None:
+            return self.focal_px[0]
         return 0.5 * self.width_px / math.tan(math.radians(self.hfov_deg) / 2.0)
 
     @property
     def fy_px(self) -> float:
-        return self.fx_px
+        return self.focal_px[1] if self.focal_px is not None else self.fx_px
 
     @property
     def cx_px(self) -> float:
-        return (self.width_px - 1) / 2.0
+        pp = self.principal_point_px
+        return pp[0] if pp is not None else (self.width_px - 1) / 2.0
 
     @property
     def cy_px(self) -> float:
-        return (self.height_px - 1) / 2.0
+        pp = self.principal_point_px
+        return pp[1] if pp is not None else (self.height_px - 1) / 2.0
+
+    @property
+    def has_distortion(self) -> bool:
+        return any(c != 0.0 for c in self.distortion)
+
+    @property
+    def lens(self) -> lens.CameraIntrinsics:
+        """The camera model (K, distortion, size) the companion's calibration file describes."""
+        return lens_model(self)
 
     @property
     def vfov_deg(self) -> float:
@@ -94,6 +153,13 @@ class CameraIntrinsics:
     def K(self) -> np.ndarray:  # noqa: N802 - the conventional name
         """3x3 camera matrix (pixels)."""
         return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
+
+
+@functools.lru_cache(maxsize=16)
+def lens_model(intr: CameraIntrinsics) -> lens.CameraIntrinsics:
+    """``intr.lens``, built (and its inversion checked) once per camera."""
+    return lens.CameraIntrinsics(intr.width_px, intr.height_px, intr.fx_px, intr.fy_px, intr.cx_px,
+                                 intr.cy_px, tuple(float(c) for c in intr.distortion))
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,6 +285,9 @@ def project_with_depth(
     z = pc[:, 2]
     uv = np.full((pc.shape[0], 2), np.nan)
     ok = z > MIN_DEPTH_M
+    if intrinsics.has_distortion:
+        uv[ok] = intrinsics.lens.distort_normalized(pc[ok, :2] / z[ok, None])
+        return uv, z
     uv[ok, 0] = intrinsics.fx_px * pc[ok, 0] / z[ok] + intrinsics.cx_px
     uv[ok, 1] = intrinsics.fy_px * pc[ok, 1] / z[ok] + intrinsics.cy_px
     return uv, z
@@ -234,14 +303,12 @@ def pixel_ray(
 ) -> np.ndarray:
     """Unit NED direction(s) of the ray through pixel (u, v): shape (3,) for scalars, (N, 3) for arrays."""
     uu, vv = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float))
-    d = np.stack(
-        [
-            (uu - intrinsics.cx_px) / intrinsics.fx_px,
-            (vv - intrinsics.cy_px) / intrinsics.fy_px,
-            np.ones_like(uu),
-        ],
-        axis=-1,
-    )
+    if intrinsics.has_distortion:
+        n = intrinsics.lens.undistort_normalized(np.stack([uu.ravel(), vv.ravel()], axis=-1))
+        xn, yn = n[:, 0].reshape(uu.shape), n[:, 1].reshape(uu.shape)
+    else:
+        xn, yn = (uu - intrinsics.cx_px) / intrinsics.fx_px, (vv - intrinsics.cy_px) / intrinsics.fy_px
+    d = np.stack([xn, yn, np.ones_like(uu)], axis=-1)
     d = d @ pose.R.T
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     return d

@@ -16,6 +16,10 @@
    motion of the image centre during the exposure, from the camera's angular rate and velocity);
    8. lighting (global gain, a soft shadow band); 9. sensor noise (gaussian, per channel).
 
+A camera with lens distortion (``CameraIntrinsics.distortion``): passes 1-7 draw the ideal image on a
+larger pinhole canvas, which is then remapped through the lens (``lens``: why, and the table) before the
+occluders, lighting and noise.
+
 Geometry is clipped in camera coordinates before projection (``projection``), so nothing crossing the
 camera plane is mirrored; plane textures are masked by their clipped outline for the same reason. All
 randomness comes from ``rng_seed`` (and the seeds stored in the scene); textures and noise banks are
@@ -40,6 +44,7 @@ from sitl.camera.render.effects import (
     noise_bank_split,
 )
 from sitl.camera.render.ground import render_decoys, render_ground
+from sitl.camera.render.lens import distorted_px, lens_remap
 from sitl.camera.render.marker import render_marker
 from sitl.camera.render.projection import Projector, fill_polygon
 from sitl.camera.render.scene import RenderedFrame, SceneState
@@ -70,11 +75,14 @@ def render(
     ``default_textures()``). Raises ``RenderError`` for inconsistent scenes.
     """
     tex = textures if textures is not None else default_textures()
-    w, h = intrinsics.width_px, intrinsics.height_px
-    pr = Projector(pose, intrinsics)
+    # a lens with distortion: the passes draw the ideal image on the remap's larger pinhole canvas
+    remap = lens_remap(intrinsics) if intrinsics.has_distortion else None
+    draw = remap.canvas if remap is not None else intrinsics
+    w, h = draw.width_px, draw.height_px
+    pr = Projector(pose, draw)
     img = np.empty((h, w, 3), np.uint8)
     ps = scene.platform
-    blur = motion_blur_vector(pose, intrinsics) if scene.motion_blur else (0.0, 0.0)
+    blur = motion_blur_vector(pose, draw) if scene.motion_blur else (0.0, 0.0)
     # Motion blur by layer: the ground smears with the camera's motion over the ground, the vehicle and
     # its marker with the motion relative to the vehicle (chasing it, the roof barely moves in the image
     # while the ground streaks). The ground is blurred on its coarse warp (ground_scale > 1: a quarter
@@ -82,7 +90,7 @@ def render(
     # ground (the detector's synthetic views) keeps the one blur of the whole frame.
     blur_v = blur
     if scene.motion_blur and ps is not None:
-        blur_v = motion_blur_vector(pose, intrinsics, ps.position_ned_m[2], ps.velocity_ned_m_s)
+        blur_v = motion_blur_vector(pose, draw, ps.position_ned_m[2], ps.velocity_ned_m_s)
     coarse = scene.motion_blur and scene.ground_scale > 1 and not scene.decoys
     layered = coarse or math.hypot(blur_v[0] - blur[0], blur_v[1] - blur[1]) > 0.25
     # the vehicle's shadow paints over every pixel (low over the platform): no ground to draw
@@ -102,10 +110,14 @@ def render(
             # project_with_depth's arithmetic, on the one point and without its NaN array
             pc = pr.to_cam(np.asarray([ps.position_ned_m]))
             if pc[0, 2] > MIN_DEPTH_M:
-                u, v = pr.to_px(pc)[0].tolist()
-                marker_px = (u, v)
-    for occ in scene.occluders:
-        fill_polygon(img, np.asarray(occ.vertices_px, float), occ.color_bgr)
+                if remap is not None:
+                    marker_px = distorted_px(intrinsics, pc[0])
+                else:
+                    u, v = pr.to_px(pc)[0].tolist()
+                    marker_px = (u, v)
+    if remap is None:
+        for occ in scene.occluders:
+            fill_polygon(img, np.asarray(occ.vertices_px, float), occ.color_bgr)
     if not layered:
         img = apply_blur(img, blur)
     elif math.isfinite(bbox[0]) and math.hypot(*blur_v) >= 0.75:
@@ -115,6 +127,10 @@ def render(
         x1, y1 = min(w, int(math.ceil(bbox[2])) + m + 1), min(h, int(math.ceil(bbox[3])) + m + 1)
         if x1 - x0 >= 2 and y1 - y0 >= 2:
             img[y0:y1, x0:x1] = apply_blur(img[y0:y1, x0:x1], blur_v)
+    if remap is not None:
+        img = remap.apply(img, (intrinsics.width_px, intrinsics.height_px))
+        for occ in scene.occluders:
+            fill_polygon(img, np.asarray(occ.vertices_px, float), occ.color_bgr)
     img = apply_lighting(img, scene)
     # in place: every frame buffer here is this call's own (the warp's, a blur's or lighting's output)
     img = apply_noise(img, scene.noise_sigma, np.random.default_rng(rng_seed), inplace=True)
@@ -134,11 +150,13 @@ def render(
 def warm_caches(intrinsics: CameraIntrinsics, scene: SceneState,
                 textures: GroundTextures | None = None) -> None:
     """Build what the first ``render`` of ``scene`` would otherwise build (the ground texture's mip
-    pyramid and its tiled copy, the noise bank): a render process calls it as it starts, beside the
-    loop."""
+    pyramid and its tiled copy, the noise bank, the lens's remap table): a render process calls it as it
+    starts, beside the loop."""
     tex = textures if textures is not None else default_textures()
     tex.pyramid(scene.ground_seed)
     tex.tiled(scene.ground_seed)
     sq = int(round(scene.noise_sigma))
     if sq > 0:
         noise_bank_split(intrinsics.height_px, intrinsics.width_px, sq)
+    if intrinsics.has_distortion:
+        lens_remap(intrinsics)

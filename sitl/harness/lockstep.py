@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from companion.common.clock import SimClock
+from companion.common.lens import CameraIntrinsics as CameraModel
 from companion.common.trace import TraceRow
 from companion.guidance import Guidance, GuidanceConfig, make_guidance
 from companion.link.mavlink_link import MavlinkLink
@@ -76,9 +77,12 @@ class LockstepLanding:
     """Builds and steps one landing; ``run()`` returns the finished ``LandingRun``."""
 
     def __init__(self, scenario: Scenario, seed: int = 0, config: GuidanceConfig | None = None,
-                 controller: str | None = None, vision: bool | None = None) -> None:
+                 controller: str | None = None, vision: bool | None = None,
+                 camera: CameraModel | None = None) -> None:
         """vision: fly on the camera (True), on the platform's DGPS only (False), or as the scenario's
-        ``[mission] vision`` says (None, the default)."""
+        ``[mission] vision`` says (None, the default). camera: the companion's camera model (a
+        calibration, ``companion.camera.calibration.load_calibration``); None: the nominal pinhole of the
+        scenario's ``[camera]`` (what a companion without a calibration assumes)."""
         self.clock = SimClock()
         self.sim = Simulation(scenario, seed=seed, controller=controller)
         if vision is None:
@@ -104,14 +108,19 @@ class LockstepLanding:
         self.vision = bool(vision) and scenario.mission.vision
         if self.vision and self.sim.has_camera:
             from companion.camera.capture import Capture, FrameQueueSource
+            from companion.vision.pipeline import VisionConfig
+            from sitl.camera.model import CameraIntrinsics
             from sitl.camera.rig import CameraRig
             queue = FrameQueueSource()
             self.capture = Capture(queue, clock=self.clock)
             # render in a child process when there is a second core (same frames, see CameraRig)
             worker = "process" if (os.cpu_count() or 1) > 1 else "thread"
-            self.node.attach_camera(CameraRig(lambda f: self._deliver_frame(queue, f), seed=seed,
+            self.node.attach_camera(CameraRig(lambda f: self._deliver_frame(queue, f),
+                                              CameraIntrinsics.from_spec(scenario.camera), seed=seed,
                                               worker=worker))
-            self.guidance: Guidance = make_guidance(self.config, self.link, 0.0, capture=self.capture)
+            vis = VisionConfig(intrinsics=camera if camera is not None else scenario.camera.nominal)
+            self.guidance: Guidance = make_guidance(self.config, self.link, 0.0, capture=self.capture,
+                                                    vision=vis)
         else:
             self.vision = False
             self.guidance = make_guidance(self.config, self.link, 0.0)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.common.clock import WallClock
+from companion.common.lens import CameraIntrinsics as CameraModel
 from companion.common.trace import TraceRow
 from companion.guidance import Guidance, GuidanceConfig, make_guidance
 from companion.link.mavlink_link import MavlinkLink
@@ -113,11 +114,12 @@ def _realtime_vision_figures(g: Guidance, trace: list[TraceRow], capture: Any) -
 
 def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controller: str | None = None,
                  settle_s: float = 1.5, on_step: Callable[[Guidance, float], None] | None = None,
-                 vision: bool = False) -> dict[str, Any]:
+                 vision: bool = False, camera: CameraModel | None = None) -> dict[str, Any]:
     """on_step(guidance, now_s): called after every guidance step (progress display). vision: fly on the
     camera (scenarios with ``[mission] vision = true``): the SITL streams it as MJPEG over HTTP
     (``sitl run --camera-port``) and the companion reads it through ``cv2.VideoCapture`` (``sitl://``
-    source, ``companion.camera.capture``), exactly as ``companion run`` with ``[camera] source``."""
+    source, ``companion.camera.capture``), exactly as ``companion run`` with ``[camera] source``.
+    camera: the companion's camera model (a calibration); None: the scenario camera's nominal pinhole."""
     truth_file = Path(tempfile.mkstemp(prefix="sitl_truth_", suffix=".json")[1])
     extra = ["--truth-out", str(truth_file)]
     if controller:
@@ -152,7 +154,11 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
             if proxy is not None:
                 _stop_link_proxy(proxy)
             raise
-    g = make_guidance(config, link, clock.now(), capture=capture, realtime=True)
+    vis = None
+    if capture is not None:
+        from companion.vision.pipeline import VisionConfig
+        vis = VisionConfig(intrinsics=camera if camera is not None else scenario.camera.nominal)
+    g = make_guidance(config, link, clock.now(), capture=capture, vision=vis, realtime=True)
     wall0 = time.perf_counter()
     t_start = clock.now()
     ended: list[tuple[float, FlightEnd]] = []
