@@ -113,6 +113,9 @@ CAMPAIGN_HOW = "the same command with --runs 1 (a 1000-run campaign takes minute
 FLY = f"{RX}::test_sitl_fly_lockstep"
 AS_DOCUMENTED = "as documented"
 INVARIANT = "tests/test_behaviour_invariant.py::test_record_twice_is_identical_and_compare_finds_a_change"
+CAL = "tests/test_camera_calibration.py"
+LENS_LANDING = ("tests/test_lens_landing.py::"
+                "test_distorted_camera_lands_sim_a_with_its_calibration_and_is_worse_without")
 
 # Normalised documented command -> the test that runs it. Tests in test_readme_examples.py that say
 # "as documented" run the very string, through bash, in a scratch directory with the repo's config/.
@@ -205,6 +208,21 @@ COVERAGE: dict[str, Cover] = {
     "companion marker --out marker.png --dpi 150": Cover(f"{RX}::test_marker", "as documented"),
     "companion detect frame1.png frame2.jpg --json": Cover(f"{RX}::test_detect",
                                                            "as documented, on two rendered views"),
+    # camera calibration and lens distortion
+    "sitl camera-calibration sim_a_wide_lens --out wide.yaml": Cover(
+        f"{CAL}::test_sitl_writes_the_scenario_camera_and_companion_checks_it", AS_DOCUMENTED),
+    "companion camera check wide.yaml": Cover(
+        f"{CAL}::test_sitl_writes_the_scenario_camera_and_companion_checks_it", AS_DOCUMENTED),
+    "companion config check camera.toml": Cover(f"{CAL}::test_config_check_reports_the_camera_model",
+                                                "as documented, camera.toml naming a calibration file"),
+    "companion camera calibrate views/*.png --board 9x6 --square-m 0.025 --out cam.yaml": Cover(
+        f"{CAL}::test_calibrate_recovers_a_known_lens_from_synthetic_chessboard_views",
+        "as documented, on 20 chessboard views rendered through a known lens and one view without a board"),
+    "sitl fly sim_a_wide_lens --seed 1 --camera-calibration wide.yaml": Cover(LENS_LANDING, AS_DOCUMENTED),
+    "sitl fly sim_a_wide_lens --seed 1": Cover(LENS_LANDING, AS_DOCUMENTED),
+    "python -m bench.lens_bench --seeds 1 2 3": Cover(
+        "tests/test_lens_landing.py::test_lens_bench_prints_its_figures_and_the_machine",
+        "with --seeds 1 (each seed flies four vision landings)"),
     # security
     "head -c 32 /dev/urandom > key && chmod 600 key": Cover(f"{RX}::test_signing_key_recipe", AS_DOCUMENTED),
     # restructuring without changing behaviour
