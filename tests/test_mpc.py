@@ -316,17 +316,30 @@ def test_nan_inputs_give_error_status_not_nan() -> None:
     assert r.status is PlanStatus.INVALID_INPUT and r.plan is None
 
 
-def test_w_a_shortens_t_a() -> None:
+def test_w_a_trades_time_against_effort() -> None:
+    """W_A T^2 + E(T): a larger W_A picks a sooner touchdown, and the effort of its plan is larger."""
     plat = _platform()
     veh = VehicleKinematics((-25.0, 8.0, 12.0), (5.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    t_go = []
-    for w_a in (20.0, 200.0, 2000.0):     # J(T) of eq. 11 is ~3e4 m^2 here
-        # small t_go_margin: the search bracket's lower end must not bind for this comparison
-        r = LandingPlanner(MpcConfig(w_a_1_s2=w_a, t_go_margin=0.15)).plan(0.0, veh, plat,
-                                                                          PlannerMode.SEARCHING)
-        assert r.status is PlanStatus.SOLVED
+    t_go, effort = [], []
+    for w_a in (0.002, 0.01, 0.05):
+        r = LandingPlanner(MpcConfig(w_a_1_s2=w_a)).plan(0.0, veh, plat, PlannerMode.SEARCHING)
+        assert r.status is PlanStatus.SOLVED and r.plan is not None
         t_go.append(r.t_go_s)
+        effort.append(float(np.sum(r.plan.acceleration_m_s2 ** 2)) / r.plan.n_intervals)
     assert t_go[0] > t_go[1] > t_go[2]
+    assert effort[0] < effort[1] < effort[2]
+
+
+def test_the_papers_criterion_leaves_w_a_inert_for_a_receding_platform() -> None:
+    """Sim A's start (the platform 52 m ahead, driving away 1 m/s faster than the vehicle): eq. 11's J(T), a
+    knot sum of the relative position, grows with T, so J(T) + W_A T^2 is smallest at the shortest feasible
+    T whatever W_A (why the effort criterion replaced it)."""
+    plat = PlatformPrediction(0.0, (56.0, 7.0, 2.08), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2.08)
+    veh = VehicleKinematics((4.0, -20.0, 20.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    t_go = [LandingPlanner(MpcConfig(time_criterion="paper", w_a_1_s2=w)).plan(0.0, veh, plat,
+                                                                             PlannerMode.SEARCHING).t_go_s
+            for w in (20.0, 2000.0)]
+    assert t_go[0] == pytest.approx(t_go[1], rel=1e-6)
 
 
 def test_infeasible_keeps_last_plan() -> None:

@@ -80,8 +80,9 @@ class MpcConfig:
     min_distance_m : float
         Eq. 12 robustness: below this relative distance T_12 = N h_min, m, > 0.
     t_go_margin : float
-        Search lower bound ``T_lo = (1 + t_go_margin) T*``, [0, 2]: keeps the committed time away
-        from the feasibility edge, where re-gridded replans turn infeasible.
+        Search lower bound ``T_lo = (1 + t_go_margin) T*``, [0, 2]. The bound ``T*`` is ruckig's with the
+        vehicle's limits, so T_lo only keeps the search off the exact edge (where the QP is degenerate);
+        what keeps the chosen T away from the feasibility edge is the effort in the criterion.
     search_evaluations : int
         Max solves per T_A search (golden section on a fresh search; downhill + parabolic step
         from the committed T on a re-search), 2..40.
@@ -177,7 +178,7 @@ class MpcConfig:
     late_fallback_t_go_s: float = 2.0
     min_closing_speed_m_s: float = 1.0
     min_distance_m: float = 0.01
-    t_go_margin: float = 0.8
+    t_go_margin: float = 0.05
     search_evaluations: int = 6
     search_every_n_replans: int = 10
     search_upper_factor: float = 2.0

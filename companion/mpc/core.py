@@ -118,8 +118,9 @@ class PlannerCore:
         if qps is None:
             s = self.config.osqp
             if search:
-                s = dataclasses.replace(s, eps_abs=s.eps_search, eps_rel=s.eps_search,
-                                        max_iter=s.max_iter_search)
+                # ADMM's iterations grow with the knots: the cap is per reference grid of knots
+                cap = int(s.max_iter_search * max(1.0, self.n_knots / self.config.weight_reference_knots))
+                s = dataclasses.replace(s, eps_abs=s.eps_search, eps_rel=s.eps_search, max_iter=cap)
             step = 1.0 / self._m      # tau = t / theta, theta = m h
             if self._stack:
                 qps = [LandingQp(self.n_knots, 3, self._vel_every, s, step)]

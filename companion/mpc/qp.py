@@ -95,7 +95,8 @@ class OsqpSettings:
     max_iter : int
         ADMM iteration cap, >= 10.
     max_iter_search : int
-        The cap of the T_A search's candidate solves, >= 10: a candidate that has not converged by then
+        The cap of the T_A search's candidate solves (for a QP of up to ``weight_reference_knots`` knots;
+        proportionally more above), >= 10: a candidate that has not converged by then
         is taken as infeasible (near the feasibility edge ADMM crawls for thousands of iterations before
         it can tell; the search only needs to know the candidate is not a good one).
     polish : bool
@@ -124,7 +125,7 @@ class OsqpSettings:
     max_iter: int = 4000
     max_iter_search: int = 300
     polish: bool = False
-    rho: float = 0.1
+    rho: float = 0.003
     sigma: float = 1e-6
     alpha: float = 1.6
     adaptive_rho: bool = True

@@ -48,14 +48,14 @@ def time_optimal_bound(rel_pos: Sequence[float] | np.ndarray, rel_vel: Sequence[
         Target relative velocity, m/s (e.g. ``-touchdown_speed`` on the up axis). Default zero.
         Target relative position and acceleration are zero.
     rel_vel_range : (lo, hi) arrays, shape (3,), optional
-        Per-axis range of the relative velocity, m/s (lo < 0 < hi); default unlimited. The current and
-        target relative velocities are kept inside it (a state already beyond it is not the bound's
-        business: the range is widened to hold it).
+        Per-axis range of the relative velocity, m/s; default unlimited. A target velocity outside it
+        (the platform faster than the vehicle's top speed) has no rendezvous: ``inf``. A current
+        velocity outside it is not the bound's business: the range is widened to hold it.
 
     Returns
     -------
     float
-        ``T*`` in seconds (0 if already at the target).
+        ``T*`` in seconds (0 if already at the target, ``inf`` if the target velocity is out of range).
 
     Raises
     ------
@@ -82,17 +82,22 @@ def time_optimal_bound(rel_pos: Sequence[float] | np.ndarray, rel_vel: Sequence[
     if rel_vel_range is None:
         inp.max_velocity = [_V_MAX_UNLIMITED_M_S] * 3
     else:
-        lo = np.minimum(np.minimum(np.asarray(rel_vel_range[0], dtype=float), v), vt)
-        hi = np.maximum(np.maximum(np.asarray(rel_vel_range[1], dtype=float), v), vt)
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
-            raise TimeOptimalError("relative velocity range must be finite with lo < hi")
-        inp.max_velocity = hi.tolist()
-        inp.min_velocity = lo.tolist()
+        lo = np.asarray(rel_vel_range[0], dtype=float)
+        hi = np.asarray(rel_vel_range[1], dtype=float)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise TimeOptimalError("relative velocity range must be finite")
+        if not np.all((lo < vt) & (vt < hi)):
+            return float("inf")
+        inp.max_velocity = np.maximum(hi, v).tolist()
+        inp.min_velocity = np.minimum(lo, v).tolist()
     inp.max_acceleration = [float(a_max)] * 3
     inp.max_jerk = [float(j_max)] * 3
     inp.synchronization = Synchronization.Time
     traj = Trajectory(3)
-    result = Ruckig(3).calculate(inp, traj)
+    try:
+        result = Ruckig(3).calculate(inp, traj)
+    except RuntimeError as e:          # ruckig raises on some inputs instead of returning an error code
+        raise TimeOptimalError(f"ruckig failed: {e}") from None
     if result not in (Result.Working, Result.Finished):
         raise TimeOptimalError(f"ruckig failed: {result}")
     duration = float(traj.duration)
