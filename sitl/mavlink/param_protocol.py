@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from companion.common.statustext import STATUSTEXT_CHUNK
 from sitl.autopilot.params import ParamError, ParamStore, UnknownParamError
 from sitl.mavlink.codec import MAVLinkMessage, mavlink
 from sitl.mavlink.context import LinkContext
 from sitl.mavlink.fields import param_name
-from sitl.mavlink.telemetry import STATUSTEXT_CHUNK
 
 M = mavlink
 

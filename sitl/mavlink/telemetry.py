@@ -19,6 +19,7 @@ from companion.common.frames import (
     quat_to_euler,
     wrap_pi,
 )
+from companion.common.statustext import statustext_chunks
 from sitl.autopilot.commander import FlightMode, LandedState, SystemStatus
 from sitl.mavlink.codec import MAVLinkMessage, mavlink
 from sitl.mavlink.fields import TM_YAW, TM_YAW_RATE, finite, i16, i32, u16
@@ -37,8 +38,6 @@ M = mavlink
 
 CAPABILITIES = 59647 & ~32  # PX4's set minus MAVLink FTP (we only NAK FTP)
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0, official
-STATUSTEXT_CHUNK = 50          # STATUSTEXT.text is char[50]
-STATUSTEXT_MAX = 250           # longer texts are cut (PX4's limit for a chunked text)
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,15 +186,10 @@ def autopilot_version_message(sysid: int) -> MAVLinkMessage:
 
 
 def statustext_messages(severity: int, text: str, text_id: int) -> tuple[list[MAVLinkMessage], int]:
-    """``text`` as STATUSTEXT messages, and the last multi-chunk text id used: a text longer than one
-    chunk goes out as chunks 0, 1, ... under the next id (1-65535, wrapping); a short one has id 0."""
-    data = text.encode("ascii", errors="replace")[:STATUSTEXT_MAX]
-    if len(data) <= STATUSTEXT_CHUNK:
-        return [M.MAVLink_statustext_message(severity, data, 0, 0)], text_id
-    text_id = text_id % 65535 + 1
-    return [M.MAVLink_statustext_message(severity, data[k : k + STATUSTEXT_CHUNK], text_id,
-                                         k // STATUSTEXT_CHUNK)
-            for k in range(0, len(data), STATUSTEXT_CHUNK)], text_id
+    """``text`` as STATUSTEXT messages, and the last multi-chunk text id used (``statustext_chunks``: a
+    text longer than one chunk goes out as chunks 0, 1, ... under the next id; a short one has id 0)."""
+    chunks, text_id = statustext_chunks(text, text_id)
+    return [M.MAVLink_statustext_message(severity, data, tid, seq) for data, tid, seq in chunks], text_id
 
 
 # -- attitude and position -----------------------------------------------------------------------
