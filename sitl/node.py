@@ -14,6 +14,7 @@ from sitl.camera.rig import CameraRig
 from sitl.dynamics.frozen import fast_constructor
 from sitl.mavlink.codec import SigningConfig
 from sitl.mavlink.endpoint import Px4Endpoint
+from sitl.mavlink.forwarding import LinkForwarding
 from sitl.mavlink.gimbal_component import GimbalComponent
 from sitl.mavlink.platform_radio import PlatformRadio
 from sitl.mavlink.telemetry import VehicleTelemetry
@@ -46,6 +47,10 @@ class SitlNode:
                                               link="onboard"))
         if gcs is not None:
             self.endpoints.append(Px4Endpoint(gcs, sim.commander, sim.param_store, sysid=sysid, link="gcs"))
+        # PX4 SITL starts both links with forwarding (-f): the GCS sees the companion and can command it
+        self.forwarding = LinkForwarding(sim.param_store, self.endpoints)
+        for ep in self.endpoints:
+            ep.forward = self.forwarding.hook()
         self.gimbal: GimbalComponent | None = None
         if sim.has_camera and self.endpoints:
             self.gimbal = GimbalComponent(self.endpoints[0], sim.gimbal)

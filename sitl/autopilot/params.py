@@ -66,6 +66,12 @@ INT32_MAX = 2**31 - 1
 
 DEFAULT_PARAMS: tuple[ParamDef, ...] = (
     _i("MAV_SYS_ID", 1, 1, 250, "", "MAVLink system id of this autopilot"),
+    # MAVLink forwarding (sitl.mavlink.forwarding); instance 0 is the GCS link, 1 the API link, in PX4
+    # SITL's start order. PX4's firmware default for MAV_1_FORWARD is 0, but PX4 SITL starts its API link
+    # with -f (px4-rc.mavlink): this SITL's default is what PX4 SITL does. PX4 applies them at boot.
+    _i("MAV_0_FORWARD", 1, 0, 1, "", "forward MAVLink from/to instance 0 (the GCS link, UDP 18570): 1 on"),
+    _i("MAV_1_FORWARD", 1, 0, 1, "", "forward MAVLink from/to instance 1 (the API link, UDP 14580): 1 on"),
+    _i("MAV_HB_FORW_EN", 1, 0, 1, "", "forward other components' HEARTBEATs between the links: 1 on"),
     _i("SYS_AUTOSTART", 4001, 0, 9_999_999, "", "airframe id (4001: generic quadrotor x, SITL)"),
     _i("_HASH_CHECK", 0, INT32_MIN, INT32_MAX, "", "parameter cache hash (QGC); informational"),
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s",

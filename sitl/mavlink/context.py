@@ -25,6 +25,7 @@ class EndpointStats:
     rx_heartbeats: int = 0
     handler_errors: int = 0
     tx_messages: int = 0
+    tx_forwarded: int = 0          # other links' messages passed on unchanged (MAV_x_FORWARD)
     commands: int = 0
     commands_unsupported: int = 0
     setpoints_accepted: int = 0

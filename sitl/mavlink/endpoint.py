@@ -4,7 +4,8 @@
 ignored), dispatches each message to its handler, then sends the telemetry that is due. The endpoint
 only wires the parts: commands and offboard setpoints (``commands``), the parameter protocol
 (``param_protocol``), the protocols answered like PX4 without implementing them (``protocol_stubs``),
-the stream schedule (``streams``) and the message builders (``telemetry``, pure). Every timestamp comes
+the stream schedule (``streams``) and the message builders (``telemetry``, pure); what it receives is then
+offered to ``forward`` (PX4's forwarding to the other links, ``forwarding``). Every timestamp comes
 from ``now_s`` (sim time) relative to ``boot_time_s``; the wall clock is never read. Behaviour follows
 /work/shared/reference/mavlink-px4-conventions.md.
 """
@@ -20,6 +21,7 @@ from sitl.mavlink import telemetry as tm
 from sitl.mavlink.codec import MavCodec, MAVLinkMessage, SigningConfig, mavlink
 from sitl.mavlink.commands import CommandHandler
 from sitl.mavlink.context import EndpointStats
+from sitl.mavlink.forwarding import SeenComponents
 from sitl.mavlink.param_protocol import ParamProtocol
 from sitl.mavlink.protocol_stubs import ProtocolStubs
 from sitl.mavlink.streams import DEFAULT_RATES_HZ, MSG_HEARTBEAT, STREAM_IDS, StreamSchedule
@@ -95,6 +97,9 @@ class Px4Endpoint:
         }
         # other components behind this link (the gimbal) register here: message type -> handler
         self.extra_handlers: dict[str, Callable[[MAVLinkMessage], None]] = {}
+        # who has sent on this link, and the forwarding to the other links (``sitl.mavlink.forwarding``)
+        self.seen = SeenComponents()
+        self.forward: Callable[[Px4Endpoint, MAVLinkMessage], None] | None = None
         commander.add_mode_listener(self._on_mode_change)
         commander.add_arming_listener(self._on_arming_change)
 
@@ -145,6 +150,7 @@ class Px4Endpoint:
         self.codec.mav.seq = 0
         self.streams.reset()
         self._pending_text.clear()
+        self.seen = SeenComponents()
 
     def close(self) -> None:
         self.transport.close()
@@ -165,6 +171,11 @@ class Px4Endpoint:
     def send(self, msg: MAVLinkMessage) -> None:
         self.transport.send(self.codec.encode(msg))
         self.stats.tx_messages += 1
+
+    def pass_message(self, frame: bytes) -> None:
+        """Another link's message, forwarded as received (its sender's header, sequence and signature)."""
+        self.transport.send(frame)
+        self.stats.tx_forwarded += 1
 
     def for_us(
         self, target_system: int, target_component: int, allow_broadcast_system: bool = False
@@ -219,18 +230,22 @@ class Px4Endpoint:
 
     # -- dispatch ---------------------------------------------------------------------------------
     def _dispatch(self, msg: MAVLinkMessage) -> None:
-        if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if src == self.sysid and comp == self.compid:
             self.stats.rx_own_echo += 1
             return
+        self.seen.add(src, comp)
         handler = self._handlers.get(msg.get_type()) or self.extra_handlers.get(msg.get_type())
         if handler is None:
             self.stats.rx_unhandled += 1
-            return
-        try:
-            handler(msg)
-        except Exception:  # noqa: BLE001 - malformed input must never be fatal
-            self.stats.handler_errors += 1
-            log.exception("handling %s failed", msg.get_type())
+        else:
+            try:
+                handler(msg)
+            except Exception:  # noqa: BLE001 - malformed input must never be fatal
+                self.stats.handler_errors += 1
+                log.exception("handling %s failed", msg.get_type())
+        if self.forward is not None:      # as PX4: handled here first, then passed to the other links
+            self.forward(self, msg)
 
     def _on_mode_change(self, ch: ModeChange) -> None:
         sev = M.MAV_SEVERITY_CRITICAL if ch.failsafe else M.MAV_SEVERITY_INFO
