@@ -20,7 +20,7 @@ from companion.guidance.reach import LANDED_OFF_PLATFORM_S, ReachWatch, on_groun
 from companion.guidance.shaping import SetpointShaper, within_limits
 from companion.guidance.sources import DgpsSource
 from companion.guidance.vehicle import MAV_LANDED_STATE_ON_GROUND, tilt_deg, vehicle_enu
-from companion.link.protocol import PlatformFix, VehicleSnapshot
+from companion.link.protocol import MissionStatus, PlatformFix, VehicleSnapshot
 from companion.mission.modes import MissionMode, Reason, Transition
 from companion.mpc import Plan, PlatformPrediction
 
@@ -36,6 +36,7 @@ class FakeLink:
         self.gimbal_status: deque = deque()
         self.fixes: list[PlatformFix] = []
         self.sent: list[tuple] = []
+        self.reports: list[MissionStatus] = []
 
     def poll(self, now_s: float) -> None:
         pass
@@ -74,6 +75,9 @@ class FakeLink:
     def send_landing_target(self, time_usec: int, target_position_ned_m: tuple) -> bool:
         self.sent.append(("landing_target", target_position_ned_m))
         return True
+
+    def report_mission(self, status: MissionStatus) -> None:
+        self.reports.append(status)
 
     def kinds(self) -> list[str]:
         return [s[0] for s in self.sent]
@@ -311,9 +315,14 @@ def test_the_loop_flies_on_the_link_protocol_and_the_factory_picks_the_source() 
         t += 0.01
     assert g.mode is M.SEARCHING
     assert [tr.mode for tr in g.history] == [M.BEGINNING, M.SEARCHING]
+    # the link hears the mode every step and each change once, with its reason (the ground station's view)
+    assert [(r.text, r.severity) for r in link.reports if r.text] == [
+        ("BEGINNING: land commanded", 5), ("SEARCHING: modules ready", 5)]
+    assert link.reports[0].system_status == 4
     for _ in range(20):
         step(t)
         t += 0.01
+    assert link.reports[-1] == MissionStatus(4, 2)          # ACTIVE, SEARCHING; nothing more to say
     assert g.log.plans and g.log.plans[0].status == "solved" and g.replanner.plan is not None
     sps = [s for s in link.sent if s[0] == "setpoint"]
     assert len(sps) > 10 and all(math.isfinite(x) for s in sps for x in (*s[1], *s[2], *s[3]))

@@ -1,16 +1,17 @@
 """The guidance loop: its parts stepped in a fixed order (``Guidance.step(now_s)``, at ``loop_rate_hz``).
 
 Poll the link; the platform source takes what arrived; the vehicle's state, the reach watchdogs and the
-touchdown gate's observations make the mission inputs; the mode machine steps; then the mode's action: the
-BEGINNING / ABORT / ENDING procedures, or in SEARCHING / LANDING the touchdown phase, the replan schedule and
-the plan's reference, shaped and streamed. Planning is in ENU; the link speaks NED
-(``companion.common.frames``).
+touchdown gate's observations make the mission inputs; the mode machine steps, and the link reports its mode
+and each change (``announce``); then the mode's action: the BEGINNING / ABORT / ENDING procedures, or in
+SEARCHING / LANDING the touchdown phase, the replan schedule and the plan's reference, shaped and streamed.
+Planning is in ENU; the link speaks NED (``companion.common.frames``).
 """
 
 from __future__ import annotations
 
 from companion.baseline import PrecisionLandingBaseline
 from companion.estimation.platform_kf import PlatformKalmanFilter
+from companion.guidance.announce import mission_status
 from companion.guidance.config import GuidanceConfig
 from companion.guidance.inputs import OperatorRequests, mission_inputs, relative_geometry
 from companion.guidance.planning import Replanner, Solve
@@ -106,11 +107,11 @@ class Guidance:
             gate_expired=self.touchdown.gate.state is GateState.EXPIRED,
             touchdown_max_offset_m=self.config.touchdown_max_offset_m,
             extra=self.source.mission_inputs(now_s, link, mode))
-        solve = rp.collect()
-        if solve is not None:
+        if (solve := rp.collect()) is not None:
             self._apply(solve)
         self.fsm.config = self.source.mission_config
         tr = self.fsm.step(inputs)
+        link.report_mission(mission_status(self.fsm.mode, tr))     # every step: a new link learns it too
         if tr is not None:
             self.log.event(now_s, f"{tr.mode.name}: {tr.reason.name}")
             self._on_transition(now_s, tr)

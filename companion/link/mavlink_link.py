@@ -1,5 +1,10 @@
 """The companion's MAVLink adapter (pymavlink): heartbeat as an onboard computer, telemetry in,
-commands and SET_POSITION_TARGET_LOCAL_NED out.
+commands and SET_POSITION_TARGET_LOCAL_NED out, the mission's state and its changes for the ground station.
+
+The HEARTBEAT (1 Hz, component 191, MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID) carries the
+mission state last reported (``report_mission``: system_status and custom_mode, see
+``companion.guidance.announce``); its STATUSTEXTs go out at once, chunked by ``companion.common.statustext``.
+The autopilot forwards both to its other links (PX4's MAV_x_FORWARD), so QGroundControl sees them.
 
 Non-blocking: ``poll(now_s)`` drains the transport, updates the typed snapshot and sends the 1 Hz
 heartbeat. Everything in and out of here is in the autopilot's local NED frame; conversions to the
@@ -27,12 +32,15 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from companion.common import fastcodec
 from companion.common.frames import Vec3, geodetic_to_ned  # noqa: E402
+from companion.common.statustext import statustext_chunks
 from companion.link import gimbal, px4  # noqa: E402
-from companion.link.protocol import PlatformFix, VehicleSnapshot  # noqa: E402
+from companion.link.protocol import MissionStatus, PlatformFix, VehicleSnapshot  # noqa: E402
 from companion.link.signing import SigningConfig, SigningGuard  # noqa: E402
 from companion.link.transport import DatagramTransport  # noqa: E402
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
+# what the HEARTBEAT says before the guidance reports: the idle mission (companion.guidance.announce)
+IDLE_MISSION = MissionStatus(mavlink.MAV_STATE_STANDBY, 0)
 
 MAX_SETPOINT_ABS_M = 10_000.0
 MAX_SETPOINT_ABS_M_S = 100.0
@@ -87,6 +95,7 @@ class LinkStats:
     tx_messages: int = 0
     setpoints_sent: int = 0
     setpoints_refused: int = 0
+    statustexts_sent: int = 0
     rx_implausible: int = 0
     rx_unsigned_rejected: int = 0
     rx_bad_signature: int = 0
@@ -172,6 +181,8 @@ class MavlinkLink:
         # COMMAND_LONGs addressed to our (sysid, compid), for the service to act on and acknowledge
         self.incoming_commands: deque[IncomingCommand] = deque(maxlen=32)
         self._last_hb_s = -math.inf
+        self.mission = IDLE_MISSION
+        self._text_id = 0                               # the last chunked STATUSTEXT's id
         self._clock = _ClockMap()                       # the autopilot's boot clock
         # the platform radio's clock shares the autopilot's mapping (both GPS-disciplined here, so the
         # DGPS latency survives it) until the autopilot's boot clock restarts: then the radio keeps the
@@ -226,7 +237,7 @@ class MavlinkLink:
         if now_s - self._last_hb_s >= 1.0:
             self._last_hb_s = now_s
             self.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
-                                    0, 0, mavlink.MAV_STATE_ACTIVE)
+                                    0, self.mission.custom_mode, self.mission.system_status)
         self._flush()
 
     def _reset_parser(self) -> None:
@@ -377,6 +388,21 @@ class MavlinkLink:
             self.stats.rx_implausible += 1
             return
         self.platform_fixes.append(PlatformFix(min(measured, now_s), now_s, pos, (vel[0], vel[1], vel[2])))
+
+    # ------------------------------------------------------------------ mission state
+    def report_mission(self, status: MissionStatus) -> None:
+        """``status`` in every HEARTBEAT from now on; its text (if any) as STATUSTEXT now."""
+        self.mission = status
+        if status.text:
+            self.send_statustext(status.text, status.severity)
+
+    def send_statustext(self, text: str, severity: int) -> None:
+        """STATUSTEXT (MAV_SEVERITY ``severity``), in 50-character chunks when longer."""
+        chunks, self._text_id = statustext_chunks(text, self._text_id)
+        for data, text_id, seq in chunks:
+            self.mav.statustext_send(severity, data, text_id, seq)
+        self.stats.statustexts_sent += 1
+        self._flush()
 
     # ------------------------------------------------------------------ commands
     def command_long(self, command: int, *params: float) -> None:

@@ -52,6 +52,21 @@ class PlatformFix:
     velocity_ned_m_s: Vec3
 
 
+@dataclass(frozen=True, slots=True)
+class MissionStatus:
+    """The companion's mission state as its link reports it (``companion.guidance.announce`` makes them).
+
+    system_status: the MAV_STATE in each of the companion's HEARTBEATs from now on; custom_mode: its
+    HEARTBEAT.custom_mode (the mission mode's number); text: a STATUSTEXT to send once now ("" = none),
+    with MAV_SEVERITY ``severity``.
+    """
+
+    system_status: int
+    custom_mode: int
+    text: str = ""
+    severity: int = 6
+
+
 class GuidanceLink(Protocol):
     snapshot: VehicleSnapshot
     gimbal_status: deque[tuple[float, GimbalStatus]]
@@ -81,3 +96,7 @@ class GuidanceLink(Protocol):
                              yaw_rate_rad_s: float = ...) -> None: ...
 
     def send_landing_target(self, time_usec: int, target_position_ned_m: Vec3) -> bool: ...
+
+    def report_mission(self, status: MissionStatus) -> None:
+        """The mission's state for the HEARTBEAT, and its STATUSTEXT (if any) sent at once."""
+        ...

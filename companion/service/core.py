@@ -20,6 +20,8 @@ Behaviour (what docs/operator.md promises):
   restarted service never re-enters OFFBOARD until it is told to land.
 * Link loss (no autopilot HEARTBEAT for ``heartbeat_timeout_s``): the transport is reopened every
   ``reconnect_interval_s``; a landing in progress has already aborted on its telemetry timeout.
+* The ground station hears of it on the autopilot link: the guidance reports each mission-mode change as a
+  STATUSTEXT and the mode in the HEARTBEAT (``companion.guidance.announce``); a hold adds "HOLD: why".
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from typing import Any
 
 from companion.appconfig import AppConfig
 from companion.guidance import ABORT_LOITER_AFTER_S, Guidance, make_guidance
+from companion.guidance.announce import hold_status
 from companion.link.mavlink_link import IncomingCommand, MavlinkLink
 from companion.link.tlog import TlogTransport
 from companion.mission.modes import MissionMode
@@ -317,6 +320,8 @@ class CompanionService:
         if self.state is not ServiceState.STOPPING:
             self.state = ServiceState.HOLDING
         self.event(now_s, f"hold: {why}; asking the autopilot for AUTO.LOITER")
+        # the mission is left without a mode change of its own: tell the ground station (STATUSTEXT)
+        self.link.report_mission(hold_status(why, commanded=why == "commanded"))
 
     def _step_hold(self, now_s: float) -> None:
         assert self.hold is not None and self.link is not None
