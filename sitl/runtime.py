@@ -105,10 +105,12 @@ def serve(scenario: Scenario, seed: int, ports: UdpPorts, controller: str | None
     signal.signal(signal.SIGTERM, _stop)
     api = node.api.local_address if isinstance(node.api, UdpTransport) else ("-", 0)
     gcs = node.gcs.local_address if isinstance(node.gcs, UdpTransport) else ("-", 0)
+    forwarding = all(node.forwarding.forwarding_on(link) for link in ("onboard", "gcs"))
     print(f"SITL ready: scenario {scenario.name} seed {seed} controller {sim.controller_kind}; "
           f"API link udp {api[0]}:{api[1]} -> {ports.remote_host}:{ports.api_port} (MAVSDK: udpin://0.0.0.0:"
           f"{ports.api_port}); GCS link udp {gcs[0]}:{gcs[1]} -> {ports.remote_host}:{ports.gcs_port} "
-          f"(QGroundControl / MAVProxy); platform radio sysid {node.radio_sysid} -> {ports.api_port}; "
+          f"(QGroundControl / MAVProxy); forwarding API <-> GCS {'on' if forwarding else 'off'} "
+          f"(MAV_0_FORWARD, MAV_1_FORWARD); platform radio sysid {node.radio_sysid} -> {ports.api_port}; "
           f"signing {'on' if signing_key is not None else 'off'}"
           + (f"; camera stream {camera.url}" if camera is not None else ""), flush=True)
     try:

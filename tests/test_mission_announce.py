@@ -161,3 +161,17 @@ def test_a_hold_is_reported_too(tmp_path: Path) -> None:
     assert [(m.text, m.severity) for m in msgs if m.get_type() == "STATUSTEXT"][-1] == ("HOLD: commanded",
                                                                                       NOTICE)
 
+
+
+def test_the_ground_station_endpoint_heartbeat_tells_the_state_but_not_the_texts(tmp_path: Path) -> None:
+    b = Bench(tmp_path)
+    gcs = Loop()
+    b.svc.gcs = MavlinkLink(gcs)          # what `[link] gcs_url` opens
+    assert b.run(3.0, lambda b: b.svc.link_up(b.clock.now()))
+    assert b.cmd("land")["ok"]
+    assert b.run(10.0, lambda b: b.svc.guidance.mode is MissionMode.SEARCHING)
+    b.run(1.1)
+    msgs = decoded(gcs.sent)
+    hbs = [(m.system_status, m.custom_mode) for m in msgs if m.get_type() == "HEARTBEAT"]
+    assert hbs[0] == (M.MAV_STATE_STANDBY, 0) and hbs[-1] == (M.MAV_STATE_ACTIVE, 2)
+    assert not [m for m in msgs if m.get_type() == "STATUSTEXT"]

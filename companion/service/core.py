@@ -453,6 +453,9 @@ class CompanionService:
             return
         g.step(now_s)  # polls the link (IDLE: listens only)
         if self.gcs is not None:
+            # its HEARTBEAT tells the mission's state too; the texts go once, on the autopilot link (which
+            # forwards them to the GCS: a ground station on both would see each twice)
+            self.gcs.mission = self.link.mission
             self.gcs.poll(now_s)
         self._mavlink_commands(now_s)
         g = self.guidance
