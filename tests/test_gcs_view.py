@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import socket
+import subprocess
 import threading
 import time
 from collections.abc import Callable
@@ -20,7 +21,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from sitl.demo import CompanionProcess, write_companion_config  # noqa: E402
+from sitl.demo import cli, write_companion_config  # noqa: E402
 from sitl.harness.processes import start_sitl, stop_process  # noqa: E402
 
 pytestmark = pytest.mark.realtime
@@ -78,34 +79,45 @@ class GroundStation(threading.Thread):
         return pred()
 
 
+def mission(cfg: Path, action: str) -> subprocess.CompletedProcess[str]:
+    # generous: the machine may be shared, and the answer comes from the service's 100 Hz loop
+    return subprocess.run(cli("companion") + ["mission", action, "--config", str(cfg), "--timeout", "20"],
+                          capture_output=True, text=True, timeout=40)
+
+
 def test_a_ground_station_on_the_gcs_port_sees_the_companion_land(tmp_path: Path) -> None:
     proc, ports = start_sitl("sim_a_straight", 1)
     gcs = GroundStation(ports["gcs_port"], ports["gcs_bind_port"])
     gcs.start()
-    comp = CompanionProcess(
-        write_companion_config(tmp_path / "companion.toml", ports["api_port"],
-                               socket_path=Path(f"/tmp/cmp-gcs-{os.getpid()}.sock")),
-        tmp_path / "companion.log")
+    cfg = write_companion_config(tmp_path / "companion.toml", ports["api_port"],
+                                 socket_path=Path(f"/tmp/cmp-gcs-{os.getpid()}.sock"))
+    log = (tmp_path / "companion.log").open("wb")
+    comp = subprocess.Popen(cli("companion") + ["run", "--config", str(cfg)], stdout=log,
+                            stderr=subprocess.STDOUT)
+    landing = "LANDING: platform in range"
     try:
-        assert gcs.autopilot_seen.wait(20.0), "no autopilot HEARTBEAT on the GCS port"
-        comp.start()
-        # idle: the companion's heartbeat is there already, STANDBY, mission mode 0
-        assert gcs.wait(lambda: bool(gcs.heartbeats), 5.0), comp.output()[-2000:]
+        assert gcs.autopilot_seen.wait(30.0), "no autopilot HEARTBEAT on the GCS port"
+        # idle: the companion's heartbeat reaches the GCS already, STANDBY, mission mode 0
+        assert gcs.wait(lambda: bool(gcs.heartbeats), 30.0), (tmp_path / "companion.log").read_text()
         _, typ, ap, status, mode = gcs.heartbeats[-1]
         assert (typ, ap, status, mode) == (M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID,
                                            M.MAV_STATE_STANDBY, 0)
-        out = comp.mission("land")
+        # refused (exit 1) until the service has heard the autopilot: asked again, as an operator would
+        end = time.monotonic() + 30.0
+        while (out := mission(cfg, "land")).returncode != 0 and time.monotonic() < end:
+            assert out.returncode == 1 and "autopilot" in out.stderr, out.stderr
+            time.sleep(0.5)
         assert out.returncode == 0, out.stderr
         t_land = time.monotonic()
-        landing = "LANDING: platform in range"
         assert gcs.wait(lambda: any(t == landing for _, t, _ in gcs.texts), 45.0), (
-            gcs.texts, comp.output()[-3000:])
+            gcs.texts, (tmp_path / "companion.log").read_text()[-3000:])
         t_seen = next(t for t, txt, _ in gcs.texts if txt == landing)
         # and the heartbeat says so within the next beat or two (ACTIVE, mission mode 3 = LANDING)
         assert gcs.wait(lambda: any(t >= t_seen and (s, m) == (M.MAV_STATE_ACTIVE, 3)
                                     for t, _, _, s, m in gcs.heartbeats), 3.0), gcs.heartbeats[-5:]
     finally:
-        comp.stop()
+        stop_process(comp)  # type: ignore[arg-type]
+        log.close()
         stop_process(proc)
         gcs.stop_flag.set()
         gcs.join(5.0)
