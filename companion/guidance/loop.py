@@ -1,10 +1,9 @@
 """The guidance loop: its parts stepped in a fixed order (``Guidance.step(now_s)``, at ``loop_rate_hz``).
 
-Poll the link; the platform source takes what arrived; the vehicle's state, the reach watchdogs and the
-touchdown gate's observations make the mission inputs; the mode machine steps, and the link reports its mode
-and each change (``announce``); then the mode's action: the BEGINNING / ABORT / ENDING procedures, or in
-SEARCHING / LANDING the touchdown phase, the replan schedule and the plan's reference, shaped and streamed.
-Planning is in ENU; the link speaks NED (``companion.common.frames``).
+Poll the link; the platform source takes what arrived; vehicle state, reach watchdogs and the gate's
+observations make the mission inputs; the mode machine steps (the link reports the mode, ``announce``); then
+the mode's action: the BEGINNING / ABORT / ENDING procedures, or in SEARCHING / LANDING the touchdown phase,
+the replan schedule and the plan's reference, shaped and streamed (ENU here, NED on the link).
 """
 
 from __future__ import annotations
