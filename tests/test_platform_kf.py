@@ -353,3 +353,19 @@ def test_a_copy_is_independent_of_the_original() -> None:
     assert snap.predict(0.5) == before != kf.predict(0.5)
     snap.reset()
     assert kf.initialised and not snap.initialised
+
+
+def test_the_many_horizon_constant_turn_prediction_is_the_single_one() -> None:
+    """predict_constant_turn_many (what the planner calls once per candidate) equals predict_constant_turn
+    at every horizon: turning, straight, slow, and with the turn rate clamped."""
+    from companion.estimation.platform_kf import predict_constant_turn, predict_constant_turn_many
+    hs = np.linspace(-0.5, 12.0, 40)
+    for p, v, a, w_max in [((1.0, 2.0, 3.0), (4.0, 1.0, 0.1), (0.3, -1.2, 0.05), 1.5),
+                           ((0.0, 0.0, 0.0), (5.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1.5),
+                           ((0.0, 0.0, 1.0), (0.2, 0.1, 0.0), (1.0, 0.5, 0.0), 1.5),
+                           ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 5.0, 0.0), 1.0)]:
+        pm, vm = predict_constant_turn_many(p, v, a, hs, max_turn_rate_rad_s=w_max)
+        for k, h in enumerate(hs):
+            ps, vs = predict_constant_turn(p, v, a, max(0.0, float(h)), max_turn_rate_rad_s=w_max)
+            np.testing.assert_allclose(pm[k], ps, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(vm[k], vs, rtol=1e-9, atol=1e-9)

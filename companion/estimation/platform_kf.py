@@ -562,3 +562,38 @@ def predict_constant_turn(position_m: Sequence[float], velocity_m_s: Sequence[fl
     if t_move < h:
         s1 = 0.0
     return (x, y, z), (s1 * math.cos(th), s1 * math.sin(th), vz_end)
+
+
+def predict_constant_turn_many(position_m: Sequence[float], velocity_m_s: Sequence[float],
+                               acceleration_m_s2: Sequence[float], horizons_s: np.ndarray, *,
+                               min_speed_m_s: float = 0.5, max_turn_rate_rad_s: float = 1.5
+                               ) -> tuple[np.ndarray, np.ndarray]:
+    """``predict_constant_turn`` (CTRV: no tangential acceleration) at many horizons at once: positions and
+    velocities, shape (K, 3) each, for ``horizons_s`` (K,) in s (negative horizons count as 0)."""
+    h = np.maximum(np.asarray(horizons_s, dtype=float), 0.0)
+    px, py, pz = (float(x) for x in position_m)
+    vx, vy, vz = (float(x) for x in velocity_m_s)
+    ax, ay, az = (float(x) for x in acceleration_m_s2)
+    pos = np.empty((h.size, 3))
+    vel = np.empty((h.size, 3))
+    pos[:, 2] = pz + vz * h + 0.5 * az * h * h
+    vel[:, 2] = vz + az * h
+    s0 = math.hypot(vx, vy)
+    if s0 < min_speed_m_s:
+        pos[:, 0] = px + vx * h + 0.5 * ax * h * h
+        pos[:, 1] = py + vy * h + 0.5 * ay * h * h
+        vel[:, 0] = vx + ax * h
+        vel[:, 1] = vy + ay * h
+        return pos, vel
+    omega = max(-max_turn_rate_rad_s, min(max_turn_rate_rad_s, (vx * ay - vy * ax) / (s0 * s0)))
+    th0 = math.atan2(vy, vx)
+    th = th0 + omega * h
+    if abs(omega) * float(h.max(initial=0.0)) < 1e-6:
+        pos[:, 0] = px + s0 * h * math.cos(th0)
+        pos[:, 1] = py + s0 * h * math.sin(th0)
+    else:
+        pos[:, 0] = px + s0 * (np.sin(th) - math.sin(th0)) / omega
+        pos[:, 1] = py + s0 * (-np.cos(th) + math.cos(th0)) / omega
+    vel[:, 0] = s0 * np.cos(th)
+    vel[:, 1] = s0 * np.sin(th)
+    return pos, vel

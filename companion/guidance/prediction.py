@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 from companion.common.frames import Vec3
-from companion.estimation.platform_kf import PlatformKalmanFilter, PredictionModel, predict_constant_turn
+from companion.estimation.platform_kf import (
+    PlatformKalmanFilter,
+    PredictionModel,
+    predict_constant_turn,
+    predict_constant_turn_many,
+)
 from companion.guidance.config import GuidanceConfig
 from companion.mpc import PlatformPrediction
 
@@ -38,8 +43,14 @@ class PlatformPredictor:
                 return predict_constant_turn(p, v, a, max(0.0, t_s - now_s),
                                              min_speed_m_s=kc.min_turn_speed_m_s,
                                              max_turn_rate_rad_s=kc.max_turn_rate_rad_s)
+
+            def predictor_many(times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                return predict_constant_turn_many(p, v, a, times_s - now_s,
+                                                  min_speed_m_s=kc.min_turn_speed_m_s,
+                                                  max_turn_rate_rad_s=kc.max_turn_rate_rad_s)
             pred = PlatformPrediction(now_s, np.asarray(p, dtype=float), np.asarray(v, dtype=float),
-                                      np.asarray(a, dtype=float), roof_height_m=p[2], predictor=predictor)
+                                      np.asarray(a, dtype=float), roof_height_m=p[2], predictor=predictor,
+                                      predictor_many=predictor_many)
         else:
             pred = PlatformPrediction(now_s, np.asarray(p, dtype=float), np.asarray(v, dtype=float),
                                       np.asarray(a, dtype=float), roof_height_m=p[2])

@@ -88,6 +88,9 @@ class PlatformPrediction:
     predictor : callable, optional
         ``predictor(t_s) -> (position_m, velocity_m_s)`` at absolute time ``t_s``; default:
         constant acceleration from the estimate.
+    predictor_many : callable, optional
+        The same at many times at once: ``predictor_many(times_s) -> (positions (K, 3), velocities (K, 3))``
+        (what the planner calls once per candidate; ``predictor`` is then only the single-time form).
     """
 
     t_s: float
@@ -96,6 +99,7 @@ class PlatformPrediction:
     acceleration_m_s2: FloatArray
     roof_height_m: float
     predictor: Predictor | None = None
+    predictor_many: Callable[[FloatArray], tuple[FloatArray, FloatArray]] | None = None
 
     def __post_init__(self) -> None:
         for name in ("position_m", "velocity_m_s", "acceleration_m_s2"):
@@ -110,6 +114,8 @@ class PlatformPrediction:
 
     def predict_many(self, times_s: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Predicted positions and velocities, shape (K, 3) each, at absolute times (K,)."""
+        if self.predictor_many is not None:
+            return self.predictor_many(np.asarray(times_s, dtype=float))
         if self.predictor is None:
             dt = (np.asarray(times_s, dtype=float) - self.t_s)[:, None]
             return (self.position_m + self.velocity_m_s * dt + 0.5 * self.acceleration_m_s2 * dt * dt,
