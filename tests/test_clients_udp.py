@@ -125,8 +125,8 @@ async def _mavsdk_flight(port: int) -> dict:
         pos = await _first(tel.subscribe_position(), lambda p: abs(p.relative_altitude_m - 3.0) < 0.3, 10.0)
         out["takeoff_rel_alt"] = pos.relative_altitude_m
         target = (2.0, -1.5, -4.0)
+        # MAVSDK's canonical sequence: one setpoint, then start() at once (OffboardError if refused)
         await off.set_position_ned(PositionNedYaw(*target, 0.0))
-        await asyncio.sleep(1.5)             # PX4 rule: the stream must run > 1 s before offboard
         await off.start()
         await _first(tel.subscribe_flight_mode(), lambda fm: fm == FlightMode.OFFBOARD, 5.0)
         pv = await _first(tel.subscribe_position_velocity_ned(),
@@ -146,6 +146,56 @@ def test_mavsdk_sees_px4_and_flies_offboard(sitl: SitlProcess) -> None:
     assert out["takeoff_alt"] == pytest.approx(3.0)
     assert out["takeoff_rel_alt"] == pytest.approx(3.0, abs=0.3)
     assert out["offboard_pos"] == pytest.approx((2.0, -1.5, -4.0), abs=0.2)
+    assert out["landed_disarmed"]
+
+
+async def _mavsdk_offboard_example(port: int) -> dict:
+    """MAVSDK's examples/offboard_position_ned.py as it is written (arm on the ground, a first setpoint,
+    start(), then fly), on the 4.x native API."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+    out: dict = {}
+    async with Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)) as m:
+        await m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        drone = await m.first_autopilot(timeout_s=15.0)
+        assert drone is not None, "no autopilot discovered"
+        tel, act, off = TelemetryAsync(drone), ActionAsync(drone), OffboardAsync(drone)
+        await _first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok,
+                     20.0)
+        await act.arm()
+        await off.set_position_ned(PositionNedYaw(0.0, 0.0, 0.0, 0.0))
+        await off.start()
+        out["mode_after_start"] = await _first(tel.subscribe_flight_mode(),
+                                               lambda fm: fm == FlightMode.OFFBOARD, 5.0)
+        await off.set_position_ned(PositionNedYaw(0.0, 0.0, -5.0, 0.0))
+        pv = await _first(tel.subscribe_position_velocity_ned(),
+                          lambda pv: abs(pv.position.down_m + 5.0) < 0.2, 20.0)
+        out["offboard_pos"] = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
+        await off.set_position_ned(PositionNedYaw(5.0, 0.0, -5.0, 90.0))
+        pv = await _first(tel.subscribe_position_velocity_ned(),
+                          lambda pv: math.dist((pv.position.north_m, pv.position.east_m, pv.position.down_m),
+                                               (5.0, 0.0, -5.0)) < 0.2, 20.0)
+        out["second_pos"] = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
+        await off.stop()
+        await _first(tel.subscribe_flight_mode(), lambda fm: fm == FlightMode.HOLD, 5.0)
+        await act.land()
+        await _first(tel.subscribe_armed(), lambda a: not a, 30.0)
+        out["landed_disarmed"] = True
+    return out
+
+
+def test_mavsdk_offboard_example_runs_unchanged(sitl: SitlProcess) -> None:
+    """PX4 accepts OFFBOARD on one recent setpoint (OffboardChecks): the example's start() right after its
+    first set_position_ned succeeds, no stream-first workaround."""
+    from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+    out = asyncio.run(asyncio.wait_for(_mavsdk_offboard_example(sitl.api), 120.0))
+    assert out["mode_after_start"] == FlightMode.OFFBOARD
+    assert out["offboard_pos"][2] == pytest.approx(-5.0, abs=0.2)
+    assert out["second_pos"] == pytest.approx((5.0, 0.0, -5.0), abs=0.2)
     assert out["landed_disarmed"]
 
 

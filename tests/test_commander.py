@@ -118,7 +118,7 @@ def test_unknown_custom_modes() -> None:
 
 # -- arming ------------------------------------------------------------------------------------------
 
-def _prep_offboard_without_stream(c: Commander) -> None:
+def _prep_offboard_then_silence(c: Commander) -> None:
     for i in range(30):
         c.offboard_setpoint(i * 0.05, TrajectorySetpoint(position_ned_m=(0.0, 0.0, -1.0)))
     assert c.set_mode(1.5, FlightMode.OFFBOARD)[0] is MavResult.ACCEPTED
@@ -132,7 +132,7 @@ def _prep_offboard_without_stream(c: Commander) -> None:
     ("gps_forced", lambda c: c.set_health(Health(gps_ok=False)), True, MavResult.ACCEPTED, "armed"),
     ("already", lambda c: c.arm(9.0), False, MavResult.ACCEPTED, "already armed"),
     ("land_mode", lambda c: c.land(9.0), False, MavResult.TEMPORARILY_REJECTED, "AUTO.LAND"),
-    ("offboard_no_stream", _prep_offboard_without_stream, False, MavResult.TEMPORARILY_REJECTED, "offboard"),
+    ("offboard_no_stream", _prep_offboard_then_silence, False, MavResult.TEMPORARILY_REJECTED, "offboard"),
     ("not_landed", lambda c: c.land_detector.reset(landed=False), False, MavResult.TEMPORARILY_REJECTED,
      "not landed"),
 ])
@@ -155,36 +155,98 @@ def test_arm_in_offboard_with_active_stream() -> None:
     assert c.set_mode(1.45, FlightMode.OFFBOARD)[0] is MavResult.ACCEPTED
     assert c.arm(1.45)[0] is MavResult.ACCEPTED
     assert c.system_status is SystemStatus.ACTIVE
+    assert c.armed and c.mode is FlightMode.OFFBOARD
 
 
 # -- offboard entry ------------------------------------------------------------------------------------
+# PX4's OffboardChecks: the last setpoint younger than COM_OF_LOSS_T, the estimate its kinds need valid
 
-@pytest.mark.parametrize("rate_hz, duration_s, silence_s, expected", [
-    (20.0, 1.5, 0.0, MavResult.ACCEPTED),
-    (20.0, 0.8, 0.0, MavResult.TEMPORARILY_REJECTED),        # not long enough
-    (3.0, 2.0, 0.0, MavResult.ACCEPTED),                     # > 2 Hz
-    (1.5, 4.0, 0.0, MavResult.TEMPORARILY_REJECTED),         # too slow
-    (20.0, 2.0, 0.6, MavResult.TEMPORARILY_REJECTED),        # stream stopped
-])
-def test_offboard_entry_rules(rate_hz, duration_s, silence_s, expected) -> None:
+POS_SP = TrajectorySetpoint(position_ned_m=(0.0, 0.0, -2.0))
+VEL_SP = TrajectorySetpoint(velocity_ned_m_s=(1.0, 0.0, 0.0))
+ACC_SP = TrajectorySetpoint(acceleration_ned_m_s2=(0.0, 0.5, 0.0))
+
+
+def test_a_single_recent_setpoint_is_enough_for_offboard() -> None:
     c = Commander(ParamStore())
-    n = int(duration_s * rate_hz)
-    t = 0.0
-    for i in range(n):
-        t = i / rate_hz
-        c.offboard_setpoint(t, TrajectorySetpoint(position_ned_m=(0.0, 0.0, -2.0)))
-    now = t + 1e-3 + silence_s
-    result, _ = c.set_mode(now, FlightMode.OFFBOARD)
-    assert result is expected
+    assert c.offboard_setpoint(3.0, POS_SP)
+    result, reason = c.set_mode(3.0, FlightMode.OFFBOARD)         # same instant: no history needed
+    assert result is MavResult.ACCEPTED, reason
+    assert c.mode is FlightMode.OFFBOARD
+    c2 = Commander(ParamStore())
+    c2.offboard_setpoint(3.0, POS_SP)
+    assert c2.set_mode(3.99, FlightMode.OFFBOARD)[0] is MavResult.ACCEPTED   # 0.99 s < COM_OF_LOSS_T
+
+
+@pytest.mark.parametrize("loss_t, age, expected", [
+    (1.0, 0.999, MavResult.ACCEPTED),
+    (1.0, 1.0, MavResult.TEMPORARILY_REJECTED),        # PX4: recent only while now < t + COM_OF_LOSS_T
+    (1.0, 1.5, MavResult.TEMPORARILY_REJECTED),
+    (0.3, 0.35, MavResult.TEMPORARILY_REJECTED),       # the parameter, not a constant
+    (5.0, 4.0, MavResult.ACCEPTED),
+])
+def test_an_old_setpoint_is_not_enough(loss_t: float, age: float, expected: MavResult) -> None:
+    c = Commander(ParamStore(overrides={"COM_OF_LOSS_T": loss_t}))
+    c.offboard_setpoint(10.0, POS_SP)
+    result, reason = c.set_mode(10.0 + age, FlightMode.OFFBOARD)
+    assert result is expected, reason
     assert (c.mode is FlightMode.OFFBOARD) == (expected is MavResult.ACCEPTED)
+    if expected is not MavResult.ACCEPTED:
+        assert "COM_OF_LOSS_T" in reason
+
+
+def test_no_setpoint_at_all_is_refused() -> None:
+    result, reason = Commander(ParamStore()).set_mode(5.0, FlightMode.OFFBOARD)
+    assert result is MavResult.TEMPORARILY_REJECTED and "no offboard setpoint" in reason
+
+
+@pytest.mark.parametrize("health, sp, expected, why", [
+    (Health(gps_ok=False), POS_SP, MavResult.TEMPORARILY_REJECTED, "local position"),
+    (Health(gps_ok=False), VEL_SP, MavResult.TEMPORARILY_REJECTED, "local velocity"),
+    (Health(gps_ok=False), ACC_SP, MavResult.ACCEPTED, ""),         # acceleration needs the attitude only
+    (Health(estimator_ok=False), ACC_SP, MavResult.TEMPORARILY_REJECTED, "attitude"),
+    (Health(), POS_SP, MavResult.ACCEPTED, ""),
+])
+def test_a_setpoint_kind_whose_estimate_is_invalid_is_refused(health, sp, expected, why) -> None:
+    c = Commander(ParamStore())
+    c.set_health(health)
+    c.offboard_setpoint(1.0, sp)
+    result, reason = c.set_mode(1.0, FlightMode.OFFBOARD)
+    assert result is expected, reason
+    assert why in reason
+
+
+def test_the_last_setpoint_decides_the_kinds() -> None:
+    """A velocity setpoint after a position one: only the velocity's estimate is checked (PX4 keeps the
+    last offboard_control_mode)."""
+    c = Commander(ParamStore())
+    c.set_health(Health(gps_ok=False))
+    c.offboard_setpoint(1.0, POS_SP)
+    c.offboard_setpoint(1.02, ACC_SP)
+    assert c.set_mode(1.02, FlightMode.OFFBOARD)[0] is MavResult.ACCEPTED
 
 
 def test_all_nan_setpoints_are_not_proof_of_life() -> None:
     c = Commander(ParamStore())
     for i in range(40):
         assert not c.offboard_setpoint(i * 0.05, TrajectorySetpoint(yaw_rad=0.3))
-    assert not c.offboard_stream_active(2.0)
+    assert not c.offboard_available(2.0)[0]
     assert c.set_mode(2.0, FlightMode.OFFBOARD)[0] is MavResult.TEMPORARILY_REJECTED
+
+
+def test_arming_in_offboard_follows_the_same_rule() -> None:
+    c = Commander(ParamStore())
+    c.update(0.0, est_at(0.0))
+    c.offboard_setpoint(1.0, POS_SP)
+    assert c.set_mode(1.0, FlightMode.OFFBOARD)[0] is MavResult.ACCEPTED
+    result, reason = c.arm(2.5)                        # the setpoint is 1.5 s old now
+    assert result is MavResult.TEMPORARILY_REJECTED and "no offboard signal" in reason
+    c.offboard_setpoint(2.6, POS_SP)
+    assert c.arm(2.6)[0] is MavResult.ACCEPTED          # one fresh setpoint again
+    assert c.disarm(2.7)[0] is MavResult.ACCEPTED
+    c.set_health(Health(gps_ok=False))
+    c.offboard_setpoint(2.8, POS_SP)
+    result, reason = c.arm(2.8, force=True)             # force skips the health checks, not the mode's rule
+    assert result is MavResult.TEMPORARILY_REJECTED and "local position" in reason
 
 
 # -- takeoff, land, disarm ---------------------------------------------------------------------------------
@@ -312,6 +374,17 @@ def test_offboard_loss_new_command_cancels_land_timer() -> None:
     assert not s.c.failsafe and s.c.system_status is SystemStatus.ACTIVE
     s.run(12.0)
     assert s.c.mode is FlightMode.AUTO_LOITER
+
+
+def test_offboard_signal_lost_by_an_invalid_estimate_is_the_same_failsafe() -> None:
+    """PX4 raises offboard_control_signal_lost also when the setpoint's estimate turns invalid."""
+    s = Sim()
+    s.takeoff_to_loiter()
+    sp = _enter_offboard(s)
+    s.c.set_health(Health(gps_ok=False, detail="GPS lost"))
+    s.run(0.1, stream=sp)
+    assert s.c.mode is FlightMode.AUTO_LOITER and s.c.failsafe
+    assert "local position" in s.c.mode_changes[-1].reason
 
 
 @pytest.mark.parametrize("action, expected", [(5, FlightMode.AUTO_LOITER), (4, FlightMode.AUTO_LAND),

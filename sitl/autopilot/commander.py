@@ -6,9 +6,13 @@ controller should track in the current mode (``None`` when disarmed).
 
 Behaviour (PX4 semantics where PX4 has them):
 
-* OFFBOARD can be entered (or armed in) only while a setpoint stream runs at > 2 Hz for > 1 s.
-* In OFFBOARD, no setpoint for COM_OF_LOSS_T -> failsafe COM_OBL_RC_ACT (default 5 Hold). In that failsafe
-  Hold, no new mode command for COM_OBL_LAND_T (this SITL's parameter) -> AUTO.LAND.
+* Offboard signal (PX4's OffboardChecks): the last offboard setpoint is younger than COM_OF_LOSS_T and the
+  estimate each of its kinds needs is valid (position: local position, velocity: local velocity,
+  acceleration: attitude). One setpoint suffices: there is no minimum history.
+* OFFBOARD can be entered, and armed in, only with the offboard signal.
+* In OFFBOARD, the signal lost -> failsafe COM_OBL_RC_ACT at once (default 5 Hold; the intended mode is
+  replaced: setpoints coming back do not return to OFFBOARD). In that failsafe Hold, no new mode command
+  for COM_OBL_LAND_T (this SITL's parameter) -> AUTO.LAND.
 * AUTO.TAKEOFF climbs at MPC_TKO_SPEED to MIS_TAKEOFF_ALT above the takeoff point, then AUTO.LOITER.
 * AUTO.LOITER / POSCTL / MANUAL (no RC: centred sticks) brake with MPC_ACC_HOR and hold the stopping point.
 * AUTO.LAND brakes horizontally, holds x, y and descends at MPC_LAND_SPEED until the land detector fires.
@@ -46,8 +50,6 @@ PX4_AUTO_LAND = 6
 PX4_AUTO_FOLLOW_TARGET = 8
 PX4_AUTO_PRECLAND = 9
 
-OFFBOARD_MAX_GAP_S = 0.5          # the stream must exceed 2 Hz ...
-OFFBOARD_MIN_DURATION_S = 1.0     # ... for over 1 s
 BRAKE_MIN_SPEED_M_S = 0.05
 BRAKE_ACC_VERT_M_S2 = 2.0
 CLIMB_INTENT_VZ_M_S = -0.2
@@ -147,6 +149,56 @@ class Health:
     estimator_ok: bool = True
     gps_ok: bool = True
     detail: str = ""
+
+    # the estimate validities PX4's offboard check reads (failsafe_flags): this SITL's estimator has an
+    # attitude while it runs, a local position and velocity once GPS has a fix
+    @property
+    def attitude_valid(self) -> bool:
+        return self.estimator_ok
+
+    @property
+    def local_position_valid(self) -> bool:
+        return self.estimator_ok and self.gps_ok
+
+    @property
+    def local_velocity_valid(self) -> bool:
+        return self.estimator_ok and self.gps_ok
+
+
+@dataclass(frozen=True, slots=True)
+class OffboardControlMode:
+    """PX4's offboard_control_mode as its MAVLink receiver publishes it for a SET_POSITION_TARGET_LOCAL_NED:
+    when it arrived and the setpoint kinds it uses (a vector not all NaN)."""
+
+    t_s: float
+    position: bool
+    velocity: bool
+    acceleration: bool
+
+    @classmethod
+    def of(cls, t_s: float, sp: TrajectorySetpoint) -> OffboardControlMode:
+        return cls(t_s, _any_finite(sp.position_ned_m), _any_finite(sp.velocity_ned_m_s),
+                   _any_finite(sp.acceleration_ned_m_s2))
+
+    @property
+    def any(self) -> bool:
+        return self.position or self.velocity or self.acceleration
+
+
+def offboard_signal(ocm: OffboardControlMode | None, now_s: float, loss_t_s: float,
+                    health: Health) -> tuple[bool, str]:
+    """(available, why not); PX4: commander/HealthAndArmingChecks/checks/offboardCheck.cpp, checkAndReport."""
+    if ocm is None or not ocm.any:
+        return False, "no offboard setpoint"
+    if not now_s < ocm.t_s + loss_t_s:
+        return False, f"last offboard setpoint {now_s - ocm.t_s:.2f} s old (COM_OF_LOSS_T {loss_t_s:g} s)"
+    if ocm.position and not health.local_position_valid:
+        return False, "position setpoint without a valid local position"
+    if ocm.velocity and not health.local_velocity_valid:
+        return False, "velocity setpoint without a valid local velocity"
+    if ocm.acceleration and not health.attitude_valid:
+        return False, "acceleration setpoint without a valid attitude"
+    return True, "ok"
 
 
 @dataclass(frozen=True, slots=True)
@@ -269,9 +321,8 @@ class Commander:
         self._arming_listeners: list[ArmingListener] = []
         self._last_est: EstimatedState | None = None
         self._landed_state = LandedState.ON_GROUND
-        # offboard stream
-        self._sp_last_t: float | None = None
-        self._sp_stream_start_t: float | None = None
+        # the last offboard setpoint and its offboard_control_mode
+        self._ocm: OffboardControlMode | None = None
         self._offboard_sp: TrajectorySetpoint | None = None
         # mode-specific state (set up lazily in update())
         self._setup_pending = True
@@ -314,11 +365,9 @@ class Commander:
             return SystemStatus.STANDBY
         return SystemStatus.CRITICAL if self.failsafe else SystemStatus.ACTIVE
 
-    def offboard_stream_active(self, now_s: float) -> bool:
-        if self._sp_last_t is None or self._sp_stream_start_t is None:
-            return False
-        return (now_s - self._sp_last_t <= OFFBOARD_MAX_GAP_S
-                and now_s - self._sp_stream_start_t > OFFBOARD_MIN_DURATION_S)
+    def offboard_available(self, now_s: float) -> tuple[bool, str]:
+        """PX4's offboard signal now: (available, why not); see ``offboard_signal``."""
+        return offboard_signal(self._ocm, now_s, self.params.get_float("COM_OF_LOSS_T"), self.health)
 
     def can_arm(self, now_s: float, force: bool = False) -> tuple[bool, str]:
         if not force:
@@ -329,8 +378,11 @@ class Commander:
                 return False, "no GPS fix" + detail
         if self.mode not in ArmableModes:
             return False, f"arming not allowed in {self.mode.px4_name}"
-        if self.mode is FlightMode.OFFBOARD and not self.offboard_stream_active(now_s):
-            return False, "no offboard setpoint stream"
+        if self.mode is FlightMode.OFFBOARD:
+            # PX4: ModeChecks make OFFBOARD unarmable without the offboard signal (modeCheck.cpp)
+            ok, why = self.offboard_available(now_s)
+            if not ok:
+                return False, f"no offboard signal: {why}"
         if not force and not self.land_detector.landed and not self._airborne_start:
             return False, "not landed"
         return True, "ok"
@@ -356,8 +408,10 @@ class Commander:
     def set_mode(self, now_s: float, mode: FlightMode, reason: str = "commanded") -> tuple[MavResult, str]:
         if mode is FlightMode.AUTO_TAKEOFF:
             return self.takeoff(now_s)
-        if mode is FlightMode.OFFBOARD and not self.offboard_stream_active(now_s):
-            return MavResult.TEMPORARILY_REJECTED, "offboard denied: no setpoint stream > 2 Hz for > 1 s"
+        if mode is FlightMode.OFFBOARD:
+            ok, why = self.offboard_available(now_s)
+            if not ok:
+                return MavResult.TEMPORARILY_REJECTED, f"offboard denied: no offboard signal: {why}"
         if mode is self.mode and not self.failsafe and self._velocity_hold is None:
             return MavResult.ACCEPTED, "already in mode"
         self._enter(now_s, mode, reason)
@@ -379,13 +433,12 @@ class Commander:
         return MavResult.ACCEPTED, "land"
 
     def offboard_setpoint(self, now_s: float, sp: TrajectorySetpoint) -> bool:
-        """Record an offboard setpoint; returns False (ignored) if it has no finite pos/vel/acc field."""
-        if not (_any_finite(sp.position_ned_m) or _any_finite(sp.velocity_ned_m_s)
-                or _any_finite(sp.acceleration_ned_m_s2)):
+        """Record an offboard setpoint; returns False (ignored) if it has no finite pos/vel/acc field
+        (PX4's receiver publishes offboard_control_mode only for one that has)."""
+        ocm = OffboardControlMode.of(now_s, sp)
+        if not ocm.any:
             return False
-        if self._sp_last_t is None or now_s - self._sp_last_t > OFFBOARD_MAX_GAP_S:
-            self._sp_stream_start_t = now_s
-        self._sp_last_t = now_s
+        self._ocm = ocm
         self._offboard_sp = sp
         return True
 
@@ -474,15 +527,15 @@ class Commander:
 
     def _check_failsafes(self, now_s: float) -> None:
         if self.mode is FlightMode.OFFBOARD:
-            loss_t = self.params.get_float("COM_OF_LOSS_T")
-            age = math.inf if self._sp_last_t is None else now_s - self._sp_last_t
-            if age > loss_t:
+            # PX4 Failsafe::checkModeFallback: the offboard signal lost -> COM_OBL_RC_ACT at once (no delay)
+            ok, why = self.offboard_available(now_s)
+            if not ok:
                 action = self.params.get_int("COM_OBL_RC_ACT")
                 target = {0: FlightMode.POSCTL, 1: FlightMode.POSCTL, 2: FlightMode.POSCTL,
                           3: FlightMode.AUTO_RTL, 4: FlightMode.AUTO_LAND}.get(action, FlightMode.AUTO_LAND)
                 if action == 5:
                     target = FlightMode.AUTO_LOITER
-                self._enter(now_s, target, f"failsafe: offboard lost for {loss_t:g} s", failsafe=True)
+                self._enter(now_s, target, f"failsafe: offboard signal lost: {why}", failsafe=True)
                 return
         if (self.failsafe and self.mode is FlightMode.AUTO_LOITER and self._failsafe_since is not None
                 and now_s - self._failsafe_since > self.params.get_float("COM_OBL_LAND_T")):
@@ -611,4 +664,5 @@ class Commander:
 
 
 __all__ = ["ArmingChange", "Commander", "FlightMode", "Health", "LandedState", "MavResult", "ModeChange",
-           "SystemStatus", "decode_custom_mode", "encode_custom_mode"]
+           "OffboardControlMode", "SystemStatus", "decode_custom_mode", "encode_custom_mode",
+           "offboard_signal"]

@@ -69,7 +69,8 @@ DEFAULT_PARAMS: tuple[ParamDef, ...] = (
     _i("SYS_AUTOSTART", 4001, 0, 9_999_999, "", "airframe id (4001: generic quadrotor x, SITL)"),
     _i("_HASH_CHECK", 0, INT32_MIN, INT32_MAX, "", "parameter cache hash (QGC); informational"),
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s",
-       "offboard loss timeout: no setpoint for this long triggers COM_OBL_RC_ACT"),
+       "offboard loss timeout: OFFBOARD is available while the last setpoint is younger than this; in "
+       "OFFBOARD, older triggers COM_OBL_RC_ACT"),
     _i("COM_OBL_RC_ACT", 5, 0, 7, "",
        "offboard loss action: 0 Position, 1 Altitude (as Position), 2 Stabilized (as Position), 3 Return, "
        "4 Land, 5 Hold, 6 Terminate (as Land), 7 Disarm (as Land)"),
