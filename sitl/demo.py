@@ -170,7 +170,7 @@ def fly_square(
             errors.append(math.dist(pos, p))
         link.send_setpoint(s().time_boot_ms, p, v, a)  # type: ignore[arg-type]
 
-    pilot.spin(1.5, send)  # PX4: setpoints for > 1 s before OFFBOARD
+    pilot.spin(1.5, send)  # settle on the first corner (PX4 needs only one setpoint < COM_OF_LOSS_T old)
     pilot.command("OFFBOARD", lambda: link.set_mode("OFFBOARD"), 176)
     pilot.wait("OFFBOARD", lambda: s().flight_mode == "OFFBOARD", 5.0, send)
     for leg in range(4):

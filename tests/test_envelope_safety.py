@@ -94,7 +94,7 @@ def test_platform_braking_hard_under_the_vehicle_aborts_with_an_immediate_climb(
     the roof low over it (missed approach) and the abort stops the descent at once and climbs."""
     d = load_toml(SIM_A)
     d["mission"]["vision"] = False
-    d["faults"] = {"platform_brake_at_s": 14.0, "platform_brake_m_s2": 8.0}
+    d["faults"] = {"platform_brake_at_s": 11.9, "platform_brake_m_s2": 8.0}    # touchdown at 13.2 s
     run = LockstepLanding(scenario_from_dict(d, "hard-brake"), seed=1).run()
     rep = build_report(run)
     _assert_safe(rep, run)

@@ -138,7 +138,7 @@ def test_link_faults_end_safely(faults: dict[str, float]) -> None:
 
 @pytest.mark.slow
 def test_platform_braking_under_the_vehicle_ends_safely() -> None:
-    rep, _ = _fly({"faults": {"platform_brake_at_s": 12.0, "platform_brake_m_s2": 3.0}})
+    rep, _ = _fly({"faults": {"platform_brake_at_s": 9.8, "platform_brake_m_s2": 3.0}})   # in LANDING
     _assert_safe(rep)
     assert rep["success"], rep["touchdown"]
 

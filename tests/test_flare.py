@@ -143,18 +143,19 @@ def test_flare_config_is_validated_and_loaded(tmp_path) -> None:  # noqa: ANN001
 
 
 def test_windy_landing_is_level_with_the_flare_and_not_without() -> None:
-    """Campaign run 55: a platform at 3.2 m/s through 4.9 m/s of wind (8.7 m/s of airspeed at
-    touchdown with the gust): velocity-matched it touches down at 10 deg of roll; flared, within 6 deg,
-    with the relative speed and error still inside their limits."""
+    """Campaign run 4: a platform at 4.5 m/s through 4.9 m/s of wind (8.2 m/s of airspeed): velocity-matched
+    it touches down at 7.5 deg of tilt; flared, within 6 deg (3.2), with the relative speed and error still
+    inside their limits. (Run 55, the witness before OFFBOARD was entered at once, now lands at 4.9 deg
+    either way.)"""
     from sitl.harness.campaign import variant
     from sitl.harness.lockstep import LockstepLanding
     from sitl.harness.report import build_report
 
     def fly(enabled: bool) -> dict:
-        sc = variant("config/scenarios/campaign_ab.toml", 55)
+        sc = variant("config/scenarios/campaign_ab.toml", 4)
         cfg = dataclasses.replace(GuidanceConfig(),
                                   touchdown_flare=dataclasses.replace(FlareConfig(), enabled=enabled))
-        run = LockstepLanding(sc, seed=55, config=cfg, vision=False).run()
+        run = LockstepLanding(sc, seed=4, config=cfg, vision=False).run()
         rep = build_report(run)
         return {"rep": rep, "events": [e for _, e in run.guidance.log.events if "flare" in e]}
 

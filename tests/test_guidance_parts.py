@@ -59,6 +59,9 @@ class FakeLink:
     def set_mode(self, name: str) -> None:
         self.sent.append(("mode", name))
 
+    def request_heartbeat(self) -> None:
+        self.sent.append(("heartbeat?",))
+
     def takeoff(self, altitude_m: float = math.nan) -> None:
         self.sent.append(("takeoff", altitude_m))
 
@@ -258,22 +261,47 @@ def test_a_plan_faster_than_the_vehicle_outruns_it() -> None:
 
 
 # ---------------------------------------------------------------------------------------------- procedures
-def test_beginning_arms_takes_off_streams_then_asks_for_offboard() -> None:
+def test_beginning_arms_takes_off_then_asks_for_offboard_with_its_first_setpoint() -> None:
     pr = Procedures(CFG)
     streamed: list[float] = []
+
+    def stream(t: float, sp: tuple) -> bool:
+        streamed.append(t)
+        return True
     link = FakeLink(airborne(armed=False, landed_state=MAV_LANDED_STATE_ON_GROUND))
     veh = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    pr.begin(0.0, veh, link, lambda t, sp: streamed.append(t))
+    pr.begin(0.0, veh, link, stream)
     assert link.kinds() == ["streams", "arm"]
     link.snapshot = replace(link.snapshot, armed=True)
-    pr.begin(0.1, veh, link, lambda t, sp: streamed.append(t))
+    pr.begin(0.1, veh, link, stream)
     assert link.kinds()[-1] == "takeoff" and not streamed
     link.snapshot = airborne()
+    pr.begin(5.0, veh, link, stream)
+    # PX4 accepts OFFBOARD on one recent setpoint: the request goes out right behind the first one
+    assert streamed == [5.0] and link.sent[-1] == ("mode", "OFFBOARD")
     t = 5.0
-    while ("mode", "OFFBOARD") not in link.sent:
-        pr.begin(t, veh, link, lambda t, sp: streamed.append(t))
+    for _ in range(10):                      # then the mode is polled (PX4's heartbeat is 1 Hz), no repeat
         t += 0.01
-    assert streamed[0] == 5.0 and t - 0.01 - streamed[0] >= CFG.offboard_warmup_s - 1e-9
+        pr.begin(t, veh, link, stream)
+    assert link.kinds().count("mode") == 1 and link.kinds().count("heartbeat?") == 2
+    t += 0.5
+    pr.begin(t, veh, link, stream)
+    assert link.kinds().count("mode") == 2   # not OFFBOARD yet: asked again after OFFBOARD_RETRY_S
+    link.snapshot = airborne(flight_mode="OFFBOARD")
+    n = len(link.sent)
+    pr.begin(t + 0.1, veh, link, stream)
+    assert link.kinds()[n:] == []            # in OFFBOARD: nothing more to ask
+
+
+def test_beginning_does_not_ask_for_offboard_before_a_setpoint_went_out() -> None:
+    pr = Procedures(CFG)
+    link = FakeLink(airborne())
+    veh = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for k in range(20):
+        pr.begin(k * 0.01, veh, link, lambda t, sp: False)      # the shaper refused it: none went out
+    assert ("mode", "OFFBOARD") not in link.sent
+    pr.begin(0.2, veh, link, lambda t, sp: True)
+    assert link.sent[-1] == ("mode", "OFFBOARD")
 
 
 def test_abort_climbs_then_hands_over_to_px4_hold() -> None:

@@ -229,14 +229,17 @@ def _fly(gate: bool) -> tuple[dict, list[str]]:
     from sitl.scenario import load_scenario
 
     cfg = dataclasses.replace(GuidanceConfig(), touchdown_gate=TouchdownGateConfig(enabled=gate))
-    ll = LockstepLanding(load_scenario("sim_b_figure_eight"), seed=1, vision=False, config=cfg)
+    # the land command 2 s after the start (PX4's velocity hold meanwhile): the vehicle reaches the roof in
+    # the figure eight's turn; commanded at the start it is there before the turn (OFFBOARD at once)
+    ll = LockstepLanding(load_scenario("sim_b_figure_eight"), seed=1, vision=False, config=cfg, land_at_s=2.0)
     rep = build_report(ll.run())
     return rep, [e for _, e in ll.guidance.log.events]
 
 
 def test_sim_b_waits_out_the_turn() -> None:
-    """Simulation B reaches the roof in the figure eight's turn: with the gate it holds above the roof,
-    descends on the straight and touches down level; without it, it touches down in the turn."""
+    """Simulation B, landing commanded 2 s after the start, reaches the roof in the figure eight's turn: with
+    the gate it holds above the roof, descends on the straight and touches down level; without it, it
+    touches down in the turn."""
     rep, events = _fly(True)
     assert rep["outcome"] == "landed" and rep["success"], rep
     assert any(e.startswith(("touchdown gate: hold", "touchdown gate: balk")) for e in events), events

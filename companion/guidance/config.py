@@ -43,7 +43,6 @@ class GuidanceConfig:
         faster than this is infeasible.
     plan_in_thread: solve replans (and detect frames) on worker threads while the loop keeps streaming
         (real time); False solves inline (lockstep: deterministic).
-    offboard_warmup_s: setpoints streamed before requesting OFFBOARD.
     takeoff_altitude_m: ground start: AUTO.TAKEOFF to this height above home.
     abort_climb_m: ABORT brakes and climbs this much above the current altitude (``safe_climb``), then holds.
     recovery_height_m: back in SEARCHING without a usable plan (the landing plan's end has passed), brake
@@ -77,7 +76,6 @@ class GuidanceConfig:
     accel_lead_s: float = 0.05
     plan_in_thread: bool = False
     max_vehicle_speed_m_s: float = 15.0
-    offboard_warmup_s: float = 1.2
     takeoff_altitude_m: float = 5.0
     abort_climb_m: float = 5.0
     safe_climb: SafeClimbConfig = field(default_factory=SafeClimbConfig)

@@ -153,9 +153,9 @@ class Guidance:
         if self.replanner.apply(solve, excuse) and self.fsm.mode is not MissionMode.ABORT:
             self.procedures.climb = None
 
-    def _stream(self, now_s: float, sp: Setpoint) -> None:
-        self.shaper.stream(now_s, sp, self.link, self.fsm.mode, self._veh, self.prediction,
-                           self.touchdown.flared)
+    def _stream(self, now_s: float, sp: Setpoint) -> bool:
+        return self.shaper.stream(now_s, sp, self.link, self.fsm.mode, self._veh, self.prediction,
+                                  self.touchdown.flared)
 
     def _act(self, now_s: float, veh: VehicleState | None) -> None:
         mode, pr, rp = self.fsm.mode, self.procedures, self.replanner

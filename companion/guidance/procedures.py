@@ -1,7 +1,7 @@
 """What the guidance asks of the autopilot around the landing proper, and the references it flies when it
-has no plan: BEGINNING (streams, arm, take off, stream, OFFBOARD), ABORT (brake, climb, hold, then PX4 Hold),
-ENDING (disarm); the brake-and-climb reference (``companion.mission.safe_climb``) and the carry-on reference
-flown before the first plan."""
+has no plan: BEGINNING (streams, arm, take off, a setpoint, OFFBOARD), ABORT (brake, climb, hold, then PX4
+Hold), ENDING (disarm); the brake-and-climb reference (``companion.mission.safe_climb``) and the carry-on
+reference flown before the first plan."""
 
 from __future__ import annotations
 
@@ -23,10 +23,13 @@ STREAM_CONFIG_PERIOD_S = 0.5
 ARM_RETRY_S = 1.0
 TAKEOFF_RETRY_S = 2.0
 OFFBOARD_RETRY_S = 0.5
+# after asking for OFFBOARD, ask for PX4's HEARTBEAT this often until it reports OFFBOARD: its periodic one
+# comes at 1 Hz; PX4's commander has switched a commander cycle (10 ms) after it acknowledges
+MODE_POLL_S = 0.05
 LOITER_RETRY_S = 1.0
 DISARM_RETRY_S = 1.0
 
-Stream = Callable[[float, Setpoint], None]
+Stream = Callable[[float, Setpoint], bool]      # True: a setpoint went out
 
 
 class Procedures:
@@ -36,12 +39,14 @@ class Procedures:
         self.abort_since_s: float | None = None       # ABORT: when it began (None: not in ABORT)
         self.abort_height_m = math.nan                # ABORT: the height to climb to (the up coordinate)
         self._carry_on: tuple[float, tuple[float, float, float], tuple[float, float, float]] | None = None
-        self.stream_since_s: float | None = None      # BEGINNING: the first setpoint streamed before OFFBOARD
+        self.stream_since_s: float | None = None      # BEGINNING: when it began streaming before OFFBOARD
+        self.setpoint_sent = False                    # BEGINNING: a setpoint has gone out: ask for OFFBOARD
         self._streams_configured = 0
         self._streams_configured_s = -math.inf
         self._last_arm_request_s = -math.inf
         self._takeoff_sent_s = -math.inf
         self._last_mode_request_s = -math.inf
+        self._mode_polled_s = -math.inf
         self._disarm_sent_s = -math.inf
 
     # ------------------------------------------------------------------ references
@@ -77,6 +82,7 @@ class Procedures:
 
     def new_mission(self) -> None:
         self.stream_since_s = None
+        self.setpoint_sent = False
         self.climb = None
 
     def climb_reference(self, now_s: float) -> Setpoint:
@@ -99,7 +105,9 @@ class Procedures:
 
     def begin(self, now_s: float, veh: VehicleState, link: GuidanceLink, stream: Stream) -> None:
         """BEGINNING: configure the telemetry streams; on the ground arm and take off; airborne, stream the
-        carry-on reference, then ask for OFFBOARD."""
+        carry-on reference and ask for OFFBOARD as soon as a setpoint has gone out: PX4 accepts OFFBOARD on
+        one setpoint younger than COM_OF_LOSS_T (OffboardChecks); the link delivers the setpoint before
+        the request sent in the same step."""
         snap = link.snapshot
         if self._streams_configured < STREAM_CONFIG_TRIES and \
                 now_s - self._streams_configured_s > STREAM_CONFIG_PERIOD_S:
@@ -120,11 +128,17 @@ class Procedures:
         if self.stream_since_s is None:
             self.stream_since_s = now_s
             self._carry_on = None
-        stream(now_s, self.carry_on(now_s, veh))
-        if snap.flight_mode != "OFFBOARD" and now_s - self.stream_since_s >= self.config.offboard_warmup_s \
-                and now_s - self._last_mode_request_s > OFFBOARD_RETRY_S:
+        if stream(now_s, self.carry_on(now_s, veh)):
+            self.setpoint_sent = True
+        if snap.flight_mode == "OFFBOARD" or not self.setpoint_sent:
+            return
+        if now_s - self._last_mode_request_s > OFFBOARD_RETRY_S:
             self._last_mode_request_s = now_s
+            self._mode_polled_s = now_s
             link.set_mode("OFFBOARD")
+        elif now_s - self._mode_polled_s >= MODE_POLL_S - 1e-9:
+            self._mode_polled_s = now_s
+            link.request_heartbeat()
 
     def enter_abort(self, now_s: float, veh: VehicleState | None, last: Setpoint | None) -> None:
         if veh is not None:

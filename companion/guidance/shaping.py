@@ -70,20 +70,23 @@ class SetpointShaper:
 
     def stream(self, now_s: float, sp: Setpoint, link: GuidanceLink, mode: MissionMode,
                veh: VehicleState | None, prediction: Callable[[float], PlatformPrediction | None],
-               flare: Flare) -> None:
-        """When a setpoint is due: the flare's transform (LANDING), the off-roof floor, then ``send``."""
+               flare: Flare) -> bool:
+        """When a setpoint is due: the flare's transform (LANDING), the off-roof floor, then ``send``.
+        True when a setpoint went out."""
         if self.due(now_s):
             sp = self.off_roof_floor(now_s, flare(now_s, sp, mode, veh), mode, veh, prediction)
-            self.send(now_s, sp, link)
+            return self.send(now_s, sp, link)
+        return False
 
-    def send(self, now_s: float, sp: Setpoint, link: GuidanceLink) -> None:
+    def send(self, now_s: float, sp: Setpoint, link: GuidanceLink) -> bool:
         """Send ``sp`` (ENU) as the autopilot's NED setpoint; one that is non-finite or out of limits is not
-        sent: the last good position is held (zero velocity and acceleration), or nothing before the first."""
+        sent: the last good position is held (zero velocity and acceleration), or nothing before the first.
+        True when a setpoint went out."""
         c = self.config
         p, v, a = sp
         if not within_limits(sp, c.max_setpoint_speed_m_s, c.max_setpoint_accel_m_s2):
             if self.last is None:
-                return
+                return False
             p, v, a = self.last[0], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
             self.log.event(now_s, "setpoint refused: non-finite or out of limits")
         self._last_sent_s = now_s
@@ -91,3 +94,5 @@ class SetpointShaper:
         snap = link.snapshot
         if link.send_setpoint(snap.time_boot_ms, enu_to_ned(p), enu_to_ned(v), enu_to_ned(a)):
             self.log.setpoints.append(SetpointRecord(now_s, p, v, a))
+            return True
+        return False

@@ -408,6 +408,11 @@ class MavlinkLink:
     def request_message(self, msg_id: int) -> None:
         self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id))
 
+    def request_heartbeat(self) -> None:
+        """PX4 answers REQUEST_MESSAGE for any of its streams, the heartbeat too
+        (MavlinkReceiver::handle_request_message_command)."""
+        self.request_message(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+
     def arm(self, force: bool = False) -> None:
         self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0 if force else 0.0)
 

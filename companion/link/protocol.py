@@ -72,6 +72,10 @@ class GuidanceLink(Protocol):
 
     def set_mode(self, name: str) -> None: ...
 
+    def request_heartbeat(self) -> None:
+        """Ask the autopilot for a HEARTBEAT now (its mode, without waiting for the periodic one)."""
+        ...
+
     def takeoff(self, altitude_m: float = ...) -> None: ...
 
     def send_setpoint(self, time_boot_ms: int, position_ned_m: Vec3, velocity_ned_m_s: Vec3,

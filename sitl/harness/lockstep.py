@@ -76,9 +76,12 @@ class LockstepLanding:
     """Builds and steps one landing; ``run()`` returns the finished ``LandingRun``."""
 
     def __init__(self, scenario: Scenario, seed: int = 0, config: GuidanceConfig | None = None,
-                 controller: str | None = None, vision: bool | None = None) -> None:
+                 controller: str | None = None, vision: bool | None = None, land_at_s: float = 0.0) -> None:
         """vision: fly on the camera (True), on the platform's DGPS only (False), or as the scenario's
-        ``[mission] vision`` says (None, the default)."""
+        ``[mission] vision`` says (None, the default). land_at_s: the operator's land command at this sim
+        time (0: before the first step); until then the guidance is idle and the SITL flies the scenario's
+        start (an airborne start: PX4's velocity hold)."""
+        self.land_at_s = float(land_at_s)
         self.clock = SimClock()
         self.sim = Simulation(scenario, seed=seed, controller=controller)
         if vision is None:
@@ -176,8 +179,18 @@ class LockstepLanding:
     def _run(self, _time: Any) -> LandingRun:
         wall0 = _time.perf_counter()
         sim, g = self.sim, self.guidance
-        g.request_land()
         tasks = [Every(self._guidance_every, g.step), Every(TRACE_EVERY, lambda t: self._trace())]
+        if self.land_at_s <= 0.0:
+            g.request_land()
+        else:
+            commanded = False
+
+            def land_when_due(now_s: float) -> None:
+                nonlocal commanded
+                if not commanded and now_s >= self.land_at_s - 1e-9:
+                    commanded = True
+                    g.request_land()
+            tasks.insert(0, Every(self._guidance_every, land_when_due))
         end = run_loop(self, tasks, self._end)
         self._trace()
         cam = getattr(self.node, "camera", None)
