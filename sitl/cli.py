@@ -32,11 +32,11 @@ def _run(args: argparse.Namespace) -> int:
 def _fly(args: argparse.Namespace) -> int:
     import json
 
-    from companion.guidance import GuidanceConfig, GuidanceKind
+    from sitl.harness.companion_config import load_guidance_file
     from sitl.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
-    cfg = GuidanceConfig(kind=GuidanceKind(args.guidance))
+    cfg = load_guidance_file(args.config, args.guidance).guidance    # ConfigError: exit 2, one line
     if args.realtime:
         from sitl.harness.realtime import fly_realtime
         on_step, done = _progress_on_tty()
@@ -75,14 +75,14 @@ def _campaign(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.scenario)           # validates the file (and its [campaign] table) first
     if args.replay is not None:
-        rep = replay(args.scenario, args.replay, vision=args.vision)
+        rep = replay(args.scenario, args.replay, vision=args.vision, config=args.config)
         print(json.dumps(rep, indent=2))
         return 0 if rep.get("success") else 3
     out = args.out or f"campaign-{sc.name}-{args.seed}"
     try:
         res = run_campaign(args.scenario, args.runs, args.seed, out, workers=args.workers,
                            ray_address=args.ray, vision=args.vision, plots=not args.no_plots,
-                           progress=tty_progress())
+                           progress=tty_progress(), config=args.config)
     except CampaignError as e:
         print(f"sitl: {e}", file=sys.stderr)
         return 2
@@ -164,6 +164,11 @@ def _progress_on_tty() -> tuple[Callable[[Guidance, float], None] | None, Callab
     return on_step, line.done
 
 
+CONFIG_HELP = ("the companion's config (companion.toml) whose guidance keys to fly, validated as "
+               "`companion run` validates it (default: the shipped config/companion.toml, which flies the "
+               "tuned defaults); the report judges the scenario's [limits], not the file's")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sitl", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -211,9 +216,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--plots", metavar="DIR", help="write the paper-style PNG figures (Figs. 5-11) to DIR")
     f.add_argument("--realtime", action="store_true",
                    help="run `sitl run` and the companion as two processes over UDP, in real time")
-    f.add_argument("--guidance", choices=("mpc", "mpc_fixed_h", "baseline"), default="mpc",
-                   help="mpc: variable sampling time (default); mpc_fixed_h: the same planner with a fixed "
-                        "sampling time; baseline: PX4/ArduPilot-style precision landing")
+    f.add_argument("--config", metavar="FILE", default=None, help=CONFIG_HELP)
+    f.add_argument("--guidance", choices=("mpc", "mpc_fixed_h", "baseline"), default=None,
+                   help="mpc: variable sampling time; mpc_fixed_h: the same planner with a fixed sampling "
+                        "time; baseline: PX4/ArduPilot-style precision landing (default: the config's "
+                        "[guidance] kind, mpc in the shipped one)")
     f.add_argument("--controller", choices=("indi", "pid"), default=None,
                    help="override the scenario's [autopilot] controller")
     vg = f.add_mutually_exclusive_group()
@@ -279,6 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--vision", action="store_true", help="fly each run on the camera (much slower)")
     c.add_argument("--replay", type=int, metavar="SEED", default=None,
                    help="fly the run with this seed again and print its landing report")
+    c.add_argument("--config", metavar="FILE", default=None,
+                   help=CONFIG_HELP + "; OUT/campaign.json records the file and its SHA-256, and a resume "
+                        "with another config is refused")
     c.set_defaults(func=_campaign)
     return p
 

@@ -162,6 +162,9 @@ COVERAGE: dict[str, Cover] = {
         "tests/test_vision_realtime.py::test_sim_a_lands_on_the_camera_stream_in_real_time",
         "calls fly_realtime(vision=True), what `sitl fly --realtime --vision` runs (seed 1)"),
     "sitl fly --help": Cover(f"{RX}::test_help", "as documented"),
+    "sitl fly sim_a_straight --dgps-only --config config/companion.toml": Cover(
+        "tests/test_sitl_config.py::test_fly_with_the_shipped_config_and_with_a_changed_guidance_key",
+        "as documented from the repository root, its report compared with the one without --config"),
     # faults and campaigns
     "sitl proxy --listen 127.0.0.1:14542 --companion 127.0.0.1:14540 --upstream 127.0.0.1:14541 --to "
     "127.0.0.1:14580 --loss 0.1 --latency-ms 20 --jitter-ms 5 --reorder 0.02 --duplicate 0.05 --seed 1":
@@ -179,6 +182,10 @@ COVERAGE: dict[str, Cover] = {
         "tests/test_campaign.py::test_campaign_on_a_local_ray_instance",
         "run_campaign(ray_address='local'), what --ray local runs, with 2 runs"),
     "sitl campaign campaign_ab --replay 417": Cover(f"{RX}::test_sitl_campaign_replay", "as documented"),
+    "sitl campaign campaign_ab --runs 200 --seed 0 --config config/companion.toml --out runs/tuned": Cover(
+        "tests/test_sitl_config.py::test_the_documented_campaign_with_a_config",
+        "with --runs 1 and --no-plots (200 runs take minutes of CPU), in a scratch directory with a copy of "
+        "config/companion.toml"),
     # the operator
     "companion config check config/companion.toml": Cover(f"{RX}::test_config_check_of_the_shipped_config",
                                                           "as documented"),

@@ -7,7 +7,10 @@ seed ``S + i``), so any run replays from its seed (``--replay SEED``) on any mac
 Runs execute in local worker processes by default, or as Ray tasks when ``--ray ADDRESS`` is given
 (``local`` starts a private Ray instance; Ray is the optional ``campaign`` extra). Results stream into
 ``OUT/runs.jsonl`` as they finish, so an interrupted campaign resumes where it stopped (same scenario,
-seed and run count: ``OUT/campaign.json`` records them and a mismatch is refused). ``OUT/summary.json``
+seed and companion config: ``OUT/campaign.json`` records them, the config as its file and the SHA-256 of
+its content, and a mismatch is refused). Every run flies the guidance of that ``companion.toml``
+(``--config``, default the shipped one; ``sitl.harness.companion_config``): the workers and Ray tasks
+receive it as the frozen ``GuidanceConfig`` loaded and validated once here. ``OUT/summary.json``
 holds the statistics (success rate with a Wilson 95 % interval, touchdown-error percentiles, time to
 touchdown against the time-optimal bound, failures by cause with their seeds), ``OUT/*.png`` the plots.
 """
@@ -29,6 +32,7 @@ from typing import Any
 from companion.common.clock import WallClock
 from companion.common.configio import ConfigError, load_toml
 from companion.common.frames import enu_to_ned
+from companion.guidance import GuidanceConfig
 from sitl.scenario import PATHS, Scenario, load_scenario, resolve_scenario_path, scenario_from_dict
 from sitl.simulation import vehicle_params
 from sitl.types import GRAVITY_M_S2
@@ -146,15 +150,17 @@ def trim_tilt_deg(sc: Scenario, run: Any) -> float | None:
     return math.degrees(math.atan(c * air2 / (q.mass_kg * GRAVITY_M_S2)))
 
 
-def run_one(scenario_path: str, run_seed: int, vision: bool = False) -> dict[str, Any]:
-    """One campaign run (a top-level function: it travels to worker processes and Ray tasks)."""
+def run_one(scenario_path: str, run_seed: int, vision: bool = False,
+            config: GuidanceConfig | None = None) -> dict[str, Any]:
+    """One campaign run (a top-level function: it travels to worker processes and Ray tasks); ``config``:
+    the guidance to fly (None: ``GuidanceConfig()``, what the shipped companion.toml flies)."""
     from sitl.harness.lockstep import LockstepLanding
     from sitl.harness.report import build_report
 
     t0 = time.perf_counter()
     sc = variant(scenario_path, run_seed)
     try:
-        run = LockstepLanding(sc, seed=run_seed, vision=vision).run()
+        run = LockstepLanding(sc, seed=run_seed, config=config, vision=vision).run()
         rep = build_report(run)
         refused = sum(1 for _, e in run.guidance.log.events if e.startswith("setpoint refused"))
         trim = trim_tilt_deg(sc, run)
@@ -256,20 +262,17 @@ def summarise(rows: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any
 
 
 # ---------------------------------------------------------------------------------------------- executors
-Submit = Callable[[str, int, bool], Any]
-
-
-def _local_results(scenario: str, seeds: list[int], workers: int, vision: bool
+def _local_results(scenario: str, seeds: list[int], workers: int, vision: bool, config: GuidanceConfig
                    ) -> Iterator[dict[str, Any]]:
     if workers <= 1:
         for s in seeds:
-            yield run_one(scenario, s, vision)
+            yield run_one(scenario, s, vision, config)
         return
     with ProcessPoolExecutor(max_workers=workers) as ex:
         pending: set[Future[dict[str, Any]]] = set()
         it = iter(seeds)
         for s in it:                   # keep at most 2 per worker in flight: results stream, memory bounded
-            pending.add(ex.submit(run_one, scenario, s, vision))
+            pending.add(ex.submit(run_one, scenario, s, vision, config))
             if len(pending) >= 2 * workers:
                 break
         while pending:
@@ -278,11 +281,11 @@ def _local_results(scenario: str, seeds: list[int], workers: int, vision: bool
                 yield f.result()
                 nxt = next(it, None)
                 if nxt is not None:
-                    pending.add(ex.submit(run_one, scenario, nxt, vision))
+                    pending.add(ex.submit(run_one, scenario, nxt, vision, config))
 
 
-def _ray_results(scenario: str, seeds: list[int], address: str, workers: int, vision: bool
-                 ) -> Iterator[dict[str, Any]]:
+def _ray_results(scenario: str, seeds: list[int], address: str, workers: int, vision: bool,
+                 config: GuidanceConfig) -> Iterator[dict[str, Any]]:
     try:
         import ray
     except ImportError:
@@ -297,7 +300,8 @@ def _ray_results(scenario: str, seeds: list[int], address: str, workers: int, vi
         started = True
     try:
         remote = ray.remote(num_cpus=1)(run_one)
-        pending = [remote.remote(scenario, s, vision) for s in seeds]
+        config_ref = ray.put(config)
+        pending = [remote.remote(scenario, s, vision, config_ref) for s in seeds]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
@@ -332,16 +336,22 @@ def _read_rows(path: Path) -> list[dict[str, Any]]:
 
 def run_campaign(scenario: str, runs: int, seed: int, out_dir: str | Path, workers: int | None = None,
                  ray_address: str | None = None, vision: bool = False, plots: bool = True,
-                 progress: Callable[[int, int, dict[str, Any]], None] | None = None) -> CampaignResult:
-    """Run (or resume) a campaign of ``runs`` landings with seeds ``seed .. seed + runs - 1``."""
+                 progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+                 config: str | Path | None = None) -> CampaignResult:
+    """Run (or resume) a campaign of ``runs`` landings with seeds ``seed .. seed + runs - 1``, each flying the
+    guidance of the companion config file ``config`` (None: the shipped one; a bad file: ``ConfigError``)."""
+    from sitl.harness.companion_config import load_guidance_file
+
     if runs < 1:
         raise CampaignError("--runs must be >= 1")
     sc_path = str(resolve_scenario_path(scenario))
     _, sc = load_base(sc_path)
+    cfg = load_guidance_file(config)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"scenario": sc.name, "scenario_file": sc_path, "seed": seed, "runs_requested": runs,
-            "vision": vision, "attitude_limit_deg": sc.limits.attitude_deg}
+            "vision": vision, "attitude_limit_deg": sc.limits.attitude_deg, "config_file": str(cfg.path),
+            "config_sha256": cfg.sha256}
     meta_file = out / "campaign.json"
     if meta_file.exists():
         old = json.loads(meta_file.read_text())
@@ -349,6 +359,10 @@ def run_campaign(scenario: str, runs: int, seed: int, out_dir: str | Path, worke
             if old.get(k) != meta[k]:
                 raise CampaignError(f"{out} holds a campaign with {k}={old.get(k)!r}, not {meta[k]!r}: "
                                     "use another --out to start a new one")
+        if old.get("config_sha256") != cfg.sha256:
+            was = f"{old.get('config_file')!r} (SHA-256 {str(old.get('config_sha256'))[:12]})"
+            raise CampaignError(f"{out} holds a campaign flown with config {was}, not {str(cfg.path)!r} "
+                                f"(SHA-256 {cfg.sha256[:12]}): use another --out to start a new one")
     meta_file.write_text(json.dumps(meta, indent=2) + "\n")
     rows_file = out / "runs.jsonl"
     wanted = set(range(seed, seed + runs))
@@ -358,9 +372,9 @@ def run_campaign(scenario: str, runs: int, seed: int, out_dir: str | Path, worke
     n_workers = workers if workers is not None else max(1, os.cpu_count() or 1)
     results: Iterable[dict[str, Any]]
     if ray_address:
-        results = _ray_results(sc_path, todo, ray_address, n_workers, vision)
+        results = _ray_results(sc_path, todo, ray_address, n_workers, vision, cfg.guidance)
     else:
-        results = _local_results(sc_path, todo, n_workers, vision)
+        results = _local_results(sc_path, todo, n_workers, vision, cfg.guidance)
     ran = 0
     with rows_file.open("a") as fh:
         for row in results:
@@ -454,12 +468,16 @@ def tty_progress(stream: Any = None) -> Callable[[int, int, dict[str, Any]], Non
     return show
 
 
-def replay(scenario: str, run_seed: int, vision: bool = False) -> dict[str, Any]:
-    """Fly one campaign run again (same variant, same seed) and return its full landing report."""
+def replay(scenario: str, run_seed: int, vision: bool = False, config: str | Path | None = None
+           ) -> dict[str, Any]:
+    """Fly one campaign run again (same variant, same seed, the guidance of the companion config file
+    ``config``, None: the shipped one) and return its full landing report."""
+    from sitl.harness.companion_config import load_guidance_file
     from sitl.harness.lockstep import LockstepLanding
     from sitl.harness.report import build_report
+    cfg = load_guidance_file(config).guidance
     sc = variant(str(resolve_scenario_path(scenario)), run_seed)
-    return build_report(LockstepLanding(sc, seed=run_seed, vision=vision).run())
+    return build_report(LockstepLanding(sc, seed=run_seed, config=cfg, vision=vision).run())
 
 
 __all__ = ["CampaignError", "CampaignResult", "ConfigError", "PATHS", "failure_cause", "replay",

@@ -1,0 +1,154 @@
+"""Issue 15 item 4: `sitl fly --config FILE` and `sitl campaign --config FILE` fly the companion.toml the
+service reads (the service's loader: the same validation and errors; the shipped file by default)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.guidance import GuidanceConfig
+from sitl.harness.campaign import CampaignError, replay, run_campaign, run_one
+from sitl.harness.companion_config import default_config_path, load_guidance_file
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "config" / "companion.toml"
+WALL_KEYS = {"wall_time_s", "realtime_factor", "solve_time_ms", "wall_s"}
+FLY_DOCUMENTED = "sitl fly sim_a_straight --dgps-only --config config/companion.toml"
+CAMPAIGN_DOCUMENTED = ("sitl campaign campaign_ab --runs 200 --seed 0 --config config/companion.toml "
+                       "--out runs/tuned")
+
+SCENARIO = """
+name = "config_campaign"
+duration_s = 40
+[vehicle]
+initial_position_m = [0.0, -12.0, 10.0]
+[platform]
+path = "straight"
+initial_position_m = [10.0, 0.0, 1.0]
+speed_m_s = 2.0
+[mission]
+vision = false
+[campaign]
+platform_speed_m_s = [1.0, 2.0]
+start_distance_m = [10.0, 14.0]
+"""
+
+
+def _sitl(argv: list[str], cwd: Path = ROOT, timeout_s: float = 600.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "sitl", *argv], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout_s)
+
+
+def _strip_wall(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _strip_wall(v) for k, v in x.items() if k not in WALL_KEYS}
+    if isinstance(x, list):
+        return [_strip_wall(v) for v in x]
+    return x
+
+
+def _with_mpc_key(tmp: Path, name: str, key: str, value: float) -> Path:
+    """The shipped config with one `[mpc]` key set (its line is commented out there)."""
+    text = SHIPPED.read_text()
+    line = next(ln for ln in text.splitlines() if ln.startswith(f"# {key} "))
+    p = tmp / name
+    p.write_text(text.replace(line, f"{key} = {value}"))
+    assert getattr(load_guidance_file(p).guidance.mpc, key) == value
+    return p
+
+
+def test_the_shipped_config_is_the_default_and_flies_the_built_in_guidance() -> None:
+    f = load_guidance_file()
+    assert f.path == default_config_path().resolve() == SHIPPED.resolve()
+    assert f.guidance == GuidanceConfig()
+    assert f.sha256 == hashlib.sha256(SHIPPED.read_bytes()).hexdigest()
+    assert load_guidance_file(None, "baseline").guidance.kind.value == "baseline"
+
+
+def test_a_camera_source_in_the_file_does_not_turn_the_dgps_flight_into_a_vision_one(tmp_path: Path) -> None:
+    p = tmp_path / "camera.toml"
+    p.write_text(SHIPPED.read_text().replace('source = ""', 'source = "0"', 1))
+    assert not load_guidance_file(p).guidance.mission.use_vision      # --vision / the scenario decide
+
+
+@pytest.mark.parametrize("cmd", ["fly sim_a_straight --dgps-only", "campaign campaign_ab --runs 1"])
+def test_a_bad_config_file_exits_2_naming_the_file_and_the_key(tmp_path: Path, cmd: str) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[mpc]\nw_a_1_s2 = -3.0\n")
+    out = _sitl([*shlex.split(cmd), "--config", str(bad), *(["--out", str(tmp_path / "c")]
+                                                           if cmd.startswith("campaign") else [])])
+    assert out.returncode == 2, out.stderr[-2000:]
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(bad) in lines[0] and "mpc.w_a_1_s2" in lines[0], out.stderr
+    assert out.stdout == ""                                    # nothing flown
+    missing = _sitl(["fly", "sim_a_straight", "--config", str(tmp_path / "none.toml")])
+    assert missing.returncode == 2 and "none.toml" in missing.stderr
+
+
+@pytest.mark.slow
+def test_fly_with_the_shipped_config_and_with_a_changed_guidance_key(tmp_path: Path) -> None:
+    """The documented command gives the same report as no --config; a changed [mpc] key plans differently."""
+    plain = _sitl(["fly", "sim_a_straight", "--dgps-only", "--report", str(tmp_path / "plain.json")])
+    documented = _sitl(shlex.split(FLY_DOCUMENTED)[1:] + ["--report", str(tmp_path / "documented.json")])
+    # a_max, not w_a_1_s2: Sim A's landing is the same for any w_a_1_s2 in [0, 1e4] (measured)
+    changed_file = _with_mpc_key(tmp_path, "a4.toml", "a_max_m_s2", 4.0)
+    changed = _sitl(["fly", "sim_a_straight", "--dgps-only", "--config", str(changed_file)])
+    for out in (plain, documented, changed):
+        assert out.returncode in (0, 3), out.stderr[-2000:]
+    a, b, c = (json.loads(o.stdout) for o in (plain, documented, changed))
+    assert _strip_wall(a) == _strip_wall(b)
+    assert a["outcome"] == "landed"
+    assert a["mpc"]["sampling_time_s"] != c["mpc"]["sampling_time_s"]     # another plan
+    assert a["time_to_touchdown_s"] != c["time_to_touchdown_s"]
+
+
+@pytest.mark.slow
+def test_campaign_records_its_config_hands_it_to_the_workers_and_refuses_another(tmp_path: Path) -> None:
+    scenario = tmp_path / "config_campaign.toml"
+    scenario.write_text(SCENARIO)
+    a4 = _with_mpc_key(tmp_path, "a4.toml", "a_max_m_s2", 4.0)
+    out = tmp_path / "out"
+    res = run_campaign(str(scenario), 1, 5, out, workers=2, plots=False, config=a4)   # a worker process
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["config_file"] == str(a4.resolve())
+    assert meta["config_sha256"] == hashlib.sha256(a4.read_bytes()).hexdigest()
+    assert res.summary["config_sha256"] == meta["config_sha256"]
+    row = res.rows[0]
+    # the worker flew the file's guidance: the default differs, a replay with the file is the same run
+    default = run_one(str(scenario), 5, False, None)
+    assert default["time_to_touchdown_s"] != row["time_to_touchdown_s"]
+    rep = replay(str(scenario), 5, config=a4)
+    assert rep["time_to_touchdown_s"] == row["time_to_touchdown_s"]
+    # resuming: the same content under another name is the same config; another content is refused
+    copy = tmp_path / "copy.toml"
+    copy.write_bytes(a4.read_bytes())
+    assert run_campaign(str(scenario), 1, 5, out, workers=1, plots=False, config=copy).ran_now == 0
+    with pytest.raises(CampaignError, match="config"):
+        run_campaign(str(scenario), 1, 5, out, workers=1, plots=False)                # the shipped one
+    meta.pop("config_sha256")
+    meta.pop("config_file")
+    (out / "campaign.json").write_text(json.dumps(meta))                              # an older campaign
+    with pytest.raises(CampaignError, match="config"):
+        run_campaign(str(scenario), 1, 5, out, workers=1, plots=False, config=a4)
+
+
+@pytest.mark.slow
+def test_the_documented_campaign_with_a_config(tmp_path: Path) -> None:
+    """CAMPAIGN_DOCUMENTED with 1 run instead of 200 (minutes of CPU), in a scratch directory holding a copy
+    of config/."""
+    (tmp_path / "config").mkdir()
+    (tmp_path / "config" / "companion.toml").write_bytes(SHIPPED.read_bytes())
+    argv = shlex.split(CAMPAIGN_DOCUMENTED)[1:]
+    argv[argv.index("--runs") + 1] = "1"
+    out = _sitl([*argv, "--no-plots"], cwd=tmp_path)
+    assert out.returncode in (0, 3), out.stderr[-2000:]
+    meta = json.loads((tmp_path / "runs" / "tuned" / "campaign.json").read_text())
+    assert meta["config_file"] == str((tmp_path / "config" / "companion.toml").resolve())
+    assert json.loads((tmp_path / "runs" / "tuned" / "summary.json").read_text())["runs"] == 1
