@@ -133,8 +133,8 @@ class MpcConfig:
     approach_funnel_time_s, approach_funnel_radius_m, approach_funnel_speed_m_s : float
         The final approach's horizontal funnel: at knots less than ``approach_funnel_time_s`` before
         touchdown (s, [0, 10]; 0: off) the vehicle is within ``approach_funnel_radius_m +
-        approach_funnel_speed_m_s tau`` of the touchdown point horizontally (m, > 0; m/s, >= 0), per horizontal
-        axis ``1/sqrt 2`` of it. With
+        approach_funnel_speed_m_s tau`` of the touchdown point horizontally (m, > 0; m/s, >= 0), per
+        horizontal axis ``1/sqrt 2`` of it. With
         the descent corridor (a floor in time) it keeps a plan from gliding in low and flat from behind: by
         the time the corridor lets the vehicle below the mission's missed-approach height, the funnel has
         brought it over the roof.
