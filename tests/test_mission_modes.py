@@ -370,3 +370,28 @@ def test_time_must_not_go_backwards(now_s: float) -> None:
 def test_invalid_config_raises(kwargs: dict[str, float]) -> None:
     with pytest.raises(MissionModeError):
         MissionConfig(**kwargs)  # type: ignore[arg-type]
+
+
+def test_a_low_fast_approach_closing_on_the_roof_is_no_missed_approach() -> None:
+    """Low (0.4 m) and 2 m from the roof centre: closing at 2 m/s while descending 0.4 m/s it is over the roof
+    (within 1 m) in 0.5 s, before the roof's level (1 s): a landing; receding, or closing too slowly, a miss."""
+    from companion.mission.modes import (
+        MissionConfig,
+        MissionInputs,
+        MissionMode,
+        Reason,
+        Transition,
+        next_mode,
+    )
+    cfg = MissionConfig()
+
+    def step(closing: float | None, descent: float | None) -> object:
+        i = MissionInputs(now_s=10.0, modules_ready=True, last_platform_update_s=10.0, last_telemetry_s=10.0,
+                          distance_to_platform_m=2.0, height_above_roof_m=0.4, closing_speed_m_s=closing,
+                          descent_rate_m_s=descent, tilt_deg=2.0, offboard_active=True)
+        return next_mode(MissionMode.LANDING, i, cfg, 5.0, 0.0)
+    assert step(2.0, 0.4) is None
+    missed = (MissionMode.ABORT, Reason.MISSED_APPROACH)
+    for closing, descent in ((-1.0, 0.4), (0.5, 0.4), (None, None), (2.0, 2.0)):
+        tr = step(closing, descent)
+        assert isinstance(tr, Transition) and (tr.mode, tr.reason) == missed, (closing, descent, tr)

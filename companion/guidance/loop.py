@@ -12,7 +12,7 @@ from companion.baseline import PrecisionLandingBaseline
 from companion.estimation.platform_kf import PlatformKalmanFilter
 from companion.guidance.announce import mission_status
 from companion.guidance.config import GuidanceConfig
-from companion.guidance.inputs import OperatorRequests, mission_inputs, relative_geometry
+from companion.guidance.inputs import OperatorRequests, mission_inputs, relative_geometry, relative_rates
 from companion.guidance.planning import Replanner, Solve
 from companion.guidance.prediction import PlatformPredictor
 from companion.guidance.procedures import Procedures
@@ -89,7 +89,7 @@ class Guidance:
             self.touchdown.disturbance.update(snap.position_rx_s, veh[1], snap.roll_rad, snap.pitch_rad,
                                               snap.yaw_rad)
         est = self.kf.predict(now_s) if self.kf.initialised else None
-        dist, height = relative_geometry(veh, est)
+        (dist, height), (closing, descent) = relative_geometry(veh, est), relative_rates(veh, est)
         if dist is not None and est is not None:
             self.log.platform_estimates.append((now_s, est.position_m, est.velocity_m_s))
         tilt = tilt_deg(snap.roll_rad, snap.pitch_rad)
@@ -100,7 +100,7 @@ class Guidance:
         landed = snap.landed_state == MAV_LANDED_STATE_ON_GROUND
         inputs = mission_inputs(
             now_s, snap, mode, self.requests.take(), distance_m=dist, height_m=height, tilt_deg=tilt,
-            last_platform_update_s=self.source.last_update_s,
+            closing_m_s=closing, descent_m_s=descent, last_platform_update_s=self.source.last_update_s,
             landed_off_platform=self.reach.landed_off_platform(now_s, mode, landed, dist),
             planner_failures=rp.failures, platform_reachable=rp.reachable and not self.reach.out_of_reach,
             gate_expired=self.touchdown.gate.state is GateState.EXPIRED,

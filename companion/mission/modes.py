@@ -102,6 +102,10 @@ class MissionInputs:
     distance_to_platform_m: horizontal distance (m) from the vehicle to the platform estimate, >= 0;
         None if there is no estimate.
     height_above_roof_m: vehicle height above the roof (m); None if unknown.
+    closing_speed_m_s: horizontal speed (m/s) at which the vehicle closes on the roof centre (relative
+        velocity towards it; negative: moving away); None if unknown.
+    descent_rate_m_s: speed (m/s) at which the height above the roof falls (negative: climbing); None if
+        unknown.
     touchdown_detected: landed state from the autopilot or from the relative state.
     tilt_deg: the vehicle's tilt from the vertical (deg, >= 0); None if unknown.
     landed_off_platform: the autopilot has reported the vehicle landed for a while, away from the roof
@@ -123,6 +127,8 @@ class MissionInputs:
     last_telemetry_s: float | None = None
     distance_to_platform_m: float | None = None
     height_above_roof_m: float | None = None
+    closing_speed_m_s: float | None = None
+    descent_rate_m_s: float | None = None
     touchdown_detected: bool = False
     landed_off_platform: bool = False
     tilt_deg: float | None = None
@@ -155,8 +161,10 @@ class MissionConfig:
         known to be <= this (m) or is unknown, in (0, 10]; guards against disarming in the air.
     missed_approach_height_m, missed_approach_distance_m: LANDING -> ABORT (climb and hold) when the
         vehicle is below this height above the roof (m, (0, 10]) while still farther than this from the
-        roof centre horizontally (m, (0, 100]): the platform got away in the last second (a turn harder
-        than the vehicle can follow), and going on means descending beside the roof into the ground.
+        roof centre horizontally (m, (0, 100]) and, at its closing speed and descent rate, it would reach
+        the roof's level before it is within that distance: the platform got away in the last second (a
+        turn harder than the vehicle can follow), and going on means descending beside the roof into the
+        ground. A vehicle closing on the roof fast enough to be over it first is a landing, not a miss.
     missed_approach_tilt_deg, missed_approach_tilt_height_m: ... or tilted more than this (deg, (0, 90])
         below this height (m, (0, 10]): a touchdown that steep is a crash into the roof's edge (the limits
         allow 6 deg; a tight turn flies 20+ deg at 0.5 m and rolls out in the last 0.2 s).
@@ -257,8 +265,14 @@ def _missed_approach(c: _Ctx) -> bool:
     h = i.height_above_roof_m
     if h is None:
         return False
-    off = (h < cfg.missed_approach_height_m and i.distance_to_platform_m is not None
-           and i.distance_to_platform_m > cfg.missed_approach_distance_m)
+    d = i.distance_to_platform_m
+    off = h < cfg.missed_approach_height_m and d is not None and d > cfg.missed_approach_distance_m
+    if off and d is not None and i.closing_speed_m_s is not None and i.descent_rate_m_s is not None \
+            and i.closing_speed_m_s > 0.0:
+        # over the roof (within the distance) before the roof's level: still a landing
+        t_over = (d - cfg.missed_approach_distance_m) / i.closing_speed_m_s
+        t_level = max(h, 0.0) / i.descent_rate_m_s if i.descent_rate_m_s > 0.0 else math.inf
+        off = t_over >= t_level
     steep = (h < cfg.missed_approach_tilt_height_m and i.tilt_deg is not None
              and i.tilt_deg > cfg.missed_approach_tilt_deg)
     return off or steep

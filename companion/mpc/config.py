@@ -130,14 +130,6 @@ class MpcConfig:
         When no T_A up to ``N h_max`` is feasible (a receding platform that needs more than N h_max at
         ``max_speed_m_s``), the last-resort ladder goes on up to ``N far_h_max_s``, s, [h_max, 10]; such a
         long committed T is then tracked, not re-searched, until it is back under ``N h_max``.
-    approach_funnel_time_s, approach_funnel_radius_m, approach_funnel_speed_m_s : float
-        The final approach's horizontal funnel: at knots less than ``approach_funnel_time_s`` before
-        touchdown (s, [0, 10]; 0: off) the vehicle is within ``approach_funnel_radius_m +
-        approach_funnel_speed_m_s tau`` of the touchdown point horizontally (m, > 0; m/s, >= 0), per
-        horizontal axis ``1/sqrt 2`` of it. With
-        the descent corridor (a floor in time) it keeps a plan from gliding in low and flat from behind: by
-        the time the corridor lets the vehicle below the mission's missed-approach height, the funnel has
-        brought it over the roof.
     descent_corridor_slack_m : float
         Where the vehicle is on or below the corridor, the floor sits this far (plus half a second of
         its current descent) below it, m, [0, 5] (see ``PlannerCore``'s altitude floor).
@@ -201,9 +193,6 @@ class MpcConfig:
     descent_corridor_speed_m_s: float = 0.3
     descent_corridor_height_m: float = 1.0
     descent_corridor_slack_m: float = 0.1
-    approach_funnel_time_s: float = 1.75
-    approach_funnel_radius_m: float = 0.3
-    approach_funnel_speed_m_s: float = 0.4
     max_speed_m_s: float = 15.0
     far_h_max_s: float = 2.0
     landing_terminal_accel_max_m_s2: float = 0.2
@@ -253,9 +242,6 @@ class MpcConfig:
             (0 <= self.descent_corridor_speed_m_s <= 10, "descent_corridor_speed_m_s in [0, 10]"),
             (0 <= self.descent_corridor_height_m <= 20, "descent_corridor_height_m in [0, 20]"),
             (0 <= self.descent_corridor_slack_m <= 5, "descent_corridor_slack_m in [0, 5]"),
-            (0 <= self.approach_funnel_time_s <= 10, "approach_funnel_time_s in [0, 10]"),
-            (self.approach_funnel_radius_m > 0, "approach_funnel_radius_m > 0"),
-            (self.approach_funnel_speed_m_s >= 0, "approach_funnel_speed_m_s >= 0"),
             (0 < self.max_speed_m_s <= 100, "max_speed_m_s in (0, 100]"),
             (self.h_max_s <= self.far_h_max_s <= 10, "far_h_max_s in [h_max_s, 10]"),
             (self.landing_terminal_accel_max_m_s2 >= 0, "landing_terminal_accel_max_m_s2 >= 0"),

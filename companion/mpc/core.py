@@ -194,8 +194,6 @@ class PlannerCore:
         hi[:, o_pos:o_vel] = OSQP_INFTY
         floor_rel = self._floor(h, kf, k_term, float(ep0[up]), float(ev0[up]))
         lo[up, o_pos:o_pos + kf - 1] = floor_rel * inv_l[up]
-        if not beyond:
-            self._funnel(h, kf, ep0, lo, hi, inv_l)
         lo[:, o_vel:o_acc] = -OSQP_INFTY
         hi[:, o_vel:o_acc] = OSQP_INFTY
         if self.n_vel == n:
@@ -278,26 +276,6 @@ class PlannerCore:
         hz = self._horiz
         v2 = plan.velocity_m_s[:, hz[0]] ** 2 + plan.velocity_m_s[:, hz[1]] ** 2
         return bool(float(np.max(v2)) > self.config.max_speed_m_s ** 2)
-
-    def _funnel(self, h: float, kf: int, ep0: FloatArray, lo: FloatArray, hi: FloatArray,
-                inv_l: FloatArray) -> None:
-        """The final approach's horizontal funnel at knots 1..kf-1 (see MpcConfig.approach_funnel_*): per
-        horizontal axis ``|e_p| <= r(tau) / sqrt 2``. A vehicle that cannot be in it in time (behind its
-        plan, late) makes the candidate infeasible: the touchdown slips."""
-        cfg = self.config
-        if cfg.approach_funnel_time_s <= 0.0 or kf < 2:
-            return
-        tau = (kf - self._steps[1:kf]) * h
-        inside = tau < cfg.approach_funnel_time_s
-        if not np.any(inside):
-            return
-        r = (cfg.approach_funnel_radius_m + cfg.approach_funnel_speed_m_s * tau) / math.sqrt(2.0)
-        o_pos = self._off[2]
-        for ax in self._horiz:
-            lim = r[inside] * inv_l[ax]
-            idx = o_pos + np.flatnonzero(inside)
-            lo[ax, idx] = -lim
-            hi[ax, idx] = lim
 
     def _floor(self, h: float, kf: int, k_term: int, height0: float, vz0: float = 0.0) -> FloatArray:
         """Altitude floor (height above the predicted touchdown point) at knots 1..kf-1, m.
