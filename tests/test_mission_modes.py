@@ -373,8 +373,9 @@ def test_invalid_config_raises(kwargs: dict[str, float]) -> None:
 
 
 def test_a_low_fast_approach_closing_on_the_roof_is_no_missed_approach() -> None:
-    """Low (0.4 m) and 2 m from the roof centre: closing at 2 m/s while descending 0.4 m/s it is over the roof
-    (within 1 m) in 0.5 s, before the roof's level (1 s): a landing; receding, or closing too slowly, a miss."""
+    """Low (0.4 m) and 2 m from the roof centre: closing at 2 m/s while descending 0.4 m/s it is over the
+    roof (within 1 m) in 0.5 s, before the roof's level (1 s): a landing; receding, or closing too slowly, a
+    miss."""
     from companion.mission.modes import (
         MissionConfig,
         MissionInputs,
