@@ -97,7 +97,6 @@ def test_fly_with_the_shipped_config_and_with_a_changed_guidance_key(tmp_path: P
     """The documented command gives the same report as no --config; a changed [mpc] key plans differently."""
     plain = _sitl(["fly", "sim_a_straight", "--dgps-only", "--report", str(tmp_path / "plain.json")])
     documented = _sitl(shlex.split(FLY_DOCUMENTED)[1:] + ["--report", str(tmp_path / "documented.json")])
-    # a_max, not w_a_1_s2: Sim A's landing is the same for any w_a_1_s2 in [0, 1e4] (measured)
     changed_file = _with_mpc_key(tmp_path, "a4.toml", "a_max_m_s2", 4.0)
     changed = _sitl(["fly", "sim_a_straight", "--dgps-only", "--config", str(changed_file)])
     for out in (plain, documented, changed):
@@ -107,6 +106,19 @@ def test_fly_with_the_shipped_config_and_with_a_changed_guidance_key(tmp_path: P
     assert a["outcome"] == "landed"
     assert a["mpc"]["sampling_time_s"] != c["mpc"]["sampling_time_s"]     # another plan
     assert a["time_to_touchdown_s"] != c["time_to_touchdown_s"]
+
+
+@pytest.mark.slow
+def test_a_raised_time_weight_lands_sooner_than_a_lowered_one(tmp_path: Path) -> None:
+    """`sitl fly --config` with [mpc] w_a_1_s2 raised touches down sooner than with it lowered (Sim A, DGPS
+    only), both within the limits: the time weight is the knob that trades time against effort."""
+    t = {}
+    for name, w_a in (("low", 0.02), ("high", 0.5)):
+        out = _sitl(["fly", "sim_a_straight", "--dgps-only", "--seed", "1", "--config",
+                     str(_with_mpc_key(tmp_path, f"{name}.toml", "w_a_1_s2", w_a))])
+        assert out.returncode == 0, out.stderr[-2000:]          # 0: landed within the limits
+        t[name] = json.loads(out.stdout)["time_to_touchdown_s"]
+    assert t["high"] < t["low"] - 1.0, t
 
 
 @pytest.mark.slow

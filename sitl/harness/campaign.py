@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from companion.common.clock import WallClock
 from companion.common.configio import ConfigError, load_toml
 from companion.common.frames import enu_to_ned
@@ -184,6 +186,7 @@ def run_one(scenario_path: str, run_seed: int, vision: bool = False,
         "setpoints_refused": refused,
         "abort_reason": next((m["reason"] for m in reversed(rep["modes"]) if m["mode"] == "abort"), None),
         "gate_held_s": (rep.get("touchdown_gate") or {}).get("held_s"),
+        **{f"stage_{k}": v for k, v in (rep.get("stages") or {}).items()},
         "trim_tilt_deg": None if trim is None else round(trim, 2),
         "platform_path": sc.platform.path,
         "platform_speed_m_s": sc.platform.speed_m_s,
@@ -255,6 +258,10 @@ def summarise(rows: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any
         "runs_with_refused_setpoints": sum(1 for r in rows if (r.get("setpoints_refused") or 0) > 0),
         "horizontal_error_m": _percentiles(errs),
         "time_over_bound": _percentiles(ratios),
+        # the successful landings' stages (s): where the time goes
+        "stages_median_s": {k[len("stage_"):]: round(float(np.median(v)), 3) for k in sorted(
+            {k for r in ok for k in r if k.startswith("stage_")})
+            if (v := [float(r[k]) for r in ok if r.get(k) is not None])},
         "failures_by_cause": {k: sorted(v) for k, v in sorted(by_cause.items())},
         "cpu_s_per_run": round(wall / n, 3) if n else None,
         "simulated_s": round(sim, 1),

@@ -10,6 +10,7 @@ import numpy as np
 
 from companion.common.frames import ned_to_enu, quat_to_euler
 from companion.guidance import Guidance
+from companion.mission.modes import MissionMode
 from companion.reporting.report import (
     Limits,
     TouchdownState,
@@ -66,6 +67,24 @@ def touchdown_gate_block(g: Guidance) -> dict[str, Any]:
                        if e.startswith("touchdown gate")]}
 
 
+def stages_block(g: Guidance, t_touchdown_s: float, gate: dict[str, Any]) -> dict[str, float | None]:
+    """Where the landing's time went, s: BEGINNING until SEARCHING (offboard entry), SEARCHING, LANDING until
+    touchdown, and within LANDING the touchdown gate's hold and the final approach (the last plan flown out
+    after the planner's FINAL_APPROACH)."""
+    hist = g.history
+    begin = next((tr.t_s for tr in hist if tr.mode is MissionMode.BEGINNING), math.nan)
+    search = next((tr.t_s for tr in hist if tr.mode is MissionMode.SEARCHING), math.nan)
+    landing = next((tr.t_s for tr in hist if tr.mode is MissionMode.LANDING), math.nan)
+    final = next((p.t_s for p in g.log.plans if p.status == "final_approach"), math.nan)
+    return {
+        "offboard_entry_s": _r(search - begin, 3),
+        "searching_s": _r(landing - search, 3),
+        "landing_s": _r(t_touchdown_s - landing, 3),
+        "gate_hold_s": gate.get("held_s"),
+        "final_approach_s": _r(t_touchdown_s - final, 3) if final <= t_touchdown_s else None,
+    }
+
+
 def build_report(run: LandingRun) -> dict[str, Any]:
     """The report of a SITL run, touchdown from the SITL's truth (``companion report`` builds the same
     blocks from a flight's own logs)."""
@@ -120,7 +139,8 @@ def build_report(run: LandingRun) -> dict[str, Any]:
         "modes": modes_block(g.history),
         "mpc": mpc_block(plans),
         "limits": plan_extremes_block(accels, jerks),
-        "touchdown_gate": touchdown_gate_block(g),
+        "touchdown_gate": (gate := touchdown_gate_block(g)),
+        "stages": stages_block(g, t_td, gate),
         "setpoints_sent": len(g.log.setpoints),
         "platform_updates": len(g.log.platform_updates_s),
         "sim_time_s": _r(run.end_t_s, 3),
