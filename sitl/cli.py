@@ -15,9 +15,11 @@ if TYPE_CHECKING:
 
 def _run(args: argparse.Namespace) -> int:
     from sitl.runtime import UdpPorts, serve
-    from sitl.scenario import load_scenario
+    from sitl.scenario import load_scenario, with_marker
 
     sc = load_scenario(args.scenario)
+    if args.marker:
+        sc = with_marker(sc, args.marker)
     key = None
     if args.signing_key:
         from companion.common.signing_key import load_key
@@ -33,9 +35,11 @@ def _fly(args: argparse.Namespace) -> int:
     import json
 
     from companion.guidance import GuidanceConfig, GuidanceKind
-    from sitl.scenario import load_scenario
+    from sitl.scenario import load_scenario, with_marker
 
     sc = load_scenario(args.scenario)
+    if args.marker:
+        sc = with_marker(sc, args.marker)
     cfg = GuidanceConfig(kind=GuidanceKind(args.guidance))
     if args.realtime:
         from sitl.harness.realtime import fly_realtime
@@ -194,6 +198,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stream the gimbal camera (scenarios with [mission] vision = true) as MJPEG over "
                         "HTTP on this TCP port (0: any free port), advertised with VIDEO_STREAM_INFORMATION; "
                         "the companion reads it with [camera] source = sitl://HOST:PORT/stream.mjpg")
+    r.add_argument("--marker", metavar="FILE", default=None,
+                   help="the pad on the roof: a marker design file (config/marker.toml: rings, "
+                        "config/marker_apriltag.toml: AprilTags); default: the scenario's [mission] "
+                        "marker_file")
     r.add_argument("--truth-out", metavar="FILE", default=None,
                    help="on exit, write ground truth (contact events, 50 Hz trace) as JSON to FILE")
     r.set_defaults(func=_run)
@@ -216,6 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "sampling time; baseline: PX4/ArduPilot-style precision landing")
     f.add_argument("--controller", choices=("indi", "pid"), default=None,
                    help="override the scenario's [autopilot] controller")
+    f.add_argument("--marker", metavar="FILE", default=None,
+                   help="the pad on the roof, which the companion is configured for too: a marker design "
+                        "file (config/marker.toml: rings, config/marker_apriltag.toml: AprilTags); default: "
+                        "the scenario's [mission] marker_file")
     vg = f.add_mutually_exclusive_group()
     vg.add_argument("--vision", dest="vision", action="store_const", const=True, default=None,
                     help="fly on the gimbaled camera, the two-stage detector and vision-DGPS fusion "

@@ -13,6 +13,7 @@ from typing import Any
 
 from companion.common.configio import ConfigError, Field, load_toml, validate
 from companion.common.frames import Vec3
+from companion.common.marker import PadSpec, load_marker
 from companion.common.paths import shipped_config_dir
 
 PATHS = ("straight", "figure_eight", "circle", "stationary")
@@ -66,6 +67,8 @@ SCHEMA: dict[str, Any] = {
     },
     "mission": {
         "vision": Field("bool", True, doc="false: the platform is known from its DGPS only"),
+        "marker_file": Field("str", "", doc="the pad on the roof (a marker design file: rings or apriltag); "
+                                            "relative paths: to the scenario file; '' = config/marker.toml"),
     },
     # Injected faults (lockstep and real time). Windows are [start, end] in s of scenario time; () = off.
     "faults": {
@@ -177,7 +180,14 @@ class AutopilotSpec:
 
 @dataclass(frozen=True, slots=True)
 class MissionSpec:
+    """marker_file: the pad's design file, resolved (absolute); '' = the shipped rings marker."""
+
     vision: bool
+    marker_file: str = ""
+
+    def marker(self) -> PadSpec:
+        """The pad on the roof (the SITL renders it, the companion in lockstep is configured with it)."""
+        return load_marker(self.marker_file or None)
 
 
 WINDOW_KEYS = ("dgps_dropout_s", "dgps_jump_s", "marker_occluded_s", "camera_stall_s",
@@ -294,12 +304,38 @@ def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario
         disturbance=DisturbanceSpec(**v["disturbance"]),
         sensors=SensorSpec(**v["sensors"]),
         autopilot=AutopilotSpec(**v["autopilot"]),
-        mission=MissionSpec(**v["mission"]),
+        mission=_mission(v["mission"], file),
         limits=TouchdownLimits(**v["limits"]),
         source=file,
         campaign=CampaignSpec.from_validated(v["campaign"], file),
         faults=FaultSpec.from_validated(v["faults"], file),
     )
+
+
+def _mission(v: dict[str, Any], file: str) -> MissionSpec:
+    """The [mission] table with its marker file resolved and validated now (a bad pad file is refused at
+    load, naming the marker file and its key)."""
+    name = v["marker_file"].strip()
+    if not name:
+        return MissionSpec(v["vision"])
+    p = Path(name).expanduser()
+    if not p.is_absolute():
+        p = (Path(file).resolve().parent if not file.startswith("<") else Path.cwd()) / p
+    if not p.is_file():
+        raise ConfigError(file, "mission.marker_file", "an existing marker design file", str(p))
+    load_marker(p)
+    return MissionSpec(v["vision"], str(p))
+
+
+def with_marker(scenario: Scenario, marker_file: str | Path) -> Scenario:
+    """``scenario`` with another pad on the roof (``sitl fly/run --marker``): ``marker_file`` relative to
+    the working directory, validated now."""
+    import dataclasses
+    p = Path(marker_file).expanduser().resolve()
+    if not p.is_file():
+        raise ConfigError(str(marker_file), "(file)", "an existing marker design file", "not found")
+    load_marker(p)
+    return dataclasses.replace(scenario, mission=dataclasses.replace(scenario.mission, marker_file=str(p)))
 
 
 def scenario_dir() -> Path:

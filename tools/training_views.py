@@ -3,7 +3,9 @@ training data (``tools/train_verifier.py``) and the detector's test views.
 
 ``random_view`` places the camera at a random range and angle from the marker on the vehicle roof (with
 clutter, lighting, noise, blur and occluders), ``random_decoy_view`` at a decoy with no marker in the
-scene; both are deterministic in their seed and return the BGR image with its ``ViewTruth``.
+scene; both are deterministic in their seed and return the BGR image with its ``ViewTruth``. Either pad
+design (``companion.common.marker``): ``random_view(..., marker=spec)``; ``tag_views`` projects an
+AprilTag pad's tags into a view and says which are wholly visible.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from typing import TypedDict
 import cv2
 import numpy as np
 
-from companion.common.marker import MarkerSpec, load_marker
+from companion.common.marker import AprilTagPadSpec, PadSpec, load_marker
 from sitl.camera.model import CameraIntrinsics, CameraPose, look_at_rotation, project_with_depth
 from sitl.camera.render.projection import NEAR_M, ellipse_ring, platform_axes
 from sitl.camera.render.scene import (
@@ -54,7 +56,9 @@ class ViewTruth:
     ``marker_x_angle_deg``: direction of marker +x (platform forward) in the image, from +u towards +v;
     ``decoys``: projected outlines of the decoys wholly in front of the camera; ``range_m``: camera to
     marker centre (or to the looked-at decoy); ``off_nadir_deg``: angle between the line of sight and
-    the vertical; ``blur_px``: the frame's motion-blur vector; ``pose``, ``intrinsics``: the camera.
+    the vertical; ``blur_px``: the frame's motion-blur vector; ``pose``, ``intrinsics``: the camera;
+    ``platform``: the roof (true state) the marker is on, ``occluders``: the image-space occluders.
+    For an AprilTag pad the "outer ring" is the pad's reference circle (``outer_diameter_m``).
     """
 
     marker_present: bool
@@ -69,6 +73,45 @@ class ViewTruth:
     blur_px: tuple[float, float]
     pose: CameraPose
     intrinsics: CameraIntrinsics
+    platform: PlatformState | None = None
+    occluders: tuple[Occluder, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class TagView:
+    """One tag of an AprilTag pad in a view: its corners (4, 2) px in cv2.aruco's order (NaN behind the
+    camera), its shortest side (px), and ``visible``: in front of the camera, wholly inside the image
+    (2 px margin) and touching no occluder."""
+
+    tag_id: int
+    corners_px: np.ndarray
+    min_side_px: float
+    visible: bool
+
+
+def tag_views(truth: ViewTruth, spec: AprilTagPadSpec) -> list[TagView]:
+    """Each tag of ``spec`` (on ``truth.platform``'s roof) projected into the view, biggest first."""
+    if truth.platform is None:
+        return []
+    ps = truth.platform
+    fwd, right = platform_axes(ps.heading_rad)
+    c = np.asarray(ps.position_ned_m, float)
+    intr = truth.intrinsics
+    out = []
+    for t in spec.tags:
+        xy = t.corners_m()
+        pts = c + xy[:, :1] * fwd - xy[:, 1:] * right          # pad y is the platform's left
+        uv, z = project_with_depth(intr, truth.pose, pts)
+        side = float(np.min(np.linalg.norm(uv - np.roll(uv, 1, axis=0), axis=1))) if np.all(z > NEAR_M) \
+            else math.nan
+        inside = bool(np.all(z > NEAR_M) and np.all(uv >= 2.0) and np.all(uv[:, 0] <= intr.width_px - 3.0)
+                      and np.all(uv[:, 1] <= intr.height_px - 3.0))
+        clear = inside and not any(
+            cv2.intersectConvexConvex(uv.astype(np.float32),
+                                      np.asarray(o.vertices_px, np.float32))[0] > 0.0
+            for o in truth.occluders)
+        out.append(TagView(t.id, uv, side, bool(clear)))
+    return out
 
 
 def _ellipse_from_points(px: np.ndarray) -> EllipsePx:
@@ -229,7 +272,8 @@ def _truth_for(
                 frac = float(np.count_nonzero(disc & vis)) / total
     visible = bool(present and ell is not None and frac >= 0.5 and ell.semi_minor_px >= 3.0)
     return ViewTruth(
-        present, visible, frac, centre_px, ell, x_ang, tuple(decoys), rng_m, off, blur, pose, intr
+        present, visible, frac, centre_px, ell, x_ang, tuple(decoys), rng_m, off, blur, pose, intr,
+        scene.platform if present else None, scene.occluders,
     )
 
 
@@ -238,7 +282,7 @@ def random_view(
     range_m: float | None = None,
     off_nadir_deg: float | None = None,
     intrinsics: CameraIntrinsics | None = None,
-    marker: MarkerSpec | None = None,
+    marker: PadSpec | None = None,
     blur: bool = True,
     lighting: bool = True,
     clutter: bool = True,

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
-from companion.common.marker import MarkerSpec, load_marker
+from companion.common.marker import MarkerSpec, load_ring_marker
 
 Stage = Literal["far", "near"]
 
@@ -40,6 +40,10 @@ class Detection:
     # near: the largest ring boundary as fitted, (cx, cy, semi-major, semi-minor, angle_deg) px: with the
     # roof plane's orientation it gives the exact image of the marker centre (``geometry``)
     conic: tuple[float, float, float, float, float] | None = None
+    # AprilTag pad (``tag_detector``): the tags used, biggest first, and their corners as (pad x m, pad y m,
+    # u px, v px) correspondences (``tag_detector.pad_pose``)
+    tag_ids: tuple[int, ...] = ()
+    pad_points: tuple[tuple[float, float, float, float], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -49,6 +53,10 @@ class Detection:
         d["score"] = round(float(self.score), 4)
         d["prob"] = None if self.prob is None else round(float(self.prob), 4)
         d.pop("conic", None)            # internal (for ``geometry``), not part of the CLI's output
+        d.pop("pad_points", None)       # internal (for ``tag_detector.pad_pose``)
+        tags = d.pop("tag_ids")
+        if tags:                        # ring detections keep their keys
+            d["tag_ids"] = list(tags)
         return d
 
 
@@ -118,4 +126,4 @@ class DetectorConfig:
     # ring boundaries the grey profile across a board candidate must show, the outer ring's edge among
     # them (marker views nearly always show the outer three or more, decoys rarely more than two)
     board_min_rings: int = 3
-    marker: MarkerSpec = field(default_factory=load_marker)
+    marker: MarkerSpec = field(default_factory=load_ring_marker)

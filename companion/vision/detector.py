@@ -103,6 +103,11 @@ class MarkerDetector:
             self._verifier = default_verifier()
         return self._verifier
 
+    @property
+    def shared_verifier(self) -> Verifier | None:
+        """The CNN if given or loaded already (a twin detector shares it), else None (not loaded)."""
+        return self._verifier
+
     def detect(self, image: Any, prior: TrackPrior | None = None, *, verify: bool | None = None
                ) -> list[Detection]:
         cfg = self.config

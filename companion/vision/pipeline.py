@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 
 from companion.common.frames import Vec3, quat_rotate, quat_to_euler
+from companion.common.marker import PadSpec, load_marker
 from companion.vision.detection import Detection, DetectorConfig
 from companion.vision.detection import TrackPrior as DetectorPrior
-from companion.vision.detector import MarkerDetector
 from companion.vision.geometry import (
     DEFAULT_CAMERA_OFFSET_FRD_M,
     CameraIntrinsics,
@@ -36,6 +36,7 @@ from companion.vision.geometry import (
     ned_to_camera,
     platform_position_enu,
 )
+from companion.vision.pads import PadDetector, near_only, pad_detector
 from companion.vision.tracker import GimbalCommand, GimbalTracker, GimbalTrackerConfig, predict_track_prior
 
 
@@ -46,9 +47,12 @@ class VisionConfig:
     trusted as height above the roof (m); radar_gate_m: the radar must agree with the estimate's roof
     height within this (m) to be used (it may be seeing the ground beside the platform);
     min_marker_semi_px: below this predicted outer semi-axis (px) the near stage is not run (the rings
-    cannot resolve; 7 px is ~47 m with the default camera)."""
+    cannot resolve; 7 px is ~47 m with the default camera); marker: the pad on the roof (either design,
+    ``companion.common.marker``): it chooses the detector (``pads.pad_detector``) and its reference
+    diameter is the geometry's ``marker_outer_diameter_m``."""
 
     intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics.from_hfov)
+    marker: PadSpec = field(default_factory=load_marker)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     # axis noise: sd 0.6-0.9 % on the renderer's still views at 3-30 m after the hole-bias correction, but
     # in flight 1 frame in 3-5 is 5-7 % off (blur, a ring lost at 20 m): 3 % keeps the height in charge;
@@ -93,7 +97,7 @@ class FrameJob:
 
     image: np.ndarray | None
     exposure_s: float
-    detector: MarkerDetector
+    detector: PadDetector
     prior: DetectorPrior | None
     gimbal: GimbalAttitude
     pose: Any
@@ -105,13 +109,37 @@ class FrameJob:
         return tuple(self.detector.detect(self.image, self.prior))
 
 
+def estimate_prior(uv: tuple[float, float] | None, range_m: float, config: VisionConfig,
+                   frame_index: int) -> DetectorPrior | None:
+    """The detector's ROI around ``uv``, where the platform estimate falls in the image ``range_m`` away
+    (None: behind the camera or outside the image); ``frame_index``: the pipeline's frame count (every
+    ``full_frame_every``-th frame also looks at the full frame)."""
+    intr = config.intrinsics
+    if uv is None or not (0.0 <= uv[0] < intr.width_px and 0.0 <= uv[1] < intr.height_px) or range_m <= 0.5:
+        return None
+    f = intr.fx_px
+    semi = 0.5 * f * config.geometry.marker_outer_diameter_m / range_m
+    if semi < config.min_marker_semi_px:
+        # too far for the rings to resolve (> ~50 m): no near-stage look, the far stage only
+        return DetectorPrior(uv, (semi, semi), 0.0, roi_only=True, near=False)
+    # the estimate's error (~0.1 m fused, 0.3 m with a standard vehicle GPS) and the gimbal/pose pairing
+    # (~0.2 deg) around the predicted centre, plus the marker itself
+    radius = max(24.0, 2.0 * semi + f * 0.6 / range_m)
+    # ROI only, except for a full-frame look now and then in case the estimate is off (only once the
+    # marker can resolve: farther away a full-frame look cannot find it and costs 50-90 ms)
+    full = frame_index % config.full_frame_every == 0 and range_m < config.far_stage_range_m
+    return DetectorPrior(uv, (semi, semi), radius, roi_only=not full)
+
+
 class VisionPipeline:
-    def __init__(self, config: VisionConfig | None = None, detector: MarkerDetector | None = None) -> None:
-        self.config = config or VisionConfig()
-        self.detector = detector or MarkerDetector(self.config.detector)
+    def __init__(self, config: VisionConfig | None = None, detector: PadDetector | None = None) -> None:
+        cfg = config or VisionConfig()
+        # the pad's own size is what the size ranging divides by (one home: the marker file)
+        self.config = dataclasses.replace(cfg, geometry=dataclasses.replace(
+            cfg.geometry, marker_outer_diameter_m=cfg.marker.outer_diameter_m))
+        self.detector = detector or pad_detector(cfg.marker, cfg.detector)
         # the near stage alone (same CNN) once the platform is close enough for the marker to resolve
-        self.near_detector = MarkerDetector(dataclasses.replace(self.detector.config, far=False),
-                                            self.detector._verifier)
+        self.near_detector = near_only(self.detector)
         self.tracker = GimbalTracker(self.config.intrinsics, self.config.tracker)
         self.poses = PoseHistory()
         self.gimbal = GimbalHistory()
@@ -159,22 +187,13 @@ class VisionPipeline:
         d = tuple(platform_ned[i] - pose_pos_ned[i] - off[i] for i in range(3))
         rng = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
         uv = self.config.intrinsics.project_cam(ned_to_camera(d, g))
-        if uv is None or not (0.0 <= uv[0] < self.config.intrinsics.width_px
-                              and 0.0 <= uv[1] < self.config.intrinsics.height_px) or rng <= 0.5:
-            return None, rng
-        f = self.config.intrinsics.fx_px
-        semi = 0.5 * f * self.config.geometry.marker_outer_diameter_m / rng
-        if semi < self.config.min_marker_semi_px:
-            # too far for the rings to resolve (> ~50 m): no near-stage look, the far stage only
-            return DetectorPrior(uv, (semi, semi), 0.0, roi_only=True, near=False), rng
-        # the estimate's error (~0.1 m fused, 0.3 m with a standard vehicle GPS) and the gimbal/pose pairing
-        # (~0.2 deg) around the predicted centre, plus the marker itself
-        radius = max(24.0, 2.0 * semi + f * 0.6 / rng)
-        # ROI only, except for a full-frame look now and then in case the estimate is off (only once the
-        # marker can resolve: farther away a full-frame look cannot find it and costs 50-90 ms)
-        full = (self.stats.frames % self.config.full_frame_every == 0
-                and rng < self.config.far_stage_range_m)
-        return DetectorPrior(uv, (semi, semi), radius, roi_only=not full), rng
+        return estimate_prior(uv, rng, self.config, self.stats.frames), rng
+
+    def detector_for(self, range_m: float) -> PadDetector:
+        """Far away the marker cannot resolve: the far stage looks for the vehicle too; close (the
+        estimate's range below ``far_stage_range_m``), the near stage alone."""
+        close = math.isfinite(range_m) and range_m < self.config.far_stage_range_m
+        return self.near_detector if close else self.detector
 
     def add_radar(self, t_s: float, distance_m: float) -> None:
         """The downward radar's distance (m, along the body z axis) measured at ``t_s``."""
@@ -245,9 +264,7 @@ class VisionPipeline:
                                                   platform_estimate_ned_m)
         if prior is None:
             prior = est_prior
-        # far away the marker cannot resolve: the far stage looks for the vehicle; close, the near stage
-        close = math.isfinite(rng_est) and rng_est < self.config.far_stage_range_m
-        detector = self.near_detector if close else self.detector
+        detector = self.detector_for(rng_est)
         return FrameJob(image, exposure_s, detector, prior, g, pose, height_above_roof_m, radar_distance_m)
 
     def finish(self, job: FrameJob, dets: tuple[Detection, ...]) -> VisionResult:

@@ -33,7 +33,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from companion.common.marker import load_marker
+from companion.common.marker import PadSpec, load_marker
 from sitl.camera.model import CameraIntrinsics
 from sitl.camera.render.scene import RenderedFrame, scene_for_platform
 from sitl.camera.renderer import render, warm_caches
@@ -139,11 +139,12 @@ class _Remote:
 class CameraRig:
     def __init__(self, sink: FrameSink, intrinsics: CameraIntrinsics | None = None, seed: int = 0,
                  ground_scale: int = 2, delivery_latency_s: float | None = None,
-                 threaded: bool = True, worker: str = "thread") -> None:
+                 threaded: bool = True, worker: str = "thread", marker: PadSpec | None = None) -> None:
         """ground_scale: the ground texture's resolution divisor (``SceneState.ground_scale``): 2 renders
         a smoother ground at a quarter of the cost; the image stays at the camera's resolution.
         delivery_latency_s: exposure -> sink (s of sim time); None: one frame period.
-        worker: "thread" or "process" (with ``threaded``): where frames are rendered."""
+        worker: "thread" or "process" (with ``threaded``): where frames are rendered.
+        marker: the pad on the roof (default: the shipped rings marker)."""
         if worker not in ("thread", "process"):
             raise ValueError(f"worker must be 'thread' or 'process', got {worker!r}")
         self._worker = worker
@@ -157,7 +158,8 @@ class CameraRig:
         self.seed = seed
         self.frame_id = 0
         self._next_s: float | None = None
-        self._marker = load_marker()        # read once, not per frame: it parses a config file
+        # read once, not per frame: it parses a config file
+        self._marker = marker if marker is not None else load_marker()
         self._threaded = bool(threaded)
         self._pool: Executor | None = None
         self._proc: _RenderProcess | None = None

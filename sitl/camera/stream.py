@@ -412,7 +412,9 @@ class SitlCameraStream:
         faults = getattr(getattr(getattr(node, "sim", None), "scenario", None), "faults", None)
         self.faults: FaultyFrameSink | None = (FaultyFrameSink(self.server.publish, faults)
                                                if faults is not None and has_camera_faults(faults) else None)
-        self.rig = StreamingRig(self.faults or self.server.publish, seed=seed)
+        scenario = getattr(getattr(node, "sim", None), "scenario", None)
+        marker = scenario.mission.marker() if scenario is not None else None
+        self.rig = StreamingRig(self.faults or self.server.publish, seed=seed, marker=marker)
         self.component: CameraComponent | None = None
         if node.endpoints:
             uri_host = "127.0.0.1" if host in ("", "0.0.0.0") else host

@@ -104,14 +104,18 @@ class LockstepLanding:
         self.vision = bool(vision) and scenario.mission.vision
         if self.vision and self.sim.has_camera:
             from companion.camera.capture import Capture, FrameQueueSource
+            from companion.vision.pipeline import VisionConfig
             from sitl.camera.rig import CameraRig
+            # the pad the SITL renders on the roof is the one the companion is configured for
+            marker = scenario.mission.marker()
             queue = FrameQueueSource()
             self.capture = Capture(queue, clock=self.clock)
             # render in a child process when there is a second core (same frames, see CameraRig)
             worker = "process" if (os.cpu_count() or 1) > 1 else "thread"
             self.node.attach_camera(CameraRig(lambda f: self._deliver_frame(queue, f), seed=seed,
-                                              worker=worker))
-            self.guidance: Guidance = make_guidance(self.config, self.link, 0.0, capture=self.capture)
+                                              worker=worker, marker=marker))
+            self.guidance: Guidance = make_guidance(self.config, self.link, 0.0, capture=self.capture,
+                                                    vision=VisionConfig(marker=marker))
         else:
             self.vision = False
             self.guidance = make_guidance(self.config, self.link, 0.0)

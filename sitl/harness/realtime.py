@@ -126,6 +126,8 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
     camera_port = free_tcp_port() if vision else None
     if camera_port is not None:
         extra += ["--camera-port", str(camera_port)]
+        if scenario.mission.marker_file:
+            extra += ["--marker", scenario.mission.marker_file]
     src = scenario.source if scenario.source != "<memory>" else scenario.name
     proxy = None
     if scenario.faults.link_faulty:     # the SITL sends to the proxy (the last --api-port wins)
@@ -152,7 +154,11 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
             if proxy is not None:
                 _stop_link_proxy(proxy)
             raise
-    g = make_guidance(config, link, clock.now(), capture=capture, realtime=True)
+    vis = None
+    if capture is not None:
+        from companion.vision.pipeline import VisionConfig
+        vis = VisionConfig(marker=scenario.mission.marker())   # the pad the SITL renders
+    g = make_guidance(config, link, clock.now(), capture=capture, vision=vis, realtime=True)
     wall0 = time.perf_counter()
     t_start = clock.now()
     ended: list[tuple[float, FlightEnd]] = []

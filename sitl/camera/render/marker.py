@@ -1,4 +1,4 @@
-"""The marker pass: the landing marker board (``draw_marker``'s texture at the nearest of a few
+"""The marker pass: the landing pad's board (either design) (``draw_marker``'s texture at the nearest of a few
 resolutions) warped onto the roof by one homography, centre = roof centre, marker +x = platform
 heading, marker +y = the platform's left (the board as drawn is seen from above with its +column edge
 forward), masked by its clipped outline and blended along its anti-aliased edge."""
@@ -11,7 +11,7 @@ from typing import Any, cast
 import cv2
 import numpy as np
 
-from companion.common.marker import MarkerSpec
+from companion.common.marker import PadSpec
 from sitl.camera.render.projection import (
     NEAR_M,
     QUAD_SIGNS,
@@ -26,7 +26,7 @@ from sitl.types import PlatformState
 MARKER_PPM_LEVELS = (25.0, 50.0, 100.0, 200.0, 400.0, 800.0, 1600.0)  # board texture resolutions (px/m)
 
 
-def render_marker(img: np.ndarray, pr: Projector, ps: PlatformState, spec: MarkerSpec) -> None:
+def render_marker(img: np.ndarray, pr: Projector, ps: PlatformState, spec: PadSpec) -> None:
     """The marker board on the roof into ``img`` (BGR frame)."""
     fwd, right = platform_axes(ps.heading_rad)
     left = -right

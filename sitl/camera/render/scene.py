@@ -14,7 +14,7 @@ from typing import Any, cast
 import numpy as np
 
 from companion.common.frames import Vec3
-from companion.common.marker import MarkerSpec, load_marker
+from companion.common.marker import PadSpec, load_marker
 from sitl.camera.model import CameraIntrinsics, CameraPose
 from sitl.types import PlatformState
 
@@ -69,7 +69,7 @@ class SceneState:
     """Everything the renderer draws besides the camera.
 
     ``platform``: the roof centre (NED, z = -roof height) and heading, or None for no vehicle;
-    ``marker``: the marker on the roof, or None (vehicle without marker);
+    ``marker``: the pad on the roof (either design), or None (vehicle without marker);
     ``gain``: global brightness multiplier; ``noise_sigma``: gray levels (1-sigma), 0 = none;
     ``motion_blur``: apply the camera-motion blur; ``ground_scale``: 1 = ground texture at full image
     resolution; 2 = rendered at half resolution (one mip level coarser) and upscaled, a smoother ground
@@ -77,7 +77,7 @@ class SceneState:
     """
 
     platform: PlatformState | None = None
-    marker: MarkerSpec | None = None
+    marker: PadSpec | None = None
     body_length_m: float = 4.5
     body_width_m: float = 2.0
     body_clearance_m: float = 0.30
@@ -174,7 +174,7 @@ def scatter_decoys(
 
 def scene_for_platform(
     platform: PlatformState | None,
-    marker: MarkerSpec | None = None,
+    marker: PadSpec | None = None,
     decoys: tuple[Decoy, ...] = (),
     **kw: Any,
 ) -> SceneState:

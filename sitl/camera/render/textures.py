@@ -17,7 +17,7 @@ import inspect
 import cv2
 import numpy as np
 
-from companion.common.marker import MarkerSpec, draw_marker
+from companion.common.marker import PadSpec, draw_marker
 from sitl.camera.render.texture_store import Levels, TextureStore
 
 GROUND_RES_M = 0.05  # metres per ground texel (mip level 0)
@@ -143,13 +143,13 @@ class GroundTextures:
 
 
 @functools.lru_cache(maxsize=32)
-def marker_texture(spec: MarkerSpec, px_per_m: float) -> np.ndarray:
+def marker_texture(spec: PadSpec, px_per_m: float) -> np.ndarray:
     """The marker board (BGR uint8) at ``px_per_m``."""
     return cv2.cvtColor(marker_texture_gray(spec, px_per_m), cv2.COLOR_GRAY2BGR)
 
 
 @functools.lru_cache(maxsize=32)
-def marker_texture_gray(spec: MarkerSpec, px_per_m: float) -> np.ndarray:
+def marker_texture_gray(spec: PadSpec, px_per_m: float) -> np.ndarray:
     """``marker_texture`` as one grey channel (what the renderer warps)."""
     return draw_marker(spec, px_per_m)
 
