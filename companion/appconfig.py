@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.common.configio import ConfigError, Field, Schema, load_toml, validate
+from companion.common.marker import PadSpec, load_marker
 from companion.common.signing_key import SigningKeyError, load_key
 from companion.guidance import GuidanceConfig, GuidanceKind
 from companion.link.transport import LinkUrlError, parse_url
@@ -94,6 +95,15 @@ SCHEMA: Schema = {
         "latency_s": Field("float", 0.0, lo=0.0, hi=1.0, unit="s", doc="exposure-to-delivery latency"),
         "stall_periods": Field(
             "float", 5.0, lo=1.0, hi=100.0, doc="no frame for this many frame periods: capture STALLED"
+        ),
+    },
+    "vision": {
+        "marker_file": Field(
+            "str",
+            "",
+            doc="the landing pad's design file, the detector follows its kind: rings (config/marker.toml) "
+            "or apriltag (config/marker_apriltag.toml); relative paths: to the config file; '' = the "
+            "shipped config/marker.toml",
         ),
     },
     "gimbal": {
@@ -413,6 +423,14 @@ class CameraSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class VisionSettings:
+    """marker_file: the pad's design file (None: the shipped rings marker); marker: it, loaded at load."""
+
+    marker_file: Path | None
+    marker: PadSpec
+
+
+@dataclass(frozen=True, slots=True)
 class GimbalSettings:
     pitch_min_deg: float
     pitch_max_deg: float
@@ -444,6 +462,7 @@ class AppConfig:
     source: str
     link: LinkSettings
     camera: CameraSettings
+    vision: VisionSettings
     gimbal: GimbalSettings
     limits: TouchdownLimitsSettings
     service: ServiceSettings
@@ -493,6 +512,20 @@ def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
                                touchdown_gate=gate, touchdown_flare=flare, **g)
 
 
+def _vision(file: str, v: dict[str, Any], base: Path) -> VisionSettings:
+    """The [vision] table: the marker file resolved (relative: to the config file) and loaded now, so a
+    missing or malformed pad design stops the service at load (its errors name the marker file)."""
+    name = v["marker_file"].strip()
+    if not name:
+        return VisionSettings(None, load_marker())
+    p = Path(os.path.expandvars(os.path.expanduser(name)))
+    if not p.is_absolute():
+        p = base / p
+    if not p.is_file():
+        raise ConfigError(file, "vision.marker_file", "an existing marker design file", str(p))
+    return VisionSettings(p, load_marker(p))
+
+
 def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
     """Validate parsed TOML ``data`` (from ``file``, for messages and relative paths)."""
     v = validate(data, SCHEMA, file)
@@ -538,6 +571,7 @@ def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
         source=file,
         link=LinkSettings(**{**lk, "signing_key_file": key_file, "signing_key": key}),
         camera=CameraSettings(**v["camera"]),
+        vision=_vision(file, v["vision"], base),
         gimbal=GimbalSettings(**gm),
         limits=TouchdownLimitsSettings(**v["limits"]),
         service=ServiceSettings(

@@ -14,21 +14,26 @@ from companion.common.configio import ConfigError
 
 
 def _marker(args: argparse.Namespace) -> int:
-    from companion.common.marker import load_marker, save_marker
+    from companion.common.marker import AprilTagPadSpec, load_marker, save_marker
 
-    spec = load_marker(args.config)
+    spec = load_marker(args.marker)
     out = save_marker(spec, args.out, dpi=args.dpi)
-    print(
-        f"wrote {out}: marker '{spec.name}', board {spec.board_size_m:.2f} m, outer ring "
-        f"{spec.outer_diameter_m:.2f} m (print at 100 % scale)"
-    )
+    if isinstance(spec, AprilTagPadSpec):
+        what = "AprilTag " + spec.dictionary + " tags " + ", ".join(
+            f"{t.id} ({t.size_m:.3g} m)" for t in spec.tags)
+    else:
+        what = f"outer ring {spec.outer_diameter_m:.2f} m"
+    print(f"wrote {out}: marker '{spec.name}', board {spec.board_size_m:.2f} m, {what} "
+          "(print at 100 % scale)")
     return 0
 
 
 def _detect(args: argparse.Namespace) -> int:
+    from companion.common.marker import load_marker
     from companion.vision.detect_cli import detect_files
 
-    return int(detect_files(args.images, json=args.json))
+    marker = load_marker(args.marker) if args.marker else None
+    return int(detect_files(args.images, json=args.json, marker=marker, hfov_deg=args.hfov))
 
 
 EXIT_REFUSED, EXIT_CONFIG, EXIT_NO_SERVICE, EXIT_NO_FLIGHT = 1, 2, 3, 4
@@ -130,21 +135,28 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser(
         "marker",
         help="write the landing marker to scale for printing",
-        description="Write the landing marker (config/marker.toml) to scale: PDF as vector "
-        "art (the page is the marker board), PNG with its DPI recorded.",
+        description="Write the landing pad (config/marker.toml: rings; config/marker_apriltag.toml: "
+        "AprilTags) to scale: PDF as vector art (the page is the board), PNG with its DPI recorded.",
     )
     m.add_argument("--out", required=True, help="output file, .pdf or .png")
-    m.add_argument("--config", default=None, help="marker design TOML (default config/marker.toml)")
+    m.add_argument("--marker", "--config", dest="marker", default=None, metavar="FILE",
+                   help="marker design TOML (default config/marker.toml)")
     m.add_argument("--dpi", type=float, default=150.0, help="PNG resolution (default 150)")
     m.set_defaults(func=_marker)
     d = sub.add_parser(
         "detect",
         help="run the marker detector on image files",
-        description="Run the two-stage detector (vehicle far away, ellipse marker close, CNN "
-        "verification) on image files and print each detection.",
+        description="Run the pad's detector on image files and print each detection: for the rings "
+        "marker the two-stage detector (vehicle far away, ellipse marker close, CNN verification), for "
+        "an AprilTag pad cv2.aruco with the pad's pose from the tag corners.",
     )
     d.add_argument("images", nargs="+", help="image files (anything cv2.imread reads)")
     d.add_argument("--json", action="store_true", help="one JSON object per image")
+    d.add_argument("--marker", default=None, metavar="FILE",
+                   help="marker design TOML: which pad to detect (default config/marker.toml)")
+    d.add_argument("--hfov", type=float, default=60.0, metavar="DEG",
+                   help="the camera's horizontal field of view for an AprilTag pad's pose (pinhole, "
+                        "principal point at the centre, no distortion; default 60, the SITL camera)")
     d.set_defaults(func=_detect)
 
     r = sub.add_parser(

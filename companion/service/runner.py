@@ -84,6 +84,7 @@ def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[Ma
     cam, gm = cfg.camera, cfg.gimbal
     capture = Capture(open_source(cam.source), stall_periods=cam.stall_periods, latency_s=cam.latency_s)
     vis = VisionConfig(
+        marker=cfg.vision.marker,
         intrinsics=CameraIntrinsics.from_hfov(cam.width_px, cam.height_px, math.radians(cam.hfov_deg)),
         tracker=dataclasses.replace(
             GimbalTrackerConfig(),
@@ -92,7 +93,8 @@ def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[Ma
             max_rate_rad_s=math.radians(gm.max_rate_deg_s),
         ),
     )
-    log(f"camera {cam.source}: open ({cam.width_px}x{cam.height_px}, hfov {cam.hfov_deg:g} deg)")
+    log(f"camera {cam.source}: open ({cam.width_px}x{cam.height_px}, hfov {cam.hfov_deg:g} deg), "
+        f"pad '{cfg.vision.marker.name}' ({cfg.vision.marker.kind})")
     return lambda link, t: make_guidance(gcfg, link, t, capture=capture, vision=vis, realtime=True)
 
 

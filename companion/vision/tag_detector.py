@@ -14,8 +14,9 @@ the pad's pose from the tag corners, the same ``Detection`` the ring detector ha
   (an id that is not ours, really) is dropped and the homography refitted from the biggest tag.
 * **detection**: centre = the image of the pad centre (exact under perspective: no conic is handed
   on); axes and angle = the image ellipse of a circle of the pad's reference diameter
-  (``AprilTagPadSpec.outer_diameter_m``, the big tag's side) around it, so the geometry's size ranging,
-  the tracker and the pipeline's size rules work unchanged; ``rings`` = tags used, ``tag_ids``, and the
+  (``AprilTagPadSpec.outer_diameter_m``, the big tag's side) around it, from the homography's local scale
+  at the centre (as the ring detector scales its inner rings), so the geometry's size ranging, the
+  tracker and the pipeline's size rules work unchanged; ``rings`` = tags used, ``tag_ids``, and the
   corner correspondences in ``pad_points`` (``pad_pose``: solvePnP for the full pose).
 * **far**: no tag found: the ring detector's far stage (the vehicle as a blob), as configured.
 
@@ -47,16 +48,21 @@ class TagDetectorConfig:
     centre (the farthest tag corner) at the predicted scale; upsample_below_px: the ROI is upsampled 2x
     while the predicted big-tag side is below this (px); max_reproj_px / max_reproj_frac: a tag whose
     corners the joint homography misses by more than the larger of these (px, fraction of its side) is
-    inconsistent; aruco_*: cv2.aruco.DetectorParameters overrides (name -> value)."""
+    inconsistent; aruco: cv2.aruco.DetectorParameters overrides (name -> value); size_window: with a size
+    prior, the detection's reference semi-axis must be within these multiples of the predicted one."""
 
     roi_extent: float = 1.2
     upsample_below_px: float = 48.0
     max_reproj_px: float = 2.0
     max_reproj_frac: float = 0.08
+    # error correction 1.0 (up to 5 of 36 bits, 36h11's full capacity; OpenCV's default 0.6 corrects 3):
+    # more small and blurred tags decode; with only the pad's ids accepted, no decoy passed in 1200 views
     aruco: tuple[tuple[str, float], ...] = (
         ("cornerRefinementMethod", float(cv2.aruco.CORNER_REFINE_SUBPIX)),
         ("cornerRefinementWinSize", 5.0),
+        ("errorCorrectionRate", 1.0),
     )
+    size_window: tuple[float, float] = (0.5, 2.0)
     far: DetectorConfig = field(default_factory=DetectorConfig)
 
 
@@ -92,12 +98,21 @@ class TagPadDetector:
         if prior is None or prior.near:
             tags = self._find_tags(gray, prior)
             det = self._pad_detection(tags) if tags else None
-            if det is not None:
+            if det is not None and self._plausible(det, prior):
                 out.append(det)
         far = self.config.far
         if far.far and not out:
             out = far_candidates(gray, far, far_roi(gray.shape, far, prior), far_side(far, prior))
         return out
+
+    def _plausible(self, det: Detection, prior: TrackPrior | None) -> bool:
+        """The pad's size agrees with the prior's prediction (a tag of ours far from where it should
+        be, e.g. a printout on the ground, is not the pad on the roof)."""
+        if prior is None or prior.outer_axes_px is None:
+            return True
+        pred = max(prior.outer_axes_px)
+        lo, hi = self.config.size_window
+        return not (math.isfinite(pred) and pred > 0.0) or lo * pred <= det.axes_px[0] <= hi * pred
 
     # ------------------------------------------------------------------------------------ tags
     def _find_tags(self, gray: np.ndarray, prior: TrackPrior | None) -> dict[int, np.ndarray]:
@@ -180,7 +195,7 @@ class TagPadDetector:
         if not (abs(ctr[2]) > 1e-12):
             return None
         cu, cv_ = float(ctr[0] / ctr[2]), float(ctr[1] / ctr[2])
-        ell = _circle_image(hom, self.pad.outer_diameter_m / 2.0)
+        ell = _local_ellipse(hom, self.pad.outer_diameter_m / 2.0)
         if ell is None:
             return None
         a, b, ang = ell
@@ -227,28 +242,24 @@ def _homography(specs: dict[int, TagSpec], tags: dict[int, np.ndarray]) -> np.nd
     return np.asarray(hom, np.float64)
 
 
-def _circle_image(hom: np.ndarray, r_m: float) -> tuple[float, float, float] | None:
-    """(semi-major px, semi-minor px, major-axis angle deg in [0, 180)) of the image of the circle of
-    radius ``r_m`` around the pad centre: the conic diag(1, 1, -r^2) mapped by ``hom``."""
-    try:
-        hinv = np.linalg.inv(hom)
-    except np.linalg.LinAlgError:
+def _local_ellipse(hom: np.ndarray, r_m: float) -> tuple[float, float, float] | None:
+    """(semi-major px, semi-minor px, major-axis angle deg in [0, 180)): the image of a circle of radius
+    ``r_m`` around the pad centre as the homography's local scale there gives it (its Jacobian at the
+    centre: the limit of a small circle's image, scaled up). Like the ring detector's axes, found on the
+    inner rings and scaled by the ring ratio: size ranging (f D / 2a) then holds down to the touchdown,
+    where the image of the whole 1.12 m circle would be hugely perspective-stretched (or no ellipse)."""
+    w = hom[2, 2]
+    if not (abs(w) > 1e-12):
         return None
-    conic = hinv.T @ np.diag([1.0, 1.0, -r_m * r_m]) @ hinv
-    m, bvec, f = conic[:2, :2], conic[:2, 2], conic[2, 2]
-    try:
-        c = -np.linalg.solve(m, bvec)
-    except np.linalg.LinAlgError:
+    jac = np.array([[hom[0, 0] * w - hom[0, 2] * hom[2, 0], hom[0, 1] * w - hom[0, 2] * hom[2, 1]],
+                    [hom[1, 0] * w - hom[1, 2] * hom[2, 0], hom[1, 1] * w - hom[1, 2] * hom[2, 1]]]) / (w * w)
+    if not np.all(np.isfinite(jac)):
         return None
-    k = float(c @ m @ c - f)
-    if not (k != 0.0 and math.isfinite(k)):
+    u, sv, _ = np.linalg.svd(jac)
+    if not (sv[1] > 0.0):
         return None
-    w, v = np.linalg.eigh(m / k)
-    if not (w[0] > 0.0 and w[1] > 0.0):
-        return None                    # not an ellipse (the circle reaches the horizon)
-    a, b = 1.0 / math.sqrt(w[0]), 1.0 / math.sqrt(w[1])
-    ang = math.degrees(math.atan2(v[1, 0], v[0, 0])) % 180.0
-    return a, b, ang
+    ang = math.degrees(math.atan2(u[1, 0], u[0, 0])) % 180.0
+    return float(r_m * sv[0]), float(r_m * sv[1]), ang
 
 
 def pad_pose(det: Detection, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray] | None:
@@ -258,11 +269,12 @@ def pad_pose(det: Detection, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, 
     if len(det.pad_points) < 4:
         return None
     p = np.asarray(det.pad_points, np.float64)
-    obj = np.c_[p[:, :2], np.zeros(len(p))]
+    obj = np.ascontiguousarray(np.c_[p[:, :2], np.zeros(len(p))])
+    img = np.ascontiguousarray(p[:, 2:])
     k = np.array([[intrinsics.fx_px, 0.0, intrinsics.cx_px], [0.0, intrinsics.fy_px, intrinsics.cy_px],
                   [0.0, 0.0, 1.0]])
     try:
-        ok, rvec, tvec = cv2.solvePnP(obj, p[:, 2:], k, None, flags=cv2.SOLVEPNP_IPPE)
+        ok, rvec, tvec = cv2.solvePnP(obj, img, k, None, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
         return None
     if not ok:
