@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 import traceback
@@ -68,6 +69,14 @@ def main(argv: list[str] | None = None) -> int:
                       vision_bench.run, results)
     except ImportError as e:
         print(f"vision benches unavailable: {e}")
+    try:
+        from bench import pad_bench
+        pad_plot = os.path.join(os.path.dirname(args.json) or ".", "pad_bench.png") if args.json \
+            else os.path.join("bench-out", "pad_bench.png")
+        ok &= section("landing pads side by side: rings vs AprilTag on the same Sim A approach and decoys",
+                      lambda: pad_bench.run(args.quick, pad_plot), results)
+    except ImportError as e:
+        print(f"pad bench unavailable: {e}")
     try:
         from bench import campaign_bench
         ok &= section("Monte Carlo campaign throughput (campaign_ab): local workers vs Ray",

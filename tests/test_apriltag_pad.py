@@ -329,7 +329,9 @@ def _shell(tmp_path: Path, cmd: str, timeout: float = 300.0) -> subprocess.Compl
         (bindir / name).write_text(f'#!/bin/sh\nexec "{sys.executable}" -m {name} "$@"\n')
         (bindir / name).chmod(0o755)
     (bindir / "python").symlink_to(sys.executable)
-    env = dict(os.environ, PATH=os.pathsep.join([str(bindir), os.environ["PATH"]]),
+    # the venv's own bin first (its python finds the venv), the fallback scripts after it
+    env = dict(os.environ, PATH=os.pathsep.join([str(Path(sys.executable).parent), str(bindir),
+                                                 os.environ["PATH"]]),
                PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
     return subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=timeout)
@@ -377,3 +379,21 @@ def test_vision_landing_on_the_apriltag_pad(tmp_path: Path, name: str) -> None:
     v = rep["vision"]
     assert ("landing", "marker_verified") in [(m["mode"], m["reason"]) for m in rep["modes"]]
     assert v["detections_near"] > 60 and v["estimate_error_rms_m"] < 0.10, v
+
+
+@pytest.mark.slow
+def test_documented_pad_bench(tmp_path: Path) -> None:
+    """`python -m bench.pad_bench --plot pad_bench.png --json pad_bench.json`, with --quick (every third
+    frame, 40 still views: the full run takes minutes): both pads' figures and the plot."""
+    cmd = "python -m bench.pad_bench --quick --plot pad_bench.png --json pad_bench.json"
+    out = _shell(tmp_path, cmd, 900)
+    assert out.returncode == 0, out.stderr
+    res = json.loads((tmp_path / "pad_bench.json").read_text())
+    assert set(res["figures"]) == {"rings", "apriltag"} and res["machine"] and res["loadavg_after"]
+    for fig in res["figures"].values():
+        a = fig["approach"]
+        assert a["flight"]["cpu_ms_median"] > 0.0 and a["flight"]["frames_below_10m"] > 0
+        assert 0.0 <= a["flight"]["detected_below_10m"] <= 1.0
+        assert set(fig["still"]) == {"renderer", "printed"}
+    assert res["figures"]["apriltag"]["approach"]["flight"]["first_detection_m"] > 10.0
+    assert (tmp_path / "pad_bench.png").read_bytes().startswith(b"\x89PNG")

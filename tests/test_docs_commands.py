@@ -113,6 +113,8 @@ CAMPAIGN_HOW = "the same command with --runs 1 (a 1000-run campaign takes minute
 FLY = f"{RX}::test_sitl_fly_lockstep"
 AS_DOCUMENTED = "as documented"
 INVARIANT = "tests/test_behaviour_invariant.py::test_record_twice_is_identical_and_compare_finds_a_change"
+PADS = "tests/test_apriltag_pad.py"
+PADS_HOW = "as documented, through bash in a scratch directory with the repository's config/ linked in"
 
 # Normalised documented command -> the test that runs it. Tests in test_readme_examples.py that say
 # "as documented" run the very string, through bash, in a scratch directory with the repo's config/.
@@ -205,6 +207,20 @@ COVERAGE: dict[str, Cover] = {
     "companion marker --out marker.png --dpi 150": Cover(f"{RX}::test_marker", "as documented"),
     "companion detect frame1.png frame2.jpg --json": Cover(f"{RX}::test_detect",
                                                            "as documented, on two rendered views"),
+    "companion marker --marker config/marker_apriltag.toml --out pad.pdf": Cover(
+        f"{PADS}::test_documented_pad_printing", PADS_HOW),
+    "companion marker --marker config/marker_apriltag.toml --out pad.png --dpi 150": Cover(
+        f"{PADS}::test_documented_pad_printing", PADS_HOW),
+    "companion detect --marker config/marker_apriltag.toml frame1.png --json": Cover(
+        f"{PADS}::test_documented_pad_detection", PADS_HOW + ", on a rendered view of the pad at 10 m"),
+    "sitl fly sim_a_straight --vision --marker config/marker_apriltag.toml --seed 1 --report report.json":
+        Cover(f"{PADS}::test_vision_landing_on_the_apriltag_pad", PADS_HOW),
+    "sitl fly sim_b_figure_eight --vision --marker config/marker_apriltag.toml --seed 1 --report report.json":
+        Cover(f"{PADS}::test_vision_landing_on_the_apriltag_pad", PADS_HOW),
+    "python -m bench.pad_bench --plot pad_bench.png --json pad_bench.json": Cover(
+        f"{PADS}::test_documented_pad_bench",
+        "with --quick (every third frame of the approach, 40 still views per set): the full run takes "
+        "minutes"),
     # security
     "head -c 32 /dev/urandom > key && chmod 600 key": Cover(f"{RX}::test_signing_key_recipe", AS_DOCUMENTED),
     # restructuring without changing behaviour

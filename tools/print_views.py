@@ -52,14 +52,16 @@ class PrintedTag:
 
 @dataclass(frozen=True, slots=True)
 class PrintedTruth:
-    """``centre_px``: the pad centre's image (None: no pad or behind the camera); ``ref_semi_px``: the
-    semi-major axis of the image of the pad's reference circle (``outer_diameter_m``); ``fx_px``: the
+    """``centre_px``: the pad centre's image (None: no pad or behind the camera); ``ref_semi_px``,
+    ``ref_semi_minor_px``: the semi-axes of the image of the pad's reference circle (``outer_diameter_m``:
+    the rings' outer ring, the tag pad's big tag side); ``fx_px``: the
     camera's focal length; ``range_m``, ``off_nadir_deg``: camera to pad centre; ``tags``: AprilTag pads'
     tags; ``pad_inside``: the whole board in the image and unoccluded."""
 
     pad_present: bool
     centre_px: tuple[float, float] | None
     ref_semi_px: float
+    ref_semi_minor_px: float
     fx_px: float
     range_m: float
     off_nadir_deg: float
@@ -251,9 +253,9 @@ def printed_view(seed: int, printed: PrintedPad, range_m: float | None = None,
             tags.append(PrintedTag(tg.id, uv, side, _clear(uv, occluder)))
     ref = _apply(h_pad, spec.outer_diameter_m / 2.0 * np.c_[np.cos(np.linspace(0, 2 * np.pi, 64)),
                                                              np.sin(np.linspace(0, 2 * np.pi, 64))])
-    semi = float(np.linalg.norm(ref - ref.mean(axis=0), axis=1).max())
-    truth = PrintedTruth(True, (float(ctr[0]), float(ctr[1])), semi, fx, rm, math.degrees(off), tuple(tags),
-                         _clear(board_px, occluder))
+    (_, _), (d1, d2), _ = cv2.fitEllipse(ref.astype(np.float32))
+    truth = PrintedTruth(True, (float(ctr[0]), float(ctr[1])), max(d1, d2) / 2.0, min(d1, d2) / 2.0, fx, rm,
+                         math.degrees(off), tuple(tags), _clear(board_px, occluder))
     return img, truth
 
 
