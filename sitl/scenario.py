@@ -15,6 +15,7 @@ from typing import Any
 from companion.common.configio import ConfigError, Field, load_toml, validate
 from companion.common.frames import Vec3
 from companion.common.lens import DISTORTION_LENGTHS, CameraIntrinsics, LensError
+from companion.common.marker import PadSpec, load_marker
 from companion.common.paths import shipped_config_dir
 
 PATHS = ("straight", "figure_eight", "circle", "stationary")
@@ -83,6 +84,8 @@ SCHEMA: dict[str, Any] = {
     },
     "mission": {
         "vision": Field("bool", True, doc="false: the platform is known from its DGPS only"),
+        "marker_file": Field("str", "", doc="the pad on the roof (a marker design file: rings or apriltag); "
+                                            "relative paths: to the scenario file; '' = config/marker.toml"),
     },
     # Injected faults (lockstep and real time). Windows are [start, end] in s of scenario time; () = off.
     "faults": {
@@ -194,7 +197,14 @@ class AutopilotSpec:
 
 @dataclass(frozen=True, slots=True)
 class MissionSpec:
+    """marker_file: the pad's design file, resolved (absolute); '' = the shipped rings marker."""
+
     vision: bool
+    marker_file: str = ""
+
+    def marker(self) -> PadSpec:
+        """The pad on the roof (the SITL renders it, the companion in lockstep is configured with it)."""
+        return load_marker(self.marker_file or None)
 
 
 @dataclass(frozen=True, slots=True)
@@ -355,13 +365,39 @@ def scenario_from_dict(data: dict[str, Any], file: str = "<memory>") -> Scenario
         disturbance=DisturbanceSpec(**v["disturbance"]),
         sensors=SensorSpec(**v["sensors"]),
         autopilot=AutopilotSpec(**v["autopilot"]),
-        mission=MissionSpec(**v["mission"]),
+        mission=_mission(v["mission"], file),
         limits=TouchdownLimits(**v["limits"]),
         source=file,
         campaign=CampaignSpec.from_validated(v["campaign"], file),
         faults=FaultSpec.from_validated(v["faults"], file),
         camera=CameraSpec.from_validated(v["camera"], file),
     )
+
+
+def _mission(v: dict[str, Any], file: str) -> MissionSpec:
+    """The [mission] table with its marker file resolved and validated now (a bad pad file is refused at
+    load, naming the marker file and its key)."""
+    name = v["marker_file"].strip()
+    if not name:
+        return MissionSpec(v["vision"])
+    p = Path(name).expanduser()
+    if not p.is_absolute():
+        p = (Path(file).resolve().parent if not file.startswith("<") else Path.cwd()) / p
+    if not p.is_file():
+        raise ConfigError(file, "mission.marker_file", "an existing marker design file", str(p))
+    load_marker(p)
+    return MissionSpec(v["vision"], str(p))
+
+
+def with_marker(scenario: Scenario, marker_file: str | Path) -> Scenario:
+    """``scenario`` with another pad on the roof (``sitl fly/run --marker``): ``marker_file`` relative to
+    the working directory, validated now."""
+    import dataclasses
+    p = Path(marker_file).expanduser().resolve()
+    if not p.is_file():
+        raise ConfigError(str(marker_file), "(file)", "an existing marker design file", "not found")
+    load_marker(p)
+    return dataclasses.replace(scenario, mission=dataclasses.replace(scenario.mission, marker_file=str(p)))
 
 
 def scenario_dir() -> Path:

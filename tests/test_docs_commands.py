@@ -116,6 +116,8 @@ INVARIANT = "tests/test_behaviour_invariant.py::test_record_twice_is_identical_a
 CAL = "tests/test_camera_calibration.py"
 LENS_LANDING = ("tests/test_lens_landing.py::"
                 "test_distorted_camera_lands_sim_a_with_its_calibration_and_is_worse_without")
+PADS = "tests/test_apriltag_pad.py"
+PADS_HOW = "as documented, through bash in a scratch directory with the repository's config/ linked in"
 
 # Normalised documented command -> the test that runs it. Tests in test_readme_examples.py that say
 # "as documented" run the very string, through bash, in a scratch directory with the repo's config/.
@@ -230,6 +232,20 @@ COVERAGE: dict[str, Cover] = {
     "python -m bench.lens_bench --seeds 1 2 3": Cover(
         "tests/test_lens_landing.py::test_lens_bench_prints_its_figures_and_the_machine",
         "with --seeds 1 (each seed flies four vision landings)"),
+    "companion marker --marker config/marker_apriltag.toml --out pad.pdf": Cover(
+        f"{PADS}::test_documented_pad_printing", PADS_HOW),
+    "companion marker --marker config/marker_apriltag.toml --out pad.png --dpi 150": Cover(
+        f"{PADS}::test_documented_pad_printing", PADS_HOW),
+    "companion detect --marker config/marker_apriltag.toml frame1.png --json": Cover(
+        f"{PADS}::test_documented_pad_detection", PADS_HOW + ", on a rendered view of the pad at 10 m"),
+    "sitl fly sim_a_straight --vision --marker config/marker_apriltag.toml --seed 1 --report report.json":
+        Cover(f"{PADS}::test_vision_landing_on_the_apriltag_pad", PADS_HOW),
+    "sitl fly sim_b_figure_eight --vision --marker config/marker_apriltag.toml --seed 1 --report report.json":
+        Cover(f"{PADS}::test_vision_landing_on_the_apriltag_pad", PADS_HOW),
+    "python -m bench.pad_bench --plot pad_bench.png --json pad_bench.json": Cover(
+        f"{PADS}::test_documented_pad_bench",
+        "with --quick (every third frame of the approach, 40 still views per set): the full run takes "
+        "minutes"),
     # security
     "head -c 32 /dev/urandom > key && chmod 600 key": Cover(f"{RX}::test_signing_key_recipe", AS_DOCUMENTED),
     # restructuring without changing behaviour

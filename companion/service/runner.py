@@ -83,6 +83,7 @@ def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[Ma
     cam, gm = cfg.camera, cfg.gimbal
     capture = Capture(open_source(cam.source), stall_periods=cam.stall_periods, latency_s=cam.latency_s)
     vis = VisionConfig(
+        marker=cfg.vision.marker,
         intrinsics=cam.intrinsics,          # the calibration (lens distortion included) or hfov's pinhole
         tracker=dataclasses.replace(
             GimbalTrackerConfig(),
@@ -91,7 +92,8 @@ def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[Ma
             max_rate_rad_s=math.radians(gm.max_rate_deg_s),
         ),
     )
-    log(f"camera {cam.source}: open ({cam.describe_intrinsics()})")
+    log(f"camera {cam.source}: open ({cam.describe_intrinsics()}), pad '{cfg.vision.marker.name}' "
+        f"({cfg.vision.marker.kind})")
     return lambda link, t: make_guidance(gcfg, link, t, capture=capture, vision=vis, realtime=True)
 
 

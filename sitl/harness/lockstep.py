@@ -114,14 +114,17 @@ class LockstepLanding:
             from companion.vision.pipeline import VisionConfig
             from sitl.camera.model import CameraIntrinsics
             from sitl.camera.rig import CameraRig
+            # the pad the SITL renders on the roof is the one the companion is configured for
+            marker = scenario.mission.marker()
             queue = FrameQueueSource()
             self.capture = Capture(queue, clock=self.clock)
             # render in a child process when there is a second core (same frames, see CameraRig)
             worker = "process" if (os.cpu_count() or 1) > 1 else "thread"
             self.node.attach_camera(CameraRig(lambda f: self._deliver_frame(queue, f),
                                               CameraIntrinsics.from_spec(scenario.camera), seed=seed,
-                                              worker=worker))
-            vis = VisionConfig(intrinsics=camera if camera is not None else scenario.camera.nominal)
+                                              worker=worker, marker=marker))
+            vis = VisionConfig(intrinsics=camera if camera is not None else scenario.camera.nominal,
+                               marker=marker)
             self.guidance: Guidance = make_guidance(self.config, self.link, 0.0, capture=self.capture,
                                                     vision=vis)
         else:
