@@ -13,8 +13,11 @@ with it. ``reaction_force_ned_n`` is the support force, for a loop that integrat
 support's specific force directly.
 
 Outcomes:
-* roof touch with the centre inside the footprint: ON_ROOF (magnets latch) unless violent (vertical
-  relative speed > 3 m/s or tilt > 45 deg: CRASHED); the quality is judged later from the event;
+* roof touch with the centre inside the footprint: ON_ROOF (magnets latch) unless violent (relative to
+  the roof: vertical speed > 3 m/s or horizontal speed > 3 m/s, or tilt > 45 deg: CRASHED); only the
+  velocity relative to the roof counts, however fast the platform drives; the quality is judged later
+  from the event. Once latched the vehicle moves with the roof (the magnets hold it against the drag of
+  the platform's air speed too: 4.5 N at 30 m/s with 0.005 N s^2/m^2), armed or not, until ``release``;
 * gear entering the platform box other than through the roof: CRASHED ("platform_side");
 * ground touch: ON_GROUND if gentle (descent <= 1 m/s, horizontal <= 0.5 m/s, tilt < 20 deg),
   else CRASHED; ON_GROUND lifts off (AIRBORNE) once rotor thrust exceeds the weight.
@@ -34,6 +37,10 @@ from sitl.types import GRAVITY_M_S2, ContactEvent, PlatformState, QuadrotorParam
 GEAR_HEIGHT_M = 0.08          # gear bottom below the reference point (radar then reads >= its 0.05 m min)
 GEAR_HALF_EXTENT_M = 0.15     # horizontal half-extent of the landing gear
 ROOF_MAX_VERTICAL_SPEED_M_S = 3.0
+# the gear stops on the roof (magnets, friction) while the body carries on: it tips over the leading feet
+# when 1/2 m v^2 (h/r)^2 > m g (r - h), h = 0.08 m the reference point above the gear bottom and
+# r = hypot(h, 0.15 m): beyond v = 2.8 m/s
+ROOF_MAX_HORIZONTAL_SPEED_M_S = 3.0
 ROOF_MAX_TILT_RAD = math.radians(45.0)
 GROUND_MAX_VERTICAL_SPEED_M_S = 1.0
 GROUND_MAX_HORIZONTAL_SPEED_M_S = 0.5
@@ -218,8 +225,10 @@ class ContactModel:
             from_above = (prev_above > 0.0) if prev_above is not None else (
                 above_roof >= -ROOF_ENTRY_TOLERANCE_M)
             if centre_inside and from_above:
-                crashed = (state.velocity_ned_m_s[2] - platform.velocity_ned_m_s[2]
-                           > ROOF_MAX_VERTICAL_SPEED_M_S or tilt_rad(state.attitude_q) > ROOF_MAX_TILT_RAD)
+                v, pv = state.velocity_ned_m_s, platform.velocity_ned_m_s
+                crashed = (v[2] - pv[2] > ROOF_MAX_VERTICAL_SPEED_M_S
+                           or math.hypot(v[0] - pv[0], v[1] - pv[1]) > ROOF_MAX_HORIZONTAL_SPEED_M_S
+                           or tilt_rad(state.attitude_q) > ROOF_MAX_TILT_RAD)
                 ev = self._make_event(t_s, "roof", state, platform, along, across, crashed)
                 if crashed:
                     return self._crash(ev)
