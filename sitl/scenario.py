@@ -16,8 +16,14 @@ from companion.common.configio import ConfigError, Field, load_toml, validate
 from companion.common.frames import Vec3
 from companion.common.lens import DISTORTION_LENGTHS, CameraIntrinsics, LensError
 from companion.common.paths import shipped_config_dir
+from sitl.autopilot.indi import IndiGains
+from sitl.autopilot.params import DEFAULT_PARAMS
+from sitl.types import QuadrotorParams
 
 PATHS = ("straight", "figure_eight", "circle", "stationary")
+_REF = QuadrotorParams()     # the reference vehicle (the paper's 0.96 kg quadrotor)
+_GAINS = IndiGains()         # the autopilot's firmware defaults
+_XY_VEL_MAX = next(d for d in DEFAULT_PARAMS if d.name == "MPC_XY_VEL_MAX")
 
 SCHEMA: dict[str, Any] = {
     "name": Field("str", doc="scenario name"),
@@ -34,6 +40,17 @@ SCHEMA: dict[str, Any] = {
                                       doc="an airborne start is armed and holds this velocity"),
         "initial_yaw_deg": Field("float", 0.0, lo=-360.0, hi=360.0, unit="deg",
                                  doc="heading, from +x towards +y (scenario frame)"),
+        # what the vehicle can do (defaults: the reference vehicle); docs/sitl.md#the-vehicle
+        "drag_coefficient_n_s2_m2": Field("vec3", _REF.drag_coeff_n_s2_m2, lo=0.0, hi=5.0, unit="N s^2/m^2",
+                                          doc="quadratic drag per body axis (x forward, y right, z down): "
+                                              "F_i = -c_i u_i |u_i| on the body-axis air speed u"),
+        "thrust_to_weight": Field("float", _REF.thrust_to_weight, lo=1.2, hi=10.0,
+                                  doc="all rotors at full speed over the weight (sets the rotors' maximum "
+                                      "speed; the autopilot commands at most 90 % of it)"),
+        "max_tilt_deg": Field("float", _GAINS.tilt_max_deg, lo=5.0, hi=60.0, unit="deg",
+                              doc="the autopilot's tilt limit (PX4 MPC_TILTMAX_AIR)"),
+        "max_speed_m_s": Field("float", _XY_VEL_MAX.default, lo=1.0, hi=40.0, unit="m/s",
+                               doc="the autopilot's horizontal velocity limit (PX4 MPC_XY_VEL_MAX)"),
     },
     "platform": {
         "path": Field("str", "stationary", choices=PATHS),
@@ -149,6 +166,10 @@ class VehicleSpec:
     initial_position_m: Vec3
     initial_velocity_m_s: Vec3
     initial_yaw_deg: float
+    drag_coefficient_n_s2_m2: Vec3 = _REF.drag_coeff_n_s2_m2
+    thrust_to_weight: float = _REF.thrust_to_weight
+    max_tilt_deg: float = _GAINS.tilt_max_deg
+    max_speed_m_s: float = _XY_VEL_MAX.default
 
     @property
     def airborne_start(self) -> bool:

@@ -18,7 +18,7 @@ from sitl.autopilot.commander import Commander, Health
 from sitl.autopilot.estimator import StateEstimator
 from sitl.autopilot.flight_controller import FlightController
 from sitl.autopilot.indi import INDI_PARAM_FIELDS
-from sitl.autopilot.params import ParamStore
+from sitl.autopilot.params import DEFAULT_PARAMS, ParamStore, gains_from_params, with_defaults
 from sitl.dynamics.contact import GEAR_HEIGHT_M, ContactModel, ContactStatus
 from sitl.dynamics.disturbance import WindModel, moment_model
 from sitl.dynamics.quadrotor import advance, initial_state
@@ -59,14 +59,25 @@ _AIRBORNE = ContactStatus.AIRBORNE
 
 
 def vehicle_params(scenario: Scenario) -> QuadrotorParams:
-    """QuadrotorParams for the scenario's vehicle; rotor coefficients scaled with the mass so that the
-    hover rotor speed and thrust-to-weight stay those of the reference 0.96 kg vehicle."""
+    """QuadrotorParams for the scenario's vehicle: rotor coefficients scaled with the mass (the hover rotor
+    speed stays the reference vehicle's), the rotors' maximum speed set by ``thrust_to_weight``
+    (T_max = 4 k_f w_max^2), the body-axis drag coefficients as given."""
     v = scenario.vehicle
     base = QuadrotorParams()
     scale = v.mass_kg / base.mass_kg
+    # exactly the reference rotors at the reference thrust-to-weight (sqrt(1.0) == 1.0)
+    w_max = base.rotor_speed_max_rad_s * math.sqrt(v.thrust_to_weight / base.thrust_to_weight)
     return QuadrotorParams(mass_kg=v.mass_kg, inertia_kg_m2=v.inertia_kg_m2, arm_length_m=v.arm_length_m,
                            thrust_coeff_n_s2=base.thrust_coeff_n_s2 * scale,
-                           drag_torque_coeff_nm_s2=base.drag_torque_coeff_nm_s2 * scale)
+                           drag_torque_coeff_nm_s2=base.drag_torque_coeff_nm_s2 * scale,
+                           rotor_speed_max_rad_s=w_max,
+                           drag_coeff_n_s2_m2=v.drag_coefficient_n_s2_m2)
+
+
+def autopilot_defaults(scenario: Scenario) -> dict[str, float]:
+    """The parameters the scenario's vehicle sets, as a PX4 airframe file sets its defaults."""
+    v = scenario.vehicle
+    return {"MPC_TILTMAX_AIR": v.max_tilt_deg, "MPC_XY_VEL_MAX": v.max_speed_m_s}
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,13 +98,14 @@ class Simulation:
         self.seed = int(seed)
         self.params = vehicle_params(scenario)
         noise = scenario.sensors.noise
-        self.param_store = ParamStore()
+        self.param_store = ParamStore(with_defaults(DEFAULT_PARAMS, autopilot_defaults(scenario)))
         self.commander = Commander(self.param_store)
         self.commander.set_health(Health(estimator_ok=True, gps_ok=False, detail="waiting for GPS"))
         self.controller_kind = controller or scenario.autopilot.controller
-        self.fc = FlightController(self.params, kind=self.controller_kind, rate_hz=PHYSICS_RATE_HZ,
+        self.fc = FlightController(self.params, kind=self.controller_kind,
+                                   gains=gains_from_params(self.param_store), rate_hz=PHYSICS_RATE_HZ,
                                    outer_decimation=OUTER_DECIMATION)
-        # INDI_* parameters set over MAVLink retune the running controller
+        # INDI_* and the MPC_ limits set over MAVLink retune the running controller
         self.param_store.on_change(self._on_param)
         self.sensors = SensorSuite(self.params, self.seed, noise, gps_profile=scenario.sensors.gps,
                                    noise_scale=scenario.sensors.noise_scale)

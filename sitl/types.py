@@ -43,6 +43,16 @@ class QuadrotorParams:
     def hover_rotor_speed_rad_s(self) -> float:
         return math.sqrt(self.mass_kg * GRAVITY_M_S2 / (4.0 * self.thrust_coeff_n_s2))
 
+    @property
+    def max_thrust_n(self) -> float:
+        """Collective thrust of all four rotors at their maximum speed, N."""
+        return 4.0 * self.thrust_coeff_n_s2 * self.rotor_speed_max_rad_s ** 2
+
+    @property
+    def thrust_to_weight(self) -> float:
+        """``max_thrust_n`` over the weight (the reference vehicle: 3.99)."""
+        return self.max_thrust_n / (self.mass_kg * GRAVITY_M_S2)
+
 
 @dataclass(frozen=True, slots=True)
 class RigidBodyState:

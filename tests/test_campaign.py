@@ -157,8 +157,12 @@ def test_trim_tilt_and_the_attainable_success_rate() -> None:
     still = dataclasses.replace(sc, platform=dataclasses.replace(sc.platform, path="stationary"),
                                 disturbance=dataclasses.replace(sc.disturbance, wind_m_s=(10.0, 0.0, 0.0)))
     run = SimpleNamespace(sim=Simulation(still, seed=0), end_t_s=5.0)
-    expect = math.degrees(math.atan(0.02 * 100.0 / (0.96 * 9.80665)))
-    assert trim_tilt_deg(still, run) == pytest.approx(expect, rel=1e-6)
+    # sin(theta) / cos^2(theta) = c v^2 / (m g): the body-axis drag turns with the tilt (11.7 deg, not the
+    # 12.0 deg of tan(theta) = c v^2 / (m g))
+    th = math.radians(trim_tilt_deg(still, run))
+    assert math.sin(th) / math.cos(th) ** 2 == pytest.approx(0.02 * 100.0 / (0.96 * 9.80665), rel=1e-9)
+    expect = 11.749
+    assert trim_tilt_deg(still, run) == pytest.approx(expect, abs=1e-3)
     no_wind = dataclasses.replace(still.disturbance, wind_m_s=(0.0, 0.0, 0.0))
     calm = dataclasses.replace(still, disturbance=no_wind)
     calm_run = SimpleNamespace(sim=Simulation(calm, seed=0), end_t_s=5.0)

@@ -441,7 +441,7 @@ def test_params_defaults_types_and_validation() -> None:
     assert p.get("MIS_TAKEOFF_ALT") == 2.5 and p.get("MPC_TKO_SPEED") == 1.5
     assert p.get("MPC_LAND_SPEED") == 0.7 and p.get("COM_DISARM_LAND") == 2.0
     assert p.get("COM_OBL_LAND_T") == 10
-    assert p.get("INDI_TILT_MAX") == 35.0 and p.get("MAV_SYS_ID") == 1
+    assert p.get("MPC_TILTMAX_AIR") == 35.0 and p.get("MAV_SYS_ID") == 1
     with pytest.raises(ParamValueError):
         p.set("COM_OF_LOSS_T", 61.0)
     with pytest.raises(ParamValueError):

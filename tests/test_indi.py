@@ -71,9 +71,9 @@ def test_setpoint_nan_semantics():
 
 def test_gains_param_names_and_validation():
     assert {"INDI_POS_KP", "INDI_VEL_KP", "INDI_ATT_KP", "INDI_RATE_KP", "INDI_FILT_HZ",
-            "INDI_TILT_MAX"} <= set(INDI_PARAM_FIELDS)
+            "MPC_TILTMAX_AIR", "MPC_THR_XY_MARG"} <= set(INDI_PARAM_FIELDS)
     validate_gains(IndiGains())
-    with pytest.raises(ValueError, match="INDI_TILT_MAX"):
+    with pytest.raises(ValueError, match="MPC_TILTMAX_AIR"):
         validate_gains(IndiGains(tilt_max_deg=80.0))
 
 

@@ -10,6 +10,7 @@ moment the setpoint went missing (PX4 failsafe-like "hold").
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from companion.common.frames import quat_to_euler
 from sitl.autopilot.indi import IndiGains, IndiInnerLoop, IndiOuterLoop, validate_gains
@@ -26,6 +27,17 @@ from sitl.types import (
 )
 
 STOPPED = RotorCommand((0.0, 0.0, 0.0, 0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class ControlSaturation:
+    """tilt_limited: the attitude setpoint was cut to the tilt limit (MPC_TILTMAX_AIR); thrust_limited: its
+    thrust to the usable range (90 % of full thrust at most); mixer_saturated: a rotor reached its limit
+    and the mix gave up thrust, then roll/pitch, then yaw (attitude first, PX4's order)."""
+
+    tilt_limited: bool
+    thrust_limited: bool
+    mixer_saturated: bool
 _make_rotor_command = fast_constructor(RotorCommand)    # one per control tick (500 Hz)
 CONTROLLER_KINDS = ("indi", "pid")
 
@@ -66,6 +78,15 @@ class FlightController:
     def last_attitude_setpoint(self) -> AttitudeThrustSetpoint | None:
         """Latest outer-loop output (for telemetry: ATTITUDE_TARGET)."""
         return self._att_sp
+
+    @property
+    def saturation(self) -> ControlSaturation | None:
+        """What the INDI loops gave up at their last update (like PX4's control_allocator_status);
+        None for the PID baseline."""
+        outer, inner = self._outer, self._inner
+        if isinstance(outer, IndiOuterLoop) and isinstance(inner, IndiInnerLoop):
+            return ControlSaturation(outer.tilt_limited, outer.thrust_limited, inner.saturated)
+        return None
 
     def set_gains(self, gains: IndiGains) -> None:
         """Apply new gains (from the parameter protocol) without resetting the loops."""
@@ -144,7 +165,11 @@ class FlightController:
             # the INDI pair (``_indi``): a flag rather than isinstance on the IMU-rate path
             outer.sample3(an, ae, ad, roll, pitch)   # type: ignore[union-attr]
         if self._tick % self.outer_decimation == 0 or self._att_sp is None:
-            self._att_sp = outer.update(est, setpoint)
+            if self._indi:
+                self._att_sp = outer.update(est, setpoint,   # type: ignore[call-arg]
+                                            self._inner.actuator_thrust_n)   # type: ignore[union-attr]
+            else:
+                self._att_sp = outer.update(est, setpoint)
         self._tick += 1
         cmd = self._inner.update(est.attitude_q, est.angular_velocity_frd_rad_s, self._att_sp)
         return _make_rotor_command(cmd)

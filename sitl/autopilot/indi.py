@@ -7,6 +7,10 @@ Outer loop (eq. 16-17), ``IndiOuterLoop.update`` at the caller's outer rate (``F
     v_t    = a_ff + INDI_VEL_KP (vel_sp - V)         (= a_ff + K_p (P_d - P) + K_d (V_d - V))
     u_t    = u_f + G1^-1(Theta_f, T_f) clip(v_t - Pdd_f)
 
+(a thrust in u_t beyond the 90 % of full thrust the autopilot commands is resolved in thrust-vector form,
+vertical first with a horizontal margin MPC_THR_XY_MARG, as PX4's PositionControl does:
+``thrust_vector_to_attitude``)
+
 with ``u = [phi, theta, T]`` (ZYX roll and pitch, collective thrust in N), ``Pdd_f`` the NED
 accelerometer (+ gravity) and ``u_f`` passed through the *same* 2nd-order Butterworth at the IMU
 rate (delay matching). By default ``u_f`` is the filtered *measured* attitude and, for T, the
@@ -62,13 +66,17 @@ class IndiGains:
     att_kp        INDI_ATT_KP    1/s    [0, 30]    roll/pitch attitude error (rad) -> rate setpoint.
     rate_kp       INDI_RATE_KP   1/s    [0, 100]   roll/pitch rate error -> virtual angular accel v_r.
     filt_hz       INDI_FILT_HZ   Hz     [0.5, 100] Butterworth cutoff, gyro and actuator model.
-    tilt_max_deg  INDI_TILT_MAX  deg    [5, 60]    maximum tilt of the attitude setpoint.
+    tilt_max_deg  MPC_TILTMAX_AIR deg   [5, 60]    maximum tilt of the attitude setpoint (PX4's name; the
+                                                   scenario's ``[vehicle] max_tilt_deg`` sets it).
     yaw_kp        INDI_YAW_KP    1/s    [0, 20]    yaw attitude error -> yaw rate setpoint.
     yaw_rate_kp   INDI_YAWR_KP   1/s    [0, 50]    yaw rate error -> virtual yaw accel.
     acc_filt_hz   INDI_AFILT_HZ  Hz     [0.5, 100] Butterworth cutoff, NED accel and u_f (outer loop).
     acc_err_xy    INDI_AERR_XY   m/s^2  [0.5, 20]  clip of the horizontal acceleration error.
     acc_err_z     INDI_AERR_Z    m/s^2  [0.5, 20]  clip of the vertical acceleration error.
     rate_max_dps  INDI_RATE_MAX  deg/s  [10, 720]  limit of the roll/pitch/yaw rate setpoint.
+    thr_xy_marg   MPC_THR_XY_MARG -     [0, 0.5]   horizontal thrust kept (fraction of full thrust) when
+                                                   the thrust saturates and the vertical comes first
+                                                   (PX4's name and default; ``thrust_vector_to_attitude``).
     """
 
     # bandwidths: position loop s^2 + VEL_KP s + VEL_KP POS_KP (wn ~3.5 rad/s, zeta ~0.58), attitude
@@ -87,21 +95,24 @@ class IndiGains:
     acc_err_xy: float = 6.0
     acc_err_z: float = 9.0
     rate_max_dps: float = 220.0
+    thr_xy_marg: float = 0.3
 
 
 #: PX4 parameter name -> IndiGains field, for the MAVLink parameter protocol.
 INDI_PARAM_FIELDS: dict[str, str] = {
     "INDI_POS_KP": "pos_kp", "INDI_VEL_KP": "vel_kp", "INDI_ATT_KP": "att_kp",
-    "INDI_RATE_KP": "rate_kp", "INDI_FILT_HZ": "filt_hz", "INDI_TILT_MAX": "tilt_max_deg",
+    "INDI_RATE_KP": "rate_kp", "INDI_FILT_HZ": "filt_hz", "MPC_TILTMAX_AIR": "tilt_max_deg",
     "INDI_YAW_KP": "yaw_kp", "INDI_YAWR_KP": "yaw_rate_kp", "INDI_AFILT_HZ": "acc_filt_hz",
     "INDI_AERR_XY": "acc_err_xy", "INDI_AERR_Z": "acc_err_z", "INDI_RATE_MAX": "rate_max_dps",
+    "MPC_THR_XY_MARG": "thr_xy_marg",
 }
 #: PX4 parameter name -> (min, max) allowed.
 INDI_PARAM_RANGES: dict[str, tuple[float, float]] = {
     "INDI_POS_KP": (0.0, 10.0), "INDI_VEL_KP": (0.0, 20.0), "INDI_ATT_KP": (0.0, 30.0),
-    "INDI_RATE_KP": (0.0, 100.0), "INDI_FILT_HZ": (0.5, 100.0), "INDI_TILT_MAX": (5.0, 60.0),
+    "INDI_RATE_KP": (0.0, 100.0), "INDI_FILT_HZ": (0.5, 100.0), "MPC_TILTMAX_AIR": (5.0, 60.0),
     "INDI_YAW_KP": (0.0, 20.0), "INDI_YAWR_KP": (0.0, 50.0), "INDI_AFILT_HZ": (0.5, 100.0),
     "INDI_AERR_XY": (0.5, 20.0), "INDI_AERR_Z": (0.5, 20.0), "INDI_RATE_MAX": (10.0, 720.0),
+    "MPC_THR_XY_MARG": (0.0, 0.5),
 }
 assert set(INDI_PARAM_FIELDS.values()) == {f.name for f in fields(IndiGains)}
 
@@ -190,10 +201,50 @@ def attitude_with_yaw(roll: float, pitch: float, yaw_now: float, yaw_d: float) -
 def clamp_thrust(t_n: float, p: QuadrotorParams) -> float:
     """Collective thrust (N) between what the rotors give at their minimum speed and 90 % of their maximum
     thrust."""
-    kf = p.thrust_coeff_n_s2
-    t_min = 4.0 * kf * p.rotor_speed_min_rad_s ** 2
-    t_max = 0.9 * 4.0 * kf * p.rotor_speed_max_rad_s ** 2
+    t_min = 4.0 * p.thrust_coeff_n_s2 * p.rotor_speed_min_rad_s ** 2
+    t_max = max_command_thrust_n(p)
     return t_min if t_n < t_min else (t_max if t_n > t_max else t_n)
+
+
+def max_command_thrust_n(p: QuadrotorParams) -> float:
+    """The most collective thrust the autopilot commands: 90 % of full (headroom for the attitude)."""
+    return 0.9 * 4.0 * p.thrust_coeff_n_s2 * p.rotor_speed_max_rad_s ** 2
+
+
+def thrust_vector_to_attitude(f_ned: Vec3, yaw_rad: float, mass_kg: float, tilt_max_rad: float,
+                              thrust_max_n: float = math.inf, xy_margin_n: float = 0.0
+                              ) -> tuple[float, float, float]:
+    """(roll, pitch, thrust_n) so that -T R e_z / m = f (specific force wanted, NED, m/s^2).
+
+    As PX4's PositionControl: the horizontal part of f is shortened (vertical kept) when the tilt would
+    exceed the limit; then a thrust above ``thrust_max_n`` is resolved vertical first, except a horizontal
+    margin of ``xy_margin_n`` (MPC_THR_XY_MARG), the horizontal getting what is left.
+    """
+    fx, fy, fz = f_ned
+    if fz > -0.1 * GRAVITY_M_S2:
+        fz = -0.1 * GRAVITY_M_S2              # never ask for a downward thrust
+    h = math.hypot(fx, fy)
+    hmax = -fz * math.tan(tilt_max_rad)
+    if h > hmax:
+        fx, fy = fx * hmax / h, fy * hmax / h
+        h = hmax
+    n = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if mass_kg * n > thrust_max_n:
+        a_max = thrust_max_n / mass_kg
+        allocated = min(h, xy_margin_n / mass_kg)
+        fz = max(fz, -math.sqrt(max(0.0, a_max * a_max - allocated * allocated)))
+        h_max = math.sqrt(max(0.0, a_max * a_max - fz * fz))
+        if h > h_max:
+            fx, fy = fx * h_max / h, fy * h_max / h
+        n = math.sqrt(fx * fx + fy * fy + fz * fz)
+    # desired body z axis = -f / |f|, expressed in the yaw frame
+    zx, zy, zz = -fx / n, -fy / n, -fz / n
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    bx = c * zx + s * zy
+    by = -s * zx + c * zy
+    roll = math.asin(max(-1.0, min(1.0, -by)))
+    pitch = math.atan2(bx, zz)
+    return roll, pitch, mass_kg * n
 
 
 def resolve_yaw(yaw_sp: float, yaw_now: float, hold: float | None) -> tuple[float, float | None]:
@@ -383,6 +434,8 @@ class IndiOuterLoop:
         self._thrust_alpha = 1.0 if tau <= 0.0 else 1.0 - math.exp(-1.0 / (self.imu_rate_hz * tau))
         self._yaw_hold: float | None = None
         self.last_setpoint: AttitudeThrustSetpoint | None = None
+        self.tilt_limited = False        # the last setpoint's tilt was cut to MPC_TILTMAX_AIR
+        self.thrust_limited = False      # ... its thrust to the rotors' range (clamp_thrust)
 
     def sample(self, acceleration_ned_m_s2: Vec3, roll_rad: float, pitch_rad: float,
                actuator_thrust_n: float | None = None) -> None:
@@ -412,8 +465,12 @@ class IndiOuterLoop:
             c = self._cmd
             _butter3(self._u_f, c[0], c[1], c[2])
 
-    def update(self, est: EstimatedState, sp: TrajectorySetpoint) -> AttitudeThrustSetpoint:
-        """One outer-loop step: returns the attitude (quaternion) and thrust (N) setpoint."""
+    def update(self, est: EstimatedState, sp: TrajectorySetpoint,
+               allocated_thrust_n: float | None = None) -> AttitudeThrustSetpoint:
+        """One outer-loop step: returns the attitude (quaternion) and thrust (N) setpoint.
+
+        ``allocated_thrust_n``: what the mixer last gave (``IndiInnerLoop.actuator_thrust_n``), used only
+        when the demand exceeds the rotors (None: this loop's own thrust model)."""
         g = self.gains
         p = self.params
         roll, pitch, yaw = quat_to_euler(est.attitude_q)
@@ -440,8 +497,24 @@ class IndiOuterLoop:
               [k * dphi[2], k * dth[2], im * re3[2]]]
         du_r, du_p, du_t = solve3(g1, (ex, ey, ez))
         tilt_max = math.radians(g.tilt_max_deg)
-        r_d, p_d = limit_tilt(uf_r + du_r, uf_p + du_p, tilt_max)
-        t_d = clamp_thrust(uf_t + du_t, p)
+        r_raw, p_raw, t_raw = uf_r + du_r, uf_p + du_p, uf_t + du_t
+        t_max = max_command_thrust_n(p)
+        if t_raw > t_max:
+            # more than the rotors give: the increment in thrust-vector form (the filtered specific force
+            # plus the acceleration error, no linearisation), saturated as PX4's PositionControl does. The
+            # filtered thrust is the one the mixer gave: a large attitude step near full thrust makes it cut
+            # the collective to keep the torque, and the commanded-thrust model would overstate the lift
+            t_f = uf_t if allocated_thrust_n is None else allocated_thrust_n
+            k = -t_f / p.mass_kg
+            f = (k * re3[0] + ex, k * re3[1] + ey, k * re3[2] + ez)
+            r_d, p_d, t_d = thrust_vector_to_attitude(f, yaw, p.mass_kg, tilt_max, t_max,
+                                                      g.thr_xy_marg * p.max_thrust_n)
+            t_d = clamp_thrust(t_d, p)
+        else:
+            r_d, p_d = limit_tilt(r_raw, p_raw, tilt_max)
+            t_d = clamp_thrust(t_raw, p)
+        self.tilt_limited = r_d != r_raw or p_d != p_raw
+        self.thrust_limited = t_d != t_raw
         self._cmd = (r_d, p_d, t_d)
         yaw_d, self._yaw_hold = resolve_yaw(sp.yaw_rad, yaw, self._yaw_hold)
         out = AttitudeThrustSetpoint(attitude_with_yaw(r_d, p_d, yaw, yaw_d), t_d)
@@ -480,6 +553,7 @@ class IndiInnerLoop:
         self._gyro_f.reset(angular_velocity_frd_rad_s)
         self._prev_gf = tuple(float(v) for v in angular_velocity_frd_rad_s)
         self.actuator_thrust_n = 4.0 * self.params.thrust_coeff_n_s2 * w * w
+        self.saturated = False           # the last mix gave up thrust, roll/pitch or yaw (PX4's order)
 
     def update(self, attitude_q: Quat, angular_velocity_frd_rad_s: Vec3,
                sp: AttitudeThrustSetpoint) -> tuple[float, float, float, float]:
@@ -540,7 +614,8 @@ class IndiInnerLoop:
         hi = b0 if b0 > b1 else b1
         hi = hi if hi > b2 else b2
         hi = hi if hi > b3 else b3
-        if hi > wmax2:
+        saturated = hi > wmax2
+        if saturated:
             lo = b0 if b0 < b1 else b1
             lo = lo if lo < b2 else b2
             lo = lo if lo < b3 else b3
@@ -554,6 +629,7 @@ class IndiInnerLoop:
                 b3 -= d
         if b0 < wmin2 or b1 < wmin2 or b2 < wmin2 or b3 < wmin2 or b0 > wmax2 or b2 > wmax2 \
                 or b1 > wmax2 or b3 > wmax2:
+            saturated = True
             tp = r0[2] * dmy                              # pitch: rotor 0 +tp, rotor 2 -tp
             tr = r3[1] * dmx                              # roll: rotor 3 +tr, rotor 1 -tr
             kp_ = _pair_scale(b0 - tp, tp, b2 + tp, wmin2, wmax2)
@@ -584,6 +660,7 @@ class IndiInnerLoop:
                 s = min(s, max(0.0, (wmax2 - b3) / y1))
         y0 *= s
         y1 *= s
+        self.saturated = saturated or s < 1.0
         q0, q1, q2, q3 = b0 + y0, b1 + y1, b2 + y0, b3 + y1
         sqrt = math.sqrt
         cmd = (wmin if q0 < wmin2 else (wmax if q0 > wmax2 else sqrt(q0)),

@@ -7,6 +7,7 @@ non-ArduPilot autopilot. The store itself is pure: no sockets, no clocks.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from collections.abc import Callable, Iterable, Mapping
@@ -86,21 +87,39 @@ DEFAULT_PARAMS: tuple[ParamDef, ...] = (
     _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 1000.0, "m", "takeoff altitude above the takeoff point"),
     _f("MPC_TKO_SPEED", 1.5, 0.2, 10.0, "m/s", "takeoff climb speed"),
     _f("MPC_LAND_SPEED", 0.7, 0.1, 5.0, "m/s", "landing descent speed"),
-    _f("MPC_XY_VEL_MAX", 12.0, 0.0, 40.0, "m/s", "maximum horizontal velocity"),
+    _f("MPC_XY_VEL_MAX", 12.0, 0.0, 40.0, "m/s",
+       "maximum horizontal velocity (clamps OFFBOARD's velocity feed-forward; sitl.autopilot.commander)"),
     _f("MPC_XY_CRUISE", 5.0, 0.5, 20.0, "m/s", "horizontal speed in auto modes (RTL)"),
     _f("MPC_ACC_HOR", 3.0, 0.5, 15.0, "m/s^2", "horizontal deceleration used when braking into a hold"),
     _f("RTL_RETURN_ALT", 10.0, 0.0, 1000.0, "m", "return altitude above home"),
 )
 
-# the controller's gains, one source of truth: defaults and ranges come from IndiGains
+# the controller's gains and limits, one source of truth: defaults and ranges come from IndiGains
 _INDI_UNITS = {"INDI_POS_KP": "1/s^2", "INDI_VEL_KP": "1/s", "INDI_ATT_KP": "1/s", "INDI_RATE_KP": "1/s",
-               "INDI_FILT_HZ": "Hz", "INDI_TILT_MAX": "deg", "INDI_YAW_KP": "1/s", "INDI_YAWR_KP": "1/s",
+               "INDI_FILT_HZ": "Hz", "MPC_TILTMAX_AIR": "deg", "INDI_YAW_KP": "1/s", "INDI_YAWR_KP": "1/s",
                "INDI_AFILT_HZ": "Hz", "INDI_AERR_XY": "m/s^2", "INDI_AERR_Z": "m/s^2",
-               "INDI_RATE_MAX": "deg/s"}
+               "INDI_RATE_MAX": "deg/s", "MPC_THR_XY_MARG": ""}
+_PX4_DOCS = {"MPC_TILTMAX_AIR": "maximum tilt in air (the attitude setpoint's tilt limit)",
+             "MPC_THR_XY_MARG": "horizontal thrust margin kept when the thrust saturates (fraction of full)"}
 DEFAULT_PARAMS = DEFAULT_PARAMS + tuple(
     _f(name, float(getattr(IndiGains(), attr)), *INDI_PARAM_RANGES[name], _INDI_UNITS[name],
-       f"cascade INDI (and the PID baseline): {attr}, see sitl/autopilot/indi.py IndiGains")
+       _PX4_DOCS.get(name, f"cascade INDI (and the PID baseline): {attr}, see sitl/autopilot/indi.py "
+                           "IndiGains"))
     for name, attr in INDI_PARAM_FIELDS.items())
+
+
+def with_defaults(defs: Iterable[ParamDef], defaults: Mapping[str, float]) -> tuple[ParamDef, ...]:
+    """``defs`` with some defaults replaced (what a PX4 airframe file's ``param set-default`` does): the
+    vehicle's own values, which a parameter reset returns to. Raises ValueError for an unknown name or a
+    default outside the parameter's range."""
+    out = list(defs)
+    names = {d.name: i for i, d in enumerate(out)}
+    for name, value in defaults.items():
+        if name not in names:
+            raise ValueError(f"no parameter {name}")
+        i = names[name]
+        out[i] = dataclasses.replace(out[i], default=float(value))
+    return tuple(out)
 
 ChangeCallback = Callable[[str, float], None]
 
@@ -239,3 +258,8 @@ class ParamStore:
         if d.type is ParamType.INT32 and wire_type != int(ParamType.REAL32):
             raise ParamValueError(f"{name}: unsupported param_type {wire_type}")
         return float(wire_value)
+
+
+def gains_from_params(store: ParamStore) -> IndiGains:
+    """The controller's gains and limits as the parameters hold them."""
+    return IndiGains(**{attr: store.get_float(name) for name, attr in INDI_PARAM_FIELDS.items()})

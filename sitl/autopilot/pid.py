@@ -6,7 +6,8 @@ attitude/rate proportional gains, taken from ``IndiGains``), plus what a PX4 use
 * outer: vel_sp = V_d + POS_KP (P_d - P); a_sp = a_ff + VEL_KP (vel_sp - V) + VEL_I int(vel_sp - V)
   (PX4 MPC_XY_VEL_I_ACC / MPC_Z_VEL_I_ACC, clamped anti-windup); thrust vector from the nominal hover
   model: f = a_sp - g e_z, body z along -f, T = m |f| (= m (g - a_z) / cos(tilt)), tilt limited by
-  reducing the horizontal part (vertical priority, as PX4).
+  reducing the horizontal part (vertical priority, as PX4), a thrust beyond the maximum resolved
+  vertical first with PX4's horizontal margin (``indi.thrust_vector_to_attitude``).
 * inner: rate_sp = ATT_KP * attitude error; angular acceleration command
   = RATE_KP e + RATE_I int(e) + RATE_D d(-Omega_f)/dt (PX4 MC_*RATE_P/I/D), moment = I * that,
   rotor speeds by the inverse mixer (sqrt of A^-1 [T, M]), yaw desaturated first.
@@ -25,7 +26,9 @@ from sitl.autopilot.indi import (
     clamp_thrust,
     desired_acceleration_ned,
     inverse_mixer,
+    max_command_thrust_n,
     resolve_yaw,
+    thrust_vector_to_attitude,
     tilt_prioritized_error_frd,
 )
 from sitl.types import (
@@ -65,30 +68,6 @@ class PidGains:
     d_filt_hz: float = 30.0
 
 
-def thrust_vector_to_attitude(f_ned: Vec3, yaw_rad: float, mass_kg: float, tilt_max_rad: float
-                              ) -> tuple[float, float, float]:
-    """(roll, pitch, thrust_n) so that -T R e_z / m = f (specific force wanted, NED, m/s^2).
-
-    The horizontal part of f is shortened (vertical priority) when the tilt would exceed the limit.
-    """
-    fx, fy, fz = f_ned
-    if fz > -0.1 * GRAVITY_M_S2:
-        fz = -0.1 * GRAVITY_M_S2              # never ask for a downward thrust
-    h = math.hypot(fx, fy)
-    hmax = -fz * math.tan(tilt_max_rad)
-    if h > hmax:
-        fx, fy = fx * hmax / h, fy * hmax / h
-    n = math.sqrt(fx * fx + fy * fy + fz * fz)
-    # desired body z axis = -f / |f|, expressed in the yaw frame
-    zx, zy, zz = -fx / n, -fy / n, -fz / n
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    bx = c * zx + s * zy
-    by = -s * zx + c * zy
-    roll = math.asin(max(-1.0, min(1.0, -by)))
-    pitch = math.atan2(bx, zz)
-    return roll, pitch, mass_kg * n
-
-
 class PidOuterLoop:
     """Position/velocity PID with acceleration feed-forward -> attitude/thrust (hover model)."""
 
@@ -121,7 +100,9 @@ class PidOuterLoop:
             self._iy = max(-lim, min(lim, self._iy + k.vel_i_xy * evy * dt))
             self._iz = max(-lim, min(lim, self._iz + k.vel_i_z * evz * dt))
         f = (ax + self._ix, ay + self._iy, az + self._iz - GRAVITY_M_S2)
-        r_d, p_d, t_d = thrust_vector_to_attitude(f, yaw, self.params.mass_kg, math.radians(g.tilt_max_deg))
+        t_max = max_command_thrust_n(self.params)
+        r_d, p_d, t_d = thrust_vector_to_attitude(f, yaw, self.params.mass_kg, math.radians(g.tilt_max_deg),
+                                                  t_max, g.thr_xy_marg * self.params.max_thrust_n)
         t_d = clamp_thrust(t_d, self.params)
         yaw_d, self._yaw_hold = resolve_yaw(sp.yaw_rad, yaw, self._yaw_hold)
         out = AttitudeThrustSetpoint(attitude_with_yaw(r_d, p_d, yaw, yaw_d), t_d)

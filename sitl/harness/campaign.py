@@ -29,9 +29,9 @@ from typing import Any
 from companion.common.clock import WallClock
 from companion.common.configio import ConfigError, load_toml
 from companion.common.frames import enu_to_ned
+from sitl.dynamics.trim import axis_trim_tilt_rad
 from sitl.scenario import PATHS, Scenario, load_scenario, resolve_scenario_path, scenario_from_dict
 from sitl.simulation import vehicle_params
-from sitl.types import GRAVITY_M_S2
 
 # outcome classes: what a PX4 engineer asks of a failed landing
 SAFE_OUTCOMES = ("landed", "aborted", "timeout", "missed")
@@ -132,9 +132,10 @@ def failure_cause(rep: dict[str, Any], limits: Any) -> str | None:
 
 def trim_tilt_deg(sc: Scenario, run: Any) -> float | None:
     """The tilt the vehicle needs just to move with the platform through the mean wind at the end of the
-    run (touchdown), deg: quadratic drag on the airspeed ``v_platform - wind`` balanced by thrust
-    (``atan(c |v_air|^2 / (m g))``, the model's horizontal drag coefficient). Gusts and the platform's
-    own acceleration come on top: a run whose trim alone exceeds the attitude limit cannot meet it."""
+    run (touchdown), deg: the body-axis drag on the airspeed ``v_platform - wind`` balanced by thrust
+    (``sitl.dynamics.trim.axis_trim_tilt_rad``, along a body axis with the mean horizontal coefficient).
+    Gusts and the platform's own acceleration come on top: a run whose trim alone exceeds the attitude
+    limit cannot meet it."""
     sim = getattr(run, "sim", None)
     if sim is None or not math.isfinite(run.end_t_s):
         return None
@@ -143,7 +144,7 @@ def trim_tilt_deg(sc: Scenario, run: Any) -> float | None:
     air2 = (v[0] - w[0]) ** 2 + (v[1] - w[1]) ** 2
     q = vehicle_params(sc)
     c = 0.5 * (q.drag_coeff_n_s2_m2[0] + q.drag_coeff_n_s2_m2[1])
-    return math.degrees(math.atan(c * air2 / (q.mass_kg * GRAVITY_M_S2)))
+    return math.degrees(axis_trim_tilt_rad(c, q.mass_kg, math.sqrt(air2)))
 
 
 def run_one(scenario_path: str, run_seed: int, vision: bool = False) -> dict[str, Any]:
