@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.mpc.config import MpcConfig
-from companion.mpc.qp import OSQP_INFTY, LandingQp, QpStatus
+from companion.mpc.qp import OSQP_INFTY, LandingQp, QpStatus, QpTag
 from companion.mpc.types import (
     FloatArray,
     Plan,
@@ -120,9 +120,10 @@ class PlannerCore:
                 s = dataclasses.replace(s, eps_abs=s.eps_search, eps_rel=s.eps_search)
             step = 1.0 / self._m      # tau = t / theta, theta = m h
             if self._stack:
-                qps = [LandingQp(self.n_knots, 3, self._vel_every, s, step)]
+                qps = [LandingQp(self.n_knots, 3, self._vel_every, s, step, QpTag(mode.value, search, -1))]
             else:
-                qps = [LandingQp(self.n_knots, 1, self._vel_every, s, step) for _ in range(3)]
+                qps = [LandingQp(self.n_knots, 1, self._vel_every, s, step, QpTag(mode.value, search, ax))
+                       for ax in range(3)]
             self._qps[key] = qps
         return qps
 

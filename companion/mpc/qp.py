@@ -214,6 +214,25 @@ class QpSolution:
     solve_time_s: float
 
 
+@dataclass(frozen=True)
+class QpTag:
+    """What a :class:`LandingQp` instance is for: metadata only, read by benchmark observers.
+
+    Attributes
+    ----------
+    mode : str
+        The planner mode whose weights it carries (``PlannerMode.value``), "" if unset.
+    search : bool
+        A T_A-search instance (loose ``eps_search``) rather than a tracking one.
+    axis : int
+        The axis it solves (0..2), -1 for stacked axes.
+    """
+
+    mode: str = ""
+    search: bool = False
+    axis: int = -1
+
+
 QpObserver = Callable[["LandingQp", FloatArray, FloatArray, QpStatus, "FloatArray | None", int, float], None]
 
 
@@ -222,7 +241,8 @@ class LandingQp:
 
     ``LandingQp.observers`` (benchmarks only): callables ``(qp, l, u, status, x, iterations, solve_s)`` run
     after every :meth:`solve_lu`, to record the QPs the planner really solves (``qp.p_diag`` and
-    ``qp.a_matrix`` are the problem's current ``P`` diagonal and ``A``).
+    ``qp.a_matrix`` are the problem's current ``P`` diagonal and ``A``; ``qp.tag`` says what the instance
+    is for and ``qp.last_solve_tight`` whether that solve was the tight retry).
 
     Parameters
     ----------
@@ -238,12 +258,14 @@ class LandingQp:
         Normalised sampling time of the dynamics rows (``Ad, Bd = discretize(step)``): 1.0 for
         step-normalised units (tau = t/h), ``1/N`` for horizon-normalised units (tau = t/T, used by
         the planner).
+    tag : QpTag
+        Metadata for observers; no effect on the solve.
     """
 
     observers: ClassVar[list[QpObserver]] = []
 
     def __init__(self, n_knots: int, n_axes: int, velocity_rows_every_knot: bool,
-                 settings: OsqpSettings, step: float = 1.0) -> None:
+                 settings: OsqpSettings, step: float = 1.0, tag: QpTag = QpTag()) -> None:
         if n_knots < 2 or n_axes < 1:
             raise ValueError("n_knots >= 2 and n_axes >= 1 required")
         self.n_knots = n = int(n_knots)
@@ -253,6 +275,8 @@ class LandingQp:
         self.n_con = 3 + 3 * n + n + self.n_vel + n + n
         self.settings = settings
         self.step = float(step)
+        self.tag = tag
+        self.last_solve_tight = False
         self._last_px: FloatArray | None = None
         a_mat = self._constraint_matrix(self.step)
         self.a_matrix = a_mat
@@ -436,6 +460,8 @@ class LandingQp:
         x = res.x
         if status not in (QpStatus.SOLVED, QpStatus.SOLVED_INACCURATE, QpStatus.MAX_ITER) or x is None:
             x = None
+        if self.observers:
+            self.last_solve_tight = tight
         for obs in self.observers:
             obs(self, lo, hi, status, x, int(res.info.iter), time.perf_counter() - t0)
         return status, x, int(res.info.iter)
