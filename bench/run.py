@@ -9,6 +9,7 @@ import sys
 import time
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 
@@ -40,6 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.run")
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     ap.add_argument("--json", metavar="FILE", help="also write all figures as JSON")
+    ap.add_argument("--plots", metavar="DIR", default="runs/bench", help="where the plots go (runs/bench)")
     args = ap.parse_args(argv)
     sec = 5.0 if args.quick else 20.0
     results: dict[str, Any] = {}
@@ -56,6 +58,17 @@ def main(argv: list[str] | None = None) -> int:
                       mpc_bench.run, results)
     except ImportError as e:
         print(f"mpc bench unavailable: {e}")
+    try:
+        from bench import qp_solvers
+        ok &= section("MPC QP solvers on the planner's recorded QPs (N = 10-80): OSQP, DAQP, ProxSuite, "
+                      "PIQP, Clarabel",
+                      lambda: qp_solvers.run(args.quick, Path(args.plots) / "qp_solvers.png"), results)
+    except ImportError as e:
+        print(f"qp solver bench unavailable: {e}")
+    from bench import mpc_scaling
+    ok &= section("MPC replan time vs N = 10-160 (targets: log-log slope <= 1.1 for N = 20-160; every "
+                  "receding QP solved)",
+                  lambda: mpc_scaling.run(plot_path=Path(args.plots) / "mpc_scaling.png"), results)
     try:
         from bench import landing_bench
         ok &= section("whole landings (lockstep, DGPS only)", lambda: landing_bench.run(args.quick), results)
