@@ -234,6 +234,8 @@ def plot(out: dict[str, Any], ns: tuple[int, ...], path: Path) -> None:
         ax.loglog(ref, [base, base * ns[-1] / ns[0]], "k:", label="slope 1")
         ax.set_title(f"{mode.value}: CPU time per replan (median)")
         ax.set_xlabel("horizon N")
+        ax.set_xticks(list(ns), [str(n) for n in ns])
+        ax.minorticks_off()
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     axes[0].set_ylabel("ms")

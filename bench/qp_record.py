@@ -4,7 +4,7 @@ A ``LandingQp.observers`` hook copies every solve (bounds, OSQP's solution, stat
 the instance's tag and settings, and ``P``/``A`` by reference); :func:`fly` flies one landing at one
 horizon N and returns them. :func:`sample` keeps a deterministic stratified sample of whole candidates
 (the 3 per-axis QPs of one candidate time-to-go stay together): the *hard* ones (not solved, the tight
-retry, or iterations at or above the flight's 90th percentile) and the rest, each stratum every k-th,
+retry, or iterations above the flight's 90th percentile) and the rest, each stratum every k-th,
 with weight k, so that weighted statistics estimate the whole flight's. Each kept QP also keeps its
 predecessor on the same OSQP instance (the warm start a replan really has). :func:`save` and
 :func:`load` keep a sample on disk (``--record DIR`` / ``--replay DIR``).
@@ -200,7 +200,7 @@ def sample(rec: Recording, easy_per_flight: int, hard_per_flight: int) -> list[S
 
         strata: dict[bool, list[list[int]]] = {True: [], False: []}
         for g, it in zip(groups, its):
-            hard = it >= cut or any(rec.events[i].status != "solved" or rec.events[i].tight for i in g)
+            hard = it > cut or any(rec.events[i].status != "solved" or rec.events[i].tight for i in g)
             strata[hard].append(g)
         for is_hard, members in strata.items():
             budget = hard_per_flight if is_hard else easy_per_flight

@@ -9,7 +9,7 @@ solves each sampled QP with every solver (``bench.qp_peers``), two ways where th
   what a replan pays.
 - **cold**: timed: set-up + solve from nothing.
 
-plus ``osqp flight``: OSQP's own solve inside the landing, timed by the planner (update + solve), and
+plus ``osqp flight (wall)``: OSQP's own solve inside the landing, timed by the planner (update + solve), and
 ``osqp 1e-6``: OSQP warm at the peers' accuracy (eps 1e-6, polish) for a like-for-like ratio. The
 reference is Clarabel at 1e-10. Per solver and (N, mode): weighted (by the sample's strata) median and
 p99 time, the solver's own "solved" fraction, the fraction *solved and feasible* (bound violation
@@ -85,7 +85,8 @@ def versions() -> dict[str, str]:
 def require_solvers() -> None:
     """Fail at once, naming the extra, if a peer solver is not installed (rather than on every QP)."""
     from importlib.util import find_spec
-    missing = [m for m in ("osqp", "daqp", "proxsuite", "piqp", "clarabel") if find_spec(m) is None]
+    missing = [m for m in ("osqp", "daqp", "proxsuite", "piqp", "clarabel", "threadpoolctl")
+               if find_spec(m) is None]
     if missing:
         raise ImportError(f"bench.qp_solvers needs {', '.join(missing)}: pip install -e '.[qpbench]'")
 
@@ -163,9 +164,13 @@ def replay(rec: Recording, picks: list[Sampled], names: set[str] | None = None, 
     vs = [v for v in variants() if names is None or v.name in names or v.name.split()[0] in names]
     rows: list[dict[str, Any]] = []
     figs: dict[str, list[Solved]] = {v.name: [] for v in vs}
-    figs["osqp flight"] = []
+    figs["osqp flight (wall)"] = []
+    from threadpoolctl import threadpool_limits
     gc_was = gc.isenabled()
     gc.disable()
+    # one BLAS thread: the condensing's dense algebra (DAQP) on OpenBLAS's default 2 threads cost 25x the
+    # CPU on this shared 2-core machine (np.linalg.inv of 243 x 243: 87 ms vs 3.3 ms)
+    limits = threadpool_limits(1)
     try:
         for gi, s in enumerate(picks):
             for i, ip in zip(s.events, s.prev):
@@ -178,7 +183,7 @@ def replay(rec: Recording, picks: list[Sampled], names: set[str] | None = None, 
                              "weight": s.weight, "hard": s.hard, "flight": e.flight, "ref_ok": ref.solved,
                              "infeasible": ref.infeasible, "event": i})
                 x = e.x
-                figs["osqp flight"].append(Solved(e.osqp_s, e.status == "solved",
+                figs["osqp flight (wall)"].append(Solved(e.osqp_s, e.status == "solved",
                                                   qp.violation(x) if x is not None else math.inf,
                                                   relative_gap(qp.objective(x), f_ref) if x is not None
                                                   else math.inf, e.iterations,
@@ -197,15 +202,16 @@ def replay(rec: Recording, picks: list[Sampled], names: set[str] | None = None, 
                     figs[v.name].append(Solved(dt, out.solved, qp.violation(z) if z is not None else math.inf,
                                                relative_gap(qp.objective(z), f_ref) if z is not None
                                                else math.inf, out.iterations, out.infeasible))
+        by_n: dict[int, list[float]] = {}
+        for r in rows:        # the condensing alone (DAQP's set-up once per A, P), CPU s
+            if len(by_n.get(r["n"], [])) < 20:
+                c0 = clock()
+                Condensed.build(rec.qp(rec.events[r["event"]]))
+                by_n.setdefault(r["n"], []).append(clock() - c0)
     finally:
+        limits.restore_original_limits()
         if gc_was:
             gc.enable()
-    by_n: dict[int, list[float]] = {}
-    for r in rows:        # the condensing alone (DAQP's set-up once per A, P), CPU s
-        if r["n"] not in by_n or len(by_n[r["n"]]) < 20:
-            c0 = clock()
-            Condensed.build(rec.qp(rec.events[r["event"]]))
-            by_n.setdefault(r["n"], []).append(clock() - c0)
     return rows, figs, {str(n): float(np.median(t)) for n, t in sorted(by_n.items())}
 
 
@@ -344,10 +350,13 @@ def plot(table: dict[str, Any], path: Path) -> None:
             ax.loglog(ns, p99, "--", color=line.get_color())
     axes[0].set_title("tracking candidate, 3 axes (median —, p99 - -)")
     axes[1].set_title("every sampled QP, one axis (median —, p99 - -)")
+    all_ns = sorted({int(k.split("/")[0][1:]) for per in table.values() for k in per})
     for ax in axes:
         ax.set_xlabel("horizon N")
+        ax.set_xticks(all_ns, [str(n) for n in all_ns])
+        ax.minorticks_off()
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("time per solve, ms")
+    axes[0].set_ylabel("CPU time per solve, ms (osqp flight: wall time in flight)")
     axes[1].legend(fontsize=7, ncol=2)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

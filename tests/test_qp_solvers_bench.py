@@ -156,12 +156,13 @@ def test_replay_table_and_pick() -> None:
     picks = qp_record.sample(rec, 10, 10)
     rows, figs, _ = qp_solvers.replay(rec, picks, {"osqp", "daqp"}, repeats=1)
     assert len(rows) == sum(len(s.events) for s in picks)
-    assert {"osqp warm", "osqp cold", "osqp 1e-6 warm", "daqp warm", "daqp cold", "osqp flight"} == set(figs)
+    assert set(figs) == {"osqp warm", "osqp cold", "osqp 1e-6 warm", "daqp warm", "daqp cold",
+                         "osqp flight (wall)"}
     table = qp_solvers.tabulate(rows, figs)
     daqp = table["daqp warm"]["N10/landing"]
     assert daqp["solved_feasible_pct"] == 100.0 and daqp["gap_p99"] < 1e-8
     # OSQP at the planner's eps = 1e-3 is not feasible to 1e-6: the criterion does discriminate
-    assert table["osqp flight"]["N10/landing"]["solved_feasible_pct"] < 100.0
+    assert table["osqp flight (wall)"]["N10/landing"]["solved_feasible_pct"] < 100.0
     assert table["daqp warm"]["N10/tracking_candidate"]["candidates"] == 4
     assert qp_solvers.pick(table)["pick"] == "daqp warm"
 
@@ -195,6 +196,8 @@ def test_qp_solvers_bench_records_replays_and_plots(tmp_path: Path) -> None:
                          text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert (tmp_path / "qps" / "qps.npz").exists()
+    kept = int(out.stdout.split("kept ", 1)[1].split()[0])
+    assert 0 < kept <= 2 * (2 + 2) * 3             # 2 flights, 2 + 2 candidates each, 3 axes
     png, js = tmp_path / "qp.png", tmp_path / "qp.json"
     out = subprocess.run([*run, "--replay", str(tmp_path / "qps"), "--plot", str(png), "--json", str(js)],
                          cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -203,7 +206,7 @@ def test_qp_solvers_bench_records_replays_and_plots(tmp_path: Path) -> None:
     assert png.stat().st_size > 10_000
     res = json.loads(js.read_text())
     assert set(res["table"]) >= {"osqp warm", "daqp warm", "proxsuite warm", "piqp warm", "clarabel warm"}
-    assert res["qps_solved"] == 24 and res["reference_failures"] == 0
+    assert res["qps_solved"] == kept and res["reference_failures"] == 0
 
 
 @pytest.mark.slow
