@@ -309,25 +309,25 @@ def pick(table: dict[str, Any]) -> dict[str, Any]:
 def print_table(table: dict[str, Any]) -> None:
     keys = sorted({k for per in table.values() for k in per if not k.endswith("tracking_candidate")},
                   key=lambda k: (int(k.split("/")[0][1:]), k))
-    print(f"{'N/mode':18s} {'solver':16s} {'qps':>5s} {'med ms':>8s} {'p99 ms':>8s} {'max ms':>8s} "
+    print(f"{'N/mode':18s} {'solver':18s} {'qps':>5s} {'med ms':>8s} {'p99 ms':>8s} {'max ms':>8s} "
           f"{'solved%':>8s} {'feas%':>7s} {'viol p99':>9s} {'gap med':>9s} {'gap p99':>9s} {'infeas.':>7s}")
     for k in keys:
         for name, per in table.items():
             s = per.get(k)
             if s is None:
                 continue
-            print(f"{k:18s} {name:16s} {s['qps']:5d} {s['median_ms']:8.3f} {s['p99_ms']:8.3f} "
+            print(f"{k:18s} {name:18s} {s['qps']:5d} {s['median_ms']:8.3f} {s['p99_ms']:8.3f} "
                   f"{s['max_ms']:8.2f} {s['solved_pct']:8.1f} {s['solved_feasible_pct']:7.1f} "
                   f"{s['violation_p99']:9.1e} {s['gap_median']:9.1e} {s['gap_p99']:9.1e} "
                   f"{s['infeasible_detected']:3d}/{s['infeasible_qps']:<3d}")
         print()
     ns = sorted({int(k.split("/")[0][1:]) for k in keys})
     print("tracking candidate (3 axes, tracking instances), median / p99 ms:")
-    print(f"{'solver':16s} " + " ".join(f"{'N=' + str(n):>15s}" for n in ns))
+    print(f"{'solver':18s} " + " ".join(f"{'N=' + str(n):>15s}" for n in ns))
     nan = {"median_ms": math.nan, "p99_ms": math.nan}
     for name, per in table.items():
         cells = [per.get(f"N{n}/tracking_candidate", nan) for n in ns]
-        print(f"{name:16s} " + " ".join(f"{c['median_ms']:7.3f}/{c['p99_ms']:7.3f}" for c in cells))
+        print(f"{name:18s} " + " ".join(f"{c['median_ms']:7.3f}/{c['p99_ms']:7.3f}" for c in cells))
 
 
 def plot(table: dict[str, Any], path: Path) -> None:

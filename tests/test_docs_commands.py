@@ -112,6 +112,9 @@ MISSION_HOW = ("against `companion run` with a config of its own (free port, soc
 CAMPAIGN_HOW = "the same command with --runs 1 (a 1000-run campaign takes minutes of CPU)"
 FLY = f"{RX}::test_sitl_fly_lockstep"
 AS_DOCUMENTED = "as documented"
+QPB = "tests/test_qp_solvers_bench.py::test_qp_solvers_bench_records_replays_and_plots"
+QPB_HOW = ("with --n 10 --campaign-runs 0 --easy 2 --hard 2 and scratch paths: Sim A and B at N = 10 only "
+           "(the documented run flies 20 landings, minutes)")
 INVARIANT = "tests/test_behaviour_invariant.py::test_record_twice_is_identical_and_compare_finds_a_change"
 
 # Normalised documented command -> the test that runs it. Tests in test_readme_examples.py that say
@@ -134,6 +137,12 @@ COVERAGE: dict[str, Cover] = {
         "with a scratch --workdir and --json"),
     "python -m bench.gate_tradeoff 200": Cover(f"{RX}::test_gate_tradeoff_with_fewer_runs",
                                                "with 1 run per option instead of 200 (minutes of CPU)"),
+    "python -m bench.qp_solvers --plot runs/bench/qp_solvers.png": Cover(QPB, QPB_HOW),
+    "python -m bench.qp_solvers --record runs/qps": Cover(QPB, QPB_HOW),
+    "python -m bench.qp_solvers --replay runs/qps --plot runs/bench/qp_solvers.png": Cover(QPB, QPB_HOW),
+    "python -m bench.mpc_scaling --plot runs/bench/mpc_scaling.png": Cover(
+        "tests/test_qp_solvers_bench.py::test_mpc_scaling_bench_runs_and_plots",
+        "with --n 10,20 and a scratch plot path (N = 80-160 take minutes)"),
     # the SITL
     "sitl run hover": Cover(f"{RX}::test_sitl_run_serves_until_interrupted",
                             "as documented on free ports (the defaults may be taken on a shared machine)"),
