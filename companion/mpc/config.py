@@ -153,6 +153,10 @@ class MpcConfig:
         Horizontal relative-velocity (s^2/m^2) and vehicle-acceleration (s^4/m^2) weights on those
         knots, physical at ``weight_reference_h_s``, >= 0: arrive over the roof settled (small relative
         velocity, small tilt) rather than still manoeuvring at touchdown.
+    solver : str
+        The QP solver: ``"daqp"`` (default: DAQP's dual active set on the QP condensed onto the jerk; exact,
+        tells infeasibility at once) or ``"osqp"`` (ADMM on the sparse QP). The fixed-h baseline always uses
+        OSQP (its constraint matrix changes with every terminal knot). Why: docs/planner.md, "Solver".
     stack_axes : bool
         Solve the 3 axes as one stacked QP (True) or 3 separate QPs (False).
     osqp : OsqpSettings
@@ -200,6 +204,7 @@ class MpcConfig:
     landing_settle_s: float = 0.0
     q_l_final_vel_s2_m2: float = 100.0
     q_l_final_acc_s4_m2: float = 3.0
+    solver: str = "daqp"
     stack_axes: bool = False
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
@@ -218,6 +223,7 @@ class MpcConfig:
             (all(q >= 0 for q in self.q_a_1_m2) and sum(self.q_a_1_m2) > 0, "q_a_1_m2 >= 0, not all 0"),
             (self.w_a_1_s2 >= 0, "w_a_1_s2 >= 0"),
             (self.time_criterion in ("effort", "paper"), "time_criterion in {effort, paper}"),
+            (self.solver in ("daqp", "osqp"), "solver in {daqp, osqp}"),
             (0 <= self.r_a_normalised <= 10, "r_a_normalised in [0, 10]"),
             (all(q >= 0 for q in self.q_l_pos_1_m2 + self.q_l_vel_s2_m2), "q_l_* >= 0"),
             (all(r > 0 for r in self.r_l_s6_m2), "r_l_s6_m2 > 0"),

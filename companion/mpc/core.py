@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.mpc.config import MpcConfig
+from companion.mpc.dense_qp import CondensedQp
 from companion.mpc.qp import OSQP_INFTY, LandingQp, QpStatus, QpTag
 from companion.mpc.types import (
     FloatArray,
@@ -26,6 +27,7 @@ from companion.mpc.types import (
 )
 
 _INF = math.inf
+AnyQp = LandingQp | CondensedQp
 
 _QP_TO_PLAN = {
     QpStatus.SOLVED: PlanStatus.SOLVED,
@@ -89,7 +91,7 @@ class PlannerCore:
         self._knot_norm = 1.0 if fixed_h_s is not None else config.weight_reference_knots / float(n)
         self._stack = config.stack_axes
         self._vel_every = velocity_rows_every_knot
-        self._qps: dict[tuple[PlannerMode, bool], list[LandingQp]] = {}
+        self._qps: dict[tuple[PlannerMode, bool], list[AnyQp]] = {}
         self._cost_key: dict[tuple[PlannerMode, bool], tuple[int, bool, int]] = {}
         q0 = self._qp_set(PlannerMode.SEARCHING, False)[0]
         self.n_vel = q0.n_vel
@@ -111,10 +113,15 @@ class PlannerCore:
         for mode in PlannerMode:
             self._qp_set(mode, True)
 
-    def _qp_set(self, mode: PlannerMode, search: bool) -> list[LandingQp]:
-        """The OSQP instances of a mode; ``search`` instances use the loose ``eps_search``."""
+    def _qp_set(self, mode: PlannerMode, search: bool) -> list[AnyQp]:
+        """The QP instances of a mode: DAQP on the condensed QP (``[mpc] solver = "daqp"``, the variable-h
+        grid) or OSQP; ``search`` instances keep their own warm starts (OSQP: the loose ``eps_search``)."""
         key = (mode, search)
         qps = self._qps.get(key)
+        if qps is None and self.config.solver == "daqp" and self._fixed_h is None and not self._stack:
+            dense: list[AnyQp] = [CondensedQp(self.n_knots, self._vel_every, 1.0 / self._m,
+                                              tag=QpTag(mode.value, search, ax)) for ax in range(3)]
+            self._qps[key] = qps = dense
         if qps is None:
             s = self.config.osqp
             if search:
@@ -233,7 +240,7 @@ class PlannerCore:
         if self._cost_key.get(key) != ckey:
             w = self._weights(mode, kf, beyond, m_f)
             for i, qp in enumerate(qps):
-                if self._fixed_h is not None:     # time unit k_f h: step 1/k_f
+                if isinstance(qp, LandingQp) and self._fixed_h is not None:  # time unit k_f h: step 1/k_f
                     qp.set_step_and_cost(1.0 / kf, w if self._stack else w[i])
                 else:
                     qp.set_cost_diag(w if self._stack else w[i])
@@ -254,7 +261,7 @@ class PlannerCore:
             objective = self._effort(plan, kf) + cfg.w_a_1_s2 * t_go * t_go
         return Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
 
-    def _run_qps(self, qps: list[LandingQp], lo: FloatArray, hi: FloatArray, kf: int, tight: bool
+    def _run_qps(self, qps: list[AnyQp], lo: FloatArray, hi: FloatArray, kf: int, tight: bool
                  ) -> tuple[QpStatus, FloatArray | None, int]:
         """Solve the axes' QPs (or the stacked one): (the worst status, scaled jerk (3, kf), iterations)."""
         j0 = 3 * (self.n_knots + 1)

@@ -1,0 +1,152 @@
+"""The landing QP condensed onto the jerk and solved by DAQP (dual active set, for embedded MPC).
+
+Same problem, same interface as :class:`companion.mpc.qp.LandingQp` (one axis, states interleaved
+``[e_p, e_v, a]`` per knot, jerk last; rows init, dynamics, position, velocity, acceleration, jerk): the
+initial-state and dynamics equalities are eliminated, ``x = c + M u`` with ``M`` built once from the
+constant ``Ad, Bd`` (the horizon-normalised units keep them constant) and ``c`` from the initial state and the
+dynamics' defects per solve. DAQP then solves ``min 1/2 u' H u + f' u`` with ``H = M' P_x M + P_u`` (built
+once per weight set) under the jerk boxes (simple bounds) and the state rows that have a finite side.
+Active-set: the solution is exact (no ADMM tolerance) and an infeasible QP is told at once; each solve starts
+from the previous working set. Why DAQP: docs/planner.md, "Solver".
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, ClassVar
+
+import daqp
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.mpc.discretize import discretize
+from companion.mpc.qp import OSQP_INFTY, QpObserver, QpStatus, QpTag
+
+FloatArray = NDArray[np.float64]
+
+# DAQP exit flags (daqp/include/constants.h)
+_DAQP_STATUS = {1: QpStatus.SOLVED, 2: QpStatus.SOLVED, -1: QpStatus.PRIMAL_INFEASIBLE,
+                -3: QpStatus.DUAL_INFEASIBLE, -4: QpStatus.MAX_ITER, -5: QpStatus.NON_CONVEX}
+_EQUALITY = 5            # DAQP's constraint sense: active + immutable
+
+
+class CondensedQp:
+    """One axis' landing QP on DAQP; ``velocity_rows_every_knot`` and ``step`` as LandingQp's."""
+
+    observers: ClassVar[list[QpObserver]] = []
+
+    def __init__(self, n_knots: int, velocity_rows_every_knot: bool, step: float, iter_limit: int = 2000,
+                 tag: QpTag | None = None) -> None:
+        if n_knots < 2:
+            raise ValueError("n_knots >= 2 required")
+        self.n_knots = n = int(n_knots)
+        self.n_axes = 1
+        self.n_vel = n if velocity_rows_every_knot else 1
+        self.n_state = 3 * (n + 1)
+        self.n_var = self.n_state + n
+        self.n_con = 3 + 3 * n + n + self.n_vel + n + n
+        self.off_init, self.off_dyn = 0, 3
+        self.off_pos = 3 + 3 * n
+        self.off_vel = self.off_pos + n
+        self.off_acc = self.off_vel + self.n_vel
+        self.off_jerk = self.off_acc + n
+        self.step = float(step)
+        self.tag = tag if tag is not None else QpTag()
+        self.iter_limit = int(iter_limit)
+        self.last_solve_tight = False
+        ad, bd = discretize(self.step)
+        # x_k = phi_k x_0 + sum_{j<k} psi_{k,j} d_j + sum_{j<k} m_{k,j} u_j,  psi_{k,j} = Ad^(k-1-j)
+        ns = self.n_state
+        self._phi = np.zeros((ns, 3))
+        self._psi = np.zeros((ns, 3 * n))
+        self._m = np.zeros((ns, n))
+        self._phi[0:3] = np.eye(3)
+        for k in range(n):
+            r0, r1 = 3 * k, 3 * (k + 1)
+            self._phi[r1:r1 + 3] = ad @ self._phi[r0:r1]
+            self._psi[r1:r1 + 3] = ad @ self._psi[r0:r1]
+            self._psi[r1:r1 + 3, 3 * k:3 * k + 3] += np.eye(3)
+            self._m[r1:r1 + 3] = ad @ self._m[r0:r1]
+            self._m[r1:r1 + 3, k] += bd[:, 0]
+        # the state rows (position, velocity, acceleration) as rows on x: the state index of each
+        vel_knots = range(1, n + 1) if self.n_vel == n else [n]
+        self._row_state = np.array([3 * k for k in range(1, n + 1)] + [3 * k + 1 for k in vel_knots]
+                                   + [3 * k + 2 for k in range(1, n + 1)], dtype=np.intp)
+        self._p_diag: FloatArray | None = None
+        self._h: FloatArray | None = None
+        self._model: Any = None
+        self._pattern: bytes | None = None
+        self._keep: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+        self._g: FloatArray = np.zeros((0, n))
+        self._a_matrix: Any = None
+
+    # --- the LandingQp interface ------------------------------------------------------------------------
+    @property
+    def p_diag(self) -> FloatArray:
+        assert self._p_diag is not None
+        return self._p_diag
+
+    @property
+    def a_matrix(self) -> Any:
+        """The uncondensed constraint matrix, LandingQp's (for observers only; built on first use)."""
+        if self._a_matrix is None:
+            from companion.mpc.qp import LandingQp, OsqpSettings
+            self._a_matrix = LandingQp(self.n_knots, 1, self.n_vel == self.n_knots, OsqpSettings(),
+                                       self.step).a_matrix
+        return self._a_matrix
+
+    def set_cost_diag(self, cost_diag: FloatArray) -> None:
+        px = 2.0 * np.asarray(cost_diag, dtype=float).ravel()
+        if self._p_diag is not None and np.array_equal(px, self._p_diag):
+            return
+        self._p_diag = px
+        ns = self.n_state
+        pxs, pu = px[:ns], px[ns:]
+        self._h = self._m.T @ (pxs[:, None] * self._m) + np.diag(pu)
+        self._model = None              # a new H: a new model at the next solve
+
+    def solve_lu(self, lo: FloatArray, hi: FloatArray, tight: bool = False
+                 ) -> tuple[QpStatus, FloatArray | None, int]:
+        """Solve with the row bounds ``lo``/``hi`` (LandingQp's layout; +-1e30 is infinity). ``tight`` is
+        accepted for the interface: an active-set solution is exact already."""
+        t0 = time.perf_counter()
+        assert self._h is not None and self._p_diag is not None
+        n, ns = self.n_knots, self.n_state
+        d = lo[self.off_dyn:self.off_pos]
+        c = self._phi @ lo[0:3] + self._psi @ d
+        f = self._m.T @ (self._p_diag[:ns] * c)
+        st_lo, st_hi = lo[self.off_pos:self.off_jerk], hi[self.off_pos:self.off_jerk]
+        finite = (st_lo > -OSQP_INFTY) | (st_hi < OSQP_INFTY)
+        eq = st_lo == st_hi
+        pattern = finite.tobytes() + eq.tobytes()
+        if pattern != self._pattern or self._model is None:
+            self._keep = np.flatnonzero(finite)
+            self._g = np.ascontiguousarray(self._m[self._row_state[self._keep]])
+            self._pattern = pattern
+            self._model = None
+        keep = self._keep
+        off = c[self._row_state[keep]]
+        j_lo, j_hi = lo[self.off_jerk:self.off_jerk + n], hi[self.off_jerk:self.off_jerk + n]
+        bu = np.concatenate([j_hi, np.where(st_hi[keep] >= OSQP_INFTY, np.inf, st_hi[keep] - off)])
+        bl = np.concatenate([j_lo, np.where(st_lo[keep] <= -OSQP_INFTY, -np.inf, st_lo[keep] - off)])
+        if self._model is None:
+            sense = np.concatenate([np.zeros(n, dtype=np.int32),
+                                    np.where(eq[keep], _EQUALITY, 0).astype(np.int32)])
+            self._model = daqp.Model()
+            self._model.settings = {"iter_limit": self.iter_limit}
+            self._model.setup(self._h, f, self._g, bu, bl, sense)
+        else:
+            self._model.update(f=f, bupper=bu, blower=bl)
+        u, _, flag, info = self._model.solve()
+        status = _DAQP_STATUS.get(int(flag), QpStatus.ERROR)
+        iters = int(info.get("iterations", 0))
+        x: FloatArray | None = None
+        if status is QpStatus.SOLVED and u is not None:
+            uv = np.asarray(u, dtype=float)
+            x = np.concatenate([c + self._m @ uv, uv])
+        elif status is not QpStatus.SOLVED:
+            self._model = None          # start the next solve from a clean working set
+        self.last_solve_tight = tight
+        for obs in self.observers:
+            obs(self, lo, hi, status, x, iters, time.perf_counter() - t0)  # type: ignore[arg-type]
+        return status, x, iters
