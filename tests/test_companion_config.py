@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import re
 import subprocess
 import sys
@@ -89,6 +90,13 @@ def test_bad_files_name_file_key_and_expected(tmp_path: Path, text: str, key: st
     assert e.file == str(tmp_path / "c.toml") and e.key == key, str(e)
     assert expected in e.expected, str(e)
     assert str(e).startswith(f"{tmp_path / 'c.toml'}: key '{key}': expected ")
+
+
+def test_a_config_error_crosses_a_process_pool_whole() -> None:
+    """Campaign workers raise it in a child process: it must unpickle with file, key and expected."""
+    e = pickle.loads(pickle.dumps(ConfigError("c.toml", "mpc.a_max_m_s2", "in [0.5, 30] m/s^2", -1.0)))
+    assert (e.file, e.key, e.expected, e.got) == ("c.toml", "mpc.a_max_m_s2", "in [0.5, 30] m/s^2", -1.0)
+    assert str(e) == "c.toml: key 'mpc.a_max_m_s2': expected in [0.5, 30] m/s^2, got -1.0"
 
 
 def test_missing_file() -> None:

@@ -31,6 +31,10 @@ class ConfigError(ValueError):
             msg += f", got {got!r}"
         super().__init__(msg)
 
+    def __reduce__(self) -> tuple[type[ConfigError], tuple[str, str, str, Any]]:
+        # across process pools (campaigns) the error arrives whole, not as a broken pool
+        return (ConfigError, (self.file, self.key, self.expected, self.got))
+
 
 _REQUIRED = object()
 
