@@ -21,6 +21,7 @@ import pytest
 from companion.common.configio import load_toml
 from companion.mission.safe_climb import SafeClimb
 from companion.runloop import FlightEnd
+from sitl.dynamics.contact import GEAR_HEIGHT_M
 from sitl.harness.campaign import variant
 from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report
@@ -94,7 +95,9 @@ def test_platform_braking_hard_under_the_vehicle_aborts_with_an_immediate_climb(
     the roof low over it (missed approach) and the abort stops the descent at once and climbs."""
     d = load_toml(SIM_A)
     d["mission"]["vision"] = False
-    d["faults"] = {"platform_brake_at_s": 11.9, "platform_brake_m_s2": 8.0}    # touchdown at 13.2 s
+    calm = LockstepLanding(scenario_from_dict(d, "no-brake"), seed=1).run()    # when it touches down
+    t_touchdown_s = build_report(calm)["time_to_touchdown_s"]
+    d["faults"] = {"platform_brake_at_s": t_touchdown_s - 1.3, "platform_brake_m_s2": 8.0}
     run = LockstepLanding(scenario_from_dict(d, "hard-brake"), seed=1).run()
     rep = build_report(run)
     _assert_safe(rep, run)
@@ -103,7 +106,8 @@ def test_platform_braking_hard_under_the_vehicle_aborts_with_an_immediate_climb(
     i = next(k for k, r in enumerate(tr) if r.mode == "ABORT")
     h0 = tr[i].vehicle_position_m[2] - tr[i].platform_position_m[2]
     heights = [r.vehicle_position_m[2] - r.platform_position_m[2] for r in tr[i:]]
-    assert min(heights) > h0 - 0.25 and min(heights) > 0.2                    # the descent stops at once
+    assert min(heights) > h0 - 0.25                                           # the descent stops at once
+    assert min(heights) - GEAR_HEIGHT_M > 0.1                                 # gear 10 cm clear of the roof
     assert heights[-1] > h0 + 3.0                                             # and it climbs
 
 

@@ -396,3 +396,29 @@ def test_a_low_fast_approach_closing_on_the_roof_is_no_missed_approach() -> None
     for closing, descent in ((-1.0, 0.4), (0.5, 0.4), (None, None), (2.0, 2.0)):
         tr = step(closing, descent)
         assert isinstance(tr, Transition) and (tr.mode, tr.reason) == missed, (closing, descent, tr)
+
+
+def test_a_vehicle_receding_from_the_roof_centre_on_the_descent_is_a_missed_approach_before_it_is_off() -> None:
+    """0.3 m above the roof and 0.4 m from its centre (within the 1 m): receding at 2 m/s while descending
+    0.5 m/s it is 1.6 m off at the roof's level: a miss, called now rather than 0.3 s later; receding slowly
+    (0.2 m/s: 0.52 m off), or not descending (a hold), still a landing."""
+    from companion.mission.modes import (
+        MissionConfig,
+        MissionInputs,
+        MissionMode,
+        Reason,
+        Transition,
+        next_mode,
+    )
+    cfg = MissionConfig()
+
+    def step(closing: float, descent: float, height_m: float = 0.3) -> object:
+        i = MissionInputs(now_s=10.0, modules_ready=True, last_platform_update_s=10.0, last_telemetry_s=10.0,
+                          distance_to_platform_m=0.4, height_above_roof_m=height_m, closing_speed_m_s=closing,
+                          descent_rate_m_s=descent, tilt_deg=2.0, offboard_active=True)
+        return next_mode(MissionMode.LANDING, i, cfg, 5.0, 0.0)
+    tr = step(-2.0, 0.5)
+    assert isinstance(tr, Transition) and (tr.mode, tr.reason) == (MissionMode.ABORT, Reason.MISSED_APPROACH)
+    assert step(-0.2, 0.5) is None
+    assert step(-2.0, 0.0) is None and step(-2.0, -0.3) is None
+    assert step(-2.0, 0.5, height_m=0.6) is None        # above missed_approach_height_m: the planner's to fix

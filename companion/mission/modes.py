@@ -51,6 +51,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
+# beyond this the vehicle's own correction outweighs a straight-line guess of where it reaches roof level
+MISSED_APPROACH_LOOKAHEAD_S = 1.0
+
 
 class MissionModeError(ValueError):
     """Invalid mission configuration or an invalid call (e.g. time going backwards)."""
@@ -263,16 +266,23 @@ def _touchdown(c: _Ctx) -> bool:
 def _missed_approach(c: _Ctx) -> bool:
     i, cfg = c.inputs, c.config
     h = i.height_above_roof_m
+    d = i.distance_to_platform_m
     if h is None:
         return False
-    d = i.distance_to_platform_m
-    off = h < cfg.missed_approach_height_m and d is not None and d > cfg.missed_approach_distance_m
-    if off and d is not None and i.closing_speed_m_s is not None and i.descent_rate_m_s is not None \
-            and i.closing_speed_m_s > 0.0:
-        # over the roof (within the distance) before the roof's level: still a landing
-        t_over = (d - cfg.missed_approach_distance_m) / i.closing_speed_m_s
-        t_level = max(h, 0.0) / i.descent_rate_m_s if i.descent_rate_m_s > 0.0 else math.inf
-        off = t_over >= t_level
+    off = False
+    if h < cfg.missed_approach_height_m and d is not None:
+        off = d > cfg.missed_approach_distance_m
+        closing, descent = i.closing_speed_m_s, i.descent_rate_m_s
+        if closing is not None and descent is not None:
+            # where it will be, in a straight line, when it reaches the roof's level: closing on the roof
+            # fast enough is still a landing; receding past the distance while descending (the platform
+            # braked or turned away under it) is a miss, seen before it is one
+            t_level = max(h, 0.0) / descent if descent > 0.0 else math.inf
+            if closing > 0.0:
+                off = off and d - closing * t_level > cfg.missed_approach_distance_m
+            elif descent > 0.0:
+                t_level = min(t_level, MISSED_APPROACH_LOOKAHEAD_S)
+                off = d - closing * t_level > cfg.missed_approach_distance_m
     steep = (h < cfg.missed_approach_tilt_height_m and i.tilt_deg is not None
              and i.tilt_deg > cfg.missed_approach_tilt_deg)
     return off or steep
