@@ -59,7 +59,7 @@ def _stats(cpu_s: list[float], wall_s: list[float]) -> dict[str, Any]:
 
 
 class QpCounter:
-    """A ``LandingQp`` observer that counts OSQP's verdicts (and the tight retries)."""
+    """A landing-QP observer (OSQP or DAQP) that counts the solver's verdicts (and the tight retries)."""
 
     def __init__(self) -> None:
         self.counts: dict[str, int] = {}

@@ -140,6 +140,7 @@ class OsqpPeer:
         st = dict(qp.osqp.settings)
         eps_retry = st.pop("eps_retry")
         st.pop("eps_search", None)
+        st.pop("max_iter_search", None)     # the planner's: a search instance's max_iter already holds it
         if self._tol is not None:
             st.update(eps_abs=self._tol, eps_rel=self._tol, polish=True)
         elif qp.osqp.tight:

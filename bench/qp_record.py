@@ -117,6 +117,8 @@ class _Recorder:
 
     def __call__(self, qp: Any, lo: FloatArray, hi: FloatArray, status: Any, x: FloatArray | None,
                  iterations: int, solve_s: float) -> None:
+        if not hasattr(qp, "settings"):
+            return          # a DAQP (condensed) solve: the recording is of OSQP's, with its settings
         rec = self.rec
         chain = self._id(self._chains, qp, None)
         a_id = self._id(self._a, qp.a_matrix, rec.a_table)
@@ -140,7 +142,7 @@ def scenario_of(spec: FlightSpec) -> Any:
 
 @contextmanager
 def recording(rec: Recording, flight: str, n: int) -> Iterator[None]:
-    """Within the block every ``LandingQp`` solve is appended to ``rec`` as one of ``flight``'s events."""
+    """Within the block every OSQP landing-QP solve is appended to ``rec`` as one of ``flight``'s events."""
     from companion.mpc.qp import LandingQp
     obs = _Recorder(flight, n, rec)
     LandingQp.observers.append(obs)
@@ -159,7 +161,9 @@ def fly(spec: FlightSpec, rec: Recording) -> str:
 
     t0 = time.perf_counter()
     with recording(rec, spec.id, spec.n):
-        cfg = GuidanceConfig(mpc=MpcConfig(horizon_steps=spec.n))
+        # flown on OSQP: the recording's "osqp flight" row is OSQP's own verdict on each QP; the QPs are
+        # the same whichever solver flies (DAQP solves the same problem condensed)
+        cfg = GuidanceConfig(mpc=MpcConfig(horizon_steps=spec.n, solver="osqp"))
         run = LockstepLanding(scenario_of(spec), seed=spec.seed, config=cfg, vision=False).run()
     rec.wall_s[spec.id] = time.perf_counter() - t0
     return str(run.end.value) if run.end is not None else "?"

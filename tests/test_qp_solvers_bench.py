@@ -32,7 +32,7 @@ def _record(n: int = 10, replans: int = 3, mode: PlannerMode = PlannerMode.LANDI
     """A few forced replans of a fresh planner, recorded."""
     rec = qp_record.Recording([], {}, {}, {}, {})
     plat = PlatformPrediction(0.0, (0.0, 0.0, 2.0), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2.0)
-    planner = LandingPlanner(MpcConfig(horizon_steps=n))
+    planner = LandingPlanner(MpcConfig(horizon_steps=n, solver="osqp"))
     veh = VehicleKinematics((-10.0, 5.0, 8.0), (2.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     with qp_record.recording(rec, "test", n):
         for k in range(replans):
@@ -49,7 +49,7 @@ def test_the_recorder_captures_each_axis_qp_with_its_tag_and_matrices() -> None:
     assert {e.mode for e in rec.events} == {"landing"} and not any(e.search for e in rec.events)
     e = rec.events[0]
     qp = rec.qp(e)
-    n_var, n_con = 3 * 11 + 10, 3 + 30 + 10 + 1 + 10 + 10
+    n_var, n_con = 3 * 11 + 10, 3 + 30 + 10 + 10 + 10 + 10       # horizontal: a speed row at every knot
     assert qp.a.shape == (n_con, n_var) and qp.p_diag.shape == (n_var,) and qp.n_state == 33
     assert e.x is not None and e.status == "solved"
     # the dynamics rows hold for OSQP's solution to its tolerance, and the planner's cost is 1/2 z'Pz

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.mpc.discretize import discretize
-from companion.mpc.qp import OSQP_INFTY, QpObserver, QpStatus, QpTag
+from companion.mpc.qp import OSQP_INFTY, LandingQp, QpObserver, QpStatus, QpTag
 
 FloatArray = NDArray[np.float64]
 
@@ -33,7 +33,7 @@ _EQUALITY = 5            # DAQP's constraint sense: active + immutable
 class CondensedQp:
     """One axis' landing QP on DAQP; ``velocity_rows_every_knot`` and ``step`` as LandingQp's."""
 
-    observers: ClassVar[list[QpObserver]] = []
+    observers: ClassVar[list[QpObserver]] = LandingQp.observers   # one registry, whichever solver runs
 
     def __init__(self, n_knots: int, velocity_rows_every_knot: bool, step: float, iter_limit: int = 2000,
                  tag: QpTag | None = None) -> None:
