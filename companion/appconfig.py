@@ -204,7 +204,15 @@ SCHEMA: Schema = {
         "h_min_s": _mpc_field("h_min_s", "float", 0.001, 1.0, "s", "smallest sampling time"),
         "h_max_s": _mpc_field("h_max_s", "float", 0.01, 2.0, "s", "largest sampling time (> h_min_s)"),
         "q_a_1_m2": _mpc_field("q_a_1_m2", "vec3", 0.0, 1e6, "1/m^2", "Q_A (eq. 11) relative position"),
-        "w_a_1_s2": _mpc_field("w_a_1_s2", "float", 0.0, 1e6, "1/s^2", "W_A (eq. 11) weight of T_A^2"),
+        "w_a_1_s2": _mpc_field("w_a_1_s2", "float", 0.0, 1e6, "1/s^2",
+                               "W_A: weight of T_A^2 against the plan's effort (time_criterion); larger "
+                               "lands sooner, harder"),
+        "time_criterion": Field("str", _M.time_criterion, choices=("effort", "paper"),
+                                doc="how T_A is chosen: effort = W_A T_A^2 + the plan's mean (a / a_max)^2; "
+                                    "paper = eq. 11's J(T_A) + W_A T_A^2 (W_A inert when J grows with T_A)"),
+        "solver": Field("str", _M.solver, choices=("daqp", "osqp"),
+                        doc="the variable-h QPs' solver: daqp (dual active set on the condensed QP) or osqp "
+                            "(ADMM, sparse); the fixed-h baseline always runs osqp"),
         "q_l_pos_1_m2": _mpc_field("q_l_pos_1_m2", "vec3", 0.0, 1e6, "1/m^2", "Q_L (eq. 13) position"),
         "q_l_vel_s2_m2": _mpc_field("q_l_vel_s2_m2", "vec3", 0.0, 1e6, "s^2/m^2", "Q_L (eq. 13) velocity"),
         "r_l_s6_m2": _mpc_field("r_l_s6_m2", "vec3", 1e-9, 1e6, "s^6/m^2", "R_L (eq. 13) jerk"),

@@ -6,6 +6,7 @@ import pickle
 import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -38,6 +39,22 @@ def test_every_schema_key_is_documented_in_the_shipped_file() -> None:
         assert f.doc, key  # and in the schema, with its range/unit
         if f.unit:
             assert f.unit in line, (key, f.unit)
+
+
+def test_the_shipped_files_commented_defaults_are_the_schemas() -> None:
+    """A commented-out ``# key = value`` documents the default: it must be the default the code uses."""
+    table = None
+    for ln in SHIPPED.read_text().splitlines():
+        if m := re.match(r"^\[([a-z_.]+)\]", ln):
+            table = m.group(1)
+            continue
+        m = re.match(r"^#\s?([a-z_0-9]+)\s*=\s*(.+?)\s+#\s", ln)
+        if m is None or f"{table}.{m.group(1)}" not in schema_keys():
+            continue
+        f = schema_keys()[f"{table}.{m.group(1)}"]
+        got = tomllib.loads(f"x = {m.group(2)}")["x"]
+        want = list(f.default) if isinstance(f.default, tuple) else f.default
+        assert got == pytest.approx(want), (f"{table}.{m.group(1)}", got, want)
 
 
 def _load(tmp_path: Path, text: str):
@@ -80,6 +97,8 @@ def test_overrides_map_onto_the_guidance_dataclasses(tmp_path: Path) -> None:
         ("[service]\nlog_dirr = 'x'\n", "service.log_dirr", "a known key"),
         ("[gimbal]\npitch_min_deg = 10.0\n", "gimbal.pitch_min_deg", "in [-90, 0] deg"),
         ("service = 3\n", "service", "a table"),
+        ('[mpc]\nsolver = "cvxopt"\n', "mpc.solver", "one of daqp | osqp"),
+        ('[mpc]\ntime_criterion = "fast"\n', "mpc.time_criterion", "one of effort | paper"),
         ("[limits\n", "(syntax)", "valid TOML"),
     ],
 )

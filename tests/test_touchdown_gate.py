@@ -352,9 +352,11 @@ def test_a_hold_in_a_hard_turn_lands() -> None:
     ll = LockstepLanding(variant("config/scenarios/campaign_ab.toml", seed), seed=seed)
     run = ll.run()
     rep = build_report(run)
-    assert any(e.startswith("touchdown gate: hold") for _, e in run.guidance.log.events)
+    t_hold = next(t for t, e in run.guidance.log.events if e.startswith("touchdown gate: hold"))
     assert run.guidance.kf.stats.reinitialisations == 0
-    cos = [math.cos(math.radians(r.roll_deg)) * math.cos(math.radians(r.pitch_deg)) for r in run.trace]
+    # the hold and the descent from it (the approach's tilt is the planner's, bounded by its own limits)
+    cos = [math.cos(math.radians(r.roll_deg)) * math.cos(math.radians(r.pitch_deg))
+           for r in run.trace if r.t_s >= t_hold]
     tilt = math.degrees(math.acos(min(cos)))
     assert tilt < 40.0, tilt
     assert rep["outcome"] == "landed" and rep["success"], (rep["outcome"], rep["touchdown"])
