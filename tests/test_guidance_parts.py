@@ -222,6 +222,20 @@ def test_the_stream_keeps_its_rate() -> None:
     assert not sh.due(0.5 / CFG.setpoint_rate_hz) and sh.due(1.0 / CFG.setpoint_rate_hz)
 
 
+def test_the_stream_keeps_its_slot_when_the_loop_ticks_jitter() -> None:
+    """A real-time 100 Hz tick wakes a little late, the next one a little less late: the 50 Hz stream must
+    not wait for a third tick (it fell to ~35 Hz when a setpoint was due only a whole slot after the last)."""
+    sh, link = SetpointShaper(CFG, GuidanceLog()), FakeLink(airborne())
+    rng = np.random.default_rng(0)
+    sent = []
+    for i in range(1, 1001):
+        t = i / CFG.loop_rate_hz + rng.uniform(0.0, 0.003)
+        if sh.due(t):
+            sh.send(t, ((0.0,) * 3, (0.0,) * 3, (0.0,) * 3), link)
+            sent.append(t)
+    assert len(sent) == 500 and np.diff(sent).max() < 0.024
+
+
 def test_the_off_roof_floor_lifts_a_low_setpoint_away_from_the_roof() -> None:
     sh = SetpointShaper(CFG, GuidanceLog())
     pred = PlatformPrediction(0.0, np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), roof_height_m=1.0)

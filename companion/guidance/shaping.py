@@ -34,8 +34,12 @@ class SetpointShaper:
         self.floor_active_s: list[float] = []            # when the off-roof floor lifted a setpoint
 
     def due(self, now_s: float) -> bool:
-        """A setpoint is due at ``now_s`` (the loop runs faster than the setpoint stream)."""
-        return now_s - self._last_sent_s >= 1.0 / self.config.setpoint_rate_hz - 1e-9
+        """A setpoint is due at ``now_s`` (the loop runs faster than the setpoint stream): from half a loop
+        period before its slot, so that a real-time tick that wakes a little earlier after its period than the
+        last one did is not pushed to the next tick (the stream fell to ~35 Hz); on lockstep's exact ticks
+        the same ticks as a slot-exact test."""
+        c = self.config
+        return now_s - self._last_sent_s >= 1.0 / c.setpoint_rate_hz - 0.5 / c.loop_rate_hz
 
     def off_roof_floor(self, now_s: float, sp: Setpoint, mode: MissionMode, veh: VehicleState | None,
                        prediction: Callable[[float], PlatformPrediction | None]) -> Setpoint:
