@@ -23,6 +23,7 @@ from companion.common.lens import CameraIntrinsics
 from companion.common.marker import PadSpec, load_marker
 from companion.common.signing_key import SigningKeyError, load_key
 from companion.guidance import GuidanceConfig, GuidanceKind
+from companion.guidance.budget import BUDGET_SCHEMA, budget_config
 from companion.link.transport import LinkUrlError, parse_url
 from companion.mission.modes import MissionModeError
 from companion.mpc import MpcConfig
@@ -343,6 +344,7 @@ SCHEMA: Schema = {
             doc="a touchdown is accepted only this low above the roof",
         ),
     },
+    "budget": BUDGET_SCHEMA,
     "limits": {
         "horizontal_error_m": Field(
             "float", 0.15, lo=0.0, hi=10.0, unit="m", doc="report: touchdown horizontal error limit"
@@ -562,7 +564,8 @@ def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
             file, "mpc" if "Mpc" in type(e).__name__ else "mission", "a consistent table", str(e)
         ) from None
     return dataclasses.replace(_G, kind=GuidanceKind(g.pop("kind")), mpc=mpc, mission=mission,
-                               touchdown_gate=gate, touchdown_flare=flare, **g)
+                               touchdown_gate=gate, touchdown_flare=flare, budget=budget_config(v["budget"]),
+                               **g)
 
 
 def _vision(file: str, v: dict[str, Any], base: Path) -> VisionSettings:
@@ -636,7 +639,7 @@ def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
             watchdog_period_s=sv["watchdog_period_s"],
         ),
         guidance=_guidance(file, {k: dict(v[k]) for k in ("guidance", "mpc", "mission", "touchdown_gate",
-                                                          "touchdown_flare", "camera")}),
+                                                          "touchdown_flare", "camera", "budget")}),
         raw=v,
     )
 

@@ -108,7 +108,7 @@ def test_parse_from_memory_uses_cwd_for_relative_paths() -> None:
     cfg = parse_app_config({"service": {"log_dir": "l"}}, "<memory>")
     assert cfg.service.log_dir == Path.cwd() / "l"
     assert set(SCHEMA) == {"link", "camera", "vision", "gimbal", "guidance", "mpc", "touchdown_gate",
-                           "touchdown_flare", "mission", "limits", "service"}
+                           "touchdown_flare", "mission", "budget", "limits", "service"}
 
 
 def _check(path: Path) -> subprocess.CompletedProcess[str]:

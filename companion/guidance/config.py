@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 from companion.baseline import PrecisionLandingConfig
 from companion.estimation.platform_kf import PlatformKfConfig, PredictionModel
+from companion.guidance.budget import BudgetConfig
 from companion.mission.flare import FlareConfig
 from companion.mission.modes import MissionConfig
 from companion.mission.safe_climb import SafeClimbConfig
@@ -65,6 +66,7 @@ class GuidanceConfig:
         footprint of the roof centre and the radar within the gate of the estimated height.
     reanchor_final_approach: fly the final approach relative to the platform's latest prediction.
     touchdown_gate, touchdown_flare: see companion.mission.touchdown_gate / companion.mission.flare.
+    budget: the CPU budget's degraded mode (real time; ``companion.guidance.budget``).
     vehicle_ballistic_coefficient_kg_m2: horizontal drag model (PX4: EKF2_BCOEF_XY) for the gate's
         prediction of the wind's tilt at touchdown.
     """
@@ -111,6 +113,7 @@ class GuidanceConfig:
     touchdown_flare: FlareConfig = field(default_factory=FlareConfig)
     vehicle_ballistic_coefficient_kg_m2: float = 29.4
     baseline: PrecisionLandingConfig = field(default_factory=PrecisionLandingConfig)
+    budget: BudgetConfig = field(default_factory=BudgetConfig)
 
     @property
     def horizontal_axes(self) -> list[int]:

@@ -26,12 +26,13 @@ def make_guidance(config: GuidanceConfig, link: GuidanceLink, t0_s: float = 0.0,
     if realtime and not config.plan_in_thread:
         config = dataclasses.replace(config, plan_in_thread=True)
     log = GuidanceLog()
-    source: PlatformSource
     if capture is not None:
         from companion.guidance.vision_source import VisionSource
         if not config.mission.use_vision:
             config = dataclasses.replace(config, mission=dataclasses.replace(config.mission, use_vision=True))
-        source = VisionSource(config, log, capture, vision=vision, fusion=fusion)
-    else:
-        source = DgpsSource(config, log)
+        vs = VisionSource(config, log, capture, vision=vision, fusion=fusion)
+        g = Guidance(config, link, vs, log, t0_s)
+        vs.attach_planner(g.replanner.planner)      # the degraded mode's fewer T_A searches
+        return g
+    source: PlatformSource = DgpsSource(config, log)
     return Guidance(config, link, source, log, t0_s)

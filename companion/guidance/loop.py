@@ -45,7 +45,6 @@ class Guidance:
         self._veh: VehicleState | None = None
         self.requests = OperatorRequests()
 
-    # ------------------------------------------------------------------ operator commands and views
     def request_land(self) -> None:
         self.requests.land = True
 
@@ -77,8 +76,9 @@ class Guidance:
         self.source.close()
         self.replanner.close()
 
-    # ------------------------------------------------------------------ the loop
     def step(self, now_s: float) -> None:
+        if self.source.sheds(now_s):        # a tick the CPU budget's degraded mode gives up (real time)
+            return
         link, rp = self.link, self.replanner
         link.poll(now_s)
         if self.source.ingest(now_s, link, self.fsm.mode):

@@ -29,6 +29,10 @@ class PlatformSource(Protocol):
     @property
     def mission_config(self) -> MissionConfig: ...
 
+    def sheds(self, now_s: float) -> bool:
+        """True: the loop skips this tick (the CPU budget's degraded mode, ``companion.guidance.budget``)."""
+        ...
+
     def ingest(self, now_s: float, link: GuidanceLink, mode: MissionMode) -> bool:
         """Take what arrived (fixes, frames); True when it should trigger a replan."""
         ...
@@ -60,6 +64,9 @@ class DgpsSource:
     @property
     def mission_config(self) -> MissionConfig:
         return self._mission
+
+    def sheds(self, now_s: float) -> bool:
+        return False
 
     def ingest(self, now_s: float, link: GuidanceLink, mode: MissionMode) -> bool:
         new = False

@@ -16,25 +16,35 @@ DGPS-only landing start distance of the platform in SEARCHING switches the missi
 the rest of this landing (``vision fallback`` event, ``dgps_fallback_at_s``): LANDING on PLATFORM_IN_RANGE,
 with its touchdown gate and flare, on the fused estimate (vision fixes are still fused when frames come
 back). Without it the SEARCHING approach, whose altitude floor is the roof, would fly on down onto the roof.
+
+CPU budget (real time only): the degraded mode's governor (``companion.guidance.budget``) watches the loop's
+ticks, the setpoints sent and the detections; when it falls behind, ``sheds`` gives up every other tick (the
+loop at the setpoint rate), the pipeline looks at the tracker's ROI only, the planner re-searches T_A less
+often (its own ``search_every_n_replans``, through ``attach_planner``) and, from level 2, a detection starts
+only at ``next_detection_s``; the interpreter's GIL switch interval is lowered so that a worker's Python
+code holds the loop thread up for at most ``gil_switch_interval_s``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Any
+from typing import Any, Protocol
 
 from companion.camera.capture import Capture, CaptureStatus
 from companion.common.frames import enu_to_ned, euler_to_quat, ned_to_enu
 from companion.estimation.fusion import FusionConfig, PlatformFusion
 from companion.estimation.platform_kf import PlatformKalmanFilter
+from companion.guidance.budget import BudgetGovernor, LevelChange, next_detection_s, shed_tick
 from companion.guidance.config import GuidanceConfig
 from companion.guidance.records import GuidanceLog
 from companion.guidance.sources import ACCEPTED
 from companion.guidance.vehicle import vehicle_enu
 from companion.link.protocol import GuidanceLink
 from companion.mission.modes import MissionConfig, MissionMode, Transition
+from companion.mpc import MpcConfig
 from companion.vision.pipeline import FrameJob, VisionConfig, VisionPipeline, VisionResult
 
 GIMBAL_COMMAND_PERIOD_S = 1.0 / 30.0
@@ -43,6 +53,10 @@ LANDING_TARGET_PERIOD_S = 0.1
 # solves only make the plans jitter
 REPLAN_PERIOD_S = 0.1
 COMMIT_HEIGHT_M = 3.0          # below this height above the roof in LANDING, marker loss no longer aborts
+
+
+class TunablePlanner(Protocol):
+    config: MpcConfig
 
 
 class VisionSource:
@@ -69,7 +83,26 @@ class VisionSource:
         # real time (``plan_in_thread``): detection on a worker thread; lockstep: inline, deterministic
         self._detect_pool = (ThreadPoolExecutor(1, thread_name_prefix="vision") if config.plan_in_thread
                              else None)
-        self._detect_job: tuple[FrameJob, Future[Any]] | None = None
+        self._detect_job: tuple[FrameJob, Future[Any], float] | None = None     # + its start (s)
+        # the degraded mode (real time only: lockstep's inline detections take no time on its clock)
+        self.budget = (BudgetGovernor(config.budget, 1.0 / config.loop_rate_hz, 1.0 / config.setpoint_rate_hz)
+                       if config.plan_in_thread and config.budget.enabled else None)
+        self._planner: TunablePlanner | None = None
+        self._setpoints_seen = 0
+        self._last_step_s = -math.inf
+        self._next_detect_s = -math.inf
+        self._frame_period_s = 1.0 / max(float(getattr(capture.source, "nominal_fps", 30.0)), 1.0)
+        self._switch_interval_s: float | None = None
+        if self.budget is not None and config.budget.gil_switch_interval_s > 0.0:
+            # the loop thread waits at most this for the GIL a worker's Python code holds (5 ms by default,
+            # a quarter of a setpoint slot: more on a slower core)
+            self._switch_interval_s = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch_interval_s, config.budget.gil_switch_interval_s))
+
+    def attach_planner(self, planner: TunablePlanner) -> None:
+        """The planner whose T_A re-search period the degraded mode lengthens (its own setting,
+        ``MpcConfig.search_every_n_replans``)."""
+        self._planner = planner
 
     # The planner, the mission logic and the gimbal predict from the FUSED filter, read every time: the
     # fusion's out-of-order replay replaces its filter object (rewind to a snapshot), and a reference taken
@@ -145,6 +178,34 @@ class VisionSource:
             # stands
             self.vision.reset_verification()
 
+    # ------------------------------------------------------------------ the CPU budget (real time)
+    def sheds(self, now_s: float) -> bool:
+        """Every loop tick: the degraded mode's inputs (this tick, the setpoints sent since the last) and
+        its level; True: the loop gives this tick up (``shed_tick``)."""
+        b = self.budget
+        if b is None:
+            return False
+        b.on_tick(now_s)
+        sps = self.log.setpoints
+        for rec in sps[self._setpoints_seen:]:
+            b.on_setpoint(rec.t_s)
+        self._setpoints_seen = len(sps)
+        ch = b.update(now_s)
+        if ch is not None:
+            self._apply_level(ch)
+        if shed_tick(now_s, self._last_step_s, b.level, b.setpoint_period_s, b.loop_period_s):
+            return True
+        self._last_step_s = now_s
+        return False
+
+    def _apply_level(self, ch: LevelChange) -> None:
+        self.log.event(ch.t_s, ch.event())
+        self.vision.full_frame_looks = ch.level == 0
+        if self._planner is not None:
+            base = self.config.mpc.search_every_n_replans
+            n = max(base, self.config.budget.search_every_n_replans) if ch.level > 0 else base
+            self._planner.config = dataclasses.replace(self._planner.config, search_every_n_replans=n)
+
     # ------------------------------------------------------------------ measurements
     def ingest(self, now_s: float, link: GuidanceLink, mode: MissionMode) -> bool:
         snap = link.snapshot
@@ -168,7 +229,7 @@ class VisionSource:
             self.vision.add_radar(now_s, snap.distance_bottom_m)
         result: VisionResult | None = None
         if self._detect_pool is not None:
-            result = self._threaded_vision(link)
+            result = self._threaded_vision(now_s, link)
         else:
             frame = self.capture.latest()
             if frame is not None:
@@ -183,7 +244,11 @@ class VisionSource:
                     replan = self._mark_update(now_s) or replan
         self._gimbal_and_target(now_s, result, link)
         if mode is MissionMode.LANDING and not self.fusion.vision_active(now_s):
-            self.vision.stats.marker_lost_s += 1.0 / self.config.loop_rate_hz
+            c = self.config
+            # degraded, a step stands for the ticks shed since the last
+            shed = self.budget is not None and self.budget.level >= 1
+            ticks = max(1, round(c.loop_rate_hz / c.setpoint_rate_hz)) if shed else 1
+            self.vision.stats.marker_lost_s += ticks / c.loop_rate_hz
         return replan
 
     def _mark_update(self, now_s: float) -> bool:
@@ -203,14 +268,14 @@ class VisionSource:
         roof = plat_ned[2] if plat_ned is not None else None
         return self.vision.prepare(frame.image, t_exp, roof_down_m=roof, platform_estimate_ned_m=plat_ned)
 
-    def _threaded_vision(self, link: GuidanceLink) -> VisionResult | None:
+    def _threaded_vision(self, now_s: float, link: GuidanceLink) -> VisionResult | None:
         """Real time: the detection of one frame at a time runs on a worker thread while the loop keeps its
         rate (a full-frame search costs tens of ms, the loop period is 10 ms); the frame is paired with the
         state at its exposure before, and its result fused after, on this thread. Frames that arrive
-        meanwhile are skipped (the capture keeps the newest)."""
+        meanwhile are skipped (the capture keeps the newest); degraded, until ``next_detection_s``."""
         result: VisionResult | None = None
         if self._detect_job is not None and self._detect_job[1].done():
-            job, fut = self._detect_job
+            job, fut, started_s = self._detect_job
             self._detect_job = None
             try:
                 dets = fut.result()
@@ -218,14 +283,18 @@ class VisionSource:
                 self.log.event(self.last_frame_exposure_s, f"vision thread error: {e!r}")
                 dets = ()
             result = self.vision.finish(job, dets)
-        if self._detect_job is None and self._detect_pool is not None:
+            if self.budget is not None:
+                self.budget.on_detection(started_s, now_s)
+                self._next_detect_s = next_detection_s(started_s, now_s, self.budget.level,
+                                                       self._frame_period_s)
+        if self._detect_job is None and self._detect_pool is not None and now_s >= self._next_detect_s:
             frame = self.capture.latest()
             if frame is not None:
                 prepared = self._prepare(frame, link)
                 if isinstance(prepared, VisionResult):
                     result = result or prepared
                 else:
-                    self._detect_job = (prepared, self._detect_pool.submit(prepared.detect))
+                    self._detect_job = (prepared, self._detect_pool.submit(prepared.detect), now_s)
         return result
 
     def _exposure_time(self, frame: Any, link: GuidanceLink) -> float:
@@ -265,3 +334,6 @@ class VisionSource:
             self._detect_pool.shutdown(wait=True, cancel_futures=True)
             self._detect_pool = None
             self._detect_job = None
+        if self._switch_interval_s is not None:
+            sys.setswitchinterval(self._switch_interval_s)
+            self._switch_interval_s = None

@@ -150,6 +150,9 @@ class VisionPipeline:
         self._streak = 0
         self.verified = False
         self._radar: list[tuple[float, float]] = []
+        # the full-frame look every ``full_frame_every`` frames while the tracker follows the marker (in
+        # case it follows something else); off: its ROI only (the CPU budget's degraded mode)
+        self.full_frame_looks = True
 
     # ------------------------------------------------------------------ state inputs
     def add_pose(self, t_s: float, position_ned_m: Vec3,
@@ -175,7 +178,7 @@ class VisionPipeline:
         # the tracker carries the detection's semi-major axis along (Detection axes are semi-axes);
         # halving it here made the ROI's size window reject the marker and fall back to full frames
         semi = tp.major_axis_px
-        full = self.stats.frames % self.config.full_frame_every == 0
+        full = self.full_frame_looks and self.stats.frames % self.config.full_frame_every == 0
         return DetectorPrior(tp.center_px, (semi, semi), tp.search_radius_px, roi_only=not full)
 
     def _estimate_prior(self, g: GimbalAttitude, pose_pos_ned: Vec3,

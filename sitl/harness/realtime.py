@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from companion.common.clock import WallClock
+from companion.common.clock import Clock, WallClock
 from companion.common.lens import CameraIntrinsics as CameraModel
 from companion.common.trace import TraceRow
 from companion.guidance import Guidance, GuidanceConfig, make_guidance
@@ -31,6 +31,18 @@ from sitl.scenario import Scenario
 from sitl.types import ContactEvent
 
 REALTIME_GRACE_S = 5.0      # a real-time run may last this much longer than the scenario before it times out
+
+
+def pin_process(pid: int, cpus: set[int]) -> None:
+    """Pin every thread of process ``pid`` (0: this one) to ``cpus``; threads it starts later inherit it
+    (``os.sched_setaffinity`` on a pid sets that one thread only)."""
+    import os
+    pid = pid or os.getpid()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except ProcessLookupError:      # a thread that ended meanwhile
+            pass
 
 
 def _event(d: dict[str, Any]) -> ContactEvent:
@@ -114,8 +126,12 @@ def _realtime_vision_figures(g: Guidance, trace: list[TraceRow], capture: Any) -
 
 def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controller: str | None = None,
                  settle_s: float = 1.5, on_step: Callable[[Guidance, float], None] | None = None,
-                 vision: bool = False, camera: CameraModel | None = None) -> dict[str, Any]:
-    """on_step(guidance, now_s): called after every guidance step (progress display). vision: fly on the
+                 vision: bool = False, camera: CameraModel | None = None,
+                 on_sitl: Callable[[int], None] | None = None,
+                 on_guidance: Callable[[Guidance, Clock], None] | None = None) -> dict[str, Any]:
+    """on_step(guidance, now_s): called after every guidance step (progress display). on_sitl(pid): called
+    once the SITL process is ready (CPU placement: ``pin_process``); on_guidance(guidance, clock): called
+    before the first step (measurement: the clock is the guidance's). vision: fly on the
     camera (scenarios with ``[mission] vision = true``): the SITL streams it as MJPEG over HTTP
     (``sitl run --camera-port``) and the companion reads it through ``cv2.VideoCapture`` (``sitl://``
     source, ``companion.camera.capture``), exactly as ``companion run`` with ``[camera] source``.
@@ -136,6 +152,12 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
         proxy_ports = (free_udp_port(), free_udp_port())
         extra += ["--api-port", str(proxy_ports[1])]
     proc, ports = start_sitl(src, seed, extra)
+    if on_sitl is not None:
+        try:
+            on_sitl(proc.pid)
+        except BaseException:
+            stop_process(proc)
+            raise
     link_url = f"udpin:127.0.0.1:{ports['api_port']}"
     if scenario.faults.link_faulty:     # the companion sends to the proxy, which forwards to the SITL
         try:
@@ -180,12 +202,15 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
             return ended[0][1] if ended else FlightEnd.TIMEOUT
         return None
 
-    tasks = [Every(1, g.step)]
-    if on_step is not None:
-        tasks.append(Every(1, lambda now: on_step(g, now)))
     try:
+        if on_guidance is not None:
+            on_guidance(g, clock)
+        tasks = [Every(1, g.step)]
+        if on_step is not None:
+            tasks.append(Every(1, lambda now: on_step(g, now)))
         g.request_land()
         end_of_flight = run_loop(WallPacer(clock, 1.0 / config.loop_rate_hz, max_lag_s=math.inf), tasks, end)
+        t_end = clock.now()
     finally:
         g.close()
         if capture is not None:
@@ -208,6 +233,13 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
     rep["mode"] = "realtime_udp"
     if capture is not None and "vision" in rep:
         rep["vision"].update(_realtime_vision_figures(g, trace, capture))
+    budget = getattr(g.source, "budget", None)
+    if budget is not None:      # the CPU budget's degraded mode (companion.guidance.budget)
+        rep["budget"] = {"changes": [{"t_s": round(c.t_s - t_start, 3), "level": c.level, "why": c.why}
+                                     for c in budget.changes],
+                         "max_level": max((c.level for c in budget.changes), default=0),
+                         "degraded_s": round(sum((b if math.isfinite(b) else t_end) - a
+                                                 for a, b in budget.degraded_s), 3)}
     rep["autopilot_mode_changes"] = truth.get("mode_changes", [])
     if proxy_stats is not None:
         rep["link_proxy"] = proxy_stats
