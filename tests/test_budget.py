@@ -67,6 +67,8 @@ def test_overruns_raise_one_level_a_window_after_settling_up_to_the_top() -> Non
     gov = _gov(settle_s=2.0, max_level=3)
     t = _fly(gov, 0.0, 1.05, late_every=10)         # 10 % of the ticks 20 ms late: behind
     assert gov.level == 1 and "ticks overran" in gov.changes[0].why
+    w = gov.changes[0].window
+    assert w.overruns > 0.05 * w.ticks and w.missed_slots > 2
     t = _fly(gov, t, 2.5, late_every=10)
     assert gov.level == 1                             # settling: the effect of level 1 is not seen yet
     t = _fly(gov, t, 12.0, late_every=10)

@@ -25,7 +25,12 @@ def test_sim_a_lands_on_the_camera_stream_in_real_time() -> None:
     # the frames came through the HTTP stream at ~30 fps (not the in-memory queue), none corrupt
     assert v["capture_frames"] > 25 * rep["sim_time_s"] * 0.8, v
     assert v["capture_corrupt"] == 0 and v["capture_stalls"] == 0, v
-    assert v["frames"] > 300, v
+    if rep.get("budget", {}).get("max_level", 0) >= 2:
+        # the machine was loaded and the degraded mode limited the detections (a frame in 2-4 at most,
+        # companion.guidance.budget): its own test is test_budget_realtime
+        assert v["frames"] > 100, (v, rep["budget"])
+    else:
+        assert v["frames"] > 300, v
     assert v["detections_near"] > 50, v
     assert v["first_marker_detection_range_m"] is not None and v["first_marker_detection_range_m"] >= 20.0, v
     modes = [(m["mode"], m["reason"]) for m in rep["modes"]]

@@ -128,6 +128,7 @@ class LevelChange:
     level: int
     from_level: int
     why: str
+    window: WindowFigures            # the window judged
 
     def event(self) -> str:
         """The guidance log's event line."""
@@ -232,7 +233,7 @@ class BudgetGovernor:
             if self.level < c.max_level and now_s - self._raised_s >= c.settle_s - 1e-9:
                 if now_s - self._last_down_s < c.recover_s * self._recover_factor:
                     self._recover_factor = min(8.0, 2.0 * self._recover_factor)   # it flapped
-                return self._change(now_s, self.level + 1, "behind: " + w.describe())
+                return self._change(now_s, self.level + 1, "behind: " + w.describe(), w)
             return None
         # one level down the detection would run this much more often
         duty_down = w.detection_duty * detect_every(self.level) / detect_every(self.level - 1)
@@ -243,11 +244,11 @@ class BudgetGovernor:
             self._headroom_since_s = now_s - c.window_s
         if now_s - self._headroom_since_s >= c.recover_s * self._recover_factor - 1e-9:
             self._last_down_s = now_s
-            return self._change(now_s, self.level - 1, "headroom: " + w.describe())
+            return self._change(now_s, self.level - 1, "headroom: " + w.describe(), w)
         return None
 
-    def _change(self, now_s: float, level: int, why: str) -> LevelChange:
-        ch = LevelChange(now_s, level, self.level, why)
+    def _change(self, now_s: float, level: int, why: str, w: WindowFigures) -> LevelChange:
+        ch = LevelChange(now_s, level, self.level, why, w)
         if level > self.level:
             self._raised_s = now_s
         self.level, self._headroom_since_s = level, None

@@ -22,12 +22,14 @@ ticks, the setpoints sent and the detections; when it falls behind, ``sheds`` gi
 loop at the setpoint rate), the pipeline looks at the tracker's ROI only, the planner re-searches T_A less
 often (its own ``search_every_n_replans``, through ``attach_planner``) and, from level 2, a detection starts
 only at ``next_detection_s``; the interpreter's GIL switch interval is lowered so that a worker's Python
-code holds the loop thread up for at most ``gil_switch_interval_s``.
+code holds the loop thread up for at most ``gil_switch_interval_s``, and the objects alive at the start are
+frozen out of the garbage collector's full passes (``gc.freeze``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import sys
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -93,6 +95,11 @@ class VisionSource:
         self._next_detect_s = -math.inf
         self._frame_period_s = 1.0 / max(float(getattr(capture.source, "nominal_fps", 30.0)), 1.0)
         self._switch_interval_s: float | None = None
+        if self.budget is not None:
+            # what is alive at the flight's start (modules, configs, the detector's model) leaves the
+            # collector's generations: a full collection in flight, which stops every thread, then walks only
+            # what the flight allocated (bench.cpu_budget saw 98 ms and 270 ms ones in 2 of 15 flights)
+            gc.freeze()
         if self.budget is not None and config.budget.gil_switch_interval_s > 0.0:
             # the loop thread waits at most this for the GIL a worker's Python code holds (5 ms by default,
             # a quarter of a setpoint slot: more on a slower core)
