@@ -84,6 +84,13 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as e:
         print(f"pad bench unavailable: {e}")
     try:
+        from bench import cpu_budget
+        ok &= section("CPU budget: Sim A real time with vision, the companion on one core and at a quarter "
+                      "of it (python -m bench.cpu_budget for more runs)",
+                      lambda: cpu_budget.bench_section(args.quick), results)
+    except ImportError as e:
+        print(f"cpu budget bench unavailable: {e}")
+    try:
         from bench import campaign_bench
         ok &= section("Monte Carlo campaign throughput (campaign_ab): local workers vs Ray",
                       lambda: campaign_bench.run(args.quick), results)

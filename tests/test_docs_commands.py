@@ -246,6 +246,10 @@ COVERAGE: dict[str, Cover] = {
         f"{PADS}::test_documented_pad_bench",
         "with --quick (every third frame of the approach, 40 still views per set): the full run takes "
         "minutes"),
+    # the CPU budget (docs/operator.md, Jetson-class board)
+    "python -m bench.cpu_budget --runs 1 --conditions full --weight 0 --json cpu_budget.json": Cover(
+        "tests/test_budget_realtime.py::test_the_documented_cpu_budget_bench_on_the_machine_itself",
+        "as documented, through bash in a scratch directory (one real-time flight, no root needed)"),
     # security
     "head -c 32 /dev/urandom > key && chmod 600 key": Cover(f"{RX}::test_signing_key_recipe", AS_DOCUMENTED),
     # restructuring without changing behaviour
