@@ -6,10 +6,10 @@ import pickle
 import re
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomllib
 
 from companion.appconfig import SCHEMA, default_socket_path, load_app_config, parse_app_config, schema_keys
 from companion.common.configio import ConfigError

@@ -398,7 +398,7 @@ def test_a_low_fast_approach_closing_on_the_roof_is_no_missed_approach() -> None
         assert isinstance(tr, Transition) and (tr.mode, tr.reason) == missed, (closing, descent, tr)
 
 
-def test_a_vehicle_receding_from_the_roof_centre_on_the_descent_is_a_missed_approach_before_it_is_off() -> None:
+def test_receding_from_the_roof_centre_on_the_descent_is_a_missed_approach_before_it_is_off() -> None:
     """0.3 m above the roof and 0.4 m from its centre (within the 1 m): receding at 2 m/s while descending
     0.5 m/s it is 1.6 m off at the roof's level: a miss, called now rather than 0.3 s later; receding slowly
     (0.2 m/s: 0.52 m off), or not descending (a hold), still a landing."""
