@@ -1,7 +1,7 @@
 """Campaign throughput: lockstep landings per minute on this machine, local worker processes vs Ray.
 
 Both engines fly the same runs of ``campaign_ab`` (same seeds, so the same work); the ratio is taken in
-the same run. Ray starts a private local instance (``--ray local``); its start-up is timed separately.
+the same run. Ray starts a private local instance (``--ray local``); its throughput includes that start-up.
 """
 
 from __future__ import annotations

@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from bench.figures import stats, target
 from companion.common.frames import Vec3
 from sitl.autopilot.estimator import StateEstimator
 from sitl.autopilot.flight_controller import FlightController
@@ -164,13 +165,19 @@ def realtime_factor(seconds: float) -> float:
     return seconds / res.wall_s
 
 
-def run(seconds: float) -> dict:
-    """Benchmark: real-time factor of the INDI loop, and INDI vs PID position RMS (hover, 3 m/s track)."""
+RTF_REPEATS = 3
+
+
+def run(seconds: float, quick: bool = False) -> dict:
+    """Benchmark: real-time factor of the INDI loop (median and range of ``RTF_REPEATS`` identical runs;
+    target >= 20x), and INDI vs PID position RMS (hover, 3 m/s track; exact sensors: target <= 1/3)."""
     out: dict = {}
     t0 = time.perf_counter()
     r_hover_i = simulate("indi", seconds, hover_reference())
-    out["realtime_factor_indi"] = seconds / r_hover_i.wall_s
-    out["us_per_sim_ms_indi"] = 1e6 * r_hover_i.wall_s / (seconds * 1000.0)
+    walls = [r_hover_i.wall_s] + [simulate("indi", seconds, hover_reference()).wall_s
+                                  for _ in range(0 if quick else RTF_REPEATS - 1)]
+    out["realtime_factor_indi"] = target(stats([seconds / w for w in walls]), ">=", 20.0, "x")
+    out["us_per_sim_ms_indi"] = stats([1e6 * w / (seconds * 1000.0) for w in walls])
     r_hover_p = simulate("pid", seconds, hover_reference())
     r_track_i = simulate("indi", seconds, straight_reference(3.0))
     r_track_p = simulate("pid", seconds, straight_reference(3.0))
@@ -192,7 +199,8 @@ def run(seconds: float) -> dict:
         rp = simulate("pid", seconds, ref, noise=False)
         out[f"{case}_noise_free_indi_position_rms_m"] = ri.position_rms_m
         out[f"{case}_noise_free_pid_position_rms_m"] = rp.position_rms_m
-        out[f"{case}_noise_free_ratio_indi_over_pid"] = ri.position_rms_m / rp.position_rms_m
+        out[f"{case}_noise_free_ratio_indi_over_pid"] = target(ri.position_rms_m / rp.position_rms_m, "<=",
+                                                               1.0 / 3.0)
     # velocity step from rest to 3 m/s (acceleration saturated): true max tilt vs the 35 deg limit
     # (the commanded tilt holds; the true tilt overshoots by the estimator's tilt error under
     # sustained acceleration, ~38-40 deg with the default estimator, ~34.6 deg with a perfect one)

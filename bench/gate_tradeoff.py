@@ -3,8 +3,8 @@
 ``python -m bench.gate_tradeoff [RUNS] [--workers K]`` flies campaign_ab seeds 0..RUNS-1 (default 200)
 twice, lockstep, with the default guidance and with ``TouchdownGateConfig(always_hold=True)``, and prints
 success, median time to touchdown, median time over the time-optimal bound and median touchdown error.
-Not part of ``make bench`` (minutes of CPU); measured 2026-12-14 on 200 seeds: 93.0 % -> 96.5 %, 14.2 s
--> 17.0 s, 2.47 -> 2.88.
+Not part of ``make bench`` (minutes of CPU). campaign_ab seeds 0-399 were looked at while tuning the gate
+(docs/tuning-history.md): its figures on them are on the tuning set.
 """
 
 from __future__ import annotations

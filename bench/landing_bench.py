@@ -5,13 +5,17 @@ factor of a whole landing.
 ``{scenario}/variable_vs_fixed_h`` puts the two MPC kinds side by side on Simulations A and B: outcome,
 touchdown error, total planning CPU (the sum of every replan's wall time, T_A searches included), replans
 and their statuses, and the fixed/variable CPU ratio. The fixed-h baseline is ``GuidanceKind.MPC_FIXED_H``
-with ``GuidanceConfig``'s defaults (h = 0.1 s, 200 knots: see docs/planner.md).
+with ``GuidanceConfig``'s defaults (h = 0.1 s, 200 knots: see docs/planner.md). Each scenario is also
+flown with the touchdown gate off (its peer), and on seeds 2 and 3; the real-time factor of the MPC
+landing is the median and range of ``RTF_RUNS`` identical runs (target >= 20x on the median).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
+from bench.figures import stats, target
 from companion.guidance import GuidanceConfig, GuidanceKind
 from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report
@@ -19,11 +23,14 @@ from sitl.scenario import load_scenario
 
 SCENARIOS = ("sim_a_straight", "sim_b_figure_eight")
 RTF_RUNS = 5
+OTHER_SEEDS = (2, 3)         # accuracy on more than one seed (seed 1 is the side-by-side above)
 
 
-def fly(name: str, kind: GuidanceKind, seed: int = 1) -> dict[str, Any]:
-    run = LockstepLanding(load_scenario(name), seed=seed, config=GuidanceConfig(kind=kind),
-                          vision=False).run()
+def fly(name: str, kind: GuidanceKind, seed: int = 1, gate: bool = True) -> dict[str, Any]:
+    cfg = GuidanceConfig(kind=kind)
+    if not gate:
+        cfg = dataclasses.replace(cfg, touchdown_gate=dataclasses.replace(cfg.touchdown_gate, enabled=False))
+    run = LockstepLanding(load_scenario(name), seed=seed, config=cfg, vision=False).run()
     rep = build_report(run)
     plans = run.guidance.log.plans
     rep["planning_cpu_s"] = sum(p.solve_time_s for p in plans)
@@ -41,7 +48,8 @@ def _row(rep: dict[str, Any]) -> dict[str, Any]:
         "vertical_speed_m_s": td.get("vertical_speed_m_s"),
         "roll_deg": td.get("roll_deg"), "pitch_deg": td.get("pitch_deg"),
         "planning_cpu_s": round(rep["planning_cpu_s"], 4), "solves": rep["mpc"]["solves"],
-        "statuses": rep["mpc"]["statuses"], "realtime_factor": rep["realtime_factor"],
+        "statuses": rep["mpc"]["statuses"], "touchdown_gate_held_s": rep["touchdown_gate"]["held_s"],
+        "realtime_factor": rep["realtime_factor"],
     }
 
 
@@ -64,18 +72,16 @@ def run(quick: bool = False) -> dict[str, Any]:
                                                            / rep["time_optimal_bound_s"], 3)
         out[f"{name}/variable_vs_fixed_h"] = _side_by_side(out[f"{name}/{GuidanceKind.MPC.value}"],
                                                            out[f"{name}/{GuidanceKind.MPC_FIXED_H.value}"])
+        # the touchdown gate's peer: the same landing with the gate off (it commits whenever the plan does)
+        out[f"{name}/mpc_without_touchdown_gate"] = _row(fly(name, GuidanceKind.MPC, gate=False))
+        for seed in () if quick else OTHER_SEEDS:
+            out[f"{name}/mpc_seed{seed}"] = _row(fly(name, GuidanceKind.MPC, seed))
     # the real-time factor: these VMs' CPU time per run varies by up to 1.6x between identical runs
-    # (deterministic landings, same instructions), so each scenario is flown RTF_RUNS times and the best
-    # (the least disturbed) is the figure, as timeit does; the median is printed beside it
-    best, med = [], []
+    # (deterministic landings, same instructions), so each scenario is flown RTF_RUNS times: median and
+    # range, the target judged on the median
+    runs = 2 if quick else RTF_RUNS
     for name in SCENARIOS:
         rtfs = [out[f"{name}/mpc"]["realtime_factor"]] + [fly(name, GuidanceKind.MPC)["realtime_factor"]
-                                                          for _ in range(RTF_RUNS - 1)]
-        rtfs = sorted(r for r in rtfs if r)
-        if rtfs:
-            out[f"{name}/mpc_realtime_factor_best_median_of_{RTF_RUNS}"] = [rtfs[-1], rtfs[len(rtfs) // 2]]
-            best.append(rtfs[-1])
-            med.append(rtfs[len(rtfs) // 2])
-    out["lockstep_realtime_factor_min (target >= 20x)"] = min(best) if best else None
-    out["lockstep_realtime_factor_min_of_medians"] = min(med) if med else None
+                                                          for _ in range(runs - 1)]
+        out[f"{name}/mpc_lockstep_realtime_factor"] = target(stats([r for r in rtfs if r]), ">=", 20.0, "x")
     return out

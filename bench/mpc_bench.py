@@ -17,6 +17,7 @@ import dataclasses
 
 import numpy as np
 
+from bench.figures import target
 from companion.mpc import (
     FixedStepPlanner,
     LandingPlanner,
@@ -99,17 +100,13 @@ def run() -> dict:
     var = result["final_solve_landing_separate"]
     fixed_total = result["fixed_h_0.05_n160_landing"]["total_ms"]
     result["cpu_ratio_fixed_over_variable"] = fixed_total / var["total_ms"]
+    for mode in PlannerMode:
+        p99 = result[f"plan_loop_{mode.value}"]["tracking"]["p99_ms"]
+        result[f"tracking_replan_p99_ms_{mode.value}"] = target(p99, "<=", 1.0, "ms")
     return result
 
 
-def _print(result: dict, indent: str = "") -> None:
-    for k, v in result.items():
-        if isinstance(v, dict):
-            print(f"{indent}{k}:")
-            _print(v, indent + "  ")
-        else:
-            print(f"{indent}{k}: {v:.3f}" if isinstance(v, float) else f"{indent}{k}: {v}")
-
-
 if __name__ == "__main__":
-    _print(run())
+    from bench.figures import flatten, fmt
+    for k, v in flatten(run()):
+        print(f"{k}: {fmt(v)}")

@@ -3,42 +3,38 @@ frame-to-setpoint latency and the lockstep real-time factor of a whole vision la
 
 ``run()`` returns a dict:
 
-* frames per second of the full-frame search and of the prior-ROI fast path (marker views from
-  ``sitl.camera.renderer`` at 5-30 m), with and without the verifier (OpenCV pinned to one thread);
-  the verifier's cost per candidate batch and per patch, and the ONNX size;
-* ``landing(...)``: lockstep Sim A landings with vision (seed 1; three: the latency from the first, the
-  real-time factor the median over all), through the real code path (camera
+* frames per second of the full-frame search (three measurements: median and range; target >= 100) and
+  of the prior-ROI fast path (marker views from ``sitl.camera.renderer`` at 5-30 m), with and without the
+  verifier (OpenCV pinned to one thread); the verifier's cost per candidate batch and per patch, and the
+  ONNX size;
+* ``landing(...)``: lockstep landings with vision (seed 1, three times: the latency from the first, the
+  real-time factor the median and range of all three), through the real code path (camera
   rig -> ``Capture`` -> ``VisionPipeline`` -> ``PlatformFusion`` -> planner -> SET_POSITION_TARGET): for
   every frame, the companion's processing latency (wall clock, from the step that takes the frame from
   the capture to the setpoint that step sends, p50/p99; target p99 <= 30 ms) and, on top, the modelled
   camera latency (sim time from the exposure to that step: readout/transfer + waiting for the loop);
-  and the run's real-time factor (sim time / wall time; target >= 5x). On a shared machine the wall
-  time is whatever the other processes leave; the CPU-bound figure (sim time / the larger of the loop
-  process's and the render process's CPU time) is what two free cores would give. Also the touchdown
-  error and the first marker detection range (target >= 25 m). ``run()`` flies Sim A and Sim B.
+  the run's real-time factor (sim time / wall time; target >= 5x) and the CPU seconds of the loop process
+  and of the render process; the touchdown error and the first marker detection range (Sim A: target
+  >= 25 m). Seeds 2 and 3 are flown once each for their touchdown and first detection. ``run()`` flies
+  Sim A and Sim B.
 
-Speed targets against a baseline in the same run. The VM's speed varies 1.5-3x from run to run (and
-by tens of % within one), so every speed figure is also given *at the reference speed*: that of a
-machine on which the whole DGPS-only landing runs at ``REFERENCE_DGPS_RTF`` = 20x real time (issue 3's
-target for it). The yardstick is that DGPS-only landing (the SITL, the estimator and the planner, all
-Python/numpy, one process), flown in the same run right before and right after each measurement (three
-of each, medians); a figure at the reference speed is the measured one x 20 / the yardstick's RTF. It is a
-same-run ratio, not a second measurement: "at the reference speed" says what the figure would be on a
-machine that meets the DGPS-only target, if both slow down alike (the vision landing is more OpenCV,
-the yardstick more Python).
+Every figure is the raw one on this machine; on a shared machine the wall time is whatever the other
+processes leave (``bench.run`` records the load average around the section).
 """
 
 from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
 from typing import Any
 
 import cv2
 import numpy as np
 
-REFERENCE_DGPS_RTF = 20.0        # the DGPS-only landing's lockstep RTF target (issue 3): the yardstick
+from bench.figures import stats, target
+
+SEEDS = (1, 2, 3)
+FPS_REPEATS = 3
 
 
 def _fps(fn: Any, items: list[Any], reps: int) -> float:
@@ -51,34 +47,30 @@ def _fps(fn: Any, items: list[Any], reps: int) -> float:
     return reps * len(items) / (time.perf_counter() - t0)
 
 
-def landing(scenario: str = "sim_a_straight", seed: int = 1, reps: int = 3) -> dict[str, Any]:
-    """Latency (the first of ``reps`` lockstep vision landings) and real-time factor (all of them, each
-    against the DGPS-only yardstick flown right before and right after it; median and range)."""
+def landing(scenario: str = "sim_a_straight", seed: int = 1, reps: int = 3,
+            other_seeds: tuple[int, ...] = ()) -> dict[str, Any]:
+    """Latency (the first of ``reps`` lockstep vision landings of ``seed``), real-time factor (all of them:
+    median and range), and the touchdown and first detection of ``seed`` and ``other_seeds``."""
     out: dict[str, Any] = {}
-
-    def fly(r: int) -> float:
+    rtfs: list[float] = []
+    for r in range(max(1, reps)):
         res, rtf = _vision_landing(scenario, seed, timed=r == 0)
+        rtfs.append(rtf)
+        if r == 0:
+            out.update(res)
+    out[f"{scenario}_vision_lockstep_realtime_factor"] = target(stats(rtfs), ">=", 5.0, "x")
+    for s in other_seeds:
+        res, _ = _vision_landing(scenario, s, timed=False)
         out.update(res)
-        return rtf
-
-    # each yardstick flown before the next vision landing's render process starts
-    rtfs, yard, ratios = _against_yardstick(fly, max(1, reps), scenario, seed)
-    med = float(np.median(ratios))
-    out[f"{scenario}_vision_lockstep_realtime_factor (target >= 5), median of {len(rtfs)}"] = \
-        float(np.median(rtfs))
-    out[f"{scenario}_dgps_only_lockstep_realtime_factor (yardstick, same run)"] = \
-        " / ".join(f"{y:.2f}" for y in yard)
-    out[f"{scenario}_vision_over_dgps_only_rtf, median (range)"] = \
-        f"{med:.3f} ({min(ratios):.3f}-{max(ratios):.3f})"
-    out[f"{scenario}_vision_rtf_at_reference_speed (target >= 5)"] = med * REFERENCE_DGPS_RTF
     return out
 
 
 def _vision_landing(scenario: str, seed: int, timed: bool) -> tuple[dict[str, Any], float]:
     """One lockstep vision landing: (its figures, its real-time factor); ``timed``: with the per-frame
-    frame-to-setpoint latency."""
+    frame-to-setpoint latency and the processes' CPU time."""
     from companion.guidance.vision_source import VisionSource
     from sitl.harness.lockstep import LockstepLanding
+    from sitl.harness.report import build_report
     from sitl.scenario import load_scenario
 
     ll = LockstepLanding(load_scenario(scenario), seed=seed, vision=True)
@@ -112,55 +104,40 @@ def _vision_landing(scenario: str, seed: int, timed: bool) -> tuple[dict[str, An
     run = ll.run()
     t1 = os.times()
     rtf = run.end_t_s / run.wall_time_s
-    if not timed:
-        return {}, rtf
-    loop_cpu = (t1.user - t0.user) + (t1.system - t0.system)
-    # the render child is reaped by the rig's close() at the end of run(): its CPU is the children's
-    child_cpu = (t1.children_user - t0.children_user) + (t1.children_system - t0.children_system)
-    from sitl.harness.report import build_report
     rep = build_report(run)
     td = rep.get("touchdown") or {}
     vis = rep.get("vision") or {}
-    p = np.percentile
+    first = vis.get("first_marker_detection_range_m")
+    tag = f"{scenario}_seed{seed}"
     out: dict[str, Any] = {
-        f"{scenario}_frames_to_setpoint": len(proc_ms),
-        "frame_to_setpoint_ms_p50 (frame taken -> setpoint)": float(p(proc_ms, 50)) if proc_ms else None,
-        "frame_to_setpoint_ms_p99 (target <= 30)": float(p(proc_ms, 99)) if proc_ms else None,
-        "exposure_to_setpoint_ms_p50 (incl. camera 33 ms)": float(p(total_ms, 50)) if total_ms else None,
-        "exposure_to_setpoint_ms_p99": float(p(total_ms, 99)) if total_ms else None,
-        f"{scenario}_vision_lockstep_rtf_cpu_bound (sim / max(loop, render) CPU)":
-            run.end_t_s / max(loop_cpu, child_cpu, 1e-9),
-        f"{scenario}_loop_cpu_s / render_cpu_s / wall_s": f"{loop_cpu:.2f} / {child_cpu:.2f} / "
-                                                          f"{run.wall_time_s:.2f}",
-        f"{scenario}_outcome / touchdown_error_m": f"{rep['outcome']} / {td.get('horizontal_error_m')}",
-        f"{scenario}_first_marker_detection_m (target >= 25)": vis.get("first_marker_detection_range_m"),
+        f"{tag}_outcome / success / touchdown_error_m":
+            f"{rep['outcome']} / {rep['success']} / {td.get('horizontal_error_m')}",
+        f"{tag}_first_marker_detection_m": (target(first, ">=", 25.0, "m") if scenario == "sim_a_straight"
+                                            else first),
+        f"{tag}_estimate_error_rms_m (vision + DGPS fusion, LANDING)": vis.get("estimate_error_rms_m"),
     }
+    if not timed:
+        return out, rtf
+    loop_cpu = (t1.user - t0.user) + (t1.system - t0.system)
+    # the render child is reaped by the rig's close() at the end of run(): its CPU is the children's
+    child_cpu = (t1.children_user - t0.children_user) + (t1.children_system - t0.children_system)
+    p = np.percentile
+    out.update({
+        f"{scenario}_frames_to_setpoint": len(proc_ms),
+        f"{scenario}_frame_to_setpoint_ms_p50 (frame taken -> setpoint)":
+            float(p(proc_ms, 50)) if proc_ms else None,
+        f"{scenario}_frame_to_setpoint_ms_p99":
+            target(float(p(proc_ms, 99)) if proc_ms else None, "<=", 30.0, "ms"),
+        f"{scenario}_exposure_to_setpoint_ms_p50 (incl. camera 33 ms)":
+            float(p(total_ms, 50)) if total_ms else None,
+        f"{scenario}_exposure_to_setpoint_ms_p99": float(p(total_ms, 99)) if total_ms else None,
+        f"{scenario}_simulated_s / loop_cpu_s / render_cpu_s / wall_s":
+            f"{run.end_t_s:.2f} / {loop_cpu:.2f} / {child_cpu:.2f} / {run.wall_time_s:.2f}",
+    })
     return out, rtf
 
 
-def _against_yardstick(measure: Callable[[int], float], n: int, scenario: str = "sim_a_straight",
-                       seed: int = 1) -> tuple[list[float], list[float], list[float]]:
-    """``measure(i)`` for i < n, each between two flights of the yardstick: (the n values, the n + 1
-    yardstick RTFs, each value over the mean of the two yardstick RTFs around it)."""
-    yard = [_dgps_rtf(scenario, seed)]
-    vals: list[float] = []
-    ratios: list[float] = []
-    for i in range(n):
-        vals.append(measure(i))
-        yard.append(_dgps_rtf(scenario, seed))
-        ratios.append(vals[-1] / (0.5 * (yard[-2] + yard[-1])))
-    return vals, yard, ratios
-
-
-def _dgps_rtf(scenario: str = "sim_a_straight", seed: int = 1) -> float:
-    """The yardstick: the lockstep real-time factor of a whole DGPS-only landing."""
-    from sitl.harness.lockstep import LockstepLanding
-    from sitl.scenario import load_scenario
-    run = LockstepLanding(load_scenario(scenario), seed=seed, vision=False).run()
-    return run.end_t_s / run.wall_time_s
-
-
-def run(n_views: int = 30, reps: int = 3, with_landing: bool = True) -> dict[str, Any]:
+def run(n_views: int = 30, reps: int = 3, with_landing: bool = True, quick: bool = False) -> dict[str, Any]:
     from companion.vision.detection import DetectorConfig, TrackPrior
     from companion.vision.detector import MarkerDetector
     from companion.vision.verifier import DEFAULT_MODEL, default_verifier, rectify
@@ -195,19 +172,10 @@ def run(n_views: int = 30, reps: int = 3, with_landing: bool = True) -> dict[str
         for _ in range(100):
             ver.probs(patches)
         t8 = (time.perf_counter() - t0) / 100
-        # three measurements, each between two flights of the yardstick (a fps at the reference speed =
-        # fps x 20 / the yardstick's RTF around it); medians
-        def full_frame_fps(_: int) -> float:
-            return _fps(lambda v: det_on.detect(v[0]), views, reps)
-
-        fps_runs, yard, per_yard = _against_yardstick(full_frame_fps, 3)
-        at_ref = [x * REFERENCE_DGPS_RTF for x in per_yard]
+        fps_runs = [_fps(lambda v: det_on.detect(v[0]), views, reps) for _ in range(FPS_REPEATS)]
         out: dict[str, Any] = {
             "views": len(views),
-            "full_frame_fps_verifier_on (target >= 100), median of 3": float(np.median(fps_runs)),
-            "yardstick: DGPS-only landing RTF around them": " / ".join(f"{y:.2f}" for y in yard),
-            "full_frame_fps_at_reference_speed (target >= 100)":
-                f"{np.median(at_ref):.1f} ({min(at_ref):.1f}-{max(at_ref):.1f})",
+            "full_frame_fps_verifier_on": target(stats(fps_runs), ">=", 100.0, "fps"),
             "full_frame_fps_verifier_off": _fps(lambda v: det_off.detect(v[0]), views, reps),
             "full_frame_fps_ungated (the old search path)": _fps(lambda v: det_nogate.detect(v[0]), views, 1),
             "prior_roi_fps_verifier_on": _fps(lambda v: det_on.detect(v[0], v[1]), with_prior, reps),
@@ -219,11 +187,13 @@ def run(n_views: int = 30, reps: int = 3, with_landing: bool = True) -> dict[str
     finally:
         cv2.setNumThreads(prev_threads)
     if with_landing:
-        out.update(landing())
-        out.update(landing("sim_b_figure_eight"))
+        for scenario in ("sim_a_straight", "sim_b_figure_eight"):
+            out.update(landing(scenario, SEEDS[0], reps=1 if quick else 3,
+                               other_seeds=() if quick else SEEDS[1:]))
     return out
 
 
 if __name__ == "__main__":
-    for k, v in run().items():
-        print(f"{k:48s} {v:.4g}" if isinstance(v, float) else f"{k:48s} {v}")
+    from bench.figures import flatten, fmt
+    for k, v in flatten(run()):
+        print(f"{k:56s} {fmt(v)}")
