@@ -117,8 +117,11 @@ def test_campaign_runs_resumes_and_refuses_a_mismatched_resume(scenario_file: Pa
     assert [r["run_seed"] for r in second.rows] == [50, 51, 52]
     assert second.rows[:2] == first.rows
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["runs"] == 3 and 0.0 <= summary["success_rate"] <= 1.0
-    assert all(r["outcome"] in ("landed", "aborted", "timeout", "missed") for r in second.rows), second.rows
+    # these three variants (a 0-3 m/s platform, 10-20 m away) all land within the limits: measured
+    # 0.005, 0.052, 0.055 m
+    assert summary["runs"] == 3 and summary["successes"] == 3 and summary["success_rate"] == 1.0, summary
+    assert [r["outcome"] for r in second.rows] == ["landed"] * 3, second.rows
+    assert summary["unsafe_outcomes"] == 0
     assert (out / "error_histogram.png").stat().st_size > 1000
     assert (out / "success_vs_speed.png").exists() and (out / "success_vs_wind.png").exists()
     with pytest.raises(CampaignError):
@@ -133,7 +136,7 @@ def test_campaign_runs_resumes_and_refuses_a_mismatched_resume(scenario_file: Pa
 
 @pytest.mark.slow
 def test_campaign_on_a_local_ray_instance(scenario_file: Path, tmp_path: Path) -> None:
-    pytest.importorskip("ray", reason="ray is in the dev and campaign extras")
+    import ray  # noqa: F401 - in the dev and campaign extras: a missing Ray is a broken install, not a skip
     res = run_campaign(str(scenario_file), 2, 60, tmp_path / "ray", workers=2, ray_address="local",
                        plots=False)
     assert res.summary["engine"] == "ray" and res.summary["runs"] == 2
@@ -168,3 +171,19 @@ def test_trim_tilt_and_the_attainable_success_rate() -> None:
     s = summarise(rows, {"attitude_limit_deg": 6.0})
     assert s["success_rate"] == 0.8
     assert s["attainable_runs"] == 9 and s["attainable_success_rate"] == pytest.approx(8 / 9, abs=1e-4)
+
+
+# campaign_ab seeds 0-19: measured 20 of 20 within the limits (the 1000-run campaigns' failures are runs
+# 789, 1090, 1641, 1943): the guard leaves one failure of room, none for an unsafe outcome
+FIXED_SEEDS = (0, 20)
+FIXED_MIN_SUCCESS = 19
+
+
+@pytest.mark.slow
+def test_campaign_ab_lands_on_a_fixed_seed_set(tmp_path: Path) -> None:
+    first, runs = FIXED_SEEDS
+    res = run_campaign("campaign_ab", runs, first, tmp_path / "ab", workers=2, plots=False)
+    s = res.summary
+    assert [r["run_seed"] for r in res.rows] == list(range(first, first + runs))
+    assert s["successes"] >= FIXED_MIN_SUCCESS, s["failures_by_cause"]
+    assert s["unsafe_outcomes"] == 0 and s["runs_with_refused_setpoints"] == 0, s

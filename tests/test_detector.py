@@ -19,16 +19,15 @@ import json
 import math
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
-cv2 = pytest.importorskip("cv2")
-renderer = pytest.importorskip("tools.training_views")
-
-from companion.vision.detect_cli import detect_files  # noqa: E402
-from companion.vision.detection import Detection, DetectorConfig, TrackPrior  # noqa: E402
-from companion.vision.detector import MarkerDetector, detect  # noqa: E402
-from companion.vision.verifier import DEFAULT_MODEL, default_verifier, rectify  # noqa: E402
+from companion.vision.detect_cli import detect_files
+from companion.vision.detection import Detection, DetectorConfig, TrackPrior
+from companion.vision.detector import MarkerDetector, detect
+from companion.vision.verifier import DEFAULT_MODEL, default_verifier, rectify
+from tools import training_views as renderer
 
 N_MARKER = 150
 N_DECOY = 150

@@ -1,6 +1,7 @@
 """Paper-style figures of one landing run (paper §5.1, Figs. 5-11), scenario frame (x east, y north, z up).
 
-``write_plots(run, out_dir)`` writes one PNG per figure and returns their paths:
+``write_plots(run, out_dir)`` writes one PNG per figure and returns their paths (``draw_figures(run)``
+returns the matplotlib figures themselves, by file name):
 
 * ``fig05_trajectory_3d.png``  vehicle and platform paths with the cluster of planned trajectories
 * ``fig06_positions.png``      x, y, z of vehicle, platform and the streamed setpoint
@@ -472,8 +473,8 @@ _DRAW: dict[str, tuple[str, Callable[[Any, _Data], None], tuple[float, float]]] 
 }
 
 
-def write_plots(run: Any, out_dir: str | Path) -> list[Path]:
-    """Write the Figs. 5-11 PNGs of ``run`` into ``out_dir`` (created); return the paths written.
+def draw_figures(run: Any) -> dict[str, Any]:
+    """The Figs. 5-11 of ``run`` as matplotlib ``Figure`` objects (Agg, not saved), by file name.
 
     Never raises on odd or empty run data: a figure that cannot be drawn is logged and left out.
     """
@@ -481,21 +482,36 @@ def write_plots(run: Any, out_dir: str | Path) -> list[Path]:
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     try:
         d = _extract(run)
     except Exception:
         log.exception("plots: could not read the run; drawing empty figures")
         d = _extract(None)
-    written: list[Path] = []
+    figures: dict[str, Any] = {}
     for fname in FIGURES:
         title, draw, size = _DRAW[fname]
-        path = out / fname
         try:
             fig = Figure(figsize=size, layout="constrained")
             draw(fig, d)
             _title(fig, title, d)
+        except Exception:
+            log.exception("plots: %s failed", fname)
+            continue
+        figures[fname] = fig
+    return figures
+
+
+def write_plots(run: Any, out_dir: str | Path) -> list[Path]:
+    """Write the Figs. 5-11 PNGs of ``run`` into ``out_dir`` (created); return the paths written.
+
+    Never raises on odd or empty run data: a figure that cannot be drawn is logged and left out.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    for fname, fig in draw_figures(run).items():
+        path = out / fname
+        try:
             fig.savefig(path, dpi=DPI)
         except Exception:
             log.exception("plots: %s failed", fname)
