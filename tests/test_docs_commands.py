@@ -132,6 +132,12 @@ COVERAGE: dict[str, Cover] = {
     "python -m sitl.demo --workdir demo-run": Cover(
         "tests/test_demo.py::test_demo_lands_through_the_service_and_reports_from_its_logs",
         "with a scratch --workdir and --json"),
+    "python -m bench.run --json docs/results.json": Cover(
+        "tests/test_results_page.py::test_bench_run_writes_the_json_the_page_is_made_from",
+        "with --quick --only 'physics 1 kHz: real' and a scratch --json (the whole run takes 15-20 min)"),
+    "python tools/results_page.py docs/results.json --campaign docs/campaign/*.json --out docs/results.md":
+        Cover("tests/test_results_page.py::test_results_page_is_generated_from_the_committed_run",
+              "with --out a scratch file, compared with docs/results.md"),
     "python -m bench.gate_tradeoff 200": Cover(f"{RX}::test_gate_tradeoff_with_fewer_runs",
                                                "with 1 run per option instead of 200 (minutes of CPU)"),
     # the SITL
@@ -172,6 +178,8 @@ COVERAGE: dict[str, Cover] = {
     "sitl campaign campaign_ab --runs 1000 --seed 0 --workers 2": Cover(
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_ab --runs 1000 --seed 1000 --workers 2": Cover(
+        f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
+    "sitl campaign campaign_ab --runs 1000 --seed 7000 --workers 2": Cover(
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_envelope --runs 300 --seed 0 --workers 2": Cover(
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),

@@ -299,6 +299,7 @@ def test_sitl_proxy_as_documented(shell: Shell) -> None:
 CAMPAIGNS = ["sitl campaign campaign_ab --runs 1000 --seed 0 --out runs/ab",
              "sitl campaign campaign_ab --runs 1000 --seed 0 --workers 2",
              "sitl campaign campaign_ab --runs 1000 --seed 1000 --workers 2",
+             "sitl campaign campaign_ab --runs 1000 --seed 7000 --workers 2",
              "sitl campaign campaign_envelope --runs 300 --seed 0 --workers 2"]
 
 

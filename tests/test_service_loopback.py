@@ -287,13 +287,10 @@ def test_service_back_to_idle_with_logs_of_every_flight(loopback: dict[str, Any]
 def test_report_from_the_logs_reproduces_the_truth_touchdown(loopback: dict[str, Any]) -> None:
     r = loopback
     truth = truth_touchdown(r["truth"])
-    if truth is None or truth["kind"] != "roof" or not r["landing_ended"]:
-        # the figures are only comparable for a touchdown on the roof; the same comparison runs in lockstep
-        # (tests/test_report_logs.py) on every run
-        pytest.xfail(
-            f"no roof touchdown in this real-time run (first contact: {truth and truth['kind']}, "
-            f"landing ended: {r['landing_ended']}): real-time guidance accuracy, landing issue"
-        )
+    # the service's last landing must end on the roof: without a roof touchdown there is nothing to
+    # compare, and that is a failed landing, not a reason to pass
+    assert r["landing_ended"], "the service's last landing never ended"
+    assert truth is not None and truth["kind"] == "roof", f"no roof touchdown (first contact: {truth})"
     rep = r["report"]
     assert rep["flight"] == r["flights"][-1] and rep["outcome"] == "landed", rep
     td = rep["touchdown"]

@@ -22,22 +22,26 @@ def test_sim_a_lands_on_the_camera_stream_in_real_time() -> None:
     rep = fly_realtime(sc, 1, GuidanceConfig(), vision=True)
     assert rep["mode"] == "realtime_udp"
     v = rep["vision"]
+    print("real-time vision landing:", rep["outcome"], rep["touchdown"], "first detection",
+          v["first_marker_detection_range_m"], "m, estimate RMS", v["estimate_error_rms_m"], "m")
     # the frames came through the HTTP stream at ~30 fps (not the in-memory queue), none corrupt
     assert v["capture_frames"] > 25 * rep["sim_time_s"] * 0.8, v
     assert v["capture_corrupt"] == 0 and v["capture_stalls"] == 0, v
     assert v["frames"] > 300, v
     assert v["detections_near"] > 50, v
-    assert v["first_marker_detection_range_m"] is not None and v["first_marker_detection_range_m"] >= 20.0, v
+    # the board stage finds the marker far off (measured 37 m in real time, 37.1 m in lockstep; without it
+    # about 25 m)
+    assert v["first_marker_detection_range_m"] is not None and v["first_marker_detection_range_m"] >= 30.0, v
     modes = [(m["mode"], m["reason"]) for m in rep["modes"]]
     assert ("landing", "marker_verified") in modes, modes
     # the exposure times from the strip pair each frame with the right pose: the fused estimate is
     # as good as in lockstep (measured 0.03-0.05 m RMS in LANDING against the SITL's truth)
     assert v["estimate_error_rms_m"] is not None and v["estimate_error_rms_m"] < 0.10, v
-    # safe end: on the roof, or an abort that climbed away; never a crash or a touchdown beside it
-    assert rep["outcome"] in ("landed", "aborted"), rep["outcome"]
-    if rep["outcome"] == "landed":
-        td, lim = rep["touchdown"], sc.limits
-        assert td["horizontal_error_m"] <= lim.horizontal_error_m, td
-        assert td["horizontal_relative_speed_m_s"] <= lim.horizontal_speed_m_s, td
-        assert max(abs(td["roll_deg"]), abs(td["pitch_deg"])) <= lim.attitude_deg, td
-        assert rep["success"], rep
+    # landed on the roof within the scenario's limits, by the SITL's truth
+    td, lim = rep["touchdown"], sc.limits
+    assert rep["outcome"] == "landed" and td is not None, rep["outcome"]
+    assert td["horizontal_error_m"] <= lim.horizontal_error_m, td
+    assert td["horizontal_relative_speed_m_s"] <= lim.horizontal_speed_m_s, td
+    assert max(abs(td["roll_deg"]), abs(td["pitch_deg"])) <= lim.attitude_deg, td
+    assert abs(td["vertical_speed_m_s"]) <= lim.vertical_speed_m_s, td
+    assert rep["success"], rep
