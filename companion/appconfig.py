@@ -5,6 +5,9 @@ wrong type or an out-of-range value is a ``ConfigError`` naming the file, the do
 expected) and returns a frozen ``AppConfig``. The guidance tuning keys default to the dataclass defaults
 of ``GuidanceConfig`` / ``MpcConfig`` / ``MissionConfig`` (what ``sitl fly`` flies), so a file that leaves
 them out flies exactly the tuned configuration; ``AppConfig.guidance`` is the mapped ``GuidanceConfig``.
+``[vehicle]`` describes what the vehicle can do and ``[limits] attitude_deg`` the touchdown's tilt limit:
+the thresholds that depend on them are derived (``companion.guidance.vehicle_spec``), not keys; a file that
+sets one of the former keys is refused, naming what it derives from.
 
 Units are in the key names and in each field's ``unit``; ranges are the schema's ``lo``/``hi``.
 """
@@ -23,11 +26,13 @@ from companion.common.lens import CameraIntrinsics
 from companion.common.marker import PadSpec, load_marker
 from companion.common.signing_key import SigningKeyError, load_key
 from companion.guidance import GuidanceConfig, GuidanceKind
+from companion.guidance.vehicle_spec import MIN_TOUCHDOWN_ATTITUDE_DEG, VehicleSpec, VehicleSpecError
 from companion.link.transport import LinkUrlError, parse_url
 from companion.mission.modes import MissionModeError
 from companion.mpc import MpcConfig
 
 _G = GuidanceConfig()
+_V = _G.vehicle
 _M = _G.mpc
 _MI = _G.mission
 _TG = _G.touchdown_gate
@@ -126,76 +131,41 @@ SCHEMA: Schema = {
             "float", 180.0, lo=1.0, hi=1000.0, unit="deg/s", doc="slew limit of the pointing command"
         ),
     },
+    "vehicle": {   # what the vehicle can do; every vehicle-dependent guidance threshold derives from it
+        "mass_kg": Field("float", _V.mass_kg, lo=0.05, hi=50.0, unit="kg",
+                         doc="the vehicle's mass (the drag's deceleration, the wind's tilt)"),
+        "drag_coefficient_n_s2_m2": Field("vec3", _V.drag_coefficient_n_s2_m2, lo=0.0, hi=5.0,
+                                          unit="N s^2/m^2",
+                                          doc="quadratic drag per body axis (x forward, y right, z down), "
+                                              "F = -c u |u| on the air speed u; x + y > 0"),
+        "max_tilt_deg": Field("float", _V.max_tilt_deg, lo=5.0, hi=60.0, unit="deg",
+                              doc="the autopilot's tilt limit (PX4 MPC_TILTMAX_AIR)"),
+        "max_speed_m_s": Field("float", _V.max_speed_m_s, lo=1.0, hi=40.0, unit="m/s",
+                               doc="the autopilot's horizontal speed limit (PX4 MPC_XY_VEL_MAX): no plan is "
+                                   "faster, a platform as fast is not chased"),
+    },
     "guidance": {
-        "kind": Field(
-            "str",
-            _G.kind.value,
-            choices=tuple(k.value for k in GuidanceKind),
-            doc="mpc: variable sampling time (the paper); mpc_fixed_h; baseline",
-        ),
-        "loop_rate_hz": Field(
-            "float", _G.loop_rate_hz, lo=20.0, hi=1000.0, unit="Hz", doc="guidance step rate"
-        ),
-        "setpoint_rate_hz": Field(
-            "float",
-            _G.setpoint_rate_hz,
-            lo=20.0,
-            hi=200.0,
-            unit="Hz",
-            doc="SET_POSITION_TARGET_LOCAL_NED rate (PX4 needs > 2 Hz)",
-        ),
-        "vehicle_ballistic_coefficient_kg_m2": Field(
-            "float", _G.vehicle_ballistic_coefficient_kg_m2, lo=1.0, hi=1000.0, unit="kg/m^2",
-            doc="horizontal drag model, rho v^2 / (2 BC) (PX4: EKF2_BCOEF_XY): the wind's tilt at touchdown",
-        ),
-        "takeoff_altitude_m": Field(
-            "float",
-            _G.takeoff_altitude_m,
-            lo=1.0,
-            hi=100.0,
-            unit="m",
-            doc="ground start: AUTO.TAKEOFF to this height above home",
-        ),
-        "abort_climb_m": Field(
-            "float",
-            _G.abort_climb_m,
-            lo=0.0,
-            hi=50.0,
-            unit="m",
-            doc="ABORT climbs this much above the current altitude and holds",
-        ),
-        "max_setpoint_speed_m_s": Field(
-            "float",
-            _G.max_setpoint_speed_m_s,
-            lo=0.1,
-            hi=50.0,
-            unit="m/s",
-            doc="a setpoint faster than this is not sent",
-        ),
-        "max_setpoint_accel_m_s2": Field(
-            "float",
-            _G.max_setpoint_accel_m_s2,
-            lo=0.1,
-            hi=50.0,
-            unit="m/s^2",
-            doc="a setpoint with a larger acceleration is not sent",
-        ),
-        "touchdown_max_offset_m": Field(
-            "float",
-            _G.touchdown_max_offset_m,
-            lo=0.05,
-            hi=10.0,
-            unit="m",
-            doc="the autopilot's 'landed' counts only this close to the platform",
-        ),
-        "gear_height_m": Field(
-            "float",
-            _G.gear_height_m,
-            lo=0.0,
-            hi=2.0,
-            unit="m",
-            doc="vehicle reference point above the bottom of its landing gear",
-        ),
+        "kind": Field("str", _G.kind.value, choices=tuple(k.value for k in GuidanceKind),
+                      doc="mpc: variable sampling time (the paper); mpc_fixed_h; baseline"),
+        "loop_rate_hz": Field("float", _G.loop_rate_hz, lo=20.0, hi=1000.0, unit="Hz",
+                              doc="guidance step rate"),
+        "setpoint_rate_hz": Field("float", _G.setpoint_rate_hz, lo=20.0, hi=200.0, unit="Hz",
+                                  doc="SET_POSITION_TARGET_LOCAL_NED rate (PX4 needs > 2 Hz)"),
+        "takeoff_altitude_m": Field("float", _G.takeoff_altitude_m, lo=1.0, hi=100.0, unit="m",
+                                    doc="ground start: AUTO.TAKEOFF to this height above home"),
+        "abort_climb_m": Field("float", _G.abort_climb_m, lo=0.0, hi=50.0, unit="m",
+                               doc="ABORT climbs this much above the current altitude and holds"),
+        "max_setpoint_speed_factor": Field("float", _G.max_setpoint_speed_factor, lo=1.0, hi=5.0,
+                                           doc="a setpoint faster than this times vehicle.max_speed_m_s "
+                                               "is not sent"),
+        "max_setpoint_accel_factor": Field("float", _G.max_setpoint_accel_factor, lo=1.0, hi=5.0,
+                                           doc="a setpoint asking for more than this times g tan("
+                                               "vehicle.max_tilt_deg) on an axis is not sent"),
+        "touchdown_max_offset_m": Field("float", _G.touchdown_max_offset_m, lo=0.05, hi=10.0, unit="m",
+                                        doc="the autopilot's 'landed' counts only this close to the "
+                                            "platform"),
+        "gear_height_m": Field("float", _G.gear_height_m, lo=0.0, hi=2.0, unit="m",
+                               doc="vehicle reference point above the bottom of its landing gear"),
     },
     "mpc": {
         "horizon_steps": _mpc_field("horizon_steps", "int", 4, 200, "", "N, sampling intervals"),
@@ -235,8 +205,6 @@ SCHEMA: Schema = {
         "balk_accel_m_s2": Field("float", _TG.balk_accel_m_s2, lo=0.05, hi=10.0, unit="m/s^2",
                                  doc="after committing, a platform turning harder than this: back to the "
                                      "hold (>= max_platform_accel_m_s2)"),
-        "max_tilt_deg": Field("float", _TG.max_tilt_deg, lo=0.5, hi=45.0, unit="deg",
-                              doc="tilt allowed while holding before the descent"),
         "max_hold_s": Field("float", _TG.max_hold_s, lo=0.0, hi=600.0, unit="s",
                             doc="after this, descend whatever the tilt (a steady wind), never in a turn"),
         "give_up_s": Field("float", _TG.give_up_s, lo=0.1, hi=3600.0, unit="s",
@@ -245,12 +213,6 @@ SCHEMA: Schema = {
                                    doc="descent speed from the hold (ends at the touchdown speed)"),
         "descent_accel_m_s2": Field("float", _TG.descent_accel_m_s2, lo=0.05, hi=10.0, unit="m/s^2",
                                     doc="descent acceleration from the hold"),
-        "flared_max_tilt_deg": Field("float", _TG.flared_max_tilt_deg, lo=0.5, hi=45.0, unit="deg",
-                                     doc="tilt allowed while holding before the descent when the touchdown "
-                                         "is flared ([touchdown_flare] enabled): the wind's steady trim"),
-        "hold_in_wind_deg": Field("float", _TG.hold_in_wind_deg, lo=0.0, hi=45.0, unit="deg",
-                                  doc="at the commit, hold when moving with the platform through the air "
-                                      "takes more tilt than this"),
         "recent_turn_s": Field("float", _TG.recent_turn_s, lo=0.0, hi=30.0, unit="s",
                                doc="at the commit, hold when the platform turned within this long (0: off)"),
     },
@@ -258,8 +220,6 @@ SCHEMA: Schema = {
         "enabled": Field("bool", _TF.enabled,
                          doc="cap the thrust tilt for the last fraction of a second before contact (a level "
                              "touchdown in wind; the drag slows the vehicle a little relative to the roof)"),
-        "max_tilt_deg": Field("float", _TF.max_tilt_deg, lo=1.0, hi=15.0, unit="deg",
-                              doc="tilt of the commanded thrust during the flare"),
         "duration_s": Field("float", _TF.duration_s, lo=0.1, hi=1.5, unit="s",
                             doc="start the flare at this predicted time to contact"),
         "max_height_m": Field("float", _TF.max_height_m, lo=0.05, hi=3.0, unit="m",
@@ -275,73 +235,24 @@ SCHEMA: Schema = {
                                   doc="velocity samples further apart restart the drag estimate"),
     },
     "mission": {
-        "landing_start_distance_m": Field(
-            "float",
-            _MI.landing_start_distance_m,
-            lo=0.1,
-            hi=1000.0,
-            unit="m",
-            doc="DGPS only: SEARCHING -> LANDING within this",
-        ),
-        "landing_exit_distance_m": Field(
-            "float",
-            _MI.landing_exit_distance_m,
-            lo=0.1,
-            hi=2000.0,
-            unit="m",
-            doc="DGPS only: LANDING -> SEARCHING beyond this (>= start)",
-        ),
-        "marker_loss_s": Field(
-            "float",
-            _MI.marker_loss_s,
-            lo=0.01,
-            hi=60.0,
-            unit="s",
-            doc="vision: LANDING -> SEARCHING when the marker is unseen this long",
-        ),
-        "platform_timeout_s": Field(
-            "float",
-            _MI.platform_timeout_s,
-            lo=0.01,
-            hi=60.0,
-            unit="s",
-            doc="no platform state this long: ABORT",
-        ),
-        "telemetry_timeout_s": Field(
-            "float",
-            _MI.telemetry_timeout_s,
-            lo=0.01,
-            hi=60.0,
-            unit="s",
-            doc="no autopilot telemetry this long: ABORT",
-        ),
-        "max_planner_failures": Field(
-            "int", _MI.max_planner_failures, lo=1, hi=1000, doc="consecutive planner failures that abort"
-        ),
-        "beginning_timeout_s": Field(
-            "float",
-            _MI.beginning_timeout_s,
-            lo=0.1,
-            hi=600.0,
-            unit="s",
-            doc="arming/takeoff/OFFBOARD must finish within this",
-        ),
-        "mission_timeout_s": Field(
-            "float",
-            _MI.mission_timeout_s,
-            lo=1.0,
-            hi=7200.0,
-            unit="s",
-            doc="the whole landing must finish within this",
-        ),
-        "touchdown_max_height_m": Field(
-            "float",
-            _MI.touchdown_max_height_m,
-            lo=0.01,
-            hi=10.0,
-            unit="m",
-            doc="a touchdown is accepted only this low above the roof",
-        ),
+        "landing_start_distance_m": Field("float", _MI.landing_start_distance_m, lo=0.1, hi=1000.0, unit="m",
+                                          doc="DGPS only: SEARCHING -> LANDING within this"),
+        "landing_exit_distance_m": Field("float", _MI.landing_exit_distance_m, lo=0.1, hi=2000.0, unit="m",
+                                         doc="DGPS only: LANDING -> SEARCHING beyond this (>= start)"),
+        "marker_loss_s": Field("float", _MI.marker_loss_s, lo=0.01, hi=60.0, unit="s",
+                               doc="vision: LANDING -> SEARCHING when the marker is unseen this long"),
+        "platform_timeout_s": Field("float", _MI.platform_timeout_s, lo=0.01, hi=60.0, unit="s",
+                                    doc="no platform state this long: ABORT"),
+        "telemetry_timeout_s": Field("float", _MI.telemetry_timeout_s, lo=0.01, hi=60.0, unit="s",
+                                     doc="no autopilot telemetry this long: ABORT"),
+        "max_planner_failures": Field("int", _MI.max_planner_failures, lo=1, hi=1000,
+                                      doc="consecutive planner failures that abort"),
+        "beginning_timeout_s": Field("float", _MI.beginning_timeout_s, lo=0.1, hi=600.0, unit="s",
+                                     doc="arming/takeoff/OFFBOARD must finish within this"),
+        "mission_timeout_s": Field("float", _MI.mission_timeout_s, lo=1.0, hi=7200.0, unit="s",
+                                   doc="the whole landing must finish within this"),
+        "touchdown_max_height_m": Field("float", _MI.touchdown_max_height_m, lo=0.01, hi=10.0, unit="m",
+                                        doc="a touchdown is accepted only this low above the roof"),
     },
     "limits": {
         "horizontal_error_m": Field(
@@ -351,8 +262,9 @@ SCHEMA: Schema = {
             "float", 0.3, lo=0.0, hi=10.0, unit="m/s", doc="report: touchdown horizontal relative speed limit"
         ),
         "attitude_deg": Field(
-            "float", 6.0, lo=0.0, hi=90.0, unit="deg", doc="report: touchdown roll and pitch limit"
-        ),
+            "float", _G.touchdown_attitude_deg, lo=MIN_TOUCHDOWN_ATTITUDE_DEG, hi=90.0, unit="deg",
+            doc="report: touchdown roll and pitch limit; the touchdown gate's, the flare's and the missed "
+                "approach's tilts derive from it (docs/guidance.md#the-vehicle)"),
         "vertical_speed_m_s": Field(
             "float", 1.0, lo=0.0, hi=10.0, unit="m/s", doc="report: touchdown vertical relative speed limit"
         ),
@@ -536,6 +448,35 @@ def default_socket_path(env: dict[str, str] | None = None) -> Path:
     return Path(f"/tmp/companion-{os.getuid()}") / "control.sock"
 
 
+# keys that became derived (issue 16): a file that still sets one is told where it comes from now
+_DERIVED = {
+    "guidance.vehicle_ballistic_coefficient_kg_m2": "vehicle.mass_kg and vehicle.drag_coefficient_n_s2_m2",
+    "guidance.max_setpoint_speed_m_s": "vehicle.max_speed_m_s (times guidance.max_setpoint_speed_factor)",
+    "guidance.max_setpoint_accel_m_s2": "vehicle.max_tilt_deg (times guidance.max_setpoint_accel_factor)",
+    "guidance.max_vehicle_speed_m_s": "vehicle.max_speed_m_s",
+    "mpc.max_speed_m_s": "vehicle.max_speed_m_s",
+    **{f"touchdown_gate.{k}": "limits.attitude_deg"
+       for k in ("max_tilt_deg", "flared_max_tilt_deg", "timeout_max_tilt_deg", "hold_in_wind_deg")},
+    "touchdown_flare.max_tilt_deg": "limits.attitude_deg",
+}
+
+
+def _refuse_derived(file: str, data: dict[str, Any]) -> None:
+    for key, source in _DERIVED.items():
+        table, name = key.split(".")
+        if isinstance(data.get(table), dict) and name in data[table]:
+            raise ConfigError(file, key, f"no such key: it is derived from {source} "
+                              "(docs/guidance.md#the-vehicle)", data[table][name])
+
+
+def _vehicle(file: str, v: dict[str, Any]) -> VehicleSpec:
+    try:
+        return VehicleSpec(**v)
+    except VehicleSpecError as e:      # the per-key ranges are the schema's: the cross-field rule is left
+        raise ConfigError(file, "vehicle.drag_coefficient_n_s2_m2", "x + y > 0 (a horizontal drag)",
+                          str(e)) from None
+
+
 def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
     g, m, mi, tg = v["guidance"], v["mpc"], v["mission"], v["touchdown_gate"]
     flare = dataclasses.replace(_TF, **v["touchdown_flare"])
@@ -562,7 +503,9 @@ def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
             file, "mpc" if "Mpc" in type(e).__name__ else "mission", "a consistent table", str(e)
         ) from None
     return dataclasses.replace(_G, kind=GuidanceKind(g.pop("kind")), mpc=mpc, mission=mission,
-                               touchdown_gate=gate, touchdown_flare=flare, **g)
+                               touchdown_gate=gate, touchdown_flare=flare,
+                               vehicle=_vehicle(file, v["vehicle"]),
+                               touchdown_attitude_deg=v["limits"]["attitude_deg"], **g)
 
 
 def _vision(file: str, v: dict[str, Any], base: Path) -> VisionSettings:
@@ -581,6 +524,7 @@ def _vision(file: str, v: dict[str, Any], base: Path) -> VisionSettings:
 
 def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
     """Validate parsed TOML ``data`` (from ``file``, for messages and relative paths)."""
+    _refuse_derived(file, data)
     v = validate(data, SCHEMA, file)
     lk = v["link"]
     for url_key in ("autopilot_url", "gcs_url"):
@@ -636,7 +580,7 @@ def parse_app_config(data: dict[str, Any], file: str) -> AppConfig:
             watchdog_period_s=sv["watchdog_period_s"],
         ),
         guidance=_guidance(file, {k: dict(v[k]) for k in ("guidance", "mpc", "mission", "touchdown_gate",
-                                                          "touchdown_flare", "camera")}),
+                                                          "touchdown_flare", "camera", "vehicle", "limits")}),
         raw=v,
     )
 

@@ -133,6 +133,10 @@ def _config_check(args: argparse.Namespace) -> int:
         f"{cfg.service.log_dir})"
     )
     print(f"camera model: {cfg.camera.describe_intrinsics()}")
+    from companion.guidance.vehicle_spec import describe
+
+    for line in describe(g.vehicle, g.touchdown_attitude_deg, g.derived):
+        print(f"derived: {line}")
     return 0
 
 

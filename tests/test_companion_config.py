@@ -107,8 +107,8 @@ def test_default_socket_path_prefers_systemd_runtime_directory() -> None:
 def test_parse_from_memory_uses_cwd_for_relative_paths() -> None:
     cfg = parse_app_config({"service": {"log_dir": "l"}}, "<memory>")
     assert cfg.service.log_dir == Path.cwd() / "l"
-    assert set(SCHEMA) == {"link", "camera", "vision", "gimbal", "guidance", "mpc", "touchdown_gate",
-                           "touchdown_flare", "mission", "limits", "service"}
+    assert set(SCHEMA) == {"link", "camera", "vision", "gimbal", "vehicle", "guidance", "mpc",
+                           "touchdown_gate", "touchdown_flare", "mission", "limits", "service"}
 
 
 def _check(path: Path) -> subprocess.CompletedProcess[str]:

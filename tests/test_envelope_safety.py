@@ -56,8 +56,11 @@ def _assert_aborted_with_a_climb(rep: dict[str, Any], run: Any, reasons: tuple[s
     i = next(k for k, r in enumerate(tr) if r.mode == "ABORT")
     z0 = tr[i].vehicle_position_m[2]
     assert tr[-1].vehicle_position_m[2] > z0 + 3.0                              # it climbed
-    # from the abort on: never lower than a little under where it started, well above the roof
-    assert min(r.vehicle_position_m[2] for r in tr[i:]) > z0 - 0.5
+    # from the abort on: never lower than a little under where it started (a descent is stopped at once:
+    # within its braking distance at the climb's acceleration), well above the roof
+    sink = max(0.0, -tr[i].vehicle_velocity_m_s[2])
+    stop_m = sink * sink / (2.0 * run.guidance.config.safe_climb.climb_accel_m_s2)
+    assert min(r.vehicle_position_m[2] for r in tr[i:]) > z0 - 0.25 - max(0.25, stop_m)
     assert min(r.vehicle_position_m[2] - r.platform_position_m[2] for r in tr[i:]) > 1.0
 
 
@@ -74,10 +77,10 @@ def test_figure_eight_the_vehicle_cannot_follow_aborts_with_a_climb(seed: int) -
 
 @pytest.mark.slow
 def test_platform_out_of_reach_in_searching_aborts_with_a_smooth_climb() -> None:
-    """A figure eight at 9.9 m/s in 9.9 m/s wind (seed 14): the platform gets away (LANDING ->
-    SEARCHING), the planner finds no rendezvous and the mission aborts from a 10 m/s chase. The abort
-    brakes and climbs on a reference the vehicle can fly (the old fixed hold point saturated the tilt:
-    +12 m overshoot, then a fall at 10 m/s)."""
+    """A figure eight at 9.9 m/s in 9.9 m/s wind (seed 14): the planner finds no rendezvous and the mission
+    aborts (since the vehicle's speed is the autopilot's 12 m/s, not 15, from LANDING, descending at 2 m/s,
+    5.8 s in). The abort brakes and climbs on a reference the vehicle can fly (the old fixed hold point
+    saturated the tilt: +12 m overshoot, then a fall at 10 m/s)."""
     rep, run = _fly(14)
     _assert_safe(rep, run)
     _assert_aborted_with_a_climb(rep, run, ("planner_failed", "platform_unreachable"))
@@ -85,16 +88,17 @@ def test_platform_out_of_reach_in_searching_aborts_with_a_smooth_climb() -> None
     i = next(k for k, r in enumerate(tr) if r.mode == "ABORT")
     z_hold = tr[i].vehicle_position_m[2] + run.guidance.config.abort_climb_m
     assert max(r.vehicle_position_m[2] for r in tr[i:]) < z_hold + 1.0           # no overshoot
-    assert min(r.vehicle_velocity_m_s[2] for r in tr[i:]) > -1.5                 # no fall
+    # no fall: never sinking faster than when the abort began (here at 2 m/s from the landing's descent)
+    assert min(r.vehicle_velocity_m_s[2] for r in tr[i:]) > min(-1.5, tr[i].vehicle_velocity_m_s[2] - 0.1)
 
 
 @pytest.mark.slow
 def test_platform_braking_hard_under_the_vehicle_aborts_with_an_immediate_climb() -> None:
-    """Sim A, the platform brakes at 8 m/s^2 (beyond a_max) 1.3 s before touchdown: the vehicle overshoots
+    """Sim A, the platform brakes at 8 m/s^2 (beyond a_max) 1.35 s before touchdown: the vehicle overshoots
     the roof low over it (missed approach) and the abort stops the descent at once and climbs."""
     d = load_toml(SIM_A)
     d["mission"]["vision"] = False
-    d["faults"] = {"platform_brake_at_s": 11.9, "platform_brake_m_s2": 8.0}    # touchdown at 13.2 s
+    d["faults"] = {"platform_brake_at_s": 10.6, "platform_brake_m_s2": 8.0}    # touchdown at 11.95 s
     run = LockstepLanding(scenario_from_dict(d, "hard-brake"), seed=1).run()
     rep = build_report(run)
     _assert_safe(rep, run)
@@ -132,13 +136,13 @@ def test_safe_climb_brakes_and_climbs_within_its_limits() -> None:
 
 
 def test_a_platform_never_in_reach_ends_the_search_with_a_climb() -> None:
-    """A figure eight at 13.1 m/s (seed 201) never comes within landing range: after max_search_s in
-    SEARCHING the mission says the platform is out of reach and aborts with a climb (it used to chase
-    until the run's 90 s ran out)."""
+    """A figure eight at 13.1 m/s (seed 201), faster than the vehicle's 12 m/s: the mission says at once
+    that no rendezvous exists and aborts with a climb (it used to chase until the run's 90 s ran out,
+    then for max_search_s, 45 s)."""
     rep, run = _fly(201)
     _assert_safe(rep, run)
     _assert_aborted_with_a_climb(rep, run, ("platform_unreachable",))
     assert [m["mode"] for m in rep["modes"]] == ["beginning", "searching", "abort"]
     t_search = rep["modes"][1]["t_s"]
-    assert rep["modes"][2]["t_s"] == pytest.approx(t_search + run.guidance.config.max_search_s, abs=0.1)
-    assert any("in SEARCHING without reaching landing range" in e for _, e in run.guidance.log.events)
+    assert rep["modes"][2]["t_s"] - t_search < 1.5
+    assert any("no rendezvous within the vehicle's limits" in e for _, e in run.guidance.log.events)

@@ -134,28 +134,30 @@ def test_flare_config_is_validated_and_loaded(tmp_path) -> None:  # noqa: ANN001
     with pytest.raises(FlareConfigError, match="duration_s"):
         FlareConfig(duration_s=5.0)
     f = tmp_path / "c.toml"
-    f.write_text("[touchdown_flare]\nmax_tilt_deg = 4.0\nduration_s = 0.5\n")
+    # the flare's tilt is 7/12 of the touchdown attitude limit, not a key of its own
+    f.write_text("[touchdown_flare]\nduration_s = 0.5\n[limits]\nattitude_deg = 12.0\n")
     cfg = load_app_config(f)
-    assert cfg.guidance.touchdown_flare.max_tilt_deg == 4.0 and cfg.guidance.touchdown_flare.duration_s == 0.5
-    f.write_text("[touchdown_flare]\nmax_tilt_deg = 40.0\n")
-    with pytest.raises(ConfigError, match="touchdown_flare.max_tilt_deg"):
+    assert cfg.guidance.touchdown_flare.max_tilt_deg == 7.0 and cfg.guidance.touchdown_flare.duration_s == 0.5
+    f.write_text("[touchdown_flare]\nmax_tilt_deg = 4.0\n")
+    with pytest.raises(ConfigError, match="touchdown_flare.max_tilt_deg") as ei:
         load_app_config(f)
+    assert "derived from limits.attitude_deg" in ei.value.expected
 
 
 def test_windy_landing_is_level_with_the_flare_and_not_without() -> None:
-    """Campaign run 4: a platform at 4.5 m/s through 4.9 m/s of wind (8.2 m/s of airspeed): velocity-matched
-    it touches down at 7.5 deg of tilt; flared, within 6 deg (3.2), with the relative speed and error still
-    inside their limits. (Run 55, the witness before OFFBOARD was entered at once, now lands at 4.9 deg
-    either way.)"""
+    """Campaign run 55: a platform at 3.2 m/s through 4.9 m/s of wind: velocity-matched it touches down at
+    6.9 deg of tilt; flared, within 6 deg (2.1), with the relative speed and error still inside their
+    limits. (Run 4 was the witness until the vehicle's speed became the autopilot's 12 m/s instead of 15:
+    it now touches down at 5.8 deg unflared; run 55 before that, until OFFBOARD was entered at once.)"""
     from sitl.harness.campaign import variant
     from sitl.harness.lockstep import LockstepLanding
     from sitl.harness.report import build_report
 
     def fly(enabled: bool) -> dict:
-        sc = variant("config/scenarios/campaign_ab.toml", 4)
+        sc = variant("config/scenarios/campaign_ab.toml", 55)
         cfg = dataclasses.replace(GuidanceConfig(),
                                   touchdown_flare=dataclasses.replace(FlareConfig(), enabled=enabled))
-        run = LockstepLanding(sc, seed=4, config=cfg, vision=False).run()
+        run = LockstepLanding(sc, seed=55, config=cfg, vision=False).run()
         rep = build_report(run)
         return {"rep": rep, "events": [e for _, e in run.guidance.log.events if "flare" in e]}
 

@@ -6,11 +6,13 @@ are there too. Frames: the guidance plans in the scenario/ENU frame (z up).
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from dataclasses import dataclass, field
 
 from companion.baseline import PrecisionLandingConfig
 from companion.estimation.platform_kf import PlatformKfConfig, PredictionModel
+from companion.guidance.vehicle_spec import DerivedLimits, VehicleSpec, derive
 from companion.mission.flare import FlareConfig
 from companion.mission.modes import MissionConfig
 from companion.mission.safe_climb import SafeClimbConfig
@@ -39,8 +41,20 @@ class GuidanceConfig:
         replaces it, a link and a control tick later.
     accel_lead_s: the acceleration feed-forward is sampled this much further ahead: the autopilot's tilt
         follows a commanded acceleration ~0.1-0.2 s late; larger leads overshoot in turns.
-    max_vehicle_speed_m_s: the vehicle's top horizontal speed (PX4: MPC_XY_VEL_MAX): a plan or a platform
-        faster than this is infeasible.
+    vehicle: what the vehicle can do (``VehicleSpec``, ``[vehicle]``); touchdown_attitude_deg: the touchdown's
+        roll and pitch limit (``[limits] attitude_deg``). Every threshold that depends on them is derived
+        from them when the config is built (``companion.guidance.vehicle_spec.derive``), whatever the
+        sub-configs held: ``mpc.max_speed_m_s``, the touchdown gate's and flare's tilts,
+        ``mission.missed_approach_tilt_deg``, and the read-only ``max_vehicle_speed_m_s`` (a plan or a
+        platform faster than this is infeasible), ``vehicle_ballistic_coefficient_kg_m2``,
+        ``max_setpoint_speed_m_s``, ``max_setpoint_accel_m_s2``, ``strain_tilt_deg``.
+    max_setpoint_speed_factor, max_setpoint_accel_factor: a setpoint faster than this many times the vehicle's
+        speed limit, or asking for more than this many times its tilt-limited acceleration on an axis, is not
+        sent (5/3: 20 m/s for 12 m/s; 1.165: 8.0 m/s^2 for 35 deg).
+    strain_tilt_fraction: the reach watchdog's strain tilt over the vehicle's tilt limit (6/7: 30 of 35 deg).
+    unreachable_confirm_updates: SEARCHING, this many platform updates in a row with no rendezvous within the
+        vehicle's limits (``companion.guidance.feasibility``): the platform is out of reach (one noisy fix
+        does not abort).
     plan_in_thread: solve replans (and detect frames) on worker threads while the loop keeps streaming
         (real time); False solves inline (lockstep: deterministic).
     takeoff_altitude_m: ground start: AUTO.TAKEOFF to this height above home.
@@ -50,10 +64,10 @@ class GuidanceConfig:
     max_landing_exits, max_recapture_s, max_search_s, strain_*: the platform is out of reach (ABORT) when it
         got away (LANDING -> SEARCHING) this many times, or is not back in landing range this long after it
         got away, or SEARCHING lasts this long without reaching landing range, or the vehicle spends
-        max_strain_s at strain_tilt_deg of tilt low (strain_height_m) beside the roof (strain_distance_m).
+        max_strain_s at strain_tilt_deg of tilt low (strain_height_m) beside the roof (strain_distance_m), or
+        no rendezvous exists (unreachable_confirm_updates).
     off_roof_floor_m, off_roof_floor_radius_m: SEARCHING / LANDING setpoints never go lower than this above
         the touchdown point while the vehicle is farther than the radius from the roof (linear in between).
-    max_setpoint_speed_m_s, max_setpoint_accel_m_s2: a setpoint beyond these is not sent.
     fixed_h_s, fixed_h_knots: sampling time and knots of the fixed-h baseline (its horizon is their product).
     gear_height_m: height of the vehicle's reference point above the bottom of its landing gear.
     replan_from_plan_m, replan_from_plan_landing_m: replan from the flown plan's state (not the measured one)
@@ -65,7 +79,7 @@ class GuidanceConfig:
         footprint of the roof centre and the radar within the gate of the estimated height.
     reanchor_final_approach: fly the final approach relative to the platform's latest prediction.
     touchdown_gate, touchdown_flare: see companion.mission.touchdown_gate / companion.mission.flare.
-    vehicle_ballistic_coefficient_kg_m2: horizontal drag model (PX4: EKF2_BCOEF_XY) for the gate's
+    vehicle_ballistic_coefficient_kg_m2 (derived): horizontal drag model (PX4: EKF2_BCOEF_XY) for the gate's
         prediction of the wind's tilt at touchdown.
     """
 
@@ -75,7 +89,12 @@ class GuidanceConfig:
     setpoint_lead_s: float = 0.02
     accel_lead_s: float = 0.05
     plan_in_thread: bool = False
-    max_vehicle_speed_m_s: float = 15.0
+    vehicle: VehicleSpec = field(default_factory=VehicleSpec)
+    touchdown_attitude_deg: float = 6.0
+    max_setpoint_speed_factor: float = 5.0 / 3.0
+    max_setpoint_accel_factor: float = 1.165
+    strain_tilt_fraction: float = 6.0 / 7.0
+    unreachable_confirm_updates: int = 3
     takeoff_altitude_m: float = 5.0
     abort_climb_m: float = 5.0
     safe_climb: SafeClimbConfig = field(default_factory=SafeClimbConfig)
@@ -83,14 +102,11 @@ class GuidanceConfig:
     max_landing_exits: int = 3
     max_recapture_s: float = 20.0
     max_search_s: float = 45.0
-    strain_tilt_deg: float = 30.0
     strain_height_m: float = 3.0
     strain_distance_m: float = 3.0
     max_strain_s: float = 4.0
     off_roof_floor_m: float = 0.5
     off_roof_floor_radius_m: tuple[float, float] = (2.0, 4.0)
-    max_setpoint_speed_m_s: float = 20.0
-    max_setpoint_accel_m_s2: float = 8.0
     fixed_h_s: float = 0.1
     fixed_h_knots: int = 200
     gear_height_m: float = 0.08
@@ -109,8 +125,51 @@ class GuidanceConfig:
     platform_kf: PlatformKfConfig = field(default_factory=PlatformKfConfig)
     touchdown_gate: TouchdownGateConfig = field(default_factory=TouchdownGateConfig)
     touchdown_flare: FlareConfig = field(default_factory=FlareConfig)
-    vehicle_ballistic_coefficient_kg_m2: float = 29.4
     baseline: PrecisionLandingConfig = field(default_factory=PrecisionLandingConfig)
+    derived: DerivedLimits = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        d = derive(self.vehicle, self.touchdown_attitude_deg, self.max_setpoint_speed_factor,
+                   self.max_setpoint_accel_factor, self.strain_tilt_fraction)
+        if not (isinstance(self.unreachable_confirm_updates, int) and self.unreachable_confirm_updates >= 1):
+            raise ValueError(f"GuidanceConfig.unreachable_confirm_updates: expected an integer >= 1, got "
+                             f"{self.unreachable_confirm_updates!r}")
+        t = d.tilts_deg
+        for name, value in (
+            ("derived", d),
+            ("mpc", dataclasses.replace(self.mpc, max_speed_m_s=d.max_speed_m_s)),
+            ("touchdown_gate", dataclasses.replace(
+                self.touchdown_gate, max_tilt_deg=t["touchdown_gate.max_tilt_deg"],
+                flared_max_tilt_deg=t["touchdown_gate.flared_max_tilt_deg"],
+                timeout_max_tilt_deg=t["touchdown_gate.timeout_max_tilt_deg"],
+                hold_in_wind_deg=t["touchdown_gate.hold_in_wind_deg"])),
+            ("touchdown_flare", dataclasses.replace(self.touchdown_flare,
+                                                    max_tilt_deg=t["touchdown_flare.max_tilt_deg"])),
+            ("mission", dataclasses.replace(self.mission,
+                                            missed_approach_tilt_deg=t["mission.missed_approach_tilt_deg"])),
+        ):
+            object.__setattr__(self, name, value)
+
+    # derived from ``vehicle`` (read-only: set the vehicle, not these)
+    @property
+    def max_vehicle_speed_m_s(self) -> float:
+        return self.derived.max_speed_m_s
+
+    @property
+    def vehicle_ballistic_coefficient_kg_m2(self) -> float:
+        return self.derived.ballistic_coefficient_kg_m2
+
+    @property
+    def max_setpoint_speed_m_s(self) -> float:
+        return self.derived.max_setpoint_speed_m_s
+
+    @property
+    def max_setpoint_accel_m_s2(self) -> float:
+        return self.derived.max_setpoint_accel_m_s2
+
+    @property
+    def strain_tilt_deg(self) -> float:
+        return self.derived.strain_tilt_deg
 
     @property
     def horizontal_axes(self) -> list[int]:

@@ -81,8 +81,8 @@ class Guidance:
     def step(self, now_s: float) -> None:
         link, rp = self.link, self.replanner
         link.poll(now_s)
-        if self.source.ingest(now_s, link, self.fsm.mode):
-            rp.wanted = True
+        fresh = self.source.ingest(now_s, link, self.fsm.mode)
+        rp.wanted = rp.wanted or fresh
         snap = link.snapshot
         veh = self._veh = self.vehicle_enu()
         if veh is not None:      # the drag estimate (a new velocity sample: the observer skips repeats)
@@ -96,7 +96,7 @@ class Guidance:
         self.touchdown.gate.observe(now_s, (est.acceleration_m_s2[0], est.acceleration_m_s2[1])
                                     if est is not None and est.valid else None, tilt)
         mode = self.fsm.mode
-        self.reach.watch(now_s, mode, dist, height, tilt)
+        self.reach.watch(now_s, mode, dist, height, tilt, veh, est if fresh else None)
         landed = snap.landed_state == MAV_LANDED_STATE_ON_GROUND
         inputs = mission_inputs(
             now_s, snap, mode, self.requests.take(), distance_m=dist, height_m=height, tilt_deg=tilt,

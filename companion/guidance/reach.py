@@ -4,13 +4,18 @@ LANDED_OFF_PLATFORM inputs; the checks are pure functions, ``ReachWatch`` keeps 
 Out of reach (sticky for the mission; the mission ABORTs with a climb): the vehicle spent ``max_strain_s`` at
 its tilt limit low beside the roof (it cannot follow, and at the limit it has no thrust margin for the
 height); the platform got away from LANDING ``max_landing_exits`` times, or is not back in landing range
-``max_recapture_s`` after it got away; SEARCHING lasted ``max_search_s`` without reaching landing range.
+``max_recapture_s`` after it got away; SEARCHING lasted ``max_search_s`` without reaching landing range;
+in SEARCHING, ``unreachable_confirm_updates`` platform updates in a row found no rendezvous within the
+vehicle's limits (``companion.guidance.feasibility``: a platform faster than the vehicle is not chased).
 """
 
 from __future__ import annotations
 
+from companion.estimation.platform_kf import PlatformEstimate
 from companion.guidance.config import GuidanceConfig
+from companion.guidance.feasibility import Feasibility, rendezvous_exists
 from companion.guidance.records import GuidanceLog
+from companion.guidance.vehicle import VehicleState
 from companion.mission.modes import MissionMode, Reason, Transition
 
 LANDED_OFF_PLATFORM_S = 1.0     # the autopilot's "landed" held this long away from the roof ends the mission
@@ -32,10 +37,19 @@ def on_ground_off_roof(config: GuidanceConfig, mode: MissionMode, landed: bool,
             and (distance_m is None or distance_m > config.touchdown_max_offset_m))
 
 
+def feasibility(config: GuidanceConfig, vehicle: VehicleState, platform: PlatformEstimate) -> Feasibility:
+    """The rendezvous test on the vehicle's state and the platform's estimate (its acceleration ignored:
+    the filter's is noisy, and a turn is the touchdown gate's business)."""
+    rel_p = [vehicle[0][i] - platform.position_m[i] for i in range(3)]
+    rel_v = [vehicle[1][i] - platform.velocity_m_s[i] for i in range(3)]
+    return rendezvous_exists(rel_p, rel_v, platform.velocity_m_s, config.vehicle, config.mpc)
+
+
 class ReachWatch:
     def __init__(self, config: GuidanceConfig, log: GuidanceLog) -> None:
         self.config = config
         self.log = log
+        self.unreachable_updates = 0                    # platform updates in a row without a rendezvous
         self.out_of_reach = False
         self.landing_exits = 0                          # LANDING -> SEARCHING in this mission
         self.strain_s = 0.0                             # time at the tilt limit low beside the roof
@@ -49,7 +63,9 @@ class ReachWatch:
         self.log.event(now_s, f"platform out of reach: {why}")
 
     def watch(self, now_s: float, mode: MissionMode, distance_m: float | None, height_m: float | None,
-              tilt_deg: float | None) -> None:
+              tilt_deg: float | None, vehicle: VehicleState | None = None,
+              update: PlatformEstimate | None = None) -> None:
+        """``update``: the platform's estimate when a platform update arrived in this step (else None)."""
         c = self.config
         now_strained = strained(c, mode, tilt_deg, height_m, distance_m)
         if now_strained and self._strain_at_s is not None:
@@ -60,6 +76,12 @@ class ReachWatch:
         self._strain_at_s = now_s if now_strained else None
         if mode is not MissionMode.SEARCHING or self.out_of_reach:
             return
+        if update is not None and update.valid and vehicle is not None:
+            f = feasibility(c, vehicle, update)
+            self.unreachable_updates = 0 if f.exists else self.unreachable_updates + 1
+            if self.unreachable_updates >= c.unreachable_confirm_updates:
+                self._give_up(now_s, f"no rendezvous within the vehicle's limits ({f.why})")
+                return
         if self._got_away_s is not None and now_s - self._got_away_s >= c.max_recapture_s:
             self._give_up(now_s, f"it got away and is not back in range after "
                                  f"{now_s - self._got_away_s:.0f} s")
@@ -80,6 +102,7 @@ class ReachWatch:
 
     def on_transition(self, now_s: float, tr: Transition) -> None:
         self._searching_since_s = now_s if tr.mode is MissionMode.SEARCHING else None
+        self.unreachable_updates = 0
         if tr.mode is MissionMode.BEGINNING:
             self.landing_exits = 0
             self._got_away_s = None

@@ -62,8 +62,9 @@ class FlareConfig:
     """Touchdown flare settings. Every field: unit, range.
 
     enabled: False: setpoints pass unchanged.
-    max_tilt_deg: tilt of the commanded thrust during the flare, deg, [1, 15] (below the 6 deg limit
-        by the attitude loop's error and the disturbance estimate's).
+    max_tilt_deg: tilt of the commanded thrust during the flare, deg, [1, 60] (below the 6 deg limit
+        by the attitude loop's error and the disturbance estimate's; the guidance sets it from the touchdown
+        attitude limit, 7/12 of it: companion.guidance.vehicle_spec.TILT_RATIOS).
     duration_s: the flare starts at this predicted time to contact, s, [0.1, 1.5].
     max_height_m: ... and only this close above the touchdown point, m, [0.05, 3].
     max_deficit_m_s2: largest horizontal acceleration given up to the drag, m/s^2, [0, 3]: it bounds
@@ -86,7 +87,7 @@ class FlareConfig:
 
     def __post_init__(self) -> None:
         checks = (
-            (1.0 <= self.max_tilt_deg <= 15.0, "max_tilt_deg in [1, 15] deg"),
+            (1.0 <= self.max_tilt_deg <= 60.0, "max_tilt_deg in [1, 60] deg"),
             (0.1 <= self.duration_s <= 1.5, "duration_s in [0.1, 1.5] s"),
             (0.05 <= self.max_height_m <= 3.0, "max_height_m in [0.05, 3] m"),
             (0.0 <= self.max_deficit_m_s2 <= 3.0, "max_deficit_m_s2 in [0, 3] m/s^2"),

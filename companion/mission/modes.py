@@ -167,7 +167,8 @@ class MissionConfig:
         ground. A vehicle closing on the roof fast enough to be over it first is a landing, not a miss.
     missed_approach_tilt_deg, missed_approach_tilt_height_m: ... or tilted more than this (deg, (0, 90])
         below this height (m, (0, 10]): a touchdown that steep is a crash into the roof's edge (the limits
-        allow 6 deg; a tight turn flies 20+ deg at 0.5 m and rolls out in the last 0.2 s).
+        allow 6 deg; a tight turn flies 20+ deg at 0.5 m and rolls out in the last 0.2 s). The guidance sets
+        the tilt from the touchdown attitude limit, 10/3 of it (companion.guidance.vehicle_spec.TILT_RATIOS).
     """
 
     landing_start_distance_m: float = 5.0

@@ -99,7 +99,10 @@ class TouchdownGateConfig:
         extrapolated at most accel_trend_horizon_s ahead, s, [0, 10]. The filter's acceleration is noisy
         (a short trend extrapolated far turns that noise into a turn on a straight road) while a turn
         builds up over seconds.
-    max_tilt_deg: tilt (from roll and pitch) allowed while holding before the descent, deg, [0.5, 45].
+    max_tilt_deg: tilt (from roll and pitch) allowed while holding before the descent, deg, [0.5, 60].
+        It and the other tilts here (timeout, flared, hold in wind) are set by the guidance from the
+        touchdown attitude limit (companion.guidance.vehicle_spec.TILT_RATIOS); these defaults are the 6 deg
+        limit's.
     tilt_window_s: the tilt must have stayed below max_tilt_deg this long, s, [0, 5].
     max_offset_m, max_relative_speed_m_s: horizontal offset from the roof centre and relative speed
         allowed while holding before the descent, m, m/s, > 0.
@@ -107,7 +110,7 @@ class TouchdownGateConfig:
     max_hold_s: after this long, release with a tilt up to timeout_max_tilt_deg (TIMEOUT: a steady wind
         needs that tilt), s, [0, 600]; the platform and offset conditions stay (a vehicle still
         catching up after a turn it could not follow is tilted too, and not over the roof).
-    timeout_max_tilt_deg: tilt allowed after max_hold_s, deg, [max_tilt_deg, 45].
+    timeout_max_tilt_deg: tilt allowed after max_hold_s, deg, [max_tilt_deg, 60].
     give_up_s: no calm moment in this long: EXPIRED (the caller aborts), s, > max_hold_s.
     lost_offset_m, max_lost_s: holding, the vehicle farther than lost_offset_m (m, > max_offset_m) from the
         roof centre has lost the platform; lost for max_lost_s in all (s, (0, 600], counted over the
@@ -122,11 +125,11 @@ class TouchdownGateConfig:
         or the vehicle still more than balk_min_height_m (m) above the roof on the descent: balk, back
         to HOLDING (a go-around to the hold point; the estimate lags a turn's onset by ~0.5 s).
     hold_in_wind_deg: at the commit, hold (and land by the steady descent) when moving with the platform
-        through the air takes more than this tilt (the caller's drag estimate), deg, [0, 45]: the final
+        through the air takes more than this tilt (the caller's drag estimate), deg, [0, 60]: the final
         approach's braking transient comes on top of that trim, the hold's steady descent does not.
     flared_max_tilt_deg: the tilt allowed while holding before the descent when the caller flares the
         touchdown (``in_hold(..., flared=True)``; companion.mission.flare caps the touchdown's tilt), deg,
-        [max_tilt_deg, 45]: in wind the hold's tilt is the wind's trim, steady, and waiting for it to fall
+        [max_tilt_deg, 60]: in wind the hold's tilt is the wind's trim, steady, and waiting for it to fall
         below max_tilt_deg only runs into max_hold_s.
     recent_turn_s: at the commit, hold when the platform's acceleration was above
         max_platform_accel_m_s2 within this long, s, [0, 30] (0: off): on a figure eight's short straight
@@ -174,7 +177,7 @@ class TouchdownGateConfig:
             (0.05 <= self.max_platform_accel_m_s2 <= 10.0, "max_platform_accel_m_s2 in [0.05, 10]"),
             (0.1 <= self.accel_trend_window_s <= 5.0, "accel_trend_window_s in [0.1, 5]"),
             (0.0 <= self.accel_trend_horizon_s <= 10.0, "accel_trend_horizon_s in [0, 10]"),
-            (0.5 <= self.max_tilt_deg <= 45.0, "max_tilt_deg in [0.5, 45]"),
+            (0.5 <= self.max_tilt_deg <= 60.0, "max_tilt_deg in [0.5, 60]"),
             (0.0 <= self.tilt_window_s <= 5.0, "tilt_window_s in [0, 5]"),
             (self.max_offset_m > 0.0, "max_offset_m > 0"),
             (self.max_relative_speed_m_s > 0.0, "max_relative_speed_m_s > 0"),
@@ -183,8 +186,8 @@ class TouchdownGateConfig:
             (self.max_hold_s < self.give_up_s <= 3600.0, "give_up_s in (max_hold_s, 3600]"),
             (self.lost_offset_m > self.max_offset_m, "lost_offset_m > max_offset_m"),
             (0.0 < self.max_lost_s <= 600.0, "max_lost_s in (0, 600]"),
-            (self.max_tilt_deg <= self.timeout_max_tilt_deg <= 45.0,
-             "timeout_max_tilt_deg in [max_tilt_deg, 45]"),
+            (self.max_tilt_deg <= self.timeout_max_tilt_deg <= 60.0,
+             "timeout_max_tilt_deg in [max_tilt_deg, 60]"),
             (0.5 <= self.descent_time_s <= 10.0, "descent_time_s in [0.5, 10]"),
             (self.balk_accel_m_s2 >= self.max_platform_accel_m_s2,
              "balk_accel_m_s2 >= max_platform_accel_m_s2"),
@@ -195,9 +198,9 @@ class TouchdownGateConfig:
             (0.0 < self.descent_accel_m_s2 <= 10.0, "descent_accel_m_s2 in (0, 10]"),
             (0.0 <= self.hold_on_failure_distance_m <= 100.0, "hold_on_failure_distance_m in [0, 100]"),
             (0.1 <= self.blend_time_constant_s <= 10.0, "blend_time_constant_s in [0.1, 10]"),
-            (0.0 <= self.hold_in_wind_deg <= 45.0, "hold_in_wind_deg in [0, 45]"),
-            (self.max_tilt_deg <= self.flared_max_tilt_deg <= 45.0,
-             "flared_max_tilt_deg in [max_tilt_deg, 45]"),
+            (0.0 <= self.hold_in_wind_deg <= 60.0, "hold_in_wind_deg in [0, 60]"),
+            (self.max_tilt_deg <= self.flared_max_tilt_deg <= 60.0,
+             "flared_max_tilt_deg in [max_tilt_deg, 60]"),
             (0.0 <= self.recent_turn_s <= 30.0, "recent_turn_s in [0, 30]"),
         ]
         for ok, what in checks:

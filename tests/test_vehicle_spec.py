@@ -1,0 +1,192 @@
+"""The vehicle described once (issue 16 item 1, companion side): companion.toml's [vehicle] and [limits]
+attitude_deg, and every guidance threshold derived from them in one place (companion.guidance.vehicle_spec).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion.appconfig import load_app_config
+from companion.cli import main as companion_main
+from companion.common.configio import ConfigError, load_toml
+from companion.guidance import GuidanceConfig
+from companion.guidance.vehicle_spec import TILT_RATIOS, VehicleSpec, VehicleSpecError, derive
+from sitl.scenario import SCHEMA as SCENARIO_SCHEMA
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "config" / "companion.toml"
+ROAD = ROOT / "config" / "companion_road.toml"
+ROAD_VEHICLE = VehicleSpec(drag_coefficient_n_s2_m2=(0.005, 0.005, 0.01), max_tilt_deg=40.0,
+                           max_speed_m_s=35.0)
+
+
+def test_the_companion_vehicle_defaults_are_the_sitl_reference_vehicle() -> None:
+    sv = SCENARIO_SCHEMA["vehicle"]
+    v = VehicleSpec()
+    assert v.mass_kg == sv["mass_kg"].default
+    assert v.drag_coefficient_n_s2_m2 == tuple(sv["drag_coefficient_n_s2_m2"].default)
+    assert v.max_tilt_deg == sv["max_tilt_deg"].default
+    assert v.max_speed_m_s == sv["max_speed_m_s"].default == 12.0     # MPC_XY_VEL_MAX, not the old 15
+
+
+def test_the_shipped_config_derives_todays_thresholds_and_the_12_m_s_speed() -> None:
+    g = load_app_config(SHIPPED).guidance
+    assert g == GuidanceConfig()
+    # the one speed, in the guidance and in the planner
+    assert g.max_vehicle_speed_m_s == g.mpc.max_speed_m_s == 12.0
+    assert g.vehicle_ballistic_coefficient_kg_m2 == 29.4            # rho m / (2 c) = 1.225 * 0.96 / 0.04
+    assert g.max_setpoint_speed_m_s == 20.0 and g.max_setpoint_accel_m_s2 == pytest.approx(8.0, abs=1e-3)
+    assert g.strain_tilt_deg == 30.0
+    # today's touchdown tilts for the 6 deg limit, exactly
+    tg, fl = g.touchdown_gate, g.touchdown_flare
+    assert (tg.max_tilt_deg, tg.flared_max_tilt_deg, tg.timeout_max_tilt_deg, tg.hold_in_wind_deg) == \
+        (4.5, 9.0, 12.0, 4.0)
+    assert fl.max_tilt_deg == 3.5 and g.mission.missed_approach_tilt_deg == 20.0
+
+
+def test_the_tilts_follow_the_attitude_limit_capped_at_the_vehicle_tilt() -> None:
+    d = derive(VehicleSpec(), 12.0, 5.0 / 3.0, 1.165, 6.0 / 7.0)
+    assert d.tilts_deg == {k: min(12.0 * n / m, 35.0) for k, (n, m) in TILT_RATIOS.items()}
+    assert d.tilts_deg["touchdown_gate.max_tilt_deg"] == 9.0
+    assert d.tilts_deg["mission.missed_approach_tilt_deg"] == 35.0          # 40, capped at the 35 deg vehicle
+    road = derive(ROAD_VEHICLE, 40.0, 5.0 / 3.0, 1.165, 6.0 / 7.0).tilts_deg
+    assert road["touchdown_gate.max_tilt_deg"] == 30.0
+    assert road["touchdown_gate.flared_max_tilt_deg"] == road["touchdown_gate.timeout_max_tilt_deg"] == 40.0
+    assert road["touchdown_flare.max_tilt_deg"] == pytest.approx(23.333, abs=1e-3)
+    # the capped values still satisfy the gate's own order (max <= flared, timeout)
+    g = GuidanceConfig(vehicle=dataclasses.replace(ROAD_VEHICLE, max_tilt_deg=20.0),
+                       touchdown_attitude_deg=40.0)
+    assert g.touchdown_gate.max_tilt_deg == g.touchdown_gate.flared_max_tilt_deg == 20.0
+    with pytest.raises(VehicleSpecError, match="touchdown attitude limit"):
+        GuidanceConfig(touchdown_attitude_deg=1.0)
+
+
+def test_derived_values_cannot_be_set_apart_from_the_vehicle() -> None:
+    g = GuidanceConfig()
+    # a sub-config's copy is overwritten from the vehicle: no second knob
+    h = dataclasses.replace(g, mpc=dataclasses.replace(g.mpc, max_speed_m_s=20.0),
+                            touchdown_gate=dataclasses.replace(g.touchdown_gate, max_tilt_deg=1.0))
+    assert h.mpc.max_speed_m_s == 12.0 and h.touchdown_gate.max_tilt_deg == 4.5
+    with pytest.raises(TypeError):
+        GuidanceConfig(max_vehicle_speed_m_s=15.0)  # type: ignore[call-arg]
+    fast = dataclasses.replace(g, vehicle=ROAD_VEHICLE)
+    assert fast.max_vehicle_speed_m_s == fast.mpc.max_speed_m_s == 35.0
+    assert fast.vehicle_ballistic_coefficient_kg_m2 == pytest.approx(117.6)
+    assert fast.strain_tilt_deg == pytest.approx(40.0 * 6.0 / 7.0)
+
+
+def test_the_drag_caps_the_top_speed() -> None:
+    # the reference vehicle: 20.1 m/s at 35 deg (docs/sitl.md), so the autopilot's 12 m/s is the limit
+    assert VehicleSpec().max_level_speed_m_s == pytest.approx(20.06, abs=0.01)
+    assert VehicleSpec().top_speed_m_s == 12.0
+    draggy = VehicleSpec(drag_coefficient_n_s2_m2=(0.2, 0.2, 0.4))
+    assert draggy.top_speed_m_s == pytest.approx(6.34, abs=0.01)
+    assert GuidanceConfig(vehicle=draggy).mpc.max_speed_m_s == draggy.top_speed_m_s
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"mass_kg": 0.0}, "mass_kg"), ({"max_tilt_deg": 70.0}, "max_tilt_deg"),
+    ({"max_speed_m_s": 0.5}, "max_speed_m_s"), ({"drag_coefficient_n_s2_m2": (0.0, 0.0, 0.1)}, "x \\+ y > 0"),
+    ({"drag_coefficient_n_s2_m2": (0.1, math.nan, 0.1)}, "drag_coefficient"),
+])
+def test_a_bad_vehicle_spec_is_refused(kw: dict, match: str) -> None:
+    with pytest.raises(VehicleSpecError, match=match):
+        VehicleSpec(**kw)
+
+
+def _load(tmp_path: Path, text: str):  # noqa: ANN202
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    return load_app_config(p)
+
+
+def test_the_vehicle_table_maps_onto_the_guidance(tmp_path: Path) -> None:
+    g = _load(tmp_path, "[vehicle]\nmass_kg = 1.5\ndrag_coefficient_n_s2_m2 = [0.01, 0.03, 0.05]\n"
+                        "max_tilt_deg = 30.0\nmax_speed_m_s = 10.0\n[limits]\nattitude_deg = 8.0\n").guidance
+    assert g.vehicle == VehicleSpec(1.5, (0.01, 0.03, 0.05), 30.0, 10.0)
+    assert g.mpc.max_speed_m_s == 10.0 and g.max_setpoint_speed_m_s == pytest.approx(50.0 / 3.0)
+    assert g.vehicle_ballistic_coefficient_kg_m2 == pytest.approx(1.225 * 1.5 / 0.04)
+    assert g.touchdown_gate.max_tilt_deg == 6.0
+    assert g.touchdown_flare.max_tilt_deg == pytest.approx(14.0 / 3.0)
+
+
+@pytest.mark.parametrize("text, key, expected", [
+    ("[vehicle]\nmax_speed_m_s = 50.0\n", "vehicle.max_speed_m_s", "a number in [1, 40] m/s"),
+    ("[vehicle]\nmax_tilt_deg = \"steep\"\n", "vehicle.max_tilt_deg", "a number in [5, 60] deg"),
+    ("[vehicle]\nmass_kg = 0.0\n", "vehicle.mass_kg", "a number in [0.05, 50] kg"),
+    ("[vehicle]\ndrag_coefficient_n_s2_m2 = [0.02, 0.02]\n", "vehicle.drag_coefficient_n_s2_m2",
+     "an array of 3 numbers in [0, 5] N s^2/m^2"),
+    ("[vehicle]\ndrag_coefficient_n_s2_m2 = [0.0, 0.0, 0.04]\n", "vehicle.drag_coefficient_n_s2_m2",
+     "x + y > 0"),
+    ("[vehicle]\nthrust_to_weight = 2.0\n", "vehicle.thrust_to_weight", "a known key"),
+    ("[limits]\nattitude_deg = 1.0\n", "limits.attitude_deg", "a number in [2, 90] deg"),
+    ("[guidance]\nmax_setpoint_speed_factor = 0.5\n", "guidance.max_setpoint_speed_factor", "in [1, 5]"),
+    # the keys that became derived say where they come from now
+    ("[guidance]\nmax_setpoint_speed_m_s = 20.0\n", "guidance.max_setpoint_speed_m_s",
+     "derived from vehicle.max_speed_m_s"),
+    ("[guidance]\nvehicle_ballistic_coefficient_kg_m2 = 29.4\n",
+     "guidance.vehicle_ballistic_coefficient_kg_m2",
+     "derived from vehicle.mass_kg and vehicle.drag_coefficient_n_s2_m2"),
+    ("[mpc]\nmax_speed_m_s = 15.0\n", "mpc.max_speed_m_s", "derived from vehicle.max_speed_m_s"),
+    ("[touchdown_gate]\nmax_tilt_deg = 4.5\n", "touchdown_gate.max_tilt_deg",
+     "derived from limits.attitude_deg"),
+    ("[touchdown_gate]\nhold_in_wind_deg = 4.0\n", "touchdown_gate.hold_in_wind_deg",
+     "derived from limits.attitude_deg"),
+])
+def test_bad_vehicle_and_derived_keys_name_the_key(tmp_path: Path, text: str, key: str,
+                                                    expected: str) -> None:
+    with pytest.raises(ConfigError) as ei:
+        _load(tmp_path, text)
+    assert ei.value.key == key and expected in ei.value.expected, str(ei.value)
+    assert str(ei.value).startswith(f"{tmp_path / 'c.toml'}: key '{key}': expected ")
+
+
+def test_the_road_config_is_the_shipped_one_with_the_road_vehicle_and_limits() -> None:
+    shipped, road = load_toml(SHIPPED), load_toml(ROAD)
+    assert {k: v for k, v in road.items() if k not in ("vehicle", "limits")} == \
+        {k: v for k, v in shipped.items() if k not in ("vehicle", "limits")}
+    assert road["vehicle"] == {"mass_kg": 0.96, "drag_coefficient_n_s2_m2": [0.005, 0.005, 0.01],
+                               "max_tilt_deg": 40.0, "max_speed_m_s": 35.0}
+    assert road["limits"] == {"horizontal_error_m": 0.3, "horizontal_speed_m_s": 0.5, "attitude_deg": 40.0,
+                              "vertical_speed_m_s": 1.0}
+    cfg = load_app_config(ROAD)
+    assert cfg.guidance.vehicle == ROAD_VEHICLE and cfg.guidance.mpc.max_speed_m_s == 35.0
+    assert cfg.guidance.touchdown_attitude_deg == cfg.limits.attitude_deg == 40.0
+    # ... the same vehicle the road scenarios fly
+    road_30 = load_toml(ROOT / "config" / "scenarios" / "road_30.toml")["vehicle"]
+    assert all(road_30[k] == road["vehicle"][k] for k in road["vehicle"])
+
+
+def test_config_check_prints_the_derived_values(capsys: pytest.CaptureFixture[str]) -> None:
+    assert companion_main(["config", "check", str(ROAD)]) == 0
+    out = capsys.readouterr().out
+    assert "derived: vehicle: 0.96 kg, drag [0.005, 0.005, 0.01]" in out
+    assert "plan speed (mpc.max_speed_m_s) 35 m/s" in out and "ballistic coefficient 117.6 kg/m^2" in out
+    assert "touchdown attitude limit 40 deg -> touchdown_gate.max_tilt_deg 30," in out
+    assert "touchdown_flare.max_tilt_deg 23.33" in out
+
+
+def test_the_documented_road_commands(tmp_path: Path) -> None:
+    """docs/guidance.md: `companion config check config/companion_road.toml` and `sitl fly road_30 --config
+    config/companion_road.toml` (the report judges road_30's own [limits]: 40 deg, 0.3 m, 0.5 m/s)."""
+    def run(cmd: str) -> subprocess.CompletedProcess[str]:
+        argv = shlex.split(cmd)
+        return subprocess.run([sys.executable, "-m", *argv], cwd=ROOT, capture_output=True, text=True,
+                              timeout=600)
+    out = run("companion config check config/companion_road.toml")
+    assert out.returncode == 0 and "derived: touchdown attitude limit 40 deg" in out.stdout, out.stderr
+    report = tmp_path / "road_30.json"
+    out = run(f"sitl fly road_30 --config config/companion_road.toml --report {report}")
+    assert out.returncode in (0, 3), out.stderr[-2000:]
+    rep = json.loads(report.read_text())
+    assert rep["scenario"] == "road_30"
+    assert rep["limits_checked"]["attitude_deg"] == 40.0, rep["limits_checked"]
+    assert rep["outcome"] in ("landed", "aborted") and (out.returncode == 0) == rep["success"]
