@@ -117,7 +117,7 @@ def _campaign(args: argparse.Namespace) -> int:
         return 2
     print(json.dumps(res.summary, indent=2))
     print(f"results: {out}/runs.jsonl, summary: {out}/summary.json", file=sys.stderr)
-    return 0 if res.summary["successes"] == res.summary["runs"] else 3
+    return 0 if res.summary["goals_met"] else 3
 
 
 def _proxy(args: argparse.Namespace) -> int:
@@ -323,10 +323,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fly N randomised variants of a scenario (its [campaign] ranges), each a lockstep "
                     "landing with seed SEED + i, in local worker processes or on a Ray cluster. Results "
                     "stream to OUT/runs.jsonl (an interrupted campaign resumes), statistics to "
-                    "OUT/summary.json (success rate with a Wilson 95 %% interval, touchdown-error "
-                    "percentiles, time over the time-optimal bound, failures by cause with seeds), plots "
-                    "to OUT/*.png. --replay SEED flies one run again and prints its full report. Exit "
-                    "status 0 when every run succeeded, 3 otherwise, 2 on a config error.")
+                    "OUT/summary.json (success rate with a Wilson 95 %% interval, the feasible runs' "
+                    "landings and the infeasible runs' safe aborts, touchdown-error percentiles, time over "
+                    "the time-optimal bound, failures by cause with seeds), plots to OUT/*.png. --replay "
+                    "SEED flies one run again and prints its full report. Exit status 0 when every "
+                    "feasible run landed within the limits and every infeasible one aborted, 3 "
+                    "otherwise, 2 on a config error.")
     c.add_argument("scenario", help="scenario file or name in config/scenarios (e.g. campaign_ab)")
     c.add_argument("--runs", type=int, default=100, help="number of runs (default 100)")
     c.add_argument("--seed", type=int, default=0, help="seed of the first run (default 0)")

@@ -143,6 +143,9 @@ SCHEMA: dict[str, Any] = {
         "start_height_m": Field("floats", (), lo=0.5, hi=500.0, unit="m", doc="vehicle height at t = 0"),
         "start_speed_m_s": Field("floats", (), lo=0.0, hi=20.0, unit="m/s",
                                  doc="vehicle horizontal speed at t = 0, random direction"),
+        "start_speed_ratio": Field("floats", (), lo=0.0, hi=2.0,
+                                   doc="vehicle velocity at t = 0: this times the platform's, along its "
+                                       "heading (a vehicle on the road; not with start_speed_m_s)"),
         "wind_m_s": Field("floats", (), lo=0.0, hi=40.0, unit="m/s", doc="mean wind speed, random direction"),
         "gust_m_s": Field("floats", (), lo=0.0, hi=30.0, unit="m/s", doc="1-sigma gust speed"),
         "dgps_noise_m": Field("floats", (), lo=0.0, hi=10.0, unit="m"),
@@ -312,7 +315,7 @@ def in_window(window: tuple[float, ...], t_s: float) -> bool:
 
 RANGE_KEYS = ("platform_speed_m_s", "platform_heading_deg", "platform_size_m", "roof_height_m",
               "start_distance_m", "start_height_m", "start_speed_m_s", "wind_m_s", "gust_m_s", "dgps_noise_m",
-              "sensor_noise_scale")
+              "sensor_noise_scale", "start_speed_ratio")
 
 
 @dataclass(frozen=True, slots=True)
@@ -331,6 +334,7 @@ class CampaignSpec:
     gust_m_s: tuple[float, ...] = ()
     dgps_noise_m: tuple[float, ...] = ()
     sensor_noise_scale: tuple[float, ...] = ()
+    start_speed_ratio: tuple[float, ...] = ()
 
     @staticmethod
     def from_validated(v: dict[str, Any], file: str) -> CampaignSpec:
@@ -338,6 +342,9 @@ class CampaignSpec:
             r = v[k]
             if r and (len(r) != 2 or r[0] > r[1]):
                 raise ConfigError(file, f"campaign.{k}", "[lo, hi] with lo <= hi (or absent)", list(r))
+        if v["start_speed_ratio"] and v["start_speed_m_s"]:
+            raise ConfigError(file, "campaign.start_speed_ratio",
+                              "absent when campaign.start_speed_m_s is set", list(v["start_speed_ratio"]))
         paths = tuple(p.strip() for p in v["platform_paths"].split(",") if p.strip())
         for p in paths:
             if p not in PATHS:

@@ -187,6 +187,8 @@ COVERAGE: dict[str, Cover] = {
         "tests/test_campaign.py::test_campaign_on_a_local_ray_instance",
         "run_campaign(ray_address='local'), what --ray local runs, with 2 runs"),
     "sitl campaign campaign_ab --replay 417": Cover(f"{RX}::test_sitl_campaign_replay", "as documented"),
+    "sitl campaign campaign_road --runs 300 --seed 0 --workers 2 --config config/companion_road.toml": Cover(
+        f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_ab --runs 200 --seed 0 --config config/companion.toml --out runs/tuned": Cover(
         "tests/test_sitl_config.py::test_the_documented_campaign_with_a_config",
         "with --runs 1 and --no-plots (200 runs take minutes of CPU), in a scratch directory with a copy of "
@@ -194,6 +196,12 @@ COVERAGE: dict[str, Cover] = {
     # the operator
     "companion config check config/companion.toml": Cover(f"{RX}::test_config_check_of_the_shipped_config",
                                                           "as documented"),
+    "companion config check config/companion_road.toml": Cover(
+        "tests/test_vehicle_spec.py::test_the_documented_road_commands",
+        "as documented from the repository root, as `python -m companion`"),
+    "sitl fly road_30 --config config/companion_road.toml": Cover(
+        "tests/test_vehicle_spec.py::test_the_documented_road_commands",
+        "as documented from the repository root, as `python -m sitl`, with --report"),
     "companion run --config config/companion.toml": Cover(MISSION_CLI, MISSION_HOW),
     "companion run --config c.toml": Cover(MISSION_CLI, "as documented: its config is c.toml (no camera; "
                                            "the camera source: test_vision_realtime)"),

@@ -13,6 +13,11 @@ its content, and a mismatch is refused). Every run flies the guidance of that ``
 receive it as the frozen ``GuidanceConfig`` loaded and validated once here. ``OUT/summary.json``
 holds the statistics (success rate with a Wilson 95 % interval, touchdown-error percentiles, time to
 touchdown against the time-optimal bound, failures by cause with their seeds), ``OUT/*.png`` the plots.
+
+Each row carries ``feasible``: whether a rendezvous within the vehicle's limits exists from the run's start
+(``companion.guidance.feasibility``, the test the guidance aborts on, applied here to the truth: the
+scenario's initial relative state and its vehicle, with the flown config's planner limits). The summary
+scores both groups: the feasible runs should land within the limits, the infeasible ones abort safely.
 """
 
 from __future__ import annotations
@@ -33,9 +38,12 @@ import numpy as np
 
 from companion.common.clock import WallClock
 from companion.common.configio import ConfigError, load_toml
-from companion.common.frames import enu_to_ned
+from companion.common.frames import enu_to_ned, ned_to_enu
 from companion.guidance import GuidanceConfig
+from companion.guidance.feasibility import Feasibility, rendezvous_exists
+from companion.guidance.vehicle_spec import VehicleSpec
 from sitl.dynamics.trim import axis_trim_tilt_rad
+from sitl.platform import PlatformPath
 from sitl.scenario import PATHS, Scenario, load_scenario, resolve_scenario_path, scenario_from_dict
 from sitl.simulation import vehicle_params
 
@@ -73,6 +81,7 @@ def variant_data(base: dict[str, Any], run_seed: int, scenario: Scenario) -> dic
     wind, w_dir = draw(c.wind_m_s), rng.uniform(0.0, 2.0 * math.pi)
     gust, dgps = draw(c.gust_m_s), draw(c.dgps_noise_m)
     sensor_noise = draw(c.sensor_noise_scale)
+    ratio = draw(c.start_speed_ratio)
     if path is not None:
         plat["path"] = path
     if speed is not None:
@@ -93,6 +102,10 @@ def variant_data(base: dict[str, Any], run_seed: int, scenario: Scenario) -> dic
     veh["initial_position_m"] = v_pos
     if v0 is not None:
         veh["initial_velocity_m_s"] = [v0 * math.cos(v_dir), v0 * math.sin(v_dir), 0.0]
+    if ratio is not None:          # along the road: a fraction of the platform's velocity
+        v_p = float(plat.get("speed_m_s", scenario.platform.speed_m_s))
+        hd = math.radians(float(plat.get("heading_deg", scenario.platform.heading_deg)))
+        veh["initial_velocity_m_s"] = [ratio * v_p * math.cos(hd), ratio * v_p * math.sin(hd), 0.0]
     if wind is not None:
         dist["wind_m_s"] = [wind * math.cos(w_dir), wind * math.sin(w_dir), 0.0]
     if gust is not None:
@@ -153,6 +166,19 @@ def trim_tilt_deg(sc: Scenario, run: Any) -> float | None:
     return math.degrees(axis_trim_tilt_rad(c, q.mass_kg, math.sqrt(air2)))
 
 
+def initial_feasibility(sc: Scenario, config: GuidanceConfig | None = None) -> Feasibility:
+    """The rendezvous test at t = 0 on the truth: the scenario's vehicle (its limits and its start state)
+    against the platform's start state, with the planner limits of ``config`` (None: the defaults)."""
+    v = sc.vehicle
+    spec = VehicleSpec(mass_kg=v.mass_kg, drag_coefficient_n_s2_m2=v.drag_coefficient_n_s2_m2,
+                       max_tilt_deg=v.max_tilt_deg, max_speed_m_s=v.max_speed_m_s)
+    ps = PlatformPath(sc.platform).state(0.0)
+    pp, pv = ned_to_enu(ps.position_ned_m), ned_to_enu(ps.velocity_ned_m_s)
+    rel_p = [v.initial_position_m[i] - pp[i] for i in range(3)]
+    rel_v = [v.initial_velocity_m_s[i] - pv[i] for i in range(3)]
+    return rendezvous_exists(rel_p, rel_v, pv, spec, (config or GuidanceConfig()).mpc)
+
+
 def run_one(scenario_path: str, run_seed: int, vision: bool = False,
             config: GuidanceConfig | None = None) -> dict[str, Any]:
     """One campaign run (a top-level function: it travels to worker processes and Ray tasks); ``config``:
@@ -162,6 +188,10 @@ def run_one(scenario_path: str, run_seed: int, vision: bool = False,
 
     t0 = time.perf_counter()
     sc = variant(scenario_path, run_seed)
+    feas = initial_feasibility(sc, config)
+    bound = feas.bound_s if math.isfinite(feas.bound_s) else None      # JSON: inf / nan as null
+    feasible = {"feasible": feas.exists, "feasibility_bound_s": None if bound is None else round(bound, 3),
+                "feasibility": feas.why}
     try:
         run = LockstepLanding(sc, seed=run_seed, config=config, vision=vision).run()
         rep = build_report(run)
@@ -169,7 +199,7 @@ def run_one(scenario_path: str, run_seed: int, vision: bool = False,
         trim = trim_tilt_deg(sc, run)
     except Exception as e:               # a run that raises is a finding, not the end of the campaign
         return {"run_seed": run_seed, "outcome": "error", "success": False, "cause": f"error:{e!r}",
-                "wall_s": time.perf_counter() - t0}
+                **feasible, "platform_speed_m_s": sc.platform.speed_m_s, "wall_s": time.perf_counter() - t0}
     td = rep.get("touchdown") or {}
     wind = sc.disturbance.wind_m_s
     return {
@@ -177,6 +207,7 @@ def run_one(scenario_path: str, run_seed: int, vision: bool = False,
         "outcome": rep["outcome"],
         "success": bool(rep["success"]),
         "cause": failure_cause(rep, sc.limits),
+        **feasible,
         "horizontal_error_m": td.get("horizontal_error_m"),
         "horizontal_relative_speed_m_s": td.get("horizontal_relative_speed_m_s"),
         "vertical_speed_m_s": td.get("vertical_speed_m_s"),
@@ -225,6 +256,45 @@ def _percentiles(xs: list[float]) -> dict[str, float] | None:
             "p99": round(q(0.99), 4), "max": round(s[-1], 4)}
 
 
+def aborted_safely(row: dict[str, Any]) -> bool:
+    """An infeasible run's success: it aborted (brake and climb and hold), and nothing unsafe happened."""
+    return row.get("outcome") == "aborted"
+
+
+def _rate(k: int, n: int) -> dict[str, Any]:
+    lo, hi = wilson_interval(k, n)
+    return {"runs": n, "count": k, "rate": round(k / n, 4) if n else None,
+            "ci95": [round(lo, 4), round(hi, 4)]}
+
+
+def feasibility_groups(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The two groups by the ``feasible`` flag: the feasible runs' landings within the limits and the
+    infeasible runs' safe aborts (Wilson 95 % intervals), each with its unsafe outcomes; rows without the
+    flag (a campaign begun before it existed) are counted apart."""
+    feas = [r for r in rows if r.get("feasible") is True]
+    infeas = [r for r in rows if r.get("feasible") is False]
+    return {
+        "feasible": {**_rate(sum(1 for r in feas if r.get("success")), len(feas)),
+                     "unsafe_outcomes": sum(1 for r in feas if r.get("outcome") in UNSAFE_OUTCOMES),
+                     "outcomes": _count(feas, "outcome")},
+        "infeasible": {**_rate(sum(1 for r in infeas if aborted_safely(r)), len(infeas)),
+                       "unsafe_outcomes": sum(1 for r in infeas if r.get("outcome") in UNSAFE_OUTCOMES),
+                       "outcomes": _count(infeas, "outcome"),
+                       "abort_reasons": _count([r for r in infeas if aborted_safely(r)], "abort_reason")},
+        "feasibility_unknown_runs": len(rows) - len(feas) - len(infeas),
+        # every run did what its group should (`sitl campaign` exits 0 on it)
+        "goals_met": all(aborted_safely(r) if r.get("feasible") is False else bool(r.get("success"))
+                         for r in rows),
+    }
+
+
+def _count(rows: list[dict[str, Any]], key: str) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in rows:
+        out[str(r.get(key))] = out.get(str(r.get(key)), 0) + 1
+    return dict(sorted(out.items()))
+
+
 def summarise(rows: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any]:
     """Campaign statistics from the per-run rows."""
     n = len(rows)
@@ -251,6 +321,7 @@ def summarise(rows: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any
         "successes": len(ok),
         "success_rate": round(len(ok) / n, 4) if n else None,
         "success_rate_ci95": [round(lo, 4), round(hi, 4)],
+        **feasibility_groups(rows),
         # runs whose steady wind trim alone is within the attitude limit (the others cannot meet it)
         "attainable_runs": len(attainable),
         "attainable_success_rate": round(len(ok_att) / len(attainable), 4) if attainable else None,
@@ -400,8 +471,35 @@ def run_campaign(scenario: str, runs: int, seed: int, out_dir: str | Path, worke
     return CampaignResult(out, summary, rows, ran)
 
 
+def _binned(rows: list[dict[str, Any]], key: str, lo: float, hi: float,
+            good: Callable[[dict[str, Any]], bool], nb: int = 8
+            ) -> tuple[list[float], list[float], list[list[float]], list[int]]:
+    """Rate of ``good`` rows per bin of ``key`` on [lo, hi]: centres, rates, Wilson error bars, counts."""
+    width = (hi - lo) / nb if hi > lo else 1.0
+    centres: list[float] = []
+    rates: list[float] = []
+    err: list[list[float]] = [[], []]
+    counts: list[int] = []
+    for b in range(nb):
+        a0 = lo + b * width
+        sel = [r for r in rows if a0 <= float(r.get(key) or 0.0) < a0 + width
+               or (b == nb - 1 and float(r.get(key) or 0.0) == hi)]
+        if not sel:
+            continue
+        k = sum(1 for r in sel if good(r))
+        w0, w1 = wilson_interval(k, len(sel))
+        centres.append(a0 + width / 2)
+        rates.append(k / len(sel))
+        err[0].append(max(0.0, k / len(sel) - w0))     # Wilson bounds can round past the rate
+        err[1].append(max(0.0, w1 - k / len(sel)))
+        counts.append(len(sel))
+    return centres, rates, err, counts
+
+
 def write_campaign_plots(rows: list[dict[str, Any]], out: Path) -> list[Path]:
-    """Touchdown-error histogram; success rate against platform speed and against wind."""
+    """Touchdown-error histogram; against platform speed and against wind: the feasible runs' landings
+    within the limits and the infeasible runs' safe aborts (each with its Wilson 95 % interval and the
+    runs per bin), or all runs' success when no row carries ``feasible``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -419,31 +517,32 @@ def write_campaign_plots(rows: list[dict[str, Any]], out: Path) -> list[Path]:
     fig.savefig(f, dpi=100)
     plt.close(fig)
     files.append(f)
+    feas = [r for r in rows if r.get("feasible") is True]
+    infeas = [r for r in rows if r.get("feasible") is False]
+    groups: list[tuple[str, list[dict[str, Any]], Callable[[dict[str, Any]], bool], str]] = (
+        [("feasible: landed within the limits", feas, lambda r: bool(r.get("success")), "tab:blue"),
+         ("infeasible: aborted safely", infeas, aborted_safely, "tab:orange")]
+        if feas or infeas else [("all runs: landed within the limits", rows, lambda r: bool(r.get("success")),
+                                 "tab:blue")])
     for key, label, name in (("platform_speed_m_s", "platform speed [m/s]", "success_vs_speed.png"),
                              ("wind_m_s", "mean wind [m/s]", "success_vs_wind.png")):
         xs = [float(r.get(key) or 0.0) for r in rows]
         if not xs:
             continue
-        lo, hi = min(xs), max(xs)
-        nb = 8
-        width = (hi - lo) / nb if hi > lo else 1.0
-        centres, rates, ci_lo, ci_hi = [], [], [], []
-        for b in range(nb):
-            a0 = lo + b * width
-            sel = [r for r, x in zip(rows, xs) if a0 <= x < a0 + width or (b == nb - 1 and x == hi)]
+        fig, ax = plt.subplots(figsize=(6.5, 4.2))
+        for text, sel, good, colour in groups:
             if not sel:
                 continue
-            k = sum(1 for r in sel if r.get("success"))
-            w0, w1 = wilson_interval(k, len(sel))
-            centres.append(a0 + width / 2)
-            rates.append(k / len(sel))
-            ci_lo.append(max(0.0, k / len(sel) - w0))     # Wilson bounds can round past the rate
-            ci_hi.append(max(0.0, w1 - k / len(sel)))
-        fig, ax = plt.subplots(figsize=(6, 4))
-        ax.errorbar(centres, rates, yerr=[ci_lo, ci_hi], fmt="o-", capsize=3)
-        ax.set_ylim(0, 1.05)
+            centres, rates, err, counts = _binned(sel, key, min(xs), max(xs), good)
+            ax.errorbar(centres, rates, yerr=err, fmt="o-", capsize=3, color=colour,
+                        label=f"{text} ({sum(1 for r in sel if good(r))}/{len(sel)})")
+            for x, y, c in zip(centres, rates, counts):
+                ax.annotate(str(c), (x, y), textcoords="offset points", xytext=(0, 6), ha="center",
+                            fontsize=7, color=colour)
+        ax.set_ylim(0, 1.1)
         ax.set_xlabel(label)
-        ax.set_ylabel("success rate (95 % CI)")
+        ax.set_ylabel("rate (95 % CI); runs per bin above")
+        ax.legend(fontsize=8, loc="lower left")
         fig.tight_layout()
         f = out / name
         fig.savefig(f, dpi=100)
