@@ -54,10 +54,10 @@ def test_the_shipped_config_derives_todays_thresholds_and_the_12_m_s_speed() -> 
 
 def test_the_tilts_follow_the_attitude_limit_capped_at_the_vehicle_tilt() -> None:
     d = derive(VehicleSpec(), 12.0, 5.0 / 3.0, 1.165, 6.0 / 7.0)
-    assert d.tilts_deg == {k: min(12.0 * n / m, 35.0) for k, (n, m) in TILT_RATIOS.items()}
-    assert d.tilts_deg["touchdown_gate.max_tilt_deg"] == 9.0
-    assert d.tilts_deg["mission.missed_approach_tilt_deg"] == 35.0          # 40, capped at the 35 deg vehicle
-    road = derive(ROAD_VEHICLE, 40.0, 5.0 / 3.0, 1.165, 6.0 / 7.0).tilts_deg
+    assert dict(d.tilts_deg) == {k: min(12.0 * n / m, 35.0) for k, (n, m) in TILT_RATIOS.items()}
+    assert d.tilt_deg("touchdown_gate.max_tilt_deg") == 9.0
+    assert d.tilt_deg("mission.missed_approach_tilt_deg") == 35.0          # 40, capped at the 35 deg vehicle
+    road = dict(derive(ROAD_VEHICLE, 40.0, 5.0 / 3.0, 1.165, 6.0 / 7.0).tilts_deg)
     assert road["touchdown_gate.max_tilt_deg"] == 30.0
     assert road["touchdown_gate.flared_max_tilt_deg"] == road["touchdown_gate.timeout_max_tilt_deg"] == 40.0
     assert road["touchdown_flare.max_tilt_deg"] == pytest.approx(23.333, abs=1e-3)

@@ -134,19 +134,19 @@ class GuidanceConfig:
         if not (isinstance(self.unreachable_confirm_updates, int) and self.unreachable_confirm_updates >= 1):
             raise ValueError(f"GuidanceConfig.unreachable_confirm_updates: expected an integer >= 1, got "
                              f"{self.unreachable_confirm_updates!r}")
-        t = d.tilts_deg
+        t = d.tilt_deg
         for name, value in (
             ("derived", d),
             ("mpc", dataclasses.replace(self.mpc, max_speed_m_s=d.max_speed_m_s)),
             ("touchdown_gate", dataclasses.replace(
-                self.touchdown_gate, max_tilt_deg=t["touchdown_gate.max_tilt_deg"],
-                flared_max_tilt_deg=t["touchdown_gate.flared_max_tilt_deg"],
-                timeout_max_tilt_deg=t["touchdown_gate.timeout_max_tilt_deg"],
-                hold_in_wind_deg=t["touchdown_gate.hold_in_wind_deg"])),
+                self.touchdown_gate, max_tilt_deg=t("touchdown_gate.max_tilt_deg"),
+                flared_max_tilt_deg=t("touchdown_gate.flared_max_tilt_deg"),
+                timeout_max_tilt_deg=t("touchdown_gate.timeout_max_tilt_deg"),
+                hold_in_wind_deg=t("touchdown_gate.hold_in_wind_deg"))),
             ("touchdown_flare", dataclasses.replace(self.touchdown_flare,
-                                                    max_tilt_deg=t["touchdown_flare.max_tilt_deg"])),
+                                                    max_tilt_deg=t("touchdown_flare.max_tilt_deg"))),
             ("mission", dataclasses.replace(self.mission,
-                                            missed_approach_tilt_deg=t["mission.missed_approach_tilt_deg"])),
+                                            missed_approach_tilt_deg=t("mission.missed_approach_tilt_deg"))),
         ):
             object.__setattr__(self, name, value)
 

@@ -110,7 +110,11 @@ class DerivedLimits:
     max_setpoint_speed_m_s: float          # a setpoint faster than this is not sent
     max_setpoint_accel_m_s2: float         # ... nor one asking for more acceleration on an axis
     strain_tilt_deg: float                 # the reach watchdog's "at the tilt limit"
-    tilts_deg: dict[str, float]            # TILT_RATIOS' keys -> deg
+    tilts_deg: tuple[tuple[str, float], ...]   # (TILT_RATIOS' key, deg), in its order
+
+    def tilt_deg(self, key: str) -> float:
+        """The derived tilt of ``key`` (one of ``TILT_RATIOS``), deg."""
+        return next(v for k, v in self.tilts_deg if k == key)
 
 
 def derive(vehicle: VehicleSpec, touchdown_attitude_deg: float, setpoint_speed_factor: float,
@@ -134,14 +138,13 @@ def derive(vehicle: VehicleSpec, touchdown_attitude_deg: float, setpoint_speed_f
         max_setpoint_speed_m_s=setpoint_speed_factor * vehicle.max_speed_m_s,
         max_setpoint_accel_m_s2=setpoint_accel_factor * vehicle.tilt_limited_accel_m_s2,
         strain_tilt_deg=vehicle.max_tilt_deg * strain_tilt_fraction,
-        tilts_deg={k: min(a * num / den, cap) for k, (num, den) in TILT_RATIOS.items()},
+        tilts_deg=tuple((k, min(a * num / den, cap)) for k, (num, den) in TILT_RATIOS.items()),
     )
 
 
 def describe(vehicle: VehicleSpec, touchdown_attitude_deg: float, d: DerivedLimits) -> list[str]:
     """The derived values in two lines (``companion config check``)."""
     c = vehicle.drag_coefficient_n_s2_m2
-    t = d.tilts_deg
     return [
         f"vehicle: {vehicle.mass_kg:g} kg, drag [{c[0]:g}, {c[1]:g}, {c[2]:g}] N s^2/m^2, tilt "
         f"{vehicle.max_tilt_deg:g} deg, speed {vehicle.max_speed_m_s:g} m/s -> plan speed "
@@ -149,7 +152,7 @@ def describe(vehicle: VehicleSpec, touchdown_attitude_deg: float, d: DerivedLimi
         f"{d.ballistic_coefficient_kg_m2:.4g} kg/m^2, setpoint caps {d.max_setpoint_speed_m_s:.4g} m/s and "
         f"{d.max_setpoint_accel_m_s2:.4g} m/s^2, strain tilt {d.strain_tilt_deg:.4g} deg",
         f"touchdown attitude limit {touchdown_attitude_deg:g} deg -> " + ", ".join(
-            f"{k} {v:.4g}" for k, v in t.items()) + " deg",
+            f"{k} {v:.4g}" for k, v in d.tilts_deg) + " deg",
     ]
 
 
