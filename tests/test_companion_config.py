@@ -54,7 +54,8 @@ def test_the_shipped_files_commented_defaults_are_the_schemas() -> None:
         f = schema_keys()[f"{table}.{m.group(1)}"]
         got = tomllib.loads(f"x = {m.group(2)}")["x"]
         want = list(f.default) if isinstance(f.default, tuple) else f.default
-        assert got == pytest.approx(want), (f"{table}.{m.group(1)}", got, want)
+        tol = {"rel": 1e-4} if isinstance(want, float) else {}    # a float printed rounded
+        assert got == pytest.approx(want, **tol), (f"{table}.{m.group(1)}", got, want)
 
 
 def _load(tmp_path: Path, text: str):
@@ -134,8 +135,8 @@ def test_default_socket_path_prefers_systemd_runtime_directory() -> None:
 def test_parse_from_memory_uses_cwd_for_relative_paths() -> None:
     cfg = parse_app_config({"service": {"log_dir": "l"}}, "<memory>")
     assert cfg.service.log_dir == Path.cwd() / "l"
-    assert set(SCHEMA) == {"link", "camera", "vision", "gimbal", "guidance", "mpc", "touchdown_gate",
-                           "touchdown_flare", "mission", "budget", "limits", "service"}
+    assert set(SCHEMA) == {"link", "camera", "vision", "gimbal", "vehicle", "guidance", "mpc",
+                           "touchdown_gate", "touchdown_flare", "mission", "budget", "limits", "service"}
 
 
 def _check(path: Path) -> subprocess.CompletedProcess[str]:
