@@ -3,10 +3,10 @@ frames; ``camera_stall_s``: no frames), lockstep Sim A seed 1 on the camera: eve
 
 Safe, as in tests/test_faults.py: touched down on the roof within the limits (on the marker again, or on
 the DGPS fallback), or aborted (climb and hold); never a crash, never on the ground beside the platform,
-never a refused setpoint. The nominal run (seed 1, OFFBOARD at 0.07 s): first detection ~36 m, LANDING
-on the verified marker at 7.2 s, 3 m above the roof (marker loss no longer leaves LANDING) at ~10.4 s,
-touchdown 13.1 s (each 2.2 s sooner than when the companion streamed 1.2 s before asking for OFFBOARD;
-the windows below moved with them). The real-time camera (``sitl run --camera-port``'s MJPEG stream)
+never a refused setpoint. The nominal run (seed 1, OFFBOARD at 0.07 s): first detection ~42 m at ~5.1 s,
+LANDING on the verified marker at 5.9 s, 3 m above the roof (marker loss no longer leaves LANDING) at
+~9.5 s, touchdown 12.6 s. The fault windows below are placed on that timeline (they move when the
+landing gets faster). The real-time camera (``sitl run --camera-port``'s MJPEG stream)
 applies the same two keys.
 """
 
@@ -132,55 +132,55 @@ def test_sitl_camera_stream_applies_the_scenario_camera_faults() -> None:
 
 @pytest.mark.slow
 def test_marker_covered_while_searching_delays_landing_until_it_is_seen() -> None:
-    # covered before the near stage's first look finds it (~36 m, LANDING at 7.2 s nominally)
-    rep = _fly((("marker_occluded_s", (5.8, 9.3)),))
+    # covered before the first detection (~42 m at ~5.1 s, LANDING at 5.9 s nominally)
+    rep = _fly((("marker_occluded_s", (4.5, 8.3)),))
     _assert_safe_landing(rep)
     t_landing = _mode_t(rep, "landing", "marker_verified")
-    assert len(t_landing) == 1 and t_landing[0] >= 9.3        # only once the lens is clear (nominal 7.2 s)
+    assert len(t_landing) == 1 and t_landing[0] >= 8.3        # only once the lens is clear (nominal 5.9 s)
     assert rep["vision"]["first_marker_detection_range_m"] < 20.0
     assert rep["_fallback_s"] is None and rep["_stalls"] == 0  # frames kept coming: not a stall
 
 
 @pytest.mark.slow
 def test_marker_covered_in_early_landing_goes_back_to_searching_and_reacquires() -> None:
-    rep = _fly((("marker_occluded_s", (9.0, 10.4)),))
+    rep = _fly((("marker_occluded_s", (7.5, 8.9)),))
     _assert_safe_landing(rep)
     modes = _modes(rep)
     i = modes.index(("searching", "marker_lost"))
     assert modes[i - 1] == ("landing", "marker_verified") and modes[i + 1] == ("landing", "marker_verified")
     t_lost = _mode_t(rep, "searching", "marker_lost")[0]
-    assert t_lost >= 9.0 + 1.0 - 0.05                          # after marker_loss_s (1 s) without it
-    assert _mode_t(rep, "landing", "marker_verified")[1] >= 10.4
+    assert t_lost >= 7.5 + 1.0 - 0.05                          # after marker_loss_s (1 s) without it
+    assert _mode_t(rep, "landing", "marker_verified")[1] >= 8.9
     assert rep["vision"]["marker_lost_s"] > 0.5
     assert rep["_fallback_s"] is None                          # re-acquired within marker_loss_s in range
 
 
 @pytest.mark.slow
 def test_marker_covered_for_good_close_to_the_roof_lands_on_the_fused_dgps() -> None:
-    rep = _fly((("marker_occluded_s", (11.3, FOREVER)),))
+    rep = _fly((("marker_occluded_s", (10.5, FOREVER)),))
     _assert_safe_landing(rep)
     assert ("searching", "marker_lost") not in _modes(rep)     # committed below 3 m: no way back
-    assert rep["vision"]["marker_lost_s"] > 1.5                 # the last ~1.9 s without the marker
+    assert rep["vision"]["marker_lost_s"] > 1.5                 # the last ~2.1 s without the marker
     assert rep["_fallback_s"] is None
 
 
 @pytest.mark.slow
 def test_camera_stall_of_a_few_seconds_is_detected_and_the_landing_completes() -> None:
-    rep = _fly((("camera_stall_s", (9.0, 11.8)),))
+    rep = _fly((("camera_stall_s", (7.5, 10.8)),))
     _assert_safe_landing(rep)
     stalled, again = _events(rep, "camera stalled"), _events(rep, "camera frames again")
     assert rep["_stalls"] == 1 and len(stalled) == 1 and len(again) == 1
-    assert 9.0 < stalled[0][0] < 9.4 and again[0][0] > 11.8       # 5 frame periods without a frame
+    assert 7.5 < stalled[0][0] < 7.9 and again[0][0] > 10.8       # 5 frame periods without a frame
     assert ("searching", "marker_lost") in _modes(rep)
     # still stalled 1 s after coming within the DGPS landing distance: the DGPS rules take over
-    assert rep["_fallback_s"] is not None and rep["_fallback_s"] < 11.8
+    assert rep["_fallback_s"] is not None and rep["_fallback_s"] < 10.8
     assert ("landing", "platform_in_range") in _modes(rep)
     assert rep["vision"]["frames"] < 400 and rep["vision"]["marker_lost_s"] > 1.0
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("key,start", [("camera_stall_s", 2.8), ("camera_stall_s", 9.0),
-                                       ("marker_occluded_s", 9.0)],
+@pytest.mark.parametrize("key,start", [("camera_stall_s", 2.8), ("camera_stall_s", 7.5),
+                                       ("marker_occluded_s", 7.5)],
                          ids=["stall-searching", "stall-landing", "covered-landing"])
 def test_camera_fault_that_never_ends_falls_back_to_a_dgps_landing(key: str, start: float) -> None:
     """The camera dead for good: without the fallback the SEARCHING approach touched the roof in
@@ -193,7 +193,7 @@ def test_camera_fault_that_never_ends_falls_back_to_a_dgps_landing(key: str, sta
     if key == "camera_stall_s":
         assert rep["_stalls"] == 1 and "camera stalled" in fb[0][1]
         assert not _events(rep, "camera frames again")
-    if start < 7.0:                                            # before LANDING (7.2 s nominally)
+    if start < 5.5:                                            # before LANDING (5.9 s nominally)
         assert ("landing", "marker_verified") not in _modes(rep)
         assert rep["vision"]["first_marker_detection_range_m"] is None
     else:
