@@ -32,7 +32,7 @@ def test_sim_a_with_vision_detects_the_marker_and_lands_within_limits() -> None:
     sc = load_scenario("sim_a_straight")
     rep = _report("sim_a_straight", 1)
     v = rep["vision"]
-    assert v["frames"] > 400                      # 30 fps over the flight
+    assert v["frames"] > 29.0 * rep["time_to_touchdown_s"]     # 30 fps over the flight
     assert v["detections_near"] > 60
     # the board stage finds the marker far off (measured 37.1 m; seeds 2, 3: 42.8, 41.6 m); the ring
     # search alone first verified it at 25.2 m (22.7, 26.4)
