@@ -16,17 +16,18 @@ import numpy as np
 from companion.mpc.config import MpcConfig
 from companion.mpc.dense_qp import CondensedQp
 from companion.mpc.qp import OSQP_INFTY, LandingQp, QpStatus, QpTag
+from companion.mpc.rebuild import PlanRebuilder
 from companion.mpc.types import (
     FloatArray,
     Plan,
     PlannerMode,
     PlanStatus,
-    PlanValidationError,
     PlatformPrediction,
     VehicleKinematics,
 )
 
 _INF = math.inf
+_A_TERM_DT_S = 1e-2     # the backward difference of the predicted velocity at touchdown, s
 AnyQp = LandingQp | CondensedQp
 
 _QP_TO_PLAN = {
@@ -102,9 +103,10 @@ class PlannerCore:
         self._hi = np.zeros((3, self.n_con))
         self._steps = np.arange(n + 1, dtype=float)
         self._w_cache: dict[tuple[PlannerMode, int, bool, int], FloatArray] = {}
-        self._proj_cache: dict[tuple[int, bool], FloatArray] = {}
+        self._rebuild = PlanRebuilder(config)
         self._v_target = np.zeros(3)
         self._v_target[config.up_axis] = -config.touchdown_vertical_speed_m_s
+        self._v_target_l = self._v_target.tolist()
         self._up = config.up_axis
         self._horiz = [ax for ax in range(3) if ax != config.up_axis]
 
@@ -158,49 +160,50 @@ class PlannerCore:
                     platform: PlatformPrediction, mode: PlannerMode, tight: bool, search: bool) -> Candidate:
         """Solve the QP with sampling time ``h_s``, terminal conditions at knot ``k_term``.
 
-        ``k_term`` in 1..n; ``k_term > n`` means "beyond the horizon": terminal cost instead.
+        ``k_term`` in 1..n; ``k_term > n`` means "beyond the horizon": terminal cost instead. Per-axis
+        quantities are Python floats (a numpy call on a 3-vector costs more than its arithmetic).
         """
         cfg, n, up = self.config, self.n_knots, self._up
         h = float(h_s)
         beyond = k_term > n
         kf = min(k_term, n)
         t_go = k_term * h
-        if kf < n:
-            # fixed h: the knots after the terminal one carry no cost and no jerk; extrapolate the
-            # prediction at constant velocity there (zero defects) instead of evaluating the predictor
-            pk, vk = platform.predict_many(t_s + h * self._steps[:kf + 1])
-            dt = h * (self._steps[kf + 1:] - kf)
-            pp = np.vstack([pk, pk[-1] + vk[-1] * dt[:, None]])
-            vp = np.vstack([vk, np.repeat(vk[-1:], n - kf, axis=0)])
-        else:
-            pp, vp = platform.predict_many(t_s + h * self._steps)
-        if not (np.all(np.isfinite(pp)) and np.all(np.isfinite(vp))):
+        a_pin = not beyond and (not cfg.terminal_acceleration_free or (
+            mode is PlannerMode.LANDING and cfg.landing_terminal_acceleration_pinned))
+        pred = self._predict(platform, t_s, h, kf, a_pin)
+        if pred is None:
             return Candidate(t_go, PlanStatus.INVALID_INPUT, None, _INF, 0)
-        a0 = np.clip(vehicle.acceleration_m_s2, -cfg.a_max_m_s2, cfg.a_max_m_s2)
-        ep0 = vehicle.position_m - pp[0]
-        ev0 = vehicle.velocity_m_s - vp[0]
+        pp, vp, v_before = pred
+        a_max = cfg.a_max_m_s2
+        a0l = [min(max(a, -a_max), a_max) for a in vehicle.acceleration_m_s2.tolist()]
+        a0 = np.array(a0l)
+        pp0, vp0 = pp[0].tolist(), vp[0].tolist()
+        ep0 = [x - y for x, y in zip(vehicle.position_m.tolist(), pp0)]
+        ev0 = [x - y for x, y in zip(vehicle.velocity_m_s.tolist(), vp0)]
         # time unit theta of the QP: the horizon length (fixed h: the time-to-go k_f h)
         big_t = (float(kf) if self._fixed_h is not None else self._m) * h
         t2, t3 = big_t * big_t, big_t ** 3
         # per-axis length unit: the size of this axis' manoeuvre (P is homogeneous in it)
-        length = np.maximum.reduce([np.abs(ep0), big_t * np.abs(ev0),
-                                    0.5 * t2 * (np.abs(a0) + np.abs(platform.acceleration_m_s2)),
-                                    big_t * np.abs(self._v_target), np.full(3, 1e-4 * cfg.a_max_m_s2 * t2)])
-        inv_l = 1.0 / length
+        half_t2, floor_l, vt = 0.5 * t2, 1e-4 * a_max * t2, self._v_target_l
+        ap = platform.acceleration_m_s2.tolist()
+        length = [max(abs(ep0[i]), big_t * abs(ev0[i]), half_t2 * (abs(a0l[i]) + abs(ap[i])),
+                      big_t * abs(vt[i]), floor_l) for i in range(3)]
+        inv_l = [1.0 / x for x in length]
+        inv_a = np.array(inv_l)
         lo, hi = self._lo, self._hi
         o_init, o_dyn, o_pos, o_vel, o_acc, o_jerk = self._off
-        # init + dynamics rows (equalities)
-        lo[:, o_init] = ep0 * inv_l
-        lo[:, o_init + 1] = ev0 * (big_t * inv_l)
-        lo[:, o_init + 2] = a0 * (t2 * inv_l)
-        lo[:, o_dyn:o_pos:3] = ((pp[:-1] + h * vp[:-1] - pp[1:]) * inv_l).T
-        lo[:, o_dyn + 1:o_pos:3] = ((vp[:-1] - vp[1:]) * big_t).T * inv_l[:, None]
-        lo[:, o_dyn + 2:o_pos:3] = 0.0
+        # init + dynamics rows (equalities); the acceleration defects stay 0 (set at construction)
+        for ax in range(3):
+            lo[ax, o_init] = ep0[ax] * inv_l[ax]
+            lo[ax, o_init + 1] = ev0[ax] * (big_t * inv_l[ax])
+            lo[ax, o_init + 2] = a0l[ax] * (t2 * inv_l[ax])
+        lo[:, o_dyn:o_pos:3] = ((pp[:-1] + h * vp[:-1] - pp[1:]) * inv_a).T
+        lo[:, o_dyn + 1:o_pos:3] = ((vp[:-1] - vp[1:]) * big_t).T * inv_a[:, None]
         hi[:, :o_pos] = lo[:, :o_pos]
         # position rows: altitude floor at k = 1..kf-1, terminal equality at kf
         lo[:, o_pos:o_vel] = -OSQP_INFTY
         hi[:, o_pos:o_vel] = OSQP_INFTY
-        floor_rel = self._floor(h, kf, k_term, float(ep0[up]), float(ev0[up]))
+        floor_rel = self._floor(h, kf, k_term, ep0[up], ev0[up])
         lo[up, o_pos:o_pos + kf - 1] = floor_rel * inv_l[up]
         lo[:, o_vel:o_acc] = -OSQP_INFTY
         hi[:, o_vel:o_acc] = OSQP_INFTY
@@ -215,20 +218,23 @@ class PlannerCore:
             lo[:, o_pos + kf - 1] = 0.0
             hi[:, o_pos + kf - 1] = 0.0
             vi = o_vel + (kf - 1 if self.n_vel == n else 0)
-            lo[:, vi] = self._v_target * (big_t * inv_l)
-            hi[:, vi] = lo[:, vi]
-        a_lim = (cfg.a_max_m_s2 * (1.0 - cfg.bound_margin) * t2) * inv_l
-        j_lim = (cfg.j_max_m_s3 * (1.0 - cfg.bound_margin) * t3) * inv_l
-        lo[:, o_acc:o_jerk] = -a_lim[:, None]
-        hi[:, o_acc:o_jerk] = a_lim[:, None]
-        a_pin = not beyond and (not cfg.terminal_acceleration_free or (
-            mode is PlannerMode.LANDING and cfg.landing_terminal_acceleration_pinned))
-        a_term = self._terminal_acceleration(platform, t_s + kf * h, vp[kf], mode) if a_pin else None
+            for ax in range(3):
+                lo[ax, vi] = hi[ax, vi] = vt[ax] * (big_t * inv_l[ax])
+        a_c = cfg.a_max_m_s2 * (1.0 - cfg.bound_margin) * t2
+        j_c = cfg.j_max_m_s3 * (1.0 - cfg.bound_margin) * t3
+        a_lim = [a_c * x for x in inv_l]
+        for ax in range(3):
+            j_lim = j_c * inv_l[ax]
+            lo[ax, o_acc:o_jerk] = -a_lim[ax]
+            hi[ax, o_acc:o_jerk] = a_lim[ax]
+            lo[ax, o_jerk:] = -j_lim
+            hi[ax, o_jerk:] = j_lim
+        a_term = (self._terminal_acceleration(platform, vp[kf], v_before, mode)
+                  if a_pin and v_before is not None else None)
         if a_term is not None:
-            lo[:, o_acc + kf - 1] = np.clip(a_term * (t2 * inv_l), -a_lim, a_lim)
-            hi[:, o_acc + kf - 1] = lo[:, o_acc + kf - 1]
-        lo[:, o_jerk:] = -j_lim[:, None]
-        hi[:, o_jerk:] = j_lim[:, None]
+            for ax in range(3):
+                lo[ax, o_acc + kf - 1] = hi[ax, o_acc + kf - 1] = min(max(
+                    a_term[ax] * (t2 * inv_l[ax]), -a_lim[ax]), a_lim[ax])
         if kf < n:
             lo[:, o_jerk + kf:] = 0.0
             hi[:, o_jerk + kf:] = 0.0
@@ -249,8 +255,8 @@ class PlannerCore:
         pstatus = _QP_TO_PLAN[status]
         if pstatus is not PlanStatus.SOLVED or jerk_s is None:
             return Candidate(t_go, pstatus, None, _INF, iters)
-        plan = self._build_plan(t_s, h, kf, beyond, a_term, vehicle, a0, pp, vp,
-                                jerk_s.T * (length / t3), mode, floor_rel)
+        plan = self._rebuild.build(t_s, h, kf, beyond, a_term, vehicle, a0, a0l, pp, vp,
+                                   jerk_s.T * (np.array(length) / t3), mode, floor_rel)
         if plan is None:
             return Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
         if self._too_fast(plan):      # the per-axis boxes let a diagonal exceed the top speed
@@ -261,29 +267,56 @@ class PlannerCore:
             objective = self._effort(plan, kf) + cfg.w_a_1_s2 * t_go * t_go
         return Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
 
+    def _predict(self, platform: PlatformPrediction, t_s: float, h: float, kf: int, a_pin: bool
+                 ) -> tuple[FloatArray, FloatArray, FloatArray | None] | None:
+        """The platform at the n+1 knots (positions, velocities; None if not finite) and, for a pinned
+        terminal acceleration, its velocity ``_A_TERM_DT_S`` before the terminal knot: one predictor call.
+
+        Fixed h: the knots after the terminal one carry no cost and no jerk; the prediction is extrapolated
+        at constant velocity there (zero defects) instead of evaluating the predictor.
+        """
+        n = self.n_knots
+        times = np.empty(kf + 2 if a_pin else kf + 1)
+        np.multiply(self._steps[:kf + 1], h, out=times[:kf + 1])
+        times[:kf + 1] += t_s
+        if a_pin:
+            times[kf + 1] = t_s + kf * h - _A_TERM_DT_S
+        pe, ve = platform.predict_many(times)
+        pk, vk = pe[:kf + 1], ve[:kf + 1]
+        v_before = ve[kf + 1] if a_pin else None
+        if kf < n:
+            dt = h * (self._steps[kf + 1:] - kf)
+            pp = np.vstack([pk, pk[-1] + vk[-1] * dt[:, None]])
+            vp = np.vstack([vk, np.repeat(vk[-1:], n - kf, axis=0)])
+        else:
+            pp, vp = pk, vk
+        if not (np.isfinite(pp).all() and np.isfinite(vp).all()):
+            return None
+        return pp, vp, v_before
+
     def _run_qps(self, qps: list[AnyQp], lo: FloatArray, hi: FloatArray, kf: int, tight: bool
                  ) -> tuple[QpStatus, FloatArray | None, int]:
         """Solve the axes' QPs (or the stacked one): (the worst status, scaled jerk (3, kf), iterations)."""
-        j0 = 3 * (self.n_knots + 1)
         if self._stack:
+            j0 = 3 * (self.n_knots + 1)
             status, x, iters = qps[0].solve_lu(lo.reshape(-1), hi.reshape(-1), tight)
             return status, None if x is None else x.reshape(3, self.n_var)[:, j0:j0 + kf], iters
         status, iters = QpStatus.SOLVED, 0
         jerk_s = np.empty((3, kf))
         for ax in range(3):
-            st, x, it = qps[ax].solve_lu(lo[ax], hi[ax], tight)
+            st, u, it = qps[ax].solve_jerk(lo[ax], hi[ax], tight)
             iters += it
             if st is not QpStatus.SOLVED and status is QpStatus.SOLVED:
                 status = st
-            if x is None:
+            if u is None:
                 return status, None, iters
-            jerk_s[ax] = x[j0:j0 + kf]
+            jerk_s[ax] = u[:kf]
         return status, jerk_s, iters
 
     def _too_fast(self, plan: Plan) -> bool:
         hz = self._horiz
         v2 = plan.velocity_m_s[:, hz[0]] ** 2 + plan.velocity_m_s[:, hz[1]] ** 2
-        return bool(float(np.max(v2)) > self.config.max_speed_m_s ** 2)
+        return bool(v2.max() > self.config.max_speed_m_s ** 2)
 
     def _floor(self, h: float, kf: int, k_term: int, height0: float, vz0: float = 0.0) -> FloatArray:
         """Altitude floor (height above the predicted touchdown point) at knots 1..kf-1, m.
@@ -362,123 +395,27 @@ class PlannerCore:
         self._w_cache[key] = w
         return w
 
-    def _projector(self, kf: int, a_pin: bool) -> FloatArray:
-        """Terminal sensitivities G (r, kf) of ``[p/h^3, v/h^2(, a/h)]`` at knot kf to the jerk (cached)."""
-        key = (kf, a_pin)
-        hit = self._proj_cache.get(key)
-        if hit is not None:
-            return hit
-        m = (kf - 1 - np.arange(kf)).astype(float)       # steps from interval k to knot kf
-        rows = [1.0 / 6.0 + m / 2.0 + m * m / 2.0, 0.5 + m]
-        if a_pin:
-            rows.append(np.ones(kf))
-        g = np.array(rows)
-        g.setflags(write=False)
-        self._proj_cache[key] = g
-        return g
-
-    def _terminal_acceleration(self, platform: PlatformPrediction, t_end_s: float, v_end: FloatArray,
-                               mode: PlannerMode) -> FloatArray:
-        """Pinned terminal acceleration: the platform's predicted at ``t_end_s`` (backward difference
-        of the prediction), within a_max; in LANDING its horizontal norm capped at
-        ``landing_terminal_accel_max_m_s2``."""
+    def _terminal_acceleration(self, platform: PlatformPrediction, v_end: FloatArray, v_before: FloatArray,
+                               mode: PlannerMode) -> list[float]:
+        """Pinned terminal acceleration: the platform's predicted at the terminal knot (backward difference
+        of the predicted velocities ``v_before`` and ``v_end``, ``_A_TERM_DT_S`` apart), within a_max; in
+        LANDING its horizontal norm capped at ``landing_terminal_accel_max_m_s2``."""
         cfg = self.config
-        d = 1e-2
-        _, v_before = platform.predict(t_end_s - d)
-        acc: FloatArray = (np.asarray(v_end, dtype=float) - v_before) / d
-        if not np.all(np.isfinite(acc)):
-            acc = np.array(platform.acceleration_m_s2, dtype=float)
-        acc = np.clip(acc, -cfg.a_max_m_s2, cfg.a_max_m_s2)
+        d = _A_TERM_DT_S
+        acc = [(x - y) / d for x, y in zip(v_end.tolist(), v_before.tolist())]
+        if not all(math.isfinite(x) for x in acc):
+            acc = platform.acceleration_m_s2.tolist()
+        a_max = cfg.a_max_m_s2
+        acc = [min(max(x, -a_max), a_max) for x in acc]
         if mode is PlannerMode.LANDING:
-            horiz = [ax for ax in range(3) if ax != cfg.up_axis]
-            norm = float(np.hypot(acc[horiz[0]], acc[horiz[1]]))
+            h0, h1 = self._horiz
+            norm = float(np.hypot(acc[h0], acc[h1]))
             cap = cfg.landing_terminal_accel_max_m_s2
             if norm > cap:
-                acc[horiz] *= cap / norm
+                scale = cap / norm
+                acc[h0] *= scale
+                acc[h1] *= scale
         return acc
-
-    def _build_plan(self, t_s: float, h: float, kf: int, beyond: bool, a_term: FloatArray | None,
-                    vehicle: VehicleKinematics, a0: FloatArray,
-                    pp: FloatArray, vp: FloatArray, jerk: FloatArray, mode: PlannerMode,
-                    floor_rel: FloatArray) -> Plan | None:
-        """Exact ZOH plan (knots 0..kf) from the true initial state and the QP jerk (kf, 3).
-
-        The terminal residual of the (tolerance-limited) QP solution is removed by the minimum-norm
-        jerk correction, then the jerk is clipped to j_max and the result validated cheaply.
-        """
-        cfg = self.config
-        if not np.all(np.isfinite(jerk)):
-            return None
-        p0, v0 = vehicle.position_m, vehicle.velocity_m_s
-        j_max = cfg.j_max_m_s3
-        g = target = np.zeros((0, 0))
-        if not beyond:
-            g = self._projector(kf, a_term is not None)
-            tt = kf * h
-            # terminal targets minus the jerk-free part, in units of the sensitivities g
-            tgt = [(pp[kf] - p0 - tt * v0 - (0.5 * tt * tt) * a0) / h ** 3,
-                   (vp[kf] + self._v_target - v0 - tt * a0) / (h * h)]
-            if a_term is not None:
-                tgt.append((a_term - a0) / h)
-            target = np.array(tgt)                      # (r, 3)
-        a_cap = cfg.a_max_m_s2 * (1.0 - 0.5 * cfg.bound_margin)
-        jerk = np.clip(jerk, -j_max, j_max)
-        for _ in range(8):      # alternating projections: terminal set (jerk box) / acceleration box
-            if not beyond:
-                corrected = self._terminal_correction(jerk, g, target, j_max, kf)
-                if corrected is None:
-                    return None
-                jerk = corrected
-            # acceleration repair (ADMM tolerance): clip the knot accelerations, re-derive the jerk
-            acc_k = a0 + h * np.cumsum(jerk, axis=0)
-            if np.max(np.abs(acc_k)) <= cfg.a_max_m_s2 * (1.0 + 1e-9):
-                break
-            acc_k = np.clip(acc_k, -a_cap, a_cap)
-            jerk = np.clip(np.diff(np.vstack([a0, acc_k]), axis=0) / h, -j_max, j_max)
-        j = np.clip(jerk, -j_max, j_max)
-        acc = np.empty((kf + 1, 3))
-        vel = np.empty((kf + 1, 3))
-        pos = np.empty((kf + 1, 3))
-        acc[0], vel[0], pos[0] = a0, v0, p0
-        np.cumsum(h * j, axis=0, out=acc[1:])
-        acc[1:] += a0
-        np.cumsum(h * acc[:-1] + (0.5 * h * h) * j, axis=0, out=vel[1:])
-        vel[1:] += v0
-        np.cumsum(h * vel[:-1] + (0.5 * h * h) * acc[:-1] + (h ** 3 / 6.0) * j, axis=0, out=pos[1:])
-        pos[1:] += p0
-        # cheap validation (finite, limits, floor, terminal)
-        if not (np.isfinite(pos[kf]).all() and np.isfinite(vel[kf]).all()):
-            return None
-        if np.max(np.abs(acc[1:])) > cfg.a_max_m_s2 * (1.0 + 1e-6):
-            return None
-        up, tol = self._up, cfg.terminal_tolerance_m
-        if kf > 1 and np.min(pos[1:kf, up] - pp[1:kf, up] - floor_rel) < -tol:
-            return None
-        if not beyond and (np.max(np.abs(pos[kf] - pp[kf])) > tol
-                           or np.max(np.abs(vel[kf] - vp[kf] - self._v_target)) > tol):
-            return None
-        try:
-            return Plan(t_s, h, pos, vel, acc, j, mode)
-        except PlanValidationError:
-            return None
-
-    @staticmethod
-    def _terminal_correction(jerk: FloatArray, g: FloatArray, target: FloatArray, j_max: float,
-                             kf: int) -> FloatArray | None:
-        """Minimum slack-weighted-norm jerk change reaching ``g @ jerk = target`` (saturated
-        intervals do not move), iterated with clipping to ``j_max``."""
-        for _ in range(3):
-            res = target - g @ jerk                 # (r, 3)
-            if np.max(np.abs(res)) < 1e-9 * j_max * kf:
-                break
-            s_w = np.maximum(j_max - np.abs(jerk), 0.0) + 1e-12 * j_max   # (kf, 3)
-            gram = np.einsum("ik,jk,ka->aij", g, g, s_w)                   # (3, r, r)
-            try:
-                lam = np.linalg.solve(gram, res.T[:, :, None])[:, :, 0]    # (3, r)
-            except np.linalg.LinAlgError:
-                return None
-            jerk = np.clip(jerk + s_w * (g.T @ lam.T), -j_max, j_max)
-        return jerk
 
     def _effort(self, plan: Plan, kf: int) -> float:
         """E(T): the plan's acceleration effort, ``sum_k |a_k / a_max|^2`` over its knots, normalised to the
@@ -486,7 +423,7 @@ class PlannerCore:
         dt``, so every grid and every T measures the same thing). It falls with T (~1/T^4 for a given
         manoeuvre): the T_A criterion ``W_A T^2 + E(T)`` has an interior minimum that W_A moves."""
         a = plan.acceleration_m_s2[:kf + 1] / self.config.a_max_m_s2
-        return float(np.sum(a * a)) * self.config.weight_reference_knots / float(kf)
+        return float((a * a).sum()) * self.config.weight_reference_knots / float(kf)
 
     def _objective(self, plan: Plan, pp: FloatArray, vp: FloatArray, h: float, kf: int, beyond: bool,
                    mode: PlannerMode, m_f: int = 0) -> float:

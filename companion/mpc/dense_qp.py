@@ -77,6 +77,13 @@ class CondensedQp:
         self._model: Any = None
         self._pattern: bytes | None = None
         self._keep: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+        self._rows: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+        self._hi_inf: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+        self._lo_inf: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+        self._sense: NDArray[np.int32] = np.zeros(n, dtype=np.int32)
+        self._bu: FloatArray = np.zeros(n)
+        self._bl: FloatArray = np.zeros(n)
+        self._c: FloatArray = np.zeros(self.n_state)
         self._g: FloatArray = np.zeros((0, n))
         self._a_matrix: Any = None
 
@@ -107,46 +114,76 @@ class CondensedQp:
 
     def solve_lu(self, lo: FloatArray, hi: FloatArray, tight: bool = False
                  ) -> tuple[QpStatus, FloatArray | None, int]:
-        """Solve with the row bounds ``lo``/``hi`` (LandingQp's layout; +-1e30 is infinity). ``tight`` is
-        accepted for the interface: an active-set solution is exact already."""
-        t0 = time.perf_counter()
+        """Solve with the row bounds ``lo``/``hi`` (LandingQp's layout; +-1e30 is infinity): ``(status, x,
+        iterations)``, ``x`` LandingQp's variables (states and jerk). ``tight`` is accepted for the
+        interface: an active-set solution is exact already."""
+        status, u, iters = self.solve_jerk(lo, hi, tight)
+        return status, None if u is None else self._states(u), iters
+
+    def solve_jerk(self, lo: FloatArray, hi: FloatArray, tight: bool = False
+                   ) -> tuple[QpStatus, FloatArray | None, int]:
+        """:meth:`solve_lu` returning only the jerk ``u`` (n_knots,) of the solution (what the planner
+        uses): the states ``c + M u`` are formed only for observers."""
+        t0 = time.perf_counter() if self.observers else 0.0
         assert self._h is not None and self._p_diag is not None
         n, ns = self.n_knots, self.n_state
-        d = lo[self.off_dyn:self.off_pos]
-        c = self._phi @ lo[0:3] + self._psi @ d
+        c = self._phi @ lo[0:3] + self._psi @ lo[self.off_dyn:self.off_pos]
         f = self._m.T @ (self._p_diag[:ns] * c)
         st_lo, st_hi = lo[self.off_pos:self.off_jerk], hi[self.off_pos:self.off_jerk]
-        finite = (st_lo > -OSQP_INFTY) | (st_hi < OSQP_INFTY)
-        eq = st_lo == st_hi
-        pattern = finite.tobytes() + eq.tobytes()
+        lo_fin, hi_fin = st_lo > -OSQP_INFTY, st_hi < OSQP_INFTY
+        pattern = lo_fin.tobytes() + hi_fin.tobytes() + (st_lo == st_hi).tobytes()
         if pattern != self._pattern or self._model is None:
-            self._keep = np.flatnonzero(finite)
-            self._g = np.ascontiguousarray(self._m[self._row_state[self._keep]])
-            self._pattern = pattern
-            self._model = None
-        keep = self._keep
-        off = c[self._row_state[keep]]
-        j_lo, j_hi = lo[self.off_jerk:self.off_jerk + n], hi[self.off_jerk:self.off_jerk + n]
-        bu = np.concatenate([j_hi, np.where(st_hi[keep] >= OSQP_INFTY, np.inf, st_hi[keep] - off)])
-        bl = np.concatenate([j_lo, np.where(st_lo[keep] <= -OSQP_INFTY, -np.inf, st_lo[keep] - off)])
+            self._set_pattern(st_lo, st_hi, lo_fin, hi_fin, pattern)
+        self._c = c
+        # the bounds of [jerk; kept state rows - their free response]; an infinite side stays infinite
+        off = c.take(self._rows)
+        bu, bl = self._bu, self._bl
+        bu[:n] = hi[self.off_jerk:self.off_jerk + n]
+        bl[:n] = lo[self.off_jerk:self.off_jerk + n]
+        np.subtract(st_hi.take(self._keep), off, out=bu[n:])
+        np.subtract(st_lo.take(self._keep), off, out=bl[n:])
+        bu[self._hi_inf] = np.inf
+        bl[self._lo_inf] = -np.inf
         if self._model is None:
-            sense = np.concatenate([np.zeros(n, dtype=np.int32),
-                                    np.where(eq[keep], _EQUALITY, 0).astype(np.int32)])
             self._model = daqp.Model()
             self._model.settings = {"iter_limit": self.iter_limit}
-            self._model.setup(self._h, f, self._g, bu, bl, sense)
+            self._model.setup(self._h, f, self._g, bu, bl, self._sense)
         else:
             self._model.update(f=f, bupper=bu, blower=bl)
         u, _, flag, info = self._model.solve()
         status = _DAQP_STATUS.get(int(flag), QpStatus.ERROR)
         iters = int(info.get("iterations", 0))
-        x: FloatArray | None = None
+        uv: FloatArray | None = None
         if status is QpStatus.SOLVED and u is not None:
-            uv = np.asarray(u, dtype=float)
-            x = np.concatenate([c + self._m @ uv, uv])
+            uv = u                      # DAQP returns a new array every solve
         elif status is not QpStatus.SOLVED:
             self._model = None          # start the next solve from a clean working set
         self.last_solve_tight = tight
-        for obs in self.observers:
-            obs(self, lo, hi, status, x, iters, time.perf_counter() - t0)  # type: ignore[arg-type]
-        return status, x, iters
+        if self.observers:
+            x = None if uv is None else self._states(uv)
+            for obs in self.observers:
+                obs(self, lo, hi, status, x, iters, time.perf_counter() - t0)  # type: ignore[arg-type]
+        return status, uv, iters
+
+    def _set_pattern(self, st_lo: FloatArray, st_hi: FloatArray, lo_fin: NDArray[np.bool_],
+                     hi_fin: NDArray[np.bool_], pattern: bytes) -> None:
+        """A new set of finite state-row sides or equalities: DAQP's constraint rows (the state rows with a
+        finite side), their senses, the bound buffers and where their infinite sides are."""
+        n = self.n_knots
+        keep = np.flatnonzero(lo_fin | hi_fin)
+        self._keep = keep
+        self._rows = self._row_state[keep]
+        self._g = np.ascontiguousarray(self._m[self._rows])
+        self._hi_inf = n + np.flatnonzero(~hi_fin[keep])
+        self._lo_inf = n + np.flatnonzero(~lo_fin[keep])
+        self._sense = np.concatenate([np.zeros(n, dtype=np.int32),
+                                      np.where(st_lo[keep] == st_hi[keep], _EQUALITY, 0).astype(np.int32)])
+        self._bu = np.empty(n + keep.size)
+        self._bl = np.empty(n + keep.size)
+        self._pattern = pattern
+        self._model = None
+
+    def _states(self, u: FloatArray) -> FloatArray:
+        """LandingQp's variable vector ``[states; jerk]`` of the jerk ``u`` (the states ``c + M u`` of the
+        last solve's free response)."""
+        return np.concatenate([self._c + self._m @ u, u])

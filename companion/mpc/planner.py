@@ -28,9 +28,9 @@ from companion.mpc.types import (
 
 def inputs_finite(t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction) -> bool:
     """True if the time, the vehicle state and the platform estimate are all finite."""
-    return bool(math.isfinite(t_s) and np.all(np.isfinite(vehicle.position_m))
-                and np.all(np.isfinite(vehicle.velocity_m_s))
-                and np.all(np.isfinite(vehicle.acceleration_m_s2)) and platform.is_finite())
+    return bool(math.isfinite(t_s) and np.isfinite(vehicle.position_m).all()
+                and np.isfinite(vehicle.velocity_m_s).all()
+                and np.isfinite(vehicle.acceleration_m_s2).all() and platform.is_finite())
 
 
 class LandingPlanner:

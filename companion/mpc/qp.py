@@ -473,6 +473,13 @@ class LandingQp:
             obs(self, lo, hi, status, x, int(res.info.iter), time.perf_counter() - t0)
         return status, x, int(res.info.iter)
 
+    def solve_jerk(self, lo: FloatArray, hi: FloatArray, tight: bool = False
+                   ) -> tuple[QpStatus, FloatArray | None, int]:
+        """:meth:`solve_lu` returning only the jerk part of ``x`` (one axis: shape (n_knots,), a view)."""
+        status, x, iters = self.solve_lu(lo, hi, tight)
+        j0 = 3 * (self.n_knots + 1)
+        return status, None if x is None else x[j0:j0 + self.n_knots], iters
+
     def solve(self, b: QpBounds, tight: bool = False) -> QpSolution:
         """Update ``l``/``u`` (and ``Px`` if the weights changed), warm-solve, unpack.
 

@@ -129,9 +129,12 @@ class PlatformPrediction:
 
     def is_finite(self) -> bool:
         """True if every numeric field is finite."""
-        return bool(np.all(np.isfinite(self.position_m)) and np.all(np.isfinite(self.velocity_m_s))
-                    and np.all(np.isfinite(self.acceleration_m_s2)) and math.isfinite(self.t_s)
+        return bool(np.isfinite(self.position_m).all() and np.isfinite(self.velocity_m_s).all()
+                    and np.isfinite(self.acceleration_m_s2).all() and math.isfinite(self.t_s)
                     and math.isfinite(self.roof_height_m))
+
+
+_PLAN_ARRAYS = ("position_m", "velocity_m_s", "acceleration_m_s2", "jerk_m_s3")
 
 
 @dataclass(frozen=True, eq=False)
@@ -160,10 +163,12 @@ class Plan:
     mode: PlannerMode = PlannerMode.SEARCHING
 
     def __post_init__(self) -> None:
+        # the validation rule of a plan (its one home): finite t0 and h > 0, finite (K+1, 3) knots and a
+        # finite (K, 3) jerk, K >= 1; the arrays are copied and made read-only
         if not (math.isfinite(self.t0_s) and math.isfinite(self.h_s) and self.h_s > 0):
             raise PlanValidationError("t0_s must be finite and h_s finite and > 0")
         arrays = {}
-        for name in ("position_m", "velocity_m_s", "acceleration_m_s2", "jerk_m_s3"):
+        for name in _PLAN_ARRAYS:
             a = np.array(getattr(self, name), dtype=float)
             if a.ndim != 2 or a.shape[1] != 3 or not np.all(np.isfinite(a)):
                 raise PlanValidationError(f"{name}: expected finite (K, 3) array")
@@ -174,6 +179,23 @@ class Plan:
         if k < 1 or any(arrays[n].shape[0] != k + 1 for n in ("position_m", "velocity_m_s",
                                                              "acceleration_m_s2")):
             raise PlanValidationError("knots must have K+1 rows and jerk K rows, K >= 1")
+
+    @classmethod
+    def trusted(cls, t0_s: float, h_s: float, position_m: FloatArray, velocity_m_s: FloatArray,
+                acceleration_m_s2: FloatArray, jerk_m_s3: FloatArray, mode: PlannerMode) -> Plan:
+        """A plan from arrays whose builder already holds them to the rule ``__post_init__`` checks (the
+        planner core: float64 ``(K+1, 3)`` knots and ``(K, 3)`` jerk by construction, finite by its own
+        validation, h > 0): no copy and no second check. The plan takes the arrays over (made read-only);
+        the builder must not keep writing them."""
+        plan = object.__new__(cls)
+        put = object.__setattr__
+        put(plan, "t0_s", t0_s)
+        put(plan, "h_s", h_s)
+        for name, a in zip(_PLAN_ARRAYS, (position_m, velocity_m_s, acceleration_m_s2, jerk_m_s3)):
+            a.setflags(write=False)
+            put(plan, name, a)
+        put(plan, "mode", mode)
+        return plan
 
     @property
     def n_intervals(self) -> int:
