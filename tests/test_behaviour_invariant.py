@@ -28,7 +28,8 @@ def test_record_twice_is_identical_and_compare_finds_a_change(tmp_path: Path) ->
     assert same.returncode == 0 and "1 of 1 cases identical" in same.stdout, same.stdout
     rec = json.loads(b.read_text())
     case = rec["cases"]["sim_a_straight/seed1/dgps"]
-    assert case["report"]["outcome"] == "landed" and int(case["digests"]["trace"].split(":")[0]) > 300   # trace rows: a whole landing
+    rows = int(case["digests"]["trace"].split(":")[0])
+    assert case["report"]["outcome"] == "landed" and rows > 300         # trace rows: a whole landing
     case["digests"]["setpoints"] = "0:tampered"
     b.write_text(json.dumps(rec))
     diff = _run("compare", str(a), str(b))
