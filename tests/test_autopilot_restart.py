@@ -152,7 +152,7 @@ def test_sitl_fly_guidance_aborts_on_its_watchdog_while_the_autopilot_holds() ->
 
 
 # ------------------------------------------------------------------------- the service (companion run)
-W0, W_LEN = 11.3, 5.0          # mid-LANDING (LANDING from ~9.5 s); longer than heartbeat_timeout_s (3 s)
+W0, W_LEN = 10.5, 5.0          # mid-LANDING; longer than heartbeat_timeout_s (3 s)
 
 
 @pytest.fixture(scope="module")
