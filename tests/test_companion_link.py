@@ -131,3 +131,20 @@ def test_guidance_never_streams_a_bad_plan_sample() -> None:
         assert all(math.isfinite(v) for v in vals)
         assert (m.x, m.y, m.z) == pytest.approx((2.0, 1.0, -3.0))   # ENU (1, 2, 3) -> NED
         assert abs(m.vx) < 20.0
+
+
+def test_one_frame_with_less_latency_than_ever_does_not_move_the_clock_mapping() -> None:
+    """A replayed or corrupted frame stamped 0.2 s 'ahead' (the fuzz test's real ATTITUDE / position frames
+    that got through) is dropped and leaves the mapping alone: taking it shifted every later timestamp by
+    0.2 s and the touchdown 0.43 m off. A run of such samples is a real change and is followed; a few ms
+    of improvement is the ordinary least-latency refinement."""
+    from companion.link.mavlink_link import LATENCY_CONFIRM_SAMPLES, _ClockMap, _Track
+
+    c = _ClockMap()
+    c.offset_s = 0.010
+    assert c.track(0.008, 100) is _Track.TRACKED and c.offset_s == 0.008       # 2 ms less latency: taken
+    assert c.track(-0.2, 100) is _Track.REJECTED and c.offset_s == 0.008       # one frame 0.2 s early
+    assert c.track(0.012, 100) is _Track.TRACKED and c.offset_s == 0.008       # the run is broken
+    for k in range(LATENCY_CONFIRM_SAMPLES - 1):
+        assert c.track(-0.2 - 0.001 * k, 100) is _Track.REJECTED
+    assert c.track(-0.19, 100) is _Track.TRACKED and c.offset_s == pytest.approx(-0.19)

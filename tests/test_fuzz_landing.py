@@ -27,7 +27,6 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 
 import numpy as np  # noqa: E402
-import pytest  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from companion.link import px4  # noqa: E402
@@ -357,11 +356,6 @@ def _fly(fuzz: bool):  # type: ignore[no-untyped-def]
     return L, run, probe, inj_sitl, inj_comp
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the garbage on the companion's link changes the flight (2026-12-20, with the corpus spread over the "
-    "whole landing, before touchdown): LANDING at 8.50 s instead of 8.58 s, touchdown 0.43 m off the roof "
-    "centre (clean 0.05 m); the SITL's side alone changes nothing. Which datagrams get through is not "
-    "found yet"))
 def test_fuzz_both_endpoints_during_a_landing() -> None:
     clean, clean_run, _, _, _ = _fly(fuzz=False)
     assert clean_run.end is FlightEnd.TOUCHDOWN

@@ -52,9 +52,12 @@ MAX_SPEED_ABS_M_S = 100.0
 MAX_ANGLE_ABS_RAD = 2.0 * math.pi
 MAX_REMOTE_TIME_S = 2.0**32 / 1000.0   # time_boot_ms is a uint32 of ms
 MAX_CLOCK_STEP_S = 1.0                 # a remote time implying the clock offset drops by more: refused
+MAX_LATENCY_STEP_S = 0.05              # a sample this much earlier than the mapping: taken only when ...
+LATENCY_CONFIRM_SAMPLES = 5            # ... this many in a row are
 OFFSET_RECOVERY_SAMPLES = 100          # this many in a row above offset + step: adopt their minimum
 OTHER_CLOCK_RECOVERY_SAMPLES = 10      # platform fixes in a row ahead of the autopilot's clock: own mapping
 MAX_FIX_AGE_S = 2.0                    # a platform fix measured longer ago than this is useless
+MAX_SAMPLE_AGE_S = 0.5                 # an attitude sample older than this is not the autopilot's latest
 INVALID_SIGNATURE = "Invalid signature"   # pymavlink's BAD_DATA reason for a packet signing refused
 
 
@@ -119,6 +122,8 @@ class _ClockMap:
         self.offset_s: float | None = None
         self._off_run = 0
         self._off_min = math.inf
+        self._early_run = 0
+        self._early_max = -math.inf
 
     def reset_count(self) -> None:
         self._off_run, self._off_min = 0, math.inf
@@ -139,6 +144,16 @@ class _ClockMap:
         assert cur is not None
         if off < cur - MAX_CLOCK_STEP_S:
             return _Track.REJECTED
+        if off < cur - MAX_LATENCY_STEP_S:
+            # much less latency than ever seen: one such sample is a corrupted or replayed frame (taking
+            # it would shift every later timestamp for good); a run of them is a real change, and the
+            # mapping takes the least of their improvements
+            self._early_run += 1
+            self._early_max = max(self._early_max, off)
+            if self._early_run < LATENCY_CONFIRM_SAMPLES:
+                return _Track.REJECTED
+            off = self._early_max
+        self._early_run, self._early_max = 0, -math.inf
         if off < cur:
             self.offset_s = off
             self.reset_count()
@@ -292,6 +307,18 @@ class MavlinkLink:
             pf.offset_s = before        # the autopilot restarted, not the platform radio
         return self._mapped(remote_s, status, ap)
 
+    def _stale(self, now_s: float, remote_s: float) -> bool:
+        """A sample on the autopilot's boot clock measured more than MAX_SAMPLE_AGE_S ago (or ahead of
+        now by more than MAX_CLOCK_STEP_S) on the established mapping: a replayed or corrupted frame, not
+        the autopilot's latest. Without a mapping yet nothing is stale. Looks only: the mapping is the
+        position stream's to move (after an autopilot reboot it recovers there, and until then the
+        rebooted clock's samples read as stale)."""
+        off = self._clock.offset_s
+        if off is None:
+            return False
+        age = now_s - (remote_s + off)
+        return not (-MAX_CLOCK_STEP_S <= age <= MAX_SAMPLE_AGE_S)
+
     def _mapped(self, remote_s: float, status: _Track, clock: _ClockMap) -> float | None:
         if status is _Track.REJECTED:
             self.stats.rx_implausible += 1
@@ -342,7 +369,9 @@ class MavlinkLink:
                 self.snapshot = _replace(s, position_ned_m=p, velocity_ned_m_s=v, position_rx_s=now_s,
                                          time_boot_ms=m.time_boot_ms)
         elif t == "ATTITUDE":
-            if _bounded((m.roll, m.pitch, m.yaw), MAX_ANGLE_ABS_RAD):
+            if self._stale(now_s, m.time_boot_ms / 1000.0):
+                self.stats.rx_implausible += 1
+            elif _bounded((m.roll, m.pitch, m.yaw), MAX_ANGLE_ABS_RAD):
                 self.snapshot = _replace(s, roll_rad=m.roll, pitch_rad=m.pitch, yaw_rad=m.yaw,
                                          attitude_rx_s=now_s)
             else:
