@@ -48,7 +48,7 @@ def test_the_shipped_config_derives_todays_thresholds_and_the_12_m_s_speed() -> 
     # today's touchdown tilts for the 6 deg limit, exactly
     tg, fl = g.touchdown_gate, g.touchdown_flare
     assert (tg.max_tilt_deg, tg.flared_max_tilt_deg, tg.timeout_max_tilt_deg, tg.hold_in_wind_deg) == \
-        (4.5, 9.0, 12.0, 4.0)
+        (4.5, 9.0, 12.0, 9.0)
     assert fl.max_tilt_deg == 3.5 and g.mission.missed_approach_tilt_deg == 20.0
 
 

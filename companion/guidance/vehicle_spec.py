@@ -94,7 +94,7 @@ TILT_RATIOS: dict[str, tuple[float, float]] = {
     "touchdown_gate.max_tilt_deg": (3.0, 4.0),            # 4.5 deg
     "touchdown_gate.flared_max_tilt_deg": (3.0, 2.0),     # 9 deg
     "touchdown_gate.timeout_max_tilt_deg": (2.0, 1.0),    # 12 deg
-    "touchdown_gate.hold_in_wind_deg": (2.0, 3.0),        # 4 deg
+    "touchdown_gate.hold_in_wind_deg": (3.0, 2.0),        # 9 deg: what the flare takes off
     "touchdown_flare.max_tilt_deg": (7.0, 12.0),          # 3.5 deg
     "mission.missed_approach_tilt_deg": (10.0, 3.0),      # 20 deg
 }

@@ -166,7 +166,7 @@ class TouchdownGateConfig:
     balk_min_t_go_s: float = 0.5
     balk_min_height_m: float = 0.6
     blend_time_constant_s: float = 1.0
-    hold_in_wind_deg: float = 4.0
+    hold_in_wind_deg: float = 9.0
     flared_max_tilt_deg: float = 9.0
     recent_turn_s: float = 6.0
 
