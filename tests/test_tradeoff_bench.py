@@ -37,7 +37,7 @@ def test_two_weights_two_runs_table_front_and_plot(tmp_path: Path) -> None:
     second call), the rows from its summary, the plot written."""
     png = tmp_path / "tradeoff.png"
     res = tradeoff.run((0.02, 0.5), runs=2, seed=3, out=tmp_path / "t", workers=2, plot_path=png,
-                       verbose=False)
+                       verbose=True)      # the progress lines and the table printed as a user sees them
     assert [r["w_a_1_s2"] for r in res["rows"]] == [0.02, 0.5] and res["seeds"] == [3, 4]
     for r in res["rows"]:
         assert r["runs"] == 2 and 0.0 <= r["success_rate"] <= 1.0
