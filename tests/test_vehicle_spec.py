@@ -190,3 +190,36 @@ def test_the_documented_road_commands(tmp_path: Path) -> None:
     assert rep["scenario"] == "road_30"
     assert rep["limits_checked"]["attitude_deg"] == 40.0, rep["limits_checked"]
     assert rep["outcome"] in ("landed", "aborted") and (out.returncode == 0) == rep["success"]
+
+
+def test_the_14_m_s_road_config_is_the_shipped_one_with_its_speed_and_limits() -> None:
+    shipped, road = load_toml(SHIPPED), load_toml(ROOT / "config" / "companion_road_14.toml")
+    assert {k: v for k, v in road.items() if k not in ("vehicle", "limits")} == \
+        {k: v for k, v in shipped.items() if k not in ("vehicle", "limits")}
+    assert road["vehicle"] == shipped["vehicle"] | {"max_speed_m_s": 20.0}
+    assert road["limits"] == shipped["limits"] | {"horizontal_error_m": 0.3, "horizontal_speed_m_s": 0.5,
+                                                  "attitude_deg": 30.0}
+
+
+@pytest.mark.parametrize("seed", [
+    pytest.param(0, marks=pytest.mark.xfail(strict=True, reason=(
+        "road_14 seed 0 (2026-12-20): a missed approach 0.3 m behind the roof on the descent, ABORT"))),
+    1, 2,
+    pytest.param(3, marks=pytest.mark.xfail(strict=True, reason=(
+        "road_14 seed 3 (2026-12-20): touches down 0.313 m off the roof centre against the 0.3 m limit"))),
+])
+def test_the_reference_vehicle_lands_on_a_14_m_s_road_in_under_twice_its_bound(tmp_path: Path,
+                                                                          seed: int) -> None:
+    """docs/results.md (issue 16): `sitl fly road_14 --config config/companion_road_14.toml`, the paper's
+    vehicle on a 50 km/h road with its autopilot limited to 20 m/s, lands within road_14's limits (30 deg,
+    0.3 m, 0.5 m/s) in under 2x its time-optimal bound (seed 1: 8.63 s against 5.02 s, 1.72x) on 2 of the
+    4 seeds; 8, 10 and 12 m/s land on all 4 (docs/results.md)."""
+    report = tmp_path / "road_14.json"
+    out = subprocess.run([sys.executable, "-m", "sitl", "fly", "road_14", "--seed", str(seed), "--config",
+                          "config/companion_road_14.toml", "--report", str(report)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    rep = json.loads(report.read_text())
+    assert out.returncode == 0, rep.get("touchdown")
+    assert rep["outcome"] == "landed" and rep["success"], rep["touchdown"]
+    assert rep["limits_checked"]["attitude_deg"] == 30.0
+    assert rep["time_to_touchdown_s"] < 2.0 * rep["time_optimal_bound_s"], rep["time_to_touchdown_s"]
