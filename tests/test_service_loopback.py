@@ -39,6 +39,10 @@ from sitl.harness.processes import free_udp_port, start_sitl, stop_process
 from helpers import TOL
 
 REALTIME_TOUCHDOWN_TIME_TOL_S = 0.25
+# over UDP in real time the logs' contact instant may be off by up to REALTIME_TOUCHDOWN_TIME_TOL_S: at the
+# touchdown's horizontal relative speed (<= 0.3 m/s, the limit) the horizontal error moves by up to 0.075 m
+# in that time (2026-12-20: 0.051 m apart in 1 of 11 runs, 0.024 m against the truth's 0.075 m)
+REALTIME_TOL = TOL | {"horizontal_error_m": 0.08}
 
 pytestmark = pytest.mark.realtime
 os.environ.setdefault("MAVLINK20", "1")
@@ -302,18 +306,12 @@ def test_report_from_the_logs_reproduces_the_truth_touchdown(loopback: dict[str,
         "roll_deg",
         "pitch_deg",
     ):
-        assert abs(td[k] - truth[k]) <= TOL[k], (k, td[k], truth[k])
+        assert abs(td[k] - truth[k]) <= REALTIME_TOL[k], (k, td[k], truth[k])
     # the contact instant from the logs rests on 10 Hz radar + 50 Hz position telemetry received over UDP;
     # measured 14-46 ms off in most runs, once 160 ms (lockstep, tests/test_report_logs.py: within 0.1 s)
     assert abs(td["autopilot_time_s"] - truth["time_s"]) <= REALTIME_TOUCHDOWN_TIME_TOL_S
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="the service's last landing (from a hold after SIGTERM/SIGKILL/restart) ends without a roof "
-    "touchdown in about 1 run in 4 (2 of 8 after the replan fix; 1 of 4 with the touchdown gate and the "
-    "0.3 m/s corridor); cause under investigation",
-)
 def test_touchdown_within_limits(loopback: dict[str, Any]) -> None:
     truth = truth_touchdown(loopback["truth"])
     assert truth is not None and truth["kind"] == "roof"

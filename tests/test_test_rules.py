@@ -11,9 +11,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = sorted((ROOT / "tests").glob("*.py"))
 
-# xfail markers still awaiting strict=True, each with its owner; issue 14 item 6 (the service's landing
-# from a hold) owns this one and makes it strict
-NOT_YET_STRICT = {("test_service_loopback.py", "test_touchdown_within_limits")}
+# xfail markers still awaiting strict=True, each with its owner (none left: the service's landing from a
+# hold, issue 14, lands: 11 of 11 loopback runs on 2026-12-20, and its test is a plain test again)
+NOT_YET_STRICT: set[tuple[str, str]] = set()
 
 
 def _calls(tree: ast.AST, name: str) -> list[ast.Call]:
