@@ -146,6 +146,10 @@ COVERAGE: dict[str, Cover] = {
     "python tools/results_page.py docs/results.json --campaign docs/campaign/*.json --out docs/results.md":
         Cover("tests/test_results_page.py::test_results_page_is_generated_from_the_committed_run",
               "with --out a scratch file, compared with docs/results.md"),
+    "python -m bench.tradeoff --runs 200 --seed 0 --plot runs/bench/tradeoff.png "
+    "--json runs/bench/tradeoff.json": Cover(
+        "tests/test_tradeoff_bench.py::test_two_weights_two_runs_table_front_and_plot",
+        "bench.tradeoff.run with 2 weights x 2 runs and a scratch plot (the documented run: ~10 min)"),
     "python -m bench.gate_tradeoff 200": Cover(f"{RX}::test_gate_tradeoff_with_fewer_runs",
                                                "with 1 run per option instead of 200 (minutes of CPU)"),
     "python -m bench.qp_solvers --plot runs/bench/qp_solvers.png": Cover(QPB, QPB_HOW),
@@ -197,6 +201,8 @@ COVERAGE: dict[str, Cover] = {
     "sitl campaign campaign_ab --runs 1000 --seed 1000 --workers 2": Cover(
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_ab --runs 1000 --seed 7000 --workers 2": Cover(
+        f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
+    "sitl campaign campaign_ab --runs 1000 --seed 10000 --workers 2": Cover(
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_envelope --runs 300 --seed 0 --workers 2": Cover(
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
