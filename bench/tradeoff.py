@@ -105,7 +105,8 @@ def run(weights: tuple[float, ...] = DEFAULT_WEIGHTS, runs: int = 200, seed: int
         res = run_campaign(SCENARIO, runs, seed, d, workers=workers, plots=False, config=cfg)
         rows.append(row(w, res.summary))
         if verbose:
-            print(f"  W_A {w:g}: {res.ran_now} flown, {res.summary['runs']} in all", file=sys.stderr, flush=True)
+            print(f"  W_A {w:g}: {res.ran_now} flown, {res.summary['runs']} in all", file=sys.stderr,
+                  flush=True)
     default = MpcConfig().w_a_1_s2
     front = pareto(rows)
     result = {"machine": machine(), "load_average_before": before, "load_average_after": load_average(),
