@@ -139,6 +139,11 @@ def campaign_command(summary: Mapping[str, Any]) -> str:
         cmd += " --ray local"
     elif summary.get("workers"):
         cmd += f" --workers {summary['workers']}"
+    cfg = summary.get("config_file")
+    if cfg and Path(cfg).name != "companion.toml":      # flown with another companion config than the shipped
+        parts = Path(cfg).parts
+        rel = Path(*parts[parts.index("config"):]) if "config" in parts else Path(Path(cfg).name)
+        cmd += f" --config {rel}"
     return cmd + (" --vision" if summary.get("vision") else "")
 
 
