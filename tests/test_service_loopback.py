@@ -157,6 +157,7 @@ def loopback(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         # -- 1. land, SIGTERM while searching: the service holds, exits 0
         c1 = CompanionProcess(cfg, tmp / "companion1.log").start()
         comps.append(c1)
+        t_land1 = time.monotonic()
         res["land1"] = c1.mission("land")
         wait_status(
             c1,
@@ -164,6 +165,9 @@ def loopback(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             20,
             "searching in OFFBOARD",
         )
+        # SEARCHING begins 0.06 s after the command, and PX4 reports its mode in the 1 Hz HEARTBEAT: hold the
+        # SIGTERM until the ground station has seen OFFBOARD, or a short OFFBOARD is never in its sequence
+        res["gcs_offboard1_s"] = gcs.mode_after(t_land1, "OFFBOARD", 5.0)
         t_term = time.monotonic()
         c1.signal(signal.SIGTERM)
         res["term_exit"] = c1.wait(15)

@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TESTS = sorted((ROOT / "tests").glob("*.py"))
 
 # xfail markers still awaiting strict=True, each with its owner (none left: the service's landing from a
-# hold, issue 14, lands: 11 of 11 loopback runs on 2026-12-20, and its test is a plain test again)
+# hold, issue 14, lands: 23 of 23 loopback runs on 2026-12-20, and its test is a plain test again)
 NOT_YET_STRICT: set[tuple[str, str]] = set()
 
 
