@@ -372,25 +372,23 @@ def test_invalid_config_raises(kwargs: dict[str, float]) -> None:
         MissionConfig(**kwargs)  # type: ignore[arg-type]
 
 
+def _landing_step(distance_m: float, height_m: float, closing_m_s: float | None,
+                  descent_m_s: float | None) -> Transition | None:
+    """One LANDING step of the default mission low beside the roof, fresh inputs, 2 deg of tilt."""
+    i = MissionInputs(now_s=10.0, modules_ready=True, last_platform_update_s=10.0, last_telemetry_s=10.0,
+                      distance_to_platform_m=distance_m, height_above_roof_m=height_m,
+                      closing_speed_m_s=closing_m_s, descent_rate_m_s=descent_m_s, tilt_deg=2.0,
+                      offboard_active=True)
+    return next_mode(MissionMode.LANDING, i, MissionConfig(), 5.0, 0.0)
+
+
 def test_a_low_fast_approach_closing_on_the_roof_is_no_missed_approach() -> None:
     """Low (0.4 m) and 2 m from the roof centre: closing at 2 m/s while descending 0.4 m/s it is over the
     roof (within 1 m) in 0.5 s, before the roof's level (1 s): a landing; receding, or closing too slowly, a
     miss."""
-    from companion.mission.modes import (
-        MissionConfig,
-        MissionInputs,
-        MissionMode,
-        Reason,
-        Transition,
-        next_mode,
-    )
-    cfg = MissionConfig()
 
     def step(closing: float | None, descent: float | None) -> object:
-        i = MissionInputs(now_s=10.0, modules_ready=True, last_platform_update_s=10.0, last_telemetry_s=10.0,
-                          distance_to_platform_m=2.0, height_above_roof_m=0.4, closing_speed_m_s=closing,
-                          descent_rate_m_s=descent, tilt_deg=2.0, offboard_active=True)
-        return next_mode(MissionMode.LANDING, i, cfg, 5.0, 0.0)
+        return _landing_step(2.0, 0.4, closing, descent)
     assert step(2.0, 0.4) is None
     missed = (MissionMode.ABORT, Reason.MISSED_APPROACH)
     for closing, descent in ((-1.0, 0.4), (0.5, 0.4), (None, None), (2.0, 2.0)):
@@ -402,21 +400,9 @@ def test_receding_from_the_roof_centre_on_the_descent_is_a_missed_approach_befor
     """0.3 m above the roof and 0.4 m from its centre (within the 1 m): receding at 2 m/s while descending
     0.5 m/s it is 1.6 m off at the roof's level: a miss, called now rather than 0.3 s later; receding slowly
     (0.2 m/s: 0.52 m off), or not descending (a hold), still a landing."""
-    from companion.mission.modes import (
-        MissionConfig,
-        MissionInputs,
-        MissionMode,
-        Reason,
-        Transition,
-        next_mode,
-    )
-    cfg = MissionConfig()
 
     def step(closing: float, descent: float, height_m: float = 0.3) -> object:
-        i = MissionInputs(now_s=10.0, modules_ready=True, last_platform_update_s=10.0, last_telemetry_s=10.0,
-                          distance_to_platform_m=0.4, height_above_roof_m=height_m, closing_speed_m_s=closing,
-                          descent_rate_m_s=descent, tilt_deg=2.0, offboard_active=True)
-        return next_mode(MissionMode.LANDING, i, cfg, 5.0, 0.0)
+        return _landing_step(0.4, height_m, closing, descent)
     tr = step(-2.0, 0.5)
     assert isinstance(tr, Transition) and (tr.mode, tr.reason) == (MissionMode.ABORT, Reason.MISSED_APPROACH)
     assert step(-0.2, 0.5) is None
