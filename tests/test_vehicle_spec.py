@@ -11,6 +11,7 @@ import shlex
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -19,7 +20,11 @@ from companion.cli import main as companion_main
 from companion.common.configio import ConfigError, load_toml
 from companion.guidance import GuidanceConfig
 from companion.guidance.vehicle_spec import TILT_RATIOS, VehicleSpec, VehicleSpecError, derive
+from sitl.harness.companion_config import load_guidance_file
+from sitl.harness.lockstep import LockstepLanding
+from sitl.harness.report import build_report
 from sitl.scenario import SCHEMA as SCENARIO_SCHEMA
+from sitl.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "config" / "companion.toml"
@@ -150,15 +155,24 @@ def test_bad_vehicle_and_derived_keys_name_the_key(tmp_path: Path, text: str, ke
 
 
 def test_the_road_config_is_the_shipped_one_with_the_road_vehicle_and_limits() -> None:
+    """Besides [vehicle] and [limits], the setpoint rate and the planner's acceleration limit for the speed
+    (config/companion_road.toml says why at each)."""
     shipped, road = load_toml(SHIPPED), load_toml(ROAD)
-    assert {k: v for k, v in road.items() if k not in ("vehicle", "limits")} == \
-        {k: v for k, v in shipped.items() if k not in ("vehicle", "limits")}
+    speed = {("guidance", "setpoint_rate_hz"): 100.0, ("mpc", "a_max_m_s2"): 3.5}
+
+    def rest(cfg: dict[str, Any]) -> dict[str, Any]:
+        return {k: {kk: vv for kk, vv in v.items() if (k, kk) not in speed} if isinstance(v, dict) else v
+                for k, v in cfg.items() if k not in ("vehicle", "limits")}
+    assert rest(road) == rest(shipped)
+    assert all(road[t][k] == v for (t, k), v in speed.items())
+    assert all(k not in shipped[t] for t, k in speed)          # the shipped config keeps the defaults
     assert road["vehicle"] == {"mass_kg": 0.96, "drag_coefficient_n_s2_m2": [0.005, 0.005, 0.01],
                                "max_tilt_deg": 40.0, "max_speed_m_s": 35.0}
     assert road["limits"] == {"horizontal_error_m": 0.3, "horizontal_speed_m_s": 0.5, "attitude_deg": 40.0,
                               "vertical_speed_m_s": 1.0}
     cfg = load_app_config(ROAD)
     assert cfg.guidance.vehicle == ROAD_VEHICLE and cfg.guidance.mpc.max_speed_m_s == 35.0
+    assert cfg.guidance.setpoint_rate_hz == 100.0 and cfg.guidance.mpc.a_max_m_s2 == 3.5
     assert cfg.guidance.touchdown_attitude_deg == cfg.limits.attitude_deg == 40.0
     # ... the same vehicle the road scenarios fly
     road_30 = load_toml(ROOT / "config" / "scenarios" / "road_30.toml")["vehicle"]
@@ -223,3 +237,21 @@ def test_the_reference_vehicle_lands_on_a_14_m_s_road_in_under_twice_its_bound(t
     assert rep["outcome"] == "landed" and rep["success"], rep["touchdown"]
     assert rep["limits_checked"]["attitude_deg"] == 30.0
     assert rep["time_to_touchdown_s"] < 2.0 * rep["time_optimal_bound_s"], rep["time_to_touchdown_s"]
+
+
+@pytest.mark.parametrize("scenario, seed", [
+    *[("road_20", s) for s in range(4)],
+    pytest.param("road_30", 1, marks=pytest.mark.xfail(strict=True, reason=(
+        "road_30 seed 1 (2026-12-20, 100 Hz stream): lands 0.06 m off at 1.43x its bound, but at 1.02 m/s "
+        "vertical against the 1.0 m/s limit (seeds 0, 2, 3: 0.51 m/s across the roof, 1.73 and 1.41 m/s "
+        "vertical)"))),
+])
+def test_the_low_drag_vehicle_lands_on_a_fast_road(scenario: str, seed: int) -> None:
+    """docs/results.md (issue 16): the low-drag profile with config/companion_road.toml (its 100 Hz stream
+    and 3.5 m/s^2 plans) on a 72 km/h road lands within road_20's limits (40 deg, 0.3 m, 0.5 m/s), in
+    1.49-1.51x its time-optimal bound on seeds 0-3; at 50 Hz and 5 m/s^2 seed 1 missed its approach."""
+    cfg = load_guidance_file(ROAD).guidance
+    run = LockstepLanding(load_scenario(scenario), seed=seed, config=cfg, vision=False).run()
+    rep = build_report(run)
+    assert rep["outcome"] == "landed" and rep["success"], (rep["outcome"], rep["touchdown"])
+    assert rep["time_to_touchdown_s"] < 1.6 * rep["time_optimal_bound_s"], rep["time_to_touchdown_s"]
