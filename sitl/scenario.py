@@ -83,6 +83,9 @@ SCHEMA: dict[str, Any] = {
     },
     "autopilot": {
         "controller": Field("str", "indi", choices=("indi", "pid")),
+        # the airframe's position-loop tune, as a PX4 airframe file sets MPC_XY_P for its vehicle
+        "position_gain_1_s": Field("float", _GAINS.pos_kp, lo=0.0, hi=10.0, unit="1/s",
+                                   doc="INDI_POS_KP: position error -> velocity setpoint"),
     },
     # the gimbal camera as the renderer draws it; with a distortion (or focal_px / principal_point_px)
     # the companion needs the matching calibration (`sitl camera-calibration SCENARIO --out FILE`)
@@ -216,7 +219,10 @@ class SensorSpec:
 
 @dataclass(frozen=True, slots=True)
 class AutopilotSpec:
+    """controller: indi | pid; position_gain_1_s: the airframe's INDI_POS_KP default (1/s)."""
+
     controller: str
+    position_gain_1_s: float = _GAINS.pos_kp
 
 
 @dataclass(frozen=True, slots=True)

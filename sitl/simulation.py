@@ -77,7 +77,8 @@ def vehicle_params(scenario: Scenario) -> QuadrotorParams:
 def autopilot_defaults(scenario: Scenario) -> dict[str, float]:
     """The parameters the scenario's vehicle sets, as a PX4 airframe file sets its defaults."""
     v = scenario.vehicle
-    return {"MPC_TILTMAX_AIR": v.max_tilt_deg, "MPC_XY_VEL_MAX": v.max_speed_m_s}
+    return {"MPC_TILTMAX_AIR": v.max_tilt_deg, "MPC_XY_VEL_MAX": v.max_speed_m_s,
+            "INDI_POS_KP": scenario.autopilot.position_gain_1_s}
 
 
 @dataclass(frozen=True, slots=True)

@@ -50,6 +50,7 @@ def _write(tmp_path: Path, text: str) -> Path:
     ('name = "x"\nvehicle = 3\n', "vehicle", "a table"),
     ('duration_s = 5\n', "name", "required"),
     ('name = "x"\n[limits]\nattitude_deg = 100\n', "limits.attitude_deg", "in [0, 90] deg"),
+    ('name = "x"\n[autopilot]\nposition_gain_1_s = 12\n', "autopilot.position_gain_1_s", "in [0, 10] 1/s"),
 ])
 def test_malformed_scenarios_name_file_key_and_expectation(tmp_path: Path, text: str, key: str,
                                                            expected: str) -> None:
@@ -79,3 +80,18 @@ def test_cli_reports_config_errors_with_exit_code_2(tmp_path: Path,
     assert main(["fly", str(p)]) == 2
     err = capsys.readouterr().err
     assert "vehicle.mass_kg" in err and "bad.toml" in err
+
+
+def test_the_airframe_position_gain_sets_the_autopilot_parameter(tmp_path: Path) -> None:
+    """`[autopilot] position_gain_1_s` is the airframe's INDI_POS_KP default (PX4: an airframe file's
+    MPC_XY_P): the controller flies it and the parameter protocol reports it; the default is the
+    firmware's."""
+    from sitl.autopilot.indi import IndiGains
+    from sitl.simulation import Simulation
+    p = _write(tmp_path, 'name = "x"\n[autopilot]\nposition_gain_1_s = 1.5\n')
+    sim = Simulation(load_scenario(p), seed=0)
+    assert sim.fc.gains.pos_kp == 1.5 and sim.param_store.get("INDI_POS_KP") == 1.5
+    plain = Simulation(load_scenario("sim_a_straight"), seed=0)
+    assert plain.fc.gains.pos_kp == IndiGains().pos_kp == plain.param_store.get("INDI_POS_KP") == 3.0
+    roads = ("road_20", "road_30", "campaign_road")
+    assert all(load_scenario(n).autopilot.position_gain_1_s == 1.5 for n in roads)

@@ -239,17 +239,12 @@ def test_the_reference_vehicle_lands_on_a_14_m_s_road_in_under_twice_its_bound(t
     assert rep["time_to_touchdown_s"] < 2.0 * rep["time_optimal_bound_s"], rep["time_to_touchdown_s"]
 
 
-@pytest.mark.parametrize("scenario, seed", [
-    *[("road_20", s) for s in range(4)],
-    pytest.param("road_30", 1, marks=pytest.mark.xfail(strict=True, reason=(
-        "road_30 seed 1 (2026-12-20, 100 Hz stream): lands 0.06 m off at 1.43x its bound, but at 1.02 m/s "
-        "vertical against the 1.0 m/s limit (seeds 0, 2, 3: 0.51 m/s across the roof, 1.73 and 1.41 m/s "
-        "vertical)"))),
-])
+@pytest.mark.parametrize("scenario, seed", [(n, s) for n in ("road_20", "road_30") for s in range(4)])
 def test_the_low_drag_vehicle_lands_on_a_fast_road(scenario: str, seed: int) -> None:
-    """docs/results.md (issue 16): the low-drag profile with config/companion_road.toml (its 100 Hz stream
-    and 3.5 m/s^2 plans) on a 72 km/h road lands within road_20's limits (40 deg, 0.3 m, 0.5 m/s), in
-    1.49-1.51x its time-optimal bound on seeds 0-3; at 50 Hz and 5 m/s^2 seed 1 missed its approach."""
+    """docs/results.md (issue 16): the low-drag profile, its autopilot's position loop at 1.5/s (the
+    scenarios' [autopilot]), config/companion_road.toml (100 Hz stream, 3.5 m/s^2 plans), on a 72 and a
+    108 km/h road: within the limits (40 deg, 0.3 m, 0.5 m/s) in 1.45-1.50x the time-optimal bound on seeds
+    0-3 (at 3/s and 50 Hz: missed approaches, the gear into the roof's rear edge)."""
     cfg = load_guidance_file(ROAD).guidance
     run = LockstepLanding(load_scenario(scenario), seed=seed, config=cfg, vision=False).run()
     rep = build_report(run)

@@ -96,7 +96,7 @@ DEFAULT_PARAMS: tuple[ParamDef, ...] = (
 )
 
 # the controller's gains and limits, one source of truth: defaults and ranges come from IndiGains
-_INDI_UNITS = {"INDI_POS_KP": "1/s^2", "INDI_VEL_KP": "1/s", "INDI_ATT_KP": "1/s", "INDI_RATE_KP": "1/s",
+_INDI_UNITS = {"INDI_POS_KP": "1/s", "INDI_VEL_KP": "1/s", "INDI_ATT_KP": "1/s", "INDI_RATE_KP": "1/s",
                "INDI_FILT_HZ": "Hz", "MPC_TILTMAX_AIR": "deg", "INDI_YAW_KP": "1/s", "INDI_YAWR_KP": "1/s",
                "INDI_AFILT_HZ": "Hz", "INDI_AERR_XY": "m/s^2", "INDI_AERR_Z": "m/s^2",
                "INDI_RATE_MAX": "deg/s", "MPC_THR_XY_MARG": ""}
