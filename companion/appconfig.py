@@ -162,6 +162,10 @@ SCHEMA: Schema = {
         "max_setpoint_accel_factor": Field("float", _G.max_setpoint_accel_factor, lo=1.0, hi=5.0,
                                            doc="a setpoint asking for more than this times g tan("
                                                "vehicle.max_tilt_deg) on an axis is not sent"),
+        "speed_reserve_accel_m_s2": Field("float", _G.speed_reserve_accel_m_s2, lo=0.0, hi=20.0, unit="m/s^2",
+                                          doc="horizontal acceleration the tilt limit must still leave "
+                                              "beyond the drag at the plans' top speed (lowers it below "
+                                              "vehicle.max_speed_m_s; 0 = plans up to it)"),
         "touchdown_max_offset_m": Field("float", _G.touchdown_max_offset_m, lo=0.05, hi=10.0, unit="m",
                                         doc="the autopilot's 'landed' counts only this close to the "
                                             "platform"),
@@ -512,10 +516,15 @@ def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
         raise ConfigError(
             file, "mpc" if "Mpc" in type(e).__name__ else "mission", "a consistent table", str(e)
         ) from None
+    vehicle = _vehicle(file, v["vehicle"])
+    reserve, a_tilt = g["speed_reserve_accel_m_s2"], vehicle.tilt_limited_accel_m_s2
+    if reserve >= a_tilt:
+        raise ConfigError(file, "guidance.speed_reserve_accel_m_s2",
+                          f"a number < {a_tilt:.4g} m/s^2 (g tan of vehicle.max_tilt_deg, "
+                          f"{vehicle.max_tilt_deg:g} deg: all the tilt limit gives)", reserve)
     return dataclasses.replace(_G, kind=GuidanceKind(g.pop("kind")), mpc=mpc, mission=mission,
                                touchdown_gate=gate, touchdown_flare=flare, budget=budget_config(v["budget"]),
-                               vehicle=_vehicle(file, v["vehicle"]),
-                               touchdown_attitude_deg=v["limits"]["attitude_deg"], **g)
+                               vehicle=vehicle, touchdown_attitude_deg=v["limits"]["attitude_deg"], **g)
 
 
 def _vision(file: str, v: dict[str, Any], base: Path) -> VisionSettings:

@@ -41,6 +41,7 @@ from companion.mpc.search import (
     golden_then_ladder,
     shorten,
 )
+from companion.mpc.time_optimal import TimeOptimalError
 
 
 def _platform(pos=(0.0, 0.0, 2.0), vel=(3.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), t=0.0, roof=2.0, predictor=None):
@@ -153,6 +154,16 @@ def test_qp_matches_slsqp(seed: int) -> None:
 def test_time_optimal_bound_reference_case() -> None:
     t = time_optimal_bound([6, -3, 5], [-1, 0.5, 0], [0, 0, 0], 5.0, 10.0)
     assert t == pytest.approx(2.562, abs=1e-3)
+
+
+def test_a_ruckig_error_code_outside_its_enum_is_a_time_optimal_error() -> None:
+    """campaign_road seed 33: an along-track speed range of 3 mm/s above the platform's (a split of the
+    speed disc the track-frame box tries) makes ruckig return -101, which its Python enum does not know
+    (a ValueError)."""
+    with pytest.raises(TimeOptimalError, match="ruckig failed"):
+        time_optimal_bound([-18.6016, -44.6232, 10.7213], [-15.6764, -0.0027, -0.0647], [0, 0, 0], 3.5, 10.0,
+                           [0.0, 0.0, -0.4], (np.array([-57.4842, -9.0395, -1e4]),
+                                              np.array([0.003462387148214674, 9.0395, 1e4])))
 
 
 def _bisect_feasibility(cfg: MpcConfig, rel_p, rel_v, lo: float, hi: float) -> float:

@@ -19,7 +19,9 @@ from companion.appconfig import load_app_config
 from companion.cli import main as companion_main
 from companion.common.configio import ConfigError, load_toml
 from companion.guidance import GuidanceConfig
+from companion.guidance.feasibility import rendezvous_exists
 from companion.guidance.vehicle_spec import TILT_RATIOS, VehicleSpec, VehicleSpecError, derive
+from sitl.harness.campaign import initial_feasibility
 from sitl.harness.companion_config import load_guidance_file
 from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report
@@ -97,6 +99,27 @@ def test_the_drag_caps_the_top_speed() -> None:
     assert GuidanceConfig(vehicle=draggy).mpc.max_speed_m_s == draggy.top_speed_m_s
 
 
+def test_the_speed_reserve_lowers_the_plans_top_speed() -> None:
+    """c v^2 / m + reserve = g tan(tilt): a 3.5 m/s^2 reserve leaves the low-drag vehicle 30.1 m/s of its 35;
+    the planner, the guidance and the rendezvous test all take the lowered speed."""
+    assert ROAD_VEHICLE.top_speed_with_reserve_m_s(0.0) == ROAD_VEHICLE.top_speed_m_s == 35.0
+    v = ROAD_VEHICLE.top_speed_with_reserve_m_s(3.5)
+    g_tan = 9.80665 * math.tan(math.radians(40.0))
+    assert v == pytest.approx(math.sqrt(0.96 * (g_tan - 3.5) / 0.005), rel=1e-3)
+    assert v == pytest.approx(30.13, abs=0.01)
+    assert ROAD_VEHICLE.top_speed_with_reserve_m_s(0.5) == 35.0          # the autopilot's limit still caps
+    g = GuidanceConfig(vehicle=ROAD_VEHICLE, speed_reserve_accel_m_s2=3.5)
+    assert g.mpc.max_speed_m_s == g.max_vehicle_speed_m_s == pytest.approx(30.13, abs=0.01)
+    # a platform at 30.5 m/s is beyond the plans' speed though below the autopilot's
+    f = rendezvous_exists([-20.0, 0.0, 10.0], [0.0, 0.0, 0.0], [30.5, 0.0, 0.0], ROAD_VEHICLE, g.mpc,
+                          speed_reserve_accel_m_s2=3.5)
+    assert not f.exists and "30.1 m/s" in f.why
+    assert rendezvous_exists([-20.0, 0.0, 10.0], [0.0, 0.0, 0.0], [30.5, 0.0, 0.0], ROAD_VEHICLE,
+                             g.mpc).exists
+    with pytest.raises(VehicleSpecError, match="speed_reserve_accel_m_s2"):
+        GuidanceConfig(vehicle=ROAD_VEHICLE, speed_reserve_accel_m_s2=8.3)
+
+
 @pytest.mark.parametrize("kw, match", [
     ({"mass_kg": 0.0}, "mass_kg"), ({"max_tilt_deg": 70.0}, "max_tilt_deg"),
     ({"max_speed_m_s": 0.5}, "max_speed_m_s"), ({"drag_coefficient_n_s2_m2": (0.0, 0.0, 0.1)}, "x \\+ y > 0"),
@@ -134,6 +157,8 @@ def test_the_vehicle_table_maps_onto_the_guidance(tmp_path: Path) -> None:
     ("[vehicle]\nthrust_to_weight = 2.0\n", "vehicle.thrust_to_weight", "a known key"),
     ("[limits]\nattitude_deg = 1.0\n", "limits.attitude_deg", "a number in [2, 90] deg"),
     ("[guidance]\nmax_setpoint_speed_factor = 0.5\n", "guidance.max_setpoint_speed_factor", "in [1, 5]"),
+    ("[guidance]\nspeed_reserve_accel_m_s2 = 7.0\n", "guidance.speed_reserve_accel_m_s2",
+     "a number < 6.867 m/s^2 (g tan of vehicle.max_tilt_deg, 35 deg"),
     # the keys that became derived say where they come from now
     ("[guidance]\nmax_setpoint_speed_m_s = 20.0\n", "guidance.max_setpoint_speed_m_s",
      "derived from vehicle.max_speed_m_s"),
@@ -155,10 +180,11 @@ def test_bad_vehicle_and_derived_keys_name_the_key(tmp_path: Path, text: str, ke
 
 
 def test_the_road_config_is_the_shipped_one_with_the_road_vehicle_and_limits() -> None:
-    """Besides [vehicle] and [limits], the setpoint rate and the planner's acceleration limit for the speed
-    (config/companion_road.toml says why at each)."""
+    """Besides [vehicle] and [limits], the setpoint rate, the speed reserve and the planner's acceleration
+    limit for the speed (config/companion_road.toml says why at each)."""
     shipped, road = load_toml(SHIPPED), load_toml(ROAD)
-    speed = {("guidance", "setpoint_rate_hz"): 100.0, ("mpc", "a_max_m_s2"): 3.5}
+    speed = {("guidance", "setpoint_rate_hz"): 100.0, ("guidance", "speed_reserve_accel_m_s2"): 3.0,
+             ("mpc", "a_max_m_s2"): 3.0}
 
     def rest(cfg: dict[str, Any]) -> dict[str, Any]:
         return {k: {kk: vv for kk, vv in v.items() if (k, kk) not in speed} if isinstance(v, dict) else v
@@ -171,8 +197,9 @@ def test_the_road_config_is_the_shipped_one_with_the_road_vehicle_and_limits() -
     assert road["limits"] == {"horizontal_error_m": 0.3, "horizontal_speed_m_s": 0.5, "attitude_deg": 40.0,
                               "vertical_speed_m_s": 1.0}
     cfg = load_app_config(ROAD)
-    assert cfg.guidance.vehicle == ROAD_VEHICLE and cfg.guidance.mpc.max_speed_m_s == 35.0
-    assert cfg.guidance.setpoint_rate_hz == 100.0 and cfg.guidance.mpc.a_max_m_s2 == 3.5
+    assert cfg.guidance.vehicle == ROAD_VEHICLE
+    assert cfg.guidance.mpc.max_speed_m_s == pytest.approx(31.68, abs=0.01)    # the 3 m/s^2 reserve
+    assert cfg.guidance.setpoint_rate_hz == 100.0 and cfg.guidance.mpc.a_max_m_s2 == 3.0
     assert cfg.guidance.touchdown_attitude_deg == cfg.limits.attitude_deg == 40.0
     # ... the same vehicle the road scenarios fly
     road_30 = load_toml(ROOT / "config" / "scenarios" / "road_30.toml")["vehicle"]
@@ -183,7 +210,7 @@ def test_config_check_prints_the_derived_values(capsys: pytest.CaptureFixture[st
     assert companion_main(["config", "check", str(ROAD)]) == 0
     out = capsys.readouterr().out
     assert "derived: vehicle: 0.96 kg, drag [0.005, 0.005, 0.01]" in out
-    assert "plan speed (mpc.max_speed_m_s) 35 m/s" in out and "ballistic coefficient 117.6 kg/m^2" in out
+    assert "plan speed (mpc.max_speed_m_s) 31.68 m/s" in out and "ballistic coefficient 117.6 kg/m^2" in out
     assert "touchdown attitude limit 40 deg -> touchdown_gate.max_tilt_deg 30," in out
     assert "touchdown_flare.max_tilt_deg 23.33" in out
 
@@ -242,11 +269,16 @@ def test_the_reference_vehicle_lands_on_a_14_m_s_road_in_under_twice_its_bound(t
 @pytest.mark.parametrize("scenario, seed", [(n, s) for n in ("road_20", "road_30") for s in range(4)])
 def test_the_low_drag_vehicle_lands_on_a_fast_road(scenario: str, seed: int) -> None:
     """docs/results.md (issue 16): the low-drag profile, its autopilot's position loop at 1.5/s (the
-    scenarios' [autopilot]), config/companion_road.toml (100 Hz stream, 3.5 m/s^2 plans), on a 72 and a
-    108 km/h road: within the limits (40 deg, 0.3 m, 0.5 m/s) in 1.45-1.50x the time-optimal bound on seeds
-    0-3 (at 3/s and 50 Hz: missed approaches, the gear into the roof's rear edge)."""
+    scenarios' [autopilot]), config/companion_road.toml (100 Hz stream, 3 m/s^2 plans to 31.7 m/s), on a 72
+    and a 108 km/h road: within the limits (40 deg, 0.3 m, 0.5 m/s) in under 1.6x the time-optimal bound with
+    the plans' top speed (road_30: 25 m behind at the platform's speed, 1.7 m/s to spare: 15.7 s; the
+    report's a/j bound, 6.1 s, ignores the speed) on seeds 0-3 (at 3/s and 50 Hz: missed approaches, the
+    gear into the roof's rear edge)."""
     cfg = load_guidance_file(ROAD).guidance
-    run = LockstepLanding(load_scenario(scenario), seed=seed, config=cfg, vision=False).run()
+    sc = load_scenario(scenario)
+    bound = initial_feasibility(sc, cfg)
+    assert bound.exists, bound.why
+    run = LockstepLanding(sc, seed=seed, config=cfg, vision=False).run()
     rep = build_report(run)
     assert rep["outcome"] == "landed" and rep["success"], (rep["outcome"], rep["touchdown"])
-    assert rep["time_to_touchdown_s"] < 1.6 * rep["time_optimal_bound_s"], rep["time_to_touchdown_s"]
+    assert rep["time_to_touchdown_s"] < 1.6 * bound.bound_s, (rep["time_to_touchdown_s"], bound.bound_s)

@@ -53,6 +53,9 @@ class GuidanceConfig:
         speed limit, or asking for more than this many times its tilt-limited acceleration on an axis, is not
         sent (5/3: 20 m/s for 12 m/s; 1.165: 8.0 m/s^2 for 35 deg).
     strain_tilt_fraction: the reach watchdog's strain tilt over the vehicle's tilt limit (6/7: 30 of 35 deg).
+    speed_reserve_accel_m_s2: the horizontal acceleration the tilt limit must still leave beyond the drag at
+        the plans' top speed, m/s^2 (0: plans up to the autopilot's speed limit); it lowers the derived
+        ``mpc.max_speed_m_s`` (``VehicleSpec.top_speed_with_reserve_m_s``) and with it the rendezvous test.
     unreachable_confirm_updates: SEARCHING, this many platform updates in a row with no rendezvous within the
         vehicle's limits (``companion.guidance.feasibility``): the platform is out of reach (one noisy fix
         does not abort).
@@ -96,6 +99,7 @@ class GuidanceConfig:
     max_setpoint_speed_factor: float = 5.0 / 3.0
     max_setpoint_accel_factor: float = 1.165
     strain_tilt_fraction: float = 6.0 / 7.0
+    speed_reserve_accel_m_s2: float = 0.0
     unreachable_confirm_updates: int = 3
     takeoff_altitude_m: float = 5.0
     abort_climb_m: float = 5.0
@@ -133,7 +137,7 @@ class GuidanceConfig:
 
     def __post_init__(self) -> None:
         d = derive(self.vehicle, self.touchdown_attitude_deg, self.max_setpoint_speed_factor,
-                   self.max_setpoint_accel_factor, self.strain_tilt_fraction)
+                   self.max_setpoint_accel_factor, self.strain_tilt_fraction, self.speed_reserve_accel_m_s2)
         if not (isinstance(self.unreachable_confirm_updates, int) and self.unreachable_confirm_updates >= 1):
             raise ValueError(f"GuidanceConfig.unreachable_confirm_updates: expected an integer >= 1, got "
                              f"{self.unreachable_confirm_updates!r}")

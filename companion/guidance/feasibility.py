@@ -6,8 +6,9 @@ time-optimal touchdown under the planner's ``a_max`` / ``j_max``, with the vehic
 platform's velocity as the relative velocity range), computed in the platform's track frame (x along its
 velocity), where the per-axis speed box is tightest around the vehicle's speed disc. No rendezvous when:
 
-* the platform is at least as fast as the vehicle's top speed (``VehicleSpec.top_speed_m_s``: the
-  autopilot's ``MPC_XY_VEL_MAX``, or less where the drag at the tilt limit caps the level speed): the
+* the platform is at least as fast as the vehicle's top speed for plans
+  (``VehicleSpec.top_speed_with_reserve_m_s``: the autopilot's ``MPC_XY_VEL_MAX``, or less where the drag
+  at the tilt limit caps the level speed or would leave less than the guidance's acceleration reserve): the
   clear case, checked on the horizontal speed itself (the per-axis box would let a diagonal platform by);
 * or even the time-optimal touchdown is later than the longest time-to-go the planner can plan
   (``MpcConfig.t_go_far_max_s`` over its ``1 + t_go_margin``): the planner can only report INFEASIBLE.
@@ -43,20 +44,24 @@ class Feasibility:
     why: str
 
 
-def bound_config(vehicle: VehicleSpec, mpc: MpcConfig) -> MpcConfig:
-    """The planner's limits with the vehicle's top speed (what the bound is computed with)."""
-    if mpc.max_speed_m_s == vehicle.top_speed_m_s:
+def bound_config(vehicle: VehicleSpec, mpc: MpcConfig, speed_reserve_accel_m_s2: float = 0.0) -> MpcConfig:
+    """The planner's limits with the vehicle's top speed for plans (``VehicleSpec.top_speed_with_reserve_m_s``
+    at the guidance's ``speed_reserve_accel_m_s2``): what the bound is computed with."""
+    top = vehicle.top_speed_with_reserve_m_s(speed_reserve_accel_m_s2)
+    if mpc.max_speed_m_s == top:
         return mpc
-    return dataclasses.replace(mpc, max_speed_m_s=vehicle.top_speed_m_s)
+    return dataclasses.replace(mpc, max_speed_m_s=top)
 
 
 def rendezvous_exists(rel_position_m: Sequence[float], rel_velocity_m_s: Sequence[float],
                       platform_velocity_m_s: Sequence[float], vehicle: VehicleSpec, mpc: MpcConfig,
-                      rel_acceleration_m_s2: Sequence[float] | None = None) -> Feasibility:
+                      rel_acceleration_m_s2: Sequence[float] | None = None,
+                      speed_reserve_accel_m_s2: float = 0.0) -> Feasibility:
     """The rendezvous test. ``rel_*``: vehicle minus platform (position m, velocity m/s, acceleration m/s^2,
     default 0), ``platform_velocity_m_s``: the platform's, all 3-vectors in the planner's frame
-    (``mpc.up_axis`` up); ``mpc``: the planner's limits (``bound_config`` sets the vehicle's top speed)."""
-    cfg = bound_config(vehicle, mpc)
+    (``mpc.up_axis`` up); ``mpc``: the planner's limits (``bound_config`` sets the vehicle's top speed for
+    plans, from ``speed_reserve_accel_m_s2``: ``GuidanceConfig``'s)."""
+    cfg = bound_config(vehicle, mpc, speed_reserve_accel_m_s2)
     up = cfg.up_axis
     h = [ax for ax in range(3) if ax != up]
     p = np.asarray(rel_position_m, dtype=float).reshape(3)

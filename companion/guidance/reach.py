@@ -42,7 +42,8 @@ def feasibility(config: GuidanceConfig, vehicle: VehicleState, platform: Platfor
     the filter's is noisy, and a turn is the touchdown gate's business)."""
     rel_p = [vehicle[0][i] - platform.position_m[i] for i in range(3)]
     rel_v = [vehicle[1][i] - platform.velocity_m_s[i] for i in range(3)]
-    return rendezvous_exists(rel_p, rel_v, platform.velocity_m_s, config.vehicle, config.mpc)
+    return rendezvous_exists(rel_p, rel_v, platform.velocity_m_s, config.vehicle, config.mpc,
+                             speed_reserve_accel_m_s2=config.speed_reserve_accel_m_s2)
 
 
 class ReachWatch:

@@ -82,6 +82,17 @@ class VehicleSpec:
         tilt limit allows less (the reference vehicle: 12 m/s of its 20 m/s)."""
         return min(self.max_speed_m_s, self.max_level_speed_m_s)
 
+    def top_speed_with_reserve_m_s(self, reserve_accel_m_s2: float) -> float:
+        """The top speed at which the tilt limit still leaves ``reserve_accel_m_s2`` of horizontal
+        acceleration beyond the drag, holding height: ``c v^2 / m + reserve = g tan(max_tilt)`` (``c`` the
+        larger body x / y coefficient), capped at ``top_speed_m_s``; 0 reserve: ``top_speed_m_s``. Faster, a
+        plan's acceleration needs more tilt than the autopilot gives, and its height control goes with it."""
+        r = float(reserve_accel_m_s2)
+        if r <= 0.0:
+            return self.top_speed_m_s
+        c = max(self.drag_coefficient_n_s2_m2[0], self.drag_coefficient_n_s2_m2[1])
+        return min(self.top_speed_m_s, math.sqrt(self.mass_kg * (self.tilt_limited_accel_m_s2 - r) / c))
+
     @property
     def tilt_limited_accel_m_s2(self) -> float:
         """Horizontal acceleration at the tilt limit, holding height, without drag: ``g tan(max_tilt)``."""
@@ -105,7 +116,7 @@ MIN_TOUCHDOWN_ATTITUDE_DEG = 2.0   # below it the flare's cap (7/12 of it) falls
 class DerivedLimits:
     """The vehicle-dependent guidance thresholds (``derive``); units in the names."""
 
-    max_speed_m_s: float                   # plans and the reach checks (MpcConfig.max_speed_m_s)
+    max_speed_m_s: float                   # plans and the reach checks (MpcConfig.max_speed_m_s), m/s
     ballistic_coefficient_kg_m2: float     # the gate's wind-tilt prediction
     max_setpoint_speed_m_s: float          # a setpoint faster than this is not sent
     max_setpoint_accel_m_s2: float         # ... nor one asking for more acceleration on an axis
@@ -118,10 +129,13 @@ class DerivedLimits:
 
 
 def derive(vehicle: VehicleSpec, touchdown_attitude_deg: float, setpoint_speed_factor: float,
-           setpoint_accel_factor: float, strain_tilt_fraction: float) -> DerivedLimits:
+           setpoint_accel_factor: float, strain_tilt_fraction: float,
+           speed_reserve_accel_m_s2: float = 0.0) -> DerivedLimits:
     """Every vehicle-dependent threshold. ``touchdown_attitude_deg``: the touchdown's roll and pitch limit
     (``[limits] attitude_deg``), deg, [2, 90]. The factors: the setpoint caps over the top speed and over the
-    tilt-limited acceleration (>= 1), the strain tilt over the tilt limit ((0, 1])."""
+    tilt-limited acceleration (>= 1), the strain tilt over the tilt limit ((0, 1]).
+    ``speed_reserve_accel_m_s2``: the acceleration the plans' top speed must leave
+    (``VehicleSpec.top_speed_with_reserve_m_s``), m/s^2, in [0, g tan(max_tilt))."""
     a = float(touchdown_attitude_deg)
     if not (math.isfinite(a) and MIN_TOUCHDOWN_ATTITUDE_DEG <= a <= 90.0):
         raise VehicleSpecError(f"touchdown attitude limit: expected a number in "
@@ -131,9 +145,14 @@ def derive(vehicle: VehicleSpec, touchdown_attitude_deg: float, setpoint_speed_f
                             ("strain_tilt_fraction", strain_tilt_fraction, 0.1, 1.0)):
         if not (math.isfinite(f) and lo <= f <= hi):
             raise VehicleSpecError(f"{name}: expected a number in [{lo:g}, {hi:g}], got {f!r}")
+    r, a_tilt = float(speed_reserve_accel_m_s2), vehicle.tilt_limited_accel_m_s2
+    if not (math.isfinite(r) and 0.0 <= r < a_tilt):
+        raise VehicleSpecError(f"speed_reserve_accel_m_s2: expected a number in [0, {a_tilt:.4g}) m/s^2 "
+                               f"(g tan of the vehicle's {vehicle.max_tilt_deg:g} deg tilt limit), got "
+                               f"{speed_reserve_accel_m_s2!r}")
     cap = vehicle.max_tilt_deg
     return DerivedLimits(
-        max_speed_m_s=vehicle.top_speed_m_s,
+        max_speed_m_s=vehicle.top_speed_with_reserve_m_s(r),
         ballistic_coefficient_kg_m2=vehicle.ballistic_coefficient_kg_m2,
         max_setpoint_speed_m_s=setpoint_speed_factor * vehicle.max_speed_m_s,
         max_setpoint_accel_m_s2=setpoint_accel_factor * vehicle.tilt_limited_accel_m_s2,

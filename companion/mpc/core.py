@@ -17,6 +17,7 @@ from companion.mpc.config import MpcConfig
 from companion.mpc.dense_qp import CondensedQp
 from companion.mpc.qp import OSQP_INFTY, LandingQp, QpStatus, QpTag
 from companion.mpc.rebuild import PlanRebuilder
+from companion.mpc.track_frame import TrackFrame, inscribed_speed_box
 from companion.mpc.types import (
     FloatArray,
     Plan,
@@ -157,13 +158,19 @@ class PlannerCore:
         return cand
 
     def _solve_once(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
-                    platform: PlatformPrediction, mode: PlannerMode, tight: bool, search: bool) -> Candidate:
+                    platform: PlatformPrediction, mode: PlannerMode, tight: bool, search: bool,
+                    track: TrackFrame | None = None) -> Candidate:
         """Solve the QP with sampling time ``h_s``, terminal conditions at knot ``k_term``.
 
         ``k_term`` in 1..n; ``k_term > n`` means "beyond the horizon": terminal cost instead. Per-axis
         quantities are Python floats (a numpy call on a 3-vector costs more than its arithmetic).
+        ``track``: solve in the platform's track frame with its speed box (the plan comes back in the
+        planner's frame); a plan of the planner's own box that is faster than the top speed is solved
+        again that way.
         """
         cfg, n, up = self.config, self.n_knots, self._up
+        if track is not None:
+            vehicle, platform = track.vehicle(vehicle), track.platform(platform)
         h = float(h_s)
         beyond = k_term > n
         kf = min(k_term, n)
@@ -209,8 +216,9 @@ class PlannerCore:
         hi[:, o_vel:o_acc] = OSQP_INFTY
         if self.n_vel == n:
             # the vehicle's top speed, per horizontal axis, at knots 1..kf-1 (relative to the platform's)
-            v_lim = cfg.max_speed_m_s * (1.0 - cfg.bound_margin)
             for ax in self._horiz:
+                v_lim = (cfg.max_speed_m_s if track is None else track.speed_limits_m_s[ax]) * (
+                    1.0 - cfg.bound_margin)
                 s_v = big_t * inv_l[ax]
                 lo[ax, o_vel:o_vel + kf - 1] = (-v_lim - vp[1:kf, ax]) * s_v
                 hi[ax, o_vel:o_vel + kf - 1] = (v_lim - vp[1:kf, ax]) * s_v
@@ -259,12 +267,20 @@ class PlannerCore:
                                    jerk_s.T * (np.array(length) / t3), mode, floor_rel)
         if plan is None:
             return Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
-        if self._too_fast(plan):      # the per-axis boxes let a diagonal exceed the top speed
-            return Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters)
+        if self._too_fast(plan):
+            if track is not None or self.n_vel != n:
+                return Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters)
+            # the per-axis boxes let a diagonal exceed the top speed: the box inside the speed disc
+            box = inscribed_speed_box(vehicle, platform, t_s, t_go, cfg)
+            again = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight, search, box)
+            return Candidate(again.t_go_s, again.status, again.plan, again.objective,
+                             iters + again.iterations)
         if cfg.time_criterion == "paper":
             objective = self._objective(plan, pp, vp, h, kf, beyond, mode, m_f) + cfg.w_a_1_s2 * t_go * t_go
         else:
             objective = self._effort(plan, kf) + cfg.w_a_1_s2 * t_go * t_go
+        if track is not None:
+            plan = track.plan_back(plan)
         return Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
 
     def _predict(self, platform: PlatformPrediction, t_s: float, h: float, kf: int, a_pin: bool

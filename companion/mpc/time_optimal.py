@@ -96,7 +96,9 @@ def time_optimal_bound(rel_pos: Sequence[float] | np.ndarray, rel_vel: Sequence[
     traj = Trajectory(3)
     try:
         result = Ruckig(3).calculate(inp, traj)
-    except RuntimeError as e:          # ruckig raises on some inputs instead of returning an error code
+    except (RuntimeError, ValueError) as e:
+        # ruckig raises on some inputs instead of returning an error code; an error code its Python enum
+        # does not list (-101, the execution-time calculation) comes out as a ValueError
         raise TimeOptimalError(f"ruckig failed: {e}") from None
     if result not in (Result.Working, Result.Finished):
         raise TimeOptimalError(f"ruckig failed: {result}")

@@ -168,7 +168,8 @@ def trim_tilt_deg(sc: Scenario, run: Any) -> float | None:
 
 def initial_feasibility(sc: Scenario, config: GuidanceConfig | None = None) -> Feasibility:
     """The rendezvous test at t = 0 on the truth: the scenario's vehicle (its limits and its start state)
-    against the platform's start state, with the planner limits of ``config`` (None: the defaults)."""
+    against the platform's start state, with the planner limits of ``config`` (None: the defaults) and its
+    acceleration reserve at the top speed."""
     v = sc.vehicle
     spec = VehicleSpec(mass_kg=v.mass_kg, drag_coefficient_n_s2_m2=v.drag_coefficient_n_s2_m2,
                        max_tilt_deg=v.max_tilt_deg, max_speed_m_s=v.max_speed_m_s)
@@ -176,7 +177,9 @@ def initial_feasibility(sc: Scenario, config: GuidanceConfig | None = None) -> F
     pp, pv = ned_to_enu(ps.position_ned_m), ned_to_enu(ps.velocity_ned_m_s)
     rel_p = [v.initial_position_m[i] - pp[i] for i in range(3)]
     rel_v = [v.initial_velocity_m_s[i] - pv[i] for i in range(3)]
-    return rendezvous_exists(rel_p, rel_v, pv, spec, (config or GuidanceConfig()).mpc)
+    g = config or GuidanceConfig()
+    return rendezvous_exists(rel_p, rel_v, pv, spec, g.mpc,
+                             speed_reserve_accel_m_s2=g.speed_reserve_accel_m_s2)
 
 
 def run_one(scenario_path: str, run_seed: int, vision: bool = False,
