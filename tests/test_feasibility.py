@@ -114,6 +114,28 @@ def test_the_watch_aborts_after_a_few_updates_not_on_one() -> None:
     assert not w.out_of_reach and w.unreachable_updates == 0
 
 
+def test_the_recapture_timeout_waits_for_the_rendezvous_the_test_promised() -> None:
+    """campaign_road seeds 273, 275, 289 (and 1004, 1118, 1280): inside landing range at the start but slower
+    than a 25-28 m/s platform, out of range after 1-2 s, and the chase back (bound 19-25 s) outlasted the
+    20 s recapture timeout: safe aborts of feasible runs. The timeout now waits, once, for twice the bound of
+    the first rendezvous test after the get-away."""
+    cfg = GuidanceConfig()
+    w = ReachWatch(cfg, GuidanceLog())
+    w.on_transition(10.0, Transition(MissionMode.SEARCHING, 10.0, Reason.PLATFORM_OUT_OF_RANGE,
+                                     MissionMode.LANDING))
+    veh = ((0.0, 0.0, 10.0), (8.0, 0.0, 0.0))
+    catchable = _estimate(60.0, 10.0)       # 60 m ahead at 10 m/s: a 12 m/s vehicle needs a while
+    w.watch(10.1, MissionMode.SEARCHING, 60.0, 9.0, 5.0, veh, catchable)
+    bound = rendezvous_exists([-60.0, 0.0, 9.0], [-2.0, 0.0, 0.0], [10.0, 0.0, 0.0], REF, cfg.mpc).bound_s
+    assert math.isfinite(bound) and 2.0 * bound > cfg.max_recapture_s + 1.0   # the promise outlasts it
+    w.watch(10.0 + cfg.max_recapture_s + 0.5, MissionMode.SEARCHING, 40.0, 9.0, 5.0)
+    assert not w.out_of_reach
+    w.watch(10.1 + 2.0 * bound - 0.05, MissionMode.SEARCHING, 40.0, 9.0, 5.0)
+    assert not w.out_of_reach
+    w.watch(10.1 + 2.0 * bound + 0.05, MissionMode.SEARCHING, 40.0, 9.0, 5.0)   # the promise is kept once
+    assert w.out_of_reach
+
+
 def _fly(platform_speed_m_s: float):  # noqa: ANN202
     d = load_toml(SIM_A)
     d["mission"]["vision"] = False

@@ -4,12 +4,16 @@ LANDED_OFF_PLATFORM inputs; the checks are pure functions, ``ReachWatch`` keeps 
 Out of reach (sticky for the mission; the mission ABORTs with a climb): the vehicle spent ``max_strain_s`` at
 its tilt limit low beside the roof (it cannot follow, and at the limit it has no thrust margin for the
 height); the platform got away from LANDING ``max_landing_exits`` times, or is not back in landing range
-``max_recapture_s`` after it got away; SEARCHING lasted ``max_search_s`` without reaching landing range;
+``max_recapture_s`` after it got away; SEARCHING lasted ``max_search_s`` without reaching landing range (both
+timeouts wait, once, for twice the rendezvous bound of the first test in that SEARCHING: a fast road's chase
+back into range takes about that long);
 in SEARCHING, ``unreachable_confirm_updates`` platform updates in a row found no rendezvous within the
 vehicle's limits (``companion.guidance.feasibility``: a platform faster than the vehicle is not chased).
 """
 
 from __future__ import annotations
+
+import math
 
 from companion.estimation.platform_kf import PlatformEstimate
 from companion.guidance.config import GuidanceConfig
@@ -19,6 +23,9 @@ from companion.guidance.vehicle import VehicleState
 from companion.mission.modes import MissionMode, Reason, Transition
 
 LANDED_OFF_PLATFORM_S = 1.0     # the autopilot's "landed" held this long away from the roof ends the mission
+# the recapture and search timeouts wait until this many times the rendezvous bound after the first test in
+# SEARCHING (the bound is a lower one: the planner's touchdown comes 1.2-1.8x later on campaign_road)
+RENDEZVOUS_PROMISE_FACTOR = 2.0
 
 
 def strained(config: GuidanceConfig, mode: MissionMode, tilt_deg: float | None, height_m: float | None,
@@ -56,6 +63,9 @@ class ReachWatch:
         self.strain_s = 0.0                             # time at the tilt limit low beside the roof
         self._strain_at_s: float | None = None
         self._got_away_s: float | None = None           # when the platform last got away (LANDING exit)
+        # the rendezvous the test promised after the get-away (or the SEARCHING entry): its bound from then,
+        # once; the recapture and search timeouts wait for it (a fast road's chase back takes that long)
+        self._promised_by_s: float | None = None
         self._searching_since_s: float | None = None    # when SEARCHING was entered (None: not in it)
         self._off_roof_since_s: float | None = None
 
@@ -83,6 +93,10 @@ class ReachWatch:
             if self.unreachable_updates >= c.unreachable_confirm_updates:
                 self._give_up(now_s, f"no rendezvous within the vehicle's limits ({f.why})")
                 return
+            if self._promised_by_s is None and f.exists and math.isfinite(f.bound_s):
+                self._promised_by_s = now_s + RENDEZVOUS_PROMISE_FACTOR * f.bound_s
+        if self._promised_by_s is not None and now_s < self._promised_by_s:
+            return
         if self._got_away_s is not None and now_s - self._got_away_s >= c.max_recapture_s:
             self._give_up(now_s, f"it got away and is not back in range after "
                                  f"{now_s - self._got_away_s:.0f} s")
@@ -103,6 +117,7 @@ class ReachWatch:
 
     def on_transition(self, now_s: float, tr: Transition) -> None:
         self._searching_since_s = now_s if tr.mode is MissionMode.SEARCHING else None
+        self._promised_by_s = None
         self.unreachable_updates = 0
         if tr.mode is MissionMode.BEGINNING:
             self.landing_exits = 0
