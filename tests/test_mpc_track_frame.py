@@ -12,6 +12,7 @@ import pytest
 from companion.estimation.platform_kf import predict_constant_turn_many
 from companion.mpc import MpcConfig, PlannerMode, PlanStatus, PlatformPrediction, VehicleKinematics
 from companion.mpc.grid import VariableStepGrid
+from companion.mpc.planner import LandingPlanner
 from companion.mpc.track_frame import inscribed_speed_box, track_rotation
 
 UP = 2
@@ -62,7 +63,8 @@ def test_a_diagonal_chase_at_the_top_speed_plans_within_it() -> None:
     grid = VariableStepGrid(cfg)
     vehicle, platform = _diagonal_road()
     for t_go in (14.0, 20.0, 30.0):
-        c = grid.solve(0.0, t_go, vehicle, platform, PlannerMode.SEARCHING)
+        assert grid.solve(0.0, t_go, vehicle, platform, PlannerMode.SEARCHING).status is PlanStatus.INFEASIBLE
+        c = grid.solve(0.0, t_go, vehicle, platform, PlannerMode.SEARCHING, disc=True)
         assert c.status is PlanStatus.SOLVED, t_go
         plan = c.plan
         assert plan is not None
@@ -77,3 +79,24 @@ def test_a_diagonal_chase_at_the_top_speed_plans_within_it() -> None:
         assert np.abs(plan.acceleration_m_s2[1:] @ box.rotation.T).max() <= 3.5 * (1 + 1e-6)
         assert np.abs(plan.jerk_m_s3 @ box.rotation.T).max() <= cfg.j_max_m_s3 * (1 + 1e-6)
 
+
+def test_the_planner_turns_to_the_disc_only_when_nothing_else_is_feasible() -> None:
+    """The per-axis box first (the reference vehicle's landings fly exactly as before); when no T_A is
+    feasible within it, the same search in the disc, and the landing keeps it."""
+    planner = LandingPlanner(ROAD_MPC)
+    # the same road: the vehicle 30 m across it and 11 m ahead, flying along it at 9.8 m/s
+    _, platform = _diagonal_road()
+    d = platform.velocity_m_s[:2] / np.hypot(*platform.velocity_m_s[:2])
+    start = platform.position_m[:2] + 11.0 * d + 30.0 * np.array([d[1], -d[0]])
+    vehicle = VehicleKinematics(np.array([*start, 15.17]), np.array([*(9.8 * d), -0.04]), np.zeros(3))
+    r = planner.plan(0.0, vehicle, platform, PlannerMode.SEARCHING)
+    assert r.status is PlanStatus.SOLVED and r.plan is not None
+    assert np.hypot(r.plan.velocity_m_s[:, 0], r.plan.velocity_m_s[:, 1]).max() <= 35.0
+    assert planner._disc                                            # noqa: SLF001 (the flag is the point)
+    r2 = planner.plan(0.1, vehicle, platform, PlannerMode.SEARCHING)       # replanned in the disc
+    assert r2.status is PlanStatus.SOLVED and r2.n_solves < r.n_solves
+    slow = LandingPlanner(MpcConfig())
+    v0 = VehicleKinematics(np.array([-20.0, 5.0, 10.0]), np.zeros(3), np.zeros(3))
+    p0 = PlatformPrediction(0.0, (0.0, 0.0, 1.0), (2.1, 2.1, 0.0), (0.0, 0.0, 0.0), 1.0)
+    rs = slow.plan(0.0, v0, p0, PlannerMode.SEARCHING)
+    assert rs.status is PlanStatus.SOLVED and not slow._disc        # noqa: SLF001 (the flag is the point)

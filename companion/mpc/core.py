@@ -142,31 +142,36 @@ class PlannerCore:
 
     # ------------------------------------------------------------------ problem assembly
     def solve(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
-              platform: PlatformPrediction, mode: PlannerMode, search: bool = False) -> Candidate:
+              platform: PlatformPrediction, mode: PlannerMode, search: bool = False,
+              disc: bool = False) -> Candidate:
         """One candidate: the QP at sampling time ``h_s`` with the touchdown at knot ``k_term``.
 
         ``k_term`` in 1..n_knots; beyond ``n_knots`` the terminal equality becomes a terminal cost.
         ``search`` uses the loose-tolerance search instances (their own warm starts, a low iteration cap,
         no retry: a candidate that does not converge is a bad candidate). Otherwise an inaccurate or
-        unvalidated result is retried once at ``eps = osqp.eps_retry`` (warm).
+        unvalidated result is retried once at ``eps = osqp.eps_retry`` (warm). ``disc``: a plan of the
+        per-axis speed box that is faster than the top speed is solved again in the platform's track frame
+        with a box inside the speed disc (``companion.mpc.track_frame``) instead of being refused.
         """
-        cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False, search=search)
+        cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False, search=search,
+                                disc=disc)
         if not search and cand.status in (PlanStatus.INACCURATE, PlanStatus.MAX_ITER):
-            retry = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=True, search=search)
+            retry = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=True, search=search,
+                                     disc=disc)
             return Candidate(retry.t_go_s, retry.status, retry.plan, retry.objective,
                              cand.iterations + retry.iterations)
         return cand
 
     def _solve_once(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
                     platform: PlatformPrediction, mode: PlannerMode, tight: bool, search: bool,
-                    track: TrackFrame | None = None) -> Candidate:
+                    disc: bool = False, track: TrackFrame | None = None) -> Candidate:
         """Solve the QP with sampling time ``h_s``, terminal conditions at knot ``k_term``.
 
         ``k_term`` in 1..n; ``k_term > n`` means "beyond the horizon": terminal cost instead. Per-axis
         quantities are Python floats (a numpy call on a 3-vector costs more than its arithmetic).
         ``track``: solve in the platform's track frame with its speed box (the plan comes back in the
-        planner's frame); a plan of the planner's own box that is faster than the top speed is solved
-        again that way.
+        planner's frame); with ``disc``, a plan of the planner's own box that is faster than the top speed
+        is solved again that way.
         """
         cfg, n, up = self.config, self.n_knots, self._up
         if track is not None:
@@ -268,11 +273,11 @@ class PlannerCore:
         if plan is None:
             return Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
         if self._too_fast(plan):
-            if track is not None or self.n_vel != n:
+            if not disc or track is not None or self.n_vel != n:
                 return Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters)
             # the per-axis boxes let a diagonal exceed the top speed: the box inside the speed disc
             box = inscribed_speed_box(vehicle, platform, t_s, t_go, cfg)
-            again = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight, search, box)
+            again = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight, search, True, box)
             return Candidate(again.t_go_s, again.status, again.plan, again.objective,
                              iters + again.iterations)
         if cfg.time_criterion == "paper":

@@ -51,6 +51,7 @@ class LandingPlanner:
         self._last_plan: Plan | None = None
         self._last_mode: PlannerMode | None = None
         self._replans_since_search = 0
+        self._disc = False      # this landing needed the speed box inside the disc (track_frame)
 
     @property
     def last_valid_plan(self) -> Plan | None:
@@ -66,6 +67,7 @@ class LandingPlanner:
         """Forget the last plan and the committed touchdown time."""
         self._last_plan = None
         self._last_mode = None
+        self._disc = False
 
     def solve_at(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
                  mode: PlannerMode, t_go_s: float) -> PlanResult:
@@ -126,13 +128,20 @@ class LandingPlanner:
             # here would re-choose T_A under a different J and jump the plan)
             self._replans_since_search = 0
         due = tracked is None or self._replans_since_search + 1 >= cfg.search_every_n_replans
+        disc = self._disc
         if tracked is not None and not due:
-            tracking = self._grid.solve(t_s, tracked, vehicle, platform, mode)
+            tracking = self._grid.solve(t_s, tracked, vehicle, platform, mode, disc=disc)
             n_solves = 1
             if tracking.status is PlanStatus.SOLVED:
                 self._replans_since_search += 1
                 return self._finish(tracking, t_start, searched=False, n_solves=n_solves)
-        found = self._search.run(t_s, vehicle, platform, mode, tracked, tracking)
+        found = self._search.run(t_s, vehicle, platform, mode, tracked, tracking, disc)
+        if found.searched and found.best is None and not disc:
+            # nothing within the per-axis speed box: the box inside the speed disc (track_frame), for this
+            # landing from now on (its committed plans would be too fast for the per-axis box)
+            n_solves += found.n_solves
+            found = self._search.run(t_s, vehicle, platform, mode, tracked, tracking, True)
+            self._disc = found.best is not None
         if not found.searched:      # no bracket to search: nothing solved, nothing counted
             return self._fail(found.status, t_start, 0, found.t_go_s)
         self._replans_since_search = 0
