@@ -27,7 +27,12 @@ from companion.common.marker import PadSpec, load_marker
 from companion.common.signing_key import SigningKeyError, load_key
 from companion.guidance import GuidanceConfig, GuidanceKind
 from companion.guidance.budget import BUDGET_SCHEMA, budget_config
-from companion.guidance.vehicle_spec import MIN_TOUCHDOWN_ATTITUDE_DEG, VehicleSpec, VehicleSpecError
+from companion.guidance.vehicle_spec import (
+    MIN_TOUCHDOWN_ATTITUDE_DEG,
+    VehicleSpec,
+    VehicleSpecError,
+    speed_reserve_refused,
+)
 from companion.link.transport import LinkUrlError, parse_url
 from companion.mission.modes import MissionModeError
 from companion.mpc import MpcConfig
@@ -517,11 +522,9 @@ def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
             file, "mpc" if "Mpc" in type(e).__name__ else "mission", "a consistent table", str(e)
         ) from None
     vehicle = _vehicle(file, v["vehicle"])
-    reserve, a_tilt = g["speed_reserve_accel_m_s2"], vehicle.tilt_limited_accel_m_s2
-    if reserve >= a_tilt:
-        raise ConfigError(file, "guidance.speed_reserve_accel_m_s2",
-                          f"a number < {a_tilt:.4g} m/s^2 (g tan of vehicle.max_tilt_deg, "
-                          f"{vehicle.max_tilt_deg:g} deg: all the tilt limit gives)", reserve)
+    why = speed_reserve_refused(vehicle, g["speed_reserve_accel_m_s2"])
+    if why is not None:
+        raise ConfigError(file, "guidance.speed_reserve_accel_m_s2", why, g["speed_reserve_accel_m_s2"])
     return dataclasses.replace(_G, kind=GuidanceKind(g.pop("kind")), mpc=mpc, mission=mission,
                                touchdown_gate=gate, touchdown_flare=flare, budget=budget_config(v["budget"]),
                                vehicle=vehicle, touchdown_attitude_deg=v["limits"]["attitude_deg"], **g)

@@ -31,6 +31,7 @@ from companion.guidance.vehicle_spec import VehicleSpec
 from companion.mpc import MpcConfig
 from companion.mpc.search import search_lower_bound
 from companion.mpc.time_optimal import TimeOptimalError
+from companion.mpc.track_frame import track_rotation
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,11 +77,7 @@ def rendezvous_exists(rel_position_m: Sequence[float], rel_velocity_m_s: Sequenc
     if speed >= top:
         return Feasibility(False, math.inf, f"the platform's {speed:.1f} m/s is at least the vehicle's top "
                                             f"speed, {top:.1f} m/s")
-    # the platform's track frame: horizontal axes rotated so that the first is along its velocity
-    rot = np.eye(3)
-    if speed > 1e-6:
-        c, s = vp[h[0]] / speed, vp[h[1]] / speed
-        rot[h[0], h[0]], rot[h[0], h[1]], rot[h[1], h[0]], rot[h[1], h[1]] = c, s, -s, c
+    rot = track_rotation(vp, up)
     try:
         t_star, t_lo = search_lower_bound(rot @ p, rot @ v, rot @ a, cfg, rot @ vp)
     except TimeOptimalError as e:

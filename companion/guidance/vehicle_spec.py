@@ -128,6 +128,16 @@ class DerivedLimits:
         return next(v for k, v in self.tilts_deg if k == key)
 
 
+def speed_reserve_refused(vehicle: VehicleSpec, reserve_accel_m_s2: float) -> str | None:
+    """What a speed reserve must be for ``vehicle`` if ``reserve_accel_m_s2`` is not it (None: it is): at
+    least 0 and less than all the tilt limit gives, ``g tan(max_tilt)``."""
+    r, a_tilt = float(reserve_accel_m_s2), vehicle.tilt_limited_accel_m_s2
+    if math.isfinite(r) and 0.0 <= r < a_tilt:
+        return None
+    return (f"a number < {a_tilt:.4g} m/s^2 (g tan of vehicle.max_tilt_deg, {vehicle.max_tilt_deg:g} deg: "
+            f"all the tilt limit gives) and >= 0")
+
+
 def derive(vehicle: VehicleSpec, touchdown_attitude_deg: float, setpoint_speed_factor: float,
            setpoint_accel_factor: float, strain_tilt_fraction: float,
            speed_reserve_accel_m_s2: float = 0.0) -> DerivedLimits:
@@ -145,11 +155,10 @@ def derive(vehicle: VehicleSpec, touchdown_attitude_deg: float, setpoint_speed_f
                             ("strain_tilt_fraction", strain_tilt_fraction, 0.1, 1.0)):
         if not (math.isfinite(f) and lo <= f <= hi):
             raise VehicleSpecError(f"{name}: expected a number in [{lo:g}, {hi:g}], got {f!r}")
-    r, a_tilt = float(speed_reserve_accel_m_s2), vehicle.tilt_limited_accel_m_s2
-    if not (math.isfinite(r) and 0.0 <= r < a_tilt):
-        raise VehicleSpecError(f"speed_reserve_accel_m_s2: expected a number in [0, {a_tilt:.4g}) m/s^2 "
-                               f"(g tan of the vehicle's {vehicle.max_tilt_deg:g} deg tilt limit), got "
-                               f"{speed_reserve_accel_m_s2!r}")
+    r = float(speed_reserve_accel_m_s2)
+    why = speed_reserve_refused(vehicle, r)
+    if why is not None:
+        raise VehicleSpecError(f"speed_reserve_accel_m_s2: expected {why}, got {speed_reserve_accel_m_s2!r}")
     cap = vehicle.max_tilt_deg
     return DerivedLimits(
         max_speed_m_s=vehicle.top_speed_with_reserve_m_s(r),
@@ -175,4 +184,5 @@ def describe(vehicle: VehicleSpec, touchdown_attitude_deg: float, d: DerivedLimi
     ]
 
 
-__all__ = ["TILT_RATIOS", "DerivedLimits", "VehicleSpec", "VehicleSpecError", "derive", "describe"]
+__all__ = ["TILT_RATIOS", "DerivedLimits", "VehicleSpec", "VehicleSpecError", "derive", "describe",
+           "speed_reserve_refused"]

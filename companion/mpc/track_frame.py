@@ -97,12 +97,12 @@ def inscribed_speed_box(vehicle: VehicleKinematics, platform: PlatformPrediction
     pps, vps = platform.predict_many(times)
     rot = track_rotation(vps.mean(axis=0), up)
     h0, h1 = (ax for ax in range(3) if ax != up)
-    vp_track = rot @ vps[0]
+    vp_track, v_track = rot @ vps[0], rot @ vehicle.velocity_m_s
     rel_p = rot @ (vehicle.position_m - pps[0])
-    rel_v = rot @ vehicle.velocity_m_s - vp_track
+    rel_v = v_track - vp_track
     rel_a = np.clip(rot @ vehicle.acceleration_m_s2, -config.a_max_m_s2, config.a_max_m_s2) - \
         rot @ platform.acceleration_m_s2
-    need = max(float(np.abs(vps @ rot[h1]).max()), abs(float((rot @ vehicle.velocity_m_s)[h1])))
+    need = max(float(np.abs(vps @ rot[h1]).max()), abs(float(v_track[h1])))
     v_target = np.zeros(3)
     v_target[up] = -config.touchdown_vertical_speed_m_s
     best: tuple[float, float] | None = None
