@@ -134,10 +134,11 @@ def test_flare_config_is_validated_and_loaded(tmp_path) -> None:  # noqa: ANN001
     with pytest.raises(FlareConfigError, match="duration_s"):
         FlareConfig(duration_s=5.0)
     f = tmp_path / "c.toml"
-    # the flare's tilt is 7/12 of the touchdown attitude limit, not a key of its own
+    # the flare's tilt derives from the touchdown attitude limit (7/12 of it, at most 2.5 deg below it), not a
+    # key of its own
     f.write_text("[touchdown_flare]\nduration_s = 0.5\n[limits]\nattitude_deg = 12.0\n")
     cfg = load_app_config(f)
-    assert cfg.guidance.touchdown_flare.max_tilt_deg == 7.0 and cfg.guidance.touchdown_flare.duration_s == 0.5
+    assert cfg.guidance.touchdown_flare.max_tilt_deg == 9.5 and cfg.guidance.touchdown_flare.duration_s == 0.5
     f.write_text("[touchdown_flare]\nmax_tilt_deg = 4.0\n")
     with pytest.raises(ConfigError, match="touchdown_flare.max_tilt_deg") as ei:
         load_app_config(f)

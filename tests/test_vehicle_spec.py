@@ -20,7 +20,13 @@ from companion.cli import main as companion_main
 from companion.common.configio import ConfigError, load_toml
 from companion.guidance import GuidanceConfig
 from companion.guidance.feasibility import rendezvous_exists
-from companion.guidance.vehicle_spec import TILT_RATIOS, VehicleSpec, VehicleSpecError, derive
+from companion.guidance.vehicle_spec import (
+    TILT_MARGINS_DEG,
+    TILT_RATIOS,
+    VehicleSpec,
+    VehicleSpecError,
+    derive,
+)
 from sitl.harness.campaign import initial_feasibility
 from sitl.harness.companion_config import load_guidance_file
 from sitl.harness.lockstep import LockstepLanding
@@ -61,13 +67,15 @@ def test_the_shipped_config_derives_todays_thresholds_and_the_12_m_s_speed() -> 
 
 def test_the_tilts_follow_the_attitude_limit_capped_at_the_vehicle_tilt() -> None:
     d = derive(VehicleSpec(), 12.0, 5.0 / 3.0, 1.165, 6.0 / 7.0)
-    assert dict(d.tilts_deg) == {k: min(12.0 * n / m, 35.0) for k, (n, m) in TILT_RATIOS.items()}
+    assert dict(d.tilts_deg) == {k: min(max(12.0 * n / m, 12.0 - TILT_MARGINS_DEG.get(k, 99.0)), 35.0)
+                                 for k, (n, m) in TILT_RATIOS.items()}
+    assert d.tilt_deg("touchdown_flare.max_tilt_deg") == 9.5             # 2.5 below the limit, not 7/12 (7)
     assert d.tilt_deg("touchdown_gate.max_tilt_deg") == 9.0
     assert d.tilt_deg("mission.missed_approach_tilt_deg") == 35.0          # 40, capped at the 35 deg vehicle
     road = dict(derive(ROAD_VEHICLE, 40.0, 5.0 / 3.0, 1.165, 6.0 / 7.0).tilts_deg)
     assert road["touchdown_gate.max_tilt_deg"] == 30.0
     assert road["touchdown_gate.flared_max_tilt_deg"] == road["touchdown_gate.timeout_max_tilt_deg"] == 40.0
-    assert road["touchdown_flare.max_tilt_deg"] == pytest.approx(23.333, abs=1e-3)
+    assert road["touchdown_flare.max_tilt_deg"] == 37.5
     # the capped values still satisfy the gate's own order (max <= flared, timeout)
     g = GuidanceConfig(vehicle=dataclasses.replace(ROAD_VEHICLE, max_tilt_deg=20.0),
                        touchdown_attitude_deg=40.0)
@@ -143,7 +151,7 @@ def test_the_vehicle_table_maps_onto_the_guidance(tmp_path: Path) -> None:
     assert g.mpc.max_speed_m_s == 10.0 and g.max_setpoint_speed_m_s == pytest.approx(50.0 / 3.0)
     assert g.vehicle_ballistic_coefficient_kg_m2 == pytest.approx(1.225 * 1.5 / 0.04)
     assert g.touchdown_gate.max_tilt_deg == 6.0
-    assert g.touchdown_flare.max_tilt_deg == pytest.approx(14.0 / 3.0)
+    assert g.touchdown_flare.max_tilt_deg == 5.5                         # 8 - 2.5 (7/12 of 8: 4.67)
 
 
 @pytest.mark.parametrize("text, key, expected", [
@@ -212,7 +220,7 @@ def test_config_check_prints_the_derived_values(capsys: pytest.CaptureFixture[st
     assert "derived: vehicle: 0.96 kg, drag [0.005, 0.005, 0.01]" in out
     assert "plan speed (mpc.max_speed_m_s) 31.68 m/s" in out and "ballistic coefficient 117.6 kg/m^2" in out
     assert "touchdown attitude limit 40 deg -> touchdown_gate.max_tilt_deg 30," in out
-    assert "touchdown_flare.max_tilt_deg 23.33" in out
+    assert "touchdown_flare.max_tilt_deg 37.5" in out
 
 
 def test_the_documented_road_commands(tmp_path: Path) -> None:
@@ -242,19 +250,15 @@ def test_the_14_m_s_road_config_is_the_shipped_one_with_its_speed_and_limits() -
                                                   "attitude_deg": 30.0}
 
 
-@pytest.mark.parametrize("seed", [
-    pytest.param(0, marks=pytest.mark.xfail(strict=True, reason=(
-        "road_14 seed 0 (2026-12-20): a missed approach 0.3 m behind the roof on the descent, ABORT"))),
-    1, 2,
-    pytest.param(3, marks=pytest.mark.xfail(strict=True, reason=(
-        "road_14 seed 3 (2026-12-20): touches down 0.313 m off the roof centre against the 0.3 m limit"))),
-])
+@pytest.mark.parametrize("seed", range(4))
 def test_the_reference_vehicle_lands_on_a_14_m_s_road_in_under_twice_its_bound(tmp_path: Path,
                                                                           seed: int) -> None:
     """docs/results.md (issue 16): `sitl fly road_14 --config config/companion_road_14.toml`, the paper's
     vehicle on a 50 km/h road with its autopilot limited to 20 m/s, lands within road_14's limits (30 deg,
-    0.3 m, 0.5 m/s) in under 2x its time-optimal bound (seed 1: 8.63 s against 5.02 s, 1.72x) on 2 of the
-    4 seeds; 8, 10 and 12 m/s land on all 4 (docs/results.md)."""
+    0.3 m, 0.5 m/s) in under 2x its time-optimal bound (5.02 s) on seeds 0-3 (8.52-9.87 s, 1.70-1.97x),
+    touching down at its 20-28 deg trim: the flare caps the thrust tilt 2.5 deg below the 30 deg limit, not at
+    7/12 of it (17.5 deg: the vehicle drifted 0.3 m off the roof centre or missed the approach on seeds 0 and
+    3); 8, 10 and 12 m/s land on all 4 (docs/results.md)."""
     report = tmp_path / "road_14.json"
     out = subprocess.run([sys.executable, "-m", "sitl", "fly", "road_14", "--seed", str(seed), "--config",
                           "config/companion_road_14.toml", "--report", str(report)],

@@ -6,7 +6,8 @@ From the vehicle: the top speed the plans and the reach checks use (the autopilo
 less where the drag at the tilt limit caps the level speed), the ballistic coefficient of the wind's tilt
 prediction, the setpoint sanity caps and the strain tilt of the reach watchdog. From the touchdown attitude
 limit: the touchdown gate's and the flare's tilt thresholds and the missed approach's, as today's ratios to
-the 6 deg limit (``TILT_RATIOS``; docs/guidance.md says why each), capped at the vehicle's tilt limit (a
+the 6 deg limit (``TILT_RATIOS``; docs/guidance.md says why each; the flare's at most 2.5 deg below the
+limit, ``TILT_MARGINS_DEG``), capped at the vehicle's tilt limit (a
 threshold above what the autopilot lets the vehicle tilt could never act).
 
 Pure: values in, values out.
@@ -109,6 +110,10 @@ TILT_RATIOS: dict[str, tuple[float, float]] = {
     "touchdown_flare.max_tilt_deg": (7.0, 12.0),          # 3.5 deg
     "mission.missed_approach_tilt_deg": (10.0, 3.0),      # 20 deg
 }
+# ... or the limit less a margin, where that is higher: the flare's margin covers the attitude loop's error
+# and the drag estimate's, which do not grow with the limit (2.5 deg: what 7/12 leaves below 6 deg; at 30 deg
+# the ratio alone would cap a 23 deg trim at 17.5 deg and drift the vehicle off the roof's rear edge).
+TILT_MARGINS_DEG: dict[str, float] = {"touchdown_flare.max_tilt_deg": 2.5}
 MIN_TOUCHDOWN_ATTITUDE_DEG = 2.0   # below it the flare's cap (7/12 of it) falls under its 1 deg floor
 
 
@@ -166,7 +171,8 @@ def derive(vehicle: VehicleSpec, touchdown_attitude_deg: float, setpoint_speed_f
         max_setpoint_speed_m_s=setpoint_speed_factor * vehicle.max_speed_m_s,
         max_setpoint_accel_m_s2=setpoint_accel_factor * vehicle.tilt_limited_accel_m_s2,
         strain_tilt_deg=vehicle.max_tilt_deg * strain_tilt_fraction,
-        tilts_deg=tuple((k, min(a * num / den, cap)) for k, (num, den) in TILT_RATIOS.items()),
+        tilts_deg=tuple((k, min(max(a * num / den, a - TILT_MARGINS_DEG.get(k, math.inf)), cap))
+                        for k, (num, den) in TILT_RATIOS.items()),
     )
 
 
@@ -184,5 +190,5 @@ def describe(vehicle: VehicleSpec, touchdown_attitude_deg: float, d: DerivedLimi
     ]
 
 
-__all__ = ["TILT_RATIOS", "DerivedLimits", "VehicleSpec", "VehicleSpecError", "derive", "describe",
-           "speed_reserve_refused"]
+__all__ = ["TILT_MARGINS_DEG", "TILT_RATIOS", "DerivedLimits", "VehicleSpec", "VehicleSpecError", "derive",
+           "describe", "speed_reserve_refused"]
