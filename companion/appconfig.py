@@ -183,6 +183,12 @@ SCHEMA: Schema = {
         "j_max_m_s3": _mpc_field("j_max_m_s3", "float", 0.1, 500.0, "m/s^3", "per-axis jerk limit"),
         "h_min_s": _mpc_field("h_min_s", "float", 0.001, 1.0, "s", "smallest sampling time"),
         "h_max_s": _mpc_field("h_max_s", "float", 0.01, 2.0, "s", "largest sampling time (> h_min_s)"),
+        "far_h_max_s": _mpc_field("far_h_max_s", "float", 0.01, 10.0, "s",
+                                  "largest sampling time of the last-resort ladder (>= h_max_s): the longest "
+                                  "touchdown planned is N far_h_max_s"),
+        "rendezvous_max_s": _mpc_field("rendezvous_max_s", "float", 1.0, 600.0, "s",
+                                       "a platform whose time-optimal touchdown is later than this (or than "
+                                       "N far_h_max_s) is unreachable: ABORT platform_unreachable"),
         "q_a_1_m2": _mpc_field("q_a_1_m2", "vec3", 0.0, 1e6, "1/m^2", "Q_A (eq. 11) relative position"),
         "w_a_1_s2": _mpc_field("w_a_1_s2", "float", 0.0, 1e6, "1/s^2",
                                "W_A: weight of T_A^2 against the plan's effort (time_criterion); larger "
@@ -501,6 +507,9 @@ def _guidance(file: str, v: dict[str, Any]) -> GuidanceConfig:
     flare = dataclasses.replace(_TF, **v["touchdown_flare"])
     if m["h_min_s"] >= m["h_max_s"]:
         raise ConfigError(file, "mpc.h_max_s", f"a number > mpc.h_min_s ({m['h_min_s']:g}) s", m["h_max_s"])
+    if m["far_h_max_s"] < m["h_max_s"]:
+        raise ConfigError(file, "mpc.far_h_max_s", f"a number >= mpc.h_max_s ({m['h_max_s']:g}) s",
+                          m["far_h_max_s"])
     if sum(m["q_a_1_m2"]) <= 0:
         raise ConfigError(file, "mpc.q_a_1_m2", "an array of 3 numbers >= 0, not all 0", m["q_a_1_m2"])
     if mi["landing_exit_distance_m"] < mi["landing_start_distance_m"]:

@@ -86,6 +86,8 @@ def test_overrides_map_onto_the_guidance_dataclasses(tmp_path: Path) -> None:
         ('[link]\nautopilot_url = "tcp:1.2.3.4:5"\n', "link.autopilot_url", "udpin:HOST:PORT"),
         ("[mpc]\na_max_m_s2 = 60.0\n", "mpc.a_max_m_s2", "in [0.1, 50] m/s^2"),
         ("[mpc]\nh_min_s = 0.5\nh_max_s = 0.4\n", "mpc.h_max_s", "> mpc.h_min_s"),
+        ("[mpc]\nfar_h_max_s = 0.5\n", "mpc.far_h_max_s", ">= mpc.h_max_s (1) s"),
+        ("[mpc]\nrendezvous_max_s = 0.5\n", "mpc.rendezvous_max_s", "in [1, 600] s"),
         ("[mpc]\nq_a_1_m2 = [0, 0]\n", "mpc.q_a_1_m2", "3 numbers"),
         (
             "[mission]\nlanding_start_distance_m = 20.0\nlanding_exit_distance_m = 10.0\n",

@@ -4,6 +4,7 @@ the guidance's abort on it at SEARCHING (confirmed over a few platform updates),
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -59,11 +60,26 @@ def test_a_rendezvous_beyond_the_planners_longest_time_to_go_is_infeasible() -> 
     # 11.5 m/s, 60 m ahead, the vehicle at rest: catchable in principle, not within N far_h_max = 40 s
     f = _ahead(60.0, 11.5, 0.0)
     assert not f.exists and MPC.t_go_far_max_s / (1 + MPC.t_go_margin) < f.bound_s < math.inf, f
-    assert "beyond the planner's 40 s" in f.why
+    assert "beyond the rendezvous limit, 40 s" in f.why
     # the edge is the planner's own: T_lo = (1 + margin) T* against N far_h_max
     for d in (40.0, 45.0, 50.0, 55.0):
         g = _ahead(d, 10.0, 5.0)
         assert g.exists == (g.bound_s * (1 + MPC.t_go_margin) <= MPC.t_go_far_max_s), (d, g)
+
+
+def test_the_rendezvous_limit_is_its_own_below_the_planners_ladder() -> None:
+    """config/companion_road.toml: the planner's ladder to 60 s (far_h_max_s = 3), the rendezvous test still
+    at 40 s (rendezvous_max_s): the QP lands 1.3-1.9x later than the bound when the closing speed is small."""
+    ladder = dataclasses.replace(MPC, far_h_max_s=3.0)
+    assert ladder.t_go_far_max_s == 60.0 and ladder.rendezvous_limit_s == 40.0 == MPC.rendezvous_limit_s
+    f = _ahead(80.0, 10.0, 5.0, mpc=ladder)                            # 43.8 s
+    assert not f.exists and 40.0 < f.bound_s < 50.0 and "beyond the rendezvous limit, 40 s" in f.why
+    g = _ahead(80.0, 10.0, 5.0, mpc=dataclasses.replace(ladder, rendezvous_max_s=60.0))
+    assert g.exists and g.bound_s == pytest.approx(f.bound_s)
+    # never beyond what the planner can plan
+    assert dataclasses.replace(MPC, rendezvous_max_s=90.0).rendezvous_limit_s == 40.0
+    with pytest.raises(ValueError, match="rendezvous_max_s"):
+        dataclasses.replace(MPC, rendezvous_max_s=0.5)
 
 
 def test_the_drag_limited_top_speed_counts() -> None:
@@ -112,6 +128,22 @@ def test_the_watch_aborts_after_a_few_updates_not_on_one() -> None:
     # a new mission starts afresh
     w.on_transition(3.0, Transition(MissionMode.BEGINNING, 3.0, Reason.LAND_COMMANDED, MissionMode.ABORT))
     assert not w.out_of_reach and w.unreachable_updates == 0
+
+
+def test_a_solved_plan_overrules_the_rendezvous_bound() -> None:
+    """A plan to a touchdown still ahead is a rendezvous within the vehicle's limits: the bound, a necessary
+    condition that rises while a chase near the top speed is flown slower than time-optimally (campaign_road
+    seeds 91, 241: 36-37 s at the start, past the 40 s limit after a second), does not abort it."""
+    w = ReachWatch(GuidanceConfig(), GuidanceLog())
+    w.on_transition(1.0, Transition(MissionMode.SEARCHING, 1.0, Reason.MODULES_READY, MissionMode.BEGINNING))
+    veh = ((0.0, 0.0, 10.0), (10.0, 0.0, 0.0))
+    for k in range(6):
+        w.watch(1.1 + 0.1 * k, MissionMode.SEARCHING, 30.0, 9.0, 5.0, veh, _estimate(30.0, 18.0),
+                planned=True)
+    assert not w.out_of_reach and w.unreachable_updates == 0
+    for k in range(3):                          # the plan gone (failed, flown out): the bound decides
+        w.watch(2.0 + 0.1 * k, MissionMode.SEARCHING, 30.0, 9.0, 5.0, veh, _estimate(30.0, 18.0))
+    assert w.out_of_reach
 
 
 def test_the_recapture_timeout_waits_for_the_rendezvous_the_test_promised() -> None:

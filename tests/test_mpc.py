@@ -562,12 +562,17 @@ def test_golden_section_finds_the_minimum_within_its_budget() -> None:
     assert golden_section(ev, 3.0, 3.0, max_evaluations=6).t_go_s == 3.0 and ev.n_eval == 1
 
 
-def test_golden_then_ladder_climbs_past_an_infeasible_bracket() -> None:
-    grid = _FakeGrid(t_best=30.0, t_min=25.0)
+def test_golden_then_ladder_climbs_past_an_infeasible_bracket_then_bisects_back() -> None:
+    grid = _FakeGrid(t_best=25.5, t_min=25.0)
     ev = _evaluator(grid)
     best = golden_then_ladder(ev, 2.0, 8.0, t_far_max_s=40.0, max_evaluations=6)
-    assert best is not None and best.t_go_s == 32.0          # 8 -> 16 -> 32
-    assert [t for t, _ in grid.calls[-2:]] == [16.0, 32.0]
+    # 8 -> 16 -> 32 (the first feasible), then back towards 16: 24 (infeasible), 28, 26
+    assert [t for t, _ in grid.calls[-5:]] == [16.0, 32.0, 24.0, 28.0, 26.0]
+    assert best is not None and best.t_go_s == 26.0
+    # the ladder's top is the last rung: 20 -> 40, then 30, 25, 22.5 (22.5 infeasible: 25 kept)
+    grid = _FakeGrid(t_best=20.0, t_min=24.0)
+    best = golden_then_ladder(_evaluator(grid), 2.0, 20.0, t_far_max_s=40.0, max_evaluations=6)
+    assert [t for t, _ in grid.calls[-4:]] == [40.0, 30.0, 25.0, 22.5] and best.t_go_s == 25.0
     assert golden_then_ladder(_evaluator(_FakeGrid(30.0, t_min=45.0)), 2.0, 8.0, 40.0, 6) is None
 
 

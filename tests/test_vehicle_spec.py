@@ -27,7 +27,7 @@ from companion.guidance.vehicle_spec import (
     VehicleSpecError,
     derive,
 )
-from sitl.harness.campaign import initial_feasibility
+from sitl.harness.campaign import initial_feasibility, variant
 from sitl.harness.companion_config import load_guidance_file
 from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report
@@ -188,11 +188,11 @@ def test_bad_vehicle_and_derived_keys_name_the_key(tmp_path: Path, text: str, ke
 
 
 def test_the_road_config_is_the_shipped_one_with_the_road_vehicle_and_limits() -> None:
-    """Besides [vehicle] and [limits], the setpoint rate, the speed reserve and the planner's acceleration
-    limit for the speed (config/companion_road.toml says why at each)."""
+    """Besides [vehicle] and [limits], the setpoint rate, the speed reserve, the planner's acceleration
+    limit and its ladder for the speed (config/companion_road.toml says why at each)."""
     shipped, road = load_toml(SHIPPED), load_toml(ROAD)
     speed = {("guidance", "setpoint_rate_hz"): 100.0, ("guidance", "speed_reserve_accel_m_s2"): 3.0,
-             ("mpc", "a_max_m_s2"): 3.0}
+             ("mpc", "a_max_m_s2"): 3.0, ("mpc", "far_h_max_s"): 3.0}
 
     def rest(cfg: dict[str, Any]) -> dict[str, Any]:
         return {k: {kk: vv for kk, vv in v.items() if (k, kk) not in speed} if isinstance(v, dict) else v
@@ -208,6 +208,7 @@ def test_the_road_config_is_the_shipped_one_with_the_road_vehicle_and_limits() -
     assert cfg.guidance.vehicle == ROAD_VEHICLE
     assert cfg.guidance.mpc.max_speed_m_s == pytest.approx(31.68, abs=0.01)    # the 3 m/s^2 reserve
     assert cfg.guidance.setpoint_rate_hz == 100.0 and cfg.guidance.mpc.a_max_m_s2 == 3.0
+    assert cfg.guidance.mpc.t_go_far_max_s == 60.0 and cfg.guidance.mpc.rendezvous_limit_s == 40.0
     assert cfg.guidance.touchdown_attitude_deg == cfg.limits.attitude_deg == 40.0
     # ... the same vehicle the road scenarios fly
     road_30 = load_toml(ROOT / "config" / "scenarios" / "road_30.toml")["vehicle"]
@@ -286,3 +287,19 @@ def test_the_low_drag_vehicle_lands_on_a_fast_road(scenario: str, seed: int) -> 
     rep = build_report(run)
     assert rep["outcome"] == "landed" and rep["success"], (rep["outcome"], rep["touchdown"])
     assert rep["time_to_touchdown_s"] < 1.6 * bound.bound_s, (rep["time_to_touchdown_s"], bound.bound_s)
+
+
+@pytest.mark.parametrize("seed", [241, 293])
+def test_a_chase_near_the_top_speed_lands(seed: int) -> None:
+    """campaign_road seeds 241 and 293 (tuning set): a 27-29 m/s platform 47-60 m off, the vehicle at
+    11-14 m/s; the rendezvous bound is 37.2 / 31.8 s, but near the plans' 31.7 m/s the closing speed is
+    2-4 m/s and the QP's 2-3 s steps need 44+ s: with the ladder at 40 s every plan failed (planner_failed
+    or, as the bound rose past 40 s during the chase, platform_unreachable). The road config's ladder goes
+    to 60 s, its first feasible rung is bisected back, and a solved plan overrules the bound: 52.9, 58.8 s."""
+    cfg = load_guidance_file(ROAD).guidance
+    sc = variant("campaign_road", seed)
+    bound = initial_feasibility(sc, cfg)
+    assert bound.exists and 30.0 < bound.bound_s < 40.0, bound
+    rep = build_report(LockstepLanding(sc, seed=seed, config=cfg, vision=False).run())
+    assert rep["outcome"] == "landed" and rep["success"], (rep["outcome"], rep["modes"][-1], rep["touchdown"])
+    assert rep["time_to_touchdown_s"] < 2.0 * bound.bound_s

@@ -10,8 +10,9 @@ velocity), where the per-axis speed box is tightest around the vehicle's speed d
   (``VehicleSpec.top_speed_with_reserve_m_s``: the autopilot's ``MPC_XY_VEL_MAX``, or less where the drag
   at the tilt limit caps the level speed or would leave less than the guidance's acceleration reserve): the
   clear case, checked on the horizontal speed itself (the per-axis box would let a diagonal platform by);
-* or even the time-optimal touchdown is later than the longest time-to-go the planner can plan
-  (``MpcConfig.t_go_far_max_s`` over its ``1 + t_go_margin``): the planner can only report INFEASIBLE.
+* or even the time-optimal touchdown is later than ``MpcConfig.rendezvous_limit_s`` (over its ``1 +
+  t_go_margin``): ``rendezvous_max_s`` or, if shorter, the longest time-to-go the planner can plan (beyond
+  it the planner can only report INFEASIBLE).
 
 The bound ignores the altitude floor and the platform's own acceleration (a constant-velocity platform), so
 "exists" is necessary, not sufficient: a run judged feasible may still fail; one judged infeasible cannot
@@ -82,12 +83,12 @@ def rendezvous_exists(rel_position_m: Sequence[float], rel_velocity_m_s: Sequenc
         t_star, t_lo = search_lower_bound(rot @ p, rot @ v, rot @ a, cfg, rot @ vp)
     except TimeOptimalError as e:
         return Feasibility(True, math.nan, f"unknown: {e}")
-    t_max = cfg.t_go_far_max_s
+    t_max = cfg.rendezvous_limit_s
     if not math.isfinite(t_star):
         return Feasibility(False, t_star, f"no touchdown within the vehicle's {top:.1f} m/s")
     if t_lo > t_max:
-        return Feasibility(False, t_star, f"the fastest touchdown takes {t_star:.1f} s, beyond the planner's "
-                                          f"{t_max:.0f} s")
+        return Feasibility(False, t_star, f"the fastest touchdown takes {t_star:.1f} s, beyond the "
+                                          f"rendezvous limit, {t_max:.0f} s")
     return Feasibility(True, t_star, f"the fastest touchdown takes {t_star:.1f} s")
 
 

@@ -96,7 +96,8 @@ class Guidance:
         self.touchdown.gate.observe(now_s, (est.acceleration_m_s2[0], est.acceleration_m_s2[1])
                                     if est is not None and est.valid else None, tilt)
         mode = self.fsm.mode
-        self.reach.watch(now_s, mode, dist, height, tilt, veh, est if fresh else None)
+        self.reach.watch(now_s, mode, dist, height, tilt, veh, est if fresh else None,
+                         planned=rp.plan is not None and now_s < rp.plan.t_end_s)
         landed = snap.landed_state == MAV_LANDED_STATE_ON_GROUND
         inputs = mission_inputs(
             now_s, snap, mode, self.requests.take(), distance_m=dist, height_m=height, tilt_deg=tilt,

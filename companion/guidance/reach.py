@@ -8,7 +8,8 @@ height); the platform got away from LANDING ``max_landing_exits`` times, or is n
 timeouts wait, once, for twice the rendezvous bound of the first test in that SEARCHING: a fast road's chase
 back into range takes about that long);
 in SEARCHING, ``unreachable_confirm_updates`` platform updates in a row found no rendezvous within the
-vehicle's limits (``companion.guidance.feasibility``: a platform faster than the vehicle is not chased).
+vehicle's limits (``companion.guidance.feasibility``: a platform faster than the vehicle is not chased) while
+the planner held no plan to a touchdown still ahead (a solved plan is a rendezvous within those limits).
 """
 
 from __future__ import annotations
@@ -75,8 +76,11 @@ class ReachWatch:
 
     def watch(self, now_s: float, mode: MissionMode, distance_m: float | None, height_m: float | None,
               tilt_deg: float | None, vehicle: VehicleState | None = None,
-              update: PlatformEstimate | None = None) -> None:
-        """``update``: the platform's estimate when a platform update arrived in this step (else None)."""
+              update: PlatformEstimate | None = None, planned: bool = False) -> None:
+        """``update``: the platform's estimate when a platform update arrived in this step (else None).
+        ``planned``: the planner holds a plan whose touchdown is still ahead, a rendezvous it solved within
+        the vehicle's limits: the test's bound (a necessary condition only, and sensitive to a chase flown
+        slower than time-optimally) does not overrule it."""
         c = self.config
         now_strained = strained(c, mode, tilt_deg, height_m, distance_m)
         if now_strained and self._strain_at_s is not None:
@@ -89,7 +93,7 @@ class ReachWatch:
             return
         if update is not None and update.valid and vehicle is not None:
             f = feasibility(c, vehicle, update)
-            self.unreachable_updates = 0 if f.exists else self.unreachable_updates + 1
+            self.unreachable_updates = 0 if f.exists or planned else self.unreachable_updates + 1
             if self.unreachable_updates >= c.unreachable_confirm_updates:
                 self._give_up(now_s, f"no rendezvous within the vehicle's limits ({f.why})")
                 return

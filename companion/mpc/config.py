@@ -130,6 +130,11 @@ class MpcConfig:
         When no T_A up to ``N h_max`` is feasible (a receding platform that needs more than N h_max at
         ``max_speed_m_s``), the last-resort ladder goes on up to ``N far_h_max_s``, s, [h_max, 10]; such a
         long committed T is then tracked, not re-searched, until it is back under ``N h_max``.
+    rendezvous_max_s : float
+        The rendezvous test (``companion.guidance.feasibility``) calls a platform unreachable when even the
+        time-optimal touchdown is later than ``min(rendezvous_max_s, N far_h_max_s)``, s, [1, 600]. Below the
+        ladder's top, it leaves the QP room: with 2-3 s steps the QP's touchdown comes 1.3-1.9x later
+        than the jerk-limited bound where the closing speed is small (a chase near the top speed).
     descent_corridor_slack_m : float
         Where the vehicle is on or below the corridor, the floor sits this far (plus half a second of
         its current descent) below it, m, [0, 5] (see ``PlannerCore``'s altitude floor).
@@ -199,6 +204,7 @@ class MpcConfig:
     descent_corridor_slack_m: float = 0.1
     max_speed_m_s: float = 15.0
     far_h_max_s: float = 2.0
+    rendezvous_max_s: float = 40.0
     landing_terminal_accel_max_m_s2: float = 0.2
     landing_final_knots: int = 3
     landing_settle_s: float = 0.0
@@ -250,6 +256,7 @@ class MpcConfig:
             (0 <= self.descent_corridor_slack_m <= 5, "descent_corridor_slack_m in [0, 5]"),
             (0 < self.max_speed_m_s <= 100, "max_speed_m_s in (0, 100]"),
             (self.h_max_s <= self.far_h_max_s <= 10, "far_h_max_s in [h_max_s, 10]"),
+            (1 <= self.rendezvous_max_s <= 600, "rendezvous_max_s in [1, 600]"),
             (self.landing_terminal_accel_max_m_s2 >= 0, "landing_terminal_accel_max_m_s2 >= 0"),
             (0 <= self.landing_final_knots < self.horizon_steps, "landing_final_knots in [0, N-1]"),
             (0 <= self.landing_settle_s <= 5, "landing_settle_s in [0, 5]"),
@@ -277,6 +284,12 @@ class MpcConfig:
     def t_go_max_s(self) -> float:
         """Longest time-to-go of the T_A search, ``N h_max``, s."""
         return self.horizon_steps * self.h_max_s
+
+    @property
+    def rendezvous_limit_s(self) -> float:
+        """The latest time-optimal touchdown the rendezvous test accepts, ``min(rendezvous_max_s, N
+        far_h_max)``, s."""
+        return min(self.rendezvous_max_s, self.t_go_far_max_s)
 
     @property
     def t_go_far_max_s(self) -> float:

@@ -7,6 +7,7 @@ the committed touchdown, its mode and the re-search counter. Behaviour: docs/pla
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -136,12 +137,15 @@ class LandingPlanner:
                 self._replans_since_search += 1
                 return self._finish(tracking, t_start, searched=False, n_solves=n_solves)
         found = self._search.run(t_s, vehicle, platform, mode, tracked, tracking, disc)
-        if found.searched and found.best is None and not disc:
-            # nothing within the per-axis speed box: the box inside the speed disc (track_frame), for this
-            # landing from now on (its committed plans would be too fast for the per-axis box)
-            n_solves += found.n_solves
-            found = self._search.run(t_s, vehicle, platform, mode, tracked, tracking, True)
-            self._disc = found.best is not None
+        if found.searched and not disc and (found.best is None or found.best.t_go_s > self._grid.t_max_s):
+            # nothing within the per-axis speed box in the search's bracket (at most the last-resort
+            # ladder's long plans): the box inside the speed disc (track_frame) too, the better of the two;
+            # the disc's for this landing from now on (its committed plans would be too fast for the box)
+            alt = self._search.run(t_s, vehicle, platform, mode, tracked, tracking, True)
+            total = found.n_solves + alt.n_solves
+            if found.best is None or (alt.best is not None and alt.best.objective < found.best.objective):
+                found, self._disc = alt, alt.best is not None
+            found = dataclasses.replace(found, n_solves=total)
         if not found.searched:      # no bracket to search: nothing solved, nothing counted
             return self._fail(found.status, t_start, 0, found.t_go_s)
         self._replans_since_search = 0

@@ -117,6 +117,9 @@ def golden_section(ev: Evaluator, lo: float, hi: float, max_evaluations: int) ->
     return ev.best
 
 
+LADDER_BISECTIONS = 3     # the ladder's first feasible T brought to within 1/8 of its last step
+
+
 def golden_then_ladder(ev: Evaluator, lo: float, hi: float, t_far_max_s: float,
                        max_evaluations: int) -> Candidate | None:
     """A fresh search: golden section on ``[lo, max(hi, lo)]``, then, if nothing there is feasible,
@@ -124,9 +127,20 @@ def golden_then_ladder(ev: Evaluator, lo: float, hi: float, t_far_max_s: float,
     best = golden_section(ev, lo, max(hi, lo), max_evaluations)
     t_try = max(hi, lo)
     while best is None and t_try < t_far_max_s:
-        t_try = min(2.0 * t_try, t_far_max_s)
+        t_prev, t_try = t_try, min(2.0 * t_try, t_far_max_s)
         ev(t_try)
         best = ev.best
+        if best is not None:
+            # the doubling overshoots the earliest feasible T by up to 2x, and a plan given all that time
+            # uses it (accelerating lazily, it falls back and stays at the ladder's top): bisect back
+            a, b = t_prev, t_try
+            for _ in range(LADDER_BISECTIONS):
+                m = 0.5 * (a + b)
+                if math.isfinite(ev(m)):
+                    b = m
+                else:
+                    a = m
+            best = ev.best
     return best
 
 
