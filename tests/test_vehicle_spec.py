@@ -257,7 +257,7 @@ def test_the_reference_vehicle_lands_on_a_14_m_s_road_in_under_twice_its_bound(t
     """docs/results.md (issue 16): `sitl fly road_14 --config config/companion_road_14.toml`, the paper's
     vehicle on a 50 km/h road with its autopilot limited to 20 m/s, lands within road_14's limits (30 deg,
     0.3 m, 0.5 m/s) in under 2x its time-optimal bound (5.02 s) on seeds 0-3 (8.52-9.87 s, 1.70-1.97x),
-    touching down at its 20-28 deg trim: the flare caps the thrust tilt 2.5 deg below the 30 deg limit, not at
+    touching down pitched 20-28 deg: the flare caps the thrust tilt 2.5 deg below the 30 deg limit, not at
     7/12 of it (17.5 deg: the vehicle drifted 0.3 m off the roof centre or missed the approach on seeds 0 and
     3); 8, 10 and 12 m/s land on all 4 (docs/results.md)."""
     report = tmp_path / "road_14.json"

@@ -7,8 +7,8 @@ less where the drag at the tilt limit caps the level speed), the ballistic coeff
 prediction, the setpoint sanity caps and the strain tilt of the reach watchdog. From the touchdown attitude
 limit: the touchdown gate's and the flare's tilt thresholds and the missed approach's, as today's ratios to
 the 6 deg limit (``TILT_RATIOS``; docs/guidance.md says why each; the flare's at most 2.5 deg below the
-limit, ``TILT_MARGINS_DEG``), capped at the vehicle's tilt limit (a
-threshold above what the autopilot lets the vehicle tilt could never act).
+limit, ``TILT_MARGINS_DEG``), capped at the vehicle's tilt limit (a threshold above what the autopilot lets
+the vehicle tilt could never act).
 
 Pure: values in, values out.
 """
@@ -111,8 +111,7 @@ TILT_RATIOS: dict[str, tuple[float, float]] = {
     "mission.missed_approach_tilt_deg": (10.0, 3.0),      # 20 deg
 }
 # ... or the limit less a margin, where that is higher: the flare's margin covers the attitude loop's error
-# and the drag estimate's, which do not grow with the limit (2.5 deg: what 7/12 leaves below 6 deg; at 30 deg
-# the ratio alone would cap a 23 deg trim at 17.5 deg and drift the vehicle off the roof's rear edge).
+# and the drag estimate's, which do not grow with the limit (2.5 deg: what 7/12 leaves below 6 deg).
 TILT_MARGINS_DEG: dict[str, float] = {"touchdown_flare.max_tilt_deg": 2.5}
 MIN_TOUCHDOWN_ATTITUDE_DEG = 2.0   # below it the flare's cap (7/12 of it) falls under its 1 deg floor
 

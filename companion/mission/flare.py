@@ -64,7 +64,7 @@ class FlareConfig:
     enabled: False: setpoints pass unchanged.
     max_tilt_deg: tilt of the commanded thrust during the flare, deg, [1, 60] (below the 6 deg limit
         by the attitude loop's error and the disturbance estimate's; the guidance sets it from the touchdown
-        attitude limit, 7/12 of it: companion.guidance.vehicle_spec.TILT_RATIOS).
+        attitude limit, 7/12 of it and at most 2.5 deg below it: companion.guidance.vehicle_spec).
     duration_s: the flare starts at this predicted time to contact, s, [0.1, 1.5].
     max_height_m: ... and only this close above the touchdown point, m, [0.05, 3].
     max_deficit_m_s2: largest horizontal acceleration given up to the drag, m/s^2, [0, 3]: it bounds
