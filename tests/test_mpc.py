@@ -552,6 +552,25 @@ def _evaluator(grid: _FakeGrid) -> Evaluator:
     return Evaluator(grid, 0.0, veh, _platform(), PlannerMode.SEARCHING)
 
 
+def test_a_longer_horizon_searches_the_same_bracket() -> None:
+    """Issue 18: the T_A search's bracket is the reference grid's (N_ref h_max = 20 s) whatever N, so a
+    fresh search from a slow diagonal start (eq. 12's closing speed at its floor, its estimate at the
+    ceiling) chooses the same touchdown time at N = 40 and 80 as at N = 20. With the ceiling N h_max the
+    bracket was 4x wider at N = 80 and its six solves chose 10.57 s against 9.67 s."""
+    veh = VehicleKinematics((20.006, -24.9995, 14.997), (-0.0042, -0.0014, -0.0204), (0.0, 0.0, 0.0))
+    plat = PlatformPrediction(0.07, (50.165, 7.0019, 2.0875), (2.9852, -0.0021, 0.0445), (0.0, 0.0, 0.0), 2.0)
+    t_go = {}
+    for n in (20, 40, 80):
+        cfg = MpcConfig(horizon_steps=n)
+        assert cfg.t_go_max_s == pytest.approx(20.0)
+        r = LandingPlanner(cfg).plan(0.07, veh, plat, PlannerMode.SEARCHING)
+        assert r.status is PlanStatus.SOLVED and r.searched
+        t_go[n] = r.t_go_s
+    assert t_go[40] == pytest.approx(t_go[20], rel=0.02), t_go
+    assert t_go[80] == pytest.approx(t_go[20], rel=0.02), t_go
+    assert MpcConfig(horizon_steps=10).t_go_max_s == pytest.approx(10.0)     # below N_ref: N h_max
+
+
 def test_golden_section_finds_the_minimum_within_its_budget() -> None:
     grid = _FakeGrid(t_best=7.0)
     ev = _evaluator(grid)

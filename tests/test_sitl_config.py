@@ -122,19 +122,22 @@ def test_a_raised_time_weight_lands_sooner_than_a_lowered_one(tmp_path: Path) ->
 
 
 @pytest.mark.slow
-def test_a_longer_horizon_lands_as_well_and_no_later(tmp_path: Path) -> None:
-    """Issue 18: `sitl fly --config` with [mpc] horizon_steps = 40: Sim A (seed 1, DGPS only) within the
-    limits, every solve solved, touched down no later than at N = 20 + 2 % (2026-12-20: 11.61 s against
-    11.95 s; N = 80: 11.86 s)."""
+@pytest.mark.parametrize("scenario", ["sim_a_straight", "sim_a_diagonal"])
+def test_a_longer_horizon_lands_as_well_and_no_later(tmp_path: Path, scenario: str) -> None:
+    """Issue 18: `sitl fly --config` with [mpc] horizon_steps = 40 and 80: Sim A and the diagonal approach
+    (seed 1, DGPS only) within the limits, every solve solved, touched down no later than at N = 20 + 0.5 %
+    (2026-12-21: Sim A 11.95 / 11.86 / 11.49 s at N = 20 / 40 / 80, the diagonal 9.454 / 9.460 / 9.462 s)."""
     rep = {}
-    for n in (20, 40):
-        out = _sitl(["fly", "sim_a_straight", "--dgps-only", "--seed", "1", "--config",
+    for n in (20, 40, 80):
+        out = _sitl(["fly", scenario, "--dgps-only", "--seed", "1", "--config",
                      str(_with_mpc_key(tmp_path, f"n{n}.toml", "horizon_steps", n))])
         assert out.returncode == 0, out.stderr[-2000:]          # 0: landed within the limits
         rep[n] = json.loads(out.stdout)
-    statuses = rep[40]["mpc"]["statuses"]
-    assert set(statuses) <= {"solved", "final_approach"} and rep[40]["mpc"]["failed"] == 0, statuses
-    assert rep[40]["time_to_touchdown_s"] <= 1.02 * rep[20]["time_to_touchdown_s"]
+    for n in (40, 80):
+        statuses = rep[n]["mpc"]["statuses"]
+        assert set(statuses) <= {"solved", "final_approach"} and rep[n]["mpc"]["failed"] == 0, (n, statuses)
+        assert rep[n]["time_to_touchdown_s"] <= 1.005 * rep[20]["time_to_touchdown_s"], (
+            n, {k: v["time_to_touchdown_s"] for k, v in rep.items()})
 
 
 @pytest.mark.slow

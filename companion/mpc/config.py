@@ -64,7 +64,8 @@ class MpcConfig:
     touchdown_vertical_speed_m_s : float
         Terminal relative vertical speed, downward, m/s, [0, 2].
     h_min_s, h_max_s : float
-        Sampling-time range, s, 0 < h_min < h_max <= 2; the time-to-go range is N h.
+        Sampling-time range, s, 0 < h_min < h_max <= 2; the T_A search's time-to-go range is
+        ``[N h_min, min(N, weight_reference_knots) h_max]`` (``t_go_max_s``).
     terminal_acceleration_free : bool
         Leave the terminal acceleration free (True, default) or pin it to the platform's (both modes).
     landing_terminal_acceleration_pinned : bool
@@ -127,9 +128,9 @@ class MpcConfig:
         A plan whose horizontal speed exceeds this anywhere is infeasible, m/s, (0, 100] (the vehicle's
         top speed, PX4's MPC_XY_VEL_MAX).
     far_h_max_s : float
-        When no T_A up to ``N h_max`` is feasible (a receding platform that needs more than N h_max at
+        When no T_A up to ``t_go_max_s`` is feasible (a receding platform that needs longer at
         ``max_speed_m_s``), the last-resort ladder goes on up to ``N far_h_max_s``, s, [h_max, 10]; such a
-        long committed T is then tracked, not re-searched, until it is back under ``N h_max``.
+        long committed T is then tracked, not re-searched, until it is back under ``t_go_max_s``.
     rendezvous_max_s : float
         The rendezvous test (``companion.guidance.feasibility``) calls a platform unreachable when even the
         time-optimal touchdown is later than ``min(rendezvous_max_s, N far_h_max_s)``, s, [1, 600]. Below the
@@ -282,8 +283,11 @@ class MpcConfig:
 
     @property
     def t_go_max_s(self) -> float:
-        """Longest time-to-go of the T_A search, ``N h_max``, s."""
-        return self.horizon_steps * self.h_max_s
+        """Longest time-to-go of the T_A search, ``min(N, N_ref) h_max``, s (``N_ref`` =
+        ``weight_reference_knots``). Above the reference grid a longer horizon refines the plan but does
+        not widen the search: the golden section's few solves would spread over a wider bracket and land
+        later; longer plans are the ladder's (``t_go_far_max_s``)."""
+        return min(self.horizon_steps, self.weight_reference_knots) * self.h_max_s
 
     @property
     def rendezvous_limit_s(self) -> float:

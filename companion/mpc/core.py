@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.mpc.config import MpcConfig
-from companion.mpc.dense_qp import CondensedQp
+from companion.mpc.dense_qp import CondensedAxes, CondensedQp
 from companion.mpc.qp import OSQP_INFTY, LandingQp, QpStatus, QpTag
 from companion.mpc.rebuild import PlanRebuilder
 from companion.mpc.track_frame import TrackFrame, inscribed_speed_box
@@ -94,6 +94,7 @@ class PlannerCore:
         self._stack = config.stack_axes
         self._vel_every = velocity_rows_every_knot
         self._qps: dict[tuple[PlannerMode, bool], list[AnyQp]] = {}
+        self._joint: dict[tuple[PlannerMode, bool], CondensedAxes] = {}
         self._cost_key: dict[tuple[PlannerMode, bool], tuple[int, bool, int]] = {}
         q0 = self._qp_set(PlannerMode.SEARCHING, False)[0]
         self.n_vel = q0.n_vel
@@ -110,6 +111,8 @@ class PlannerCore:
         self._v_target_l = self._v_target.tolist()
         self._up = config.up_axis
         self._horiz = [ax for ax in range(3) if ax != config.up_axis]
+        self._horiz_slice = slice(self._horiz[0], self._horiz[1] + 1, self._horiz[1] - self._horiz[0])
+        self._aj_row = np.empty(self.n_con - self._off[4])     # the acceleration and jerk rows' limits
 
     def build_search_instances(self) -> None:
         """Build the T_A search's OSQP instances of every mode now, not inside the first search."""
@@ -125,6 +128,7 @@ class PlannerCore:
             dense: list[AnyQp] = [CondensedQp(self.n_knots, self._vel_every, 1.0 / self._m,
                                               tag=QpTag(mode.value, search, ax)) for ax in range(3)]
             self._qps[key] = qps = dense
+            self._joint[key] = CondensedAxes(dense)      # type: ignore[arg-type]
         if qps is None:
             s = self.config.osqp
             if search:
@@ -220,13 +224,18 @@ class PlannerCore:
         lo[:, o_vel:o_acc] = -OSQP_INFTY
         hi[:, o_vel:o_acc] = OSQP_INFTY
         if self.n_vel == n:
-            # the vehicle's top speed, per horizontal axis, at knots 1..kf-1 (relative to the platform's)
-            for ax in self._horiz:
-                v_lim = (cfg.max_speed_m_s if track is None else track.speed_limits_m_s[ax]) * (
+            # the vehicle's top speed, per horizontal axis, at knots 1..kf-1 (relative to the platform's);
+            # both horizontal axes at once (they are a slice: 0:2, 1:3 or 0:3:2)
+            hs = self._horiz_slice
+            if track is None:
+                v_lim: float | FloatArray = cfg.max_speed_m_s * (1.0 - cfg.bound_margin)
+            else:
+                v_lim = np.array([track.speed_limits_m_s[ax] for ax in self._horiz])[:, None] * (
                     1.0 - cfg.bound_margin)
-                s_v = big_t * inv_l[ax]
-                lo[ax, o_vel:o_vel + kf - 1] = (-v_lim - vp[1:kf, ax]) * s_v
-                hi[ax, o_vel:o_vel + kf - 1] = (v_lim - vp[1:kf, ax]) * s_v
+            s_v = (big_t * inv_a[hs])[:, None]
+            v_rel = vp[1:kf, hs].T
+            np.multiply(-v_lim - v_rel, s_v, out=lo[hs, o_vel:o_vel + kf - 1])
+            np.multiply(v_lim - v_rel, s_v, out=hi[hs, o_vel:o_vel + kf - 1])
         if not beyond:
             lo[:, o_pos + kf - 1] = 0.0
             hi[:, o_pos + kf - 1] = 0.0
@@ -236,12 +245,12 @@ class PlannerCore:
         a_c = cfg.a_max_m_s2 * (1.0 - cfg.bound_margin) * t2
         j_c = cfg.j_max_m_s3 * (1.0 - cfg.bound_margin) * t3
         a_lim = [a_c * x for x in inv_l]
-        for ax in range(3):
-            j_lim = j_c * inv_l[ax]
-            lo[ax, o_acc:o_jerk] = -a_lim[ax]
-            hi[ax, o_acc:o_jerk] = a_lim[ax]
-            lo[ax, o_jerk:] = -j_lim
-            hi[ax, o_jerk:] = j_lim
+        # acceleration and jerk boxes of the three axes: the limits row times each axis' 1/L
+        aj = self._aj_row
+        aj[:o_jerk - o_acc] = a_c
+        aj[o_jerk - o_acc:] = j_c
+        np.multiply(inv_a[:, None], aj, out=hi[:, o_acc:])
+        np.negative(hi[:, o_acc:], out=lo[:, o_acc:])
         a_term = (self._terminal_acceleration(platform, vp[kf], v_before, mode)
                   if a_pin and v_before is not None else None)
         if a_term is not None:
@@ -264,12 +273,17 @@ class PlannerCore:
                 else:
                     qp.set_cost_diag(w if self._stack else w[i])
             self._cost_key[key] = ckey
-        status, jerk_s, iters = self._run_qps(qps, lo, hi, kf, tight)
+        joint = self._joint.get(key)
+        if joint is not None:
+            status, jerk_s, iters = joint.solve(lo, hi, kf, tight)
+        else:
+            status, jerk_s, iters = self._run_qps(qps, lo, hi, kf, tight)
         pstatus = _QP_TO_PLAN[status]
         if pstatus is not PlanStatus.SOLVED or jerk_s is None:
             return Candidate(t_go, pstatus, None, _INF, iters)
         plan = self._rebuild.build(t_s, h, kf, beyond, a_term, vehicle, a0, a0l, pp, vp,
-                                   jerk_s.T * (np.array(length) / t3), mode, floor_rel)
+                                   jerk_s.T * (np.array(length) / t3), mode, floor_rel,
+                                   exact=joint is not None)
         if plan is None:
             return Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
         if self._too_fast(plan):

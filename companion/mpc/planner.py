@@ -11,8 +11,6 @@ import dataclasses
 import math
 import time
 
-import numpy as np
-
 from companion.mpc.config import MpcConfig
 from companion.mpc.core import Candidate
 from companion.mpc.grid import TimeGrid, VariableStepGrid
@@ -29,9 +27,10 @@ from companion.mpc.types import (
 
 def inputs_finite(t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction) -> bool:
     """True if the time, the vehicle state and the platform estimate are all finite."""
-    return bool(math.isfinite(t_s) and np.isfinite(vehicle.position_m).all()
-                and np.isfinite(vehicle.velocity_m_s).all()
-                and np.isfinite(vehicle.acceleration_m_s2).all() and platform.is_finite())
+    # Python floats: nine math.isfinite calls cost less than six numpy reductions on 3-vectors
+    return (math.isfinite(t_s) and all(math.isfinite(x) for x in (
+        vehicle.position_m.tolist() + vehicle.velocity_m_s.tolist() + vehicle.acceleration_m_s2.tolist()))
+        and platform.is_finite())
 
 
 class LandingPlanner:

@@ -32,57 +32,61 @@ class PlanRebuilder:
 
     def build(self, t_s: float, h: float, kf: int, beyond: bool, a_term: list[float] | None,
               vehicle: VehicleKinematics, a0: FloatArray, a0l: list[float], pp: FloatArray, vp: FloatArray,
-              jerk: FloatArray, mode: PlannerMode, floor_rel: FloatArray) -> Plan | None:
+              jerk: FloatArray, mode: PlannerMode, floor_rel: FloatArray, exact: bool = False) -> Plan | None:
         """Exact ZOH plan (knots 0..kf) from the true initial state (``a0`` the clipped initial
         acceleration, as an array and as floats) and the QP jerk (kf, 3), which this takes over
         (clipped in place); None if it fails validation.
+
+        ``exact``: the jerk is an active-set solution (DAQP), on the terminal set to rounding, so the
+        terminal correction is skipped unless an acceleration repair moved it; the validation is the same.
 
         The check that makes the plan trusted (``Plan.trusted``): the knots are cumulative sums of the
         finite, clipped jerk from a finite state, so a non-finite value anywhere reaches the terminal
         position or velocity, which are checked.
         """
         cfg = self.config
-        if not np.isfinite(jerk).all():
+        if not math.isfinite(float(jerk.sum())):      # a sum of finite values of this size is finite
             return None
         p0, v0 = vehicle.position_m, vehicle.velocity_m_s
         j_max = cfg.j_max_m_s3
         g = target = _EMPTY
         ppk, vpk = pp[kf].tolist(), vp[kf].tolist()
         vt = self._v_target
-        if not beyond:
-            g = self._projector(kf, a_term is not None)
-            tt = kf * h
-            h3, hh, half = h ** 3, h * h, 0.5 * tt * tt
-            p0l, v0l = p0.tolist(), v0.tolist()
-            # terminal targets minus the jerk-free part, in units of the sensitivities g
-            rows = [[(ppk[i] - p0l[i] - tt * v0l[i] - half * a0l[i]) / h3 for i in range(3)],
-                    [(vpk[i] + vt[i] - v0l[i] - tt * a0l[i]) / hh for i in range(3)]]
-            if a_term is not None:
-                rows.append([(a_term[i] - a0l[i]) / h for i in range(3)])
-            target = np.array(rows)                     # (r, 3)
+        correct = not beyond and not exact
+        if correct:
+            g, target = self._terminal_set(h, kf, a_term, p0, v0, a0l, ppk, vpk)
         a_max = cfg.a_max_m_s2
         a_cap = a_max * (1.0 - 0.5 * cfg.bound_margin)
         np.maximum(jerk, -j_max, out=jerk)
         np.minimum(jerk, j_max, out=jerk)
+        knots = np.empty((3, kf + 1, 3))      # position, velocity, acceleration: one allocation
+        pos, vel, acc = knots[0], knots[1], knots[2]
+        within = False
         for _ in range(8):      # alternating projections: terminal set (jerk box) / acceleration box
-            if not beyond:
+            if correct:
                 corrected = self._terminal_correction(jerk, g, target, j_max, kf)
                 if corrected is None:
                     return None
                 jerk = corrected
-            # acceleration repair (ADMM tolerance): clip the knot accelerations, re-derive the jerk
-            acc_k = a0 + h * jerk.cumsum(axis=0)
+            # the knot accelerations; an ADMM solution's beyond the box are clipped and the jerk re-derived
+            acc_k = acc[1:]
+            jerk.cumsum(axis=0, out=acc_k)
+            acc_k *= h
+            acc_k += a0
             if abs(acc_k).max() <= a_max * (1.0 + 1e-9):
+                within = True
                 break
             acc_k = np.clip(acc_k, -a_cap, a_cap)
             jerk = np.clip(np.diff(np.vstack([a0, acc_k]), axis=0) / h, -j_max, j_max)
+            if not beyond and not correct:      # exact, but the repair moved it off the terminal set
+                g, target = self._terminal_set(h, kf, a_term, p0, v0, a0l, ppk, vpk)
+                correct = True
         j = jerk        # within +-j_max: clipped above, by the correction or by the repair
-        acc = np.empty((kf + 1, 3))
-        vel = np.empty((kf + 1, 3))
-        pos = np.empty((kf + 1, 3))
         acc[0], vel[0], pos[0] = a0, v0, p0
-        (h * j).cumsum(axis=0, out=acc[1:])
-        acc[1:] += a0
+        if not within:       # the repair moved the jerk after the last acceleration check
+            j.cumsum(axis=0, out=acc[1:])
+            acc[1:] *= h
+            acc[1:] += a0
         (h * acc[:-1] + (0.5 * h * h) * j).cumsum(axis=0, out=vel[1:])
         vel[1:] += v0
         (h * vel[:-1] + (0.5 * h * h) * acc[:-1] + (h ** 3 / 6.0) * j).cumsum(axis=0, out=pos[1:])
@@ -91,7 +95,7 @@ class PlanRebuilder:
         posk, velk = pos[kf].tolist(), vel[kf].tolist()
         if not all(math.isfinite(x) for x in posk + velk):
             return None
-        if abs(acc[1:]).max() > a_max * (1.0 + 1e-6):
+        if not within and abs(acc[1:]).max() > a_max * (1.0 + 1e-6):
             return None
         up, tol = self._up, cfg.terminal_tolerance_m
         if kf > 1 and (pos[1:kf, up] - pp[1:kf, up] - floor_rel).min() < -tol:
@@ -100,6 +104,21 @@ class PlanRebuilder:
                            or max(abs(velk[i] - vpk[i] - vt[i]) for i in range(3)) > tol):
             return None
         return Plan.trusted(t_s, h, pos, vel, acc, j, mode)
+
+    def _terminal_set(self, h: float, kf: int, a_term: list[float] | None, p0: FloatArray, v0: FloatArray,
+                      a0l: list[float], ppk: list[float], vpk: list[float]) -> tuple[FloatArray, FloatArray]:
+        """The terminal conditions on the jerk: sensitivities G (r, kf) and targets (r, 3), the terminal
+        position, velocity (and pinned acceleration) less their jerk-free parts, in units of G."""
+        g = self._projector(kf, a_term is not None)
+        vt = self._v_target
+        tt = kf * h
+        h3, hh, half = h ** 3, h * h, 0.5 * tt * tt
+        p0l, v0l = p0.tolist(), v0.tolist()
+        rows = [[(ppk[i] - p0l[i] - tt * v0l[i] - half * a0l[i]) / h3 for i in range(3)],
+                [(vpk[i] + vt[i] - v0l[i] - tt * a0l[i]) / hh for i in range(3)]]
+        if a_term is not None:
+            rows.append([(a_term[i] - a0l[i]) / h for i in range(3)])
+        return g, np.array(rows)
 
     def _projector(self, kf: int, a_pin: bool) -> FloatArray:
         """Terminal sensitivities G (r, kf) of ``[p/h^3, v/h^2(, a/h)]`` at knot kf to the jerk (cached)."""

@@ -44,7 +44,7 @@ def eq12_time_to_go(rel_pos_m: FloatArray, rel_vel_m_s: FloatArray, config: MpcC
 
     A closing speed below ``min_closing_speed_m_s`` (receding platform, zero relative velocity) is
     replaced by that speed; a distance below ``min_distance_m`` gives ``N h_min``. The result is
-    clamped to ``[N h_min, N h_max]``. Non-finite input gives NaN.
+    clamped to ``[N h_min, t_go_max_s]``. Non-finite input gives NaN.
     """
     if not (np.all(np.isfinite(rel_pos_m)) and np.all(np.isfinite(rel_vel_m_s))):
         return math.nan

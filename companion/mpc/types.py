@@ -129,9 +129,9 @@ class PlatformPrediction:
 
     def is_finite(self) -> bool:
         """True if every numeric field is finite."""
-        return bool(np.isfinite(self.position_m).all() and np.isfinite(self.velocity_m_s).all()
-                    and np.isfinite(self.acceleration_m_s2).all() and math.isfinite(self.t_s)
-                    and math.isfinite(self.roof_height_m))
+        return all(math.isfinite(x) for x in (
+            self.position_m.tolist() + self.velocity_m_s.tolist() + self.acceleration_m_s2.tolist()
+            + [self.t_s, self.roof_height_m]))
 
 
 _PLAN_ARRAYS = ("position_m", "velocity_m_s", "acceleration_m_s2", "jerk_m_s3")
