@@ -15,7 +15,7 @@ import numpy as np
 
 from companion.mpc.config import MpcConfig
 from companion.mpc.dense_qp import CondensedAxes, CondensedQp
-from companion.mpc.qp import OSQP_INFTY, LandingQp, QpStatus, QpTag
+from companion.mpc.qp import OSQP_INFTY, LandingQp, QpStatus, QpTag, gather_axes
 from companion.mpc.rebuild import PlanRebuilder
 from companion.mpc.track_frame import TrackFrame, inscribed_speed_box
 from companion.mpc.types import (
@@ -336,17 +336,7 @@ class PlannerCore:
             j0 = 3 * (self.n_knots + 1)
             status, x, iters = qps[0].solve_lu(lo.reshape(-1), hi.reshape(-1), tight)
             return status, None if x is None else x.reshape(3, self.n_var)[:, j0:j0 + kf], iters
-        status, iters = QpStatus.SOLVED, 0
-        jerk_s = np.empty((3, kf))
-        for ax in range(3):
-            st, u, it = qps[ax].solve_jerk(lo[ax], hi[ax], tight)
-            iters += it
-            if st is not QpStatus.SOLVED and status is QpStatus.SOLVED:
-                status = st
-            if u is None:
-                return status, None, iters
-            jerk_s[ax] = u[:kf]
-        return status, jerk_s, iters
+        return gather_axes((qps[ax].solve_jerk(lo[ax], hi[ax], tight) for ax in range(3)), kf)
 
     def _too_fast(self, plan: Plan) -> bool:
         hz = self._horiz

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.mpc.discretize import discretize
-from companion.mpc.qp import OSQP_INFTY, LandingQp, QpObserver, QpStatus, QpTag
+from companion.mpc.qp import OSQP_INFTY, LandingQp, QpObserver, QpStatus, QpTag, gather_axes
 
 FloatArray = NDArray[np.float64]
 
@@ -289,19 +289,11 @@ class CondensedAxes:
         np.subtract(lo.reshape(-1).take(self._g_idx), off, out=self._bl)
         self._bu[self._hi_inf] = np.inf
         self._bl[self._lo_inf] = -np.inf
-        status, iters = QpStatus.SOLVED, 0
-        jerk = np.empty((3, kf))
         for i, a in enumerate(axes):
             a._c = c[i]
-            bu, bl = self._views[i]
-            st, u, it = a._solve_prepared(f[i], bu, bl, lo[i], hi[i], tight, t0)
-            iters += it
-            if st is not QpStatus.SOLVED and status is QpStatus.SOLVED:
-                status = st
-            if u is None:
-                return status, None, iters
-            jerk[i] = u[:kf]
-        return status, jerk, iters
+        views = self._views
+        return gather_axes((a._solve_prepared(f[i], views[i][0], views[i][1], lo[i], hi[i], tight, t0)
+                            for i, a in enumerate(axes)), kf)
 
     def _set_pattern(self, st_lo: FloatArray, st_hi: FloatArray, lo_fin: NDArray[np.bool_],
                      hi_fin: NDArray[np.bool_], eq: NDArray[np.bool_], pattern: bytes) -> None:

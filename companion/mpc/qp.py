@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import enum
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -238,6 +238,23 @@ class QpTag:
     mode: str = ""
     search: bool = False
     axis: int = -1
+
+
+def gather_axes(solves: Iterable[tuple[QpStatus, FloatArray | None, int]], kf: int
+                ) -> tuple[QpStatus, FloatArray | None, int]:
+    """The axes' solves in turn, from a lazy iterable of ``(status, jerk, iterations)``: ``(the first status
+    that is not SOLVED, else SOLVED; the jerk (3, kf) or None; the iterations)``, stopping at the first axis
+    without a solution (the candidate is lost: the others need not be solved)."""
+    status, iters = QpStatus.SOLVED, 0
+    jerk = np.empty((3, kf))
+    for ax, (st, u, it) in enumerate(solves):
+        iters += it
+        if st is not QpStatus.SOLVED and status is QpStatus.SOLVED:
+            status = st
+        if u is None:
+            return status, None, iters
+        jerk[ax] = u[:kf]
+    return status, jerk, iters
 
 
 QpObserver = Callable[["LandingQp", FloatArray, FloatArray, QpStatus, "FloatArray | None", int, float], None]
