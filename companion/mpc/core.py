@@ -331,7 +331,8 @@ class PlannerCore:
 
     def _run_qps(self, qps: list[AnyQp], lo: FloatArray, hi: FloatArray, kf: int, tight: bool
                  ) -> tuple[QpStatus, FloatArray | None, int]:
-        """Solve the axes' QPs (or the stacked one): (the worst status, scaled jerk (3, kf), iterations)."""
+        """Solve the axes' QPs (or the stacked one): ``(status, scaled jerk (3, kf), iterations)``, as
+        ``gather_axes``."""
         if self._stack:
             j0 = 3 * (self.n_knots + 1)
             status, x, iters = qps[0].solve_lu(lo.reshape(-1), hi.reshape(-1), tight)

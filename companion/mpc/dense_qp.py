@@ -263,8 +263,8 @@ class CondensedAxes:
 
     def solve(self, lo: FloatArray, hi: FloatArray, kf: int, tight: bool = False
               ) -> tuple[QpStatus, FloatArray | None, int]:
-        """The three axes with the row bounds ``lo``/``hi`` (3, n_con), C-contiguous: ``(the worst status,
-        the jerk (3, kf) of the solution or None, iterations)``; stops at the first axis without one."""
+        """The three axes with the row bounds ``lo``/``hi`` (3, n_con), C-contiguous: ``gather_axes``'s
+        ``(status, jerk (3, kf) or None, iterations)``."""
         t0 = time.perf_counter() if CondensedQp.observers else 0.0
         axes, q = self.axes, self.axes[0]
         o_pos, o_jerk = q.off_pos, q.off_jerk
