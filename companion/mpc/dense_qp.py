@@ -157,8 +157,9 @@ class CondensedQp:
 
     def solve_jerk(self, lo: FloatArray, hi: FloatArray, tight: bool = False
                    ) -> tuple[QpStatus, FloatArray | None, int]:
-        """:meth:`solve_lu` returning only the jerk ``u`` (n_knots,) of the solution (what the planner
-        uses): the states ``c + M u`` are formed only for observers."""
+        """:meth:`solve_lu` returning only the jerk ``u`` (n_knots,) of the solution: the states ``c + M u``
+        are formed only for observers. One axis alone (the interface, and the contract tests' reference);
+        the planner prepares its three axes together (:class:`CondensedAxes`)."""
         t0 = time.perf_counter() if self.observers else 0.0
         assert self._h is not None and self._p_diag is not None
         n, ns = self.n_knots, self.n_state

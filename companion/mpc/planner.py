@@ -27,10 +27,7 @@ from companion.mpc.types import (
 
 def inputs_finite(t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction) -> bool:
     """True if the time, the vehicle state and the platform estimate are all finite."""
-    # Python floats: nine math.isfinite calls cost less than six numpy reductions on 3-vectors
-    return (math.isfinite(t_s) and all(math.isfinite(x) for x in (
-        vehicle.position_m.tolist() + vehicle.velocity_m_s.tolist() + vehicle.acceleration_m_s2.tolist()))
-        and platform.is_finite())
+    return math.isfinite(t_s) and vehicle.is_finite() and platform.is_finite()
 
 
 class LandingPlanner:

@@ -69,6 +69,12 @@ class VehicleKinematics:
         for name in ("position_m", "velocity_m_s", "acceleration_m_s2"):
             object.__setattr__(self, name, _as3(name, getattr(self, name)))
 
+    def is_finite(self) -> bool:
+        """True if every component is finite (Python floats: nine ``math.isfinite`` calls cost less than six
+        numpy reductions on 3-vectors, once per replan)."""
+        return all(math.isfinite(x) for x in (
+            self.position_m.tolist() + self.velocity_m_s.tolist() + self.acceleration_m_s2.tolist()))
+
 
 Predictor = Callable[[float], tuple[ArrayLike, ArrayLike]]
 
@@ -128,7 +134,7 @@ class PlatformPrediction:
         return np.array(ps), np.array(vs)
 
     def is_finite(self) -> bool:
-        """True if every numeric field is finite."""
+        """True if every numeric field is finite (on Python floats, as ``VehicleKinematics.is_finite``)."""
         return all(math.isfinite(x) for x in (
             self.position_m.tolist() + self.velocity_m_s.tolist() + self.acceleration_m_s2.tolist()
             + [self.t_s, self.roof_height_m]))
