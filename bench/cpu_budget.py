@@ -3,10 +3,11 @@ other, at full CPU and with the companion's CPU cut (issue 17 item 4).
 
 ``python -m bench.cpu_budget --runs 5`` flies ``sitl fly sim_a_straight --realtime --vision``
 (``fly_realtime``) ``--runs`` times per condition (``--conditions``: ``full``, ``cut``, ``cut-no-degraded``:
-the cut with the degraded mode off), the conditions interleaved so that all see the same load on a shared
-machine. This process is the companion: pinned to ``--companion-cpu``, the SITL (its child) to
-``--sitl-cpu`` (``os.sched_setaffinity`` on every thread). ``--weight``: the SITL and the companion each in
-a cgroup weighing that many nice-0 tasks (root), so that other load does not take the cores they are given.
+the cut with the degraded mode off, ``cut-position-setpoints``: the cut with position setpoints only), the
+conditions interleaved so that all see the same load on a shared machine. This process is the companion:
+pinned to ``--companion-cpu``, the SITL (its child) to ``--sitl-cpu`` (``os.sched_setaffinity`` on every
+thread). ``--weight``: the SITL and the companion each in a cgroup weighing that many nice-0 tasks (root),
+so that other load does not take the cores they are given.
 
 The cut (``--cut``): a CFS bandwidth quota on a cgroup holding only the companion (cgroup v2 ``cpu.max``
 when the cpu controller is there, else v1 ``cpu.cfs_quota_us``), ``--share`` of one core per
@@ -26,7 +27,8 @@ exposure (the SITL's frame strip, mapped to the companion's clock) to the first 
 fix entered the fusion; its parts: exposure to taken (render, encode, HTTP, decode, waiting for the
 loop), taken to fused (waiting for the worker, detection), fused to setpoint. Setpoint-rate jitter: the
 wall-clock intervals between setpoints sent (median, p99, max; missed 20 ms slots: an interval of n
-slots misses n - 1). Machine: CPU model, cores, load average before and after each run.
+slots misses n - 1; filled: sent by the stream's own thread). The largest tilt in flight (the SITL's truth).
+Machine: CPU model, cores, load average before and after each run.
 """
 
 from __future__ import annotations
@@ -341,6 +343,7 @@ class Probe:
                                      "p99": _r(_pct(list(1e3 * iv), 99)),
                                      "max": _r(1e3 * float(iv.max()) if len(iv) else None),
                                      "missed_20ms_slots": missed,
+                                     "filled_by_the_stream_thread": int(self.g.shaper.filled),
                                      "rate_hz": _r(len(iv) / float(self.sends_s[-1] - self.sends_s[0])
                                                    if len(iv) else None)},
             "frame_to_setpoint_ms": {"n": len(lat), "p50": _r(_pct(lat, 50)), "p99": _r(_pct(lat, 99)),
@@ -431,6 +434,7 @@ def fly_once(condition: str, pl: Placement, seed: int, config: Any = None) -> di
         "touchdown": {k: td.get(k) for k in ("horizontal_error_m", "horizontal_relative_speed_m_s",
                                              "vertical_speed_m_s", "roll_deg", "pitch_deg")},
         "time_to_touchdown_s": rep.get("time_to_touchdown_s"), "wall_s": round(wall, 2),
+        "max_tilt_deg": rep.get("max_tilt_deg"),
         "companion_cpu_share_measured": round(cpu / wall, 3),
         "modes": [(m["mode"], m["reason"]) for m in rep["modes"]],
         "autopilot_modes": [m["mode"] for m in rep.get("autopilot_mode_changes", [])],
@@ -462,19 +466,20 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
                                                                       for r in rs])}
         for st in rs[0]["stages"]:
             s[f"CPU {st}, % of a core"] = _spread([r["stages"][st]["core_pct"] for r in rs])
-        for k in ("median", "p99", "max", "missed_20ms_slots", "rate_hz"):
+        for k in ("median", "p99", "max", "missed_20ms_slots", "rate_hz", "filled_by_the_stream_thread"):
             s[f"setpoint interval {k}"] = _spread([r["setpoint_interval_ms"][k] for r in rs])
         for k in ("p50", "p99"):
             s[f"frame-to-setpoint {k} ms"] = _spread([r["frame_to_setpoint_ms"][k] for r in rs])
         s["loop step p99 ms"] = _spread([r["loop_step_ms"]["p99"] for r in rs])
         s["touchdown error m"] = _spread([r["touchdown"]["horizontal_error_m"] for r in rs])
         s["time to touchdown s"] = _spread([r["time_to_touchdown_s"] for r in rs])
+        s["largest tilt in flight deg"] = _spread([r["max_tilt_deg"] for r in rs])
         s["runs with degraded mode"] = sum(1 for r in rs if r["degraded_events"])
         out[cond] = s
     return out
 
 
-CONDITIONS = ("full", "cut", "cut-no-degraded")
+CONDITIONS = ("full", "cut", "cut-no-degraded", "cut-position-setpoints")
 
 
 def placements(cut_kind: str, share: float, period_s: float, companion_cpu: int, sitl_cpu: int,
@@ -503,13 +508,17 @@ def run(runs: int = 5, share: float = 0.25, cut_kind: str = "cgroup", period_s: 
         conditions: tuple[str, ...] = ("full", "cut"), weight: float | None = 8.0,
         config_file: str | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
     """``runs`` flights per condition, interleaved: ``full`` (one core), ``cut`` (``share`` of it),
-    ``cut-no-degraded`` (the same with the degraded mode off, for comparison)."""
+    ``cut-no-degraded`` (the same with the degraded mode off, for comparison), ``cut-position-setpoints``
+    (the cut with position setpoints only: ``[budget] velocity_setpoints = "never"``)."""
     import dataclasses
 
     from sitl.harness.companion_config import load_guidance_file
     gf = load_guidance_file(config_file)
     cfg = gf.guidance
-    cfg_off = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, enabled=False))
+    by_condition = {
+        "cut-no-degraded": dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, enabled=False)),
+        "cut-position-setpoints": dataclasses.replace(
+            cfg, budget=dataclasses.replace(cfg.budget, velocity_setpoints="never"))}
     pls = placements(cut_kind, share, period_s, companion_cpu, sitl_cpu, weight, conditions)
     res: dict[str, Any] = {"machine": machine(), "load_before": loadavg(),
                            "placement": {c: p.describe() for c, p in pls.items()}, "share_nominal": share,
@@ -521,13 +530,15 @@ def run(runs: int = 5, share: float = 0.25, cut_kind: str = "cgroup", period_s: 
         for i in range(runs):
             for cond in conditions:
                 seed = seeds[i % len(seeds)]
-                r = fly_once(cond, pls[cond], seed, cfg_off if cond == "cut-no-degraded" else cfg)
+                r = fly_once(cond, pls[cond], seed, by_condition.get(cond, cfg))
                 res["runs"].append(r)
                 sp, fl = r["setpoint_interval_ms"], r["frame_to_setpoint_ms"]
                 log(f"{cond} run {i + 1} seed {seed}: {r['outcome']} success={r['success']} "
-                    f"err={r['touchdown']['horizontal_error_m']} share={r['companion_cpu_share_measured']} "
+                    f"err={r['touchdown']['horizontal_error_m']} tilt max {r['max_tilt_deg']} deg "
+                    f"share={r['companion_cpu_share_measured']} "
                     f"setpoints {sp['rate_hz']} Hz p99/max {sp['p99']}/{sp['max']} ms missed "
-                    f"{sp['missed_20ms_slots']}; frame-to-setpoint p99 {fl['p99']} ms; degraded "
+                    f"{sp['missed_20ms_slots']} filled {sp['filled_by_the_stream_thread']}; "
+                    f"frame-to-setpoint p99 {fl['p99']} ms; degraded "
                     f"{len(r['degraded_events'])}; load {r['load_before']} -> {r['load_after']}")
     finally:
         for p in pls.values():          # idempotent: the placements share their groups

@@ -119,6 +119,12 @@ SCHEMA: dict[str, Any] = {
         "link_jitter_s": Field("float", 0.0, lo=0.0, hi=2.0, unit="s",
                                doc="uniform extra latency in [0, jitter]: reorders datagrams"),
         "link_duplicate": Field("float", 0.0, lo=0.0, hi=1.0, doc="probability a datagram arrives twice"),
+        "companion_stall_rate_hz": Field("float", 0.0, lo=0.0, hi=50.0, unit="1/s",
+                                         doc="the companion's loop stalls this often (a slow or shared "
+                                             "CPU, a long pause): lockstep skips its steps, real time blocks "
+                                             "them; 0 = never"),
+        "companion_stall_max_s": Field("float", 0.07, lo=0.02, hi=2.0, unit="s",
+                                       doc="each stall lasts a uniform 0.02 s to this"),
         "platform_brake_at_s": Field("float", -1.0, lo=-1.0, hi=3600.0, unit="s",
                                      doc="the platform brakes to a stop from this time (-1: never)"),
         "platform_brake_m_s2": Field("float", 3.0, lo=0.1, hi=20.0, unit="m/s^2", doc="its deceleration"),
@@ -295,6 +301,8 @@ class FaultSpec:
     link_latency_s: float = 0.0
     link_jitter_s: float = 0.0
     link_duplicate: float = 0.0
+    companion_stall_rate_hz: float = 0.0
+    companion_stall_max_s: float = 0.07
     platform_brake_at_s: float = -1.0
     platform_brake_m_s2: float = 3.0
     marker_occluded_s: tuple[float, ...] = ()

@@ -92,3 +92,25 @@ def test_the_documented_cpu_budget_bench_on_the_machine_itself(tmp_path: Path) -
     assert run["setpoint_interval_ms"]["n"] > 300 and run["frame_to_setpoint_ms"]["n"] > 10
     assert 0.0 < run["companion_cpu_share_measured"] < 1.5
     assert res["summary"]["full"]["landed within the limits"].endswith("/ 1")
+
+
+def test_a_stalling_loop_keeps_its_stream_from_the_stream_thread() -> None:
+    """``[faults] companion_stall_*`` in real time: the loop thread blocks 20-80 ms about 10 times a second
+    (the workers and the stream's thread run on). The stream's thread fills the slots the loop misses
+    with its last setpoint carried forward (a gap it too is late for turns velocity setpoints on), and the
+    landing (DGPS only) stays within Sim A's limits."""
+    import dataclasses
+
+    sc = load_scenario("sim_a_straight")
+    sc = dataclasses.replace(sc, faults=dataclasses.replace(sc.faults, companion_stall_rate_hz=10.0,
+                                                            companion_stall_max_s=0.08))
+    seen: dict[str, Any] = {}
+    rep = fly_realtime(sc, 1, GuidanceConfig(), vision=False, on_guidance=lambda g, c: seen.update(g=g))
+    g = seen["g"]
+    sps = g.log.setpoints
+    assert rep["setpoints_filled"] > 20 and rep["setpoints_filled"] == sum(s.filled for s in sps)
+    # a stall is up to 80 ms; the filled stream's gaps stay near a slot (fill_after_periods x 20 ms = 25 ms,
+    # plus the thread's wake-up)
+    iv = np.diff([s.t_s for s in sps])
+    assert np.percentile(iv, 99) < 0.05, np.percentile(iv, 99)
+    assert rep["success"], (rep["outcome"], rep["touchdown"], rep["max_tilt_deg"])

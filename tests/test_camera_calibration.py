@@ -20,6 +20,7 @@ from companion.camera.calibration import (
     parse_calibration,
     write_calibration,
 )
+from companion.common.clock import WallClock
 from companion.common.configio import ConfigError
 from companion.common.lens import CameraIntrinsics
 
@@ -396,11 +397,12 @@ def test_the_service_flies_its_vision_on_the_calibrated_model(tmp_path: Path) ->
     write_calibration(tmp_path / "wide.yaml", WIDE)
     cfg = load_app_config(_config(tmp_path, f'source = "{video}"\ncalibration_file = "wide.yaml"\n'))
     logs: list[str] = []
-    make = guidance_factory(cfg, logs.append)
+    make = guidance_factory(cfg, logs.append, WallClock())
     assert any("calibration" in line and "k1 -0.25" in line for line in logs), logs
     a, _ = MemoryTransport.pair()
     g = make(MavlinkLink(a), 0.0)
     try:
         assert g.source.vision.config.intrinsics == WIDE        # type: ignore[attr-defined]
     finally:
+        g.close()
         g.source.capture.close()                                 # type: ignore[attr-defined]

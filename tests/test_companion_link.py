@@ -148,3 +148,60 @@ def test_one_frame_with_less_latency_than_ever_does_not_move_the_clock_mapping()
     for k in range(LATENCY_CONFIRM_SAMPLES - 1):
         assert c.track(-0.2 - 0.001 * k, 100) is _Track.REJECTED
     assert c.track(-0.19, 100) is _Track.TRACKED and c.offset_s == pytest.approx(-0.19)
+
+
+def test_setpoints_sent_from_two_threads_come_out_whole_and_in_sequence() -> None:
+    """Real time, the stream's thread sends setpoints while the loop polls and sends its own: the link's
+    lock keeps each frame whole and the sequence numbers in the order the frames leave (and signed
+    frames' timestamps rising)."""
+    import threading
+
+    from companion.link.signing import SigningConfig
+
+    out = Loop()
+    link = MavlinkLink(out, signing=SigningConfig(key=bytes(range(32)), link_id=1))
+    n = 400
+
+    def spam(x: float) -> None:
+        for i in range(n):
+            link.send_setpoint(i, (x, float(i), -5.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+    threads = [threading.Thread(target=spam, args=(float(k),)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for i in range(n):
+        link.poll(float(i))                 # heartbeats, parser state, signing timestamps
+        link.send_statustext(f"step {i}", 6)
+    for t in threads:
+        t.join()
+    rx = mavlink.MAVLink(None)
+    rx.robust_parsing = True
+    msgs = [m for d in out.sent for m in (rx.parse_buffer(d) or [])]
+    kinds = [m.get_type() for m in msgs]
+    assert "BAD_DATA" not in kinds and kinds.count("SET_POSITION_TARGET_LOCAL_NED") == 2 * n
+    seqs = [m.get_seq() for m in msgs]
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
+    stamps = [int.from_bytes(bytes(m.get_msgbuf()[-12:-6]), "little") for m in msgs]
+    assert all(m.get_msgbuf()[2] & 1 for m in msgs)                  # MAVLINK_IFLAG_SIGNED
+    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+    assert link.stats.setpoints_sent == 2 * n
+
+
+def test_a_velocity_setpoint_ignores_the_position_as_px4_reads_the_type_mask() -> None:
+    import math as _m
+
+    from sitl.mavlink.commands import parse_position_target
+
+    out = Loop()
+    link = MavlinkLink(out)
+    assert link.send_setpoint(10, None, (1.0, 2.0, -0.5), (0.1, 0.2, 0.3))
+    rx = mavlink.MAVLink(None)
+    (m,) = [m for d in out.sent for m in (rx.parse_buffer(d) or [])
+            if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert m.type_mask & 0b111 == 0b111 and not m.type_mask & 0b111111000
+    sp = parse_position_target(m)
+    assert not isinstance(sp, str)
+    assert all(_m.isnan(x) for x in sp.position_ned_m)
+    assert sp.velocity_ned_m_s == pytest.approx((1.0, 2.0, -0.5))
+    assert sp.acceleration_ned_m_s2 == pytest.approx((0.1, 0.2, 0.3))
+    assert not link.send_setpoint(11, None, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0))

@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from companion.common.configio import ConfigError, load_toml
-from sitl.harness.faults import FaultyTransport, LinkFaults
+from sitl.harness.faults import CompanionStalls, FaultyTransport, LinkFaults
 from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report
 from sitl.platform import BrakingPath, PlatformPath
@@ -160,3 +160,49 @@ def test_wind_with_gusts_still_lands() -> None:
     rep, _ = _fly({"disturbance": {"wind_m_s": [4.0, 2.0, 0.0], "gust_m_s": 1.5}})
     _assert_safe(rep)
     assert rep["success"], rep["touchdown"]
+
+
+def test_companion_stalls_are_seeded_and_last_from_20_ms_to_the_maximum() -> None:
+    a = CompanionStalls(10.0, 0.08, 100.0, random.Random("stall:1"))
+    b = CompanionStalls(10.0, 0.08, 100.0, random.Random("stall:1"))
+    steps = [i / 100.0 for i in range(6000)]
+    ra, rb = [a.at(t) for t in steps], [b.at(t) for t in steps]
+    assert ra == rb and a.stalls_s
+    assert all(0.02 <= d <= 0.08 for _, d in a.stalls_s)
+    # inside a stall every step is skipped; about 10 a second start (binomial, 5 sigma)
+    t0, d0 = a.stalls_s[0]
+    assert all(r is None for t, r in zip(steps, ra, strict=True) if t0 < t < t0 + d0 - 1e-9)
+    starts = len(a.stalls_s)
+    assert 10 * 60 * 0.5 < starts < 10 * 60 * 1.2      # fewer than 600: steps inside stalls do not draw
+    with pytest.raises(ValueError):
+        CompanionStalls(10.0, 0.01, 100.0, random.Random(0))
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_stalling_companion_lands_on_velocity_setpoints_where_position_ones_tilt_hard(seed: int) -> None:
+    """The quarter-CPU mechanism in lockstep: the loop stalls 20-80 ms about 10 times a second. The
+    autopilot holds a position setpoint that the vehicle (11 m/s) flies past and brakes back to it; the
+    irregular stream turns velocity setpoints on (the budget's ``irregular``), which a stall holds
+    harmlessly."""
+    import dataclasses
+
+    from companion.guidance import GuidanceConfig
+
+    d = load_toml(SIM_A)
+    d["mission"]["vision"] = False
+    d.setdefault("faults", {}).update({"companion_stall_rate_hz": 10.0, "companion_stall_max_s": 0.08})
+    out = {}
+    for pol in ("never", "irregular"):
+        cfg = GuidanceConfig()
+        cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, velocity_setpoints=pol))
+        lock = LockstepLanding(scenario_from_dict(d, "stall-test"), seed=seed, config=cfg)
+        run = lock.run()
+        out[pol] = (build_report(run), run.guidance.log)
+        assert lock.stalls is not None and len(lock.stalls.stalls_s) > 50
+    rep, log = out["irregular"]
+    assert rep["success"] and rep["max_tilt_deg"] < 35.0, (rep["touchdown"], rep["max_tilt_deg"])
+    assert any("velocity setpoints" in e for _, e in log.events)
+    assert sum(s.by_velocity for s in log.setpoints) > 0.5 * len(log.setpoints)
+    never, nlog = out["never"]
+    assert not any(s.by_velocity for s in nlog.setpoints)
+    assert never["max_tilt_deg"] > rep["max_tilt_deg"] + 10.0, (never["max_tilt_deg"], rep["max_tilt_deg"])

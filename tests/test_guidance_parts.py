@@ -11,13 +11,20 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from companion.common.frames import enu_to_ned
 from companion.estimation.platform_kf import PlatformKalmanFilter, PlatformKfConfig, PlatformMeasurement
 from companion.guidance import GuidanceConfig, GuidanceKind, GuidanceLog, make_guidance
 from companion.guidance.inputs import OperatorRequests, mission_inputs, relative_geometry
 from companion.guidance.planning import outruns, replan_start
 from companion.guidance.procedures import ABORT_LOITER_AFTER_S, Procedures
 from companion.guidance.reach import LANDED_OFF_PLATFORM_S, ReachWatch, on_ground_off_roof, strained
-from companion.guidance.shaping import SetpointShaper, within_limits
+from companion.guidance.shaping import (
+    MAX_CORRECTION_M_S,
+    SetpointShaper,
+    StreamFiller,
+    carried_forward,
+    within_limits,
+)
 from companion.guidance.sources import DgpsSource
 from companion.guidance.vehicle import MAV_LANDED_STATE_ON_GROUND, tilt_deg, vehicle_enu
 from companion.link.protocol import MissionStatus, PlatformFix, VehicleSnapshot
@@ -234,6 +241,114 @@ def test_the_stream_keeps_its_slot_when_the_loop_ticks_jitter() -> None:
             sh.send(t, ((0.0,) * 3, (0.0,) * 3, (0.0,) * 3), link)
             sent.append(t)
     assert len(sent) == 500 and np.diff(sent).max() < 0.024
+
+
+def test_a_slot_the_loop_is_late_for_is_filled_with_its_last_setpoint_carried_forward() -> None:
+    """Real time: the autopilot holds the last position setpoint; a vehicle at 11 m/s overflies it by 0.8 m
+    in a 70 ms gap. The stream's thread fills the slot with the loop's last setpoint carried to the send
+    time, for ``fill_max_s`` at most (then the autopilot holds and its offboard failsafe follows)."""
+    sh, link = SetpointShaper(CFG, GuidanceLog()), FakeLink(airborne())
+    b, period = CFG.budget, 1.0 / CFG.setpoint_rate_hz
+    sp = ((1.0, 2.0, 10.0), (11.0, 0.0, -1.0), (-2.0, 0.0, 0.5))
+    assert sh.fill(0.0, link) == pytest.approx(period) and link.sent == []     # nothing made yet
+    sh.send(0.0, sp, link)
+    wait = sh.fill(0.02, link)                           # on time: not filled, told when to look again
+    assert len(link.sent) == 1 and wait == pytest.approx(b.fill_after_periods * period - 0.02)
+    t = b.fill_after_periods * period
+    sh.fill(t, link)
+    p, v, a = carried_forward(sp, t)
+    assert p[0] == pytest.approx(1.0 + 11.0 * t - t * t) and v[0] == pytest.approx(11.0 - 2.0 * t)
+    assert link.sent[-1] == ("setpoint", enu_to_ned(p), enu_to_ned(v), enu_to_ned(a))
+    assert sh.log.setpoints[-1].filled and not sh.log.setpoints[0].filled and sh.filled == 1
+    assert not sh.due(t + 0.5 * period) and sh.due(t + period)        # the loop's next slot counts from it
+    tk, fills = t, 1
+    while (tk := tk + b.fill_after_periods * period + 1e-9) <= b.fill_max_s:
+        sh.fill(tk, link)
+        fills += 1
+    n = len(link.sent)
+    assert n == 1 + fills == 1 + sh.filled
+    assert sh.fill(b.fill_max_s + 0.05, link) == pytest.approx(period) and len(link.sent) == n   # stalled
+    sh.send(1.0, sp, link)                               # the loop is back; then stops streaming on purpose
+    sh.close_stream()
+    sh.fill(1.1, link)
+    assert len(link.sent) == n + 1
+
+
+def test_a_fill_that_would_leave_the_limits_is_not_sent() -> None:
+    sh, link = SetpointShaper(CFG, GuidanceLog()), FakeLink(airborne())
+    top = CFG.max_setpoint_speed_m_s
+    sh.send(0.0, ((0.0,) * 3, (top - 0.05, 0.0, 0.0), (CFG.max_setpoint_accel_m_s2 - 0.1, 0.0, 0.0)), link)
+    sh.fill(0.1, link)                                   # v + a dt beyond the speed limit
+    assert len(link.sent) == 1 and sh.filled == 0
+
+
+def test_the_stream_thread_fills_a_stalled_loop_and_stops_on_close() -> None:
+    """The thread on the wall clock (its timing is the benchmark's; here: it fills, and it stops)."""
+    import os
+    import threading
+    import time
+
+    from companion.common.clock import WallClock
+
+    clock, link = WallClock(), FakeLink(airborne())
+    sh = SetpointShaper(CFG, GuidanceLog())
+    sh.send(clock.now(), ((0.0, 0.0, 10.0), (5.0, 0.0, 0.0), (0.0,) * 3), link)
+    filler = StreamFiller(sh, link, clock)
+    try:
+        deadline = time.monotonic() + 5.0
+        while sh.filled < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sh.filled >= 2
+        xs = [s[1][1] for s in link.sent]                # NED east = ENU x: carried forward, increasing
+        assert all(b > a for a, b in zip(xs, xs[1:], strict=False))
+        # at the budget's nice (CAP_SYS_NICE), or said why not
+        nice = os.getpriority(os.PRIO_PROCESS, filler._thread.native_id or 0)
+        assert nice == CFG.budget.stream_nice or any("nice -10 not set" in e for _, e in sh.log.events)
+    finally:
+        filler.close()
+    assert not any(t.name == "setpoints" and t.is_alive() for t in threading.enumerate())
+
+
+def test_an_irregular_stream_turns_velocity_setpoints_on_for_the_hold() -> None:
+    """A gap over ``irregular_gap_periods`` (and under a second: longer is a stream starting again) turns
+    velocity setpoints on for ``irregular_hold_s``: the plan's velocity plus the gain times its lead on
+    the vehicle, position ignored."""
+    sh, link = SetpointShaper(CFG, GuidanceLog()), FakeLink(airborne(position_rx_s=0.0))
+    b, lead = CFG.budget, CFG.setpoint_lead_s
+    veh = ((0.0, 0.0, 10.0), (3.0, 0.0, 0.0))
+    sp = ((0.5, 0.0, 10.0), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    sh.send(0.0, sp, link, veh)
+    sh.send(0.02, sp, link, veh)
+    assert not sh.velocity.active(0.02) and link.sent[-1][1] is not None
+    t = 0.02 + b.irregular_gap_periods / CFG.setpoint_rate_hz + 0.001       # a late slot
+    sh.send(t, sp, link, veh)
+    assert sh.velocity.active(t) and link.sent[-1][1] is None and sh.log.setpoints[-1].by_velocity
+    assert any("velocity setpoints" in e for _, e in sh.log.events)
+    # the plan carried back by the lead, the vehicle's sample (at 0) forward to now
+    lead_m = (0.5 - 3.0 * lead) - (0.0 + 3.0 * t)
+    assert link.sent[-1][2][1] == pytest.approx(3.0 + b.velocity_gain_1_s * lead_m)        # NED north = x
+    far = ((40.0, 0.0, 10.0), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    sh.send(t + 0.02, far, link, veh)                   # the correction is capped
+    assert link.sent[-1][2][1] == pytest.approx(3.0 + MAX_CORRECTION_M_S)
+    end = t + b.irregular_hold_s
+    assert sh.velocity.active(end - 0.01) and not sh.velocity.active(end + 0.01)
+    sh2, link2 = SetpointShaper(CFG, GuidanceLog()), FakeLink(airborne())
+    sh2.send(0.0, sp, link2, veh)
+    sh2.send(2.0, sp, link2, veh)                       # a stream starting again, not a late slot
+    assert not sh2.velocity.active(2.0) and link2.sent[-1][1] is not None
+
+
+def test_velocity_setpoints_always_or_never() -> None:
+    veh = ((0.0, 0.0, 10.0), (0.0, 0.0, 0.0))
+    sp = ((0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for pol, by_velocity in (("always", True), ("never", False)):
+        cfg = replace(CFG, budget=replace(CFG.budget, velocity_setpoints=pol))
+        sh, link = SetpointShaper(cfg, GuidanceLog()), FakeLink(airborne())
+        for t in (0.0, 0.1, 0.2):                       # 100 ms gaps
+            sh.send(t, sp, link, veh)
+        assert all((s[1] is None) is by_velocity for s in link.sent), pol
+    with pytest.raises(ValueError, match="velocity_setpoints"):
+        replace(CFG.budget, velocity_setpoints="sometimes")
 
 
 def test_the_off_roof_floor_lifts_a_low_setpoint_away_from_the_roof() -> None:

@@ -57,6 +57,8 @@ def test_companion_unit_contract() -> None:
     assert s["RuntimeDirectory"] == "companion" and "/var/log/companion" in s["ReadWritePaths"]
     assert "companion run --config /etc/companion/companion.toml" in s["ExecStart"]
     assert "config check" in s["ExecStartPre"]
+    # the one capability kept: the setpoint stream's thread at [budget] stream_nice (below the service's)
+    assert s["CapabilityBoundingSet"] == s["AmbientCapabilities"] == "CAP_SYS_NICE"
     # the service's watchdog period (1 s by default) stays well inside WatchdogSec
     from companion.appconfig import load_app_config
 

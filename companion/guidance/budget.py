@@ -10,6 +10,11 @@ full-frame look while it tracks the marker), and the planner re-searches T_A eve
 ``search_every_n_replans`` replans instead of its configured period. From level 2 a detection starts at
 most every ``level`` frames and keeps the detector busy at most ``1 / level`` of the time
 (``next_detection_s``). The 50 Hz setpoint stream itself is never shed: it is what the rest gives way to.
+A slot the loop is still late for ``fill_after_periods`` after the last setpoint is filled by the stream's
+own thread (``companion.guidance.shaping.SetpointShaper.fill``, ``StreamFiller``, at ``stream_nice``): the
+autopilot holds the last position setpoint, which a vehicle at 11 m/s overflies by 0.8 m in a 70 ms gap.
+And a stream that is irregular all the same (a gap over ``irregular_gap_periods``) turns velocity
+setpoints on (``velocity_setpoints``, ``shaping.VelocitySetpoints``): a held velocity stays right.
 
 Behind (judged over each ``window_s``): more loop overruns (a tick later than ``overrun_periods`` loop
 periods after the previous one) than ``max_overrun_fraction`` of the window's ticks, more missed setpoint
@@ -48,12 +53,21 @@ class BudgetConfig:
     max_level: int = 4
     search_every_n_replans: int = 30
     gil_switch_interval_s: float = 0.001
+    fill_after_periods: float = 1.25
+    fill_max_s: float = 0.25
+    stream_nice: int = -10
+    velocity_setpoints: str = "irregular"
+    irregular_gap_periods: float = 1.5
+    irregular_hold_s: float = 5.0
+    velocity_gain_1_s: float = 2.0
 
     def __post_init__(self) -> None:
         for name, f in BUDGET_SCHEMA.items():
             v = getattr(self, name)
             if f.kind == "bool":
                 ok = isinstance(v, bool)
+            elif f.kind == "str":
+                ok = v in (f.choices or ())
             else:
                 ok = (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
                       and (f.lo is None or v >= f.lo) and (f.hi is None or v <= f.hi))
@@ -96,6 +110,27 @@ BUDGET_SCHEMA: dict[str, Field] = {
     "gil_switch_interval_s": _f("float", "gil_switch_interval_s", 0.0, 0.1, "s",
                                 "real time: the interpreter's thread switch interval, so that the loop "
                                 "waits at most this for a worker's Python code (0: Python's 5 ms)"),
+    "fill_after_periods": _f("float", "fill_after_periods", 1.05, 5.0, "",
+                             "real time: a setpoint slot the loop is this many setpoint periods late for is "
+                             "filled by the stream's own thread (the loop's last setpoint carried forward "
+                             "to the send time)"),
+    "fill_max_s": _f("float", "fill_max_s", 0.0, 1.0, "s",
+                     "real time: slots are filled only this long after the loop's last setpoint, then the "
+                     "autopilot holds and its offboard failsafe follows (0: no filling)"),
+    "stream_nice": _f("int", "stream_nice", -20, 19, "",
+                      "real time, Linux: the stream thread's nice value (lower runs sooner; below the "
+                      "process's own needs CAP_SYS_NICE, else it keeps the process's)"),
+    "velocity_setpoints": Field("str", "irregular", choices=("irregular", "always", "never"),
+                                doc="irregular: while the stream is irregular, velocity and "
+                                    "acceleration setpoints (the position closed here at velocity_gain_1_s), "
+                                    "which a gap holds harmlessly; always: every setpoint so; never: "
+                                    "position setpoints only"),
+    "irregular_gap_periods": _f("float", "irregular_gap_periods", 1.1, 10.0, "",
+                                "irregular: a gap between setpoints longer than this many setpoint periods"),
+    "irregular_hold_s": _f("float", "irregular_hold_s", 0.0, 600.0, "s",
+                           "irregular: velocity setpoints until this long after the last such gap"),
+    "velocity_gain_1_s": _f("float", "velocity_gain_1_s", 0.1, 10.0, "1/s",
+                            "velocity setpoints: the plan's velocity plus this times its position error"),
 }
 
 

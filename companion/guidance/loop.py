@@ -9,6 +9,7 @@ the replan schedule and the plan's reference, shaped and streamed (ENU here, NED
 from __future__ import annotations
 
 from companion.baseline import PrecisionLandingBaseline
+from companion.common.clock import Clock
 from companion.estimation.platform_kf import PlatformKalmanFilter
 from companion.guidance.announce import mission_status
 from companion.guidance.config import GuidanceConfig
@@ -18,7 +19,7 @@ from companion.guidance.prediction import PlatformPredictor
 from companion.guidance.procedures import Procedures
 from companion.guidance.reach import ReachWatch
 from companion.guidance.records import GuidanceLog, Setpoint
-from companion.guidance.shaping import SetpointShaper
+from companion.guidance.shaping import SetpointShaper, StreamFiller
 from companion.guidance.sources import PlatformSource
 from companion.guidance.touchdown import TouchdownPhase
 from companion.guidance.vehicle import MAV_LANDED_STATE_ON_GROUND, VehicleState, tilt_deg, vehicle_enu
@@ -44,6 +45,13 @@ class Guidance:
         self.baseline = PrecisionLandingBaseline(config.baseline)
         self._veh: VehicleState | None = None
         self.requests = OperatorRequests()
+        self.filler: StreamFiller | None = None         # real time: the stream's own thread (``fill_stream``)
+
+    def fill_stream(self, clock: Clock) -> None:
+        """Real time: fill the setpoint slots the loop is late for from a thread of the stream's own
+        (``SetpointShaper.fill``), on ``clock``: the clock ``step`` is called with."""
+        if self.filler is None and self.config.budget.fill_max_s > 0.0:
+            self.filler = StreamFiller(self.shaper, self.link, clock)
 
     def request_land(self) -> None:
         self.requests.land = True
@@ -73,6 +81,8 @@ class Guidance:
         return self._predictor.predict(self.kf, now_s)
 
     def close(self) -> None:          # the worker threads (real time); idempotent
+        if self.filler is not None:
+            self.filler.close()
         self.source.close()
         self.replanner.close()
 
@@ -122,6 +132,8 @@ class Guidance:
         if held:
             self.procedures.restart_carry_on()      # no plan after a hold: carry on from where the vehicle is
         rp, pr = self.replanner, self.procedures
+        if tr.mode in (MissionMode.ENDING, MissionMode.IDLE):
+            self.shaper.close_stream()              # the loop streams no more: nothing to fill
         if tr.mode is MissionMode.BEGINNING:
             rp.reset()
             pr.new_mission()

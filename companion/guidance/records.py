@@ -27,6 +27,8 @@ class SetpointRecord:
     position_m: Vec3
     velocity_m_s: Vec3
     acceleration_m_s2: Vec3
+    filled: bool = False        # sent by the stream's thread for a slot the loop was late for (real time)
+    by_velocity: bool = False   # sent as a velocity setpoint (``VelocitySetpoints.setpoint``)
 
 
 Setpoint = tuple[Vec3, Vec3, Vec3]     # position (m), velocity (m/s), acceleration (m/s^2), ENU

@@ -24,8 +24,10 @@ from __future__ import annotations
 import enum
 import math
 import os
+import threading
 from collections import deque
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -45,6 +47,7 @@ IDLE_MISSION = MissionStatus(mavlink.MAV_STATE_STANDBY, 0)
 MAX_SETPOINT_ABS_M = 10_000.0
 MAX_SETPOINT_ABS_M_S = 100.0
 MAX_SETPOINT_ABS_M_S2 = 100.0
+TM_POSITION_IGNORED = 0b111        # SET_POSITION_TARGET_LOCAL_NED type_mask: x, y, z ignored
 
 # plausibility of what we receive (beyond these it is garbage or an attack, never a vehicle state)
 MAX_POSITION_ABS_M = 10_000.0          # local NED position from home
@@ -166,6 +169,7 @@ class _ClockMap:
             self.reset_count()
         return _Track.TRACKED
 
+
 class MavlinkLink:
     """One MAVLink connection from the companion to the autopilot (and the platform's radio).
 
@@ -181,6 +185,15 @@ class MavlinkLink:
         self.mav = mavlink.MAVLink(self._out, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         fastcodec.install_fast_send(self.mav)     # the same bytes as pymavlink's MAVLink.send, faster
+        # real time, the setpoint stream's thread sends too (``StreamFiller``): encoding (sequence numbers,
+        # signing timestamps), parsing and the socket's writes take this lock
+        self.lock = threading.RLock()
+        _send = self.mav.send
+
+        def locked_send(msg: Any, force_mavlink1: bool = False) -> None:
+            with self.lock:
+                _send(msg, force_mavlink1=force_mavlink1)
+        self.mav.send = locked_send
         self.signing: SigningGuard | None = None
         if signing is not None:
             self.enable_signing(signing)
@@ -212,12 +225,17 @@ class MavlinkLink:
 
     # ------------------------------------------------------------------ io
     def _flush(self) -> None:
-        for pkt in self._out.take():
-            self.transport.send(pkt)
-            self.stats.tx_messages += 1
+        with self.lock:
+            for pkt in self._out.take():
+                self.transport.send(pkt)
+                self.stats.tx_messages += 1
 
     def poll(self, now_s: float) -> None:
         """Drain incoming datagrams, update the snapshot, send the heartbeat when due."""
+        with self.lock:
+            self._poll(now_s)
+
+    def _poll(self, now_s: float) -> None:
         if self.signing is not None:
             self.signing.before_send()
         for data in self.transport.recv():
@@ -488,21 +506,32 @@ class MavlinkLink:
         self.command_long(mavlink.MAV_CMD_NAV_LAND, math.nan, math.nan, math.nan, math.nan, math.nan,
                           math.nan, math.nan)
 
-    def send_setpoint(self, time_boot_ms: int, position_ned_m: Vec3, velocity_ned_m_s: Vec3,
+    def send_setpoint(self, time_boot_ms: int, position_ned_m: Vec3 | None, velocity_ned_m_s: Vec3,
                       acceleration_ned_m_s2: Vec3, yaw_rad: float = math.nan) -> bool:
-        """SET_POSITION_TARGET_LOCAL_NED with position, velocity and acceleration (type_mask 2048 or
-        3072 without yaw). A non-finite or absurd value is never sent: returns False and counts it."""
-        vals = (*position_ned_m, *velocity_ned_m_s, *acceleration_ned_m_s2)
+        """SET_POSITION_TARGET_LOCAL_NED with position, velocity and acceleration (type_mask 2048, or 3072
+        without yaw); position None: a velocity setpoint (the position bits ignored too, PX4's velocity
+        and acceleration offboard control). A non-finite or absurd value is never sent: returns False and
+        counts it. Thread-safe (the stream's thread, real time)."""
+        with self.lock:
+            return self._send_setpoint(time_boot_ms, position_ned_m, velocity_ned_m_s, acceleration_ned_m_s2,
+                                       yaw_rad)
+
+    def _send_setpoint(self, time_boot_ms: int, position_ned_m: Vec3 | None, velocity_ned_m_s: Vec3,
+                       acceleration_ned_m_s2: Vec3, yaw_rad: float) -> bool:
+        pos = (0.0, 0.0, 0.0) if position_ned_m is None else position_ned_m
+        vals = (*pos, *velocity_ned_m_s, *acceleration_ned_m_s2)
         if not all(map(math.isfinite, vals)) or \
-                max(map(abs, position_ned_m)) > MAX_SETPOINT_ABS_M or \
+                max(map(abs, pos)) > MAX_SETPOINT_ABS_M or \
                 max(map(abs, velocity_ned_m_s)) > MAX_SETPOINT_ABS_M_S or \
                 max(map(abs, acceleration_ned_m_s2)) > MAX_SETPOINT_ABS_M_S2:
             self.stats.setpoints_refused += 1
             return False
         mask = 2048 if math.isfinite(yaw_rad) else 2048 | 1024
+        if position_ned_m is None:
+            mask |= TM_POSITION_IGNORED
         self.mav.set_position_target_local_ned_send(
             time_boot_ms & 0xFFFFFFFF, self.target_sysid, self.target_compid, mavlink.MAV_FRAME_LOCAL_NED,
-            mask, *position_ned_m, *velocity_ned_m_s, *acceleration_ned_m_s2,
+            mask, *pos, *velocity_ned_m_s, *acceleration_ned_m_s2,
             yaw_rad if math.isfinite(yaw_rad) else 0.0, 0.0)
         self.stats.setpoints_sent += 1
         self._flush()

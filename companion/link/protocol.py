@@ -93,8 +93,11 @@ class GuidanceLink(Protocol):
 
     def takeoff(self, altitude_m: float = ...) -> None: ...
 
-    def send_setpoint(self, time_boot_ms: int, position_ned_m: Vec3, velocity_ned_m_s: Vec3,
-                      acceleration_ned_m_s2: Vec3, yaw_rad: float = ...) -> bool: ...
+    def send_setpoint(self, time_boot_ms: int, position_ned_m: Vec3 | None, velocity_ned_m_s: Vec3,
+                      acceleration_ned_m_s2: Vec3, yaw_rad: float = ...) -> bool:
+        """position None: a velocity setpoint. Thread-safe against the link's other calls: real time, the
+        stream's thread sends too."""
+        ...
 
     def send_gimbal_pitchyaw(self, pitch_rad: float, yaw_rad: float, pitch_rate_rad_s: float = ...,
                              yaw_rate_rad_s: float = ...) -> None: ...

@@ -433,7 +433,8 @@ def load_flight(log_dir: str | Path, flight: str | None = None) -> FlightData:
                 )
             )
         elif k == "sp":
-            log.setpoints.append(SetpointRecord(float(t), tuple(rec["p"]), tuple(rec["v"]), tuple(rec["a"])))
+            log.setpoints.append(SetpointRecord(float(t), tuple(rec["p"]), tuple(rec["v"]), tuple(rec["a"]),
+                                                bool(rec.get("fill")), bool(rec.get("vel"))))
         elif k == "est":
             log.platform_estimates.append((float(t), tuple(rec["p"]), tuple(rec["v"])))
         elif k == "upd":

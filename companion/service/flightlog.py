@@ -93,15 +93,13 @@ class FlightLog:
             self.write(rec)
         n["plans"] = len(log.plans)
         for s in log.setpoints[n["setpoints"] :]:
-            self.write(
-                {
-                    "k": "sp",
-                    "t": _r(s.t_s),
-                    "p": _v(s.position_m),
-                    "v": _v(s.velocity_m_s),
-                    "a": _v(s.acceleration_m_s2),
-                }
-            )
+            sp = {"k": "sp", "t": _r(s.t_s), "p": _v(s.position_m), "v": _v(s.velocity_m_s),
+                  "a": _v(s.acceleration_m_s2)}
+            if s.filled:            # only when set: the common record stays short
+                sp["fill"] = 1
+            if s.by_velocity:
+                sp["vel"] = 1
+            self.write(sp)
         n["setpoints"] = len(log.setpoints)
         for t, p, v in log.platform_estimates[n["estimates"] :]:
             self.write({"k": "est", "t": _r(t), "p": _v(p), "v": _v(v)})

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from typing import Any
 
 from companion.appconfig import AppConfig
-from companion.common.clock import WallClock, unix_time_s
+from companion.common.clock import Clock, WallClock, unix_time_s
 from companion.guidance import Guidance, make_guidance
 from companion.link import sdnotify
 from companion.link.control import ControlServer, ControlSocketError
@@ -68,13 +68,15 @@ def gcs_factory(cfg: AppConfig) -> Callable[[], MavlinkLink] | None:
     )
 
 
-def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[MavlinkLink, float], Guidance]:
-    """DGPS-only ``Guidance``, or ``VisionGuidance`` on the configured camera (opened once, shared)."""
+def guidance_factory(cfg: AppConfig, log: Callable[[str], None],
+                     clock: Clock) -> Callable[[MavlinkLink, float], Guidance]:
+    """DGPS-only ``Guidance``, or ``VisionGuidance`` on the configured camera (opened once, shared); on
+    ``clock``, the service's."""
     import dataclasses
 
     gcfg = cfg.guidance
     if not cfg.camera.enabled:
-        return lambda link, t: make_guidance(gcfg, link, t, realtime=True)
+        return lambda link, t: make_guidance(gcfg, link, t, realtime=True, clock=clock)
 
     from companion.camera.capture import Capture, open_source
     from companion.vision.pipeline import VisionConfig
@@ -94,7 +96,8 @@ def guidance_factory(cfg: AppConfig, log: Callable[[str], None]) -> Callable[[Ma
     )
     log(f"camera {cam.source}: open ({cam.describe_intrinsics()}), pad '{cfg.vision.marker.name}' "
         f"({cfg.vision.marker.kind})")
-    return lambda link, t: make_guidance(gcfg, link, t, capture=capture, vision=vis, realtime=True)
+    return lambda link, t: make_guidance(gcfg, link, t, capture=capture, vision=vis, realtime=True,
+                                         clock=clock)
 
 
 def _log(text: str) -> None:
@@ -126,7 +129,7 @@ def run_service(cfg: AppConfig, log: Callable[[str], None] = _log) -> int:
     svc = CompanionService(
         cfg,
         link_factory(cfg),
-        guidance_factory=guidance_factory(cfg, log),
+        guidance_factory=guidance_factory(cfg, log, clock),
         gcs_factory=gcs_factory(cfg),
         log=log,
         unix0_s=unix0,

@@ -10,6 +10,10 @@ seeded generator: a lockstep run with faults is as deterministic as one without.
 
 ``FaultyTransport`` applies a ``FaultQueue`` to what is sent through a datagram transport (anything with
 ``send``/``recv``/``close``): the lockstep harness wraps both ends of the companion <-> autopilot link.
+
+``CompanionStalls`` is the pure model of the companion's loop stalling (a slow or shared CPU, a long
+pause): at each step a stall starts with probability rate / step rate and lasts a uniform 0.02 s to the
+maximum; lockstep skips the steps inside it, real time blocks the step that starts it.
 """
 
 from __future__ import annotations
@@ -158,3 +162,30 @@ class FaultyTransport:
     def close(self) -> None:
         self._fq.clear()
         self.inner.close()
+
+
+MIN_STALL_S = 0.02
+
+
+class CompanionStalls:
+    """Seeded stalls of the companion's loop (``[faults] companion_stall_rate_hz`` / ``_max_s``)."""
+
+    def __init__(self, rate_hz: float, max_s: float, step_rate_hz: float, rng: random.Random) -> None:
+        if not (rate_hz >= 0.0 and max_s >= MIN_STALL_S and step_rate_hz > 0.0):
+            raise ValueError("stall rate >= 0, max >= 0.02 s and a positive step rate")
+        self.p = rate_hz / step_rate_hz
+        self.max_s = max_s
+        self._rng = rng
+        self._until_s = -float("inf")
+        self.stalls_s: list[tuple[float, float]] = []      # (start, duration)
+
+    def at(self, now_s: float) -> float | None:
+        """None: inside a stall (skip the step); 0: step normally; > 0: a stall of this long starts now."""
+        if now_s < self._until_s:
+            return None
+        if self._rng.random() < self.p:
+            d = self._rng.uniform(MIN_STALL_S, self.max_s)
+            self._until_s = now_s + d
+            self.stalls_s.append((now_s, d))
+            return d
+        return 0.0

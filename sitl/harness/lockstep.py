@@ -11,6 +11,7 @@ import gc
 import math
 import os
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,7 +25,7 @@ from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode
 from companion.runloop import Every, FlightEnd, Tick, mission_end, run_loop
 from sitl.dynamics.contact import ContactStatus
-from sitl.harness.faults import FaultyTransport, LinkFaults
+from sitl.harness.faults import CompanionStalls, FaultyTransport, LinkFaults
 from sitl.mavlink.transport import MemoryTransport
 from sitl.node import SitlNode
 from sitl.scenario import Scenario, in_window
@@ -133,6 +134,7 @@ class LockstepLanding:
         self.run_data = LandingRun(scenario, seed, self.guidance, self.sim.controller_kind, sim=self.sim)
         self._guidance_every = max(1, int(round(PHYSICS_RATE_HZ / self.config.loop_rate_hz)))
         self._touchdown_t: float | None = None          # the first roof contact (truth)
+        self.stalls: CompanionStalls | None = None      # [faults] companion_stall_*
         self._was_airborne = scenario.vehicle.airborne_start
 
     def _deliver_frame(self, queue: Any, frame: Any) -> None:
@@ -146,6 +148,20 @@ class LockstepLanding:
             img = np.clip(np.random.default_rng(int(t * 1e3)).normal(30.0, 4.0, img.shape), 0, 255
                           ).astype(np.uint8)
         queue.push(img, t)
+
+    def _stalled(self, step: Callable[[float], None]) -> Callable[[float], None]:
+        """The guidance's step under ``[faults] companion_stall_*``: the steps inside a stall are skipped."""
+        fl = self.sim.scenario.faults
+        if fl.companion_stall_rate_hz <= 0.0:
+            return step
+        rng = random.Random(f"stall:{self.run_data.seed}")
+        stalls = self.stalls = CompanionStalls(fl.companion_stall_rate_hz, fl.companion_stall_max_s,
+                                               self.config.loop_rate_hz, rng)
+
+        def stalled(now_s: float) -> None:
+            if stalls.at(now_s) == 0.0:
+                step(now_s)
+        return stalled
 
     def _trace(self) -> None:
         self.run_data.trace.append(trace_row(self.sim, self.guidance.mode.name))
@@ -191,7 +207,8 @@ class LockstepLanding:
     def _run(self, _time: Any) -> LandingRun:
         wall0 = _time.perf_counter()
         sim, g = self.sim, self.guidance
-        tasks = [Every(self._guidance_every, g.step), Every(TRACE_EVERY, lambda t: self._trace())]
+        tasks = [Every(self._guidance_every, self._stalled(g.step)),
+                 Every(TRACE_EVERY, lambda t: self._trace())]
         if self.land_at_s <= 0.0:
             g.request_land()
         else:

@@ -141,7 +141,11 @@ def build_report(run: LandingRun) -> dict[str, Any]:
         "limits": plan_extremes_block(accels, jerks),
         "touchdown_gate": (gate := touchdown_gate_block(g)),
         "stages": stages_block(g, t_td, gate),
+        "max_tilt_deg": _r(max((math.degrees(math.acos(max(-1.0, min(1.0, math.cos(math.radians(tr.roll_deg))
+                                                                  * math.cos(math.radians(tr.pitch_deg))))))
+                                for tr in run.trace), default=math.nan), 1),   # the vehicle's, in flight
         "setpoints_sent": len(g.log.setpoints),
+        "setpoints_filled": sum(r.filled for r in g.log.setpoints),    # real time: by the stream's thread
         "platform_updates": len(g.log.platform_updates_s),
         "sim_time_s": _r(run.end_t_s, 3),
         "wall_time_s": _r(run.wall_time_s, 3),
