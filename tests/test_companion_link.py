@@ -205,3 +205,41 @@ def test_a_velocity_setpoint_ignores_the_position_as_px4_reads_the_type_mask() -
     assert sp.velocity_ned_m_s == pytest.approx((1.0, 2.0, -0.5))
     assert sp.acceleration_ned_m_s2 == pytest.approx((0.1, 0.2, 0.3))
     assert not link.send_setpoint(11, None, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def test_the_autopilots_lost_messages_are_counted_from_its_sequence_numbers() -> None:
+    """Lost on the way: the gaps in the autopilot's sequence (mod 256); a repeat or a step back
+    (duplicated, reordered, a restart) counts nothing; other senders are not the autopilot's."""
+    inbox = Loop()
+    link = MavlinkLink(inbox)
+    ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    other = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
+
+    def frame(mav: mavlink.MAVLink, seq: int) -> bytes:
+        mav.seq = seq
+        return bytes(mav.heartbeat_encode(2, 12, 0, 0, 4).pack(mav))
+
+    seqs = [250, 251, 253, 253, 1, 0, 2, 3]       # 252 lost, 253 repeated, 254-255 and 0 lost, 0 late
+    inbox.inbox = [frame(ap, s) for s in seqs] + [frame(other, 9), frame(other, 40)]
+    link.poll(0.0)
+    assert link.autopilot_messages() == (len(seqs), 1 + 3)
+
+
+def test_a_lossy_link_turns_velocity_setpoints_on() -> None:
+    import dataclasses
+
+    from companion.guidance import GuidanceConfig, GuidanceLog
+    from companion.guidance.shaping import VelocitySetpoints
+
+    log = GuidanceLog()
+    v = VelocitySetpoints(GuidanceConfig(), log)
+    v.note_link(0.0, 0, 0)
+    v.note_link(1.0, 196, 4)                      # 2 %: not lossy
+    assert not v.active(1.0)
+    v.note_link(2.0, 376, 24)                     # 20 of 200 lost in this second
+    assert v.active(2.0) and "lost 10 %" in log.events[-1][1]
+    never = VelocitySetpoints(dataclasses.replace(GuidanceConfig(), budget=dataclasses.replace(
+        GuidanceConfig().budget, velocity_setpoints="never")), GuidanceLog())
+    never.note_link(0.0, 0, 0)
+    never.note_link(1.0, 100, 100)
+    assert not never.active(1.0)
