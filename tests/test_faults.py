@@ -206,26 +206,3 @@ def test_a_stalling_companion_lands_on_velocity_setpoints_where_position_ones_ti
     never, nlog = out["never"]
     assert not any(s.by_velocity for s in nlog.setpoints)
     assert never["max_tilt_deg"] > rep["max_tilt_deg"] + 10.0, (never["max_tilt_deg"], rep["max_tilt_deg"])
-
-
-def test_a_lossy_link_is_seen_from_the_autopilots_sequence_and_flown_on_velocity_setpoints() -> None:
-    """40 % of the datagrams lost each way (seed 3): the autopilot holds through the lost setpoints, and
-    on position setpoints alone the vehicle swings and crashes; the companion sees the loss in the
-    autopilot's sequence numbers (its own sends stay regular) and flies velocity setpoints."""
-    import dataclasses
-
-    from companion.guidance import GuidanceConfig
-
-    d = load_toml(SIM_A)
-    d["mission"]["vision"] = False
-    d.setdefault("faults", {}).update({"link_loss": 0.4})
-    out = {}
-    for pol in ("never", "irregular"):
-        cfg = GuidanceConfig()
-        cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, velocity_setpoints=pol))
-        run = LockstepLanding(scenario_from_dict(d, "loss-test"), seed=3, config=cfg).run()
-        out[pol] = (build_report(run), run.guidance.log)
-    rep, log = out["irregular"]
-    assert rep["success"] and rep["max_tilt_deg"] < 30.0, (rep["touchdown"], rep["max_tilt_deg"])
-    assert any("velocity setpoints" in e and "lost" in e for _, e in log.events)
-    assert out["never"][0]["max_tilt_deg"] > 60.0, out["never"][0]["max_tilt_deg"]

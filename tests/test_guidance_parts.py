@@ -44,16 +44,12 @@ class FakeLink:
         self.fixes: list[PlatformFix] = []
         self.sent: list[tuple] = []
         self.reports: list[MissionStatus] = []
-        self.received, self.lost = 0, 0                # the autopilot's messages (sequence numbers)
 
     def poll(self, now_s: float) -> None:
         pass
 
     def position_time_s(self) -> float:
         return self.snapshot.position_rx_s
-
-    def autopilot_messages(self) -> tuple[int, int]:
-        return self.received, self.lost
 
     def take_platform_fixes(self) -> list[PlatformFix]:
         out, self.fixes = self.fixes, []

@@ -60,7 +60,6 @@ class BudgetConfig:
     irregular_gap_periods: float = 1.5
     irregular_hold_s: float = 5.0
     velocity_gain_1_s: float = 2.0
-    lossy_link_fraction: float = 0.05
 
     def __post_init__(self) -> None:
         for name, f in BUDGET_SCHEMA.items():
@@ -132,10 +131,6 @@ BUDGET_SCHEMA: dict[str, Field] = {
                            "irregular: velocity setpoints until this long after the last such gap"),
     "velocity_gain_1_s": _f("float", "velocity_gain_1_s", 0.1, 10.0, "1/s",
                             "velocity setpoints: the plan's velocity plus this times its position error"),
-    "lossy_link_fraction": _f("float", "lossy_link_fraction", 0.0, 1.0, "",
-                              "irregular: a second in which more than this share of the autopilot's "
-                              "messages were lost on the way (its sequence numbers) counts as an "
-                              "irregular stream too: the autopilot holds through lost setpoints (1: off)"),
 }
 
 

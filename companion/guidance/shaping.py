@@ -25,8 +25,6 @@ FLOOR_EVENT_GAP_S = 1.0     # the off-roof floor's event is logged again after t
 MAX_CARRY_S = 0.2           # velocity setpoints: the vehicle's position carried at most this far to now
 MAX_CORRECTION_M_S = 3.0    # velocity setpoints: the position error's correction at most this fast
 MAX_LATE_GAP_S = 1.0        # a longer gap between setpoints is a stream starting again, not a late slot
-LOSS_WINDOW_S = 1.0         # the link's loss is judged over this
-MIN_LOSS_SAMPLE = 50        # ... from at least this many of the autopilot's messages
 
 
 def carried_forward(sp: Setpoint, dt_s: float) -> Setpoint:
@@ -52,7 +50,6 @@ class VelocitySetpoints:
     def __init__(self, config: GuidanceConfig, log: GuidanceLog) -> None:
         self.config, self.log = config, log
         self._until_s = -math.inf              # ``irregular``: on until then
-        self._loss_since: tuple[float, int, int] | None = None     # the loss window's start, its counts
 
     def active(self, now_s: float) -> bool:
         pol = self.config.budget.velocity_setpoints
@@ -66,31 +63,10 @@ class VelocitySetpoints:
         if b.velocity_setpoints != "irregular" or not streaming or \
                 not b.irregular_gap_periods / c.setpoint_rate_hz < gap_s <= MAX_LATE_GAP_S:
             return
-        self._turn_on(now_s, f"the stream is irregular: {1e3 * gap_s:.0f} ms between two")
-
-    def note_link(self, now_s: float, received: int, lost: int) -> None:
-        """``irregular``: a ``LOSS_WINDOW_S`` in which more than ``lossy_link_fraction`` of the autopilot's
-        messages were lost on the way (``MIN_LOSS_SAMPLE`` at least) turns velocity setpoints on too: a
-        link that loses telemetry loses setpoints, and the autopilot holds through them."""
-        b = self.config.budget
-        if b.velocity_setpoints != "irregular":
-            return
-        if self._loss_since is None:
-            self._loss_since = (now_s, received, lost)
-            return
-        t0, r0, l0 = self._loss_since
-        if now_s - t0 < LOSS_WINDOW_S:
-            return
-        self._loss_since = (now_s, received, lost)
-        n, k = received - r0, lost - l0
-        if n + k >= MIN_LOSS_SAMPLE and k > b.lossy_link_fraction * (n + k):
-            self._turn_on(now_s, f"the link lost {100.0 * k / (n + k):.0f} % of the autopilot's messages")
-
-    def _turn_on(self, now_s: float, why: str) -> None:
-        hold = self.config.budget.irregular_hold_s
         if now_s >= self._until_s:
-            self.log.event(now_s, f"setpoints: velocity setpoints for {hold:g} s ({why})")
-        self._until_s = now_s + hold
+            self.log.event(now_s, f"setpoints: velocity setpoints for {b.irregular_hold_s:g} s (the stream "
+                                  f"is irregular: {1e3 * gap_s:.0f} ms between two)")
+        self._until_s = now_s + b.irregular_hold_s
 
     def setpoint(self, now_s: float, sp: Setpoint, veh: VehicleState, position_time_s: float) -> Setpoint:
         """``sp`` for a velocity setpoint: its velocity plus ``velocity_gain_1_s`` times the plan's lead
@@ -168,7 +144,6 @@ class SetpointShaper:
         True when a setpoint went out."""
         if self.due(now_s):
             sp = self.off_roof_floor(now_s, flare(now_s, sp, mode, veh), mode, veh, prediction)
-            self.velocity.note_link(now_s, *link.autopilot_messages())
             return self.send(now_s, sp, link, veh)
         return False
 

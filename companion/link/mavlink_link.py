@@ -48,7 +48,6 @@ MAX_SETPOINT_ABS_M = 10_000.0
 MAX_SETPOINT_ABS_M_S = 100.0
 MAX_SETPOINT_ABS_M_S2 = 100.0
 TM_POSITION_IGNORED = 0b111        # SET_POSITION_TARGET_LOCAL_NED type_mask: x, y, z ignored
-MAX_SEQUENCE_GAP = 128             # a larger jump in the autopilot's sequence is a step back, not a loss
 
 # plausibility of what we receive (beyond these it is garbage or an attack, never a vehicle state)
 MAX_POSITION_ABS_M = 10_000.0          # local NED position from home
@@ -107,8 +106,6 @@ class LinkStats:
     rx_unsigned_rejected: int = 0
     rx_bad_signature: int = 0
     rx_replay_rejected: int = 0
-    rx_autopilot: int = 0               # messages from the autopilot (target sysid, compid)
-    rx_autopilot_lost: int = 0          # ... lost on the way, from their sequence numbers
     acks: dict[int, int] = field(default_factory=dict)
 
 
@@ -214,7 +211,6 @@ class MavlinkLink:
         self._last_hb_s = -math.inf
         self.mission = IDLE_MISSION
         self._text_id = 0                               # the last chunked STATUSTEXT's id
-        self._rx_seq: int | None = None                 # the autopilot's last sequence number
         self._clock = _ClockMap()                       # the autopilot's boot clock
         # the platform radio's clock shares the autopilot's mapping (both GPS-disciplined here, so the
         # DGPS latency survives it) until the autopilot's boot clock restarts: then the radio keeps the
@@ -259,8 +255,6 @@ class MavlinkLink:
                         self.stats.rx_bad += 1
                     continue
                 self.stats.rx_messages += 1
-                if m.get_srcSystem() == self.target_sysid and m.get_srcComponent() == self.target_compid:
-                    self._count_sequence(m.get_seq())
                 try:
                     self._handle(now_s, m)
                 except (ValueError, TypeError, OverflowError, ArithmeticError, IndexError, KeyError):
@@ -279,31 +273,12 @@ class MavlinkLink:
                                     0, self.mission.custom_mode, self.mission.system_status)
         self._flush()
 
-    def _count_sequence(self, seq: int) -> None:
-        """The autopilot's messages received and those its sequence numbers say were lost on the way
-        (``LinkStats.rx_autopilot`` / ``rx_autopilot_lost``). A step back or a repeat (reordered,
-        duplicated, a restarted autopilot) counts nothing and is not followed."""
-        self.stats.rx_autopilot += 1
-        last, self._rx_seq = self._rx_seq, seq
-        if last is None:
-            return
-        gap = (seq - last - 1) % 256
-        if gap < MAX_SEQUENCE_GAP:
-            self.stats.rx_autopilot_lost += gap
-        else:
-            self._rx_seq = last
-
     def _reset_parser(self) -> None:
         mav = self.mav
         mav.buf = bytearray()
         mav.buf_index = 0
         mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
-
-    def autopilot_messages(self) -> tuple[int, int]:
-        """(received, lost on the way) of the autopilot's messages so far: the link's loss, as the
-        guidance's velocity setpoints watch it."""
-        return self.stats.rx_autopilot, self.stats.rx_autopilot_lost
 
     def position_time_s(self) -> float:
         """Local-clock time at which the last LOCAL_POSITION_NED was valid (the autopilot's time_boot_ms

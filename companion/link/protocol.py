@@ -73,10 +73,6 @@ class GuidanceLink(Protocol):
 
     def poll(self, now_s: float) -> None: ...
 
-    def autopilot_messages(self) -> tuple[int, int]:
-        """(received, lost on the way) of the autopilot's messages so far (its sequence numbers)."""
-        ...
-
     def position_time_s(self) -> float:
         """When the newest position was valid, on the local clock (NaN: none yet)."""
         ...
