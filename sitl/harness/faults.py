@@ -22,7 +22,10 @@ import heapq
 import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
+
+if TYPE_CHECKING:
+    from sitl.scenario import FaultSpec
 
 MAX_QUEUED = 10_000
 
@@ -189,3 +192,23 @@ class CompanionStalls:
             self.stalls_s.append((now_s, d))
             return d
         return 0.0
+
+
+def stalled_step(step: Callable[[float], None], faults: FaultSpec, seed: int, step_rate_hz: float,
+                 block: Callable[[float], None] | None = None) -> tuple[Callable[[float], None],
+                                                                      CompanionStalls | None]:
+    """``step`` under ``[faults] companion_stall_*`` (seeded by ``seed``), and its stalls (None: no
+    stalls, ``step`` itself). A stall skips the steps inside it (lockstep) or, with ``block`` (real time:
+    the clock's ``sleep_until``), blocks the step that starts it until its end."""
+    if faults.companion_stall_rate_hz <= 0.0:
+        return step, None
+    stalls = CompanionStalls(faults.companion_stall_rate_hz, faults.companion_stall_max_s, step_rate_hz,
+                             random.Random(f"stall:{seed}"))
+
+    def stalled(now_s: float) -> None:
+        d = stalls.at(now_s)
+        if d == 0.0:
+            step(now_s)
+        elif d is not None and block is not None:
+            block(now_s + d)
+    return stalled, stalls

@@ -11,7 +11,6 @@ import gc
 import math
 import os
 import random
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,7 +24,7 @@ from companion.link.mavlink_link import MavlinkLink
 from companion.mission.modes import MissionMode
 from companion.runloop import Every, FlightEnd, Tick, mission_end, run_loop
 from sitl.dynamics.contact import ContactStatus
-from sitl.harness.faults import CompanionStalls, FaultyTransport, LinkFaults
+from sitl.harness.faults import CompanionStalls, FaultyTransport, LinkFaults, stalled_step
 from sitl.mavlink.transport import MemoryTransport
 from sitl.node import SitlNode
 from sitl.scenario import Scenario, in_window
@@ -149,20 +148,6 @@ class LockstepLanding:
                           ).astype(np.uint8)
         queue.push(img, t)
 
-    def _stalled(self, step: Callable[[float], None]) -> Callable[[float], None]:
-        """The guidance's step under ``[faults] companion_stall_*``: the steps inside a stall are skipped."""
-        fl = self.sim.scenario.faults
-        if fl.companion_stall_rate_hz <= 0.0:
-            return step
-        rng = random.Random(f"stall:{self.run_data.seed}")
-        stalls = self.stalls = CompanionStalls(fl.companion_stall_rate_hz, fl.companion_stall_max_s,
-                                               self.config.loop_rate_hz, rng)
-
-        def stalled(now_s: float) -> None:
-            if stalls.at(now_s) == 0.0:
-                step(now_s)
-        return stalled
-
     def _trace(self) -> None:
         self.run_data.trace.append(trace_row(self.sim, self.guidance.mode.name))
 
@@ -207,8 +192,9 @@ class LockstepLanding:
     def _run(self, _time: Any) -> LandingRun:
         wall0 = _time.perf_counter()
         sim, g = self.sim, self.guidance
-        tasks = [Every(self._guidance_every, self._stalled(g.step)),
-                 Every(TRACE_EVERY, lambda t: self._trace())]
+        step, self.stalls = stalled_step(g.step, sim.scenario.faults, self.run_data.seed,
+                                         self.config.loop_rate_hz)
+        tasks = [Every(self._guidance_every, step), Every(TRACE_EVERY, lambda t: self._trace())]
         if self.land_at_s <= 0.0:
             g.request_land()
         else:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import random
 import tempfile
 import time
 from collections.abc import Callable
@@ -24,7 +23,7 @@ from companion.link.mavlink_link import MavlinkLink
 from companion.link.transport import connect
 from companion.mission.modes import MissionMode
 from companion.runloop import Every, FlightEnd, Tick, WallPacer, mission_end, run_loop
-from sitl.harness.faults import CompanionStalls
+from sitl.harness.faults import stalled_step
 from sitl.harness.lockstep import LandingRun
 from sitl.harness.processes import free_tcp_port, free_udp_port, start_sitl, stop_process
 from sitl.harness.report import build_report
@@ -126,27 +125,6 @@ def _realtime_vision_figures(g: Guidance, trace: list[TraceRow], capture: Any) -
     return out
 
 
-def _stalled(step: Callable[[float], None], scenario: Scenario, seed: int, loop_rate_hz: float,
-             clock: Clock) -> Callable[[float], None]:
-    """The guidance's step under ``[faults] companion_stall_*``: a stall blocks the loop thread (the worker
-    threads and the setpoint stream's thread run on)."""
-    fl = scenario.faults
-    if fl.companion_stall_rate_hz <= 0.0:
-        return step
-    stalls = CompanionStalls(fl.companion_stall_rate_hz, fl.companion_stall_max_s, loop_rate_hz,
-                             random.Random(f"stall:{seed}"))
-
-    def stalled(now_s: float) -> None:
-        d = stalls.at(now_s)
-        if d is None:
-            return
-        if d > 0.0:
-            clock.sleep_until(now_s + d)
-            return
-        step(now_s)
-    return stalled
-
-
 def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controller: str | None = None,
                  settle_s: float = 1.5, on_step: Callable[[Guidance, float], None] | None = None,
                  vision: bool = False, camera: CameraModel | None = None,
@@ -228,7 +206,8 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
     try:
         if on_guidance is not None:
             on_guidance(g, clock)
-        tasks = [Every(1, _stalled(g.step, scenario, seed, config.loop_rate_hz, clock))]
+        step, _ = stalled_step(g.step, scenario.faults, seed, config.loop_rate_hz, block=clock.sleep_until)
+        tasks = [Every(1, step)]
         if on_step is not None:
             tasks.append(Every(1, lambda now: on_step(g, now)))
         g.request_land()

@@ -10,6 +10,7 @@ import numpy as np
 
 from companion.common.frames import ned_to_enu, quat_to_euler
 from companion.guidance import Guidance
+from companion.guidance.vehicle import tilt_deg
 from companion.mission.modes import MissionMode
 from companion.reporting.report import (
     Limits,
@@ -141,9 +142,9 @@ def build_report(run: LandingRun) -> dict[str, Any]:
         "limits": plan_extremes_block(accels, jerks),
         "touchdown_gate": (gate := touchdown_gate_block(g)),
         "stages": stages_block(g, t_td, gate),
-        "max_tilt_deg": _r(max((math.degrees(math.acos(max(-1.0, min(1.0, math.cos(math.radians(tr.roll_deg))
-                                                                  * math.cos(math.radians(tr.pitch_deg))))))
-                                for tr in run.trace), default=math.nan), 1),   # the vehicle's, in flight
+        "max_tilt_deg": _r(max((t for tr in run.trace if (t := tilt_deg(math.radians(tr.roll_deg),
+                                                                          math.radians(tr.pitch_deg)))
+                                is not None), default=math.nan), 1),   # the vehicle's, in flight
         "setpoints_sent": len(g.log.setpoints),
         "setpoints_filled": sum(r.filled for r in g.log.setpoints),    # real time: by the stream's thread
         "platform_updates": len(g.log.platform_updates_s),
