@@ -206,3 +206,30 @@ def test_a_stalling_companion_lands_on_velocity_setpoints_where_position_ones_ti
     never, nlog = out["never"]
     assert not any(s.by_velocity for s in nlog.setpoints)
     assert never["max_tilt_deg"] > rep["max_tilt_deg"] + 10.0, (never["max_tilt_deg"], rep["max_tilt_deg"])
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_lossy_link_is_seen_and_flown_on_velocity_setpoints(seed: int) -> None:
+    """40 % of the datagrams lost each way. The autopilot holds each lost position setpoint while the
+    vehicle flies on; the companion sees the loss in the autopilot's position stream
+    (``companion.link.loss``: the setpoints it cannot see lost) and turns velocity setpoints on."""
+    import dataclasses
+
+    from companion.guidance import GuidanceConfig
+
+    d = load_toml(SIM_A)
+    d["mission"]["vision"] = False
+    d.setdefault("faults", {}).update({"link_loss": 0.4})
+    out = {}
+    for pol in ("never", "irregular"):
+        cfg = GuidanceConfig()
+        cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, velocity_setpoints=pol))
+        run = LockstepLanding(scenario_from_dict(d, "loss-test"), seed=seed, config=cfg).run()
+        out[pol] = (build_report(run), run.guidance.log)
+    rep, log = out["irregular"]
+    assert rep["success"] and rep["max_tilt_deg"] < 30.0, (rep["touchdown"], rep["max_tilt_deg"])
+    assert any("of the position stream" in e for _, e in log.events)
+    assert sum(s.by_velocity for s in log.setpoints) > 0.9 * len(log.setpoints)
+    never, nlog = out["never"]
+    assert not any(s.by_velocity for s in nlog.setpoints)
+    assert never["max_tilt_deg"] > rep["max_tilt_deg"] + 5.0, (never["max_tilt_deg"], rep["max_tilt_deg"])

@@ -338,6 +338,30 @@ def test_an_irregular_stream_turns_velocity_setpoints_on_for_the_hold() -> None:
     assert not sh2.velocity.active(2.0) and link2.sent[-1][1] is not None
 
 
+def test_a_lossy_link_turns_velocity_setpoints_on_for_the_hold() -> None:
+    """A link losing more than ``irregular_loss_fraction`` of the autopilot's position stream loses
+    setpoints too: velocity setpoints for ``irregular_hold_s``, though the stream itself is regular."""
+    b = CFG.budget
+    veh = ((0.0, 0.0, 10.0), (3.0, 0.0, 0.0))
+    sp = ((0.5, 0.0, 10.0), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    sh, link = SetpointShaper(CFG, GuidanceLog()), FakeLink(airborne())
+    link.snapshot = replace(link.snapshot, position_loss_fraction=b.irregular_loss_fraction)
+    sh.send(0.0, sp, link, veh)
+    sh.send(0.02, sp, link, veh)
+    assert not sh.velocity.active(0.02) and link.sent[-1][1] is not None      # at the threshold: not yet
+    link.snapshot = replace(link.snapshot, position_loss_fraction=0.1)
+    sh.send(0.04, sp, link, veh)
+    assert sh.velocity.active(0.04) and link.sent[-1][1] is None
+    assert any("loses 10 % of the position stream" in e for _, e in sh.log.events)
+    link.snapshot = replace(link.snapshot, position_loss_fraction=0.0)
+    assert sh.velocity.active(0.04 + b.irregular_hold_s - 0.01)
+    assert not sh.velocity.active(0.04 + b.irregular_hold_s + 0.01)
+    never = replace(CFG, budget=replace(b, velocity_setpoints="never"))
+    sh2, link2 = SetpointShaper(never, GuidanceLog()), FakeLink(airborne(position_loss_fraction=0.5))
+    sh2.send(0.0, sp, link2, veh)
+    assert not sh2.velocity.active(0.0) and link2.sent[-1][1] is not None
+
+
 def test_velocity_setpoints_always_or_never() -> None:
     veh = ((0.0, 0.0, 10.0), (0.0, 0.0, 0.0))
     sp = ((0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))

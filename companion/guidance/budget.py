@@ -13,8 +13,10 @@ most every ``level`` frames and keeps the detector busy at most ``1 / level`` of
 A slot the loop is still late for ``fill_after_periods`` after the last setpoint is filled by the stream's
 own thread (``companion.guidance.shaping.SetpointShaper.fill``, ``StreamFiller``, at ``stream_nice``): the
 autopilot holds the last position setpoint, which a vehicle at 11 m/s overflies by 0.8 m in a 70 ms gap.
-And a stream that is irregular all the same (a gap over ``irregular_gap_periods``) turns velocity
-setpoints on (``velocity_setpoints``, ``shaping.VelocitySetpoints``): a held velocity stays right.
+And a stream that is irregular all the same (a gap over ``irregular_gap_periods``), or a link that loses
+more than ``irregular_loss_fraction`` of the autopilot's position stream (``companion.link.loss``: the
+setpoints are lost on the way too), turns velocity setpoints on (``velocity_setpoints``,
+``shaping.VelocitySetpoints``): a held velocity stays right.
 
 Behind (judged over each ``window_s``): more loop overruns (a tick later than ``overrun_periods`` loop
 periods after the previous one) than ``max_overrun_fraction`` of the window's ticks, more missed setpoint
@@ -59,6 +61,7 @@ class BudgetConfig:
     velocity_setpoints: str = "irregular"
     irregular_gap_periods: float = 1.5
     irregular_hold_s: float = 5.0
+    irregular_loss_fraction: float = 0.02
     velocity_gain_1_s: float = 2.0
 
     def __post_init__(self) -> None:
@@ -129,6 +132,10 @@ BUDGET_SCHEMA: dict[str, Field] = {
                                 "irregular: a gap between setpoints longer than this many setpoint periods"),
     "irregular_hold_s": _f("float", "irregular_hold_s", 0.0, 600.0, "s",
                            "irregular: velocity setpoints until this long after the last such gap"),
+    "irregular_loss_fraction": _f("float", "irregular_loss_fraction", 0.0, 1.0, "",
+                                  "irregular: a link losing more than this share of the autopilot's position "
+                                  "stream (over its last 2 s) is irregular too: it loses setpoints as well "
+                                  "(1: never)"),
     "velocity_gain_1_s": _f("float", "velocity_gain_1_s", 0.1, 10.0, "1/s",
                             "velocity setpoints: the plan's velocity plus this times its position error"),
 }

@@ -44,8 +44,9 @@ def within_limits(sp: Setpoint, max_speed_m_s: float, max_accel_m_s2: float) -> 
 
 class VelocitySetpoints:
     """When the setpoints go out as velocity setpoints (the budget's ``velocity_setpoints``: always, never,
-    or while the stream is irregular) and what they are (``setpoint``). PX4 holds the last setpoint until
-    the next; a held velocity stays right where a held position falls behind a fast vehicle."""
+    or while the stream is irregular or the link lossy) and what they are (``setpoint``). PX4 holds the
+    last setpoint until the next; a held velocity stays right where a held position falls behind a fast
+    vehicle."""
 
     def __init__(self, config: GuidanceConfig, log: GuidanceLog) -> None:
         self.config, self.log = config, log
@@ -63,9 +64,19 @@ class VelocitySetpoints:
         if b.velocity_setpoints != "irregular" or not streaming or \
                 not b.irregular_gap_periods / c.setpoint_rate_hz < gap_s <= MAX_LATE_GAP_S:
             return
+        self._hold(now_s, f"the stream is irregular: {1e3 * gap_s:.0f} ms between two")
+
+    def note_loss(self, now_s: float, loss_fraction: float) -> None:
+        """``irregular``: a link losing more than ``irregular_loss_fraction`` of the autopilot's position
+        stream loses setpoints too (``companion.link.loss``): velocity setpoints for ``irregular_hold_s``."""
+        b = self.config.budget
+        if b.velocity_setpoints == "irregular" and loss_fraction > b.irregular_loss_fraction:
+            self._hold(now_s, f"the link loses {100 * loss_fraction:.0f} % of the position stream")
+
+    def _hold(self, now_s: float, why: str) -> None:
+        b = self.config.budget
         if now_s >= self._until_s:
-            self.log.event(now_s, f"setpoints: velocity setpoints for {b.irregular_hold_s:g} s (the stream "
-                                  f"is irregular: {1e3 * gap_s:.0f} ms between two)")
+            self.log.event(now_s, f"setpoints: velocity setpoints for {b.irregular_hold_s:g} s ({why})")
         self._until_s = now_s + b.irregular_hold_s
 
     def setpoint(self, now_s: float, sp: Setpoint, veh: VehicleState, position_time_s: float) -> Setpoint:
@@ -155,6 +166,7 @@ class SetpointShaper:
         c = self.config
         with self._lock:
             self.velocity.note_gap(now_s, now_s - self._last_sent_s, streaming=self._made is not None)
+            self.velocity.note_loss(now_s, link.snapshot.position_loss_fraction)
             by_velocity = veh is not None and self.velocity.active(now_s)
             if by_velocity and veh is not None:
                 sp = self.velocity.setpoint(now_s, sp, veh, link.position_time_s())

@@ -36,6 +36,7 @@ from companion.common import fastcodec
 from companion.common.frames import Vec3, geodetic_to_ned  # noqa: E402
 from companion.common.statustext import statustext_chunks
 from companion.link import gimbal, px4  # noqa: E402
+from companion.link.loss import StreamLossMeter
 from companion.link.protocol import MissionStatus, PlatformFix, VehicleSnapshot  # noqa: E402
 from companion.link.signing import SigningConfig, SigningGuard  # noqa: E402
 from companion.link.transport import DatagramTransport  # noqa: E402
@@ -206,6 +207,7 @@ class MavlinkLink:
         # (local time of the sample, decoded status) from GIMBAL_DEVICE_ATTITUDE_STATUS of our system
         self.gimbal_status: deque[tuple[float, gimbal.GimbalStatus]] = deque(maxlen=64)
         self.stats = LinkStats()
+        self.position_loss = StreamLossMeter()          # gaps in the accepted LOCAL_POSITION_NED stream
         # COMMAND_LONGs addressed to our (sysid, compid), for the service to act on and acknowledge
         self.incoming_commands: deque[IncomingCommand] = deque(maxlen=32)
         self._last_hb_s = -math.inf
@@ -384,8 +386,10 @@ class MavlinkLink:
                 self.stats.rx_implausible += 1
                 return
             if self._remote_time_to_local(now_s, m.time_boot_ms / 1000.0, establish=True) is not None:
+                self.position_loss.note(m.time_boot_ms / 1000.0)
                 self.snapshot = _replace(s, position_ned_m=p, velocity_ned_m_s=v, position_rx_s=now_s,
-                                         time_boot_ms=m.time_boot_ms)
+                                         time_boot_ms=m.time_boot_ms,
+                                         position_loss_fraction=self.position_loss.fraction)
         elif t == "ATTITUDE":
             if self._stale(now_s, m.time_boot_ms / 1000.0):
                 self.stats.rx_implausible += 1

@@ -36,6 +36,8 @@ class VehicleSnapshot:
     distance_bottom_m: float = math.nan
     home: tuple[float, float, float] | None = None
     time_boot_ms: int = 0
+    # the share of the position stream's samples the link lost lately (``companion.link.loss``)
+    position_loss_fraction: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -147,6 +147,7 @@ def build_report(run: LandingRun) -> dict[str, Any]:
                                 is not None), default=math.nan), 1),   # the vehicle's, in flight
         "setpoints_sent": len(g.log.setpoints),
         "setpoints_filled": sum(r.filled for r in g.log.setpoints),    # real time: by the stream's thread
+        "setpoints_by_velocity": sum(r.by_velocity for r in g.log.setpoints),
         "platform_updates": len(g.log.platform_updates_s),
         "sim_time_s": _r(run.end_t_s, 3),
         "wall_time_s": _r(run.wall_time_s, 3),
