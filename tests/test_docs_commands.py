@@ -214,6 +214,8 @@ COVERAGE: dict[str, Cover] = {
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_road --runs 300 --seed 1000 --workers 2 --config config/companion_road.toml":
         Cover(f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
+    "sitl campaign campaign_road --runs 300 --seed 2000 --workers 2 --config config/companion_road.toml":
+        Cover(f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_ab --runs 200 --seed 0 --config config/companion.toml --out runs/tuned": Cover(
         "tests/test_sitl_config.py::test_the_documented_campaign_with_a_config",
         "with --runs 1 and --no-plots (200 runs take minutes of CPU), in a scratch directory with a copy of "

@@ -305,6 +305,8 @@ CAMPAIGNS = ["sitl campaign campaign_ab --runs 1000 --seed 0 --out runs/ab",
              "sitl campaign campaign_road --runs 300 --seed 0 --workers 2 "
              "--config config/companion_road.toml",
              "sitl campaign campaign_road --runs 300 --seed 1000 --workers 2 "
+             "--config config/companion_road.toml",
+             "sitl campaign campaign_road --runs 300 --seed 2000 --workers 2 "
              "--config config/companion_road.toml"]
 
 

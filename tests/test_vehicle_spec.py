@@ -189,10 +189,12 @@ def test_bad_vehicle_and_derived_keys_name_the_key(tmp_path: Path, text: str, ke
 
 def test_the_road_config_is_the_shipped_one_with_the_road_vehicle_and_limits() -> None:
     """Besides [vehicle] and [limits], the setpoint rate, the speed reserve, the planner's acceleration
-    limit and its ladder for the speed (config/companion_road.toml says why at each)."""
+    limit, its ladder for the speed and velocity setpoints (config/companion_road.toml says why at
+    each)."""
     shipped, road = load_toml(SHIPPED), load_toml(ROAD)
     speed = {("guidance", "setpoint_rate_hz"): 100.0, ("guidance", "speed_reserve_accel_m_s2"): 3.0,
-             ("mpc", "a_max_m_s2"): 3.0, ("mpc", "far_h_max_s"): 3.0}
+             ("mpc", "a_max_m_s2"): 3.0, ("mpc", "far_h_max_s"): 3.0,
+             ("budget", "velocity_setpoints"): "always"}
 
     def rest(cfg: dict[str, Any]) -> dict[str, Any]:
         return {k: {kk: vv for kk, vv in v.items() if (k, kk) not in speed} if isinstance(v, dict) else v
