@@ -184,26 +184,14 @@ def test_a_stalling_companion_lands_on_velocity_setpoints_where_position_ones_ti
     autopilot holds a position setpoint that the vehicle (11 m/s) flies past and brakes back to it; the
     irregular stream turns velocity setpoints on (the budget's ``irregular``), which a stall holds
     harmlessly."""
-    import dataclasses
-
-    from companion.guidance import GuidanceConfig
-
-    d = load_toml(SIM_A)
-    d["mission"]["vision"] = False
-    d.setdefault("faults", {}).update({"companion_stall_rate_hz": 10.0, "companion_stall_max_s": 0.08})
-    out = {}
-    for pol in ("never", "irregular"):
-        cfg = GuidanceConfig()
-        cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, velocity_setpoints=pol))
-        lock = LockstepLanding(scenario_from_dict(d, "stall-test"), seed=seed, config=cfg)
-        run = lock.run()
-        out[pol] = (build_report(run), run.guidance.log)
+    out = _by_policy({"companion_stall_rate_hz": 10.0, "companion_stall_max_s": 0.08}, seed)
+    for _, _, lock in out.values():
         assert lock.stalls is not None and len(lock.stalls.stalls_s) > 50
-    rep, log = out["irregular"]
+    rep, log, _ = out["irregular"]
     assert rep["success"] and rep["max_tilt_deg"] < 35.0, (rep["touchdown"], rep["max_tilt_deg"])
     assert any("velocity setpoints" in e for _, e in log.events)
     assert sum(s.by_velocity for s in log.setpoints) > 0.5 * len(log.setpoints)
-    never, nlog = out["never"]
+    never, nlog, _ = out["never"]
     assert not any(s.by_velocity for s in nlog.setpoints)
     assert never["max_tilt_deg"] > rep["max_tilt_deg"] + 10.0, (never["max_tilt_deg"], rep["max_tilt_deg"])
 
@@ -213,23 +201,31 @@ def test_a_lossy_link_is_seen_and_flown_on_velocity_setpoints(seed: int) -> None
     """40 % of the datagrams lost each way. The autopilot holds each lost position setpoint while the
     vehicle flies on; the companion sees the loss in the autopilot's position stream
     (``companion.link.loss``: the setpoints it cannot see lost) and turns velocity setpoints on."""
+    out = _by_policy({"link_loss": 0.4}, seed)
+    rep, log, _ = out["irregular"]
+    assert rep["success"] and rep["max_tilt_deg"] < 30.0, (rep["touchdown"], rep["max_tilt_deg"])
+    assert any("of the position stream" in e for _, e in log.events)
+    assert sum(s.by_velocity for s in log.setpoints) > 0.9 * len(log.setpoints)
+    never, nlog, _ = out["never"]
+    assert not any(s.by_velocity for s in nlog.setpoints)
+    assert never["max_tilt_deg"] > rep["max_tilt_deg"] + 5.0, (never["max_tilt_deg"], rep["max_tilt_deg"])
+
+
+def _by_policy(faults: dict[str, float], seed: int) -> dict[str, tuple[dict[str, Any], Any, LockstepLanding]]:
+    """Sim A DGPS-only with ``faults``, flown with position setpoints only ("never") and with the default
+    ("irregular"): each policy's report, guidance log and landing."""
     import dataclasses
 
     from companion.guidance import GuidanceConfig
 
     d = load_toml(SIM_A)
     d["mission"]["vision"] = False
-    d.setdefault("faults", {}).update({"link_loss": 0.4})
+    d.setdefault("faults", {}).update(faults)
     out = {}
     for pol in ("never", "irregular"):
         cfg = GuidanceConfig()
         cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, velocity_setpoints=pol))
-        run = LockstepLanding(scenario_from_dict(d, "loss-test"), seed=seed, config=cfg).run()
-        out[pol] = (build_report(run), run.guidance.log)
-    rep, log = out["irregular"]
-    assert rep["success"] and rep["max_tilt_deg"] < 30.0, (rep["touchdown"], rep["max_tilt_deg"])
-    assert any("of the position stream" in e for _, e in log.events)
-    assert sum(s.by_velocity for s in log.setpoints) > 0.9 * len(log.setpoints)
-    never, nlog = out["never"]
-    assert not any(s.by_velocity for s in nlog.setpoints)
-    assert never["max_tilt_deg"] > rep["max_tilt_deg"] + 5.0, (never["max_tilt_deg"], rep["max_tilt_deg"])
+        lock = LockstepLanding(scenario_from_dict(d, "policy-test"), seed=seed, config=cfg)
+        run = lock.run()
+        out[pol] = (build_report(run), run.guidance.log, lock)
+    return out
