@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections import deque
+from itertools import pairwise
 
 # a gap longer than this is the stream stopped and started again (a reconfigured stream, the autopilot's
 # link restarted), not samples lost on the way
@@ -62,7 +63,7 @@ class StreamLossMeter:
 
     def _estimate(self) -> float:
         t = self._t
-        dts = [b - a for a, b in zip(t, list(t)[1:]) if b - a <= MAX_GAP_S]
+        dts = [b - a for a, b in pairwise(t) if b - a <= MAX_GAP_S]
         if len(dts) < self.min_intervals:
             return 0.0
         nominal = statistics.median(dts)
