@@ -135,8 +135,7 @@ class TouchdownGateConfig:
         max_platform_accel_m_s2 within this long, s, [0, 30] (0: off): on a figure eight's short straight
         the next turn arrives during the final approach, too late to balk. A turn is an acceleration
         above the limit for turn_confirm_s without a break, s, [0, 5]: a figure eight's turn lasts
-        seconds, the platform filter's start-up transient and its noise spikes a tenth of a second (held
-        for a turn, they sent straight-road landings through a 2.5 s hold).
+        seconds, the platform filter's start-up transient and its noise spikes a tenth of a second.
     hold_on_failure_distance_m: a failed landing plan within this horizontal distance of the roof holds
         (and retries after a calm moment) instead of counting towards ABORT, m, [0, 100].
     blend_time_constant_s: the hold reference converges onto the roof with this critically damped time

@@ -69,7 +69,7 @@ class MpcConfig:
     terminal_acceleration_free : bool
         Leave the terminal acceleration free (True) or pin it to the platform's in both modes (False,
         default): a SEARCHING plan free to arrive still braking commits to a touchdown time the LANDING
-        plan, which pins it, cannot fly, and the mode switch slips it (Sim A seed 1 with vision: 0.7 s).
+        plan, which pins it, cannot fly, and the mode switch slips it (docs/planner.md).
     landing_terminal_acceleration_pinned : bool
         LANDING: pin the terminal acceleration to the platform's (horizontal: its estimate; vertical:
         the platform's, 0 for a road vehicle) whatever ``terminal_acceleration_free`` says: the vehicle
