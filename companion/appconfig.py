@@ -196,6 +196,10 @@ SCHEMA: Schema = {
         "time_criterion": Field("str", _M.time_criterion, choices=("effort", "paper"),
                                 doc="how T_A is chosen: effort = W_A T_A^2 + the plan's mean (a / a_max)^2; "
                                     "paper = eq. 11's J(T_A) + W_A T_A^2 (W_A inert when J grows with T_A)"),
+        "terminal_acceleration_free": Field(
+            "bool", _M.terminal_acceleration_free,
+            doc="leave SEARCHING's terminal acceleration free (true) or pin it to the platform's as LANDING "
+                "does (false: the approach commits to a touchdown the landing can fly)"),
         "solver": Field("str", _M.solver, choices=("daqp", "osqp"),
                         doc="the variable-h QPs' solver: daqp (dual active set on the condensed QP) or osqp "
                             "(ADMM, sparse); the fixed-h baseline always runs osqp"),
@@ -239,6 +243,9 @@ SCHEMA: Schema = {
                                     doc="descent acceleration from the hold"),
         "recent_turn_s": Field("float", _TG.recent_turn_s, lo=0.0, hi=30.0, unit="s",
                                doc="at the commit, hold when the platform turned within this long (0: off)"),
+        "turn_confirm_s": Field("float", _TG.turn_confirm_s, lo=0.0, hi=5.0, unit="s",
+                                doc="a turn: the platform's acceleration above max_platform_accel_m_s2 this "
+                                    "long without a break (a shorter spike is the filter's noise)"),
     },
     "touchdown_flare": {
         "enabled": Field("bool", _TF.enabled,

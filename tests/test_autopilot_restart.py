@@ -123,7 +123,7 @@ def test_sitl_fly_guidance_aborts_on_its_watchdog_while_the_autopilot_holds() ->
     """``sitl fly`` (lockstep Guidance): the restart mid-LANDING is noticed within the telemetry timeout
     (ABORT), the autopilot's failsafe holds, the guidance never asks for OFFBOARD again, the vehicle
     stays in the air and the companion hears the restarted autopilot (its fresh boot clock)."""
-    w0, w1 = 10.3, 13.8
+    w0, w1 = 9.3, 12.8
     lock = LockstepLanding(_scenario(SIM_A, [w0, w1], vision=False), seed=1)
     run = lock.run()
     rep = build_report(run)

@@ -146,19 +146,20 @@ def test_flare_config_is_validated_and_loaded(tmp_path) -> None:  # noqa: ANN001
 
 
 def test_windy_landing_is_level_with_the_flare_and_not_without() -> None:
-    """Campaign run 55: a platform at 3.2 m/s through 4.9 m/s of wind: velocity-matched it touches down at
-    6.9 deg of tilt; flared, within 6 deg (2.1), with the relative speed and error still inside their
-    limits. (Run 4 was the witness until the vehicle's speed became the autopilot's 12 m/s instead of 15:
-    it now touches down at 5.8 deg unflared; run 55 before that, until OFFBOARD was entered at once.)"""
+    """Campaign run 4: a platform at 4.5 m/s through 4.9 m/s of wind: velocity-matched it touches down at
+    7.4 deg of tilt; flared, within 6 deg (3.3), with the relative speed and error still inside their
+    limits. (Run 55 was the witness until SEARCHING's terminal acceleration was pinned, 2026-12-21: it
+    now touches down at 5.0 deg unflared; run 4 before it, until the vehicle's speed became the autopilot's
+    12 m/s, and run 55 before that, until OFFBOARD was entered at once.)"""
     from sitl.harness.campaign import variant
     from sitl.harness.lockstep import LockstepLanding
     from sitl.harness.report import build_report
 
     def fly(enabled: bool) -> dict:
-        sc = variant("config/scenarios/campaign_ab.toml", 55)
+        sc = variant("config/scenarios/campaign_ab.toml", 4)
         cfg = dataclasses.replace(GuidanceConfig(),
                                   touchdown_flare=dataclasses.replace(FlareConfig(), enabled=enabled))
-        run = LockstepLanding(sc, seed=55, config=cfg, vision=False).run()
+        run = LockstepLanding(sc, seed=4, config=cfg, vision=False).run()
         rep = build_report(run)
         return {"rep": rep, "events": [e for _, e in run.guidance.log.events if "flare" in e]}
 

@@ -16,7 +16,8 @@ from companion.mpc.planner import LandingPlanner
 from companion.mpc.track_frame import inscribed_speed_box, track_rotation
 
 UP = 2
-ROAD_MPC = MpcConfig(a_max_m_s2=3.5, max_speed_m_s=35.0)
+# SEARCHING's terminal acceleration free, as config/companion_road.toml flies it
+ROAD_MPC = MpcConfig(a_max_m_s2=3.5, max_speed_m_s=35.0, terminal_acceleration_free=True)
 
 
 @pytest.mark.parametrize("heading_deg", [0.0, 37.0, 111.0, -150.0])

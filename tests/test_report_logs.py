@@ -134,12 +134,12 @@ def test_report_of_a_killed_flight_and_of_nothing(tmp_path: Path) -> None:
     assert out.returncode == 4 and "no such log directory" in out.stderr
 
 
-@pytest.mark.parametrize("seed", [3, pytest.param(4, marks=pytest.mark.xfail(strict=True, reason=(
-    "seed 4 (2026-12-20): the logs put the contact 0.11 s after the truth's (12.005 against 11.896 s) and "
-    "0.09 m off the roof centre against 0.02 m: the bias fit misses this faster descent's instant")))])
+@pytest.mark.parametrize("seed", [3, 4])
 def test_the_contact_instant_holds_across_seeds(tmp_path: Path, seed: int) -> None:
     """Seed 3 put the logs' contact 0.21 s early while the bias was fitted together with a radar lag (on a
-    steady descent the two trade off freely); the bias alone puts it within tens of ms."""
+    steady descent the two trade off freely); the bias alone puts it within tens of ms. Seed 4 was a
+    strict xfail until 2026-12-21 (its logs put the contact 0.11 s after the truth's on a faster descent);
+    with SEARCHING's terminal acceleration pinned its flight descends as the others do, and it holds."""
     b = Bench(tmp_path, seed=seed)
     assert b.run(3.0, lambda b: b.svc.link_up(b.clock.now()))
     assert b.cmd("land")["ok"]

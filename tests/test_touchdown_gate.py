@@ -319,6 +319,32 @@ def test_hold_in_wind_and_after_a_recent_turn() -> None:
     assert off.at_commit(8.0, 2.5, wind_tilt_deg=10.0).go
 
 
+def test_a_recent_turn_is_a_sustained_acceleration_not_a_spike() -> None:
+    """The platform filter's start-up transient (0.1-0.2 s above the limit on a straight road) and its
+    noise spikes are no turn; a figure eight's turn (seconds above the limit) is."""
+    cfg = TouchdownGateConfig(recent_turn_s=6.0, turn_confirm_s=0.5)
+    for above_s, go in ((0.2, True), (0.45, True), (0.6, False), (2.0, False)):
+        g = TouchdownGate(cfg)
+        t = _feed(g, 0.1, 0.1 + above_s, (0.65, 0.0), 2.0)
+        _feed(g, t, 5.0, (0.05, 0.0), 2.0)
+        d = g.at_commit(5.0, 2.5)
+        assert d.go is go, (above_s, d)
+        assert go or d.reason is GateReason.RECENT_TURN
+    # spikes that never last: no turn however many
+    g = TouchdownGate(cfg)
+    t = 0.0
+    for _ in range(10):
+        t = _feed(g, t, t + 0.3, (0.9, 0.0), 2.0)
+        t = _feed(g, t, t + 0.1, (0.05, 0.0), 2.0)
+    t = _feed(g, t, t + 2.0, (0.05, 0.0), 2.0)      # calm for longer than the trend window
+    assert g.at_commit(t, 2.5).go
+    # turn_confirm_s = 0: every sample above the limit counts (the rule as it was)
+    g = TouchdownGate(TouchdownGateConfig(recent_turn_s=6.0, turn_confirm_s=0.0))
+    t = _feed(g, 0.1, 0.2, (0.65, 0.0), 2.0)
+    _feed(g, t, 5.0, (0.05, 0.0), 2.0)
+    assert g.at_commit(5.0, 2.5).reason is GateReason.RECENT_TURN
+
+
 def test_predicted_drag_tilt_from_the_drag_now() -> None:
     from companion.mission.flare import AIR_DENSITY_KG_M3, GRAVITY_M_S2, predicted_drag_tilt_deg
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from bench import tradeoff
+from companion.mpc import MpcConfig
 from sitl.harness.companion_config import load_guidance_file
 
 
@@ -45,6 +46,6 @@ def test_two_weights_two_runs_table_front_and_plot(tmp_path: Path) -> None:
         assert (tmp_path / "t" / f"w_{r['w_a_1_s2']:g}" / "runs.jsonl").read_text().count("\n") == 2
     assert set(res["pareto_front"]) <= {0.02, 0.5} and res["pareto_front"]
     assert png.stat().st_size > 10_000
-    assert res["machine"]["logical_cores"] and res["default_w_a_1_s2"] == 0.1
+    assert res["machine"]["logical_cores"] and res["default_w_a_1_s2"] == MpcConfig().w_a_1_s2
     again = tradeoff.run((0.02,), runs=2, seed=3, out=tmp_path / "t", workers=1, verbose=False)
     assert again["rows"][0] == res["rows"][0]

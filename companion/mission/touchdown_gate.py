@@ -133,7 +133,9 @@ class TouchdownGateConfig:
         below max_tilt_deg only runs into max_hold_s.
     recent_turn_s: at the commit, hold when the platform's acceleration was above
         max_platform_accel_m_s2 within this long, s, [0, 30] (0: off): on a figure eight's short straight
-        the next turn arrives during the final approach, too late to balk.
+        the next turn arrives during the final approach, too late to balk. A turn is an acceleration
+        above the limit for turn_confirm_s without a break, s, [0, 5]: a figure eight's turn lasts
+        seconds, the platform filter's start-up transient and its noise spikes a tenth of a second.
     hold_on_failure_distance_m: a failed landing plan within this horizontal distance of the roof holds
         (and retries after a calm moment) instead of counting towards ABORT, m, [0, 100].
     blend_time_constant_s: the hold reference converges onto the roof with this critically damped time
@@ -169,6 +171,7 @@ class TouchdownGateConfig:
     hold_in_wind_deg: float = 9.0
     flared_max_tilt_deg: float = 9.0
     recent_turn_s: float = 6.0
+    turn_confirm_s: float = 0.5
 
     def __post_init__(self) -> None:
         checks = [
@@ -202,6 +205,7 @@ class TouchdownGateConfig:
             (self.max_tilt_deg <= self.flared_max_tilt_deg <= 60.0,
              "flared_max_tilt_deg in [max_tilt_deg, 60]"),
             (0.0 <= self.recent_turn_s <= 30.0, "recent_turn_s in [0, 30]"),
+            (0.0 <= self.turn_confirm_s <= 5.0, "turn_confirm_s in [0, 5]"),
         ]
         for ok, what in checks:
             if not ok:
@@ -232,7 +236,8 @@ class TouchdownGate:
         self.last_decision: GateDecision | None = None
         self._accel: deque[tuple[float, float, float]] = deque()
         self._tilt: deque[tuple[float, float]] = deque()
-        self.last_turn_s = -math.inf      # last time the platform's acceleration was above the limit
+        self.last_turn_s = -math.inf      # last time of a turn: above the limit for turn_confirm_s
+        self._above_since_s: float | None = None   # the platform's acceleration above the limit since
         self.lost_s = 0.0                 # time held more than lost_offset_m off the roof, this landing
         self._lost_at_s: float | None = None
 
@@ -255,7 +260,12 @@ class TouchdownGate:
         if platform_accel_xy_m_s2 is not None and all(math.isfinite(x) for x in platform_accel_xy_m_s2):
             self._accel.append((t_s, float(platform_accel_xy_m_s2[0]), float(platform_accel_xy_m_s2[1])))
             if math.hypot(platform_accel_xy_m_s2[0], platform_accel_xy_m_s2[1]) > c.max_platform_accel_m_s2:
-                self.last_turn_s = t_s
+                if self._above_since_s is None:
+                    self._above_since_s = t_s
+                if t_s - self._above_since_s >= c.turn_confirm_s:
+                    self.last_turn_s = t_s
+            else:
+                self._above_since_s = None
         if tilt_deg is not None and math.isfinite(tilt_deg):
             self._tilt.append((t_s, float(tilt_deg)))
         while self._accel and self._accel[0][0] < t_s - keep:

@@ -67,7 +67,9 @@ class MpcConfig:
         Sampling-time range, s, 0 < h_min < h_max <= 2; the T_A search's time-to-go range is
         ``[N h_min, min(N, weight_reference_knots) h_max]`` (``t_go_max_s``).
     terminal_acceleration_free : bool
-        Leave the terminal acceleration free (True, default) or pin it to the platform's (both modes).
+        Leave the terminal acceleration free (True) or pin it to the platform's in both modes (False,
+        default): a SEARCHING plan free to arrive still braking commits to a touchdown time the LANDING
+        plan, which pins it, cannot fly, and the mode switch slips it (docs/planner.md).
     landing_terminal_acceleration_pinned : bool
         LANDING: pin the terminal acceleration to the platform's (horizontal: its estimate; vertical:
         the platform's, 0 for a road vehicle) whatever ``terminal_acceleration_free`` says: the vehicle
@@ -173,7 +175,7 @@ class MpcConfig:
     a_max_m_s2: float = 5.0
     j_max_m_s3: float = 10.0
     q_a_1_m2: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    w_a_1_s2: float = 0.1
+    w_a_1_s2: float = 0.3
     time_criterion: str = "effort"
     r_a_normalised: float = 1e-2
     q_l_pos_1_m2: tuple[float, float, float] = (1.0, 1.0, 1.0)
@@ -183,7 +185,7 @@ class MpcConfig:
     touchdown_vertical_speed_m_s: float = 0.4
     h_min_s: float = 0.005
     h_max_s: float = 1.0
-    terminal_acceleration_free: bool = True
+    terminal_acceleration_free: bool = False
     landing_terminal_acceleration_pinned: bool = True
     late_fallback_t_go_s: float = 2.0
     min_closing_speed_m_s: float = 1.0
