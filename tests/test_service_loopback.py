@@ -118,6 +118,18 @@ def wait_status(comp: CompanionProcess, pred, timeout_s: float, what: str) -> di
     raise AssertionError(f"timed out waiting for {what}; last status {json.dumps(last)[:800]}")
 
 
+def wait_log_mode(comp: CompanionProcess, modes: tuple[str, ...], timeout_s: float) -> str:
+    """The first of ``modes`` the service's event log announces (``mission <mode>: <reason>``)."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        for line in comp.output().splitlines():
+            head = line.split(":", 1)[0]
+            if head.startswith("mission ") and head[len("mission "):] in modes:
+                return head[len("mission "):]
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for mission mode {modes}; log tail {comp.output()[-800:]}")
+
+
 def gcs_land_command(port: int, timeout_s: float = 5.0) -> int:
     """A pymavlink ground station: MAV_CMD_NAV_LAND to the companion (1/191); returns the ACK result."""
     from pymavlink import mavutil
@@ -178,8 +190,10 @@ def loopback(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         comps.append(c2)
         res["restart2_status"] = c2.status()
         res["gcs_ack"] = gcs_land_command(cmd_port)
-        st = wait_status(c2, lambda s: s["mode"] in ("landing", "ending", "abort"), 60, "landing")
-        res["mode_before_kill"] = st["mode"]
+        # kill on the event log's line, not a `companion mission status` poll: each poll is a CLI start-up
+        # (up to 2 s on a loaded 2-core machine), and a kill that late in a fast approach is a different
+        # test (the hold failsafe in the last second before touchdown: the vehicle overruns the roof)
+        res["mode_before_kill"] = wait_log_mode(c2, ("landing", "ending", "abort"), 60)
         t_kill = time.monotonic()
         c2.signal(signal.SIGKILL)
         res["kill_exit"] = c2.wait(10)
