@@ -246,6 +246,14 @@ SCHEMA: Schema = {
         "turn_confirm_s": Field("float", _TG.turn_confirm_s, lo=0.0, hi=5.0, unit="s",
                                 doc="a turn: the platform's acceleration above max_platform_accel_m_s2 this "
                                     "long without a break (a shorter spike is the filter's noise)"),
+        "max_offset_m": Field("float", _TG.max_offset_m, lo=0.01, hi=2.0, unit="m",
+                              doc="holding, descend only within this horizontal distance of the roof centre"),
+        "max_relative_speed_m_s": Field("float", _TG.max_relative_speed_m_s, lo=0.01, hi=5.0, unit="m/s",
+                                        doc="holding, descend only below this horizontal speed relative to "
+                                            "the roof"),
+        "blend_time_constant_s": Field("float", _TG.blend_time_constant_s, lo=0.1, hi=10.0, unit="s",
+                                       doc="holding, the reference converges from the plan onto the roof "
+                                           "with this critically damped time constant"),
     },
     "touchdown_flare": {
         "enabled": Field("bool", _TF.enabled,

@@ -167,7 +167,7 @@ class TouchdownGateConfig:
     max_steady_accel_m_s2: float = 0.9
     balk_min_t_go_s: float = 0.5
     balk_min_height_m: float = 0.6
-    blend_time_constant_s: float = 1.0
+    blend_time_constant_s: float = 0.6
     hold_in_wind_deg: float = 9.0
     flared_max_tilt_deg: float = 9.0
     recent_turn_s: float = 6.0
