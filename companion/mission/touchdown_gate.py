@@ -160,8 +160,8 @@ class TouchdownGateConfig:
     lost_offset_m: float = 5.0
     max_lost_s: float = 4.0
     descent_time_s: float = 2.5
-    descent_speed_m_s: float = 1.0
-    descent_accel_m_s2: float = 2.0
+    descent_speed_m_s: float = 1.3
+    descent_accel_m_s2: float = 3.0
     hold_on_failure_distance_m: float = 10.0
     balk_accel_m_s2: float = 0.8
     max_steady_accel_m_s2: float = 0.9
