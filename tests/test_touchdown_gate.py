@@ -250,7 +250,7 @@ def test_sim_b_waits_out_the_turn() -> None:
     rep0, events0 = _fly(False)
     assert not any("touchdown gate" in e for e in events0)
     tilt0 = max(abs(rep0["touchdown"]["roll_deg"]), abs(rep0["touchdown"]["pitch_deg"]))
-    # 2026-12-21: 1.6 deg with the gate (0.7 with its descent at 1 m/s, 2 m/s^2), 2.3 without
+    # the margin: 1.6 deg with the gate, 2.3 without
     assert tilt0 > max(abs(td["roll_deg"]), abs(td["pitch_deg"])) + 0.5, (rep0["touchdown"], td)
 
 
