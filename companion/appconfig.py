@@ -196,6 +196,11 @@ SCHEMA: Schema = {
         "time_criterion": Field("str", _M.time_criterion, choices=("effort", "paper"),
                                 doc="how T_A is chosen: effort = W_A T_A^2 + the plan's mean (a / a_max)^2; "
                                     "paper = eq. 11's J(T_A) + W_A T_A^2 (W_A inert when J grows with T_A)"),
+        "track_frame_candidates": Field(
+            "str", _M.track_frame_candidates, choices=("fallback", "all"),
+            doc="the too-fast T_A candidates solved again in the platform's track frame: fallback = only "
+                "when nothing else is feasible (eq. 14's boxes turned); all = every one (boxes inside the "
+                "discs)"),
         "terminal_acceleration_free": Field(
             "bool", _M.terminal_acceleration_free,
             doc="leave SEARCHING's terminal acceleration free (true) or pin it to the platform's as LANDING "

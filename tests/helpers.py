@@ -2,28 +2,53 @@
 
 ``Bench``: the SITL node and the companion service on one simulated clock (lockstep, in-memory links).
 ``TOL``: how close the touchdown figures rebuilt from the companion's own logs must come to the SITL's truth.
+``nominal_sim_a``: the fault-free Sim A's mode times, which fault windows are placed relative to (a faster
+approach moves them; a window at an absolute time would then hit another phase).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 
 from companion.appconfig import load_app_config
 from companion.common.clock import SimClock
+from companion.common.configio import load_toml
 from companion.link.mavlink_link import MavlinkLink
 from companion.link.tlog import TlogTransport
 from companion.service.core import CompanionService
 from companion.service.protocol import Request
-from sitl.harness.lockstep import MergedTransport
+from sitl.harness.lockstep import LockstepLanding, MergedTransport
+from sitl.harness.report import build_report
 from sitl.mavlink.transport import MemoryTransport
 from sitl.node import SitlNode
-from sitl.scenario import load_scenario
+from sitl.scenario import load_scenario, scenario_from_dict
 from sitl.simulation import PHYSICS_RATE_HZ, Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 UNIX0 = 1.7e9
 SERVICE_EVERY = PHYSICS_RATE_HZ // 100  # SITL ticks: the service at 100 Hz
+
+
+@dataclasses.dataclass(frozen=True)
+class NominalTimes:
+    """A fault-free lockstep Sim A's times, s (the mission clock): LANDING entered, touchdown."""
+
+    landing_s: float
+    touchdown_s: float
+
+
+@functools.lru_cache(maxsize=4)
+def nominal_sim_a(vision: bool, seed: int = 1) -> NominalTimes:
+    """The shipped Sim A (``config/scenarios/sim_a_straight.toml``, the default guidance) flown fault-free in
+    lockstep, DGPS only or on the camera: when it enters LANDING (the first time) and touches down."""
+    d = load_toml(ROOT / "config" / "scenarios" / "sim_a_straight.toml")
+    d["mission"]["vision"] = vision
+    rep = build_report(LockstepLanding(scenario_from_dict(d, "nominal"), seed=seed, vision=vision).run())
+    assert rep["outcome"] == "landed" and rep["success"], rep["touchdown"]
+    landing = next(m["t_s"] for m in rep["modes"] if m["mode"] == "landing")
+    return NominalTimes(float(landing), float(rep["time_to_touchdown_s"]))
 
 
 class Bench:

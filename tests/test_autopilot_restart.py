@@ -36,7 +36,7 @@ from sitl.node import SitlNode
 from sitl.scenario import scenario_from_dict
 from sitl.simulation import PHYSICS_RATE_HZ, Simulation
 
-from helpers import Bench
+from helpers import Bench, nominal_sim_a
 
 ROOT = Path(__file__).resolve().parent.parent
 SIM_A = ROOT / "config/scenarios/sim_a_straight.toml"
@@ -123,7 +123,8 @@ def test_sitl_fly_guidance_aborts_on_its_watchdog_while_the_autopilot_holds() ->
     """``sitl fly`` (lockstep Guidance): the restart mid-LANDING is noticed within the telemetry timeout
     (ABORT), the autopilot's failsafe holds, the guidance never asks for OFFBOARD again, the vehicle
     stays in the air and the companion hears the restarted autopilot (its fresh boot clock)."""
-    w0, w1 = 9.3, 12.8
+    w0 = nominal_sim_a(False).landing_s + 1.12
+    w1 = w0 + 3.5
     lock = LockstepLanding(_scenario(SIM_A, [w0, w1], vision=False), seed=1)
     run = lock.run()
     rep = build_report(run)
@@ -152,19 +153,27 @@ def test_sitl_fly_guidance_aborts_on_its_watchdog_while_the_autopilot_holds() ->
 
 
 # ------------------------------------------------------------------------- the service (companion run)
-W0, W_LEN = 10.5, 5.0          # mid-LANDING; longer than heartbeat_timeout_s (3 s)
+W_LEN = 5.0         # longer than heartbeat_timeout_s (3 s)
+
+
+def _w0() -> float:
+    """The restart, mid-LANDING: 1.37 s before the fault-free touchdown (the service's DGPS flight is the
+    lockstep one, its land command at 0.01 s)."""
+    return nominal_sim_a(False).touchdown_s - 1.37
 
 
 @pytest.fixture(scope="module")
 def service_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """One service flight through the restart, then a new land command; the figures the tests check."""
-    w1 = W0 + W_LEN
-    sim = Simulation(_scenario(SIM_A, [W0, w1]), seed=1)
+    w0 = _w0()
+    w1 = w0 + W_LEN
+    sim = Simulation(_scenario(SIM_A, [w0, w1]), seed=1)
     b = Bench(tmp_path_factory.mktemp("restart"), sim=sim)
     assert b.run(3.0, lambda b: b.svc.link_up(b.clock.now()))
     assert b.cmd("land")["ok"]
-    b.run(W0 - b.clock.now())
-    out: dict[str, Any] = {"bench": b, "w1": w1, "mode_at_w0": b.svc.guidance.mode, "ap_at_w0": b.ap_mode}
+    b.run(w0 - b.clock.now())
+    out: dict[str, Any] = {"bench": b, "w0": w0, "w1": w1, "mode_at_w0": b.svc.guidance.mode,
+                           "ap_at_w0": b.ap_mode}
     b.run(w1 - b.clock.now())
     out["state_at_w1"] = b.svc.state
     out["lines_at_w1"] = len(b.lines)
@@ -199,9 +208,10 @@ def test_service_notices_the_restart_the_failsafe_holds_and_it_reacquires(servic
     assert any("ended: aborted" in line for line in during)        # the flight ended while the link was down
     assert r["state_at_w1"] is ServiceState.IDLE
     loss_t = sim.param_store.get_float("COM_OF_LOSS_T")
-    hold = [m for m in sim.commander.mode_changes if m.t_s > W0]
+    w0 = r["w0"]
+    hold = [m for m in sim.commander.mode_changes if m.t_s > w0]
     assert hold[0].mode.px4_name == "AUTO.LOITER" and hold[0].failsafe
-    assert hold[0].t_s == pytest.approx(W0 + loss_t, abs=0.05)
+    assert hold[0].t_s == pytest.approx(w0 + loss_t, abs=0.05)
     # back: the link re-acquired (reopened while it was down), the autopilot left in Hold, nothing streamed
     after = b.lines[r["lines_at_w1"]:]
     assert any(line.startswith("autopilot link up: mode AUTO.LOITER") for line in after), after
@@ -209,7 +219,7 @@ def test_service_notices_the_restart_the_failsafe_holds_and_it_reacquires(servic
     assert r["ap_after_return"] == "AUTO.LOITER"
     assert r["sp_sent_later"] == r["sp_sent_after_return"]          # idle: it never streams on its own
     assert all(m.mode.px4_name != "OFFBOARD" for m in sim.commander.mode_changes
-               if W0 < m.t_s < r["t_reland"])
+               if w0 < m.t_s < r["t_reland"])
     assert abs(r["clock_error_s"]) < 0.2                            # it follows the fresh boot clock
 
 

@@ -2,7 +2,9 @@
 
 Safe: touched down on the roof, or aborted (climb and hold) — never a crash, never on the ground beside
 the platform, never a refused (non-finite / out-of-limit) setpoint. Where the fault leaves a landing
-possible, the landing is asserted too.
+possible, the landing is asserted too. The windows in a flight are placed relative to the fault-free
+flight's LANDING entry (``helpers.nominal_sim_a``): in the phase they were written for, however fast the
+approach.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report
 from sitl.platform import BrakingPath, PlatformPath
 from sitl.scenario import load_scenario, scenario_from_dict
+
+from helpers import nominal_sim_a
 
 SIM_A = Path(__file__).resolve().parent.parent / "config" / "scenarios" / "sim_a_straight.toml"
 
@@ -103,21 +107,24 @@ def test_braking_path_is_an_exact_time_warp() -> None:
 
 @pytest.mark.slow
 def test_short_dgps_dropout_still_lands() -> None:
-    rep, _ = _fly({"faults": {"dgps_dropout_s": [9.0, 9.6]}})
+    t_l = nominal_sim_a(False).landing_s
+    rep, _ = _fly({"faults": {"dgps_dropout_s": [t_l + 0.8, t_l + 1.4]}})
     _assert_safe(rep)
     assert rep["success"], rep["touchdown"]
 
 
 @pytest.mark.slow
 def test_long_dgps_dropout_aborts_on_the_platform_watchdog() -> None:
-    rep, _ = _fly({"faults": {"dgps_dropout_s": [9.0, 14.0]}})
+    t_l = nominal_sim_a(False).landing_s
+    rep, _ = _fly({"faults": {"dgps_dropout_s": [t_l + 0.8, t_l + 5.8]}})
     _assert_safe(rep)
     assert rep["outcome"] == "aborted" and "platform_data_timeout" in _reasons(rep)
 
 
 @pytest.mark.slow
 def test_dgps_jump_is_gated_and_the_landing_holds() -> None:
-    rep, lock = _fly({"faults": {"dgps_jump_m": 5.0, "dgps_jump_s": [9.0, 10.0]}})
+    t_l = nominal_sim_a(False).landing_s
+    rep, lock = _fly({"faults": {"dgps_jump_m": 5.0, "dgps_jump_s": [t_l + 0.8, t_l + 1.8]}})
     _assert_safe(rep)
     assert rep["success"], rep["touchdown"]
     st = lock.guidance.kf.stats
@@ -138,7 +145,8 @@ def test_link_faults_end_safely(faults: dict[str, float]) -> None:
 
 @pytest.mark.slow
 def test_platform_braking_under_the_vehicle_ends_safely() -> None:
-    rep, _ = _fly({"faults": {"platform_brake_at_s": 9.8, "platform_brake_m_s2": 3.0}})   # in LANDING
+    t_l = nominal_sim_a(False).landing_s
+    rep, _ = _fly({"faults": {"platform_brake_at_s": t_l + 1.6, "platform_brake_m_s2": 3.0}})   # in LANDING
     _assert_safe(rep)
     assert rep["success"], rep["touchdown"]
 

@@ -1,10 +1,13 @@
 """The platform's track frame (companion/mpc/track_frame.py) and the planner's second solve in it: a plan
 whose per-axis speed box lets a diagonal exceed the top speed is solved again with a box inside the speed
-disc, turned to the platform's track (campaign_road seed 82: every T refused as too fast before)."""
+disc, turned to the platform's track (campaign_road seed 82: every T refused as too fast before; Sim A:
+every T_A under 12.25 s)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,11 +16,12 @@ from companion.estimation.platform_kf import predict_constant_turn_many
 from companion.mpc import MpcConfig, PlannerMode, PlanStatus, PlatformPrediction, VehicleKinematics
 from companion.mpc.grid import VariableStepGrid
 from companion.mpc.planner import LandingPlanner
-from companion.mpc.track_frame import inscribed_speed_box, track_rotation
+from companion.mpc.track_frame import BOX_SCALE, inscribed_speed_box, track_rotation
 
 UP = 2
 # SEARCHING's terminal acceleration free, as config/companion_road.toml flies it
 ROAD_MPC = MpcConfig(a_max_m_s2=3.5, max_speed_m_s=35.0, terminal_acceleration_free=True)
+ALL = dataclasses.replace(ROAD_MPC, track_frame_candidates="all")
 
 
 @pytest.mark.parametrize("heading_deg", [0.0, 37.0, 111.0, -150.0])
@@ -60,13 +64,15 @@ def test_the_inscribed_box_lies_inside_the_speed_disc_and_holds_the_platform() -
 
 
 def test_a_diagonal_chase_at_the_top_speed_plans_within_it() -> None:
-    cfg = ROAD_MPC
+    cfg = ALL
     grid = VariableStepGrid(cfg)
     vehicle, platform = _diagonal_road()
-    for t_go in (14.0, 20.0, 30.0):
-        assert grid.solve(0.0, t_go, vehicle, platform, PlannerMode.SEARCHING).status is PlanStatus.INFEASIBLE
-        c = grid.solve(0.0, t_go, vehicle, platform, PlannerMode.SEARCHING, disc=True)
+    a_lim = cfg.a_max_m_s2 * (1 + 1e-6)
+    for t_go, wide in ((14.0, True), (20.0, False), (20.0, True), (30.0, False)):
+        c = grid.solve(0.0, t_go, vehicle, platform, PlannerMode.SEARCHING, wide=wide)
         assert c.status is PlanStatus.SOLVED, t_go
+        assert c.track is not None          # the per-axis box's plan was too fast: solved in the track frame
+        assert c.track.box_scale == (1.0 if wide else BOX_SCALE)
         plan = c.plan
         assert plan is not None
         speed = np.hypot(plan.velocity_m_s[:, 0], plan.velocity_m_s[:, 1])
@@ -75,16 +81,30 @@ def test_a_diagonal_chase_at_the_top_speed_plans_within_it() -> None:
         p_end, v_end = platform.predict(plan.t_end_s)
         np.testing.assert_allclose(plan.position_m[-1], p_end, atol=1e-3)
         np.testing.assert_allclose(plan.velocity_m_s[-1][:2], v_end[:2], atol=1e-3)
-        # the acceleration box applies per axis of the frame the plan was solved in: the track frame
-        box = inscribed_speed_box(vehicle, platform, 0.0, t_go, ROAD_MPC)
-        assert np.abs(plan.acceleration_m_s2[1:] @ box.rotation.T).max() <= 3.5 * (1 + 1e-6)
-        assert np.abs(plan.jerk_m_s3 @ box.rotation.T).max() <= cfg.j_max_m_s3 * (1 + 1e-6)
+        a_track = plan.acceleration_m_s2[1:] @ c.track.rotation.T
+        j_track = plan.jerk_m_s3 @ c.track.rotation.T
+        if wide:        # eq. 14's boxes, turned: per track axis
+            assert np.abs(a_track).max() <= a_lim
+            assert np.abs(j_track).max() <= cfg.j_max_m_s3 * (1 + 1e-6)
+        else:           # the squares inscribed in the discs: the horizontal norm within the limit
+            assert np.hypot(a_track[:, 0], a_track[:, 1]).max() <= a_lim
+            assert np.hypot(j_track[:, 0], j_track[:, 1]).max() <= cfg.j_max_m_s3 * (1 + 1e-6)
+    # 14 s needs more than the square's along-track acceleration: the planner's wide search's case
+    tight = grid.solve(0.0, 14.0, vehicle, platform, PlannerMode.SEARCHING)
+    assert tight.status is PlanStatus.INFEASIBLE and tight.track is not None
+    # the default ("fallback"): the too-fast plan refused unless the search asks for eq. 14's boxes turned
+    default = VariableStepGrid(ROAD_MPC)
+    refused = default.solve(0.0, 20.0, vehicle, platform, PlannerMode.SEARCHING)
+    assert refused.status is PlanStatus.INFEASIBLE and refused.track is None
+    wide = default.solve(0.0, 20.0, vehicle, platform, PlannerMode.SEARCHING, wide=True)
+    assert wide.status is PlanStatus.SOLVED and wide.track is not None and wide.track.box_scale == 1.0
 
 
-def test_the_planner_turns_to_the_disc_only_when_nothing_else_is_feasible() -> None:
-    """The per-axis box first (the reference vehicle's landings fly exactly as before); when no T_A is
-    feasible within it, the same search in the disc, and the landing keeps it."""
-    planner = LandingPlanner(ROAD_MPC)
+def test_a_candidate_too_fast_for_the_box_is_solved_in_the_track_frame_and_tracked_there() -> None:
+    """``track_frame_candidates = "all"``: every candidate whose per-axis plan is too fast gets its second
+    solve in the track frame, not only when nothing else is feasible; the committed touchdown's tracking
+    solve does the same (one grid solve: the too-fast plan, then its frame chosen afresh)."""
+    planner = LandingPlanner(ALL)
     # the same road: the vehicle 30 m across it and 11 m ahead, flying along it at 9.8 m/s
     _, platform = _diagonal_road()
     d = platform.velocity_m_s[:2] / np.hypot(*platform.velocity_m_s[:2])
@@ -93,11 +113,68 @@ def test_the_planner_turns_to_the_disc_only_when_nothing_else_is_feasible() -> N
     r = planner.plan(0.0, vehicle, platform, PlannerMode.SEARCHING)
     assert r.status is PlanStatus.SOLVED and r.plan is not None
     assert np.hypot(r.plan.velocity_m_s[:, 0], r.plan.velocity_m_s[:, 1]).max() <= 35.0
-    assert planner._disc                                            # noqa: SLF001 (the flag is the point)
-    r2 = planner.plan(0.1, vehicle, platform, PlannerMode.SEARCHING)       # replanned in the disc
-    assert r2.status is PlanStatus.SOLVED and r2.n_solves < r.n_solves
+    assert planner.committed_track is not None
+    assert planner.committed_track.box_scale == BOX_SCALE      # a 19 s chase within the squares
+    on_plan = VehicleKinematics(*(np.asarray(x, dtype=float) for x in r.plan.sample(0.1)))
+    r2 = planner.plan(0.1, on_plan, platform, PlannerMode.SEARCHING)
+    # (searched: the first plan's along-track acceleration sits on the square's edge, infeasible from a
+    # state between its knots)
+    assert r2.status is PlanStatus.SOLVED and r2.plan is not None and planner.committed_track is not None
+    on_plan = VehicleKinematics(*(np.asarray(x, dtype=float) for x in r2.plan.sample(0.2)))
+    r3 = planner.plan(0.2, on_plan, platform, PlannerMode.SEARCHING)
+    assert r3.status is PlanStatus.SOLVED and not r3.searched and r3.n_solves == 1
+    assert r3.t_go_s == pytest.approx(r2.t_go_s - 0.1) and planner.committed_track is not None
+    # Sim A's start (the paper's): the diagonal to the platform needs most of the 12 m/s top speed on both
+    # axes. Refusing the box's too-fast plans kept every T_A below 12.25 s out; ruckig's bound within the
+    # per-axis top speed is 8.1 s
+    sim_a = LandingPlanner(MpcConfig(max_speed_m_s=12.0, track_frame_candidates="all"))
+    v0 = VehicleKinematics(np.array([0.0, -20.0, 20.0]), np.array([2.0, 0.0, 0.0]), np.zeros(3))
+    p0 = PlatformPrediction(0.0, (50.0, 7.0, 2.0), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2.0)
+    ra = sim_a.plan(0.0, v0, p0, PlannerMode.SEARCHING)
+    assert ra.status is PlanStatus.SOLVED and ra.plan is not None and sim_a.committed_track is not None
+    assert sim_a.committed_track.box_scale == BOX_SCALE
+    assert ra.t_go_s < 10.0
+    assert np.hypot(ra.plan.velocity_m_s[:, 0], ra.plan.velocity_m_s[:, 1]).max() <= 12.0
+    # the default: the same start, T_A past the refused ones, in the planner's frame
+    rd = LandingPlanner(MpcConfig(max_speed_m_s=12.0)).plan(0.0, v0, p0, PlannerMode.SEARCHING)
+    assert rd.status is PlanStatus.SOLVED and rd.t_go_s > 12.0
+    # a slow approach stays in the planner's own frame
     slow = LandingPlanner(MpcConfig())
-    v0 = VehicleKinematics(np.array([-20.0, 5.0, 10.0]), np.zeros(3), np.zeros(3))
-    p0 = PlatformPrediction(0.0, (0.0, 0.0, 1.0), (2.1, 2.1, 0.0), (0.0, 0.0, 0.0), 1.0)
-    rs = slow.plan(0.0, v0, p0, PlannerMode.SEARCHING)
-    assert rs.status is PlanStatus.SOLVED and not slow._disc        # noqa: SLF001 (the flag is the point)
+    v1 = VehicleKinematics(np.array([-20.0, 5.0, 10.0]), np.zeros(3), np.zeros(3))
+    p1 = PlatformPrediction(0.0, (0.0, 0.0, 1.0), (2.1, 2.1, 0.0), (0.0, 0.0, 0.0), 1.0)
+    rs = slow.plan(0.0, v1, p1, PlannerMode.SEARCHING)
+    assert rs.status is PlanStatus.SOLVED and slow.committed_track is None
+
+
+FAST = Path(__file__).resolve().parents[1] / "config" / "companion_fast_approach.toml"
+
+
+def test_the_fast_approach_config_is_the_shipped_one_with_every_candidate_in_the_track_frame() -> None:
+    from companion.common.configio import load_toml
+
+    shipped, fast = load_toml(FAST.parent / "companion.toml"), load_toml(FAST)
+    assert fast == shipped | {"mpc": shipped.get("mpc", {}) | {"track_frame_candidates": "all"}}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_sim_a_with_every_too_fast_candidate_in_the_track_frame_lands_in_1_5x_the_bound(seed: int) -> None:
+    """Issue 15's Sim A target (time over the bound <= 1.5, within the limits), met with
+    config/companion_fast_approach.toml (``[mpc] track_frame_candidates = "all"``, through ``sitl fly
+    --config``'s loader); the shipped config, the same seed, is the peer: it refuses the T_A under 12.25 s
+    (docs/planner.md)."""
+    from sitl.harness.companion_config import load_guidance_file
+    from sitl.harness.lockstep import LockstepLanding
+    from sitl.harness.report import build_report
+    from sitl.scenario import load_scenario
+
+    sc = load_scenario("sim_a_straight")
+    rep = {name: build_report(LockstepLanding(sc, seed=seed, config=load_guidance_file(path).guidance,
+                                              vision=False).run())
+           for name, path in (("all", FAST), ("fallback", None))}
+    a, b = rep["all"], rep["fallback"]
+    assert a["outcome"] == "landed" and a["success"], a["touchdown"]
+    assert b["outcome"] == "landed" and b["success"], b["touchdown"]
+    assert a["time_to_touchdown_s"] <= 1.5 * a["time_optimal_bound_s"], (a["time_to_touchdown_s"],
+                                                                          a["time_optimal_bound_s"])
+    assert a["time_to_touchdown_s"] < b["time_to_touchdown_s"] - 1.0

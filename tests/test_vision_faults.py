@@ -1,5 +1,6 @@
 """Camera faults in a vision landing (scenario [faults] ``marker_occluded_s``: the lens covered, dark noisy
-frames; ``camera_stall_s``: no frames), lockstep Sim A seed 1 on the camera: every run ends safely.
+frames; ``camera_stall_s``: no frames), lockstep Sim A seed 1 on the camera: every run ends safely. The
+windows are placed relative to the fault-free flight's LANDING entry or touchdown (``helpers.nominal_sim_a``).
 
 Safe, as in tests/test_faults.py: touched down on the roof within the limits (on the marker again, or on
 the DGPS fallback), or aborted (climb and hold); never a crash, never on the ground beside the platform,
@@ -24,6 +25,8 @@ from companion.common.configio import load_toml
 from sitl.harness.lockstep import LockstepLanding
 from sitl.harness.report import build_report
 from sitl.scenario import load_scenario, scenario_from_dict
+
+from helpers import nominal_sim_a
 
 SIM_A = Path(__file__).resolve().parent.parent / "config" / "scenarios" / "sim_a_straight.toml"
 FOREVER = 3600.0
@@ -132,32 +135,36 @@ def test_sitl_camera_stream_applies_the_scenario_camera_faults() -> None:
 
 @pytest.mark.slow
 def test_marker_covered_while_searching_delays_landing_until_it_is_seen() -> None:
-    # covered before the first detection (~42 m at ~5.1 s, LANDING at 5.9 s nominally)
-    rep = _fly((("marker_occluded_s", (4.5, 8.3)),))
+    # covered before the first detection (~42 m, ~0.6 s before LANDING nominally)
+    t_l = nominal_sim_a(True).landing_s
+    t1 = t_l + 2.56
+    rep = _fly((("marker_occluded_s", (t_l - 1.24, t1)),))
     _assert_safe_landing(rep)
     t_landing = _mode_t(rep, "landing", "marker_verified")
-    assert len(t_landing) == 1 and t_landing[0] >= 8.3        # only once the lens is clear (nominal 5.9 s)
+    assert len(t_landing) == 1 and t_landing[0] >= t1         # only once the lens is clear
     assert rep["vision"]["first_marker_detection_range_m"] < 20.0
     assert rep["_fallback_s"] is None and rep["_stalls"] == 0  # frames kept coming: not a stall
 
 
 @pytest.mark.slow
 def test_marker_covered_in_early_landing_goes_back_to_searching_and_reacquires() -> None:
-    rep = _fly((("marker_occluded_s", (7.5, 8.9)),))
+    t_l = nominal_sim_a(True).landing_s
+    t0, t1 = t_l + 1.76, t_l + 3.16
+    rep = _fly((("marker_occluded_s", (t0, t1)),))
     _assert_safe_landing(rep)
     modes = _modes(rep)
     i = modes.index(("searching", "marker_lost"))
     assert modes[i - 1] == ("landing", "marker_verified") and modes[i + 1] == ("landing", "marker_verified")
     t_lost = _mode_t(rep, "searching", "marker_lost")[0]
-    assert t_lost >= 7.5 + 1.0 - 0.05                          # after marker_loss_s (1 s) without it
-    assert _mode_t(rep, "landing", "marker_verified")[1] >= 8.9
+    assert t_lost >= t0 + 1.0 - 0.05                           # after marker_loss_s (1 s) without it
+    assert _mode_t(rep, "landing", "marker_verified")[1] >= t1
     assert rep["vision"]["marker_lost_s"] > 0.5
     assert rep["_fallback_s"] is None                          # re-acquired within marker_loss_s in range
 
 
 @pytest.mark.slow
 def test_marker_covered_for_good_close_to_the_roof_lands_on_the_fused_dgps() -> None:
-    rep = _fly((("marker_occluded_s", (10.5, FOREVER)),))
+    rep = _fly((("marker_occluded_s", (nominal_sim_a(True).touchdown_s - 1.6, FOREVER)),))
     _assert_safe_landing(rep)
     assert ("searching", "marker_lost") not in _modes(rep)     # committed below 3 m: no way back
     assert rep["vision"]["marker_lost_s"] > 1.5                 # the last ~2.1 s without the marker
@@ -166,25 +173,29 @@ def test_marker_covered_for_good_close_to_the_roof_lands_on_the_fused_dgps() -> 
 
 @pytest.mark.slow
 def test_camera_stall_of_a_few_seconds_is_detected_and_the_landing_completes() -> None:
-    rep = _fly((("camera_stall_s", (7.5, 10.8)),))
+    t_l = nominal_sim_a(True).landing_s
+    t0, t1 = t_l + 1.76, t_l + 5.06
+    rep = _fly((("camera_stall_s", (t0, t1)),))
     _assert_safe_landing(rep)
     stalled, again = _events(rep, "camera stalled"), _events(rep, "camera frames again")
     assert rep["_stalls"] == 1 and len(stalled) == 1 and len(again) == 1
-    assert 7.5 < stalled[0][0] < 7.9 and again[0][0] > 10.8       # 5 frame periods without a frame
+    assert t0 < stalled[0][0] < t0 + 0.4 and again[0][0] > t1     # 5 frame periods without a frame
     assert ("searching", "marker_lost") in _modes(rep)
     # still stalled 1 s after coming within the DGPS landing distance: the DGPS rules take over
-    assert rep["_fallback_s"] is not None and rep["_fallback_s"] < 10.8
+    assert rep["_fallback_s"] is not None and rep["_fallback_s"] < t1
     assert ("landing", "platform_in_range") in _modes(rep)
     assert rep["vision"]["frames"] < 400 and rep["vision"]["marker_lost_s"] > 1.0
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("key,start", [("camera_stall_s", 2.8), ("camera_stall_s", 7.5),
-                                       ("marker_occluded_s", 7.5)],
+@pytest.mark.parametrize("key,after_landing_s", [("camera_stall_s", -2.94), ("camera_stall_s", 1.76),
+                                                 ("marker_occluded_s", 1.76)],
                          ids=["stall-searching", "stall-landing", "covered-landing"])
-def test_camera_fault_that_never_ends_falls_back_to_a_dgps_landing(key: str, start: float) -> None:
-    """The camera dead for good: without the fallback the SEARCHING approach touched the roof in
-    SEARCHING (pitch 11 deg, no ENDING); now the DGPS-only rules land it, touchdown gate and flare."""
+def test_camera_fault_that_never_ends_falls_back_to_a_dgps_landing(key: str, after_landing_s: float) -> None:
+    """The camera dead for good (from ``after_landing_s`` after the nominal LANDING entry): without the
+    fallback the SEARCHING approach touched the roof in SEARCHING (pitch 11 deg, no ENDING); now the
+    DGPS-only rules land it, touchdown gate and flare."""
+    start = nominal_sim_a(True).landing_s + after_landing_s
     rep = _fly(((key, (start, FOREVER)),))
     _assert_safe_landing(rep)
     fb = _events(rep, "vision fallback")
@@ -193,7 +204,7 @@ def test_camera_fault_that_never_ends_falls_back_to_a_dgps_landing(key: str, sta
     if key == "camera_stall_s":
         assert rep["_stalls"] == 1 and "camera stalled" in fb[0][1]
         assert not _events(rep, "camera frames again")
-    if start < 5.5:                                            # before LANDING (5.9 s nominally)
+    if after_landing_s < 0.0:                                  # before LANDING
         assert ("landing", "marker_verified") not in _modes(rep)
         assert rep["vision"]["first_marker_detection_range_m"] is None
     else:

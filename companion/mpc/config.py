@@ -66,6 +66,13 @@ class MpcConfig:
     h_min_s, h_max_s : float
         Sampling-time range, s, 0 < h_min < h_max <= 2; the T_A search's time-to-go range is
         ``[N h_min, min(N, weight_reference_knots) h_max]`` (``t_go_max_s``).
+    track_frame_candidates : str
+        Which T_A candidates whose plan is too fast for the per-axis speed box are solved again in the
+        platform's track frame (``companion.mpc.track_frame``, docs/planner.md): ``"fallback"`` (default)
+        only when a search finds nothing else in its bracket, with eq. 14's boxes turned; ``"all"`` every
+        such candidate, with the acceleration and jerk boxes inside their discs, and eq. 14's turned when
+        that finds nothing (Sim A 1.44-1.48x the bound, not 1.64-1.68x; not the default: fault tests timed
+        for the slower approach, tilt under a lossy link, docs/results.md).
     terminal_acceleration_free : bool
         Leave the terminal acceleration free (True) or pin it to the platform's in both modes (False,
         default): a SEARCHING plan free to arrive still braking commits to a touchdown time the LANDING
@@ -185,6 +192,7 @@ class MpcConfig:
     touchdown_vertical_speed_m_s: float = 0.4
     h_min_s: float = 0.005
     h_max_s: float = 1.0
+    track_frame_candidates: str = "fallback"
     terminal_acceleration_free: bool = False
     landing_terminal_acceleration_pinned: bool = True
     late_fallback_t_go_s: float = 2.0
@@ -233,6 +241,7 @@ class MpcConfig:
             (self.w_a_1_s2 >= 0, "w_a_1_s2 >= 0"),
             (self.time_criterion in ("effort", "paper"), "time_criterion in {effort, paper}"),
             (self.solver in ("daqp", "osqp"), "solver in {daqp, osqp}"),
+            (self.track_frame_candidates in ("fallback", "all"), "track_frame_candidates in {fallback, all}"),
             (0 <= self.r_a_normalised <= 10, "r_a_normalised in [0, 10]"),
             (all(q >= 0 for q in self.q_l_pos_1_m2 + self.q_l_vel_s2_m2), "q_l_* >= 0"),
             (all(r > 0 for r in self.r_l_s6_m2), "r_l_s6_m2 > 0"),

@@ -53,6 +53,7 @@ class Candidate:
     plan: Plan | None
     objective: float      # J(T) + W_A T^2 in physical units, inf if infeasible
     iterations: int
+    track: TrackFrame | None = None     # the frame the plan was solved in (None: the planner's own)
 
 
 class PlannerCore:
@@ -147,35 +148,36 @@ class PlannerCore:
     # ------------------------------------------------------------------ problem assembly
     def solve(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
               platform: PlatformPrediction, mode: PlannerMode, search: bool = False,
-              disc: bool = False) -> Candidate:
+              wide: bool = False) -> Candidate:
         """One candidate: the QP at sampling time ``h_s`` with the touchdown at knot ``k_term``.
 
         ``k_term`` in 1..n_knots; beyond ``n_knots`` the terminal equality becomes a terminal cost.
         ``search`` uses the loose-tolerance search instances (their own warm starts, a low iteration cap,
         no retry: a candidate that does not converge is a bad candidate). Otherwise an inaccurate or
-        unvalidated result is retried once at ``eps = osqp.eps_retry`` (warm). ``disc``: a plan of the
-        per-axis speed box that is faster than the top speed is solved again in the platform's track frame
-        with a box inside the speed disc (``companion.mpc.track_frame``) instead of being refused.
+        unvalidated result is retried once at ``eps = osqp.eps_retry`` (warm). A plan of the per-axis
+        speed box that is faster than the top speed is refused, or solved again in the platform's track
+        frame with a box inside the speed disc (``companion.mpc.track_frame``): with ``wide``, with eq. 14's
+        acceleration and jerk boxes turned; else, with ``MpcConfig.track_frame_candidates = "all"``, with
+        the squares inside their discs (``TrackFrame.box_scale``); ``Candidate.track`` says which.
         """
         cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False, search=search,
-                                disc=disc)
+                                wide=wide)
         if not search and cand.status in (PlanStatus.INACCURATE, PlanStatus.MAX_ITER):
             retry = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=True, search=search,
-                                     disc=disc)
-            return Candidate(retry.t_go_s, retry.status, retry.plan, retry.objective,
-                             cand.iterations + retry.iterations)
+                                     wide=wide)
+            return dataclasses.replace(retry, iterations=cand.iterations + retry.iterations)
         return cand
 
     def _solve_once(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
                     platform: PlatformPrediction, mode: PlannerMode, tight: bool, search: bool,
-                    disc: bool = False, track: TrackFrame | None = None) -> Candidate:
+                    track: TrackFrame | None = None, wide: bool = False) -> Candidate:
         """Solve the QP with sampling time ``h_s``, terminal conditions at knot ``k_term``.
 
         ``k_term`` in 1..n; ``k_term > n`` means "beyond the horizon": terminal cost instead. Per-axis
         quantities are Python floats (a numpy call on a 3-vector costs more than its arithmetic).
         ``track``: solve in the platform's track frame with its speed box (the plan comes back in the
-        planner's frame); with ``disc``, a plan of the planner's own box that is faster than the top speed
-        is solved again that way.
+        planner's frame); without, a plan of the planner's own box that is faster than the top speed is
+        solved again that way.
         """
         cfg, n, up = self.config, self.n_knots, self._up
         if track is not None:
@@ -188,7 +190,7 @@ class PlannerCore:
             mode is PlannerMode.LANDING and cfg.landing_terminal_acceleration_pinned))
         pred = self._predict(platform, t_s, h, kf, a_pin)
         if pred is None:
-            return Candidate(t_go, PlanStatus.INVALID_INPUT, None, _INF, 0)
+            return Candidate(t_go, PlanStatus.INVALID_INPUT, None, _INF, 0, track)
         pp, vp, v_before = pred
         a_max = cfg.a_max_m_s2
         a0l = [min(max(a, -a_max), a_max) for a in vehicle.acceleration_m_s2.tolist()]
@@ -250,6 +252,12 @@ class PlannerCore:
         aj[:o_jerk - o_acc] = a_c
         aj[o_jerk - o_acc:] = j_c
         np.multiply(inv_a[:, None], aj, out=hi[:, o_acc:])
+        if track is not None:
+            # the track frame's horizontal boxes: eq. 14's, or the squares inside their discs (box_scale)
+            k = track.box_scale
+            hi[self._horiz_slice, o_acc:] *= k
+            for ax in self._horiz:
+                a_lim[ax] *= k
         np.negative(hi[:, o_acc:], out=lo[:, o_acc:])
         a_term = (self._terminal_acceleration(platform, vp[kf], v_before, mode)
                   if a_pin and v_before is not None else None)
@@ -280,27 +288,27 @@ class PlannerCore:
             status, jerk_s, iters = self._run_qps(qps, lo, hi, kf, tight)
         pstatus = _QP_TO_PLAN[status]
         if pstatus is not PlanStatus.SOLVED or jerk_s is None:
-            return Candidate(t_go, pstatus, None, _INF, iters)
+            return Candidate(t_go, pstatus, None, _INF, iters, track)
         plan = self._rebuild.build(t_s, h, kf, beyond, a_term, vehicle, a0, a0l, pp, vp,
                                    jerk_s.T * (np.array(length) / t3), mode, floor_rel,
                                    exact=joint is not None)
         if plan is None:
-            return Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters)
+            return Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters, track)
         if self._too_fast(plan):
-            if not disc or track is not None or self.n_vel != n:
-                return Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters)
+            if track is not None or self.n_vel != n or not (wide or cfg.track_frame_candidates == "all"):
+                return Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters, track)
             # the per-axis boxes let a diagonal exceed the top speed: the box inside the speed disc
             box = inscribed_speed_box(vehicle, platform, t_s, t_go, cfg)
-            again = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight, search, True, box)
-            return Candidate(again.t_go_s, again.status, again.plan, again.objective,
-                             iters + again.iterations)
+            again = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight, search,
+                                     box.full_box() if wide else box)
+            return dataclasses.replace(again, iterations=iters + again.iterations)
         if cfg.time_criterion == "paper":
             objective = self._objective(plan, pp, vp, h, kf, beyond, mode, m_f) + cfg.w_a_1_s2 * t_go * t_go
         else:
             objective = self._effort(plan, kf) + cfg.w_a_1_s2 * t_go * t_go
         if track is not None:
             plan = track.plan_back(plan)
-        return Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters)
+        return Candidate(t_go, PlanStatus.SOLVED, plan, objective, iters, track)
 
     def _predict(self, platform: PlatformPrediction, t_s: float, h: float, kf: int, a_pin: bool
                  ) -> tuple[FloatArray, FloatArray, FloatArray | None] | None:

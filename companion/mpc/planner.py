@@ -15,6 +15,7 @@ from companion.mpc.config import MpcConfig
 from companion.mpc.core import Candidate
 from companion.mpc.grid import TimeGrid, VariableStepGrid
 from companion.mpc.search import TouchdownSearch
+from companion.mpc.track_frame import TrackFrame
 from companion.mpc.types import (
     Plan,
     PlannerMode,
@@ -48,23 +49,31 @@ class LandingPlanner:
         self._last_plan: Plan | None = None
         self._last_mode: PlannerMode | None = None
         self._replans_since_search = 0
-        self._disc = False      # this landing needed the speed box inside the disc (track_frame)
+        self._track: TrackFrame | None = None     # the frame the committed plan was solved in
+        self._wide = False      # this landing's searches: eq. 14's boxes in the track frame (core.solve)
 
     @property
     def last_valid_plan(self) -> Plan | None:
         """The most recent plan that passed validation (None before the first)."""
         return self._last_plan
 
+    @property
+    def committed_track(self) -> TrackFrame | None:
+        """The track frame the committed plan was solved in (None: the planner's own frame)."""
+        return self._track
+
     def commit(self, plan: Plan) -> None:
         """Make ``plan`` the last valid plan (its end the committed touchdown) without a replan's mode
         bookkeeping: for a plan solved outside :meth:`plan` (the fixed-h baseline's forced solves)."""
         self._last_plan = plan
+        self._track = None
 
     def reset(self) -> None:
         """Forget the last plan and the committed touchdown time."""
         self._last_plan = None
         self._last_mode = None
-        self._disc = False
+        self._track = None
+        self._wide = False
 
     def solve_at(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
                  mode: PlannerMode, t_go_s: float) -> PlanResult:
@@ -125,22 +134,24 @@ class LandingPlanner:
             # here would re-choose T_A under a different J and jump the plan)
             self._replans_since_search = 0
         due = tracked is None or self._replans_since_search + 1 >= cfg.search_every_n_replans
-        disc = self._disc
         if tracked is not None and not due:
-            tracking = self._grid.solve(t_s, tracked, vehicle, platform, mode, disc=disc)
+            tracking = self._grid.solve(t_s, tracked, vehicle, platform, mode, wide=self._wide)
             n_solves = 1
             if tracking.status is PlanStatus.SOLVED:
                 self._replans_since_search += 1
                 return self._finish(tracking, t_start, searched=False, n_solves=n_solves)
-        found = self._search.run(t_s, vehicle, platform, mode, tracked, tracking, disc)
-        if found.searched and not disc and (found.best is None or found.best.t_go_s > self._grid.t_max_s):
-            # nothing within the per-axis speed box in the search's bracket (at most the last-resort
-            # ladder's long plans): the box inside the speed disc (track_frame) too, the better of the two;
-            # the disc's for this landing from now on (its committed plans would be too fast for the box)
+        wide = self._wide
+        found = self._search.run(t_s, vehicle, platform, mode, tracked, tracking, wide)
+        if found.searched and not wide and (found.best is None or found.best.t_go_s > self._grid.t_max_s):
+            # nothing in the search's bracket (at most the last-resort ladder's long plans) within the
+            # per-axis speed box (track_frame_candidates "all": or the track frame's boxes inside their
+            # discs): the too-fast candidates in the track frame with eq. 14's boxes turned too, the better
+            # of the two; those for this landing from then on if chosen (its committed plans would be too
+            # fast for the box; a chase near the top speed needs all the along-track acceleration)
             alt = self._search.run(t_s, vehicle, platform, mode, tracked, tracking, True)
             total = found.n_solves + alt.n_solves
             if found.best is None or (alt.best is not None and alt.best.objective < found.best.objective):
-                found, self._disc = alt, alt.best is not None
+                found, self._wide = alt, alt.best is not None
             found = dataclasses.replace(found, n_solves=total)
         if not found.searched:      # no bracket to search: nothing solved, nothing counted
             return self._fail(found.status, t_start, 0, found.t_go_s)
@@ -158,6 +169,7 @@ class LandingPlanner:
         if cand.status is PlanStatus.SOLVED and cand.plan is not None:
             self._last_plan = cand.plan
             self._last_mode = cand.plan.mode
+            self._track = cand.track
             return PlanResult(PlanStatus.SOLVED, cand.plan, time.perf_counter() - t_start, cand.iterations,
                               cand.t_go_s, self._grid.h_of(cand.t_go_s), searched, n_solves)
         return self._fail(cand.status, t_start, cand.iterations, cand.t_go_s, searched, n_solves)

@@ -82,14 +82,14 @@ class Evaluator:
     """Search objective ``T -> J(T) + W_A T^2`` (loose-tolerance search QPs), remembering the best."""
 
     def __init__(self, grid: TimeGrid, t_s: float, vehicle: VehicleKinematics,
-                 platform: PlatformPrediction, mode: PlannerMode, disc: bool = False) -> None:
+                 platform: PlatformPrediction, mode: PlannerMode, wide: bool = False) -> None:
         self.grid, self.t_s, self.vehicle, self.platform = grid, t_s, vehicle, platform
-        self.mode, self.disc = mode, disc
+        self.mode, self.wide = mode, wide
         self.best: Candidate | None = None
         self.n_eval = 0
 
     def __call__(self, t_go: float) -> float:
-        c = self.grid.solve(self.t_s, t_go, self.vehicle, self.platform, self.mode, True, self.disc)
+        c = self.grid.solve(self.t_s, t_go, self.vehicle, self.platform, self.mode, True, wide=self.wide)
         self.n_eval += 1
         if c.status is PlanStatus.SOLVED and (self.best is None or c.objective < self.best.objective):
             self.best = c
@@ -221,9 +221,9 @@ class TouchdownSearch:
         self._grid = grid
 
     def run(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction, mode: PlannerMode,
-            tracked_t_go_s: float | None, failed_tracking: Candidate | None, disc: bool = False
-            ) -> SearchOutcome:
-        """Search T_A for this replan (``disc``: every solve's, ``PlannerCore.solve``).
+            tracked_t_go_s: float | None, failed_tracking: Candidate | None,
+            wide: bool = False) -> SearchOutcome:
+        """Search T_A for this replan (``wide``: every new candidate's, ``PlannerCore.solve``).
 
         Parameters
         ----------
@@ -248,13 +248,13 @@ class TouchdownSearch:
         reachable = tracked is not None and tracked <= grid.t_far_max_s
         keep: Candidate | None = None
         if tracked is not None and failed_tracking is None and reachable:
-            keep = grid.solve(t_s, tracked, vehicle, platform, mode, disc=disc)
+            keep = grid.solve(t_s, tracked, vehicle, platform, mode, wide=wide)
             n_solves += 1
             if keep.status is not PlanStatus.SOLVED:
                 keep = None
-        ev = Evaluator(grid, t_s, vehicle, platform, mode, disc)
+        ev = Evaluator(grid, t_s, vehicle, platform, mode, wide)
         if keep is None and tracked is not None and reachable:
-            slipped, n = self._slip(t_s, tracked, vehicle, platform, mode, disc)
+            slipped, n = self._slip(t_s, tracked, vehicle, platform, mode, wide)
             n_solves += n
             if slipped is not None:
                 return SearchOutcome(slipped, n_solves, True, PlanStatus.SOLVED, slipped.t_go_s)
@@ -266,7 +266,7 @@ class TouchdownSearch:
             best = golden_then_ladder(ev, t_lo, t_hi, grid.t_far_max_s, cfg.search_evaluations)
         n_solves += ev.n_eval
         if best is None and np.any(vehicle.acceleration_m_s2 != 0.0):
-            best, n = self._relax(t_s, vehicle, platform, mode, t_hi, disc)
+            best, n = self._relax(t_s, vehicle, platform, mode, t_hi, wide)
             n_solves += n
         if best is None:
             status = failed_tracking.status if failed_tracking is not None else PlanStatus.INFEASIBLE
@@ -274,34 +274,34 @@ class TouchdownSearch:
         return SearchOutcome(best, n_solves, True, PlanStatus.SOLVED, best.t_go_s)
 
     def _slip(self, t_s: float, tracked: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
-              mode: PlannerMode, disc: bool) -> tuple[Candidate | None, int]:
+              mode: PlannerMode, wide: bool) -> tuple[Candidate | None, int]:
         """The committed touchdown became infeasible (a lagged state, a new prediction): move it a
         little later rather than re-choosing T from scratch, which jumps the plan by seconds."""
         n_solves = 0
         for factor in SLIP_FACTORS:
             t_slip = min(tracked * factor, self._grid.t_far_max_s)
-            c = self._grid.solve(t_s, t_slip, vehicle, platform, mode, disc=disc)
+            c = self._grid.solve(t_s, t_slip, vehicle, platform, mode, wide=wide)
             n_solves += 1
             if c.status is PlanStatus.SOLVED:
                 return c, n_solves
         return None, n_solves
 
     def _relax(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
-               mode: PlannerMode, t_hi: float, disc: bool) -> tuple[Candidate | None, int]:
+               mode: PlannerMode, t_hi: float, wide: bool) -> tuple[Candidate | None, int]:
         """No T feasible: a lagged/noisy plan acceleration can make every T infeasible, so search
         again from half of it, then from zero acceleration."""
         n_solves = 0
         for factor in RELAX_FACTORS:
             relaxed = VehicleKinematics(vehicle.position_m, vehicle.velocity_m_s,
                                         factor * vehicle.acceleration_m_s2)
-            best, n = self._fresh(t_s, relaxed, platform, mode, t_hi, disc)
+            best, n = self._fresh(t_s, relaxed, platform, mode, t_hi, wide)
             n_solves += n
             if best is not None:
                 return best, n_solves
         return None, n_solves
 
     def _fresh(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
-               mode: PlannerMode, t_hi: float, disc: bool) -> tuple[Candidate | None, int]:
+               mode: PlannerMode, t_hi: float, wide: bool) -> tuple[Candidate | None, int]:
         """Golden-section search on ``[T_lo(vehicle), t_hi]`` then the ladder up to ``t_far_max_s``."""
         rel_p, rel_v, rel_a = relative_state(vehicle, platform, t_s, self.config.a_max_m_s2)
         try:
@@ -310,6 +310,6 @@ class TouchdownSearch:
             return None, 0
         if t_lo > self._grid.t_far_max_s:
             return None, 0
-        ev = Evaluator(self._grid, t_s, vehicle, platform, mode, disc)
+        ev = Evaluator(self._grid, t_s, vehicle, platform, mode, wide)
         best = golden_then_ladder(ev, t_lo, t_hi, self._grid.t_far_max_s, self.config.search_evaluations)
         return best, ev.n_eval

@@ -6,8 +6,8 @@ box around the speed disc whose corners are sqrt(2) times the top speed. Near th
 cost least sit in those corners and are refused as too fast at every T (a platform at 27 m/s on a diagonal
 road, a vehicle with 35 m/s). In the track frame a box *inside* the disc (``inscribed_speed_box``) splits the
 top speed between along and across the road, as the rendezvous needs it: every plan of that QP is within
-the top speed. The acceleration and jerk boxes apply per track axis there, as they apply per north/east
-axis otherwise: the same box, turned.
+the top speed. The acceleration and jerk boxes there are eq. 14's, turned, or the squares inside their discs
+(``TrackFrame.box_scale``).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from companion.mpc.types import FloatArray, Plan, PlatformPrediction, VehicleKin
 
 # the splits of the speed disc tried: the cross-track limit as a share of the top speed (along: the rest)
 CROSS_SHARES = (0.1, 0.15, 0.2, 0.3, 0.45, 0.6, 0.75)
+BOX_SCALE = math.sqrt(0.5)   # the track frame's horizontal acceleration and jerk boxes (TrackFrame.box_scale)
 _TRACK_SAMPLES = 9           # predicted velocities the track direction is the mean of
 
 
@@ -49,10 +50,22 @@ class TrackFrame:
     speed_limits_m_s : tuple of 3 floats
         The vehicle's absolute speed limit per track axis (the up axis: inf), m/s; the horizontal pair
         satisfies ``along^2 + across^2 <= top speed^2``.
+    box_scale : float
+        The factor on the horizontal acceleration and jerk limits in this frame. ``BOX_SCALE``, 1/sqrt 2:
+        the squares inscribed in the limits' discs, the plan's horizontal acceleration (jerk) of norm
+        within ``a_max`` (``j_max``); eq. 14's per-axis box, turned, lets a straight chase that needs a
+        cross-track correction fly in its corners, tilted by ``atan(sqrt 2 a_max / g)`` (36 deg at
+        5 m/s^2). 1 (``full_box()``): that box (``LandingPlanner``'s fallback search; a chase near the top
+        speed needs the whole along-track acceleration).
     """
 
     rotation: FloatArray
     speed_limits_m_s: tuple[float, float, float]
+    box_scale: float = BOX_SCALE
+
+    def full_box(self) -> TrackFrame:
+        """This frame with eq. 14's per-axis boxes turned (``box_scale`` 1)."""
+        return TrackFrame(self.rotation, self.speed_limits_m_s, 1.0)
 
     def vehicle(self, vehicle: VehicleKinematics) -> VehicleKinematics:
         """The vehicle's state in the track frame."""
@@ -126,4 +139,4 @@ def inscribed_speed_box(vehicle: VehicleKinematics, platform: PlatformPrediction
     return TrackFrame(rot, (limits[0], limits[1], limits[2]))
 
 
-__all__ = ["CROSS_SHARES", "TrackFrame", "inscribed_speed_box", "track_rotation"]
+__all__ = ["BOX_SCALE", "CROSS_SHARES", "TrackFrame", "inscribed_speed_box", "track_rotation"]
