@@ -71,8 +71,8 @@ class MpcConfig:
         platform's track frame (``companion.mpc.track_frame``, docs/planner.md): ``"fallback"`` (default)
         only when a search finds nothing else in its bracket, with eq. 14's boxes turned; ``"all"`` every
         such candidate, with the acceleration and jerk boxes inside their discs, and eq. 14's turned when
-        that finds nothing (Sim A 1.44-1.48x the bound, not 1.64-1.68x; not the default: fault tests timed
-        for the slower approach, tilt under a lossy link, docs/results.md).
+        that finds nothing (Sim A 1.44-1.48x the bound, not 1.64-1.68x; not the default: its tilt under a
+        lossy link or companion stalls, docs/results.md "Known gaps").
     terminal_acceleration_free : bool
         Leave the terminal acceleration free (True) or pin it to the platform's in both modes (False,
         default): a SEARCHING plan free to arrive still braking commits to a touchdown time the LANDING
