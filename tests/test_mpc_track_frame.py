@@ -1,7 +1,7 @@
 """The platform's track frame (companion/mpc/track_frame.py) and the planner's second solve in it: a plan
 whose per-axis speed box lets a diagonal exceed the top speed is solved again with a box inside the speed
 disc, turned to the platform's track (campaign_road seed 82: every T refused as too fast before; Sim A:
-every T_A under 12.25 s)."""
+every T_A under 12.25 s, solved there with ``[mpc] track_frame_candidates = "all"``)."""
 
 from __future__ import annotations
 
@@ -12,11 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.common.configio import load_toml
 from companion.estimation.platform_kf import predict_constant_turn_many
 from companion.mpc import MpcConfig, PlannerMode, PlanStatus, PlatformPrediction, VehicleKinematics
 from companion.mpc.grid import VariableStepGrid
 from companion.mpc.planner import LandingPlanner
 from companion.mpc.track_frame import BOX_SCALE, inscribed_speed_box, track_rotation
+from sitl.harness.companion_config import load_guidance_file
+from sitl.harness.lockstep import LockstepLanding
+from sitl.harness.report import build_report
+from sitl.scenario import load_scenario
 
 UP = 2
 # SEARCHING's terminal acceleration free, as config/companion_road.toml flies it
@@ -150,8 +155,6 @@ FAST = Path(__file__).resolve().parents[1] / "config" / "companion_fast_approach
 
 
 def test_the_fast_approach_config_is_the_shipped_one_with_every_candidate_in_the_track_frame() -> None:
-    from companion.common.configio import load_toml
-
     shipped, fast = load_toml(FAST.parent / "companion.toml"), load_toml(FAST)
     assert fast == shipped | {"mpc": shipped.get("mpc", {}) | {"track_frame_candidates": "all"}}
 
@@ -163,11 +166,6 @@ def test_sim_a_with_every_too_fast_candidate_in_the_track_frame_lands_in_1_5x_th
     config/companion_fast_approach.toml (``[mpc] track_frame_candidates = "all"``, through ``sitl fly
     --config``'s loader); the shipped config, the same seed, is the peer: it refuses the T_A under 12.25 s
     (docs/planner.md)."""
-    from sitl.harness.companion_config import load_guidance_file
-    from sitl.harness.lockstep import LockstepLanding
-    from sitl.harness.report import build_report
-    from sitl.scenario import load_scenario
-
     sc = load_scenario("sim_a_straight")
     rep = {name: build_report(LockstepLanding(sc, seed=seed, config=load_guidance_file(path).guidance,
                                               vision=False).run())
