@@ -177,7 +177,7 @@ class PlannerCore:
         quantities are Python floats (a numpy call on a 3-vector costs more than its arithmetic).
         ``track``: solve in the platform's track frame with its speed box (the plan comes back in the
         planner's frame); without, a plan of the planner's own box that is faster than the top speed is
-        solved again that way.
+        refused or solved again that way, as ``solve`` says (``wide``).
         """
         cfg, n, up = self.config, self.n_knots, self._up
         if track is not None:
