@@ -158,6 +158,10 @@ COVERAGE: dict[str, Cover] = {
     "python -m bench.mpc_scaling --plot runs/bench/mpc_scaling.png": Cover(
         "tests/test_qp_solvers_bench.py::test_mpc_scaling_bench_runs_and_plots",
         "with --n 10,20 and a scratch plot path (N = 80-160 take minutes)"),
+    "python -m bench.replan_closed_loop": Cover(
+        "tests/test_replan_closed_loop_bench.py::"
+        "test_the_closed_loop_bench_times_every_replan_of_both_configs_and_unhooks_the_planner",
+        "seed 1 only, two repeats (the documented three seeds and three repeats: about 70 s)"),
     # the SITL
     "sitl run hover": Cover(f"{RX}::test_sitl_run_serves_until_interrupted",
                             "as documented on free ports (the defaults may be taken on a shared machine)"),

@@ -537,7 +537,8 @@ class _FakeGrid:
         self.t_max_s, self.t_far_max_s = t_max, t_far_max
         self.calls: list[tuple[float, bool]] = []
 
-    def solve(self, t_s, t_go_s, vehicle, platform, mode, search=False, wide=False) -> Candidate:
+    def solve(self, t_s, t_go_s, vehicle, platform, mode, search=False, wide=False,
+              track_first=False) -> Candidate:
         self.calls.append((t_go_s, search))
         if t_go_s < self.t_min:
             return Candidate(t_go_s, PlanStatus.INFEASIBLE, None, math.inf, 0)

@@ -151,6 +151,50 @@ def test_a_candidate_too_fast_for_the_box_is_solved_in_the_track_frame_and_track
     assert rs.status is PlanStatus.SOLVED and slow.committed_track is None
 
 
+def test_a_candidate_expected_too_fast_goes_to_the_track_frame_in_one_solve() -> None:
+    """``track_first``: the search's shorter T after a too-fast one, and a committed track-frame plan's
+    tracking solve, skip the per-axis QP. Same frame, same box, a plan of the same touchdown within the top
+    speed; ``track_first`` does nothing with "fallback" (its track-frame solves are the wide search's)."""
+    _, platform = _diagonal_road()
+    d = platform.velocity_m_s[:2] / np.hypot(*platform.velocity_m_s[:2])
+    start = platform.position_m[:2] + 11.0 * d + 30.0 * np.array([d[1], -d[0]])
+    vehicle = VehicleKinematics(np.array([*start, 15.17]), np.array([*(9.8 * d), -0.04]), np.zeros(3))
+    grid = VariableStepGrid(ALL)
+    both = grid.solve(0.0, 20.0, vehicle, platform, PlannerMode.SEARCHING)
+    first = VariableStepGrid(ALL).solve(0.0, 20.0, vehicle, platform, PlannerMode.SEARCHING, track_first=True)
+    assert both.track is not None and first.track is not None
+    assert np.array_equal(first.track.rotation, both.track.rotation)
+    assert first.track.speed_limits_m_s == both.track.speed_limits_m_s and first.track.box_scale == BOX_SCALE
+    assert first.status is PlanStatus.SOLVED and first.plan is not None
+    assert first.iterations < both.iterations          # one QP: the per-axis one was skipped
+    assert first.objective == pytest.approx(both.objective, rel=1e-3)
+    assert np.hypot(first.plan.velocity_m_s[:, 0], first.plan.velocity_m_s[:, 1]).max() <= 35.0
+    fallback = VariableStepGrid(ROAD_MPC).solve(0.0, 20.0, vehicle, platform, PlannerMode.SEARCHING,
+                                                track_first=True)
+    assert fallback.status is PlanStatus.INFEASIBLE and fallback.track is None
+
+
+def test_the_search_sends_shorter_candidates_than_a_too_fast_one_to_the_track_frame() -> None:
+    from companion.mpc.core import Candidate
+    from companion.mpc.search import Evaluator
+
+    class Grid:
+        calls: list[tuple[float, bool]] = []
+
+        def solve(self, t_s, t_go_s, vehicle, platform, mode, search=False, wide=False, track_first=False):
+            self.calls.append((t_go_s, track_first))
+            track = inscribed_speed_box(vehicle, platform, t_s, t_go_s, ALL) if t_go_s < 10.0 else None
+            return Candidate(t_go_s, PlanStatus.SOLVED, None, t_go_s, 1, track)
+
+    _, platform = _diagonal_road()
+    vehicle = VehicleKinematics(np.array([0.0, 0.0, 15.0]), np.zeros(3), np.zeros(3))
+    g = Grid()
+    ev = Evaluator(g, 0.0, vehicle, platform, PlannerMode.SEARCHING)     # type: ignore[arg-type]
+    for t in (12.0, 9.0, 11.0, 8.0, 9.5):
+        ev(t)
+    assert g.calls == [(12.0, False), (9.0, False), (11.0, False), (8.0, True), (9.5, False)]
+
+
 FAST = Path(__file__).resolve().parents[1] / "config" / "companion_fast_approach.toml"
 
 

@@ -148,7 +148,7 @@ class PlannerCore:
     # ------------------------------------------------------------------ problem assembly
     def solve(self, t_s: float, h_s: float, k_term: int, vehicle: VehicleKinematics,
               platform: PlatformPrediction, mode: PlannerMode, search: bool = False,
-              wide: bool = False) -> Candidate:
+              wide: bool = False, track_first: bool = False) -> Candidate:
         """One candidate: the QP at sampling time ``h_s`` with the touchdown at knot ``k_term``.
 
         ``k_term`` in 1..n_knots; beyond ``n_knots`` the terminal equality becomes a terminal cost.
@@ -159,12 +159,20 @@ class PlannerCore:
         frame with a box inside the speed disc (``companion.mpc.track_frame``): with ``wide``, with eq. 14's
         acceleration and jerk boxes turned; else, with ``MpcConfig.track_frame_candidates = "all"``, with
         the squares inside their discs (``TrackFrame.box_scale``); ``Candidate.track`` says which.
+        ``track_first`` (with "all", not ``wide``): the caller expects the per-axis plan to be too fast (a
+        longer T of this search was, or the committed plan is a track-frame one): solve in the track frame
+        at once. Its QP is a restriction of the per-axis one (its boxes lie inside eq. 14's), so a wrong
+        guess costs optimality, never feasibility.
         """
+        track = None
+        cfg = self.config
+        if track_first and not wide and cfg.track_frame_candidates == "all" and self.n_vel == self.n_knots:
+            track = inscribed_speed_box(vehicle, platform, t_s, k_term * float(h_s), self.config)
         cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False, search=search,
-                                wide=wide)
+                                track=track, wide=wide)
         if not search and cand.status in (PlanStatus.INACCURATE, PlanStatus.MAX_ITER):
             retry = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=True, search=search,
-                                     wide=wide)
+                                     track=track, wide=wide)
             return dataclasses.replace(retry, iterations=cand.iterations + retry.iterations)
         return cand
 

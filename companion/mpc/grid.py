@@ -22,8 +22,9 @@ class TimeGrid(Protocol):
     t_far_max_s: float      # the last-resort ladder's, s
 
     def solve(self, t_s: float, t_go_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
-              mode: PlannerMode, search: bool = False, wide: bool = False) -> Candidate:
-        """One QP (3 axes) at time-to-go ``t_go_s`` (``wide``: ``PlannerCore.solve``'s)."""
+              mode: PlannerMode, search: bool = False, wide: bool = False,
+              track_first: bool = False) -> Candidate:
+        """One QP (3 axes) at time-to-go ``t_go_s`` (``wide``, ``track_first``: ``PlannerCore.solve``'s)."""
         ...
 
     def h_of(self, t_go_s: float) -> float:
@@ -43,10 +44,12 @@ class VariableStepGrid:
         self.t_far_max_s = config.t_go_far_max_s
 
     def solve(self, t_s: float, t_go_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
-              mode: PlannerMode, search: bool = False, wide: bool = False) -> Candidate:
+              mode: PlannerMode, search: bool = False, wide: bool = False,
+              track_first: bool = False) -> Candidate:
         """One QP (3 axes) at time-to-go ``t_go_s``: ``h = T/N``, N knots."""
         n = self.config.horizon_steps
-        return self.core.solve(t_s, t_go_s / n, n, vehicle, platform, mode, search=search, wide=wide)
+        return self.core.solve(t_s, t_go_s / n, n, vehicle, platform, mode, search=search, wide=wide,
+                               track_first=track_first)
 
     def h_of(self, t_go_s: float) -> float:
         """``T/N``, s."""
@@ -90,15 +93,17 @@ class FixedStepGrid:
         return min(max(1, int(round(t_go_s / self.h_s))), self.n_knots)
 
     def solve(self, t_s: float, t_go_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
-              mode: PlannerMode, search: bool = False, wide: bool = False) -> Candidate:
+              mode: PlannerMode, search: bool = False, wide: bool = False,
+              track_first: bool = False) -> Candidate:
         """One QP (3 axes) with the touchdown at the grid point nearest ``t_go_s`` (memoised)."""
         k = self.knot_of(t_go_s)
-        key = (k, mode, search, wide, vehicle.position_m.tobytes(), vehicle.velocity_m_s.tobytes(),
-               vehicle.acceleration_m_s2.tobytes())
+        key = (k, mode, search, wide, track_first, vehicle.position_m.tobytes(),
+               vehicle.velocity_m_s.tobytes(), vehicle.acceleration_m_s2.tobytes())
         hit = self._memo.get(key)
         if hit is None:
             core = next(c for c in self._cores if c.n_knots >= k)
-            hit = core.solve(t_s, self.h_s, k, vehicle, platform, mode, search=search, wide=wide)
+            hit = core.solve(t_s, self.h_s, k, vehicle, platform, mode, search=search, wide=wide,
+                             track_first=track_first)
             self._memo[key] = hit
         return hit
 

@@ -135,7 +135,9 @@ class LandingPlanner:
             self._replans_since_search = 0
         due = tracked is None or self._replans_since_search + 1 >= cfg.search_every_n_replans
         if tracked is not None and not due:
-            tracking = self._grid.solve(t_s, tracked, vehicle, platform, mode, wide=self._wide)
+            # a committed track-frame plan's next one is too fast for the per-axis box as well
+            tracking = self._grid.solve(t_s, tracked, vehicle, platform, mode, wide=self._wide,
+                                        track_first=self._track is not None)
             n_solves = 1
             if tracking.status is PlanStatus.SOLVED:
                 self._replans_since_search += 1

@@ -79,7 +79,11 @@ def search_lower_bound(rel_p: FloatArray, rel_v: FloatArray, rel_a: FloatArray,
 
 
 class Evaluator:
-    """Search objective ``T -> J(T) + W_A T^2`` (loose-tolerance search QPs), remembering the best."""
+    """Search objective ``T -> J(T) + W_A T^2`` (loose-tolerance search QPs), remembering the best.
+
+    A shorter touchdown needs a faster plan: once a T's per-axis plan was too fast for the speed disc
+    (solved again in the track frame, ``Candidate.track``), shorter T of this search go to the track frame
+    at once (``PlannerCore.solve``'s ``track_first``: one QP each instead of two)."""
 
     def __init__(self, grid: TimeGrid, t_s: float, vehicle: VehicleKinematics,
                  platform: PlatformPrediction, mode: PlannerMode, wide: bool = False) -> None:
@@ -87,9 +91,13 @@ class Evaluator:
         self.mode, self.wide = mode, wide
         self.best: Candidate | None = None
         self.n_eval = 0
+        self._too_fast_up_to_s = -math.inf     # the longest T whose per-axis plan was too fast
 
     def __call__(self, t_go: float) -> float:
-        c = self.grid.solve(self.t_s, t_go, self.vehicle, self.platform, self.mode, True, wide=self.wide)
+        c = self.grid.solve(self.t_s, t_go, self.vehicle, self.platform, self.mode, True, wide=self.wide,
+                            track_first=t_go <= self._too_fast_up_to_s)
+        if c.track is not None and not self.wide:
+            self._too_fast_up_to_s = max(self._too_fast_up_to_s, t_go)
         self.n_eval += 1
         if c.status is PlanStatus.SOLVED and (self.best is None or c.objective < self.best.objective):
             self.best = c
