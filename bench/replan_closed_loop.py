@@ -1,10 +1,11 @@
 """Replan time in closed loop: every ``LandingPlanner.plan`` call of whole lockstep landings (Sim A, Sim B
-and the diagonal approach, seeds 1-3, DGPS only), the shipped config against the fast approach
-(``config/companion_fast_approach.toml``), flown alternately in one process.
+and the diagonal approach, seeds 1-3, DGPS only), the shipped config against the per-axis approach
+(``config/companion_per_axis_approach.toml``, the default before 2026-12-21), flown alternately in one
+process.
 
 Why beside ``bench.mpc_bench``: its receding approach is one synthetic chase whose searches solve two or
 three candidates; real flights also slip the committed touchdown, relax a lagged acceleration and, with the
-fast approach, solve a too-fast candidate a second time in the track frame, and those searches set the p99.
+shipped config, solve a too-fast candidate a second time in the track frame, and those searches set the p99.
 Times are wall (``perf_counter``) of each call, as the guidance logs them (``PlanRecord.solve_time_s``).
 """
 
@@ -20,7 +21,7 @@ from bench.figures import stats, target
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ("sim_a_straight", "sim_b_figure_eight", "sim_a_diagonal")
-CONFIGS = {"shipped": "companion.toml", "fast_approach": "companion_fast_approach.toml"}
+CONFIGS = {"shipped": "companion.toml", "per_axis": "companion_per_axis_approach.toml"}
 TRACKING_P99_MS = 1.0        # issue 15's targets, raw on this machine
 EVERY_REPLAN_P99_MS = 3.0
 
@@ -65,7 +66,7 @@ def replan_times(seeds: tuple[int, ...] = (1, 2, 3)) -> dict[str, dict[str, list
 
 def run(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 3) -> dict[str, Any]:
     """``repeats`` times the same flights (this VM's speed drifts over minutes: the median of the repeats'
-    p99 is the figure judged, their range beside it); the ratio fast / shipped is taken within each
+    p99 is the figure judged, their range beside it); the ratio shipped / per-axis is taken within each
     repeat."""
     t0 = time.perf_counter()
     per: dict[str, dict[str, list[float]]] = {k: {} for k in CONFIGS}
@@ -80,8 +81,8 @@ def run(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 3) -> dict[str, Any]:
             for part, fig in last[key].items():
                 for name in ("median_ms", "p99_ms", "max_ms"):
                     per[key].setdefault(f"{part}_{name}", []).append(fig[name])
-        fast, shipped = last["fast_approach"]["every_replan"], last["shipped"]["every_replan"]
-        ratio.append(fast["p99_ms"] / shipped["p99_ms"])
+        shipped, per_axis = last["shipped"]["every_replan"], last["per_axis"]["every_replan"]
+        ratio.append(shipped["p99_ms"] / per_axis["p99_ms"])
     result: dict[str, Any] = {"flights": f"{', '.join(SCENARIOS)}; seeds {list(seeds)}; DGPS only",
                               "repeats": repeats}
     for key in CONFIGS:
@@ -91,7 +92,7 @@ def run(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 3) -> dict[str, Any]:
         figs["every_replan_p99"] = target(stats(per[key]["every_replan_p99_ms"]), "<=", EVERY_REPLAN_P99_MS,
                                           "ms")
         result[key] = figs
-    result["every_replan_p99_fast_over_shipped"] = stats(ratio)
+    result["every_replan_p99_shipped_over_per_axis"] = stats(ratio)
     result["wall_s"] = round(time.perf_counter() - t0, 1)
     return result
 

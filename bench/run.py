@@ -99,7 +99,7 @@ def run_sections(quick: bool, results: dict[str, Any], plots: Path = Path("runs/
     ok &= section("MPC replan time (3 axes, N = 20); variable vs fixed h", lambda: _bench("mpc_bench").run(),
                   results)
     ok &= section("MPC replan time in closed loop (lockstep Sim A, Sim B, diagonal; seeds 1-3): shipped "
-                  "config vs fast approach", lambda: _bench("replan_closed_loop").run(), results)
+                  "config vs per-axis approach", lambda: _bench("replan_closed_loop").run(), results)
     ok &= section("MPC QP solvers on the planner's recorded QPs (N = 10-80): OSQP, DAQP, ProxSuite, PIQP, "
                   "Clarabel", lambda: _bench("qp_solvers").run(quick, plots / "qp_solvers.png"), results)
     ok &= section("MPC replan time vs N = 10-160 (targets: log-log slope <= 1.1 for N = 20-160; every "

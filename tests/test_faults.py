@@ -27,12 +27,13 @@ from helpers import nominal_sim_a
 SIM_A = Path(__file__).resolve().parent.parent / "config" / "scenarios" / "sim_a_straight.toml"
 
 
-def _fly(changes: dict[str, dict[str, Any]], seed: int = 1) -> tuple[dict[str, Any], LockstepLanding]:
+def _fly(changes: dict[str, dict[str, Any]], seed: int = 1,
+         config: Any = None) -> tuple[dict[str, Any], LockstepLanding]:
     d = load_toml(SIM_A)
     d["mission"]["vision"] = False
     for table, kv in changes.items():
         d.setdefault(table, {}).update(kv)
-    lock = LockstepLanding(scenario_from_dict(d, "fault-test"), seed=seed)
+    lock = LockstepLanding(scenario_from_dict(d, "fault-test"), seed=seed, config=config)
     run = lock.run()
     return build_report(run) | {"_events": run.guidance.log.events, "_end": run.end.value}, lock
 
@@ -123,12 +124,21 @@ def test_long_dgps_dropout_aborts_on_the_platform_watchdog() -> None:
 
 @pytest.mark.slow
 def test_dgps_jump_is_gated_and_the_landing_holds() -> None:
-    t_l = nominal_sim_a(False).landing_s
-    rep, lock = _fly({"faults": {"dgps_jump_m": 5.0, "dgps_jump_s": [t_l + 0.8, t_l + 1.8]}})
+    """A 5 m DGPS jump for 1 s in LANDING, ending 2.5 s before the fault-free touchdown: gated (8 fixes
+    rejected), then the filter re-initialised on it and back, and the landing holds. Ending 1.7 s before,
+    the correction back comes too close to the roof: a missed approach (safe). Measured 2026-12-21, seed 1,
+    the jump ending 1.7 / 1.9 / 2.0 / 2.2 / 2.5 / 3.0 s before touchdown: the shipped config missed
+    approach / landed / missed approach / landed / landed / landed, the per-axis approach
+    (config/companion_per_axis_approach.toml) missed approach, then landed in every other case."""
+    t_td = nominal_sim_a(False).touchdown_s
+    rep, lock = _fly({"faults": {"dgps_jump_m": 5.0, "dgps_jump_s": [t_td - 3.5, t_td - 2.5]}})
     _assert_safe(rep)
     assert rep["success"], rep["touchdown"]
     st = lock.guidance.kf.stats
     assert st.rejected_outlier > 0        # gated first; a jump that persists re-initialises the filter
+    late, _ = _fly({"faults": {"dgps_jump_m": 5.0, "dgps_jump_s": [t_td - 2.7, t_td - 1.7]}})
+    _assert_safe(late)
+    assert late["outcome"] == "aborted" and _reasons(late)[-1] == "missed_approach", _reasons(late)
 
 
 @pytest.mark.slow
@@ -217,6 +227,28 @@ def test_a_lossy_link_is_seen_and_flown_on_velocity_setpoints(seed: int) -> None
     never, nlog, _ = out["never"]
     assert not any(s.by_velocity for s in nlog.setpoints)
     assert never["max_tilt_deg"] > rep["max_tilt_deg"] + 5.0, (never["max_tilt_deg"], rep["max_tilt_deg"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("faults", [
+    {"link_loss": 0.4}, {"companion_stall_rate_hz": 10.0, "companion_stall_max_s": 0.08},
+], ids=["loss", "stalls"])
+def test_the_approach_replans_cautiously_while_the_link_is_irregular(faults: dict[str, float]) -> None:
+    """The shipped config (every too-fast T_A candidate in the track frame, ``track_frame_candidates =
+    "all"``) under the two faults above: while the link is irregular the planner flies the per-axis
+    candidates (``LandingPlanner.plan(cautious=True)``), so the vehicle keeps the per-axis approach's tilt
+    margin (measured 2026-12-21, seed 1: 21.8 deg under the loss, 23.5 under the stalls; without the rule
+    34.6 and 30.4) where fault-free it flies at 30.4 deg of Sim A's 35, and still lands."""
+    from companion.guidance import GuidanceConfig
+
+    assert GuidanceConfig().mpc.track_frame_candidates == "all"
+    rep, lock = _fly({"faults": faults})
+    _assert_safe(rep)
+    assert rep["success"] and rep["max_tilt_deg"] < 26.0, (rep["touchdown"], rep["max_tilt_deg"])
+    assert lock.guidance.replanner.cautious_replans > 0.5 * len(lock.guidance.log.plans)
+    nominal, nominal_lock = _fly({})
+    assert nominal_lock.guidance.replanner.cautious_replans == 0
+    assert nominal["max_tilt_deg"] > rep["max_tilt_deg"] + 4.0     # the approach's own, fault-free
 
 
 def _by_policy(faults: dict[str, float], seed: int) -> dict[str, tuple[dict[str, Any], Any, LockstepLanding]]:

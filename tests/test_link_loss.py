@@ -138,3 +138,31 @@ def test_the_link_measures_its_accepted_position_stream_and_garbage_does_not_mov
     assert fly(0.0, garbage=True) == 0.0
     assert fly(0.2, garbage=False) == pytest.approx(0.2, abs=0.1)
     assert fly(0.2, garbage=True) == pytest.approx(0.2, abs=0.1)
+
+
+@pytest.mark.parametrize("policy", ["irregular", "never", "always"])
+def test_a_lossy_link_is_irregular_under_every_setpoint_policy(policy: str) -> None:
+    """``VelocitySetpoints``: the loss (or a late setpoint) makes the link irregular for ``irregular_hold_s``
+    whatever the policy (the planner replans cautiously then); only ``irregular`` turns velocity setpoints
+    on for it."""
+    import dataclasses
+
+    from companion.guidance import GuidanceConfig
+    from companion.guidance.records import GuidanceLog
+    from companion.guidance.shaping import VelocitySetpoints
+
+    cfg = GuidanceConfig()
+    cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, velocity_setpoints=policy))
+    log = GuidanceLog()
+    vs = VelocitySetpoints(cfg, log)
+    assert not vs.link_irregular(0.0) and vs.active(0.0) == (policy == "always")
+    vs.note_loss(1.0, cfg.budget.irregular_loss_fraction / 2)           # under the threshold: nothing
+    assert not vs.link_irregular(1.0)
+    vs.note_loss(1.0, 0.4)
+    hold = cfg.budget.irregular_hold_s
+    assert vs.link_irregular(1.0 + hold - 0.01) and not vs.link_irregular(1.0 + hold)
+    assert vs.active(1.5) == (policy in ("irregular", "always"))
+    assert len(log.events) == 1 and log.events[0][1].startswith(
+        "setpoints: velocity setpoints" if policy == "irregular" else "setpoints: link irregular")
+    vs.note_gap(20.0, 5.0 / cfg.setpoint_rate_hz, streaming=True)      # a late setpoint
+    assert vs.link_irregular(20.0) and len(log.events) == 2

@@ -25,7 +25,8 @@ from sitl.scenario import load_scenario
 
 UP = 2
 # SEARCHING's terminal acceleration free, as config/companion_road.toml flies it
-ROAD_MPC = MpcConfig(a_max_m_s2=3.5, max_speed_m_s=35.0, terminal_acceleration_free=True)
+ROAD_MPC = MpcConfig(a_max_m_s2=3.5, max_speed_m_s=35.0, terminal_acceleration_free=True,
+                     track_frame_candidates="fallback")
 ALL = dataclasses.replace(ROAD_MPC, track_frame_candidates="all")
 
 
@@ -97,7 +98,7 @@ def test_a_diagonal_chase_at_the_top_speed_plans_within_it() -> None:
     # 14 s needs more than the square's along-track acceleration: the planner's wide search's case
     tight = grid.solve(0.0, 14.0, vehicle, platform, PlannerMode.SEARCHING)
     assert tight.status is PlanStatus.INFEASIBLE and tight.track is not None
-    # the default ("fallback"): the too-fast plan refused unless the search asks for eq. 14's boxes turned
+    # "fallback": the too-fast plan refused unless the search asks for eq. 14's boxes turned
     default = VariableStepGrid(ROAD_MPC)
     refused = default.solve(0.0, 20.0, vehicle, platform, PlannerMode.SEARCHING)
     assert refused.status is PlanStatus.INFEASIBLE and refused.track is None
@@ -132,7 +133,7 @@ def test_a_candidate_too_fast_for_the_box_is_solved_in_the_track_frame_and_track
     # Sim A's start (the paper's): the diagonal to the platform needs most of the 12 m/s top speed on both
     # axes. Refusing the box's too-fast plans kept every T_A below 12.25 s out; ruckig's bound within the
     # per-axis top speed is 8.1 s
-    sim_a = LandingPlanner(MpcConfig(max_speed_m_s=12.0, track_frame_candidates="all"))
+    sim_a = LandingPlanner(MpcConfig(max_speed_m_s=12.0))          # the default: "all"
     v0 = VehicleKinematics(np.array([0.0, -20.0, 20.0]), np.array([2.0, 0.0, 0.0]), np.zeros(3))
     p0 = PlatformPrediction(0.0, (50.0, 7.0, 2.0), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2.0)
     ra = sim_a.plan(0.0, v0, p0, PlannerMode.SEARCHING)
@@ -140,11 +141,12 @@ def test_a_candidate_too_fast_for_the_box_is_solved_in_the_track_frame_and_track
     assert sim_a.committed_track.box_scale == BOX_SCALE
     assert ra.t_go_s < 10.0
     assert np.hypot(ra.plan.velocity_m_s[:, 0], ra.plan.velocity_m_s[:, 1]).max() <= 12.0
-    # the default: the same start, T_A past the refused ones, in the planner's frame
-    rd = LandingPlanner(MpcConfig(max_speed_m_s=12.0)).plan(0.0, v0, p0, PlannerMode.SEARCHING)
+    # "fallback": the same start, T_A past the refused ones, in the planner's frame
+    rd = LandingPlanner(MpcConfig(max_speed_m_s=12.0, track_frame_candidates="fallback")).plan(
+        0.0, v0, p0, PlannerMode.SEARCHING)
     assert rd.status is PlanStatus.SOLVED and rd.t_go_s > 12.0
     # a slow approach stays in the planner's own frame
-    slow = LandingPlanner(MpcConfig())
+    slow = LandingPlanner(MpcConfig(track_frame_candidates="fallback"))
     v1 = VehicleKinematics(np.array([-20.0, 5.0, 10.0]), np.zeros(3), np.zeros(3))
     p1 = PlatformPrediction(0.0, (0.0, 0.0, 1.0), (2.1, 2.1, 0.0), (0.0, 0.0, 0.0), 1.0)
     rs = slow.plan(0.0, v1, p1, PlannerMode.SEARCHING)
@@ -195,25 +197,50 @@ def test_the_search_sends_shorter_candidates_than_a_too_fast_one_to_the_track_fr
     assert g.calls == [(12.0, False), (9.0, False), (11.0, False), (8.0, True), (9.5, False)]
 
 
-FAST = Path(__file__).resolve().parents[1] / "config" / "companion_fast_approach.toml"
+def test_a_cautious_replan_flies_the_per_axis_candidates_and_keeps_the_committed_touchdown() -> None:
+    """``plan(cautious=True)`` (the guidance asks it while the setpoint link is irregular): with "all" the
+    replan is the "fallback" planner's, on its own QP cores; the committed touchdown carries over."""
+    v0 = VehicleKinematics(np.array([0.0, -20.0, 20.0]), np.array([2.0, 0.0, 0.0]), np.zeros(3))
+    p0 = PlatformPrediction(0.0, (50.0, 7.0, 2.0), (3.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2.0)
+    careful = LandingPlanner(MpcConfig(max_speed_m_s=12.0))       # the default: "all"
+    rc = careful.plan(0.0, v0, p0, PlannerMode.SEARCHING, cautious=True)
+    rd = LandingPlanner(MpcConfig(max_speed_m_s=12.0, track_frame_candidates="fallback")).plan(
+        0.0, v0, p0, PlannerMode.SEARCHING)
+    assert rc.status is PlanStatus.SOLVED and careful.committed_track is None
+    assert rc.t_go_s == pytest.approx(rd.t_go_s, abs=1e-9) and rc.t_go_s > 12.0      # the default's choice
+    # the next replan, not cautious, tracks that touchdown (no re-search: the commitment carried over)
+    assert rc.plan is not None
+    on_plan = VehicleKinematics(*(np.asarray(x, dtype=float) for x in rc.plan.sample(0.1)))
+    r2 = careful.plan(0.1, on_plan, p0, PlannerMode.SEARCHING)
+    assert r2.status is PlanStatus.SOLVED and not r2.searched
+    assert r2.t_go_s == pytest.approx(rc.t_go_s - 0.1)
+    # "fallback" has nothing to be cautious about: one set of cores
+    plain = LandingPlanner(MpcConfig(track_frame_candidates="fallback"))
+    assert plain._cautious is plain._normal and careful._cautious is not careful._normal
 
 
-def test_the_fast_approach_config_is_the_shipped_one_with_every_candidate_in_the_track_frame() -> None:
-    shipped, fast = load_toml(FAST.parent / "companion.toml"), load_toml(FAST)
-    assert fast == shipped | {"mpc": shipped.get("mpc", {}) | {"track_frame_candidates": "all"}}
+PER_AXIS = Path(__file__).resolve().parents[1] / "config" / "companion_per_axis_approach.toml"
+
+
+def test_the_per_axis_approach_config_is_the_shipped_one_with_the_fallback_rule() -> None:
+    shipped, per_axis = load_toml(PER_AXIS.parent / "companion.toml"), load_toml(PER_AXIS)
+    assert per_axis == shipped | {"mpc": shipped.get("mpc", {}) | {"track_frame_candidates": "fallback"}}
+    assert load_guidance_file(None).guidance.mpc.track_frame_candidates == "all"
+    # the fast approach's file (named by docs/results.md's campaign commands) is the shipped config now
+    assert load_toml(PER_AXIS.parent / "companion_fast_approach.toml") == shipped
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_sim_a_with_every_too_fast_candidate_in_the_track_frame_lands_in_1_5x_the_bound(seed: int) -> None:
-    """Issue 15's Sim A target (time over the bound <= 1.5, within the limits), met with
-    config/companion_fast_approach.toml (``[mpc] track_frame_candidates = "all"``, through ``sitl fly
-    --config``'s loader); the shipped config, the same seed, is the peer: it refuses the T_A under 12.25 s
+    """Issue 15's Sim A target (time over the bound <= 1.5, within the limits), met by the shipped config
+    (``[mpc] track_frame_candidates = "all"``); config/companion_per_axis_approach.toml ("fallback", through
+    ``sitl fly --config``'s loader), the same seed, is the peer: it refuses the T_A under 12.25 s
     (docs/planner.md)."""
     sc = load_scenario("sim_a_straight")
     rep = {name: build_report(LockstepLanding(sc, seed=seed, config=load_guidance_file(path).guidance,
                                               vision=False).run())
-           for name, path in (("all", FAST), ("fallback", None))}
+           for name, path in (("all", None), ("fallback", PER_AXIS))}
     a, b = rep["all"], rep["fallback"]
     assert a["outcome"] == "landed" and a["success"], a["touchdown"]
     assert b["outcome"] == "landed" and b["success"], b["touchdown"]

@@ -189,13 +189,14 @@ def test_bad_vehicle_and_derived_keys_name_the_key(tmp_path: Path, text: str, ke
 
 def test_the_road_config_is_the_shipped_one_with_the_road_vehicle_and_limits() -> None:
     """Besides [vehicle] and [limits], the setpoint rate, the speed reserve, the planner's acceleration
-    limit, its ladder for the speed, velocity setpoints and the planner's time weight and terminal
-    acceleration as the road was measured with (config/companion_road.toml says why at each)."""
+    limit, its ladder for the speed, velocity setpoints and the planner's time weight, terminal
+    acceleration and track-frame candidates as the road was measured with (config/companion_road.toml
+    says why at each)."""
     shipped, road = load_toml(SHIPPED), load_toml(ROAD)
     speed = {("guidance", "setpoint_rate_hz"): 100.0, ("guidance", "speed_reserve_accel_m_s2"): 3.0,
              ("mpc", "a_max_m_s2"): 3.0, ("mpc", "far_h_max_s"): 3.0,
              ("mpc", "w_a_1_s2"): 0.1, ("mpc", "terminal_acceleration_free"): True,
-             ("budget", "velocity_setpoints"): "always"}
+             ("mpc", "track_frame_candidates"): "fallback", ("budget", "velocity_setpoints"): "always"}
 
     def rest(cfg: dict[str, Any]) -> dict[str, Any]:
         return {k: {kk: vv for kk, vv in v.items() if (k, kk) not in speed} if isinstance(v, dict) else v
@@ -248,7 +249,8 @@ def test_the_documented_road_commands(tmp_path: Path) -> None:
 def test_the_14_m_s_road_config_is_the_shipped_one_with_its_speed_and_limits() -> None:
     shipped, road = load_toml(SHIPPED), load_toml(ROOT / "config" / "companion_road_14.toml")
     # the planner as the road was measured with (the file says why)
-    assert road["mpc"] == shipped["mpc"] | {"w_a_1_s2": 0.1, "terminal_acceleration_free": True}
+    assert road["mpc"] == shipped["mpc"] | {"w_a_1_s2": 0.1, "terminal_acceleration_free": True,
+                                         "track_frame_candidates": "fallback"}
     assert {k: v for k, v in road.items() if k not in ("vehicle", "limits", "mpc")} == \
         {k: v for k, v in shipped.items() if k not in ("vehicle", "limits", "mpc")}
     assert road["vehicle"] == shipped["vehicle"] | {"max_speed_m_s": 20.0}

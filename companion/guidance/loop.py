@@ -197,7 +197,8 @@ class Guidance:
             # a replan starts unless there is no prediction (dropped) or the planner thread is busy (kept)
             pred = None if rp.busy else self.prediction(now_s)
             if pred is not None:
-                solve = rp.start(now_s, veh, pred, mode is MissionMode.LANDING, self.link.position_time_s())
+                solve = rp.start(now_s, veh, pred, mode is MissionMode.LANDING, self.link.position_time_s(),
+                                 cautious=self.shaper.velocity.link_irregular(now_s))
                 if solve is not None:
                     self._apply(solve)
             if pred is not None or not rp.busy:

@@ -101,6 +101,7 @@ class Replanner:
         self.failures = 0
         self.reachable = True
         self._infeasible_in_a_row = 0
+        self.cautious_replans = 0          # replans started with ``cautious`` (the link irregular)
 
     @property
     def busy(self) -> bool:
@@ -109,26 +110,29 @@ class Replanner:
 
     # ------------------------------------------------------------------ solving
     def start(self, now_s: float, veh: VehicleState, pred: PlatformPrediction, landing: bool,
-              position_time_s: float) -> Solve | None:
-        """Start a replan from the vehicle's state now (not while ``busy``). Inline: the finished solve."""
+              position_time_s: float, cautious: bool = False) -> Solve | None:
+        """Start a replan from the vehicle's state now (not while ``busy``). Inline: the finished solve.
+        ``cautious``: ``LandingPlanner.plan``'s (the setpoint link is irregular); counted in
+        ``cautious_replans``."""
         age = now_s - position_time_s if math.isfinite(position_time_s) else 0.0
         age = min(max(age, 0.0), MAX_TELEMETRY_AGE_S)
         tol = self.config.replan_from_plan_landing_m if landing else self.config.replan_from_plan_m
         vk = replan_start(veh, self.plan, now_s, age, tol)
+        self.cautious_replans += cautious
         pmode = PlannerMode.LANDING if landing else PlannerMode.SEARCHING
         if self._executor is None:
-            res, dt = self._timed_plan(now_s, vk, pred, pmode)
+            res, dt = self._timed_plan(now_s, vk, pred, pmode, cautious)
             return Solve(now_s, pred, pmode, res, dt)
         # real time: the solve runs beside the loop, which keeps streaming the current plan (PX4 drops
         # OFFBOARD after COM_OF_LOSS_T without setpoints)
         self._pending = (now_s, pred, pmode, self._generation,
-                         self._executor.submit(self._timed_plan, now_s, vk, pred, pmode))
+                         self._executor.submit(self._timed_plan, now_s, vk, pred, pmode, cautious))
         return None
 
     def _timed_plan(self, now_s: float, vk: VehicleKinematics, pred: PlatformPrediction,
-                    pmode: PlannerMode) -> tuple[PlanResult, float]:
+                    pmode: PlannerMode, cautious: bool) -> tuple[PlanResult, float]:
         t0 = time.perf_counter()
-        res = self.planner.plan(now_s, vk, pred, pmode)
+        res = self.planner.plan(now_s, vk, pred, pmode, cautious=cautious)
         return res, time.perf_counter() - t0
 
     def collect(self) -> Solve | None:

@@ -50,33 +50,38 @@ class VelocitySetpoints:
 
     def __init__(self, config: GuidanceConfig, log: GuidanceLog) -> None:
         self.config, self.log = config, log
-        self._until_s = -math.inf              # ``irregular``: on until then
+        self._until_s = -math.inf              # the link irregular until then (whatever the policy)
 
     def active(self, now_s: float) -> bool:
         pol = self.config.budget.velocity_setpoints
-        return pol == "always" or (pol == "irregular" and now_s < self._until_s)
+        return pol == "always" or (pol == "irregular" and self.link_irregular(now_s))
+
+    def link_irregular(self, now_s: float) -> bool:
+        """The setpoint link is irregular or lossy (``note_gap``, ``note_loss``), for ``irregular_hold_s``
+        after the last sign of it: what ``irregular`` turns velocity setpoints on for, and what the planner
+        flies cautiously for (``LandingPlanner.plan``) under every policy."""
+        return now_s < self._until_s
 
     def note_gap(self, now_s: float, gap_s: float, streaming: bool) -> None:
-        """``irregular``: a gap between two setpoints of a stream under way longer than
-        ``irregular_gap_periods`` (and under ``MAX_LATE_GAP_S``: longer is a stream starting again, not a
-        late one) turns velocity setpoints on for ``irregular_hold_s``."""
+        """A gap between two setpoints of a stream under way longer than ``irregular_gap_periods`` (and
+        under ``MAX_LATE_GAP_S``: longer is a stream starting again, not a late one) makes the link
+        irregular for ``irregular_hold_s``."""
         c, b = self.config, self.config.budget
-        if b.velocity_setpoints != "irregular" or not streaming or \
-                not b.irregular_gap_periods / c.setpoint_rate_hz < gap_s <= MAX_LATE_GAP_S:
+        if not streaming or not b.irregular_gap_periods / c.setpoint_rate_hz < gap_s <= MAX_LATE_GAP_S:
             return
         self._hold(now_s, f"the stream is irregular: {1e3 * gap_s:.0f} ms between two")
 
     def note_loss(self, now_s: float, loss_fraction: float) -> None:
-        """``irregular``: a link losing more than ``irregular_loss_fraction`` of the autopilot's position
-        stream loses setpoints too (``companion.link.loss``): velocity setpoints for ``irregular_hold_s``."""
-        b = self.config.budget
-        if b.velocity_setpoints == "irregular" and loss_fraction > b.irregular_loss_fraction:
+        """A link losing more than ``irregular_loss_fraction`` of the autopilot's position stream loses
+        setpoints too (``companion.link.loss``): irregular for ``irregular_hold_s``."""
+        if loss_fraction > self.config.budget.irregular_loss_fraction:
             self._hold(now_s, f"the link loses {100 * loss_fraction:.0f} % of the position stream")
 
     def _hold(self, now_s: float, why: str) -> None:
         b = self.config.budget
         if now_s >= self._until_s:
-            self.log.event(now_s, f"setpoints: velocity setpoints for {b.irregular_hold_s:g} s ({why})")
+            what = "velocity setpoints" if b.velocity_setpoints == "irregular" else "link irregular"
+            self.log.event(now_s, f"setpoints: {what} for {b.irregular_hold_s:g} s ({why})")
         self._until_s = now_s + b.irregular_hold_s
 
     def setpoint(self, now_s: float, sp: Setpoint, veh: VehicleState, position_time_s: float) -> Setpoint:

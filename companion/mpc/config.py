@@ -68,11 +68,12 @@ class MpcConfig:
         ``[N h_min, min(N, weight_reference_knots) h_max]`` (``t_go_max_s``).
     track_frame_candidates : str
         Which T_A candidates whose plan is too fast for the per-axis speed box are solved again in the
-        platform's track frame (``companion.mpc.track_frame``, docs/planner.md): ``"fallback"`` (default)
-        only when a search finds nothing else in its bracket, with eq. 14's boxes turned; ``"all"`` every
-        such candidate, with the acceleration and jerk boxes inside their discs, and eq. 14's turned when
-        that finds nothing (Sim A 1.44-1.48x the bound, not 1.64-1.68x; not the default: its tilt under a
-        lossy link or companion stalls, docs/results.md "Known gaps").
+        platform's track frame (``companion.mpc.track_frame``, docs/planner.md): ``"all"`` (default, since
+        2026-12-21) every such candidate, with the acceleration and jerk boxes inside their discs, and eq.
+        14's turned when that finds nothing (Sim A 1.44-1.48x the bound); ``"fallback"`` only when a search
+        finds nothing else in its bracket, with eq. 14's boxes turned (1.64-1.68x; 22 deg of tilt on Sim A
+        against 28-30). ``LandingPlanner.plan(cautious=True)`` flies "fallback" whatever this says (the
+        guidance asks it while the setpoint link is irregular).
     terminal_acceleration_free : bool
         Leave the terminal acceleration free (True) or pin it to the platform's in both modes (False,
         default): a SEARCHING plan free to arrive still braking commits to a touchdown time the LANDING
@@ -192,7 +193,7 @@ class MpcConfig:
     touchdown_vertical_speed_m_s: float = 0.4
     h_min_s: float = 0.005
     h_max_s: float = 1.0
-    track_frame_candidates: str = "fallback"
+    track_frame_candidates: str = "all"
     terminal_acceleration_free: bool = False
     landing_terminal_acceleration_pinned: bool = True
     late_fallback_t_go_s: float = 2.0

@@ -58,8 +58,9 @@ class FixedStepPlanner:
         self._grid.clear_memo()
 
     def plan(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
-             mode: PlannerMode, t_go_s: float | None = None) -> PlanResult:
-        """Replan with fixed h (never raises on bad numbers).
+             mode: PlannerMode, t_go_s: float | None = None, cautious: bool = False) -> PlanResult:
+        """Replan with fixed h (never raises on bad numbers); ``cautious``: :meth:`LandingPlanner.plan`'s
+        (the fixed grid's candidates are always the per-axis ones: it changes nothing here).
 
         Without ``t_go_s``: :meth:`LandingPlanner.plan` (T_A search, tracking of the committed
         touchdown, slips, final approach) with every candidate T on the grid. ``t_go_s`` (benchmarks)
@@ -68,7 +69,7 @@ class FixedStepPlanner:
         """
         self._grid.clear_memo()
         if t_go_s is None:
-            return self._planner.plan(t_s, vehicle, platform, mode)
+            return self._planner.plan(t_s, vehicle, platform, mode, cautious=cautious)
         t_start = time.perf_counter()
         last = self._planner.last_valid_plan
         if not (inputs_finite(t_s, vehicle, platform) and math.isfinite(t_go_s)):

@@ -46,6 +46,14 @@ class LandingPlanner:
         self.config = config
         self._grid: TimeGrid = grid if grid is not None else VariableStepGrid(config)
         self._search = TouchdownSearch(config, self._grid)
+        # ``plan(cautious=True)``: the same planner with track_frame_candidates "fallback" (its own QP cores;
+        # the committed touchdown, kept here, carries over)
+        self._normal = (self._grid, self._search)
+        self._cautious = self._normal
+        if grid is None and config.track_frame_candidates != "fallback":
+            careful = dataclasses.replace(config, track_frame_candidates="fallback")
+            g = VariableStepGrid(careful)
+            self._cautious = (g, TouchdownSearch(careful, g))
         self._last_plan: Plan | None = None
         self._last_mode: PlannerMode | None = None
         self._replans_since_search = 0
@@ -95,11 +103,14 @@ class LandingPlanner:
         return self._finish(cand, t_start, searched=False, n_solves=1)
 
     def plan(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
-             mode: PlannerMode) -> PlanResult:
+             mode: PlannerMode, cautious: bool = False) -> PlanResult:
         """Replan from the current state (never raises on bad numbers: see ``PlanStatus``).
 
         Tracks the committed touchdown time between re-searches (every ``search_every_n_replans``, or
         when it became infeasible) and stops replanning close to touchdown (``FINAL_APPROACH``).
+        ``cautious``: this replan with ``track_frame_candidates = "fallback"`` whatever the config says
+        (the guidance asks it while the setpoint link is degraded: a plan at the acceleration limits leaves
+        a vehicle flying stale setpoints no tilt to catch up with).
 
         Parameters
         ----------
@@ -117,6 +128,7 @@ class LandingPlanner:
         """
         t_start = time.perf_counter()
         cfg = self.config
+        grid, search = self._cautious if cautious else self._normal
         if not inputs_finite(t_s, vehicle, platform):
             return self._fail(PlanStatus.INVALID_INPUT, t_start, 0, math.nan)
         last = self._last_plan
@@ -136,21 +148,21 @@ class LandingPlanner:
         due = tracked is None or self._replans_since_search + 1 >= cfg.search_every_n_replans
         if tracked is not None and not due:
             # a committed track-frame plan's next one is too fast for the per-axis box as well
-            tracking = self._grid.solve(t_s, tracked, vehicle, platform, mode, wide=self._wide,
+            tracking = grid.solve(t_s, tracked, vehicle, platform, mode, wide=self._wide,
                                         track_first=self._track is not None)
             n_solves = 1
             if tracking.status is PlanStatus.SOLVED:
                 self._replans_since_search += 1
                 return self._finish(tracking, t_start, searched=False, n_solves=n_solves)
         wide = self._wide
-        found = self._search.run(t_s, vehicle, platform, mode, tracked, tracking, wide)
-        if found.searched and not wide and (found.best is None or found.best.t_go_s > self._grid.t_max_s):
+        found = search.run(t_s, vehicle, platform, mode, tracked, tracking, wide)
+        if found.searched and not wide and (found.best is None or found.best.t_go_s > grid.t_max_s):
             # nothing in the search's bracket (at most the last-resort ladder's long plans) within the
             # per-axis speed box (track_frame_candidates "all": or the track frame's boxes inside their
             # discs): the too-fast candidates in the track frame with eq. 14's boxes turned too, the better
             # of the two; those for this landing from then on if chosen (its committed plans would be too
             # fast for the box; a chase near the top speed needs all the along-track acceleration)
-            alt = self._search.run(t_s, vehicle, platform, mode, tracked, tracking, True)
+            alt = search.run(t_s, vehicle, platform, mode, tracked, tracking, True)
             total = found.n_solves + alt.n_solves
             if found.best is None or (alt.best is not None and alt.best.objective < found.best.objective):
                 found, self._wide = alt, alt.best is not None
