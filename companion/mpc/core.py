@@ -167,7 +167,7 @@ class PlannerCore:
         track = None
         cfg = self.config
         if track_first and not wide and cfg.track_frame_candidates == "all" and self.n_vel == self.n_knots:
-            track = inscribed_speed_box(vehicle, platform, t_s, k_term * float(h_s), self.config)
+            track = inscribed_speed_box(vehicle, platform, t_s, k_term * float(h_s), cfg)
         cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False, search=search,
                                 track=track, wide=wide)
         if not search and cand.status in (PlanStatus.INACCURATE, PlanStatus.MAX_ITER):

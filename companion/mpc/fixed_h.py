@@ -59,8 +59,9 @@ class FixedStepPlanner:
 
     def plan(self, t_s: float, vehicle: VehicleKinematics, platform: PlatformPrediction,
              mode: PlannerMode, t_go_s: float | None = None, cautious: bool = False) -> PlanResult:
-        """Replan with fixed h (never raises on bad numbers); ``cautious``: :meth:`LandingPlanner.plan`'s
-        (the fixed grid's candidates are always the per-axis ones: it changes nothing here).
+        """Replan with fixed h (never raises on bad numbers). ``cautious`` is accepted for the interface
+        and changes nothing: the baseline keeps one set of cores and flies its config's
+        ``track_frame_candidates`` throughout.
 
         Without ``t_go_s``: :meth:`LandingPlanner.plan` (T_A search, tracking of the committed
         touchdown, slips, final approach) with every candidate T on the grid. ``t_go_s`` (benchmarks)

@@ -109,7 +109,7 @@ class LandingPlanner:
         Tracks the committed touchdown time between re-searches (every ``search_every_n_replans``, or
         when it became infeasible) and stops replanning close to touchdown (``FINAL_APPROACH``).
         ``cautious``: this replan with ``track_frame_candidates = "fallback"`` whatever the config says
-        (the guidance asks it while the setpoint link is degraded: a plan at the acceleration limits leaves
+        (the guidance asks it while the setpoint link is irregular: a plan at the acceleration limits leaves
         a vehicle flying stale setpoints no tilt to catch up with).
 
         Parameters
@@ -149,7 +149,7 @@ class LandingPlanner:
         if tracked is not None and not due:
             # a committed track-frame plan's next one is too fast for the per-axis box as well
             tracking = grid.solve(t_s, tracked, vehicle, platform, mode, wide=self._wide,
-                                        track_first=self._track is not None)
+                                  track_first=self._track is not None)
             n_solves = 1
             if tracking.status is PlanStatus.SOLVED:
                 self._replans_since_search += 1
