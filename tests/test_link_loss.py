@@ -142,27 +142,28 @@ def test_the_link_measures_its_accepted_position_stream_and_garbage_does_not_mov
 
 @pytest.mark.parametrize("policy", ["irregular", "never", "always"])
 def test_a_lossy_link_is_irregular_under_every_setpoint_policy(policy: str) -> None:
-    """``VelocitySetpoints``: the loss (or a late setpoint) makes the link irregular for ``irregular_hold_s``
+    """``LinkRegularity``: the loss (or a late setpoint) makes the link irregular for ``irregular_hold_s``
     whatever the policy (the planner replans cautiously then); only ``irregular`` turns velocity setpoints
     on for it."""
     import dataclasses
 
     from companion.guidance import GuidanceConfig
     from companion.guidance.records import GuidanceLog
-    from companion.guidance.shaping import VelocitySetpoints
+    from companion.guidance.shaping import LinkRegularity, VelocitySetpoints
 
     cfg = GuidanceConfig()
     cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, velocity_setpoints=policy))
     log = GuidanceLog()
-    vs = VelocitySetpoints(cfg, log)
-    assert not vs.link_irregular(0.0) and vs.active(0.0) == (policy == "always")
-    vs.note_loss(1.0, cfg.budget.irregular_loss_fraction / 2)           # under the threshold: nothing
-    assert not vs.link_irregular(1.0)
-    vs.note_loss(1.0, 0.4)
+    link = LinkRegularity(cfg, log)
+    vs = VelocitySetpoints(cfg, link)
+    assert not link.irregular(0.0) and vs.active(0.0) == (policy == "always")
+    link.note_loss(1.0, cfg.budget.irregular_loss_fraction / 2)         # under the threshold: nothing
+    assert not link.irregular(1.0)
+    link.note_loss(1.0, 0.4)
     hold = cfg.budget.irregular_hold_s
-    assert vs.link_irregular(1.0 + hold - 0.01) and not vs.link_irregular(1.0 + hold)
+    assert link.irregular(1.0 + hold - 0.01) and not link.irregular(1.0 + hold)
     assert vs.active(1.5) == (policy in ("irregular", "always"))
     assert len(log.events) == 1 and log.events[0][1].startswith(
         "setpoints: velocity setpoints" if policy == "irregular" else "setpoints: link irregular")
-    vs.note_gap(20.0, 5.0 / cfg.setpoint_rate_hz, streaming=True)      # a late setpoint
-    assert vs.link_irregular(20.0) and len(log.events) == 2
+    link.note_gap(20.0, 5.0 / cfg.setpoint_rate_hz, streaming=True)    # a late setpoint
+    assert link.irregular(20.0) and len(log.events) == 2

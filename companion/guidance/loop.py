@@ -198,7 +198,7 @@ class Guidance:
             pred = None if rp.busy else self.prediction(now_s)
             if pred is not None:
                 solve = rp.start(now_s, veh, pred, mode is MissionMode.LANDING, self.link.position_time_s(),
-                                 cautious=self.shaper.velocity.link_irregular(now_s))
+                                 cautious=self.shaper.regularity.irregular(now_s))
                 if solve is not None:
                     self._apply(solve)
             if pred is not None or not rp.busy:

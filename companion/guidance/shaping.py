@@ -1,7 +1,7 @@
 """Setpoint shaping: the stream's rate, the off-roof floor, and the last check before a setpoint goes out
 (finite and within the configured limits, or the last good position is held); velocity setpoints while
-the stream is irregular (``VelocitySetpoints``); in real time, the slots the loop is late for, filled from
-the stream's own thread (``SetpointShaper.fill``, ``StreamFiller``)."""
+the link is irregular (``LinkRegularity``, ``VelocitySetpoints``); in real time, the slots the loop is late
+for, filled from the stream's own thread (``SetpointShaper.fill``, ``StreamFiller``)."""
 
 from __future__ import annotations
 
@@ -42,30 +42,21 @@ def within_limits(sp: Setpoint, max_speed_m_s: float, max_accel_m_s2: float) -> 
             and max(abs(x) for x in a) <= max_accel_m_s2)
 
 
-class VelocitySetpoints:
-    """When the setpoints go out as velocity setpoints (the budget's ``velocity_setpoints``: always, never,
-    or while the stream is irregular or the link lossy) and what they are (``setpoint``). PX4 holds the
-    last setpoint until the next; a held velocity stays right where a held position falls behind a fast
-    vehicle."""
+class LinkRegularity:
+    """Whether the setpoint link is irregular: late setpoints (``note_gap``) or a lossy link (``note_loss``)
+    make it so for ``irregular_hold_s`` after the last sign, whatever the setpoint policy. Read by
+    ``VelocitySetpoints`` (``irregular``) and by the planner's cautious replans (``Guidance``)."""
 
     def __init__(self, config: GuidanceConfig, log: GuidanceLog) -> None:
         self.config, self.log = config, log
-        self._until_s = -math.inf              # the link irregular until then (whatever the policy)
+        self._until_s = -math.inf              # irregular until then
 
-    def active(self, now_s: float) -> bool:
-        pol = self.config.budget.velocity_setpoints
-        return pol == "always" or (pol == "irregular" and self.link_irregular(now_s))
-
-    def link_irregular(self, now_s: float) -> bool:
-        """The setpoint link is irregular or lossy (``note_gap``, ``note_loss``), for ``irregular_hold_s``
-        after the last sign of it: what ``irregular`` turns velocity setpoints on for, and what the planner
-        flies cautiously for (``LandingPlanner.plan``) under every policy."""
+    def irregular(self, now_s: float) -> bool:
         return now_s < self._until_s
 
     def note_gap(self, now_s: float, gap_s: float, streaming: bool) -> None:
         """A gap between two setpoints of a stream under way longer than ``irregular_gap_periods`` (and
-        under ``MAX_LATE_GAP_S``: longer is a stream starting again, not a late one) makes the link
-        irregular for ``irregular_hold_s``."""
+        under ``MAX_LATE_GAP_S``: longer is a stream starting again, not a late one)."""
         c, b = self.config, self.config.budget
         if not streaming or not b.irregular_gap_periods / c.setpoint_rate_hz < gap_s <= MAX_LATE_GAP_S:
             return
@@ -73,7 +64,7 @@ class VelocitySetpoints:
 
     def note_loss(self, now_s: float, loss_fraction: float) -> None:
         """A link losing more than ``irregular_loss_fraction`` of the autopilot's position stream loses
-        setpoints too (``companion.link.loss``): irregular for ``irregular_hold_s``."""
+        setpoints too (``companion.link.loss``)."""
         if loss_fraction > self.config.budget.irregular_loss_fraction:
             self._hold(now_s, f"the link loses {100 * loss_fraction:.0f} % of the position stream")
 
@@ -83,6 +74,20 @@ class VelocitySetpoints:
             what = "velocity setpoints" if b.velocity_setpoints == "irregular" else "link irregular"
             self.log.event(now_s, f"setpoints: {what} for {b.irregular_hold_s:g} s ({why})")
         self._until_s = now_s + b.irregular_hold_s
+
+
+class VelocitySetpoints:
+    """When the setpoints go out as velocity setpoints (the budget's ``velocity_setpoints``: always, never,
+    or while the link is irregular, ``LinkRegularity``) and what they are (``setpoint``). PX4 holds the
+    last setpoint until the next; a held velocity stays right where a held position falls behind a fast
+    vehicle."""
+
+    def __init__(self, config: GuidanceConfig, regularity: LinkRegularity) -> None:
+        self.config, self.regularity = config, regularity
+
+    def active(self, now_s: float) -> bool:
+        pol = self.config.budget.velocity_setpoints
+        return pol == "always" or (pol == "irregular" and self.regularity.irregular(now_s))
 
     def setpoint(self, now_s: float, sp: Setpoint, veh: VehicleState, position_time_s: float) -> Setpoint:
         """``sp`` for a velocity setpoint: its velocity plus ``velocity_gain_1_s`` times the plan's lead
@@ -112,7 +117,8 @@ class SetpointShaper:
         self._made: tuple[float, Setpoint, bool] | None = None     # + sent as a velocity setpoint
         self._lock = threading.Lock()
         self.filled = 0                                  # slots filled by ``fill``
-        self.velocity = VelocitySetpoints(config, log)
+        self.regularity = LinkRegularity(config, log)
+        self.velocity = VelocitySetpoints(config, self.regularity)
 
     def due(self, now_s: float) -> bool:
         """A setpoint is due at ``now_s`` (the loop runs faster than the setpoint stream): from half a loop
@@ -170,8 +176,8 @@ class SetpointShaper:
         True when a setpoint went out."""
         c = self.config
         with self._lock:
-            self.velocity.note_gap(now_s, now_s - self._last_sent_s, streaming=self._made is not None)
-            self.velocity.note_loss(now_s, link.snapshot.position_loss_fraction)
+            self.regularity.note_gap(now_s, now_s - self._last_sent_s, streaming=self._made is not None)
+            self.regularity.note_loss(now_s, link.snapshot.position_loss_fraction)
             by_velocity = veh is not None and self.velocity.active(now_s)
             if by_velocity and veh is not None:
                 sp = self.velocity.setpoint(now_s, sp, veh, link.position_time_s())
@@ -215,7 +221,7 @@ class SetpointShaper:
             age_s = now_s - made[0]
             if age_s > b.fill_max_s:
                 return period
-            self.velocity.note_gap(now_s, now_s - self._last_sent_s, streaming=True)
+            self.regularity.note_gap(now_s, now_s - self._last_sent_s, streaming=True)
             sp = carried_forward(made[1], age_s)
             if not within_limits(sp, self.config.max_setpoint_speed_m_s, self.config.max_setpoint_accel_m_s2):
                 return period

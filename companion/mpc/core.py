@@ -165,9 +165,8 @@ class PlannerCore:
         guess costs optimality, never feasibility.
         """
         track = None
-        cfg = self.config
-        if track_first and not wide and cfg.track_frame_candidates == "all" and self.n_vel == self.n_knots:
-            track = inscribed_speed_box(vehicle, platform, t_s, k_term * float(h_s), cfg)
+        if track_first and not wide and self._resolves_too_fast(wide):
+            track = inscribed_speed_box(vehicle, platform, t_s, k_term * float(h_s), self.config)
         cand = self._solve_once(t_s, h_s, k_term, vehicle, platform, mode, tight=False, search=search,
                                 track=track, wide=wide)
         if not search and cand.status in (PlanStatus.INACCURATE, PlanStatus.MAX_ITER):
@@ -303,7 +302,7 @@ class PlannerCore:
         if plan is None:
             return Candidate(t_go, PlanStatus.INACCURATE, None, _INF, iters, track)
         if self._too_fast(plan):
-            if track is not None or self.n_vel != n or not (wide or cfg.track_frame_candidates == "all"):
+            if track is not None or not self._resolves_too_fast(wide):
                 return Candidate(t_go, PlanStatus.INFEASIBLE, None, _INF, iters, track)
             # the per-axis boxes let a diagonal exceed the top speed: the box inside the speed disc
             box = inscribed_speed_box(vehicle, platform, t_s, t_go, cfg)
@@ -354,6 +353,11 @@ class PlannerCore:
             status, x, iters = qps[0].solve_lu(lo.reshape(-1), hi.reshape(-1), tight)
             return status, None if x is None else x.reshape(3, self.n_var)[:, j0:j0 + kf], iters
         return gather_axes((qps[ax].solve_jerk(lo[ax], hi[ax], tight) for ax in range(3)), kf)
+
+    def _resolves_too_fast(self, wide: bool) -> bool:
+        """A per-axis plan faster than the top speed is solved again in the track frame (else refused): with
+        the speed rows at every knot, for ``wide`` or with ``track_frame_candidates = "all"``."""
+        return self.n_vel == self.n_knots and (wide or self.config.track_frame_candidates == "all")
 
     def _too_fast(self, plan: Plan) -> bool:
         hz = self._horiz
