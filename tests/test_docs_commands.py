@@ -224,6 +224,8 @@ COVERAGE: dict[str, Cover] = {
     "sitl campaign campaign_ab --runs 1000 --seed 60000 --workers 2 "
     "--config config/companion_per_axis_approach.toml": Cover(f"{RX}::test_sitl_campaign_with_fewer_runs",
                                                                CAMPAIGN_HOW),
+    "sitl campaign campaign_ab --runs 1000 --seed 70000 --workers 2": Cover(
+        f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_envelope --runs 300 --seed 0 --workers 2": Cover(
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_ab --runs 1000 --seed 0 --ray local": Cover(

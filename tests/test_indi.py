@@ -7,12 +7,13 @@ import math
 import pytest
 
 from bench.control_bench import hover_reference, simulate, straight_reference
-from companion.common.frames import euler_to_quat
+from companion.common.frames import euler_to_quat, quat_to_euler
 from sitl.autopilot.flight_controller import FlightController
 from sitl.autopilot.indi import (
     INDI_PARAM_FIELDS,
     IndiGains,
     IndiInnerLoop,
+    IndiOuterLoop,
     attitude_error_frd,
     desired_acceleration_ned,
     inverse_mixer,
@@ -234,3 +235,21 @@ def test_saturated_commands_stay_within_the_rotor_limits() -> None:
         for roll in (-170.0, -60.0, 0.0, 45.0, 179.0):
             for w in _roll_step(thrust, roll):
                 assert P.rotor_speed_min_rad_s <= w <= P.rotor_speed_max_rad_s
+
+
+@pytest.mark.parametrize("accel_north", [6.0, -6.0])
+def test_outer_loop_near_idle_thrust_commands_a_tilt_the_right_way(accel_north: float) -> None:
+    """G1 scales with the filtered thrust: near idle a clipped 6 m/s^2 error made the linearised increment
+    radians of pitch (held-out campaign_ab #60520 commanded -379 and -710 deg after a tumble, which the
+    angle-scaling tilt limit passed as small). The thrust-vector form gives a tilt toward the error."""
+    loop = IndiOuterLoop(P, IndiGains())
+    loop.reset(thrust_n=4.0 * P.thrust_coeff_n_s2 * P.rotor_speed_min_rad_s ** 2)
+    est = EstimatedState(0.0, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), euler_to_quat(0.0, 0.0, 0.0),
+                         (0.0, 0.0, 0.0))
+    sp = TrajectorySetpoint(velocity_ned_m_s=(float("nan"),) * 3,
+                            acceleration_ned_m_s2=(accel_north, 0.0, 0.0), yaw_rad=0.0)
+    out = loop.update(est, sp)
+    roll, pitch, _ = quat_to_euler(out.attitude_q)
+    assert abs(roll) < 1e-9
+    assert 0.0 < -math.copysign(1.0, accel_north) * pitch <= math.radians(IndiGains().tilt_max_deg) + 1e-9
+    assert out.thrust_n > 0.0

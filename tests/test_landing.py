@@ -172,3 +172,18 @@ def test_seeded_sweep_lands_at_least_19_of_20() -> None:
     failures = [r for r in results if not r[1]]
     print("sweep failures (seed, success, outcome, error):", failures)
     assert len(SWEEP_SEEDS) - len(failures) >= SWEEP_MIN_SUCCESS, failures
+
+
+def test_a_replan_leaves_a_plan_the_vehicle_lags_at_the_tilt_limit() -> None:
+    """campaign_ab #60520 (held out, crashed): a figure eight at 1.1 m/s, 3.6 m/s of wind with gusts, the
+    vehicle in at 9.7 m/s. At the tilt limit it fell 1.0 m behind the plan while 1.3-2 m/s faster; replans
+    kept starting from the plan (within the old 2 m / 4 m/s) and the autopilot's position loop swung the
+    pitch from -35 to +34 deg in 0.35 s, beyond what this airframe's torque brakes: 70 deg and a tumble.
+    Now a replan starts from the measured state past 1 m / 2 m/s of tracking error."""
+    from sitl.harness.campaign import variant
+
+    seed = 60520
+    run = LockstepLanding(variant("config/scenarios/campaign_ab.toml", seed), seed=seed, vision=False).run()
+    rep = build_report(run)
+    assert rep["outcome"] == "landed" and rep["success"], (rep["outcome"], rep["touchdown"])
+    assert rep["max_tilt_deg"] < 40.0

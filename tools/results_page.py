@@ -34,10 +34,11 @@ LANDINGS_SECTION = "whole landings (lockstep, DGPS only)"
 # The campaign seeds looked at while the guidance was tuned (docs/tuning-history.md, the commit log):
 # campaign_ab runs 0-1999 (failures of both 1000-run batches fixed one by one; gate and flare rules
 # compared on 0-399 and 0-199), the envelope's 300 runs, the road's 0-299 (its setpoint rate and
-# acceleration limit chosen on them) and 1000-1299 (two of its runs replayed for its velocity setpoints).
+# acceleration limit chosen on them) and 1000-1299 (two of its runs replayed for its velocity setpoints);
+# campaign_ab 60000-60999 since its crash 60520 was replayed to find the replan tolerance.
 # A campaign on other seeds is held out.
 TUNING_SEEDS: dict[str, tuple[tuple[int, int], ...]] = {
-    "campaign_ab": ((0, 1999),),
+    "campaign_ab": ((0, 1999), (60000, 60999)),
     "campaign_envelope": ((0, 299),),
     "campaign_road": ((0, 299), (1000, 1299)),
 }

@@ -116,8 +116,8 @@ class GuidanceConfig:
     fixed_h_s: float = 0.1
     fixed_h_knots: int = 200
     gear_height_m: float = 0.08
-    replan_from_plan_m: float = 2.0
-    replan_from_plan_landing_m: float = 2.0
+    replan_from_plan_m: float = 1.0
+    replan_from_plan_landing_m: float = 1.0
     touchdown_max_offset_m: float = 0.75
     radar_height: bool = True
     radar_max_height_m: float = 10.0

@@ -256,6 +256,7 @@ def resolve_yaw(yaw_sp: float, yaw_now: float, hold: float | None) -> tuple[floa
     return yaw_sp, None
 
 
+_HALF_PI = 0.5 * math.pi
 YAW_WEIGHT = 0.4     # PX4 MC_YAW_WEIGHT: how much of the yaw error the attitude loop takes at once
 
 
@@ -499,11 +500,13 @@ class IndiOuterLoop:
         tilt_max = math.radians(g.tilt_max_deg)
         r_raw, p_raw, t_raw = uf_r + du_r, uf_p + du_p, uf_t + du_t
         t_max = max_command_thrust_n(p)
-        if t_raw > t_max:
-            # more than the rotors give: the increment in thrust-vector form (the filtered specific force
-            # plus the acceleration error, no linearisation), saturated as PX4's PositionControl does. The
-            # filtered thrust is the one the mixer gave: a large attitude step near full thrust makes it cut
-            # the collective to keep the torque, and the commanded-thrust model would overstate the lift
+        if t_raw > t_max or abs(r_raw) > _HALF_PI or abs(p_raw) > _HALF_PI:
+            # more than the rotors give, or a linearisation gone wild (G1 scales with the thrust: near idle
+            # a clipped error asks for radians of roll or pitch, which no tilt limit of angles can mend):
+            # the increment in thrust-vector form (the filtered specific force plus the acceleration
+            # error, no linearisation), saturated as PX4's PositionControl does. The filtered thrust is the
+            # one the mixer gave: a large attitude step near full thrust makes it cut the collective to
+            # keep the torque, and the commanded-thrust model would overstate the lift
             t_f = uf_t if allocated_thrust_n is None else allocated_thrust_n
             k = -t_f / p.mass_kg
             f = (k * re3[0] + ex, k * re3[1] + ey, k * re3[2] + ez)
