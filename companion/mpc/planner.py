@@ -45,10 +45,9 @@ class LandingPlanner:
     def __init__(self, config: MpcConfig, grid: TimeGrid | None = None) -> None:
         self.config = config
         self._grid: TimeGrid = grid if grid is not None else VariableStepGrid(config)
-        self._search = TouchdownSearch(config, self._grid)
         # ``plan(cautious=True)``: the same planner with track_frame_candidates "fallback" (its own QP cores;
         # the committed touchdown, kept here, carries over)
-        self._normal = (self._grid, self._search)
+        self._normal = (self._grid, TouchdownSearch(config, self._grid))
         self._cautious = self._normal
         if grid is None and config.track_frame_candidates != "fallback":
             careful = dataclasses.replace(config, track_frame_candidates="fallback")
