@@ -256,9 +256,6 @@ SCHEMA: Schema = {
         "max_relative_speed_m_s": Field("float", _TG.max_relative_speed_m_s, lo=0.01, hi=5.0, unit="m/s",
                                         doc="holding, descend only below this horizontal speed relative to "
                                             "the roof"),
-        "blend_time_constant_s": Field("float", _TG.blend_time_constant_s, lo=0.1, hi=10.0, unit="s",
-                                       doc="holding, the reference converges from the plan onto the roof "
-                                           "with this critically damped time constant"),
     },
     "touchdown_flare": {
         "enabled": Field("bool", _TF.enabled,

@@ -228,6 +228,10 @@ COVERAGE: dict[str, Cover] = {
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_ab --runs 1000 --seed 80000 --workers 2": Cover(
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
+    "sitl campaign campaign_ab --runs 1000 --seed 90000 --workers 2": Cover(
+        f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
+    "sitl campaign campaign_ab --runs 1000 --seed 100000 --workers 2": Cover(
+        f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_envelope --runs 300 --seed 0 --workers 2": Cover(
         f"{RX}::test_sitl_campaign_with_fewer_runs", CAMPAIGN_HOW),
     "sitl campaign campaign_ab --runs 1000 --seed 0 --ray local": Cover(

@@ -312,6 +312,8 @@ CAMPAIGNS = ["sitl campaign campaign_ab --runs 1000 --seed 0 --out runs/ab",
              "--config config/companion_per_axis_approach.toml",
              "sitl campaign campaign_ab --runs 1000 --seed 70000 --workers 2",
              "sitl campaign campaign_ab --runs 1000 --seed 80000 --workers 2",
+             "sitl campaign campaign_ab --runs 1000 --seed 90000 --workers 2",
+             "sitl campaign campaign_ab --runs 1000 --seed 100000 --workers 2",
              "sitl campaign campaign_envelope --runs 300 --seed 0 --workers 2",
              "sitl campaign campaign_road --runs 300 --seed 0 --workers 2 "
              "--config config/companion_road.toml",

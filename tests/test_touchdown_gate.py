@@ -5,13 +5,18 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from companion.mission.touchdown_gate import (
+    ArrivalForecast,
     GateReason,
     GateState,
     TouchdownGate,
     TouchdownGateConfig,
+    blend_duration_s,
+    blend_to_rest,
+    descent_duration_s,
     descent_profile,
 )
 
@@ -94,6 +99,46 @@ def test_release_needs_every_condition() -> None:
     assert d.go and d.reason is GateReason.CLEAR
     assert g.state is GateState.RELEASING
     assert g.held_s == pytest.approx(5.0, abs=0.02)
+
+
+def test_a_hold_descends_on_the_way_in_when_the_station_reference_converges_by_touchdown() -> None:
+    """Still closing in (0.6 m off, tilted braking, before settle_s): a forecast that the reference will
+    be on the roof at touchdown, the vehicle on its reference, releases (ARRIVING); any forecast figure
+    out of its limit, a turning platform, or a turn within recent_turn_s does not. (``_holding`` turns
+    until 1 s: recent_turn_s 2 s here, so that at 4 s the turn is not recent.)"""
+    cfg = TouchdownGateConfig(recent_turn_s=2.0)
+    on_time = ArrivalForecast(offset_m=0.03, relative_speed_m_s=0.1, tracking_offset_m=0.1,
+                              tracking_speed_m_s=0.2, tilt_deg=3.0)
+    late = [ArrivalForecast(0.08, 0.1, 0.1, 0.2, 3.0), ArrivalForecast(0.03, 0.2, 0.1, 0.2, 3.0),
+            ArrivalForecast(0.03, 0.1, 0.3, 0.2, 3.0), ArrivalForecast(0.03, 0.1, 0.1, 0.4, 3.0),
+            ArrivalForecast(0.03, 0.1, 0.1, 0.2, 5.0)]
+    for forecast in late:
+        g = _holding(cfg)
+        _feed(g, 1.0, 6.0, (0.1, 0.0), 12.0)
+        assert g.in_hold(1.2, 0.6, 1.0, arrival=forecast).reason is GateReason.SETTLING
+        assert g.in_hold(6.0, 0.6, 1.0, arrival=forecast).reason is GateReason.OFFSET
+    # the platform turning, or in a steady turn (0.8 m/s^2, not calm outright): no descent on the way in
+    for turn in ((2.0, 0.0), (0.8, 0.0)):
+        g = _holding(cfg)
+        _feed(g, 1.0, 3.0, turn, 12.0)
+        assert not g.in_hold(1.2, 0.6, 1.0, arrival=on_time).go
+        assert not g.in_hold(3.0, 0.6, 1.0, arrival=on_time).go
+    g = _holding(cfg)
+    _feed(g, 1.0, 4.0, (0.1, 0.0), 12.0)
+    d = g.in_hold(4.0, 0.6, 1.0, arrival=on_time)
+    assert d.go and d.reason is GateReason.ARRIVING and g.state is GateState.RELEASING
+    # the turn 3 s ago, within the default recent_turn_s (6 s): the measured offset rules
+    g = _holding()
+    _feed(g, 1.0, 4.0, (0.1, 0.0), 12.0)
+    assert g.in_hold(4.0, 0.6, 1.0, arrival=on_time).reason is GateReason.OFFSET
+    # flared or not, the forecast's tilt is held to max_tilt_deg (not flared_max_tilt_deg)
+    g = _holding(cfg)
+    _feed(g, 1.0, 4.0, (0.1, 0.0), 12.0)
+    assert g.in_hold(4.0, 0.6, 1.0, flared=True, arrival=late[-1]).reason is GateReason.OFFSET
+    # off (arrival_offset_m = 0): the measured offset rules
+    g = _holding(TouchdownGateConfig(recent_turn_s=2.0, arrival_offset_m=0.0))
+    _feed(g, 1.0, 4.0, (0.1, 0.0), 1.0)
+    assert g.in_hold(4.0, 0.6, 1.0, arrival=on_time).reason is GateReason.OFFSET
 
 
 def test_timeout_drops_tilt_but_never_the_platform_condition() -> None:
@@ -212,6 +257,66 @@ def test_descent_profile_is_continuous_and_ends_at_the_touchdown_speed(h0: float
     assert prev[1] == pytest.approx(-v_td)
 
 
+@pytest.mark.parametrize("h0", [0.05, 0.2, 0.8, 1.3, 3.0])
+def test_descent_duration_is_when_the_profile_reaches_the_touchdown_point(h0: float) -> None:
+    t_d = descent_duration_s(h0, 1.3, 3.0, 0.4)
+    assert descent_profile(h0, t_d, 1.3, 3.0, 0.4)[0] == pytest.approx(0.0, abs=1e-9)
+    assert descent_profile(h0, t_d - 0.01, 1.3, 3.0, 0.4)[0] > 0.0
+
+
+@pytest.mark.parametrize("v0", [0.5, 1.3, 2.5, 4.0])
+def test_a_descent_started_on_the_way_down_is_continuous_and_ends_at_the_touchdown_speed(v0: float) -> None:
+    """From the station reference still descending (v0 m/s down at 2 m): the profile starts at that speed,
+    speeds up or slows to the cruise, and ends at the touchdown speed on reaching 0; from 4 m/s it cannot
+    brake at 3 m/s^2 within 2 m and brakes harder, at once."""
+    h0, v_max, a, v_td = 2.0, 1.3, 3.0, 0.4
+    z, zd, _ = descent_profile(h0, 0.0, v_max, a, v_td, v0)
+    assert z == pytest.approx(h0) and zd == pytest.approx(-v0)
+    t_d = descent_duration_s(h0, v_max, a, v_td, initial_speed_m_s=v0)
+    z, zd, _ = descent_profile(h0, t_d, v_max, a, v_td, v0)
+    assert z == pytest.approx(0.0, abs=1e-9) and zd == pytest.approx(-v_td, abs=1e-9)
+    dt, prev, t = 1e-3, descent_profile(h0, 0.0, v_max, a, v_td, v0), 1e-3
+    a_lim = max(a, (v0 * v0 - v_td * v_td) / (2.0 * h0))
+    while t < t_d:
+        cur = descent_profile(h0, t, v_max, a, v_td, v0)
+        assert abs(cur[1] - prev[1]) <= a_lim * dt + 1e-9
+        assert (cur[0] - prev[0]) / dt == pytest.approx(0.5 * (cur[1] + prev[1]), abs=2e-3)
+        prev, t = cur, t + dt
+    assert descent_duration_s(h0, v_max, a, v_td, to_height_m=0.6, initial_speed_m_s=v0) < t_d
+
+
+def test_descent_duration_to_a_height() -> None:
+    t_low = descent_duration_s(1.3, 1.3, 3.0, 0.4, to_height_m=0.6)
+    assert descent_profile(1.3, t_low, 1.3, 3.0, 0.4)[0] == pytest.approx(0.6, abs=1e-6)
+    assert 0.0 < t_low < descent_duration_s(1.3, 1.3, 3.0, 0.4)
+    assert descent_duration_s(1.3, 1.3, 3.0, 0.4, to_height_m=2.0) == 0.0
+
+
+def test_the_station_blend_ends_at_rest_in_finite_time() -> None:
+    """From the plan's state at the commit (7 m behind, closing at 6.4 m/s, braking): the quintic is
+    continuous with it, ends at the station with zero relative velocity and acceleration at its duration,
+    and stays there; its duration is the plan's time to go when that is flyable within the limit, longer
+    only when not."""
+    e0, v0, a0 = np.array([-7.0, 0.5, 1.0]), np.array([6.4, 0.0, -1.0]), np.array([-2.0, 0.0, 0.3])
+    t = blend_duration_s(e0, v0, a0, 5.0, min_s=2.5)
+    assert t == pytest.approx(2.5)
+    e, v, a = blend_to_rest(e0, v0, a0, t, 0.0)
+    assert np.allclose(e, e0) and np.allclose(v, v0) and np.allclose(a, a0)
+    for s_ in (t - 1e-6, t, t + 3.0):
+        e, v, a = blend_to_rest(e0, v0, a0, t, s_)
+        assert np.all(np.abs(e) < 1e-5) and np.all(np.abs(v) < 1e-4) and np.all(np.abs(a) < 1e-2)
+    peak = max(float(np.abs(blend_to_rest(e0, v0, a0, t, f * t)[2]).max()) for f in np.linspace(0, 1, 201))
+    assert peak <= 5.0 * 1.01
+    # the same start with only 1 s to go would need more than 5 m/s^2: the blend takes longer
+    t_short = blend_duration_s(e0, v0, a0, 5.0, min_s=1.0)
+    assert 1.0 < t_short <= 2.5
+    peak = max(float(np.abs(blend_to_rest(e0, v0, a0, t_short, f * t_short)[2]).max())
+               for f in np.linspace(0, 1, 201))
+    assert peak <= 5.0 * 1.01
+    assert max(float(np.abs(blend_to_rest(e0, v0, a0, t_short - 0.05, f * (t_short - 0.05))[2]).max())
+               for f in np.linspace(0, 1, 41)) > 5.0
+
+
 def test_descent_from_the_hold_is_short() -> None:
     """From 1.3 m: 1.64 s at 1 m/s and 2 m/s^2 (the 0.4 m/s descent corridor would take 3.25 s)."""
     t = 0.0
@@ -220,7 +325,7 @@ def test_descent_from_the_hold_is_short() -> None:
     assert t == pytest.approx(0.5 + 0.84 + 0.3, abs=0.01)
 
 
-def _fly(gate: bool) -> tuple[dict, list[str]]:
+def _fly(gate: TouchdownGateConfig) -> tuple[dict, list[str]]:
     import dataclasses
 
     from companion.guidance import GuidanceConfig
@@ -228,29 +333,30 @@ def _fly(gate: bool) -> tuple[dict, list[str]]:
     from sitl.harness.report import build_report
     from sitl.scenario import load_scenario
 
-    cfg = dataclasses.replace(GuidanceConfig(), touchdown_gate=TouchdownGateConfig(enabled=gate))
-    # the land command 2 s after the start (PX4's velocity hold meanwhile): the vehicle reaches the roof in
-    # the figure eight's turn; commanded at the start it is there before the turn (OFFBOARD at once)
+    cfg = dataclasses.replace(GuidanceConfig(), touchdown_gate=gate)
+    # the land command 2 s after the start (PX4's velocity hold meanwhile): the vehicle reaches the roof as
+    # the figure eight's turn builds up; commanded at the start it is there before the turn (OFFBOARD at once)
     ll = LockstepLanding(load_scenario("sim_b_figure_eight"), seed=1, vision=False, config=cfg, land_at_s=2.0)
     rep = build_report(ll.run())
     return rep, [e for _, e in ll.guidance.log.events]
 
 
 def test_sim_b_waits_out_the_turn() -> None:
-    """Simulation B, landing commanded 2 s after the start, reaches the roof in the figure eight's turn: with
-    the gate it holds above the roof, descends on the straight and touches down level; without it, it
-    touches down in the turn."""
-    rep, events = _fly(True)
+    """Simulation B, landing commanded 2 s after the start, reaches the roof as the figure eight's turn builds
+    up: with the gate it holds above the roof (the platform turned a moment ago: no descent on the way in
+    either), descends on the straight and touches down level; without it, it touches down in the turn."""
+    rep, events = _fly(TouchdownGateConfig())
     assert rep["outcome"] == "landed" and rep["success"], rep
     assert any(e.startswith(("touchdown gate: hold", "touchdown gate: balk")) for e in events), events
     assert any(e.startswith("touchdown gate: descend") for e in events), events
+    assert not any("(arriving:" in e for e in events), events
     td = rep["touchdown"]
     assert abs(td["roll_deg"]) <= 3.0 and abs(td["pitch_deg"]) <= 3.0, td
     assert td["horizontal_error_m"] <= 0.10 and td["horizontal_relative_speed_m_s"] <= 0.2, td
-    rep0, events0 = _fly(False)
+    rep0, events0 = _fly(TouchdownGateConfig(enabled=False))
     assert not any("touchdown gate" in e for e in events0)
     tilt0 = max(abs(rep0["touchdown"]["roll_deg"]), abs(rep0["touchdown"]["pitch_deg"]))
-    # the margin: 1.6 deg with the gate, 2.3 without
+    # the margin: 1.2 deg with the gate, 2.3 without
     assert tilt0 > max(abs(td["roll_deg"]), abs(td["pitch_deg"])) + 0.5, (rep0["touchdown"], td)
 
 
@@ -386,4 +492,24 @@ def test_a_hold_in_a_hard_turn_lands() -> None:
            for r in run.trace if r.t_s >= t_hold]
     tilt = math.degrees(math.acos(min(cos)))
     assert tilt < 40.0, tilt
+    assert rep["outcome"] == "landed" and rep["success"], (rep["outcome"], rep["touchdown"])
+
+
+def _campaign_run(seed: int) -> tuple[dict, list[str]]:
+    from sitl.harness.campaign import variant
+    from sitl.harness.lockstep import LockstepLanding
+    from sitl.harness.report import build_report
+
+    ll = LockstepLanding(variant("config/scenarios/campaign_ab.toml", seed), seed=seed, vision=False)
+    rep = build_report(ll.run())
+    return rep, [e for _, e in ll.guidance.log.events]
+
+
+def test_a_hold_from_a_fast_approach_does_not_dip_below_the_station() -> None:
+    """campaign_ab #437: the hold begins with the plan 11.7 m out closing at 10.6 m/s and 5.5 m above the
+    station descending at 5.3 m/s. The horizontal blend needs 4.8 s within a_max; stretched to that, the
+    vertical quintic dipped 0.9 m below the station, low over the roof while off it: MISSED_APPROACH. The
+    vertical now blends on its own (the plan's 2.5 s) and the landing is made."""
+    rep, events = _campaign_run(437)
+    assert any(e.startswith("touchdown gate: hold") for e in events), events
     assert rep["outcome"] == "landed" and rep["success"], (rep["outcome"], rep["touchdown"])

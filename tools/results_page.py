@@ -38,7 +38,7 @@ LANDINGS_SECTION = "whole landings (lockstep, DGPS only)"
 # campaign_ab 60000-60999 since its crash 60520 was replayed to find the replan tolerance.
 # A campaign on other seeds is held out.
 TUNING_SEEDS: dict[str, tuple[tuple[int, int], ...]] = {
-    "campaign_ab": ((0, 1999), (60000, 60999)),
+    "campaign_ab": ((0, 1999), (60000, 60999), (90000, 90999)),
     "campaign_envelope": ((0, 299),),
     "campaign_road": ((0, 299), (1000, 1299)),
 }

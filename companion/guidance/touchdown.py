@@ -2,10 +2,12 @@
 the flare's transform of the last setpoints (MPC kinds only).
 
 The gate (``companion.mission.touchdown_gate``) decides; this part turns its state into a reference: while
-the gate holds, the vehicle keeps station ``hold_height_m`` above the roof, reached by a critically damped
-blend from where the plan was (position, velocity and acceleration continuous); released, it descends on
-``descent_profile``; a balk returns it to the station. The flare (``companion.mission.flare``) caps the thrust
-tilt for the last fraction of a second before contact.
+the gate holds, the vehicle keeps station ``hold_height_m`` above the roof, reached by a finite-time blend
+from where the plan was (``blend_to_rest``: position, velocity and acceleration continuous, over the plan's
+own time to go where a_max allows); released, it descends on ``descent_profile`` from where the reference
+is, at its vertical speed (a release on the way in: ``ArrivalForecast``); a balk returns it to the station.
+The flare (``companion.mission.flare``) caps the thrust tilt for the last fraction of a second before
+contact.
 """
 
 from __future__ import annotations
@@ -20,9 +22,18 @@ from companion.guidance.config import GuidanceConfig
 from companion.guidance.planning import Replanner
 from companion.guidance.records import GuidanceLog, Setpoint
 from companion.guidance.vehicle import VehicleState
-from companion.mission.flare import DisturbanceObserver, TouchdownFlare, predicted_drag_tilt_deg
+from companion.mission.flare import GRAVITY_M_S2, DisturbanceObserver, TouchdownFlare, predicted_drag_tilt_deg
 from companion.mission.modes import MissionMode
-from companion.mission.touchdown_gate import GateReason, GateState, TouchdownGate, descent_profile
+from companion.mission.touchdown_gate import (
+    ArrivalForecast,
+    GateReason,
+    GateState,
+    TouchdownGate,
+    blend_duration_s,
+    blend_to_rest,
+    descent_duration_s,
+    descent_profile,
+)
 from companion.mpc import PlanStatus, PlatformPrediction
 
 Prediction = Callable[[float], PlatformPrediction | None]
@@ -56,9 +67,10 @@ class TouchdownPhase:
         self.gate = TouchdownGate(config.touchdown_gate)
         self.flare = TouchdownFlare(config.touchdown_flare, up_axis=config.mpc.up_axis)
         self._h = config.horizontal_axes
-        # the station's blend: (since, position error, velocity error) of the plan against the station point
-        self._blend_from: tuple[float, np.ndarray, np.ndarray] | None = None
-        self._descent_from: tuple[float, float] | None = None     # (since, height above the touchdown point)
+        # the station's blend: (since, offset, relative velocity, acceleration, duration per axis)
+        self._blend_from: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        # the descent: (since, height above the touchdown point, downward speed) at its start
+        self._descent_from: tuple[float, float, float] | None = None
         self._station_accel: tuple[float, np.ndarray] | None = None   # last station feed-forward (t, a)
 
     @property
@@ -123,7 +135,8 @@ class TouchdownPhase:
         off = math.hypot(veh[0][h[0]] - pp[h[0]], veh[0][h[1]] - pp[h[1]])
         rel_v = math.hypot(veh[1][h[0]] - vp[h[0]], veh[1][h[1]] - vp[h[1]])
         since = gate.hold_since_s if gate.hold_since_s is not None else now_s
-        d = gate.in_hold(now_s, off, rel_v, flared=self.config.touchdown_flare.enabled)
+        d = gate.in_hold(now_s, off, rel_v, flared=self.config.touchdown_flare.enabled,
+                         arrival=self._arrival_forecast(now_s, veh))
         out_of_reach = False
         if gate.state is GateState.EXPIRED and d.reason is GateReason.OUT_OF_REACH:
             out_of_reach = True
@@ -139,6 +152,38 @@ class TouchdownPhase:
                                   f"tilt {d.tilt_deg:.1f} deg, offset {off:.2f} m)")
             self._start_descent(now_s)
         return out_of_reach
+
+    def _arrival_forecast(self, now_s: float, veh: VehicleState) -> ArrivalForecast | None:
+        """For a descent started now: how far the station reference will still be from the station point
+        (horizontally: what is left of the blend) when the descent passes ``balk_min_height_m``, the
+        vehicle's distance from the reference now, and the tilt at touchdown (the wind's trim plus the
+        reference's horizontal acceleration then). None without the estimates."""
+        if self._blend_from is None:
+            return None
+        wind_tilt = self._touchdown_drag_tilt(now_s, veh)
+        now_ref = self._station_point(now_s, now_s)
+        if wind_tilt is None or now_ref is None:
+            return None
+        gc, h = self.config.touchdown_gate, self._h
+        t_sp = now_s + self.config.setpoint_lead_s
+        h0, v0 = self._descent_start(t_sp)
+        # at the last height the descent can still balk from, the reference must be over the roof: a balk
+        # from low beside the roof would be a missed approach
+        t_low = t_sp + descent_duration_s(h0, gc.descent_speed_m_s, gc.descent_accel_m_s2,
+                                          self.config.mpc.touchdown_vertical_speed_m_s,
+                                          to_height_m=gc.balk_min_height_m, initial_speed_m_s=v0)
+        ep, ev, ea = self._blend(t_low)
+        tp, tv, ta = now_ref
+        bp, bv, _ = self._blend(now_s)
+
+        def norm_h(x: np.ndarray) -> float:
+            return math.hypot(float(x[h[0]]), float(x[h[1]]))
+
+        return ArrivalForecast(
+            offset_m=norm_h(ep), relative_speed_m_s=norm_h(ev),
+            tracking_offset_m=norm_h(np.asarray(veh[0], dtype=float) - (tp + bp)),
+            tracking_speed_m_s=norm_h(np.asarray(veh[1], dtype=float) - (tv + bv)),
+            tilt_deg=wind_tilt + math.degrees(math.atan2(norm_h(ea + ta), GRAVITY_M_S2)))
 
     def hold_on_failure(self, now_s: float, pred: PlatformPrediction, status: PlanStatus, mode: MissionMode,
                         vehicle: Callable[[], VehicleState | None]) -> bool:
@@ -184,56 +229,81 @@ class TouchdownPhase:
         self.log.event(now_s, f"touchdown gate: balk {where}, back to the hold (platform accel "
                               f"{d.predicted_accel_m_s2:.2f} m/s^2)")
 
-    def _start_descent(self, now_s: float) -> None:
-        """Leave the station: the descent starts from the station reference's current height (the hold
-        height plus what is left of the blend)."""
-        t_sp = now_s + self.config.setpoint_lead_s
+    def _descent_start(self, t_sp: float) -> tuple[float, float]:
+        """Where a descent starting at ``t_sp`` starts: the station reference's height above the touchdown
+        point (the hold height plus what is left of the blend) and its downward speed, m, m/s."""
+        up = self.config.mpc.up_axis
         h0 = self.config.touchdown_gate.hold_height_m
-        if self._blend_from is not None:
-            h0 += float(self._blend(t_sp)[0][self.config.mpc.up_axis])
-        self._descent_from = (t_sp, h0)
+        if self._blend_from is None:
+            return h0, 0.0
+        ep, ev, _ = self._blend(t_sp)
+        return h0 + float(ep[up]), -float(ev[up])
+
+    def _start_descent(self, now_s: float) -> None:
+        """Leave the station: ``descent_profile`` from where the station reference is, at its vertical speed
+        (position and velocity continuous when the descent starts on the way in)."""
+        t_sp = now_s + self.config.setpoint_lead_s
+        self._descent_from = (t_sp, *self._descent_start(t_sp))
+
+    def _descent_end_s(self) -> float:
+        """When the descent reaches the touchdown point (its reference's time), s."""
+        assert self._descent_from is not None
+        t_d, h0, v0 = self._descent_from
+        gc = self.config.touchdown_gate
+        return t_d + descent_duration_s(h0, gc.descent_speed_m_s, gc.descent_accel_m_s2,
+                                        self.config.mpc.touchdown_vertical_speed_m_s,
+                                        initial_speed_m_s=v0) - self.config.setpoint_lead_s
 
     def _descent(self, t_sp: float) -> tuple[float, float, float]:
         """The descent profile at ``t_sp``: height above the touchdown point, its rate and acceleration."""
         assert self._descent_from is not None
-        t_d, h0 = self._descent_from
+        t_d, h0, v0 = self._descent_from
         gc = self.config.touchdown_gate
         return descent_profile(h0, t_sp - t_d, gc.descent_speed_m_s, gc.descent_accel_m_s2,
-                               self.config.mpc.touchdown_vertical_speed_m_s)
+                               self.config.mpc.touchdown_vertical_speed_m_s, v0)
 
     def _blend(self, t_sp: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The station reference's offset from the station point at ``t_sp`` (position, velocity,
-        acceleration): err(s) = (e0 + (e0' + e0/tau) s) exp(-s/tau), critically damped from where the plan
-        was."""
+        acceleration): ``blend_to_rest`` from where the plan was, over the duration set at the hold's
+        start."""
         assert self._blend_from is not None
-        t0, e0, ed0 = self._blend_from
-        tau = self.config.touchdown_gate.blend_time_constant_s
-        s = max(0.0, t_sp - t0)
-        c1 = ed0 + e0 / tau
-        ex = math.exp(-s / tau)
-        return ((e0 + c1 * s) * ex, (ed0 - c1 * s / tau) * ex,
-                (-(c1 + ed0) / tau + c1 * s / (tau * tau)) * ex)
+        t0, e0, ed0, edd0, duration = self._blend_from
+        return blend_to_rest(e0, ed0, edd0, duration, t_sp - t0)
 
     def start_hold(self, now_s: float, veh: VehicleState, reference: tuple[tuple[float, float, float],
                    tuple[float, float, float]] | None = None) -> None:
         """Blend from ``reference`` (position, velocity), else the current plan, else the vehicle, onto the
-        station point above the roof; the final approach (if any) is over."""
+        station point above the roof; the final approach (if any) is over. From the plan, the blend takes
+        at least the plan's time to go (it was flyable in that time), longer only where its acceleration
+        relative to the station would exceed the plans' ``a_max_m_s2`` on an axis."""
         t_sp = now_s + self.config.setpoint_lead_s
         target = self._station_point(now_s, t_sp)
         plan = self._rp.plan
+        a: np.ndarray | None = None        # the plan's acceleration (another reference's is unknown)
+        min_s = 0.0
         if reference is not None:
             p, v = np.array(reference[0], dtype=float), np.array(reference[1], dtype=float)
         elif plan is not None:
-            p, v, _ = plan.sample(t_sp)
+            p, v, a = plan.sample(t_sp)
+            min_s = max(0.0, plan.t_end_s - t_sp)
         else:
             p, v = np.array(veh[0], dtype=float), np.array(veh[1], dtype=float)
         self.flare.reset()
         self._station_accel = None if plan is None else (t_sp, np.asarray(plan.sample(t_sp)[2], dtype=float))
         if target is None:
-            self._blend_from = (t_sp, np.zeros(3), np.zeros(3))
+            z = np.zeros(3)
+            self._blend_from = (t_sp, z, z, z, np.zeros(3))
         else:
-            self._blend_from = (t_sp, np.asarray(p, dtype=float) - target[0],
-                                np.asarray(v, dtype=float) - target[1])
+            e0 = np.asarray(p, dtype=float) - target[0]
+            v0 = np.asarray(v, dtype=float) - target[1]
+            a0 = np.zeros(3) if a is None else np.asarray(a, dtype=float) - target[2]
+            # the vertical on its own: stretched to the horizontal's duration it would dip below the
+            # station (a plan still descending fast at the commit), low over the roof while off it
+            a_max, h, up = self.config.mpc.a_max_m_s2, list(self._h), self.config.mpc.up_axis
+            duration = np.zeros(3)
+            duration[h] = blend_duration_s(e0[h], v0[h], a0[h], a_max, min_s)
+            duration[up] = blend_duration_s(e0[up:up + 1], v0[up:up + 1], a0[up:up + 1], a_max, min_s)
+            self._blend_from = (t_sp, e0, v0, a0, duration)
         self._rp.final_approach = False
 
     def _station_point(self, now_s: float, t_sp: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -308,6 +378,12 @@ class TouchdownPhase:
         (pv, vv) = veh
         height = float(pv[up] - pp[up])
         descent = float(vp[up] - vv[up])
+        if self.gate.state is GateState.RELEASING and self._descent_from is not None:
+            # the descent's own time to contact: it slows to the touchdown speed before the roof, so the
+            # vehicle's speed now would start the flare early (and let the drag build up relative speed)
+            t_rem = self._descent_end_s() - now_s
+            if t_rem > 1e-3:
+                descent = height / t_rem
         if fl.active and height > self.config.touchdown_flare.max_height_m + 0.5:
             fl.reset()                      # went back up (balk, missed approach): start afresh
         was = fl.active

@@ -23,7 +23,13 @@ States (``GateState``):
   vehicle has settled (``settle_s``), is within ``max_offset_m`` / ``max_relative_speed_m_s`` of the
   roof, its tilt has stayed below ``max_tilt_deg`` (the tilt it will touch down with: a steady wind or
   a turn shows here), and the platform's acceleration is predicted calm for the descent
-  (``descent_time_s``). After ``max_hold_s`` the tilt limit is relaxed to ``timeout_max_tilt_deg``
+  (``descent_time_s``). It releases sooner, on the way in (``ARRIVING``), when the caller's forecast for a
+  descent started now (``ArrivalForecast``) has the station reference within ``arrival_offset_m`` /
+  ``arrival_relative_speed_m_s`` of the roof by the time the descent passes ``balk_min_height_m``, the
+  vehicle on its reference and the touchdown's tilt within the limit (and the platform calm, no turn within
+  ``recent_turn_s``): the blend onto the station and the descent then overlap, instead of the descent
+  waiting for the blend's slow tail (a hold entered at the commit, several metres out, costs the whole
+  descent otherwise). After ``max_hold_s`` the tilt limit is relaxed to ``timeout_max_tilt_deg``
   (``TIMEOUT``: a steady wind needs that tilt; land as well as it can); the platform and offset
   conditions never are: landing on a turning roof is what the gate exists to avoid. After
   ``give_up_s`` without a calm moment: ``EXPIRED`` (the caller aborts). Sooner, ``EXPIRED`` with
@@ -53,6 +59,8 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+
 
 class GateState(enum.Enum):
     PENDING = "pending"
@@ -75,6 +83,7 @@ class GateReason(enum.Enum):
     PLANNER_FAILED = "planner_failed"        # the landing plan failed near the roof: hold and retry
     GAVE_UP = "gave_up"                      # held give_up_s without a calm moment
     OUT_OF_REACH = "out_of_reach"            # the hold cannot keep station: the platform outruns the vehicle
+    ARRIVING = "arriving"                    # still closing in, but the station reference will have converged
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,7 +127,9 @@ class TouchdownGateConfig:
         platform is out of reach). A hold that keeps station stays well inside lost_offset_m.
     descent_time_s: the platform must be predicted calm this long after a release, s, [0.5, 10].
     descent_speed_m_s, descent_accel_m_s2: the descent from the hold (RELEASING), m/s, (0, 5], m/s^2,
-        (0, 10]; it ends at the touchdown speed given to ``descent_profile``.
+        (0, 10]; it ends at the touchdown speed given to ``descent_profile``. It starts from where the
+        station reference is, at its vertical speed (a descent on the way in starts while the blend still
+        descends).
     balk_accel_m_s2, balk_min_t_go_s, balk_min_height_m: after committing (or during the descent from a
         hold) the platform starts to turn: its predicted acceleration over the rest of the landing rises
         above balk_accel_m_s2 (m/s^2, >= max_platform_accel_m_s2) with more than balk_min_t_go_s (s) to go,
@@ -138,8 +149,11 @@ class TouchdownGateConfig:
         seconds, the platform filter's start-up transient and its noise spikes a tenth of a second.
     hold_on_failure_distance_m: a failed landing plan within this horizontal distance of the roof holds
         (and retries after a calm moment) instead of counting towards ABORT, m, [0, 100].
-    blend_time_constant_s: the hold reference converges onto the roof with this critically damped time
-        constant from where the plan was, s, [0.1, 10].
+    arrival_offset_m, arrival_relative_speed_m_s: holding, descend on the way in (ARRIVING) when the station
+        reference will be this close to the roof (m, [0, max_offset_m]) and this slow relative to it (m/s,
+        [0, max_relative_speed_m_s]) when a descent started now passes balk_min_height_m (the last height
+        it can go around from), and the vehicle is within
+        max_offset_m / max_relative_speed_m_s of its reference (0: off, the measured offset rules).
     """
 
     enabled: bool = True
@@ -167,7 +181,8 @@ class TouchdownGateConfig:
     max_steady_accel_m_s2: float = 0.9
     balk_min_t_go_s: float = 0.5
     balk_min_height_m: float = 0.6
-    blend_time_constant_s: float = 0.6
+    arrival_offset_m: float = 0.05
+    arrival_relative_speed_m_s: float = 0.15
     hold_in_wind_deg: float = 9.0
     flared_max_tilt_deg: float = 9.0
     recent_turn_s: float = 6.0
@@ -200,7 +215,9 @@ class TouchdownGateConfig:
             (0.0 < self.descent_speed_m_s <= 5.0, "descent_speed_m_s in (0, 5]"),
             (0.0 < self.descent_accel_m_s2 <= 10.0, "descent_accel_m_s2 in (0, 10]"),
             (0.0 <= self.hold_on_failure_distance_m <= 100.0, "hold_on_failure_distance_m in [0, 100]"),
-            (0.1 <= self.blend_time_constant_s <= 10.0, "blend_time_constant_s in [0.1, 10]"),
+            (0.0 <= self.arrival_offset_m <= self.max_offset_m, "arrival_offset_m in [0, max_offset_m]"),
+            (0.0 <= self.arrival_relative_speed_m_s <= self.max_relative_speed_m_s,
+             "arrival_relative_speed_m_s in [0, max_relative_speed_m_s]"),
             (0.0 <= self.hold_in_wind_deg <= 60.0, "hold_in_wind_deg in [0, 60]"),
             (self.max_tilt_deg <= self.flared_max_tilt_deg <= 60.0,
              "flared_max_tilt_deg in [max_tilt_deg, 60]"),
@@ -210,6 +227,20 @@ class TouchdownGateConfig:
         for ok, what in checks:
             if not ok:
                 raise ValueError(f"TouchdownGateConfig: expected {what}")
+
+
+@dataclass(frozen=True, slots=True)
+class ArrivalForecast:
+    """The caller's forecast for a descent started now: how far the station reference will still be from
+    the roof, horizontally, when the descent passes ``balk_min_height_m`` (offset, relative speed), how far
+    the vehicle is from the reference now (tracking), and the tilt it will touch down with (the wind's trim
+    and the reference's acceleration). Units: m, m/s, deg."""
+
+    offset_m: float
+    relative_speed_m_s: float
+    tracking_offset_m: float
+    tracking_speed_m_s: float
+    tilt_deg: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -390,10 +421,31 @@ class TouchdownGate:
         margin = c.balk_accel_m_s2 - c.max_platform_accel_m_s2
         return self._turning(t_s, max(0.0, t_go_s), c.balk_accel_m_s2, margin)[0]
 
+    def arriving(self, arrival: ArrivalForecast | None) -> bool:
+        """The vehicle is still closing in on the station, but a descent started now passes
+        ``balk_min_height_m`` with the station reference within ``arrival_offset_m`` /
+        ``arrival_relative_speed_m_s`` of the roof, the
+        vehicle on its reference (``max_offset_m`` / ``max_relative_speed_m_s``) and the tilt forecast within
+        ``max_tilt_deg``, flare or not: the forecast leaves out what the vehicle still has of its braking
+        tilt, and at the flared limit (9 deg) the touchdowns came in at up to 6.4 deg."""
+        c = self.config
+        if arrival is None or c.arrival_offset_m <= 0.0 or c.arrival_relative_speed_m_s <= 0.0:
+            return False
+        lim = c.max_tilt_deg
+        return bool(arrival.offset_m <= c.arrival_offset_m
+                    and arrival.relative_speed_m_s <= c.arrival_relative_speed_m_s
+                    and arrival.tracking_offset_m <= c.max_offset_m
+                    and arrival.tracking_speed_m_s <= c.max_relative_speed_m_s
+                    and arrival.tilt_deg <= lim)
+
     def in_hold(self, t_s: float, offset_m: float, relative_speed_m_s: float,
-                flared: bool = False) -> GateDecision:
+                flared: bool = False, arrival: ArrivalForecast | None = None) -> GateDecision:
         """HOLDING: release (-> RELEASING) when every condition holds (after max_hold_s: the platform
-        condition only); EXPIRED after give_up_s, or once lost (``lost_offset_m``) for ``max_lost_s``."""
+        condition only); EXPIRED after give_up_s, or once lost (``lost_offset_m``) for ``max_lost_s``.
+        ``arrival``: the caller's forecast for a descent started now; when it says the vehicle arrives over
+        the roof by touchdown (``arriving``), the platform is calm (not merely in a steady turn) and has not
+        turned within ``recent_turn_s``, the descent starts on the way in (ARRIVING): neither the settling
+        time nor the offset and tilt now are waited for."""
         c = self.config
         since = self.hold_since_s if self.hold_since_s is not None else t_s
         held = t_s - since
@@ -405,24 +457,31 @@ class TouchdownGate:
         if lost and self._lost_at_s is not None:
             self.lost_s += max(0.0, t_s - self._lost_at_s)
         self._lost_at_s = t_s if lost else None
+        # on the way in only with the platform calm outright (a steady turn, a circle, is waited out over the
+        # roof) and not turned within recent_turn_s: the descent is a final approach, and on a figure eight's
+        # short straight the next turn comes during it (as at the commit)
+        recent = c.recent_turn_s > 0.0 and t_s - self.last_turn_s <= c.recent_turn_s
+        early = acc <= c.max_platform_accel_m_s2 and not recent and self.arriving(arrival)
         reason = GateReason.CLEAR
         if self.lost_s >= c.max_lost_s:
             reason = GateReason.OUT_OF_REACH
         elif t_s - first >= c.give_up_s:
             reason = GateReason.GAVE_UP
-        elif held < c.settle_s:
+        elif held < c.settle_s and not early:
             reason = GateReason.SETTLING
         elif not math.isfinite(acc):
             reason = GateReason.NO_DATA
         elif turning:
             reason = GateReason.PLATFORM_TURNING
+        elif early:
+            reason = GateReason.ARRIVING
         elif not (offset_m <= c.max_offset_m and relative_speed_m_s <= c.max_relative_speed_m_s):
             reason = GateReason.OFFSET
         elif held >= c.max_hold_s and tilt <= c.timeout_max_tilt_deg:
             reason = GateReason.TIMEOUT
         elif not (tilt <= (c.flared_max_tilt_deg if flared else c.max_tilt_deg)):
             reason = GateReason.TILT
-        go = reason in (GateReason.CLEAR, GateReason.TIMEOUT)
+        go = reason in (GateReason.CLEAR, GateReason.TIMEOUT, GateReason.ARRIVING)
         d = GateDecision(t_s, go, reason, acc, tilt)
         if go or reason in (GateReason.GAVE_UP, GateReason.OUT_OF_REACH):
             self.state = GateState.RELEASING if go else GateState.EXPIRED
@@ -433,31 +492,123 @@ class TouchdownGate:
 
 
 
-def descent_profile(height0_m: float, t_s: float, speed_m_s: float, accel_m_s2: float,
-                    touchdown_speed_m_s: float) -> tuple[float, float, float]:
-    """Height above the touchdown point, its rate and acceleration (m, m/s, m/s^2; up positive) at
-    ``t_s`` after leaving ``height0_m`` at rest: accelerate down at ``accel_m_s2`` to ``speed_m_s``,
-    cruise, brake at ``accel_m_s2`` to ``touchdown_speed_m_s`` on reaching 0; then keep descending at
-    ``touchdown_speed_m_s`` (the roof stops the vehicle; the land detector ends the landing). A short
-    drop that cannot reach ``speed_m_s`` peaks lower (triangular profile)."""
+@dataclass(frozen=True, slots=True)
+class _DescentPhases:
+    """``descent_profile``'s phases: speed from v0 to v_pk at a1 (t1, d1; a1 < 0 slows), cruise (t2, d2),
+    brake at a3 to v_td (t3, d3); s, m, m/s, m/s^2 (downward speeds positive)."""
+
+    h0: float
+    v0: float
+    v_pk: float
+    v_td: float
+    a1: float
+    a3: float
+    t1: float
+    d1: float
+    t2: float
+    d2: float
+    t3: float
+    d3: float
+
+
+def _descent_phases(height0_m: float, speed_m_s: float, accel_m_s2: float, touchdown_speed_m_s: float,
+                    initial_speed_m_s: float = 0.0) -> _DescentPhases:
     a = max(accel_m_s2, 1e-6)
     v_td = max(0.0, min(touchdown_speed_m_s, speed_m_s))
     h0 = max(0.0, height0_m)
-    # peak speed: accelerating from 0 and braking to v_td must fit in h0
-    v_pk = min(speed_m_s, math.sqrt(max(v_td * v_td, (2.0 * a * h0 + v_td * v_td) / 2.0)))
-    t1 = v_pk / a
-    d1 = 0.5 * v_pk * v_pk / a
+    v0 = max(0.0, initial_speed_m_s)
+    if v0 * v0 > 2.0 * a * h0 + v_td * v_td:
+        # too fast to brake at accel_m_s2 within h0: brake harder, at once
+        a3 = (v0 * v0 - v_td * v_td) / (2.0 * h0) if h0 > 0.0 else a
+        t3 = (v0 - v_td) / a3
+        return _DescentPhases(h0, v0, v0, v_td, 0.0, a3, 0.0, 0.0, 0.0, 0.0, t3, h0)
+    # peak speed: from v0 to it and braking to v_td must fit in h0
+    v_pk = min(speed_m_s, math.sqrt(max(v_td * v_td, (2.0 * a * h0 + v0 * v0 + v_td * v_td) / 2.0)))
+    a1 = a if v_pk >= v0 else -a
+    d1 = (v_pk * v_pk - v0 * v0) / (2.0 * a1)
+    t1 = (v_pk - v0) / a1
     d3 = max(0.0, (v_pk * v_pk - v_td * v_td) / (2.0 * a))
-    t3 = (v_pk - v_td) / a
     d2 = max(0.0, h0 - d1 - d3)
-    t2 = d2 / v_pk if v_pk > 0.0 else 0.0
+    return _DescentPhases(h0, v0, v_pk, v_td, a1, a, t1, d1, d2 / v_pk if v_pk > 0.0 else 0.0, d2,
+                          (v_pk - v_td) / a, d3)
+
+
+def descent_duration_s(height0_m: float, speed_m_s: float, accel_m_s2: float, touchdown_speed_m_s: float,
+                       to_height_m: float = 0.0, initial_speed_m_s: float = 0.0) -> float:
+    """How long ``descent_profile`` takes from ``height0_m`` down to ``to_height_m`` (m; 0: the touchdown
+    point), s."""
+    ph = _descent_phases(height0_m, speed_m_s, accel_m_s2, touchdown_speed_m_s, initial_speed_m_s)
+    t_end = ph.t1 + ph.t2 + ph.t3
+    if to_height_m <= 0.0:
+        return t_end
+    if to_height_m >= ph.h0:
+        return 0.0
+    lo, hi = 0.0, t_end          # the profile's height falls monotonically: bisect
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        if descent_profile(height0_m, mid, speed_m_s, accel_m_s2, touchdown_speed_m_s,
+                           initial_speed_m_s)[0] > to_height_m:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def descent_profile(height0_m: float, t_s: float, speed_m_s: float, accel_m_s2: float,
+                    touchdown_speed_m_s: float, initial_speed_m_s: float = 0.0) -> tuple[float, float, float]:
+    """Height above the touchdown point, its rate and acceleration (m, m/s, m/s^2; up positive) at
+    ``t_s`` after leaving ``height0_m`` descending at ``initial_speed_m_s`` (0: at rest): speed up (or slow)
+    at ``accel_m_s2`` to ``speed_m_s``, cruise, brake at ``accel_m_s2`` to ``touchdown_speed_m_s`` on
+    reaching 0 (harder when coming in too fast for that); then keep descending at ``touchdown_speed_m_s``
+    (the roof stops the vehicle; the land detector ends the landing). A short drop that cannot reach
+    ``speed_m_s`` peaks lower (triangular profile)."""
+    ph = _descent_phases(height0_m, speed_m_s, accel_m_s2, touchdown_speed_m_s, initial_speed_m_s)
+    h0, v0, v_pk, v_td, a1, a3 = ph.h0, ph.v0, ph.v_pk, ph.v_td, ph.a1, ph.a3
+    t1, t2, t3, d1, d2, d3 = ph.t1, ph.t2, ph.t3, ph.d1, ph.d2, ph.d3
     t = max(0.0, t_s)
     if t < t1:
-        return h0 - 0.5 * a * t * t, -a * t, -a
+        return h0 - (v0 * t + 0.5 * a1 * t * t), -(v0 + a1 * t), -a1
     if t < t1 + t2:
         return h0 - d1 - v_pk * (t - t1), -v_pk, 0.0
     if t < t1 + t2 + t3:
         u = t - t1 - t2
-        return h0 - d1 - d2 - (v_pk * u - 0.5 * a * u * u), -(v_pk - a * u), a
+        return h0 - d1 - d2 - (v_pk * u - 0.5 * a3 * u * u), -(v_pk - a3 * u), a3
     u = t - t1 - t2 - t3
     return h0 - d1 - d2 - d3 - v_td * u, -v_td, 0.0
+
+
+def blend_to_rest(e0: np.ndarray, v0: np.ndarray, a0: np.ndarray, duration_s: float | np.ndarray,
+                  s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The station reference's offset from the station point ``s`` after the hold began (position, velocity,
+    acceleration; m, m/s, m/s^2): per axis, the quintic from (e0, v0, a0) that reaches zero offset, relative
+    velocity and acceleration at ``duration_s`` (one for all axes, or one per axis) and stays there. Finite
+    time, unlike an exponential's tail: the descent can be timed to touch down as the blend ends."""
+    e0, v0, a0 = (np.asarray(x, dtype=float) for x in (e0, v0, a0))
+    t = np.maximum(np.broadcast_to(np.asarray(duration_s, dtype=float), e0.shape), 1e-6)
+    u = np.minimum(max(0.0, s), t)          # at rest from the duration on
+    c3 = (-20.0 * e0 - 12.0 * v0 * t - 3.0 * a0 * t * t) / (2.0 * t ** 3)
+    c4 = (30.0 * e0 + 16.0 * v0 * t + 3.0 * a0 * t * t) / (2.0 * t ** 4)
+    c5 = (-12.0 * e0 - 6.0 * v0 * t - a0 * t * t) / (2.0 * t ** 5)
+    e = e0 + v0 * u + 0.5 * a0 * u * u + c3 * u ** 3 + c4 * u ** 4 + c5 * u ** 5
+    v = v0 + a0 * u + 3.0 * c3 * u * u + 4.0 * c4 * u ** 3 + 5.0 * c5 * u ** 4
+    a = a0 + 6.0 * c3 * u + 12.0 * c4 * u * u + 20.0 * c5 * u ** 3
+    done = s >= t
+    return np.where(done, 0.0, e), np.where(done, 0.0, v), np.where(done, 0.0, a)
+
+
+def blend_duration_s(e0: np.ndarray, v0: np.ndarray, a0: np.ndarray, accel_m_s2: float,
+                     min_s: float = 0.0) -> float:
+    """The shortest ``blend_to_rest`` duration, at least ``min_s`` (s), whose relative acceleration stays
+    within ``accel_m_s2`` on every axis (or the initial one, if larger), s; in 0.05 s steps, at most 30 s.
+    Per axis, as the plans' limit (eq. 14) is."""
+    e0, v0, a0 = (np.asarray(x, dtype=float).reshape(1, 1, -1) for x in (e0, v0, a0))
+    lim = max(accel_m_s2, float(np.abs(a0).max())) * (1.0 + 1e-9)
+    t = (max(min_s, 0.1) + 0.05 * np.arange(600)).reshape(-1, 1, 1)
+    t = t[t[:, 0, 0] <= 30.0]
+    u = np.linspace(0.0, 1.0, 41).reshape(1, -1, 1) * t
+    c3 = (-20.0 * e0 - 12.0 * v0 * t - 3.0 * a0 * t * t) / (2.0 * t ** 3)
+    c4 = (30.0 * e0 + 16.0 * v0 * t + 3.0 * a0 * t * t) / (2.0 * t ** 4)
+    c5 = (-12.0 * e0 - 6.0 * v0 * t - a0 * t * t) / (2.0 * t ** 5)
+    peak = np.abs(a0 + 6.0 * c3 * u + 12.0 * c4 * u * u + 20.0 * c5 * u ** 3).max(axis=(1, 2))
+    ok = np.nonzero(peak <= lim)[0]
+    return float(t[ok[0], 0, 0]) if ok.size else 30.0
