@@ -101,11 +101,12 @@ def test_release_needs_every_condition() -> None:
     assert g.held_s == pytest.approx(5.0, abs=0.02)
 
 
-def test_a_hold_descends_on_the_way_in_when_the_station_reference_converges_by_touchdown() -> None:
+def test_a_hold_descends_on_the_way_in_when_the_blend_is_over_by_the_last_balk_height() -> None:
     """Still closing in (0.6 m off, tilted braking, before settle_s): a forecast that the reference will
-    be on the roof at touchdown, the vehicle on its reference, releases (ARRIVING); any forecast figure
-    out of its limit, a turning platform, or a turn within recent_turn_s does not. (``_holding`` turns
-    until 1 s: recent_turn_s 2 s here, so that at 4 s the turn is not recent.)"""
+    be over the roof by the last height a balk can go around from, the vehicle on its reference, releases
+    (ARRIVING); any forecast figure out of its limit, a turning platform, or a turn within recent_turn_s
+    does not. (``_holding`` turns until 1 s: recent_turn_s 2 s here, so that at 4 s the turn is not
+    recent.)"""
     cfg = TouchdownGateConfig(recent_turn_s=2.0)
     on_time = ArrivalForecast(offset_m=0.03, relative_speed_m_s=0.1, tracking_offset_m=0.1,
                               tracking_speed_m_s=0.2, tilt_deg=3.0)
