@@ -102,7 +102,7 @@ class TouchdownPhase:
             if t_go <= gc.commit_t_go_s:
                 d = gate.at_commit(now_s, t_go, self._touchdown_drag_tilt(now_s, veh))
                 if not d.go:
-                    self.start_hold(now_s, veh)
+                    self.start_hold(now_s, veh, plan_time=True)
                     self.log.event(now_s, f"touchdown gate: hold {gc.hold_height_m:g} m above the roof "
                                           f"({d.reason.value}: platform accel "
                                           f"{d.predicted_accel_m_s2:.2f} m/s^2)")
@@ -271,11 +271,12 @@ class TouchdownPhase:
         return blend_to_rest(e0, ed0, edd0, duration, t_sp - t0)
 
     def start_hold(self, now_s: float, veh: VehicleState, reference: tuple[tuple[float, float, float],
-                   tuple[float, float, float]] | None = None) -> None:
+                   tuple[float, float, float]] | None = None, plan_time: bool = False) -> None:
         """Blend from ``reference`` (position, velocity), else the current plan, else the vehicle, onto the
-        station point above the roof; the final approach (if any) is over. From the plan, the blend takes
-        at least the plan's time to go (it was flyable in that time), longer only where its acceleration
-        relative to the station would exceed the plans' ``a_max_m_s2`` on an axis."""
+        station point above the roof; the final approach (if any) is over. The blend is as short as the
+        plans' ``a_max_m_s2`` on an axis allows; with ``plan_time`` (the gate's hold at the commit, the plan
+        still good) it takes at least the plan's time to go, arriving when the plan would have. A balk or a
+        failed plan (the platform doing what the plan did not expect: braking, turning) takes the shortest."""
         t_sp = now_s + self.config.setpoint_lead_s
         target = self._station_point(now_s, t_sp)
         plan = self._rp.plan
@@ -285,7 +286,8 @@ class TouchdownPhase:
             p, v = np.array(reference[0], dtype=float), np.array(reference[1], dtype=float)
         elif plan is not None:
             p, v, a = plan.sample(t_sp)
-            min_s = max(0.0, plan.t_end_s - t_sp)
+            if plan_time:
+                min_s = max(0.0, plan.t_end_s - t_sp)
         else:
             p, v = np.array(veh[0], dtype=float), np.array(veh[1], dtype=float)
         self.flare.reset()
