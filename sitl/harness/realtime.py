@@ -20,7 +20,7 @@ from companion.common.lens import CameraIntrinsics as CameraModel
 from companion.common.trace import TraceRow
 from companion.guidance import Guidance, GuidanceConfig, make_guidance
 from companion.link.mavlink_link import MavlinkLink
-from companion.link.transport import connect
+from companion.link.transport import UdpLink, connect
 from companion.mission.modes import MissionMode
 from companion.runloop import Every, FlightEnd, Tick, WallPacer, mission_end, run_loop
 from sitl.harness.faults import stalled_step
@@ -149,26 +149,37 @@ def fly_realtime(scenario: Scenario, seed: int, config: GuidanceConfig, controll
             extra += ["--marker", scenario.mission.marker_file]
     src = scenario.source if scenario.source != "<memory>" else scenario.name
     proxy = None
+    transport: UdpLink | None = None
     if scenario.faults.link_faulty:     # the SITL sends to the proxy (the last --api-port wins)
         proxy_ports = (free_udp_port(), free_udp_port())
         extra += ["--api-port", str(proxy_ports[1])]
-    proc, ports = start_sitl(src, seed, extra)
+    else:
+        # the companion's udpin socket is bound before the SITL starts and its port handed over: a port
+        # picked free and bound later can be taken meanwhile (EADDRINUSE, seen once in a fresh clone)
+        transport = UdpLink(("127.0.0.1", 0), None)
+        extra += ["--api-port", str(transport.local_address[1])]
+    try:
+        proc, ports = start_sitl(src, seed, extra)
+    except BaseException:
+        if transport is not None:
+            transport.close()
+        raise
     if on_sitl is not None:
         try:
             on_sitl(proc.pid)
         except BaseException:
             stop_process(proc)
             raise
-    link_url = f"udpin:127.0.0.1:{ports['api_port']}"
     if scenario.faults.link_faulty:     # the companion sends to the proxy, which forwards to the SITL
         try:
             proxy = _start_link_proxy(scenario, seed, *proxy_ports, ports["api_bind_port"])
         except BaseException:
             stop_process(proc)
             raise
-        link_url = f"udpout:127.0.0.1:{proxy_ports[0]}"
+        transport = connect(f"udpout:127.0.0.1:{proxy_ports[0]}")
+    assert transport is not None
     clock = WallClock()
-    link = MavlinkLink(connect(link_url), platform_sysid=PLATFORM_SYSID)
+    link = MavlinkLink(transport, platform_sysid=PLATFORM_SYSID)
     capture = None
     if camera_port is not None:
         from companion.camera.capture import Capture, SourceOpenError, open_source
