@@ -431,12 +431,11 @@ class TouchdownGate:
         c = self.config
         if arrival is None or c.arrival_offset_m <= 0.0 or c.arrival_relative_speed_m_s <= 0.0:
             return False
-        lim = c.max_tilt_deg
         return bool(arrival.offset_m <= c.arrival_offset_m
                     and arrival.relative_speed_m_s <= c.arrival_relative_speed_m_s
                     and arrival.tracking_offset_m <= c.max_offset_m
                     and arrival.tracking_speed_m_s <= c.max_relative_speed_m_s
-                    and arrival.tilt_deg <= lim)
+                    and arrival.tilt_deg <= c.max_tilt_deg)
 
     def in_hold(self, t_s: float, offset_m: float, relative_speed_m_s: float,
                 flared: bool = False, arrival: ArrivalForecast | None = None) -> GateDecision:
@@ -543,15 +542,15 @@ def descent_duration_s(height0_m: float, speed_m_s: float, accel_m_s2: float, to
         return t_end
     if to_height_m >= ph.h0:
         return 0.0
-    lo, hi = 0.0, t_end          # the profile's height falls monotonically: bisect
-    for _ in range(50):
-        mid = 0.5 * (lo + hi)
-        if descent_profile(height0_m, mid, speed_m_s, accel_m_s2, touchdown_speed_m_s,
-                           initial_speed_m_s)[0] > to_height_m:
-            lo = mid
-        else:
-            hi = mid
-    return hi
+    # closed form, phase by phase (called every step of a hold): depth d covered at speed v, accel a, in
+    # 2 d / (v + sqrt(v^2 + 2 a d)), stable for slowing (a < 0) as for speeding up
+    d = ph.h0 - to_height_m
+    if d <= ph.d1:
+        return 2.0 * d / (ph.v0 + math.sqrt(max(0.0, ph.v0 * ph.v0 + 2.0 * ph.a1 * d)))
+    if d <= ph.d1 + ph.d2:
+        return ph.t1 + (d - ph.d1) / ph.v_pk
+    r = min(d - ph.d1 - ph.d2, ph.d3)
+    return ph.t1 + ph.t2 + 2.0 * r / (ph.v_pk + math.sqrt(max(0.0, ph.v_pk * ph.v_pk - 2.0 * ph.a3 * r)))
 
 
 def descent_profile(height0_m: float, t_s: float, speed_m_s: float, accel_m_s2: float,
